@@ -1,0 +1,59 @@
+# stripeline: one Makefile for set-up, tests, benchmarks and the simulated station.
+# `make demo` and `make test` work on a fresh Debian machine: they install what is missing.
+
+PYTHON   ?= python3
+VENV     ?= .venv
+PY       := $(VENV)/bin/python
+PIP      := $(VENV)/bin/pip
+STAMP    := $(VENV)/.installed
+# Debian packages the station needs: the 8051 toolchain and simulator, a pty bridge,
+# and a real browser for the dashboard test.
+APT_PKGS := sdcc sdcc-ucsim socat chromium chromium-driver
+APT_BINS := sdcc s51 socat chromium chromedriver
+
+.PHONY: setup sysdeps venv test test-py hil firmware bench demo clean
+
+setup: sysdeps venv
+
+sysdeps:
+	@missing=""; for b in $(APT_BINS); do command -v $$b >/dev/null 2>&1 || missing="$$missing $$b"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages (missing:$$missing)"; \
+	  if [ "$$(id -u)" != 0 ]; then SUDO=sudo; else SUDO=; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $(APT_PKGS) >/dev/null \
+	  || { echo "apt-get failed: install $(APT_PKGS) by hand, then re-run make"; exit 1; }; \
+	fi
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -e '.[test]'
+	touch $(STAMP)
+
+firmware: sysdeps
+	$(MAKE) -C mcu
+
+# The whole suite: firmware build and its host-gcc unit tests, then every Python test
+# (the HIL tests against the real firmware in s51 included).
+test: setup
+	@if [ -f mcu/Makefile ]; then $(MAKE) -C mcu && $(MAKE) -C mcu test; fi
+	$(PY) -m pytest -q
+
+hil: setup
+	$(MAKE) -C mcu
+	$(PY) -m pytest -q -m hil
+
+# Figures, not assertions: each bench/bench_*.py prints what it measured.
+bench: setup
+	@if [ -f mcu/Makefile ]; then $(MAKE) -s -C mcu; fi
+	@for f in bench/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done
+
+demo: setup
+	$(MAKE) -C mcu
+	$(VENV)/bin/stripeline demo
+
+clean:
+	rm -rf build out .pytest_cache
+	@if [ -f mcu/Makefile ]; then $(MAKE) -C mcu clean; fi

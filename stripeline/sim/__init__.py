@@ -1,0 +1,1 @@
+"""Simulation: renderers with ground truth, the conveyor plant, and the emulated MCU."""
