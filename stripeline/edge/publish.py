@@ -1,0 +1,317 @@
+"""Zenoh side of the edge: session set-up, the station's key space (proto/zenoh.md), store-and-forward of parts."""
+
+from __future__ import annotations
+
+import hmac
+import json
+import logging
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+import zenoh
+
+from ..errors import StripelineError
+from .store import PartStore, StoredPart
+
+log = logging.getLogger(__name__)
+
+ROOT = "stripeline"
+JSON = zenoh.Encoding.APPLICATION_JSON
+OCTETS = zenoh.Encoding.APPLICATION_OCTET_STREAM
+
+
+class ZenohError(StripelineError):
+    """A Zenoh session could not be set up; the message names the endpoint or setting at fault."""
+
+
+# ---- sessions -----------------------------------------------------------------------------------
+
+def add_zenoh_args(parser, listen=(), connect=(), mode: str = "peer") -> None:
+    """The flags every stripeline network program takes (zenoh-python example style)."""
+    parser.add_argument("-e", "--connect", action="append", default=None, metavar="ENDPOINT",
+                        help=f"endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; default {list(connect) or 'none'})")
+    parser.add_argument("-l", "--listen", action="append", default=None, metavar="ENDPOINT",
+                        help=f"endpoint to listen on (repeatable; default {list(listen) or 'none'})")
+    parser.add_argument("-m", "--mode", choices=("peer", "client", "router"), default=mode,
+                        help=f"Zenoh mode (default {mode})")
+    parser.set_defaults(_zenoh_defaults={"listen": list(listen), "connect": list(connect)})
+
+
+def endpoints_from_args(args) -> tuple[str, list[str], list[str]]:
+    defaults = getattr(args, "_zenoh_defaults", {"listen": [], "connect": []})
+    listen = args.listen if args.listen is not None else defaults["listen"]
+    connect = args.connect if args.connect is not None else defaults["connect"]
+    return args.mode, list(connect), list(listen)
+
+
+def zenoh_config(mode: str = "peer", connect=(), listen=()) -> zenoh.Config:
+    """Peer mode with explicit endpoints and no multicast scouting (shared/notes/zenoh.md A1, A7.5)."""
+    for ep in list(connect) + list(listen):
+        if "/" not in ep:
+            raise ZenohError(f"endpoint {ep!r} needs a protocol, e.g. tcp/127.0.0.1:7447")
+    conf = zenoh.Config()
+    try:
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if mode == "client" and connect:
+            # a client retries its router instead of failing at once when the router starts later
+            conf.insert_json5("connect/timeout_ms", "-1")
+    except zenoh.ZError as exc:
+        raise ZenohError(f"bad Zenoh setting: {exc}") from None
+    return conf
+
+
+def open_session(mode: str = "peer", connect=(), listen=()) -> zenoh.Session:
+    try:
+        return zenoh.open(zenoh_config(mode, connect, listen))
+    except zenoh.ZError as exc:
+        raise ZenohError(f"cannot open a Zenoh session (mode {mode}, listen {list(listen)}, connect {list(connect)}): "
+                         f"{exc}; is the port already in use, or the router down?") from None
+
+
+def close_session(session: zenoh.Session, timeout: float = 5.0) -> bool:
+    """Close with a bound: close() can hang for ~10 s on a lossy link (zenoh #2675); never hang the exit."""
+    done = threading.Event()
+
+    def closer():
+        try:
+            session.close()
+        finally:
+            done.set()
+
+    threading.Thread(target=closer, name="zenoh-close", daemon=True).start()
+    ok = done.wait(timeout)
+    if not ok:
+        log.warning("Zenoh session did not close within %.1f s; leaving it to the process exit", timeout)
+    return ok
+
+
+def keys(station: str) -> dict[str, str]:
+    base = f"{ROOT}/{station}"
+    return {name: f"{base}/{name}" for name in
+            ("part", "heightmap", "profile", "status", "alive", "part/last", "parts", "config", "calibration",
+             "cmd/start", "cmd/stop", "cmd/recipe")}
+
+
+def check_station_id(station: str) -> str:
+    if not station or any(c in station for c in "/*$?#@ ") :
+        raise StripelineError(f"station id {station!r} must be one non-empty key chunk without / * $ ? # @ or spaces")
+    return station
+
+
+# ---- the edge's publisher -----------------------------------------------------------------------
+
+class StationPublisher:
+    """Everything the station says on Zenoh. Parts go out from the store, in seq order, only while someone
+    (a subscriber or a router) matches `part`; otherwise they wait in the store and go out when one appears.
+
+    `commands` maps "start" / "stop" / "recipe" to callables taking the request dict and returning a reply
+    dict; each is served only with the station's token.
+    """
+
+    def __init__(self, session: zenoh.Session, station: str, store: PartStore, *, token: str,
+                 config: Callable[[], dict], calibration: Callable[[], dict | None],
+                 status: Callable[[], dict], commands: dict[str, Callable[[dict], dict]],
+                 status_period: float = 0.5) -> None:
+        self.session = session
+        self.station = check_station_id(station)
+        self.store = store
+        self.keys = keys(station)
+        self._token = token
+        self._config = config
+        self._calibration = calibration
+        self._status = status
+        self._commands = commands
+        self._status_period = status_period
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._declared = []
+        self.published = 0
+        self.publish_errors = 0
+
+    # ---- lifecycle ----
+
+    def start(self) -> "StationPublisher":
+        s = self.session
+        k = self.keys
+        block = zenoh.CongestionControl.BLOCK
+        self._part_pub = s.declare_publisher(k["part"], congestion_control=block, encoding=JSON)
+        self._hm_pub = s.declare_publisher(k["heightmap"], congestion_control=block, encoding=OCTETS)
+        self._status_pub = s.declare_publisher(k["status"], congestion_control=block, encoding=JSON)
+        # live profiles may drop: the dashboard wants the newest, never a backlog
+        self._profile_pub = s.declare_publisher(k["profile"], congestion_control=zenoh.CongestionControl.DROP,
+                                                encoding=OCTETS, express=True)
+        # a matching listener wakes the flusher when a subscriber or router appears
+        self._matching = self._part_pub.declare_matching_listener(lambda status: self._wake.set())
+        self._declared += [self._part_pub, self._hm_pub, self._status_pub, self._profile_pub, self._matching]
+        for name, handler in (("part/last", self._q_last), ("parts", self._q_since), ("config", self._q_config),
+                              ("calibration", self._q_calibration), ("cmd/start", self._q_cmd),
+                              ("cmd/stop", self._q_cmd), ("cmd/recipe", self._q_cmd)):
+            qbl = s.declare_queryable(k[name])     # channel, served by our own thread (callbacks must not block)
+            self._declared.append(qbl)
+            self._spawn(f"q-{name}", self._serve, qbl, handler)
+        self._token_alive = s.liveliness().declare_token(k["alive"])
+        self._spawn("flush", self._flush_loop)
+        self._spawn("status", self._status_loop)
+        self._wake.set()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        for t in self._threads:
+            if t.name.endswith(("flush", "status")):
+                t.join(timeout=3)
+        for d in reversed(self._declared + [getattr(self, "_token_alive", None)]):
+            if d is None:
+                continue
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass  # already gone with the session
+
+    def __enter__(self) -> "StationPublisher":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _spawn(self, name, target, *args) -> None:
+        t = threading.Thread(target=target, args=args, name=f"pub-{self.station}-{name}", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    # ---- parts ----
+
+    def notify(self) -> None:
+        """A part was stored: send it (and anything still waiting) as soon as someone listens."""
+        self._wake.set()
+
+    @property
+    def has_subscribers(self) -> bool:
+        return bool(self._part_pub.matching_status.matching)
+
+    def _flush_loop(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(timeout=1.0)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            try:
+                while self.has_subscribers and not self._stop.is_set():
+                    batch = self.store.pending(limit=64)
+                    if not batch:
+                        break
+                    for part in batch:
+                        self._send(part)
+            except zenoh.ZError as exc:
+                self.publish_errors += 1
+                log.warning("publishing parts failed (%s); they stay in the store and are retried", exc)
+                time.sleep(0.2)
+
+    def _send(self, part: StoredPart) -> None:
+        if part.heightmap is not None:
+            self._hm_pub.put(part.heightmap.tobytes(), attachment=json.dumps(part.hm_meta))
+        self._part_pub.put(json.dumps(part.record))
+        self.store.mark_delivered(part.seq)
+        self.published += 1
+
+    def publish_profile(self, encoder: int, profile: np.ndarray) -> None:
+        profile = np.ascontiguousarray(profile, dtype="<f4")
+        self._profile_pub.put(profile.tobytes(), attachment=json.dumps(
+            {"encoder": int(encoder), "shape": list(profile.shape), "dtype": profile.dtype.str}))
+
+    def _status_loop(self) -> None:
+        while not self._stop.wait(self._status_period):
+            try:
+                status = dict(self._status())
+                status.update(station=self.station, t=time.time(), pending=self.store.pending_count(),
+                              published=self.published, publish_errors=self.publish_errors)
+                self._status_pub.put(json.dumps(status))
+            except zenoh.ZError as exc:
+                log.warning("status publish failed: %s", exc)
+
+    # ---- queryables ----
+
+    def _serve(self, qbl, handler) -> None:
+        for query in qbl:               # ends when the queryable or the session is closed
+            with query:                 # leaving the block sends the final reply
+                try:
+                    handler(query)
+                except zenoh.ZError as exc:
+                    log.warning("query %s failed: %s", query.selector, exc)
+                except Exception as exc:  # a bad request must not kill the server thread
+                    log.exception("query %s raised", query.selector)
+                    query.reply_err(json.dumps({"ok": False, "error": f"internal error: {exc}"}))
+
+    def _reply(self, query, obj, key=None) -> None:
+        query.reply(key or query.key_expr, json.dumps(obj), encoding=JSON)
+
+    def _q_last(self, query) -> None:
+        part = self.store.last(with_heightmap=False)
+        if part is None:
+            query.reply_err(json.dumps({"ok": False, "error": "no part measured yet"}))
+        else:
+            self._reply(query, part.record)
+
+    def _q_since(self, query) -> None:
+        params = _params(query)
+        try:
+            since = int(params.get("since", "0"))
+            limit = min(int(params.get("limit", "1000")), 5000)
+        except ValueError:
+            query.reply_err(json.dumps({"ok": False, "error": "since and limit must be whole numbers, e.g. parts?since=12"}))
+            return
+        self._reply(query, [p.record for p in self.store.since(since, limit)])
+
+    def _q_config(self, query) -> None:
+        self._reply(query, self._config())
+
+    def _q_calibration(self, query) -> None:
+        calib = self._calibration()
+        if calib is None:
+            query.reply_err(json.dumps({"ok": False, "error": "this station has no calibration loaded"}))
+        else:
+            self._reply(query, calib)
+
+    def _q_cmd(self, query) -> None:
+        name = str(query.key_expr).rsplit("/", 1)[-1]
+        request = {}
+        if query.payload is not None:
+            try:
+                request = json.loads(query.payload.to_string() or "{}")
+            except json.JSONDecodeError:
+                query.reply_err(json.dumps({"ok": False, "error": "command payload must be JSON, e.g. {\"token\": \"...\"}"}))
+                return
+        if not isinstance(request, dict):
+            query.reply_err(json.dumps({"ok": False, "error": "command payload must be a JSON object"}))
+            return
+        token = str(request.get("token") or _params(query).get("token") or "")
+        # compare_digest: no timing side channel on the token
+        if not self._token or not hmac.compare_digest(token.encode(), self._token.encode()):
+            why = "no token given" if not token else "wrong token"
+            query.reply_err(json.dumps({"ok": False, "command": name,
+                                        "error": f"refused: {why}; commands need the station's token (station config [zenoh] token)"}))
+            return
+        try:
+            result = self._commands[name](request)
+        except StripelineError as exc:
+            query.reply_err(json.dumps({"ok": False, "command": name, "error": str(exc)}))
+            return
+        self._reply(query, {"ok": True, "command": name, **(result or {})})
+
+
+def _params(query) -> dict:
+    text = str(query.parameters or "")
+    out = {}
+    for item in text.split(";"):
+        if not item:
+            continue
+        k, _, v = item.partition("=")
+        out[k] = v
+    return out

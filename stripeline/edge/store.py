@@ -1,0 +1,148 @@
+"""The edge's local part store: SQLite in WAL mode; a part is written here before it is ever published."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import StripelineError
+
+
+class StoreError(StripelineError):
+    """The part store cannot be opened or written; the message names the file."""
+
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS parts (
+    seq        INTEGER PRIMARY KEY AUTOINCREMENT,
+    part_id    TEXT NOT NULL UNIQUE,
+    station    TEXT NOT NULL,
+    t          REAL NOT NULL,
+    record     TEXT NOT NULL,
+    heightmap  BLOB,
+    hm_meta    TEXT,
+    delivered  REAL
+);
+CREATE INDEX IF NOT EXISTS parts_pending ON parts (delivered) WHERE delivered IS NULL;
+"""
+
+
+@dataclass(frozen=True)
+class StoredPart:
+    seq: int
+    part_id: str
+    record: dict            # the published JSON: measurements + station, seq, t, id
+    heightmap: np.ndarray | None
+    hm_meta: dict | None
+    delivered: float | None
+
+
+class PartStore:
+    """Durable, ordered part log. Thread-safe (one connection behind a lock; SQLite serialises anyway).
+
+    `seq` is the store's monotonically increasing row id, so it survives restarts and never repeats;
+    `part_id` is a globally unique id (station + uuid), so dashboards can de-duplicate across stations.
+    """
+
+    def __init__(self, path, station: str) -> None:
+        self.path = Path(path)
+        self.station = station
+        try:
+            if str(path) != ":memory:":
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            # synchronous=FULL: a part acknowledged as stored survives a power cut, which is the point.
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(SCHEMA)
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot open the part store ({exc}); check the path is writable") from None
+        self._lock = threading.Lock()
+
+    # ---- writing -------------------------------------------------------------------------------
+
+    def add(self, measurements: dict, heightmap: np.ndarray | None = None, hm_meta: dict | None = None,
+            t: float | None = None) -> StoredPart:
+        """Store one part; returns it with its seq and id filled in (the record that will be published)."""
+        t = time.time() if t is None else float(t)
+        part_id = f"{self.station}-{uuid.uuid4().hex[:12]}"
+        blob = None
+        if heightmap is not None:
+            heightmap = np.ascontiguousarray(heightmap, dtype="<f4")
+            hm_meta = dict(hm_meta or {})
+            hm_meta.update(shape=list(heightmap.shape), dtype=heightmap.dtype.str)
+            blob = heightmap.tobytes()
+        with self._lock:
+            try:
+                cur = self._db.execute(
+                    "INSERT INTO parts (part_id, station, t, record, heightmap, hm_meta) VALUES (?,?,?,?,?,?)",
+                    (part_id, self.station, t, "{}", blob, json.dumps(hm_meta) if hm_meta is not None else None))
+                seq = cur.lastrowid
+                record = dict(measurements)
+                # the station's own id wins over any id from the pipeline: it must be unique across restarts
+                record.update(id=part_id, station=self.station, seq=seq, t=t)
+                if hm_meta is not None:
+                    hm_meta["seq"] = seq
+                    hm_meta["id"] = part_id
+                self._db.execute("UPDATE parts SET record=?, hm_meta=? WHERE seq=?",
+                                 (json.dumps(record), json.dumps(hm_meta) if hm_meta is not None else None, seq))
+            except sqlite3.Error as exc:
+                raise StoreError(f"{self.path}: cannot write part ({exc}); disk full?") from None
+        return StoredPart(seq, part_id, record, heightmap, hm_meta, None)
+
+    def mark_delivered(self, seq: int, t: float | None = None) -> None:
+        with self._lock:
+            self._db.execute("UPDATE parts SET delivered=? WHERE seq=? AND delivered IS NULL",
+                             (time.time() if t is None else t, seq))
+
+    # ---- reading -------------------------------------------------------------------------------
+
+    def pending(self, limit: int = 1000) -> list[StoredPart]:
+        """Parts stored but not yet delivered, oldest first."""
+        return self._select("WHERE delivered IS NULL ORDER BY seq LIMIT ?", (limit,))
+
+    def since(self, seq: int, limit: int = 1000, with_heightmap: bool = False) -> list[StoredPart]:
+        """Parts with seq > `seq`, oldest first (the `parts?since=SEQ` history)."""
+        return self._select("WHERE seq > ? ORDER BY seq LIMIT ?", (int(seq), limit), with_heightmap)
+
+    def last(self, with_heightmap: bool = True) -> StoredPart | None:
+        rows = self._select("ORDER BY seq DESC LIMIT 1", (), with_heightmap)
+        return rows[0] if rows else None
+
+    def count(self) -> int:
+        with self._lock:
+            return self._db.execute("SELECT COUNT(*) FROM parts").fetchone()[0]
+
+    def pending_count(self) -> int:
+        with self._lock:
+            return self._db.execute("SELECT COUNT(*) FROM parts WHERE delivered IS NULL").fetchone()[0]
+
+    def _select(self, tail: str, params: tuple, with_heightmap: bool = True) -> list[StoredPart]:
+        cols = "seq, part_id, record, " + ("heightmap, hm_meta" if with_heightmap else "NULL, hm_meta") + ", delivered"
+        with self._lock:
+            rows = self._db.execute(f"SELECT {cols} FROM parts {tail}", params).fetchall()
+        out = []
+        for seq, part_id, record, blob, meta, delivered in rows:
+            meta = json.loads(meta) if meta else None
+            hm = None
+            if blob is not None and meta is not None:
+                hm = np.frombuffer(blob, dtype=meta["dtype"]).reshape(meta["shape"])
+            out.append(StoredPart(seq, part_id, json.loads(record), hm, meta, delivered))
+        return out
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def __enter__(self) -> "PartStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
