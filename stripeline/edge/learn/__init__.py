@@ -1,0 +1,1 @@
+"""A learned part classifier: shape features, a small model exported to ONNX, and its onnxruntime runner."""

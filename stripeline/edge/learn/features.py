@@ -1,0 +1,107 @@
+"""Feature vector of one part: its recipe measurements plus a few shape features computed from its height map."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+# The order is part of the model's contract: a model records the names it was trained on and the
+# runner refuses a model whose list differs (docs/classifier.md).
+MEASUREMENT_FEATURES = (
+    "max_height_mm",
+    "mean_height_mm",
+    "top_range_mm",
+    "slope_deg",
+    "volume_mm3",
+    "footprint_mm2",
+)
+SHAPE_FEATURES = (
+    "fill_ratio",        # volume / (footprint * max height): 1 for a flat prism, lower for slopes and domes
+    "top_plane_rms_mm",  # RMS distance of the top surface from its best-fit plane: ~noise for planar tops
+    "rect_fill",         # footprint / its minimum-area rectangle: pi/4 for a disc, 1 for a box
+    "aspect_ratio",      # long side / short side of that rectangle
+)
+FEATURE_NAMES = MEASUREMENT_FEATURES + SHAPE_FEATURES
+
+# Heights below this are belt (the belt's own noise is a few tenths of a millimetre).
+BELT_LEVEL_MM = 0.8
+# The top surface is the part's footprint shrunk by this much, so edge pixels (mixed belt/part
+# heights, laser shadow fringes) do not count as curvature.
+TOP_INSET_MM = 1.5
+
+
+class FeatureError(ValueError):
+    """A part's measurements or patch cannot give a feature vector (missing field, empty patch)."""
+
+
+def part_features(measurements: dict, patch: np.ndarray, pitch_mm) -> np.ndarray:
+    """The float32 vector FEATURE_NAMES for one part; patch is mm above the belt, NaN where unseen."""
+    missing = [name for name in MEASUREMENT_FEATURES if name not in measurements]
+    if missing:
+        raise FeatureError(f"part measurements lack {', '.join(missing)}; the classifier needs {', '.join(MEASUREMENT_FEATURES)}")
+    values = [float(measurements[name]) for name in MEASUREMENT_FEATURES]
+    shape = shape_features(patch, pitch_mm, max_height_mm=values[0],
+                           volume_mm3=values[4], footprint_mm2=values[5])
+    return np.asarray(values + list(shape), dtype=np.float32)
+
+
+def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_mm3: float,
+                   footprint_mm2: float) -> tuple[float, float, float, float]:
+    """(fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio) of the part in `patch`."""
+    patch = np.asarray(patch, dtype=np.float32)
+    if patch.ndim != 2 or patch.size == 0:
+        raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
+    pitch_y, pitch_x = _pitch(pitch_mm)
+    mask = _part_mask(patch)
+    if not mask.any():
+        raise FeatureError("part patch holds no point above the belt")
+
+    fill = volume_mm3 / (footprint_mm2 * max_height_mm) if footprint_mm2 > 0 and max_height_mm > 0 else 0.0
+
+    inset = max(1, int(round(TOP_INSET_MM / min(pitch_x, pitch_y))))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inset + 1, 2 * inset + 1))
+    top = cv2.erode(mask.astype(np.uint8), kernel).astype(bool) & np.isfinite(patch)
+    if top.sum() < 6:  # too small to shrink: fit what there is
+        top = mask & np.isfinite(patch)
+    rows, cols = np.nonzero(top)
+    y = rows * pitch_y
+    x = cols * pitch_x
+    z = patch[rows, cols].astype(np.float64)
+    design = np.column_stack([x - x.mean(), y - y.mean(), np.ones_like(x)])
+    coef, *_ = np.linalg.lstsq(design, z, rcond=None)
+    plane_rms = float(np.sqrt(np.mean((z - design @ coef) ** 2)))
+
+    rows, cols = np.nonzero(mask)
+    points = np.column_stack([cols * pitch_x, rows * pitch_y]).astype(np.float32)
+    (_, _), (w, h), _ = cv2.minAreaRect(points)
+    # minAreaRect runs through pixel centres; a pixel reaches half a pitch beyond its centre.
+    w += pitch_x
+    h += pitch_y
+    rect_area = w * h
+    rect_fill = float(mask.sum() * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
+    aspect = float(max(w, h) / min(w, h)) if min(w, h) > 0 else 1.0
+    return float(fill), plane_rms, rect_fill, aspect
+
+
+def _pitch(pitch_mm) -> tuple[float, float]:
+    try:
+        pitch_y, pitch_x = (float(p) for p in pitch_mm)
+    except (TypeError, ValueError):
+        raise FeatureError(f"pitch_mm must be two numbers (row pitch, column pitch), got {pitch_mm!r}") from None
+    if not (pitch_x > 0 and pitch_y > 0 and math.isfinite(pitch_x) and math.isfinite(pitch_y)):
+        raise FeatureError(f"pitch_mm must be positive, got {pitch_mm!r}")
+    return pitch_y, pitch_x
+
+
+def _part_mask(patch: np.ndarray) -> np.ndarray:
+    """The largest connected region above the belt (a patch may clip a neighbour's edge), small holes closed."""
+    above = np.isfinite(patch) & (patch > BELT_LEVEL_MM)
+    # Fill unseen holes inside the part (laser shadow on the top) so they do not split it.
+    filled = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(filled, connectivity=8)
+    if count <= 1:
+        return np.zeros_like(above)
+    biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == biggest

@@ -1,0 +1,117 @@
+"""The part model: multinomial logistic regression plus a per-class feature envelope, trained with numpy/scipy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .features import FEATURE_NAMES
+
+# The softmax sees only features that say what a class is, not how big the part is, so a size it
+# was not trained on does not move the decision; the envelope below checks every feature.
+CLASS_FEATURES = ("top_range_mm", "slope_deg")
+# Below this probability a part is `unknown` (between two classes, or unlike both).
+MIN_PROBABILITY = 0.8
+# The envelope of a class: its training min..max per feature, widened by this fraction of the
+# class's own spread plus this fraction of the feature's spread over all classes.
+ENVELOPE_CLASS_MARGIN = 0.25
+ENVELOPE_GLOBAL_MARGIN = 0.5
+
+
+@dataclass
+class PartModel:
+    """Everything the ONNX graph holds, as arrays (see export.py for the graph)."""
+
+    classes: list[str]
+    feature_names: list[str]
+    class_features: list[str]
+    mean: np.ndarray          # (K,) standardisation of the class features
+    scale: np.ndarray         # (K,)
+    weights: np.ndarray       # (K, C) on standardised features
+    bias: np.ndarray          # (C,)
+    lower: np.ndarray         # (C, F) envelope per class over all features
+    upper: np.ndarray         # (C, F)
+    tolerance: np.ndarray     # (C, F) how far outside [lower, upper] still counts as inside
+    min_probability: float = MIN_PROBABILITY
+    provenance: dict = field(default_factory=dict)
+
+    def predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """NumPy reference of the ONNX graph: (probabilities (N, C), novelty (N, C))."""
+        features = np.atleast_2d(np.asarray(features, dtype=np.float64))
+        idx = [self.feature_names.index(name) for name in self.class_features]
+        logits = ((features[:, idx] - self.mean) / self.scale) @ self.weights + self.bias
+        logits -= logits.max(axis=1, keepdims=True)
+        prob = np.exp(logits)
+        prob /= prob.sum(axis=1, keepdims=True)
+        return prob, envelope_novelty(features, self.lower, self.upper, self.tolerance)
+
+
+def envelope_novelty(features: np.ndarray, lower: np.ndarray, upper: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
+    """Per class, the largest excursion of any feature outside the class envelope, in tolerances (>1: outside)."""
+    x = features[:, None, :]
+    excursion = np.maximum(np.maximum(lower - x, x - upper), 0.0) / tolerance
+    return excursion.max(axis=2)
+
+
+def train(features: np.ndarray, labels: np.ndarray, classes: list[str], *,
+          class_features=CLASS_FEATURES, l2: float = 1e-3, provenance: dict | None = None) -> PartModel:
+    """Fit the model on (N, F) features and integer labels into `classes`; deterministic for given data."""
+    features = np.asarray(features, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.int64)
+    n_classes = len(classes)
+    if features.ndim != 2 or features.shape[1] != len(FEATURE_NAMES):
+        raise ValueError(f"features must be (N, {len(FEATURE_NAMES)}), got {features.shape}")
+    present = np.bincount(labels, minlength=n_classes)
+    if (present == 0).any():
+        absent = [c for c, k in zip(classes, present) if k == 0]
+        raise ValueError(f"no training part of class {', '.join(absent)}; give examples of every class")
+    if not np.isfinite(features).all():
+        raise ValueError("training features hold NaN or infinity")
+
+    idx = [FEATURE_NAMES.index(name) for name in class_features]
+    x = features[:, idx]
+    mean = x.mean(axis=0)
+    scale = x.std(axis=0)
+    scale[scale < 1e-9] = 1.0
+    z = (x - mean) / scale
+    onehot = np.eye(n_classes)[labels]
+    k = z.shape[1]
+
+    def loss(theta):
+        w = theta[: k * n_classes].reshape(k, n_classes)
+        b = theta[k * n_classes:]
+        logits = z @ w + b
+        logits -= logits.max(axis=1, keepdims=True)
+        log_norm = np.log(np.exp(logits).sum(axis=1, keepdims=True))
+        log_p = logits - log_norm
+        value = -(onehot * log_p).sum() / len(z) + 0.5 * l2 * (w ** 2).sum()
+        grad_logits = (np.exp(log_p) - onehot) / len(z)
+        grad_w = z.T @ grad_logits + l2 * w
+        grad_b = grad_logits.sum(axis=0)
+        return value, np.concatenate([grad_w.ravel(), grad_b])
+
+    result = minimize(loss, np.zeros(k * n_classes + n_classes), jac=True, method="L-BFGS-B",
+                      options={"maxiter": 2000})
+    weights = result.x[: k * n_classes].reshape(k, n_classes)
+    bias = result.x[k * n_classes:]
+
+    global_spread = features.max(axis=0) - features.min(axis=0)
+    lower = np.stack([features[labels == c].min(axis=0) for c in range(n_classes)])
+    upper = np.stack([features[labels == c].max(axis=0) for c in range(n_classes)])
+    tolerance = ENVELOPE_CLASS_MARGIN * (upper - lower) + ENVELOPE_GLOBAL_MARGIN * features.std(axis=0)
+    # A feature constant over the whole training set still needs a non-zero tolerance.
+    tolerance = np.maximum(tolerance, 1e-3 * np.maximum(global_spread, np.abs(features).max(axis=0)) + 1e-6)
+
+    return PartModel(classes=list(classes), feature_names=list(FEATURE_NAMES), class_features=list(class_features),
+                     mean=mean, scale=scale, weights=weights, bias=bias,
+                     lower=lower, upper=upper, tolerance=tolerance, provenance=dict(provenance or {}))
+
+
+def confusion_matrix(truth: np.ndarray, predicted: np.ndarray, n_classes: int) -> np.ndarray:
+    """(n_classes, n_classes + 1) counts: rows are true classes, columns predicted ones, the last `unknown`."""
+    matrix = np.zeros((n_classes, n_classes + 1), dtype=np.int64)
+    for t, p in zip(truth, predicted):
+        matrix[t, p if p >= 0 else n_classes] += 1
+    return matrix
