@@ -9,6 +9,7 @@ from .errors import StripelineError
 # Each module here exposes `register(subparsers)`, adding its subcommands with
 # `set_defaults(func=handler)`; a handler takes the parsed args and returns an exit code.
 COMMAND_MODULES = [
+    "stripeline.host.cli",
 ]
 
 

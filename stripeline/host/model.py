@@ -1,0 +1,221 @@
+"""The host's live picture of every station it hears on Zenoh: parts (gap-filled, de-duplicated), status, liveliness."""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from ..edge.publish import ROOT
+
+log = logging.getLogger(__name__)
+
+STALE_S = 3.0          # no status for this long: the station is shown offline even if its token lingers
+RECENT = 50            # parts kept per station for the table
+SPEED_POINTS = 300     # belt-speed samples kept per station for the chart
+
+
+@dataclass
+class StationView:
+    station: str
+    alive: bool = False
+    last_status: dict = field(default_factory=dict)
+    last_status_t: float = 0.0
+    parts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=RECENT))
+    seen: set = field(default_factory=set)
+    last_seq: int = 0
+    counts: collections.Counter = field(default_factory=collections.Counter)
+    decisions: collections.Counter = field(default_factory=collections.Counter)
+    speed: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SPEED_POINTS))
+    heightmap: np.ndarray | None = None
+    hm_meta: dict | None = None
+
+    @property
+    def online(self) -> bool:
+        return self.alive and (time.time() - self.last_status_t) < STALE_S
+
+    def summary(self) -> dict:
+        return {"station": self.station, "online": self.online, "alive": self.alive,
+                "status": self.last_status, "counts": dict(self.counts), "decisions": dict(self.decisions),
+                "parts": list(self.parts)[-20:], "speed": list(self.speed), "last_seq": self.last_seq,
+                "heightmap": self.hm_meta}
+
+
+class HostModel:
+    """Subscribes to `stripeline/*/...` and keeps a StationView per station.
+
+    Parts arrive live; when a seq is skipped (this host was away, or the link dropped) or a station (re)appears,
+    the missing ones are fetched from the station's `parts?since=SEQ` queryable. Each seq is taken once.
+    `listeners` get an event dict for every change (the web page's live feed hangs off this).
+    """
+
+    def __init__(self, session: zenoh.Session, stations: str = "*") -> None:
+        self.session = session
+        self.pattern = f"{ROOT}/{stations}"
+        self.stations: dict[str, StationView] = {}
+        self.listeners: list = []
+        self._lock = threading.RLock()
+        self._threads: list[threading.Thread] = []
+        self._closing = False
+
+    def start(self) -> "HostModel":
+        s = self.session
+        self._subs = [
+            (s.declare_subscriber(f"{self.pattern}/part"), self._on_part),
+            (s.declare_subscriber(f"{self.pattern}/heightmap"), self._on_heightmap),
+            (s.declare_subscriber(f"{self.pattern}/status"), self._on_status),
+            (s.liveliness().declare_subscriber(f"{self.pattern}/alive", history=True), self._on_alive),
+        ]
+        for sub, handler in self._subs:
+            t = threading.Thread(target=self._pump, args=(sub, handler), daemon=True, name="host-sub")
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def close(self) -> None:
+        self._closing = True
+        for sub, _ in getattr(self, "_subs", []):
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+
+    # ---- plumbing ----
+
+    def _pump(self, sub, handler) -> None:
+        for sample in sub:  # channel subscriber: ends when undeclared or the session closes
+            try:
+                handler(sample)
+            except Exception:  # one malformed sample must not stop the feed
+                log.exception("bad sample on %s", sample.key_expr)
+
+    def _emit(self, event: dict) -> None:
+        for fn in list(self.listeners):
+            fn(event)
+
+    def view(self, station: str) -> StationView:
+        with self._lock:
+            if station not in self.stations:
+                self.stations[station] = StationView(station)
+            return self.stations[station]
+
+    @staticmethod
+    def _station_of(key) -> str:
+        return str(key).split("/")[1]
+
+    # ---- handlers ----
+
+    def _on_part(self, sample) -> None:
+        part = json.loads(sample.payload.to_string())
+        v = self.view(part.get("station") or self._station_of(sample.key_expr))
+        gap_from = None
+        with self._lock:
+            if v.last_seq and part["seq"] > v.last_seq + 1:
+                gap_from = v.last_seq
+        if gap_from is not None:
+            self.fetch_since(v.station, gap_from)
+        self._take(v, part)
+
+    def _take(self, v: StationView, part: dict) -> bool:
+        with self._lock:
+            seq = int(part["seq"])
+            if seq in v.seen:
+                return False
+            v.seen.add(seq)
+            v.last_seq = max(v.last_seq, seq)
+            v.parts.append(part)
+            v.counts[part.get("class", "?")] += 1
+            v.decisions[part.get("decision", "?")] += 1
+        self._emit({"type": "part", "station": v.station, "part": part})
+        return True
+
+    def fetch_since(self, station: str, since: int, limit: int = 1000) -> int:
+        """Fill in parts after `since` from the station's store; returns how many were new here."""
+        taken = 0
+        try:
+            replies = self.session.get(f"{ROOT}/{station}/parts?since={int(since)};limit={limit}", timeout=5.0)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                v = self.view(station)
+                for part in sorted(json.loads(reply.ok.payload.to_string()), key=lambda p: p["seq"]):
+                    taken += self._take(v, part)
+        except zenoh.ZError as exc:
+            log.warning("history query to %s failed: %s", station, exc)
+        return taken
+
+    def _on_heightmap(self, sample) -> None:
+        meta = json.loads(sample.attachment.to_string()) if sample.attachment is not None else {}
+        hm = np.frombuffer(sample.payload.to_bytes(), dtype=meta.get("dtype", "<f4")).reshape(meta["shape"])
+        v = self.view(self._station_of(sample.key_expr))
+        finite = hm[np.isfinite(hm)]
+        # the colour scale's ends, so the page can label the image it is shown
+        meta["min_mm"] = float(finite.min()) if finite.size else 0.0
+        meta["max_mm"] = float(finite.max()) if finite.size else 0.0
+        with self._lock:
+            v.heightmap, v.hm_meta = hm, meta
+        self._emit({"type": "heightmap", "station": v.station, "meta": meta})
+
+    def _on_status(self, sample) -> None:
+        status = json.loads(sample.payload.to_string())
+        v = self.view(self._station_of(sample.key_expr))
+        with self._lock:
+            v.last_status, v.last_status_t = status, time.time()
+            if not v.alive:
+                v.alive = True  # status is proof of life even if the token event is still on its way
+            if "belt_speed_mm_s" in status:
+                v.speed.append([status.get("t", time.time()), status["belt_speed_mm_s"]])
+        self._emit({"type": "status", "station": v.station, "status": status, "online": v.online})
+
+    def _on_alive(self, sample) -> None:
+        v = self.view(self._station_of(sample.key_expr))
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            v.alive = up
+            if not up:
+                v.last_status_t = 0.0
+        self._emit({"type": "alive", "station": v.station, "online": up})
+        if up:
+            # (re)appeared: catch up on what it measured while we could not hear it
+            threading.Thread(target=self._catch_up, args=(v.station,), daemon=True).start()
+
+    def _catch_up(self, station: str) -> None:
+        v = self.view(station)
+        since = v.last_seq
+        if not since:
+            # first sight: only the recent history, not the station's whole life
+            try:
+                for reply in self.session.get(f"{ROOT}/{station}/part/last", timeout=5.0):
+                    if reply.ok is not None:
+                        since = max(0, int(json.loads(reply.ok.payload.to_string())["seq"]) - RECENT)
+            except zenoh.ZError:
+                return
+        self.fetch_since(station, since)
+
+    # ---- commands ----
+
+    def command(self, station: str, name: str, token: str = "", **extra) -> dict:
+        """Send cmd/<name> with the token; returns the station's reply (ok or refusal) as a dict."""
+        if name not in ("start", "stop", "recipe"):
+            return {"ok": False, "error": f"unknown command {name!r}; use start, stop or recipe"}
+        body = json.dumps({"token": token, **extra})
+        try:
+            for reply in self.session.get(f"{ROOT}/{station}/cmd/{name}", payload=body, timeout=5.0):
+                sample = reply.ok if reply.ok is not None else reply.err
+                try:
+                    return json.loads(sample.payload.to_string())
+                except json.JSONDecodeError:
+                    return {"ok": False, "error": sample.payload.to_string()}
+        except zenoh.ZError as exc:
+            return {"ok": False, "error": f"command not delivered: {exc}"}
+        return {"ok": False, "error": f"station {station} did not answer (offline?)"}
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            return {"stations": [v.summary() for v in sorted(self.stations.values(), key=lambda v: v.station)]}
