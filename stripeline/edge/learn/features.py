@@ -30,6 +30,8 @@ BELT_LEVEL_MM = 0.8
 # The top surface is the part's footprint shrunk by this much, so edge pixels (mixed belt/part
 # heights, laser shadow fringes) do not count as curvature.
 TOP_INSET_MM = 1.5
+# Unseen strips up to about this wide inside a part are bridged when finding its footprint.
+CLOSE_GAP_MM = 1.5
 
 
 class FeatureError(ValueError):
@@ -54,7 +56,7 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     if patch.ndim != 2 or patch.size == 0:
         raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
     pitch_y, pitch_x = _pitch(pitch_mm)
-    mask = _part_mask(patch)
+    mask = _part_mask(patch, max(1, int(round(CLOSE_GAP_MM / min(pitch_x, pitch_y)))))
     if not mask.any():
         raise FeatureError("part patch holds no point above the belt")
 
@@ -95,11 +97,13 @@ def _pitch(pitch_mm) -> tuple[float, float]:
     return pitch_y, pitch_x
 
 
-def _part_mask(patch: np.ndarray) -> np.ndarray:
-    """The largest connected region above the belt (a patch may clip a neighbour's edge), small holes closed."""
+def _part_mask(patch: np.ndarray, gap_px: int) -> np.ndarray:
+    """The largest connected region above the belt (a patch may clip a neighbour's edge), unseen gaps closed."""
     above = np.isfinite(patch) & (patch > BELT_LEVEL_MM)
-    # Fill unseen holes inside the part (laser shadow on the top) so they do not split it.
-    filled = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    # Close unseen strips across the part (laser shadow, occlusion) so they do not split it.
+    kernel = np.ones((2 * gap_px + 1, 2 * gap_px + 1), np.uint8)
+    padded = cv2.copyMakeBorder(above.astype(np.uint8), gap_px, gap_px, gap_px, gap_px, cv2.BORDER_CONSTANT, 0)
+    filled = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[gap_px:-gap_px, gap_px:-gap_px]
     count, labels, stats, _ = cv2.connectedComponentsWithStats(filled, connectivity=8)
     if count <= 1:
         return np.zeros_like(above)

@@ -1,0 +1,69 @@
+"""Shape features against analytic height maps: discs, boxes, sloped planes and domes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from stripeline.edge.learn.features import FEATURE_NAMES, FeatureError, part_features, shape_features
+
+PITCH = (0.3, 0.21)  # rows along the motion, columns across the belt
+
+
+def _grid(size_mm=70.0):
+    rows = int(size_mm / PITCH[0])
+    cols = int(size_mm / PITCH[1])
+    y, x = np.mgrid[0:rows, 0:cols]
+    return (x - cols / 2) * PITCH[1], (y - rows / 2) * PITCH[0]
+
+
+def _features(z):
+    seen = np.isfinite(z) & (z > 0.8)
+    area = float(seen.sum() * PITCH[0] * PITCH[1])
+    volume = float(np.nansum(np.where(seen, z, 0)) * PITCH[0] * PITCH[1])
+    return shape_features(z, PITCH, max_height_mm=float(np.nanmax(z)), volume_mm3=volume, footprint_mm2=area)
+
+
+def test_sloped_cylinder_top_is_planar_and_disc_shaped():
+    x, y = _grid()
+    rng = np.random.default_rng(0)
+    z = np.where(np.hypot(x, y) < 20, 20 + math.tan(math.radians(30)) * x, 0) + rng.normal(0, 0.05, x.shape)
+    fill, rms, rect_fill, aspect = _features(z.astype(np.float32))
+    assert rms == pytest.approx(0.05, abs=0.02)
+    assert rect_fill == pytest.approx(math.pi / 4, abs=0.03)
+    assert aspect == pytest.approx(1.0, abs=0.05)
+    assert fill == pytest.approx(20 / (20 + 20 * math.tan(math.radians(30))), abs=0.02)
+
+
+def test_box_fills_its_rectangle_and_dome_is_curved():
+    x, y = _grid()
+    box = np.where((abs(x) < 25) & (abs(y) < 12), 15.0, 0.0).astype(np.float32)
+    _, rms, rect_fill, aspect = _features(box)
+    assert rect_fill == pytest.approx(1.0, abs=0.03)
+    assert aspect == pytest.approx(50 / 24, rel=0.04)
+    assert rms < 0.01
+    dome = np.sqrt(np.maximum(30.0 ** 2 - x ** 2 - y ** 2, 0)) - 15.0  # a spherical cap 15 mm high
+    dome = np.where(dome > 0, dome, 0).astype(np.float32)
+    fill, rms, _, _ = _features(dome)
+    assert rms > 1.0
+    assert fill == pytest.approx(15 * (3 * 30 - 15) / (3 * (2 * 30 * 15 - 15 ** 2)), abs=0.03)
+
+
+def test_unseen_shadow_on_top_does_not_change_the_shape():
+    x, y = _grid()
+    z = np.where(np.hypot(x, y) < 18, 25 + 0.4 * x, 0).astype(np.float32)
+    clean = _features(z)
+    shadowed = z.copy()
+    shadowed[:, (x[0] > 5) & (x[0] < 6)] = np.nan  # a strip the camera did not see
+    shadowed[np.hypot(x, y) > 30] = np.nan
+    assert np.allclose(_features(shadowed), clean, atol=0.03)
+
+
+def test_missing_measurement_and_empty_patch_are_clear_errors():
+    x, _ = _grid(20)
+    with pytest.raises(FeatureError, match="lack slope_deg"):
+        part_features({name: 1.0 for name in FEATURE_NAMES[:6] if name != "slope_deg"}, np.ones_like(x), PITCH)
+    with pytest.raises(FeatureError, match="no point above the belt"):
+        shape_features(np.zeros_like(x), PITCH, max_height_mm=1, volume_mm3=1, footprint_mm2=1)
+    with pytest.raises(FeatureError, match="pitch_mm"):
+        shape_features(np.ones_like(x), (0.2, -1), max_height_mm=1, volume_mm3=1, footprint_mm2=1)

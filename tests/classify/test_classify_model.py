@@ -1,0 +1,131 @@
+"""The model file contract: export checked by onnx, runner agrees with NumPy, bad files fail at start-up."""
+
+import json
+
+import numpy as np
+import onnx
+import pytest
+
+from stripeline.edge.learn import export
+from stripeline.edge.learn.features import FEATURE_NAMES
+from stripeline.edge.learn.model import confusion_matrix, train
+from stripeline.edge.learn.onnx_classifier import ModelError, OnnxClassifier
+
+CLASSES = ["flat", "low-slope", "steep-slope"]
+
+
+def _toy_features(rng, n_per_class=30):
+    """Feature vectors whose class is set by top_range/slope, with sizes spread like real parts."""
+    rows, labels = [], []
+    for label, (top_range, slope) in enumerate([(0.3, 0.2), (8.0, 12.0), (25.0, 35.0)]):
+        for _ in range(n_per_class):
+            d = rng.uniform(25, 50)
+            h = rng.uniform(15, 30)
+            tr = top_range * d / 37 + rng.normal(0, 0.1)
+            area = np.pi * d * d / 4
+            rows.append([h + tr / 2, h, tr, slope + rng.normal(0, 0.5), area * h, area,
+                         h / (h + tr / 2), rng.uniform(0.03, 0.08), rng.uniform(0.77, 0.80), rng.uniform(1.0, 1.05)])
+            labels.append(label)
+    return np.asarray(rows), np.asarray(labels)
+
+
+@pytest.fixture(scope="module")
+def toy_model():
+    x, y = _toy_features(np.random.default_rng(1))
+    return train(x, y, CLASSES, provenance={"seed": 1}), x, y
+
+
+@pytest.fixture()
+def model_file(toy_model, tmp_path):
+    return export.save(toy_model[0], tmp_path / "toy.onnx")
+
+
+def test_exported_graph_passes_checker_and_matches_numpy(toy_model, model_file):
+    model, x, y = toy_model
+    onnx.checker.check_model(onnx.load(str(model_file)), full_check=True)
+    runner = OnnxClassifier(model_file)
+    rng = np.random.default_rng(2)
+    probe = x + rng.normal(0, 0.05, x.shape) * x.std(axis=0)
+    prob_np, novelty_np = model.predict(probe)
+    prob_rt, novelty_rt = runner._session.run(None, {export.INPUT: probe.astype(np.float32)})
+    np.testing.assert_allclose(prob_rt, prob_np, atol=1e-4)
+    np.testing.assert_allclose(novelty_rt, novelty_np, rtol=1e-3, atol=1e-3)
+    predictions = runner.predict(x)
+    assert [p.class_name for p in predictions] == [CLASSES[i] for i in y]
+
+
+def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
+    _, x, _ = toy_model
+    runner = OnnxClassifier(model_file)
+    odd = x[0].copy()
+    odd[FEATURE_NAMES.index("top_plane_rms_mm")] = 3.0  # a curved top, unlike any planar one seen
+    prediction = runner.predict(odd)[0]
+    assert prediction.class_name == "unknown"
+    assert prediction.nearest_class == "flat"
+    assert "top_plane_rms_mm" in prediction.reason
+    between = x[0].copy()  # halfway between flat and low-slope: not sure enough
+    between[FEATURE_NAMES.index("top_range_mm")] = 4.2
+    between[FEATURE_NAMES.index("slope_deg")] = 6.0
+    assert runner.predict(between)[0].class_name == "unknown"
+
+
+def test_model_id_follows_file_content(toy_model, tmp_path):
+    model, _, _ = toy_model
+    a = OnnxClassifier(export.save(model, tmp_path / "a.onnx"))
+    model.provenance = {"seed": 99}
+    b = OnnxClassifier(export.save(model, tmp_path / "a2.onnx"))
+    assert a.model_id.startswith("a-") and b.model_id.startswith("a2-")
+    assert a.model_id.split("-")[-1] != b.model_id.split("-")[-1]
+
+
+def test_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ModelError, match="not found"):
+        OnnxClassifier(tmp_path / "none.onnx")
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
+def test_corrupt_file_fails_at_start_up(model_file, damage):
+    data = model_file.read_bytes()
+    model_file.write_bytes({"truncate": data[: len(data) // 2], "garbage": b"\x08\x07not a model" * 50,
+                            "empty": b""}[damage])
+    with pytest.raises(ModelError, match="not a valid ONNX model|not a stripeline part classifier"):
+        OnnxClassifier(model_file)
+
+
+def _rewrite(model_file, **props):
+    proto = onnx.load(str(model_file))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    meta.update(props)
+    del proto.metadata_props[:]
+    onnx.helper.set_model_props(proto, meta)
+    model_file.write_bytes(proto.SerializeToString())
+
+
+def test_model_for_other_features_is_refused(model_file):
+    _rewrite(model_file, features=json.dumps(list(FEATURE_NAMES[:-1]) + ["hue"]))
+    with pytest.raises(ModelError, match=r"other features.*missing \['aspect_ratio'\].*unknown \['hue'\]"):
+        OnnxClassifier(model_file)
+
+
+def test_foreign_onnx_model_is_refused(tmp_path):
+    graph = onnx.helper.make_graph(
+        [onnx.helper.make_node("Relu", ["x"], ["y"])], "other",
+        [onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1, 3])],
+        [onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1, 3])])
+    proto = onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", 17)])
+    proto.ir_version = 10
+    path = tmp_path / "relu.onnx"
+    path.write_bytes(proto.SerializeToString())
+    with pytest.raises(ModelError, match="not a stripeline part classifier"):
+        OnnxClassifier(path)
+
+
+def test_class_count_mismatch_is_refused(model_file):
+    _rewrite(model_file, classes=json.dumps(CLASSES + ["dome"]))
+    with pytest.raises(ModelError, match="envelope tensors|expected"):
+        OnnxClassifier(model_file)
+
+
+def test_confusion_matrix_counts_unknown_column():
+    m = confusion_matrix(np.array([0, 0, 1, 2]), np.array([0, -1, 2, 2]), 3)
+    assert m.tolist() == [[1, 0, 0, 1], [0, 0, 1, 0], [0, 0, 1, 0]]
