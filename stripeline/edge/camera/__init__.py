@@ -1,0 +1,20 @@
+"""Camera sources behind one interface: an OpenCV device, a scan recording, the live renderer (see base.py)."""
+
+from .base import CameraError, CameraSource, Frame
+
+__all__ = ["CameraError", "CameraSource", "Frame", "open_source"]
+
+
+def open_source(camera: dict, **kwargs) -> CameraSource:
+    """Build the source a station config's [camera] table names."""
+    kind = camera.get("source", "renderer")
+    if kind == "device":
+        from .device import DeviceSource
+        return DeviceSource.from_config(camera)
+    if kind == "recording":
+        from .replay import RecordingSource
+        return RecordingSource(camera["path"], pace=camera.get("pace", "realtime"))
+    if kind == "renderer":
+        from .rendered import RenderedSource
+        return RenderedSource(**kwargs)
+    raise CameraError(f"unknown camera source {kind!r}; use device, recording or renderer")

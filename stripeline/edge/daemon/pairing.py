@@ -1,0 +1,79 @@
+"""Frames to encoder counts: by the MCU's trigger counter (hardware trigger) or by interpolating timestamped counts."""
+
+from __future__ import annotations
+
+import collections
+import threading
+
+import numpy as np
+
+
+class TriggerPairer:
+    """Hardware-triggered cameras: frame k is the exposure of MCU trigger k, so its count is that trigger's.
+
+    The MCU reports (trigger number, encoder count); the camera numbers its frames. The first frame fixes the
+    offset between the two counters (a camera started before the MCU, or vice versa). A trigger number that
+    jumps by more than one is a trigger gap (counted); a frame whose trigger never arrives is unpaired.
+    """
+
+    def __init__(self, keep: int = 4096) -> None:
+        self._counts: collections.OrderedDict[int, int] = collections.OrderedDict()
+        self._keep = keep
+        self._last_trigger: int | None = None
+        self._offset: int | None = None
+        self._lock = threading.Lock()
+        self.trigger_gaps = 0
+
+    def add_trigger(self, number: int, encoder: int) -> None:
+        with self._lock:
+            if self._last_trigger is not None and number > self._last_trigger + 1:
+                self.trigger_gaps += number - self._last_trigger - 1
+            self._last_trigger = number if self._last_trigger is None else max(number, self._last_trigger)
+            self._counts[number] = int(encoder)
+            while len(self._counts) > self._keep:
+                self._counts.popitem(last=False)
+
+    def encoder_for(self, frame_index: int) -> int | None:
+        """The count of the trigger that exposed this frame, or None if that trigger has not been reported."""
+        with self._lock:
+            if self._offset is None:
+                if not self._counts:
+                    return None
+                # the source and the MCU share the trigger numbering unless told otherwise; if the frame's
+                # number is not among the reported triggers, align it to the oldest trigger we know
+                self._offset = 0 if frame_index in self._counts else next(iter(self._counts)) - frame_index
+            return self._counts.get(frame_index + self._offset)
+
+
+class CountInterpolator:
+    """Free-running cameras: the MCU's timestamped counts (status telemetry, gate events) give count(t);
+    a frame's count is interpolated at its timestamp. Extrapolates at most `max_extrapolate_us` past the
+    newest sample (beyond that the frame waits: the belt may have stopped or changed speed)."""
+
+    def __init__(self, keep: int = 2048, max_extrapolate_us: int = 50_000) -> None:
+        self._t = collections.deque(maxlen=keep)
+        self._c = collections.deque(maxlen=keep)
+        self._lock = threading.Lock()
+        self.max_extrapolate_us = max_extrapolate_us
+
+    def add_sample(self, t_us: int, count: int) -> None:
+        with self._lock:
+            if self._t and t_us <= self._t[-1]:
+                return  # a late or duplicate sample adds nothing and would break monotonic interpolation
+            self._t.append(int(t_us))
+            self._c.append(int(count))
+
+    def count_at(self, t_us) -> np.ndarray | int | None:
+        with self._lock:
+            if len(self._t) < 2:
+                return None
+            t = np.fromiter(self._t, np.int64, len(self._t))
+            c = np.fromiter(self._c, np.int64, len(self._c))
+        query = np.asarray(t_us, dtype=np.int64)
+        if np.any(query > t[-1] + self.max_extrapolate_us) or np.any(query < t[0]):
+            return None
+        # linear extrapolation past the newest sample uses the last segment's speed
+        rate = (c[-1] - c[-2]) / max(t[-1] - t[-2], 1)
+        value = np.where(query <= t[-1], np.interp(query, t, c), c[-1] + rate * (query - t[-1]))
+        out = np.rint(value).astype(np.int64)
+        return int(out) if out.ndim == 0 else out
