@@ -1,0 +1,298 @@
+"""The edge daemon's running core: capture and processing threads, MCU events, cut/measure/store/publish/reject."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+from ...errors import StripelineError
+from ..camera import CameraSource, Frame
+from .pairing import CountInterpolator, TriggerPairer
+from .tracker import PartTracker, PartWindow
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Counters:
+    """Health counters: published in status, shown on the dashboards. Nothing is dropped without a count."""
+    frames_captured: int = 0
+    dropped_capture: int = 0       # frames the camera or capture stage lost (processing queue full, trigger overrun)
+    dropped_processing: int = 0    # frames processing discarded (no encoder count for them, pipeline error)
+    trigger_gaps: int = 0
+    serial_errors: int = 0
+    frames_processed: int = 0
+    parts: int = 0
+    rejects_scheduled: int = 0
+    empty_windows: int = 0         # gate windows with nothing above the height threshold under the laser
+    rejects_late: int = 0          # a failing part cut too late for its reject count: raise reject_offset
+    max_latency_ms: float = 0.0    # frame that closed a part's window -> part stored and handed to Zenoh
+    last_latency_ms: float = 0.0
+
+
+class DaemonError(StripelineError):
+    """The daemon cannot run as configured; the message says what to change."""
+
+
+@dataclass
+class PartResult:
+    window: PartWindow
+    record: dict
+    latency_ms: float
+    reject_at: int | None
+
+
+class EdgeDaemon:
+    """Runs one station. Collaborators are passed in so the same core runs on hardware, recordings and the sim:
+
+    - `source`: a CameraSource; frames without an encoder count are paired via the MCU (trigger or timestamps)
+    - `pipeline`: `.add_frame(image, encoder)` -> profile or None; `.cut(start, end)` -> (measurements, patch,
+      hm_meta) or None; `.reload(recipe_path)`
+    - `mcu`: the MCU driver adapter (see link_adapter.py) or None for pure replay; it calls back on_trigger,
+      on_gate, on_fault, on_status
+    - `store`, `publisher`: the part store and the StationPublisher (`notify()` after each stored part)
+    """
+
+    def __init__(self, config, source: CameraSource, pipeline, store, publisher=None, mcu=None,
+                 mm_per_count: float = 1.0, recorder=None, on_part=None) -> None:
+        self.config = config
+        self.source = source
+        self.pipeline = pipeline
+        self.store = store
+        self.publisher = publisher
+        self.mcu = mcu
+        self.mm_per_count = mm_per_count
+        self.recorder = recorder
+        self.on_part = on_part
+        self.counters = Counters()
+        self.faults: list[str] = []
+        self.pairer = TriggerPairer()
+        self.interp = CountInterpolator()
+        self.tracker = PartTracker(config.gate_to_laser, config.padding)
+        self._frames: queue.Queue = queue.Queue(maxsize=config.queue_frames)
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self._speed = collections.deque(maxlen=64)    # (t_s, count) for the belt speed
+        self._last_encoder = 0
+        self._last_processed = 0
+        self.running = False
+        self.finished = threading.Event()      # the source ran out (a recording replayed to its end)
+        self.results: list[PartResult] = []
+
+    # ---- lifecycle ----
+
+    def start(self) -> "EdgeDaemon":
+        self._spawn("capture", self._capture_loop)
+        self._spawn("process", self._process_loop)
+        if self.mcu is not None:
+            self.mcu.attach(self)
+        self.running = True
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self.mcu is not None:
+            self.mcu.detach()
+        for t in self._threads:
+            t.join(timeout)
+        self.source.close()
+
+    def _spawn(self, name, target) -> None:
+        t = threading.Thread(target=target, name=f"edge-{name}", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    # ---- MCU events (called from the link's thread) ----
+
+    def on_trigger(self, number: int, encoder: int) -> None:
+        self.pairer.add_trigger(number, encoder)
+        self.counters.trigger_gaps = self.pairer.trigger_gaps
+        self._note_count(time.monotonic(), encoder)
+
+    def on_gate(self, blocked: bool, count: int) -> None:
+        with self._lock:
+            self.tracker.on_gate(blocked, count)
+
+    def on_count(self, t_us: int, count: int) -> None:
+        """A timestamped count (status telemetry) for free-running cameras and the belt speed."""
+        self.interp.add_sample(t_us, count)
+        self._note_count(t_us / 1e6, count)
+
+    def on_fault(self, text: str) -> None:
+        with self._lock:
+            if text not in self.faults:
+                self.faults.append(text)
+
+    def clear_faults(self) -> None:
+        with self._lock:
+            self.faults.clear()
+
+    def on_serial_error(self, n: int = 1) -> None:
+        self.counters.serial_errors += n
+
+    def _note_count(self, t_s: float, count: int) -> None:
+        with self._lock:
+            if not self._speed or t_s > self._speed[-1][0]:
+                self._speed.append((t_s, int(count)))
+            self._last_encoder = max(self._last_encoder, int(count))
+
+    @property
+    def belt_speed_mm_s(self) -> float:
+        with self._lock:
+            pts = [p for p in self._speed if p[0] >= self._speed[-1][0] - 1.0] if self._speed else []
+        if len(pts) < 2 or pts[-1][0] <= pts[0][0]:
+            return 0.0
+        return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0]) * self.mm_per_count
+
+    # ---- capture ----
+
+    def _capture_loop(self) -> None:
+        try:
+            for frame in self.source.frames(self._stop):
+                self.counters.frames_captured += 1
+                try:
+                    self._frames.put_nowait(frame)
+                except queue.Full:
+                    # processing is behind: drop here, visibly, rather than queue without bound
+                    self.counters.dropped_capture += 1
+        except StripelineError as exc:
+            self.on_fault(f"camera: {exc}")
+            log.error("camera stopped: %s", exc)
+        finally:
+            self._frames.put(None)   # end marker: processing drains what was captured, then finishes
+
+    # ---- processing ----
+
+    def _encoder_of(self, frame: Frame) -> int | None:
+        if frame.encoder is not None:
+            return frame.encoder
+        if self.source.hardware_triggered:
+            return self.pairer.encoder_for(frame.index)
+        value = self.interp.count_at(frame.t_us)
+        return None if value is None else int(value)
+
+    def _process_loop(self) -> None:
+        waiting: collections.deque = collections.deque()   # frames whose trigger report has not arrived yet
+        while True:
+            try:
+                frame = self._frames.get(timeout=0.05)
+            except queue.Empty:
+                frame = False
+            if frame is None:
+                self._drain(waiting, final=True)
+                break
+            if frame is not False:
+                waiting.append((frame, time.monotonic()))
+            self._drain(waiting)
+            if self._stop.is_set() and self._frames.empty():
+                break
+        # windows the last frames closed; a part still under the laser when the source ended stays uncut
+        self._cut_ready(self._last_processed)
+        self.finished.set()
+
+    def _drain(self, waiting, final: bool = False) -> None:
+        # the MCU's trigger report can trail the image by a few ms over serial; wait up to 0.5 s for it
+        while waiting:
+            frame, arrived = waiting[0]
+            encoder = self._encoder_of(frame)
+            if encoder is None and not final and time.monotonic() - arrived < 0.5:
+                return
+            waiting.popleft()
+            if encoder is None:
+                self.counters.dropped_processing += 1
+                continue
+            self._process(frame, encoder)
+
+    def _process(self, frame: Frame, encoder: int) -> None:
+        if self.recorder is not None:
+            self.recorder.write(frame.image, frame.t_us, encoder)
+        try:
+            profile = self.pipeline.add_frame(frame.image, encoder)
+        except StripelineError as exc:
+            self.counters.dropped_processing += 1
+            self.on_fault(f"pipeline: {exc}")
+            return
+        self.counters.frames_processed += 1
+        self._last_processed = max(self._last_processed, encoder)
+        if profile is not None and self.publisher is not None and self.counters.frames_processed % 8 == 0:
+            self.publisher.publish_profile(encoder, profile)   # live view only, decimated; may drop
+        self._cut_ready(encoder, frame.t_us)
+
+    def _cut_ready(self, encoder: int, t_us: int | None = None) -> None:
+        with self._lock:
+            windows = self.tracker.ready(encoder)
+        for window in windows:
+            self._finish_part(window, t_us)
+
+    def _finish_part(self, window: PartWindow, closed_t_us: int | None) -> None:
+        cut = self.pipeline.cut(window.start, window.end)
+        if cut is None:
+            # the gates saw something the laser did not (below the height threshold): not a part
+            self.counters.empty_windows += 1
+            return
+        measurements, patch, hm_meta = cut
+        measurements = dict(measurements)
+        measurements.update(encoder_start=window.start, encoder_end=window.end,
+                            gate_in=window.gate_in, gate_out=window.gate_out)
+        reject_at = None
+        if measurements.get("decision") != "pass":
+            reject_at = window.centre + self.config.reject_offset
+            measurements["reject_at"] = reject_at
+        stored = self.store.add(measurements, patch, hm_meta)      # stored before it is published
+        if self.publisher is not None:
+            self.publisher.notify()
+        latency_ms = 0.0
+        if closed_t_us is not None:
+            latency_ms = (time.monotonic_ns() // 1000 - closed_t_us) / 1000.0
+        self.counters.parts += 1
+        self.counters.last_latency_ms = latency_ms
+        self.counters.max_latency_ms = max(self.counters.max_latency_ms, latency_ms)
+        if reject_at is not None and self.mcu is not None:
+            if self._last_encoder >= reject_at:
+                self.counters.rejects_late += 1
+                self.on_fault(f"reject for part {stored.part_id} too late (count {reject_at} already passed); "
+                              f"increase mcu.reject_offset or move the diverter downstream")
+            else:
+                self.mcu.schedule_reject(reject_at)
+                self.counters.rejects_scheduled += 1
+        result = PartResult(window, stored.record, latency_ms, reject_at)
+        self.results.append(result)
+        if self.on_part is not None:
+            self.on_part(result)
+
+    # ---- status & commands ----
+
+    def status(self) -> dict:
+        c = self.counters
+        return {"running": self.running, "belt_speed_mm_s": round(self.belt_speed_mm_s, 2),
+                "encoder": self._last_encoder, "queue": self._frames.qsize(),
+                "counters": {k: (round(v, 2) if isinstance(v, float) else v) for k, v in c.__dict__.items()}
+                | {"dropped_capture": c.dropped_capture + getattr(self.source, "dropped", 0)},
+                "faults": list(self.faults), "camera": self.source.info, "camera_warnings": list(self.source.warnings),
+                "mcu": self.mcu.info() if self.mcu is not None else None}
+
+    def cmd_start(self, request: dict) -> dict:
+        if self.mcu is None:
+            raise DaemonError("this station has no MCU link (replay): nothing to start")
+        self.mcu.motor(True)
+        self.running = True
+        return {"running": True}
+
+    def cmd_stop(self, request: dict) -> dict:
+        if self.mcu is None:
+            raise DaemonError("this station has no MCU link (replay): nothing to stop")
+        self.mcu.motor(False)
+        self.running = False
+        return {"running": False}
+
+    def cmd_recipe(self, request: dict) -> dict:
+        path = request.get("recipe")
+        if not path:
+            raise DaemonError("cmd/recipe needs {\"recipe\": \"path/to/recipe.toml\"} (a path on the station)")
+        self.pipeline.reload(path)
+        return {"recipe": str(path)}

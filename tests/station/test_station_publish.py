@@ -1,0 +1,139 @@
+"""Zenoh publishing: store-and-forward across a subscriber outage, history, commands with and without token, router."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).parent))
+from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402
+
+from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.edge.store import PartStore  # noqa: E402
+from stripeline.host.model import HostModel  # noqa: E402
+
+
+def _collect(session, key):
+    got = []
+    sub = session.declare_subscriber(key, lambda s: got.append(json.loads(s.payload.to_string())))
+    return sub, got
+
+
+def _add(store, pub, n, cls="flat"):
+    for _ in range(n):
+        store.add({"class": cls, "decision": "pass", "max_height_mm": 3.0}, np.full((5, 7), 3.0, np.float32))
+        pub.notify()
+
+
+def test_subscriber_outage_loses_nothing_and_sends_nothing_twice(tmp_path):
+    ep = "tcp/127.0.0.1:17411"
+    store = PartStore(tmp_path / "p.sqlite", "outage")
+    edge = open_session(listen=[ep])
+    try:
+        pub = edge_publisher(edge, "outage", store)
+        host = open_session(connect=[ep])
+        sub, got = _collect(host, "stripeline/outage/part")
+        assert wait_for(lambda: pub.has_subscribers)
+        _add(store, pub, 3)
+        assert wait_for(lambda: len(got) == 3)
+        sub.undeclare()
+        close_session(host)                       # the subscriber goes away
+        assert wait_for(lambda: not pub.has_subscribers)
+        _add(store, pub, 4)
+        assert wait_for(lambda: store.pending_count() == 4, timeout=3)   # waiting in the store, not lost
+        host = open_session(connect=[ep])         # ... and comes back
+        sub, got2 = _collect(host, "stripeline/outage/part")
+        assert wait_for(lambda: len(got2) >= 4)
+        assert wait_for(lambda: store.pending_count() == 0)
+        _add(store, pub, 1)
+        assert wait_for(lambda: len(got2) >= 5)
+        seqs = [p["seq"] for p in got + got2]
+        assert seqs == list(range(1, 9))          # every part once, in order
+        assert len({p["id"] for p in got + got2}) == 8
+        sub.undeclare()
+        close_session(host)
+        pub.close()
+    finally:
+        close_session(edge)
+        store.close()
+
+
+def test_queryables_and_commands_need_the_token(tmp_path):
+    ep = "tcp/127.0.0.1:17412"
+    store = PartStore(tmp_path / "p.sqlite", "cmds")
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    try:
+        pub = edge_publisher(edge, "cmds", store)
+
+        def get(sel, payload=None):
+            replies = list(host.get(sel, payload=payload, timeout=3))
+            assert len(replies) == 1, sel
+            r = replies[0]
+            return (True, json.loads(r.ok.payload.to_string())) if r.ok is not None else (False, json.loads(r.err.payload.to_string()))
+
+        assert wait_for(lambda: list(host.get("stripeline/cmds/config", timeout=1)))
+        ok, body = get("stripeline/cmds/part/last")
+        assert not ok and "no part" in body["error"]
+        _add(store, pub, 5)
+        ok, body = get("stripeline/cmds/part/last")
+        assert ok and body["seq"] == 5
+        ok, body = get("stripeline/cmds/parts?since=2")
+        assert ok and [p["seq"] for p in body] == [3, 4, 5]
+        ok, body = get("stripeline/cmds/parts?since=x")
+        assert not ok and "whole numbers" in body["error"]
+        ok, body = get("stripeline/cmds/calibration")
+        assert ok and body["image_size"] == [752, 480]
+
+        ok, body = get("stripeline/cmds/cmd/stop")
+        assert not ok and body["error"].startswith("refused: no token")
+        ok, body = get("stripeline/cmds/cmd/start", json.dumps({"token": "nope-nope"}))
+        assert not ok and body["error"].startswith("refused: wrong token")
+        assert pub.calls == []                    # a refused command does nothing
+        ok, body = get("stripeline/cmds/cmd/stop", json.dumps({"token": TOKEN}))
+        assert ok and body == {"ok": True, "command": "stop", "done": "stop"}
+        assert [c[0] for c in pub.calls] == ["stop"]
+        pub.close()
+    finally:
+        close_session(host)
+        close_session(edge)
+        store.close()
+
+
+def test_two_stations_through_a_python_router_reach_one_host_model(tmp_path):
+    router_ep = "tcp/127.0.0.1:17420"
+    router = open_session("router", listen=[router_ep])
+    stores = [PartStore(tmp_path / f"{s}.sqlite", s) for s in ("line1", "line2")]
+    # edges in client mode behind the router: they cannot reach the host directly
+    edges = [open_session("client", connect=[router_ep]) for _ in stores]
+    host = open_session("client", connect=[router_ep])
+    model = None
+    try:
+        pubs = [edge_publisher(e, st.station, st) for e, st in zip(edges, stores)]
+        _add(stores[0], pubs[0], 2)              # measured before the host exists: history catch-up
+        model = HostModel(host).start()
+        assert wait_for(lambda: all(s in model.stations and model.stations[s].online for s in ("line1", "line2")))
+        assert wait_for(lambda: len(model.stations["line1"].parts) == 2)
+        _add(stores[0], pubs[0], 1, "tall")
+        _add(stores[1], pubs[1], 3, "steep")
+        assert wait_for(lambda: len(model.stations["line1"].parts) == 3 and len(model.stations["line2"].parts) == 3)
+        assert [p["seq"] for p in model.stations["line1"].parts] == [1, 2, 3]
+        assert model.stations["line2"].counts == {"steep": 3}
+        assert model.stations["line1"].heightmap.shape == (5, 7)
+        assert model.command("line2", "start")["error"].startswith("refused")
+        assert model.command("line2", "start", TOKEN)["ok"]
+        pubs[0].close()
+        close_session(edges[0])                  # a station going away shows offline
+        assert wait_for(lambda: not model.stations["line1"].online, timeout=15)
+        assert model.stations["line2"].online
+        pubs[1].close()
+    finally:
+        if model is not None:
+            model.close()
+        for s in [host, *edges, router]:
+            close_session(s)
+        for st in stores:
+            st.close()
