@@ -1,0 +1,136 @@
+"""The web dashboard in real headless Chromium: loads, shows parts live as they are measured, refuses a command
+without the token, shows a station going offline."""
+
+import asyncio
+import shutil
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402
+
+from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.edge.store import PartStore  # noqa: E402
+from stripeline.host.model import HostModel  # noqa: E402
+from stripeline.host.web import serve  # noqa: E402
+
+pytestmark = pytest.mark.browser
+CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def chrome(profile_dir):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--disable-dev-shm-usage", f"--user-data-dir={profile_dir}"):
+        opts.add_argument(flag)
+    if CHROMIUM:
+        opts.binary_location = CHROMIUM
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+
+
+class WebThread:
+    """The dashboard server on its own event loop in a thread, stoppable from the test."""
+
+    def __init__(self, model, port):
+        self.url = None
+        self._ready = threading.Event()
+        self._loop = asyncio.new_event_loop()
+        self._stop = None
+        self._thread = threading.Thread(target=self._run, args=(model, port), daemon=True)
+        self._thread.start()
+        assert self._ready.wait(10), "dashboard did not start"
+
+    def _run(self, model, port):
+        asyncio.set_event_loop(self._loop)
+        self._stop = asyncio.Event()
+
+        def ready(url):
+            self.url = url
+            self._ready.set()
+        self._loop.run_until_complete(serve(model, "127.0.0.1", port, self._stop, ready))
+
+    def close(self):
+        self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(10)
+
+
+@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+def test_dashboard_in_headless_chromium(tmp_path):
+    from selenium.webdriver.common.by import By
+
+    ep = "tcp/127.0.0.1:17430"
+    store = PartStore(tmp_path / "p.sqlite", "web1")
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    pub = edge_publisher(edge, "web1", store)
+    model = HostModel(host).start()
+    web = WebThread(model, 18431)
+    driver = None
+    stop_feed = threading.Event()
+
+    def feed():  # parts keep arriving while the page is open, as on a running line
+        rng = np.random.default_rng(1)
+        for i in range(200):
+            if stop_feed.wait(0.25):
+                return
+            h = float(rng.uniform(2, 9))
+            store.add({"class": ["flat", "low_slope", "steep_slope"][i % 3], "decision": "pass" if i % 4 else "fail",
+                       "max_height_mm": h, "probability": 0.97},
+                      np.linspace(0, h, 40 * 30, dtype=np.float32).reshape(30, 40), {"pitch_mm": [0.2, 0.2]})
+            pub.notify()
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    try:
+        with tempfile.TemporaryDirectory() as profile:
+            driver = chrome(profile)
+            driver.get(web.url)
+            assert "stripeline" in driver.title
+            feeder.start()
+            card = wait_for(lambda: driver.find_elements(By.CSS_SELECTOR, 'section.station[data-station="web1"]'), 15)
+            assert card, "the station's card never appeared"
+            assert wait_for(lambda: "online" in driver.find_element(By.CSS_SELECTOR, "section.station .badge").text, 10)
+            rows = wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, "section.station table.parts tbody tr")) >= 3, 15)
+            assert rows, "parts did not appear live"
+            first = driver.find_elements(By.CSS_SELECTOR, "section.station table.parts tbody tr")[0]
+            seq_before = int(first.get_attribute("data-seq"))
+            assert wait_for(lambda: int(driver.find_elements(By.CSS_SELECTOR, "section.station table.parts tbody tr")[0]
+                                        .get_attribute("data-seq")) > seq_before, 10), "no new part without reload"
+            # the height map image loads and the colour scale is labelled
+            assert wait_for(lambda: driver.execute_script(
+                "const i=document.querySelector('img.map'); return i.complete && i.naturalWidth > 0"), 10)
+            assert driver.find_element(By.CSS_SELECTOR, ".scale .hi").text.endswith("mm")
+            # a command without the token is refused, and nothing reaches the station's handler
+            driver.find_element(By.CSS_SELECTOR, "button.cmd-stop").click()
+            result = wait_for(lambda: (lambda t: t if "refused" in t else None)(
+                driver.find_element(By.CSS_SELECTOR, ".cmd-result").text), 10)
+            assert result and "token" in result
+            assert pub.calls == []
+            # with the token it goes through
+            driver.find_element(By.ID, "token").send_keys(TOKEN)
+            driver.find_element(By.CSS_SELECTOR, "button.cmd-start").click()
+            assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, ".cmd-result").text == "start: done", 10)
+            assert [c[0] for c in pub.calls] == ["start"]
+            # the station goes away: the page says so without a reload
+            stop_feed.set()
+            pub.close()
+            close_session(edge)
+            assert wait_for(lambda: "offline" in driver.find_element(By.CSS_SELECTOR, "section.station .badge").text, 20)
+    finally:
+        stop_feed.set()
+        if driver is not None:
+            driver.quit()
+        web.close()
+        model.close()
+        close_session(host)
+        close_session(edge)
+        store.close()
