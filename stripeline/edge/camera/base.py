@@ -33,6 +33,11 @@ class CameraSource:
     def frames(self, stop: threading.Event):
         raise NotImplementedError
 
+    @property
+    def backlog(self) -> int:
+        """Exposures taken but not yet handed over (0 for sources that have no queue of their own)."""
+        return 0
+
     def close(self) -> None:
         pass
 

@@ -25,6 +25,7 @@ class RenderedSource(CameraSource):
         self.render = render
         self._exposures: queue.Queue = queue.Queue(maxsize=queue_size)
         self.dropped = 0
+        self._inflight = 0      # an exposure being rendered or handed over
         self.info = {"source": "renderer", "hardware_triggered": True}
         self.warnings = []
 
@@ -34,10 +35,16 @@ class RenderedSource(CameraSource):
         except queue.Full:
             self.dropped += 1
 
+    @property
+    def backlog(self) -> int:
+        return self._exposures.qsize() + self._inflight
+
     def frames(self, stop: threading.Event):
         while not stop.is_set():
             try:
                 index, position, parts, t_us = self._exposures.get(timeout=0.1)
             except queue.Empty:
                 continue
+            self._inflight = 1
             yield Frame(self.render(position, parts), t_us, index)
+            self._inflight = 0

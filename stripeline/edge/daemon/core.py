@@ -94,6 +94,17 @@ class EdgeDaemon:
         self.running = True
         return self
 
+    def drain(self, timeout: float = 10.0) -> bool:
+        """Wait until every frame taken so far has been processed (tests, and a clean end of a session)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            c = self.counters
+            if self.source.backlog == 0 and c.frames_captured == (
+                    c.dropped_capture + c.frames_processed + c.dropped_processing):
+                return True
+            time.sleep(0.01)
+        return False
+
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
         if self.mcu is not None:

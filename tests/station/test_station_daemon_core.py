@@ -1,0 +1,126 @@
+"""The daemon core's threading and bookkeeping with a scripted belt: pairing by trigger counter (reports that
+trail the frames), part windows from gate edges, stored-before-published, reject at the part's count, drops counted.
+The laser pipeline is a small stand-in here (the whole run over the real pipeline and MCU is test_station_run.py)."""
+
+import threading
+
+import numpy as np
+
+from stripeline.edge.camera.rendered import RenderedSource
+from stripeline.edge.daemon.config import StationConfig
+from stripeline.edge.daemon.core import EdgeDaemon
+from stripeline.edge.store import PartStore
+
+GATE_TO_LASER = 100
+REJECT_OFFSET = 400
+
+
+class HeightPipeline:
+    """Stand-in: each frame's brightest pixel is the height under the laser; a part is what rose above 0.5."""
+
+    def __init__(self):
+        self.seen = []
+
+    def add_frame(self, image, encoder):
+        self.seen.append((encoder, float(image.max())))
+        return np.array([image.max()], np.float32)
+
+    def cut(self, start, end):
+        hs = [h for e, h in self.seen if start <= e <= end and h > 0.5]
+        if not hs:
+            return None
+        h = max(hs)
+        cls = "tall" if h > 5 else "short"
+        return ({"class": cls, "decision": "fail" if h > 8 else "pass", "max_height_mm": h},
+                np.full((2, len(hs)), h, np.float32), {"pitch_mm": [1, 1]})
+
+
+class ScriptedMcu:
+    def __init__(self):
+        self.rejects = []
+        self.daemon = None
+
+    def attach(self, daemon):
+        self.daemon = daemon
+
+    def detach(self):
+        pass
+
+    def schedule_reject(self, count):
+        self.rejects.append((count, self.daemon._last_encoder))
+
+    def info(self):
+        return {"kind": "scripted"}
+
+
+def config(**kw):
+    return StationConfig.from_dict({"station": "core1", "zenoh": {"token": "0123456789"},
+                                    "mcu": {"gate_to_laser": GATE_TO_LASER, "reject_offset": REJECT_OFFSET,
+                                            "trigger_interval": 4}, "processing": kw})
+
+
+def test_core_cuts_each_part_once_and_schedules_its_reject(tmp_path):
+    parts = [(200, 260, 3.0), (400, 470, 9.0), (600, 640, 6.0), (820, 900, 9.5)]   # gate in, gate out, height
+    height_at = lambda c: max([h for a, b, h in parts if a + GATE_TO_LASER <= c <= b + GATE_TO_LASER] + [0.0])
+    source = RenderedSource(lambda pos, _: np.full((6, 6), pos, np.float32), queue_size=10_000)
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    mcu = ScriptedMcu()
+    pipeline = HeightPipeline()
+    daemon = EdgeDaemon(config(queue_frames=10_000), source, pipeline, store, mcu=mcu).start()
+    delayed = []
+    n = 0
+    for c in range(0, 1400):
+        daemon._note_count(c * 1e-3, c)       # the MCU's count as it runs
+        for a, b, _ in parts:
+            if c == a:
+                daemon.on_gate(True, c)
+            if c == b:
+                daemon.on_gate(False, c)
+        if c % 4 == 0:
+            source.trigger(n, height_at(c), [])
+            delayed.append((n, c))
+            n += 1
+            if len(delayed) > 3:             # the serial report trails the exposure by a few triggers
+                daemon.on_trigger(*delayed.pop(0))
+        if c % 50 == 0:
+            threading.Event().wait(0.002)
+    for d in delayed:
+        daemon.on_trigger(*d)
+    assert daemon.drain()
+    daemon.stop()
+    recs = [p.record for p in store.since(0)]
+    assert [r["class"] for r in recs] == ["short", "tall", "tall", "tall"]
+    assert [r["max_height_mm"] for r in recs] == [3.0, 9.0, 6.0, 9.5]
+    assert [(r["encoder_start"], r["encoder_end"]) for r in recs] == [(a + 100, b + 100) for a, b, _ in parts]
+    # failing parts: reject at the window's centre plus the offset, scheduled before that count came
+    want = [((a + b) // 2 + GATE_TO_LASER + REJECT_OFFSET) for a, b, h in parts if h > 8]
+    assert [r for r, _ in mcu.rejects] == want
+    assert all(now < at for at, now in mcu.rejects)
+    assert [r.get("reject_at") for r in recs if r["decision"] == "fail"] == want
+    assert daemon.counters.parts == 4 and daemon.counters.dropped_processing == 0
+    assert daemon.counters.frames_processed == n
+    store.close()
+
+
+def test_core_counts_drops_when_processing_falls_behind(tmp_path):
+    source = RenderedSource(lambda pos, _: np.zeros((4, 4), np.float32), queue_size=10_000)
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+
+    class SlowPipeline(HeightPipeline):
+        def add_frame(self, image, encoder):
+            threading.Event().wait(0.01)
+            return super().add_frame(image, encoder)
+
+    daemon = EdgeDaemon(config(queue_frames=4), source, SlowPipeline(), store).start()
+    for n in range(200):
+        daemon.on_trigger(n, 4 * n)
+        source.trigger(n, 0.0, [])
+    assert daemon.drain()
+    daemon.stop()
+    c = daemon.counters
+    assert c.dropped_capture > 0
+    # every frame the camera delivered is accounted for: processed or counted as dropped
+    assert c.frames_captured == 200
+    assert c.frames_captured == c.frames_processed + c.dropped_capture + c.dropped_processing
+    assert daemon.status()["counters"]["dropped_capture"] == c.dropped_capture
+    store.close()
