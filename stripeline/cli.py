@@ -10,6 +10,7 @@ from .errors import StripelineError
 # `set_defaults(func=handler)`; a handler takes the parsed args and returns an exit code.
 COMMAND_MODULES = [
     "stripeline.host.cli",
+    "stripeline.edge.devices",
 ]
 
 
