@@ -1,0 +1,1 @@
+"""Calibration suite: boards, detection, camera, light plane, motion, belt, checks and pattern modelling."""

@@ -1,0 +1,84 @@
+"""The laser line's centre on a calibration plate: from an on/off difference, or directly (grey or red in colour)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+# Width of the structuring element that removes the board's print (squares, markers) but not the line.
+TOPHAT_PX = 21
+
+
+def laser_signal(on: np.ndarray, off: np.ndarray | None = None) -> np.ndarray:
+    """A float image in which the laser is bright and the board is (nearly) zero.
+
+    With a laser-off image of the same pose the difference is exact (red channel for colour). Without
+    one, colour images use the red excess over green and blue, which the neutral print does not have;
+    greyscale images use a white top-hat, which keeps only structures narrower than TOPHAT_PX, so a
+    black-and-white chessboard's squares vanish and the line stays.
+    """
+    on = on.astype(np.float32)
+    if off is not None:
+        off = off.astype(np.float32)
+        if off.shape != on.shape:
+            raise ValueError(f"laser-off image is {off.shape[1]}x{off.shape[0]}, the laser-on one "
+                             f"{on.shape[1]}x{on.shape[0]}")
+        diff = on - off
+        return np.clip(diff[:, :, 2] if diff.ndim == 3 else diff, 0, None)
+    if on.ndim == 3:
+        b, g, r = on[:, :, 0], on[:, :, 1], on[:, :, 2]
+        excess = np.clip(r - np.maximum(g, b), 0, None)
+        # Where the red channel saturates the excess shrinks; the top-hat of red recovers those pixels.
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TOPHAT_PX, TOPHAT_PX))
+        return np.maximum(excess, 0.5 * cv2.morphologyEx(r, cv2.MORPH_TOPHAT, kernel) * (excess > 0))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TOPHAT_PX, TOPHAT_PX))
+    return cv2.morphologyEx(on, cv2.MORPH_TOPHAT, kernel)
+
+
+def line_centres(signal: np.ndarray, mask: np.ndarray | None = None, *, min_peak: float | None = None,
+                 half_window: int = 6) -> np.ndarray:
+    """Sub-pixel centres (M, 2) of a roughly straight line: one per column (or row, if the line is steep).
+
+    Per scan line: the maximum of the lightly smoothed signal, then the centre of mass of what lies above
+    half of that peak within +-half_window (robust to a saturated, flat-topped line).
+    """
+    sig = cv2.GaussianBlur(signal.astype(np.float32), (0, 0), 1.0)
+    if mask is not None:
+        sig = np.where(mask, sig, 0.0)
+    strong = sig > 0.5 * float(sig.max()) if sig.max() > 0 else np.zeros(sig.shape, bool)
+    ys, xs = np.nonzero(strong)
+    if len(xs) < 5:
+        return np.empty((0, 2))
+    steep = np.ptp(ys) > np.ptp(xs)  # scan rows for a steep line, columns for a flat one
+    work = sig.T if steep else sig  # line runs along axis 1 of `work`
+    raw = (signal.T if steep else signal).astype(np.float32)
+    if mask is not None:
+        raw = np.where(mask.T if steep else mask, raw, 0.0)
+    noise = float(np.median(np.abs(sig[sig > 0]))) if np.any(sig > 0) else 0.0
+    floor = min_peak if min_peak is not None else max(6.0 * noise, 0.15 * float(np.percentile(work.max(axis=0), 95)))
+    peak_row = np.argmax(work, axis=0)
+    peak = work[peak_row, np.arange(work.shape[1])]
+    cols = np.nonzero(peak > floor)[0]
+    if len(cols) == 0:
+        return np.empty((0, 2))
+    offsets = np.arange(-half_window, half_window + 1)
+    rows = peak_row[cols][:, None] + offsets[None, :]
+    inside = (rows >= 0) & (rows < work.shape[0])
+    vals = np.where(inside, raw[np.clip(rows, 0, work.shape[0] - 1), cols[:, None]], 0.0)
+    top = vals.max(axis=1, keepdims=True)
+    weights = np.clip(vals - 0.5 * top, 0, None)
+    # Keep only the contiguous run around the peak: a second bright thing in the window must not pull.
+    centre_idx = half_window
+    run = np.ones_like(weights, dtype=bool)
+    for side in (1, -1):
+        alive = np.ones(len(cols), dtype=bool)
+        for k in range(1, half_window + 1):
+            idx = centre_idx + side * k
+            alive &= weights[:, idx] > 0
+            run[:, idx] = alive
+    weights = np.where(run, weights, 0.0)
+    total = weights.sum(axis=1)
+    good = total > 0
+    centre = peak_row[cols] + (weights @ offsets) / np.where(good, total, 1.0)
+    along, across = cols[good].astype(np.float64), centre[good]
+    return np.column_stack([across, along]) if steep else np.column_stack([along, across])
