@@ -11,6 +11,7 @@ from .errors import StripelineError
 COMMAND_MODULES = [
     "stripeline.host.cli",
     "stripeline.edge.devices",
+    "stripeline.edge.calib.cli",
 ]
 
 
