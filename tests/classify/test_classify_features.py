@@ -7,14 +7,14 @@ import pytest
 
 from stripeline.edge.learn.features import FEATURE_NAMES, FeatureError, part_features, shape_features
 
-PITCH = (0.3, 0.21)  # rows along the motion, columns across the belt
+PITCH = (0.21, 0.3)  # (x across the belt = columns, y along the motion = rows), as HeightMap.pitch
 
 
 def _grid(size_mm=70.0):
-    rows = int(size_mm / PITCH[0])
-    cols = int(size_mm / PITCH[1])
+    rows = int(size_mm / PITCH[1])
+    cols = int(size_mm / PITCH[0])
     y, x = np.mgrid[0:rows, 0:cols]
-    return (x - cols / 2) * PITCH[1], (y - rows / 2) * PITCH[0]
+    return (x - cols / 2) * PITCH[0], (y - rows / 2) * PITCH[1]
 
 
 def _features(z):

@@ -39,7 +39,11 @@ class FeatureError(ValueError):
 
 
 def part_features(measurements: dict, patch: np.ndarray, pitch_mm) -> np.ndarray:
-    """The float32 vector FEATURE_NAMES for one part; patch is mm above the belt, NaN where unseen."""
+    """The float32 vector FEATURE_NAMES for one part.
+
+    patch: mm above the belt, NaN where unseen, rows along the motion (y), columns across (x);
+    pitch_mm: (x, y) grid pitch, as stripeline.edge.laser.scan.HeightMap.pitch.
+    """
     missing = [name for name in MEASUREMENT_FEATURES if name not in measurements]
     if missing:
         raise FeatureError(f"part measurements lack {', '.join(missing)}; the classifier needs {', '.join(MEASUREMENT_FEATURES)}")
@@ -55,7 +59,7 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     patch = np.asarray(patch, dtype=np.float32)
     if patch.ndim != 2 or patch.size == 0:
         raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
-    pitch_y, pitch_x = _pitch(pitch_mm)
+    pitch_x, pitch_y = _pitch(pitch_mm)
     mask = _part_mask(patch, max(1, int(round(CLOSE_GAP_MM / min(pitch_x, pitch_y)))))
     if not mask.any():
         raise FeatureError("part patch holds no point above the belt")
@@ -78,9 +82,10 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     rows, cols = np.nonzero(mask)
     points = np.column_stack([cols * pitch_x, rows * pitch_y]).astype(np.float32)
     (_, _), (w, h), _ = cv2.minAreaRect(points)
-    # minAreaRect runs through pixel centres; a pixel reaches half a pitch beyond its centre.
-    w += pitch_x
-    h += pitch_y
+    # minAreaRect runs through pixel centres; a pixel reaches half a pitch beyond its centre
+    # (the rectangle may be turned, so take the mean pitch).
+    w += 0.5 * (pitch_x + pitch_y)
+    h += 0.5 * (pitch_x + pitch_y)
     rect_area = w * h
     rect_fill = float(mask.sum() * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
     aspect = float(max(w, h) / min(w, h)) if min(w, h) > 0 else 1.0
@@ -88,13 +93,14 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
 
 
 def _pitch(pitch_mm) -> tuple[float, float]:
+    """(x, y) pitch as HeightMap.pitch gives it: x across the belt (columns), y along the motion (rows)."""
     try:
-        pitch_y, pitch_x = (float(p) for p in pitch_mm)
+        pitch_x, pitch_y = (float(p) for p in pitch_mm)
     except (TypeError, ValueError):
-        raise FeatureError(f"pitch_mm must be two numbers (row pitch, column pitch), got {pitch_mm!r}") from None
+        raise FeatureError(f"pitch_mm must be two numbers (x across, y along the belt), got {pitch_mm!r}") from None
     if not (pitch_x > 0 and pitch_y > 0 and math.isfinite(pitch_x) and math.isfinite(pitch_y)):
         raise FeatureError(f"pitch_mm must be positive, got {pitch_mm!r}")
-    return pitch_y, pitch_x
+    return pitch_x, pitch_y
 
 
 def _part_mask(patch: np.ndarray, gap_px: int) -> np.ndarray:

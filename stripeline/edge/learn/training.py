@@ -1,0 +1,98 @@
+"""Training run: labelled parts -> seeded held-out split -> model -> accuracy and confusion matrix report."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import PartModel, confusion_matrix, train
+from .onnx_classifier import UNKNOWN
+
+
+@dataclass
+class LabelledPart:
+    """One reconstructed part with its ground-truth class (from truth.json or a labels file)."""
+
+    features: np.ndarray    # FEATURE_NAMES vector
+    label: str              # true class
+    source: str             # "recording#part-id", to find the part again
+    rules_class: str = ""   # what the recipe rules said, for the comparison in the report
+
+
+def held_out_split(labels: list[str], fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) index arrays, stratified per class and fixed by the seed."""
+    if not 0 < fraction < 1:
+        raise ValueError(f"held-out fraction must lie between 0 and 1, got {fraction}")
+    rng = np.random.default_rng(seed)
+    labels = np.asarray(labels)
+    train_idx, test_idx = [], []
+    for name in sorted(set(labels)):
+        members = np.flatnonzero(labels == name)
+        rng.shuffle(members)
+        n_test = int(round(fraction * len(members)))
+        if len(members) >= 2:
+            n_test = min(max(n_test, 1), len(members) - 1)
+        else:
+            n_test = 0
+        test_idx.extend(members[:n_test])
+        train_idx.extend(members[n_test:])
+    return np.sort(np.asarray(train_idx, dtype=np.int64)), np.sort(np.asarray(test_idx, dtype=np.int64))
+
+
+def fit(parts: list[LabelledPart], classes: list[str], *, seed: int, held_out: float,
+        provenance: dict) -> tuple[PartModel, dict]:
+    """Train on the training split, evaluate on the held-out one; the report holds every figure."""
+    unknown_labels = sorted({p.label for p in parts} - set(classes))
+    if unknown_labels:
+        raise ValueError(f"parts labelled {unknown_labels} are not among the classes {classes}")
+    labels = [p.label for p in parts]
+    train_idx, test_idx = held_out_split(labels, held_out, seed)
+    x = np.stack([p.features for p in parts]).astype(np.float64)
+    y = np.array([classes.index(label) for label in labels])
+    model = train(x[train_idx], y[train_idx], classes, provenance=provenance)
+    report = {"classes": classes, "seed": seed, "train_parts": int(len(train_idx)),
+              "held_out_parts": int(len(test_idx)), "provenance": provenance}
+    if len(test_idx):
+        report["model"] = evaluate(model, x[test_idx], y[test_idx])
+        rules = [p.rules_class for p in (parts[i] for i in test_idx)]
+        if all(rules):
+            predicted = np.array([classes.index(r) if r in classes else -1 for r in rules])
+            report["rules"] = _scores(y[test_idx], predicted, len(classes))
+        report["misclassified"] = [
+            {"source": parts[i].source, "truth": parts[i].label, "model": name}
+            for i, name in zip(test_idx, report["model"]["predicted"]) if name != parts[i].label]
+    return model, report
+
+
+def evaluate(model: PartModel, x: np.ndarray, y: np.ndarray) -> dict:
+    """Accuracy (unknown counts as wrong) and confusion matrix, with the NumPy reference of the graph."""
+    prob, novelty = model.predict(x)
+    best = prob.argmax(axis=1)
+    accepted = (prob[np.arange(len(best)), best] >= model.min_probability) & (novelty[np.arange(len(best)), best] <= 1.0)
+    predicted = np.where(accepted, best, -1)
+    scores = _scores(y, predicted, len(model.classes))
+    scores["predicted"] = [model.classes[p] if p >= 0 else UNKNOWN for p in predicted]
+    return scores
+
+
+def _scores(y: np.ndarray, predicted: np.ndarray, n_classes: int) -> dict:
+    return {"accuracy": float(np.mean(predicted == y)) if len(y) else float("nan"),
+            "confusion": confusion_matrix(y, predicted, n_classes).tolist()}
+
+
+def format_report(report: dict) -> str:
+    """The report as the terminal shows it."""
+    classes = report["classes"]
+    lines = [f"trained on {report['train_parts']} parts, held out {report['held_out_parts']} (seed {report['seed']})"]
+    for who in ("model", "rules"):
+        if who not in report:
+            continue
+        lines.append(f"{who}: held-out accuracy {100 * report[who]['accuracy']:.1f} %")
+        width = max(len(c) for c in classes + [UNKNOWN, "truth \\ said"]) + 1
+        lines.append("  " + "truth \\ said".ljust(width) + "".join(c.rjust(width) for c in classes + [UNKNOWN]))
+        for name, row in zip(classes, report[who]["confusion"]):
+            lines.append("  " + name.ljust(width) + "".join(str(v).rjust(width) for v in row))
+    for miss in report.get("misclassified", [])[:20]:
+        lines.append(f"  wrong: {miss['source']} is {miss['truth']}, model said {miss['model']}")
+    return "\n".join(lines)
