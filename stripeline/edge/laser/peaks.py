@@ -1,0 +1,182 @@
+"""Sub-pixel laser-stripe peak per image column: coarse block search, narrow window, CoG + Gaussian refinement.
+
+Speed comes from touching the full frame once: a max over blocks of 8 rows (one SIMD pass, numpy's
+fastest reduction on a C-ordered image). Everything after works on a few rows per column gathered with
+cv2.remap (nearest), which is several times cheaper than numpy fancy indexing. Whole-column centre of
+gravity reads and multiplies every pixel in float and runs about 3x slower.
+
+Result per column: the stripe centre in pixel coordinates (pixel centres at integers, OpenCV's
+convention) or NaN, and a quality score in [0, 1] (0 = rejected: too dark, too wide, or a second stripe
+nearly as bright, i.e. a reflection).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+BLOCK = 4  # rows per coarse block (the stripe peaks inside one); small blocks keep the gathers short
+
+
+@dataclass(frozen=True)
+class PeakParams:
+    """Extraction settings. Grey levels are in 8-bit units; 16-bit frames scale them by 257."""
+
+    min_level: float = 12.0  # least peak height above the local background to accept a column
+    half_window: int = 3  # CoG window: peak row +- half_window
+    max_sigma_px: float = 3.0  # stripe wider than this (second moment) is rejected: a smeared reflection
+    reflection_ratio: float = 0.6  # a second stripe brighter than this share of the first: ambiguous
+
+
+class PeakExtractor:
+    """Extraction for one frame shape, with index arrays prepared once.
+
+    `extractor(frame)` does one frame; `extractor.batch(frames)` does a stack (N, H, W) in one go, which
+    spreads numpy's per-call overhead over many frames (replay and benchmarks use it; a live daemon
+    calls it per frame and is still well over the camera rate).
+    """
+
+    def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams()) -> None:
+        height, width = int(shape[0]), int(shape[1])
+        self.params = params
+        self.shape = (height, width)
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.uint8, np.uint16):
+            raise ValueError(f"peak extraction takes 8- or 16-bit images, got {self.dtype}")
+        k = int(params.half_window)
+        if not 1 <= k < BLOCK:
+            raise ValueError(f"half_window must be 1..{BLOCK - 1}, got {k}")
+        if height < 2 * k + 3 or height < BLOCK:
+            raise ValueError(f"image of {height} rows is too short for a window of +-{k}")
+        self.k = k
+        self.scale = 257.0 if self.dtype == np.uint16 else 1.0
+        self.saturation = 65535 if self.dtype == np.uint16 else 255
+        self.n_full = height // BLOCK
+        self.n_blocks = self.n_full + (1 if height % BLOCK else 0)
+        # cv2.remap addresses rows with 16-bit fixed point internally: keep a stacked batch below 32k rows.
+        self.span_blocks = (2 * k) // BLOCK + 2 if (2 * k) % BLOCK else (2 * k) // BLOCK + 1
+        self.max_batch = max(1, min(32000 // height, 32000 // width))
+        self._prepared = {}
+
+    def _arrays(self, n: int):
+        """Index arrays for a batch of n frames (cached per n: replay uses one or two batch sizes)."""
+        if n not in self._prepared:
+            height, width = self.shape
+            k = self.k
+            idx = np.uint8 if self.n_blocks < 256 else np.uint16
+            cols = np.arange(width, dtype=np.float32)
+            frame_row0 = (np.arange(n, dtype=np.float32) * height)[:, None]  # first row of each frame in the stack
+            self._prepared[n] = dict(
+                block_index=np.arange(self.n_blocks, dtype=idx)[None, :, None],
+                scratch=np.empty((n, self.n_blocks, width), dtype=idx),
+                row_in_block=np.arange(BLOCK, dtype=self.dtype)[:, None, None],
+                map_x_block=np.ascontiguousarray(np.broadcast_to(cols, (BLOCK, n, width))).reshape(BLOCK, n * width),
+                map_x_window=np.ascontiguousarray(np.broadcast_to(cols, (2 * k + 1, n, width))).reshape(2 * k + 1, n * width),
+                block_offsets=(np.arange(BLOCK, dtype=np.float32)[:, None, None] + frame_row0[None]),
+                window_offsets=np.arange(-k, k + 1, dtype=np.float32),
+                frame_row0=frame_row0,
+                flat_base=(np.arange(n)[:, None] * (self.n_blocks * width) + np.arange(width)[None, :]),
+            )
+        return self._prepared[n]
+
+    def __call__(self, image: np.ndarray):
+        """(position float32 (width,), quality float32 (width,)) for one frame; NaN position = rejected."""
+        position, quality = self.batch(np.asarray(image)[None])
+        return position[0], quality[0]
+
+    def batch(self, frames: np.ndarray):
+        """Frames (N, H, W) -> (position (N, W), quality (N, W)) float32."""
+        frames = np.asarray(frames)
+        if frames.ndim != 3 or frames.shape[1:] != self.shape or frames.dtype != self.dtype:
+            raise ValueError(f"frames of shape {frames.shape} {frames.dtype} given to an extractor for "
+                             f"{self.shape} {self.dtype}")
+        if not frames.flags.c_contiguous:
+            frames = np.ascontiguousarray(frames)
+        if len(frames) > self.max_batch:
+            parts = [self.batch(frames[i:i + self.max_batch]) for i in range(0, len(frames), self.max_batch)]
+            return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
+        return self._extract(frames)
+
+    def _extract(self, frames: np.ndarray):
+        n = len(frames)
+        height, width = self.shape
+        k, p = self.k, self.params
+        a = self._arrays(n)
+        stacked = frames.reshape(n * height, width)  # one 2-D image for cv2.remap
+
+        # 1. coarse: max of each block of BLOCK rows (the one full pass), then the block of the column max.
+        blocks = frames[:, : self.n_full * BLOCK].reshape(n, self.n_full, BLOCK, width).max(axis=2)
+        if self.n_blocks > self.n_full:
+            blocks = np.concatenate([blocks, frames[:, self.n_full * BLOCK:].max(axis=1, keepdims=True)], axis=1)
+        peak_value = blocks.max(axis=1)  # (n, W)
+        scratch = a["scratch"]
+        np.equal(blocks, peak_value[:, None], out=scratch, casting="unsafe")
+        np.multiply(scratch, a["block_index"], out=scratch)
+        best_block = scratch.max(axis=1).astype(np.int32)
+
+        # 2. the exact peak row inside that block (rows gathered with remap: x = column, y = stacked row).
+        block_rows = (best_block * BLOCK).astype(np.float32) + a["block_offsets"]  # (BLOCK, n, W)
+        inside = cv2.remap(stacked, a["map_x_block"], block_rows.reshape(BLOCK, n * width), cv2.INTER_NEAREST)
+        # Last row equal to the maximum (rows past the image end repeat the border row, never a new max).
+        hits = (inside.reshape(BLOCK, n, width) == peak_value).view(np.uint8)
+        in_block = (hits * a["row_in_block"]).max(axis=0)
+        peak_row = best_block * BLOCK + in_block
+        np.maximum(peak_row, k, out=peak_row)
+        np.minimum(peak_row, height - 1 - k, out=peak_row)
+
+        # 3. window of 2k+1 rows round the peak.
+        offsets = a["window_offsets"]
+        win_rows = (peak_row.astype(np.float32) + a["frame_row0"]) + offsets[:, None, None]
+        window = cv2.remap(stacked, a["map_x_window"], win_rows.reshape(2 * k + 1, n * width), cv2.INTER_NEAREST)
+        window = window.astype(np.float32).reshape(2 * k + 1, n * width)
+        # Local background (ambient light): the darker end of the window; min grey level above it.
+        background = np.minimum(window[0], window[-1])
+        signal = window - background
+        np.maximum(signal, 0.0, out=signal)
+        total = signal.sum(axis=0)
+        contrast = peak_value.reshape(-1) - background
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cog = (offsets @ signal) / total
+            sigma2 = ((offsets * offsets) @ signal) / total - cog * cog
+            # Gaussian refinement: three-point log-parabola on the peak and its neighbours, exact for a
+            # Gaussian stripe; the CoG stands in where the three samples cannot carry it (saturation, zeros).
+            logs = np.log(np.maximum(signal[k - 1:k + 2], 1e-3))
+            denom = logs[0] - 2.0 * logs[1] + logs[2]
+            gauss = 0.5 * (logs[0] - logs[2]) / denom
+            use_gauss = (denom < 0) & (np.abs(gauss) <= 1.0) & (contrast + background < self.saturation) \
+                & (signal[k - 1] > 0) & (signal[k + 1] > 0)
+            offset = np.where(use_gauss, gauss, cog)
+
+            # 4. quality: contrast, width, and the brightest competitor outside the window (reflections).
+            rivals = blocks.copy()
+            flat = rivals.reshape(-1)
+            base = a["flat_base"]
+            # The window spans at most span_blocks blocks: blank them all, leaving the other stripes.
+            first_block = (peak_row - k) // BLOCK
+            for j in range(self.span_blocks):
+                flat[base + np.minimum(first_block + j, self.n_blocks - 1) * width] = 0
+            ratio = (rivals.max(axis=1).reshape(-1) - background) / contrast
+            min_level = p.min_level * self.scale
+            valid = (contrast >= min_level) & (sigma2 <= p.max_sigma_px ** 2) & (ratio <= p.reflection_ratio)
+            quality = (1.0 - np.maximum(ratio, 0.0)) * np.minimum(contrast / (4.0 * min_level), 1.0)
+        quality = np.where(valid, quality, 0.0).astype(np.float32).reshape(n, width)
+        position = np.where(valid, peak_row.reshape(-1) + offset, np.nan).astype(np.float32).reshape(n, width)
+        return position, quality
+
+
+def extract_peaks(image: np.ndarray, params: PeakParams = PeakParams(), along: str = "columns"):
+    """Stripe centre per column (`along="columns"`, stripe runs across the image) or per row ("rows").
+
+    Returns (position float32 (n,), quality float32 (n,)); position is the row (or column) coordinate of
+    the stripe centre, NaN where the column was rejected. For many frames build one PeakExtractor.
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"extract_peaks needs a 2-D grey image, got shape {img.shape}")
+    if along == "rows":
+        img = cv2.transpose(img)
+    elif along != "columns":
+        raise ValueError(f"along must be 'columns' or 'rows', got {along!r}")
+    return PeakExtractor(img.shape, img.dtype, params)(img)

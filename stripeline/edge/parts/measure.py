@@ -1,0 +1,85 @@
+"""A part's measurements from its height-map footprint: heights, top surface range and slope, volume, area.
+
+The top surface is the footprint eroded by `top_inset_mm` (edge cells mix wall, belt and top). Its spread
+is the 1st-99th percentile range and its slope the tilt of its least-squares plane. The maximum height of a
+planar top (plane residual below `planar_rms_mm`) is that plane's maximum on the footprint boundary
+(midway between the last cell in and the first out), which the rim's own mixed cells cannot bias; for a
+curved top it is the maximum of the top after a 3x3 mean (noise would bias a raw maximum upwards).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import ndimage
+
+from ..laser.scan import HeightMap
+from .segment import Region
+
+TOP_INSET_MM = 0.6
+PLANAR_RMS_MM = 0.12
+
+
+def _filled(z: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Heights on the footprint with unseen cells given their nearest seen neighbour's height."""
+    seen = np.isfinite(z) & mask
+    if seen.all() or not seen.any():
+        return np.where(seen, z, 0.0)
+    _, (ri, ci) = ndimage.distance_transform_edt(~seen, return_indices=True)
+    return z[ri, ci]
+
+
+def measure(heightmap: HeightMap, region: Region) -> dict:
+    """The issue's measurements (mm, mm^2, mm^3, degrees) for one segmented part."""
+    px, py = heightmap.pitch
+    z = region.patch(heightmap).astype(np.float64)
+    mask = region.mask
+    rows = heightmap.ys[region.rows]
+    cols = heightmap.xs[region.cols]
+    yy, xx = np.meshgrid(rows, cols, indexing="ij")
+    cell = px * py
+    filled = _filled(z, mask)
+    heights = filled[mask]
+    footprint = float(mask.sum() * cell)
+    volume = float(np.clip(heights, 0.0, None).sum() * cell)
+
+    inset = max(1, int(round(TOP_INSET_MM / min(px, py))))
+    top = ndimage.binary_erosion(mask, structure=np.ones((3, 3), bool), iterations=inset) & np.isfinite(z)
+    if top.sum() < 6:  # a tiny part: use what there is
+        top = mask & np.isfinite(z)
+    tz, tx, ty = z[top], xx[top], yy[top]
+    lo, hi = np.percentile(tz, [1, 99])
+    design = np.column_stack([tx - tx.mean(), ty - ty.mean(), np.ones(len(tx))])
+    coef, *_ = np.linalg.lstsq(design, tz, rcond=None)
+    residual = tz - design @ coef
+    rms = float(np.sqrt(np.mean(residual ** 2)))
+    slope = math.degrees(math.atan(math.hypot(coef[0], coef[1])))
+
+    if rms <= PLANAR_RMS_MM:
+        # boundary midpoints: between each footprint cell and its 4-neighbours outside it
+        padded = np.pad(mask, 1)
+        mids = []
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            outside = ~padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
+            edge = mask & outside
+            mids.append(np.column_stack([xx[edge] + dc * px / 2, yy[edge] + dr * py / 2]))
+        mids = np.vstack(mids)
+        plane = (mids[:, 0] - tx.mean()) * coef[0] + (mids[:, 1] - ty.mean()) * coef[1] + coef[2]
+        max_height = float(plane.max())
+    else:
+        weight = top.astype(np.float64)
+        num = ndimage.uniform_filter(np.where(top, z, 0.0), 3, mode="constant")
+        den = ndimage.uniform_filter(weight, 3, mode="constant")
+        smooth = np.where(top & (den > 0.5), num / np.maximum(den, 1e-9), -np.inf)
+        max_height = float(smooth.max()) if np.isfinite(smooth.max()) else float(tz.max())
+
+    return {
+        "max_height_mm": max_height,
+        "mean_height_mm": volume / footprint if footprint else 0.0,
+        "top_range_mm": float(hi - lo),
+        "slope_deg": slope,
+        "volume_mm3": volume,
+        "footprint_mm2": footprint,
+        "centroid_mm": [float(xx[mask].mean()), float(yy[mask].mean())],
+    }

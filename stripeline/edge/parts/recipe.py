@@ -1,0 +1,155 @@
+"""Inspection recipes (TOML): segmentation settings, classes with bounds on measurements, pass/fail limits.
+
+    name = "..."; classifier = "rules" | "model.onnx" (relative to the recipe file)
+    [segmentation] threshold_mm, edge_mm, min_area_mm2, gap_mm, padding_mm
+    [[class]] name = "flat"; <measurement> = { min = .., max = .. } ...; optional [class.limits]
+    [limits] <measurement> = { min = .., max = .. }   (every part)
+
+Bounds: min inclusive, max exclusive. The default recipe ships in the package (default_recipe.toml).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from ...errors import RecipeError
+from .segment import SegmentParams
+
+MEASUREMENTS = ("max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2")
+
+
+@dataclass(frozen=True)
+class Bound:
+    minimum: float = -math.inf
+    maximum: float = math.inf
+
+    def holds(self, value: float) -> bool:
+        return self.minimum <= value < self.maximum
+
+    def to_dict(self) -> dict:
+        out = {}
+        if math.isfinite(self.minimum):
+            out["min"] = self.minimum
+        if math.isfinite(self.maximum):
+            out["max"] = self.maximum
+        return out
+
+
+@dataclass(frozen=True)
+class ClassRule:
+    name: str
+    bounds: dict[str, Bound]
+    limits: dict[str, Bound] = field(default_factory=dict)
+
+    def matches(self, measurements: dict) -> bool:
+        return all(b.holds(measurements[m]) for m, b in self.bounds.items())
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    classes: tuple[ClassRule, ...]
+    limits: dict[str, Bound]
+    segmentation: SegmentParams
+    classifier: str = "rules"
+    source: Path | None = None
+
+    @classmethod
+    def default_path(cls) -> Path:
+        return Path(str(resources.files("stripeline.edge.parts") / "default_recipe.toml"))
+
+    @classmethod
+    def default(cls) -> "Recipe":
+        return cls.load(cls.default_path())
+
+    @classmethod
+    def load(cls, path) -> "Recipe":
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise RecipeError(f"{path}: recipe file not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise RecipeError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(data, path)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: Path | None = None) -> "Recipe":
+        where = str(source) if source else "recipe"
+        known = {"name", "classifier", "segmentation", "class", "limits"}
+        unknown = set(data) - known
+        if unknown:
+            raise RecipeError(f"{where}: unknown top-level key(s) {sorted(unknown)}; expected {sorted(known)}")
+        classes_raw = data.get("class", [])
+        if not isinstance(classes_raw, list) or not classes_raw:
+            raise RecipeError(f"{where}: needs at least one [[class]] table")
+        classes = []
+        for i, entry in enumerate(classes_raw, start=1):
+            if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or not entry["name"]:
+                raise RecipeError(f"{where}: class #{i} needs a name = \"...\"")
+            name = entry["name"]
+            if name == "unknown":
+                raise RecipeError(f"{where}: class #{i}: 'unknown' is reserved for parts matching no class")
+            bounds = {k: _bound(v, f"{where}: class '{name}': {k}") for k, v in entry.items() if k not in ("name", "limits")}
+            limits = _bounds_table(entry.get("limits", {}), f"{where}: class '{name}': limits")
+            classes.append(ClassRule(name, bounds, limits))
+        names = [c.name for c in classes]
+        if len(set(names)) != len(names):
+            raise RecipeError(f"{where}: class names repeat: {names}")
+        seg_raw = data.get("segmentation", {})
+        if not isinstance(seg_raw, dict):
+            raise RecipeError(f"{where}: [segmentation] must be a table")
+        fields = SegmentParams.__dataclass_fields__
+        for k, v in seg_raw.items():
+            if k not in fields:
+                raise RecipeError(f"{where}: [segmentation] has no setting '{k}' (known: {sorted(fields)})")
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
+                raise RecipeError(f"{where}: [segmentation] {k} must be a non-negative number, got {v!r}")
+        segmentation = SegmentParams(**{k: float(v) for k, v in seg_raw.items()})
+        if segmentation.edge_mm > segmentation.threshold_mm:
+            raise RecipeError(f"{where}: [segmentation] edge_mm must not exceed threshold_mm")
+        classifier = data.get("classifier", "rules")
+        if not isinstance(classifier, str) or not classifier:
+            raise RecipeError(f"{where}: classifier must be \"rules\" or a path to an .onnx file")
+        return cls(str(data.get("name", "unnamed")), tuple(classes), _bounds_table(data.get("limits", {}), f"{where}: limits"),
+                   segmentation, classifier, source)
+
+    def model_path(self) -> Path | None:
+        """The ONNX model file for classifier = "<path>", resolved against the recipe's folder."""
+        if self.classifier == "rules":
+            return None
+        base = self.source.parent if self.source else Path.cwd()
+        return (base / self.classifier).resolve()
+
+    def failed_limits(self, measurements: dict, class_name: str) -> list[str]:
+        """Names of the limits (global, then the class's) that the measurements break."""
+        limits = dict(self.limits)
+        for rule in self.classes:
+            if rule.name == class_name:
+                limits.update({f"{k}": v for k, v in rule.limits.items()})
+        return [k for k, b in limits.items() if not b.holds(measurements[k])]
+
+
+def _bound(value, where: str) -> Bound:
+    name = where.rsplit(": ", 1)[-1]
+    if name not in MEASUREMENTS:
+        raise RecipeError(f"{where}: unknown measurement '{name}' (known: {', '.join(MEASUREMENTS)})")
+    if not isinstance(value, dict) or not value or set(value) - {"min", "max"}:
+        raise RecipeError(f"{where}: expected {{ min = .., max = .. }} (either or both)")
+    for key, v in value.items():
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise RecipeError(f"{where}: {key} must be a number, got {v!r}")
+    bound = Bound(float(value.get("min", -math.inf)), float(value.get("max", math.inf)))
+    if bound.minimum >= bound.maximum:
+        raise RecipeError(f"{where}: min {bound.minimum} is not below max {bound.maximum}")
+    return bound
+
+
+def _bounds_table(table, where: str) -> dict[str, Bound]:
+    if not isinstance(table, dict):
+        raise RecipeError(f"{where}: must be a table of {{ min, max }} bounds")
+    return {k: _bound(v, f"{where}: {k}") for k, v in table.items()}

@@ -1,0 +1,76 @@
+"""Parts in a height map: hysteresis threshold above the belt, gap merging, minimum area, padding.
+
+A part is seeded where it stands clearly above the belt (`threshold_mm`) and grown over connected cells
+still above `edge_mm`, so a dome's gently sloping rim counts in its footprint and volume. Parts closer
+than `gap_mm` are one part (a part split by a laser-shadow hole stays whole); unseen holes inside a
+footprint (laser shadow, dropouts) are filled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from ..laser.scan import HeightMap
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    threshold_mm: float = 1.5
+    edge_mm: float = 0.25
+    min_area_mm2: float = 30.0
+    gap_mm: float = 1.5
+    padding_mm: float = 2.0
+
+
+@dataclass
+class Region:
+    """One part: its footprint mask inside the padded box rows/cols of the height map."""
+
+    rows: slice
+    cols: slice
+    mask: np.ndarray  # bool, shape of the box: True on the footprint
+
+    def patch(self, heightmap: HeightMap) -> np.ndarray:
+        return heightmap.z[self.rows, self.cols]
+
+
+def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> list[Region]:
+    """Footprints of the parts, ordered by the row where they start (the order they reached the laser)."""
+    z = heightmap.z
+    px, py = heightmap.pitch
+    seen = np.isfinite(z)
+    zz = np.where(seen, z, 0.0)
+    seeds = zz > params.threshold_mm
+    grown = zz > params.edge_mm
+    labels, n = ndimage.label(grown)
+    if n == 0:
+        return []
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[np.unique(labels[seeds])] = True
+    keep[0] = False
+    body = keep[labels]
+    # Merge parts closer than the gap: label a dilated copy, then give each body cell its dilated label.
+    reach = max(1, int(round(params.gap_mm / 2 / min(px, py))))
+    joined = ndimage.binary_dilation(body, structure=np.ones((2 * reach + 1, 2 * reach + 1), bool))
+    groups, n_groups = ndimage.label(joined)
+    groups = np.where(body, groups, 0)
+    pad_r, pad_c = int(np.ceil(params.padding_mm / py)), int(np.ceil(params.padding_mm / px))
+    regions = []
+    for index, box in enumerate(ndimage.find_objects(groups), start=1):
+        if box is None:
+            continue
+        r0 = max(box[0].start - pad_r, 0)
+        r1 = min(box[0].stop + pad_r, z.shape[0])
+        c0 = max(box[1].start - pad_c, 0)
+        c1 = min(box[1].stop + pad_c, z.shape[1])
+        mask = groups[r0:r1, c0:c1] == index
+        # fill holes: unseen cells (and any dip) enclosed by the footprint belong to it
+        mask = ndimage.binary_fill_holes(mask)
+        if mask.sum() * px * py < params.min_area_mm2:
+            continue
+        regions.append(Region(slice(r0, r1), slice(c0, c1), mask))
+    regions.sort(key=lambda r: (r.rows.start + np.argmax(r.mask.any(axis=1)), r.cols.start))
+    return regions
