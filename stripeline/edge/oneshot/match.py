@@ -1,0 +1,230 @@
+"""Stripe matching (paper 000, section 4.2): possible matching values from the camera-II check, greedy by priority; and the De Bruijn decoder."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .decode import Stripes
+from .model import Device
+from .pattern import Pattern
+from .triangulate import StripeSurfaces
+
+
+@dataclass
+class MatchParams:
+    samples: int = 24  # points per segment used for its possible matching values
+    min_pmv: float = 0.6  # a candidate needs this share of its points confirmed by camera II
+    z_range: tuple = (-100.0, 250.0)  # working volume in world z (mm): candidates outside are impossible
+    overlap_rows: int = 3  # two segments on one projector stripe conflict if they share more rows than this
+    overlap_share: float = 0.5  # ... and more than this share of the shorter one's rows
+    vote_min: float = 0.6  # De Bruijn: share of a segment's window votes its code must win
+    votes_min: int = 3
+    centre_tol: float | None = 1.5  # camera II pixels at 1024 columns (scaled); None: the paper's colour-only check
+    tie_pmv: float = 0.15  # candidates this close to the best PMV are told apart by their centre residual
+
+
+@dataclass
+class Matches:
+    stripe: np.ndarray  # projector stripe of each segment of camera I, -1 if unmatched
+    score: np.ndarray  # its possible matching value (or De Bruijn vote share)
+    by_code: np.ndarray  # matched by the De Bruijn code (bool)
+    conflicts_removed: int
+    candidates: int
+
+
+def candidate_table(pattern: Pattern):
+    """(k, J) projector stripes of each colour, -1 padded."""
+    k = len(pattern.colours)
+    lists = [np.flatnonzero(pattern.colour == c) for c in range(k)]
+    J = max(1, max(len(x) for x in lists))
+    tab = np.full((k, J), -1)
+    for c, x in enumerate(lists):
+        tab[c, : len(x)] = x
+    return tab
+
+
+def sample_runs(st: Stripes, m: int) -> np.ndarray:
+    """(S, m) run indices spread evenly along each segment (repeats for short segments)."""
+    S = len(st.seg_len)
+    runs = np.flatnonzero(st.segment >= 0)
+    order = runs[np.argsort(st.segment[runs], kind="stable")]
+    first = np.zeros(S, int)
+    np.cumsum(st.seg_len[:-1], out=first[1:])
+    pos = np.floor((np.arange(m) + 0.5) / m * st.seg_len[:, None]).astype(int)
+    return order[first[:, None] + pos]
+
+
+def check_in_camera2(X: np.ndarray, cam2: Device, labels2: np.ndarray, colour: np.ndarray,
+                     centres2: np.ndarray | None = None, tol: float | None = None):
+    """Does camera II see `colour` at world points X? Returns (seen, match, residual) arrays.
+
+    The paper's check is the colour alone (`tol` None).  With `centres2` (camera II's run centres) and
+    `tol`, a point also has to land within `tol` pixels of the centre of the stripe it lands on: this
+    is what tells the true stripe from a "ghost" stripe one pattern period away (sub-pixel residual
+    against a few pixels).
+    """
+    nx, ny = cam2.project(X)
+    h, w = labels2.shape
+    with np.errstate(invalid="ignore"):
+        seen = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
+    ix = np.where(seen, nx, 0).astype(int)
+    iy = np.where(seen, ny, 0).astype(int)
+    match = seen & (labels2[iy, ix] == colour + 1)
+    if centres2 is None or tol is None:
+        return seen, match, np.where(match, 0.0, np.nan)
+    res = np.abs(nx - centres2[iy, ix])
+    with np.errstate(invalid="ignore"):
+        match &= res <= tol
+    return seen, match, np.where(match, res, np.nan)
+
+
+def possible_matching_values(st1: Stripes, labels2, cam1: Device, cam2: Device, surf: StripeSurfaces,
+                             cand: np.ndarray, p: MatchParams, centres2=None):
+    """PMV (S, J) of every segment of camera I against every projector stripe of its colour.
+
+    Also returns the share of sample points camera II sees (S, J), the candidates (S, J) and the mean
+    centre residual of the confirmed points (S, J), NaN where none.
+    """
+    S = len(st1.seg_len)
+    idx = sample_runs(st1, p.samples)  # (S, m)
+    d = cam1.rays(st1.x[idx], st1.y[idx])  # (S, m, 3)
+    A, B = surf.ray_setup(cam1.centre, d)
+    j = cand[st1.seg_colour]  # (S, J)
+    jj = np.broadcast_to(j[:, None, :], (S, p.samples, j.shape[1]))
+    t = surf.depth(A, B, np.maximum(jj, 0))  # (S, m, J)
+    X = cam1.centre + t[..., None] * d[:, :, None, :]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(t) & (X[..., 2] >= p.z_range[0]) & (X[..., 2] <= p.z_range[1]) & (jj >= 0)
+    colour = np.broadcast_to(st1.seg_colour[:, None, None], t.shape)
+    tol = None if p.centre_tol is None else p.centre_tol * max(0.5, labels2.shape[1] / 1024)
+    seen, match, res = check_in_camera2(X, cam2, labels2, colour, centres2, tol)
+    match &= ok
+    pmv = match.mean(axis=1)
+    seen_share = (seen & ok).mean(axis=1)
+    with np.errstate(invalid="ignore"):
+        resid = np.nanmean(np.where(match, res, np.nan), axis=1) if np.any(match) else np.full(pmv.shape, np.nan)
+    pmv[j < 0] = 0.0
+    return pmv, seen_share, j, resid
+
+
+def debruijn_votes(st: Stripes, pattern: Pattern, max_gap_factor: float = 2.5):
+    """Per segment: the projector stripe its n-windows of neighbouring colours name most, and that share.
+
+    In every row the runs are in order; n consecutive classified runs whose spacing is regular (no
+    stripe lost between them) form a window, whose colour code names its first stripe in the pattern.
+    """
+    S = len(st.seg_len)
+    n, k = pattern.window, len(pattern.colours)
+    best = np.full(S, -1)
+    share = np.zeros(S)
+    votes = np.zeros(S, int)
+    if not n or len(st.x) < n or S == 0:
+        return best, share, votes
+    table = np.full(k**n, -1)
+    for code, pos in pattern.window_table().items():
+        table[code] = pos
+    gaps = np.diff(st.x)
+    same = np.diff(st.row) == 0
+    typical = np.median(gaps[same]) if np.any(same) else 1.0
+    link = same & (gaps > 0) & (gaps < max_gap_factor * typical)
+    if len(gaps) > 2:
+        # A link is regular if it is not much wider than its neighbours' links (no missing stripe).
+        prev = np.concatenate([[np.inf], gaps[:-1]])
+        nxt = np.concatenate([gaps[1:], [np.inf]])
+        local = np.minimum(np.where(same, prev, np.inf), np.where(same, nxt, np.inf))
+        link &= gaps < 1.6 * np.minimum(local, max_gap_factor * typical)
+    N = len(st.x)
+    start = np.arange(N - n + 1)
+    ok = np.ones(len(start), bool)
+    code = np.zeros(len(start), int)
+    for m in range(n):
+        c = st.colour[start + m]
+        ok &= c >= 0
+        code += np.where(c >= 0, c, 0) * k**m
+        if m < n - 1:
+            ok &= link[start + m]
+    pos = np.where(ok, table[code], -1)
+    good = pos >= 0
+    seg_list, j_list = [], []
+    for m in range(n):
+        r = start[good] + m
+        seg_list.append(st.segment[r])
+        j_list.append(pos[good] + m)
+    seg = np.concatenate(seg_list)
+    jv = np.concatenate(j_list)
+    keep = seg >= 0
+    seg, jv = seg[keep], jv[keep]
+    J = len(pattern)
+    cnt = np.bincount(seg * J + jv, minlength=S * J).reshape(S, J)
+    best = cnt.argmax(axis=1)
+    total = cnt.sum(axis=1)
+    votes = cnt[np.arange(S), best]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(total > 0, votes / total, 0.0)
+    best = np.where(total > 0, best, -1)
+    return best, share, votes
+
+
+def greedy_match(st1: Stripes, pmv: np.ndarray, j: np.ndarray, p: MatchParams, forced=None,
+                 resid: np.ndarray | None = None) -> Matches:
+    """The paper's procedure: longest segment first takes its best candidate; conflicting candidates go.
+
+    Two matches conflict when they put one projector stripe at overlapping rows of camera I.
+    `forced` (S,) optionally gives a De Bruijn-decoded stripe per segment (-1 for none) that is taken
+    in place of the candidates, still subject to conflicts.
+    """
+    S = len(st1.seg_len)
+    out = np.full(S, -1)
+    score = np.zeros(S)
+    by_code = np.zeros(S, bool)
+    alive = (pmv >= p.min_pmv) & (j >= 0)
+    n_cand = int(alive.sum())
+    removed = 0
+    # Which rows of camera I each segment occupies: one projector stripe can be seen once per row.
+    h = st1.shape[0]
+    occ = np.zeros((S, h), np.float32)
+    m = st1.segment >= 0
+    occ[st1.segment[m], st1.row[m]] = 1.0
+    taken: dict[int, np.ndarray] = {}
+    # Decoded segments first (their code names the stripe), then by length: the paper's priority.
+    has_code = np.zeros(S, bool) if forced is None else forced >= 0
+    order = np.lexsort((-st1.seg_len, ~has_code))
+
+    lens = st1.seg_len.astype(np.float32)
+
+    def limit(s):
+        # A stripe can be seen twice in some rows (on an object and on the floor beside it), so only a
+        # large share of shared rows is a conflict.
+        return np.maximum(p.overlap_rows, p.overlap_share * np.minimum(lens, lens[s]))
+
+    def clashes(s, stripe):
+        t = taken.get(stripe)
+        return t is not None and float(occ[s] @ t) > max(p.overlap_rows, p.overlap_share * lens[s])
+
+    for s in order:
+        if has_code[s] and not clashes(s, int(forced[s])):
+            out[s], score[s], by_code[s] = forced[s], 1.0, True
+        else:
+            cand = np.flatnonzero(alive[s])
+            cand = np.array([c for c in cand if not clashes(s, int(j[s, c]))], int)
+            if len(cand) == 0:
+                continue
+            best = cand[np.argmax(pmv[s, cand])]
+            if resid is not None:
+                # Near-ties in PMV: the candidate whose points land closest to camera II's stripe centres.
+                close = cand[pmv[s, cand] >= pmv[s, best] - p.tie_pmv]
+                r = np.nan_to_num(resid[s, close], nan=np.inf)
+                if np.isfinite(r).any():
+                    best = close[np.argmin(r)]
+            out[s], score[s] = j[s, best], pmv[s, best]
+        stripe = int(out[s])
+        taken[stripe] = np.maximum(taken.get(stripe, 0.0), occ[s])
+        alive[s] = False
+        # Every other segment's possible match to this stripe on shared rows is now impossible.
+        overlap = (occ @ occ[s]) > limit(s)
+        kill = alive & (j == stripe) & overlap[:, None]
+        removed += int(kill.sum())
+        alive &= ~kill
+    return Matches(out, score, by_code, removed, n_cand)
