@@ -1,0 +1,263 @@
+"""`stripeline calibrate ...`: camera, laser-plane, motion, belt and check, each with a report (text or --json)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ...calibration import Calibration
+from ...errors import CalibrationError
+from .board import SPEC_HELP, Board
+
+
+def register(subparsers) -> None:
+    cal = subparsers.add_parser("calibrate", help="calibrate the station: camera, laser plane, motion, belt; check a file",
+                                description="Calibration steps; each writes or updates a calibration.json and prints a "
+                                            "quality report (docs/calibration.md).")
+    steps = cal.add_subparsers(dest="step", metavar="STEP", required=True)
+
+    def common(p, board=True, camera=True):
+        if board:
+            p.add_argument("--board", required=True, help=SPEC_HELP)
+        if camera:
+            p.add_argument("--camera", required=True, metavar="FILE", help="calibration file with the camera "
+                                                                           "(from 'calibrate camera')")
+            p.add_argument("--out", metavar="FILE", help="where to write the updated calibration (default: --camera)")
+        p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
+        p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
+
+    p = steps.add_parser("camera", help="intrinsics from views of a board (Zhang's method)")
+    p.add_argument("images", nargs="+", metavar="IMAGE")
+    common(p, camera=False)
+    p.add_argument("--model", choices=("brown", "division"), default="brown",
+                   help="distortion model: OpenCV's Brown (k1 k2 p1 p2 k3) or HALCON's one-parameter division (kappa)")
+    p.add_argument("--out", required=True, metavar="FILE", help="calibration file to write (updated if it exists)")
+    p.add_argument("--fix-aspect", action="store_true", help="fx = fy (square pixels)")
+    p.add_argument("--fix-k3", action="store_true", help="Brown: keep k3 = 0 (few or frontal views)")
+    p.add_argument("--max-tilt", type=float, default=75.0, metavar="DEG",
+                   help="reject views whose board is more oblique than this (default 75)")
+    p.add_argument("--pattern-model", action="store_true", help="replace corners by their pattern model (paper 002)")
+    p.set_defaults(func=_camera)
+
+    p = steps.add_parser("laser-plane", help="the light sheet from the laser on the plate at two or more poses")
+    p.add_argument("images", nargs="+", metavar="ON[,OFF]",
+                   help="laser-on image of each pose, optionally with its laser-off image after a comma")
+    common(p)
+    p.add_argument("--max-rms", type=float, default=0.5, metavar="MM",
+                   help="refuse a plane whose residual RMS exceeds this (default 0.5 mm)")
+    p.add_argument("--inlier", type=float, default=0.5, metavar="MM", help="RANSAC inlier distance (default 0.5 mm)")
+    p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
+    p.set_defaults(func=_laser_plane)
+
+    p = steps.add_parser("motion", help="motion per encoder count from the plate at two or more counts")
+    p.add_argument("images", nargs="+", metavar="IMAGE")
+    p.add_argument("--counts", nargs="+", type=float, required=True, metavar="N", help="encoder count of each image")
+    common(p)
+    p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
+    p.set_defaults(func=_motion)
+
+    p = steps.add_parser("belt", help="the belt plane (height 0): plate lying on the belt, or laser on the bare belt")
+    p.add_argument("images", nargs="+", metavar="IMAGE")
+    p.add_argument("--board", help=SPEC_HELP + " (plate method)")
+    p.add_argument("--thickness", type=float, default=0.0, metavar="MM", help="plate thickness (plate method)")
+    p.add_argument("--laser", action="store_true",
+                   help="images show the laser on the bare belt (needs laser_plane and motion_per_count)")
+    p.add_argument("--camera", required=True, metavar="FILE", help="calibration file to start from")
+    p.add_argument("--out", metavar="FILE", help="where to write (default: --camera)")
+    p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
+    p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
+    p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
+    p.set_defaults(func=_belt)
+
+    p = steps.add_parser("check", help="validate a calibration file: what is missing or implausible")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
+    p.set_defaults(func=_check)
+
+
+# ---- helpers ---------------------------------------------------------------------------------
+
+def _progress(args):
+    if args.quiet:
+        return None
+    return lambda msg: print(f"calibrate {args.step}: {msg}", file=sys.stderr, flush=True)
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return float(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    return value
+
+
+def _emit(args, report: dict, text: str) -> None:
+    if args.json:
+        print(json.dumps(_jsonable(report), indent=2))
+    else:
+        print(text)
+
+
+def _save(calib: Calibration, path) -> None:
+    """Validate the combined result as the loader will, then write it."""
+    Calibration.from_dict(calib.to_dict(), require=(), source=str(path))
+    calib.save(path)
+
+
+def _summary(report: dict, keys) -> dict:
+    return {k: _jsonable(report[k]) for k in keys if k in report}
+
+
+def _load_base(args) -> Calibration:
+    return Calibration.load(args.camera, require=())
+
+
+# ---- steps -------------------------------------------------------------------------------------
+
+def _camera(args) -> int:
+    from .camera import calibrate_camera
+    from .detect import load_and_detect
+
+    board = Board.parse(args.board)
+    progress = _progress(args)
+    dets = load_and_detect(args.images, board, progress)
+    result = calibrate_camera(dets, args.model, fix_aspect=args.fix_aspect, fix_k3=args.fix_k3,
+                              max_tilt_deg=args.max_tilt, pattern_model=args.pattern_model, progress=progress)
+    new = result.calibration
+    report = result.report() | {"board": board.spec, "out": args.out, "pattern_model": args.pattern_model}
+    out = Path(args.out)
+    if out.exists():
+        try:
+            old = Calibration.load(out, require=())
+        except CalibrationError:
+            old = None
+        if old is not None:
+            # Keep what the other steps measured; they used the old camera and may need redoing.
+            new.laser_plane, new.belt_plane, new.motion_per_count = old.laser_plane, old.belt_plane, old.motion_per_count
+            new.quality, new.extras = dict(old.quality), dict(old.extras)
+            if old.laser_plane is not None or old.belt_plane is not None or old.motion_per_count is not None:
+                report["note"] = (f"{out} kept its laser plane, belt and motion, measured with the previous camera; "
+                                  f"re-run those steps")
+    new.quality["camera"] = _summary(report, ("model", "rms_px", "views_used", "views_rejected", "board",
+                                              "coverage_fraction", "pattern_model"))
+    _save(new, out)
+    _emit(args, report, _camera_text(report))
+    return 0
+
+
+def _camera_text(r: dict) -> str:
+    lines = [f"camera ({r['model']}, {r['board']}): RMS {r['rms_px']:.4f} px from {r['views_used']} views, "
+             f"{r['views_rejected']} rejected",
+             f"  fx {r['fx']:.3f}  fy {r['fy']:.3f}  cx {r['cx']:.3f}  cy {r['cy']:.3f}  px"]
+    if r["model"] == "division":
+        lines.append(f"  division kappa {r['division_kappa']:.6f} (Brown fit RMS {r['brown_rms_px']:.4f} px)")
+    else:
+        lines.append("  dist k1 k2 p1 p2 k3: " + " ".join(f"{v:.6g}" for v in r["dist_coeffs"]))
+    lines.append("  per view RMS px: " + ", ".join(f"{v['name']} {v['rms_px']:.3f}" for v in r["per_view"]))
+    for rej in r["rejected"]:
+        lines.append(f"  rejected {rej['name']}: {rej['reason']}")
+    lines.append(f"  coverage (corners per cell, {r['coverage_fraction'] * 100:.0f}% of cells):")
+    for row in r["coverage_map"]:
+        lines.append("    " + " ".join(f"{c:3d}" if c else "  ." for c in row))
+    if r.get("note"):
+        lines.append(f"  note: {r['note']}")
+    lines.append(f"  written to {r['out']}")
+    return "\n".join(lines)
+
+
+def _pairs(items):
+    pairs = []
+    for item in items:
+        on, _, off = item.partition(",")
+        pairs.append((on, off or None))
+    return pairs
+
+
+def _laser_plane(args) -> int:
+    from .laser_plane import calibrate_laser_plane
+
+    board = Board.parse(args.board)
+    calib = _load_base(args)
+    plane, report = calibrate_laser_plane(_pairs(args.images), board, calib, max_rms_mm=args.max_rms,
+                                          inlier_mm=args.inlier, pattern_model=args.pattern_model,
+                                          progress=_progress(args))
+    calib.laser_plane = plane
+    calib.quality["laser_plane"] = _summary(report, ("residual_rms_mm", "points", "views_used", "views_rejected"))
+    out = args.out or args.camera
+    _save(calib, out)
+    text = [f"laser plane: residual RMS {report['residual_rms_mm']:.4f} mm (max {report['residual_max_mm']:.3f}) over "
+            f"{report['points']} points from {report['views_used']} views ({report['points_rejected']} outliers)",
+            f"  normal {np.round(plane.normal, 6).tolist()}  d {plane.d:.4f} mm; "
+            f"{report['angle_to_optical_axis_deg']:.2f} deg to the optical axis"]
+    text += [f"  {v['name']}: {v['points']} points, line RMS {v['line_rms_mm']:.4f} mm" for v in report["per_view"]]
+    text += [f"  rejected {r['name']}: {r['reason']}" for r in report["rejected"]]
+    text.append(f"  written to {out}")
+    _emit(args, report | {"out": str(out)}, "\n".join(text))
+    return 0
+
+
+def _motion(args) -> int:
+    from .motion import calibrate_motion
+
+    board = Board.parse(args.board)
+    calib = _load_base(args)
+    motion, report = calibrate_motion(args.images, args.counts, board, calib, pattern_model=args.pattern_model,
+                                      progress=_progress(args))
+    calib.motion_per_count = motion
+    calib.quality["motion"] = _summary(report, ("mm_per_count", "mm_per_count_sigma", "views_used", "max_rotation_deg"))
+    out = args.out or args.camera
+    _save(calib, out)
+    text = [f"motion: {report['mm_per_count'] * 1000:.4f} +- {report['mm_per_count_sigma'] * 1000:.4f} um/count "
+            f"({report['relative_sigma'] * 100:.3f} %) from {report['views_used']} views",
+            f"  vector {np.round(motion, 8).tolist()} mm/count (camera frame); plate turned "
+            f"{report['max_rotation_deg']:.3f} deg"]
+    text += [f"  warning: {w}" for w in report["warnings"]]
+    text += [f"  rejected {r['name']}: {r['reason']}" for r in report["rejected"]]
+    text.append(f"  written to {out}")
+    _emit(args, report | {"out": str(out)}, "\n".join(text))
+    return 0
+
+
+def _belt(args) -> int:
+    from .belt import BeltError, belt_from_laser, belt_from_plate
+
+    calib = _load_base(args)
+    progress = _progress(args)
+    if args.laser:
+        pairs = _pairs(args.images)
+        plane, report = belt_from_laser([p[0] for p in pairs], calib, offs=[p[1] for p in pairs], progress=progress)
+    else:
+        if not args.board:
+            raise BeltError("give --board (plate lying on the belt) or --laser (laser on the bare belt)")
+        plane, report = belt_from_plate(args.images, Board.parse(args.board), calib, thickness_mm=args.thickness,
+                                        pattern_model=args.pattern_model, progress=progress)
+    calib.belt_plane = plane
+    calib.quality["belt"] = _summary(report, ("method", "residual_rms_mm", "points", "camera_height_mm"))
+    out = args.out or args.camera
+    _save(calib, out)
+    text = (f"belt ({report['method']}): camera {report['camera_height_mm']:.3f} mm above the belt, normal "
+            f"{np.round(plane.normal, 6).tolist()}; residual RMS {report['residual_rms_mm']:.4f} mm over "
+            f"{report['points']} points\n  written to {out}")
+    _emit(args, report | {"out": str(out)}, text)
+    return 0
+
+
+def _check(args) -> int:
+    from .check import check_file
+
+    findings = check_file(args.file)
+    errors = [f for f in findings if f["level"] == "error"]
+    report = {"file": args.file, "ok": not errors, "findings": findings}
+    text = [f"{args.file}: " + ("usable" if not errors else f"NOT usable ({len(errors)} error(s))")]
+    text += [f"  {f['level']:7s} {f['field']}: {f['message']}" for f in findings]
+    _emit(args, report, "\n".join(text))
+    return 0 if not errors else 1
