@@ -28,11 +28,18 @@ class HeightPipeline:
     def cut(self, start, end):
         hs = [h for e, h in self.seen if start <= e <= end and h > 0.5]
         if not hs:
-            return None
+            return []
         h = max(hs)
         cls = "tall" if h > 5 else "short"
-        return ({"class": cls, "decision": "fail" if h > 8 else "pass", "max_height_mm": h},
-                np.full((2, len(hs)), h, np.float32), {"pitch_mm": [1, 1]})
+        return [({"class": cls, "decision": "fail" if h > 8 else "pass", "max_height_mm": h},
+                 np.full((2, len(hs)), h, np.float32), {"pitch_mm": [1, 1]})]
+
+    @staticmethod
+    def live(profile):
+        return profile
+
+    def part_spans(self, profile, gap):
+        return []
 
 
 class ScriptedMcu:

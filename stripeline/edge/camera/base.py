@@ -20,6 +20,7 @@ class Frame:
     t_us: int                  # capture time, microseconds on the station's monotonic clock
     index: int                 # the source's own frame counter (a hardware-triggered camera counts triggers)
     encoder: int | None = None # known only when the source knows it (a recording); else paired by the daemon
+    received_us: int = 0       # when the daemon took it (monotonic): latency is measured from here
 
 
 class CameraSource:

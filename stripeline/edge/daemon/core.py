@@ -72,7 +72,12 @@ class EdgeDaemon:
         self.faults: list[str] = []
         self.pairer = TriggerPairer()
         self.interp = CountInterpolator()
-        self.tracker = PartTracker(config.gate_to_laser, config.padding)
+        # with an MCU the entry gate opens windows; without one (a replay) the laser's own profiles do
+        self.virtual_gates = mcu is None
+        self.padding = max(config.padding, getattr(pipeline, "min_padding_counts", 0))
+        self.ready_delay = getattr(pipeline, "ready_delay_counts", 0)
+        self.tracker = PartTracker(0 if self.virtual_gates else config.gate_to_laser, self.padding)
+        self._seen_high: list[list[int]] = []   # virtual gates: [first, last] count of each part being seen
         self._frames: queue.Queue = queue.Queue(maxsize=config.queue_frames)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -165,6 +170,7 @@ class EdgeDaemon:
     def _capture_loop(self) -> None:
         try:
             for frame in self.source.frames(self._stop):
+                frame.received_us = time.monotonic_ns() // 1000
                 self.counters.frames_captured += 1
                 try:
                     self._frames.put_nowait(frame)
@@ -199,7 +205,12 @@ class EdgeDaemon:
                 break
             if frame is not False:
                 waiting.append((frame, time.monotonic()))
-            self._drain(waiting)
+            try:
+                self._drain(waiting)
+            except Exception as exc:  # a bug on one frame or part must not stop the station silently
+                log.exception("processing failed")
+                self.counters.dropped_processing += 1
+                self.on_fault(f"processing error: {exc!r}")
             if self._stop.is_set() and self._frames.empty():
                 break
         # windows the last frames closed; a part still under the laser when the source ended stays uncut
@@ -224,35 +235,70 @@ class EdgeDaemon:
             self.recorder.write(frame.image, frame.t_us, encoder)
         try:
             profile = self.pipeline.add_frame(frame.image, encoder)
-        except StripelineError as exc:
+        except (StripelineError, ValueError) as exc:
             self.counters.dropped_processing += 1
             self.on_fault(f"pipeline: {exc}")
             return
         self.counters.frames_processed += 1
         self._last_processed = max(self._last_processed, encoder)
         if profile is not None and self.publisher is not None and self.counters.frames_processed % 8 == 0:
-            self.publisher.publish_profile(encoder, profile)   # live view only, decimated; may drop
-        self._cut_ready(encoder, frame.t_us)
+            self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # live view, decimated; may drop
+        if self.virtual_gates and profile is not None:
+            self._virtual_gate(encoder, profile)
+        self._cut_ready(encoder, frame.received_us)
+        if self.counters.frames_processed % 64 == 0 and hasattr(self.pipeline, "forget_before"):
+            self.pipeline.forget_before(self._needed_from(encoder))
+
+    def _virtual_gate(self, encoder: int, profile) -> None:
+        """A replay has no IR gate: profiles that see something above the threshold make the parts; a part's
+        window is where its high points lie on the belt (in counts; belt-fixed, so two parts never blur). A
+        window closes once the leaning sheet has passed its far end (a shadowed stretch does not split it)."""
+        for lo, hi in self.pipeline.part_spans(profile, self.padding):
+            for w in self._seen_high:
+                if lo <= w[1] + self.padding and hi >= w[0] - self.padding:
+                    w[0], w[1] = min(w[0], lo), max(w[1], hi)
+                    break
+            else:
+                self._seen_high.append([lo, hi])
+        for w in [w for w in self._seen_high if encoder - self.ready_delay > w[1] + self.padding]:
+            self._seen_high.remove(w)
+            with self._lock:
+                self.tracker.on_gate(True, w[0])
+                self.tracker.on_gate(False, w[1])
+
+    def _needed_from(self, encoder: int) -> int:
+        with self._lock:
+            starts = [w.start for w in self.tracker.waiting]
+            if self.tracker.open_since is not None:
+                starts.append(self.tracker.open_since + self.tracker.gate_to_laser - self.padding)
+            starts += [w[0] - self.padding for w in self._seen_high]
+        return min(starts + [encoder - self.padding - self.tracker.gate_to_laser])
 
     def _cut_ready(self, encoder: int, t_us: int | None = None) -> None:
         with self._lock:
-            windows = self.tracker.ready(encoder)
+            # a window is complete once the leaning sheet has also passed over its tallest possible top
+            windows = self.tracker.ready(encoder - self.ready_delay)
         for window in windows:
             self._finish_part(window, t_us)
 
     def _finish_part(self, window: PartWindow, closed_t_us: int | None) -> None:
-        cut = self.pipeline.cut(window.start, window.end)
-        if cut is None:
+        cuts = self.pipeline.cut(window.start, window.end)
+        if not cuts:
             # the gates saw something the laser did not (below the height threshold): not a part
             self.counters.empty_windows += 1
             return
-        measurements, patch, hm_meta = cut
+        for measurements, patch, hm_meta in cuts:
+            self._finish_one(window, measurements, patch, hm_meta, closed_t_us)
+
+    def _finish_one(self, window: PartWindow, measurements: dict, patch, hm_meta: dict, closed_t_us) -> None:
         measurements = dict(measurements)
         measurements.update(encoder_start=window.start, encoder_end=window.end,
                             gate_in=window.gate_in, gate_out=window.gate_out)
         reject_at = None
         if measurements.get("decision") != "pass":
-            reject_at = window.centre + self.config.reject_offset
+            # the part's own centre at the laser (several parts may share one gate window)
+            centre = int(measurements.get("centre_count", window.centre))
+            reject_at = centre + self.config.reject_offset
             measurements["reject_at"] = reject_at
         stored = self.store.add(measurements, patch, hm_meta)      # stored before it is published
         if self.publisher is not None:

@@ -56,5 +56,10 @@ class PartTracker:
         return done
 
     @property
+    def open_since(self) -> int | None:
+        """Gate count of a part whose beam is blocked right now (None when clear)."""
+        return self._open
+
+    @property
     def waiting(self) -> list[PartWindow]:
         return list(self._waiting)

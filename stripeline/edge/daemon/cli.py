@@ -1,0 +1,98 @@
+"""CLI for the edge: `stripeline edge run`, `stripeline record`, `stripeline router`."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+from ..publish import add_zenoh_args, close_session, endpoints_from_args, open_session
+
+
+def register(subparsers) -> None:
+    edge = subparsers.add_parser("edge", help="the edge daemon")
+    sub = edge.add_subparsers(dest="edge_command", metavar="ACTION", required=True)
+    run = sub.add_parser("run", help="run a station from its station.toml (examples/station.toml)")
+    run.add_argument("--config", required=True, help="station.toml")
+    run.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    add_zenoh_args(run)
+    run.set_defaults(func=run_edge)
+
+    rec = subparsers.add_parser("record", help="save a live session as a scan recording (replay it with the same pipeline)")
+    rec.add_argument("--config", required=True, help="station.toml whose camera and MCU to record")
+    rec.add_argument("--out", required=True, help="recording directory to create")
+    rec.add_argument("--duration", type=float, default=10.0, help="seconds to record (default 10)")
+    add_zenoh_args(rec)
+    rec.set_defaults(func=run_record)
+
+    router = subparsers.add_parser("router", help="a Zenoh router (Python, mode=router) relaying between stations and hosts")
+    router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    add_zenoh_args(router, listen=["tcp/127.0.0.1:7446"], mode="router")
+    router.set_defaults(func=run_router)
+
+
+def wait_until_stopped(duration: float | None, done: threading.Event | None = None) -> None:
+    """Block until Ctrl-C / SIGTERM, `duration` elapses, or `done` is set; SIGTERM is turned into a clean stop."""
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    end = None if duration is None else time.monotonic() + duration
+    try:
+        while not stop.is_set() and (end is None or time.monotonic() < end) and not (done and done.is_set()):
+            stop.wait(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _overrides(args, config):
+    mode, connect, listen = endpoints_from_args(args)
+    if args.connect is not None:
+        config.connect = connect
+    if args.listen is not None:
+        config.listen = listen
+    if args.mode != "peer":
+        config.zenoh_mode = mode
+    return config
+
+
+def run_edge(args) -> int:
+    from .config import StationConfig
+    from .station import Station
+
+    config = _overrides(args, StationConfig.load(args.config))
+    with Station(config) as station:
+        print(f"edge {config.station}: running (zenoh {config.zenoh_mode}, listen {config.listen}, "
+              f"connect {config.connect}); Ctrl-C stops", flush=True)
+        for warning in station.source.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        wait_until_stopped(args.duration, station.daemon.finished)
+        c = station.daemon.counters
+    print(f"edge {config.station}: stopped after {c.parts} parts, {c.frames_captured} frames "
+          f"({c.dropped_capture} dropped at capture, {c.dropped_processing} at processing)")
+    return 0
+
+
+def run_record(args) -> int:
+    from .config import StationConfig
+    from .station import Station
+
+    config = _overrides(args, StationConfig.load(args.config))
+    with Station(config, record_to=args.out) as station:
+        print(f"recording {config.station} into {args.out} for {args.duration:g} s", flush=True)
+        wait_until_stopped(args.duration, station.daemon.finished)
+        n = station.daemon.counters.frames_processed
+    print(f"recorded {n} frames into {args.out}")
+    return 0
+
+
+def run_router(args) -> int:
+    mode, connect, listen = endpoints_from_args(args)
+    session = open_session(mode, connect, listen)
+    try:
+        print(f"router: listening on {listen}, connected to {connect}; Ctrl-C stops", flush=True)
+        wait_until_stopped(args.duration)
+    finally:
+        close_session(session)
+    return 0

@@ -1,0 +1,102 @@
+"""The daemon's view of the laser pipeline (issue 2's ScanBuilder + parts inspection): frames in, cut parts out."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from ...calibration import Calibration
+from ..laser.scan import ScanBuilder
+from ..parts.classifier import build_classifier
+from ..parts.inspect import inspect_heightmap
+from ..parts.recipe import Recipe
+
+
+class LaserPipeline:
+    """`add_frame(image, encoder)` -> the profile's heights (mm, NaN unseen) on the map's x grid;
+    `cut(start, end)` -> every part the laser saw between those counts: [(record, patch, hm_meta)];
+    `forget_before(count)` frees profiles no window needs any more; `reload(recipe)` swaps the recipe."""
+
+    def __init__(self, calibration: Calibration, recipe_path=None, height_threshold_mm: float = 0.5,
+                 max_part_height_mm: float = 40.0) -> None:
+        self.calibration = calibration
+        self.builder = ScanBuilder(calibration)
+        self.height_threshold_mm = height_threshold_mm
+        mpc = calibration.mm_per_count
+        # The sheet is inclined: a part's top at height h is lit |dy/dz| * h away (along the belt) from where
+        # its foot is, so a window is complete only that many counts after its end has reached the laser.
+        n = self.builder.triangulator.belt_map.rotation @ calibration.laser_plane.normal
+        self.sheet_lean = abs(float(n[2] / n[1]))            # mm along the belt per mm of height
+        self.ready_delay_counts = int(np.ceil(self.sheet_lean * max_part_height_mm / mpc))
+        self._lock = threading.Lock()   # reload comes from a Zenoh command thread
+        self.reload(recipe_path)
+
+    @property
+    def min_padding_counts(self) -> int:
+        """Window padding that keeps a whole part plus its patch border inside the cut (segment padding)."""
+        pad_mm = self.recipe.segmentation.padding_mm + 2 * self.builder.pitch
+        return int(np.ceil(pad_mm / self.calibration.mm_per_count))
+
+    def reload(self, recipe_path=None) -> None:
+        recipe = Recipe.load(recipe_path) if recipe_path else Recipe.default()
+        classifier = build_classifier(recipe)
+        with self._lock:
+            self.recipe, self.classifier = recipe, classifier
+
+    @property
+    def recipe_name(self) -> str:
+        return self.recipe.name
+
+    def add_frame(self, image: np.ndarray, encoder: int):
+        return self.builder.add_frame(image, encoder)
+
+    @staticmethod
+    def live(profile) -> np.ndarray:
+        """The profile's heights (mm, NaN unseen) for the live view."""
+        return profile.z
+
+    def part_spans(self, profile, gap_counts: int) -> list[tuple[int, int]]:
+        """Where this profile's high points lie on the belt, as count ranges (the count at which that belt
+        spot crosses the laser line); points further apart than `gap_counts` are separate parts. Empty when
+        nothing stands above the height threshold (a few columns, not one speckle)."""
+        with np.errstate(invalid="ignore"):
+            high = profile.z > max(self.height_threshold_mm, self.recipe.segmentation.threshold_mm)
+        if np.count_nonzero(high) < 3:
+            return []
+        counts = np.sort(profile.y[high] / self.builder.y_of_encoder(1))
+        breaks = np.flatnonzero(np.diff(counts) > gap_counts)
+        lo = np.concatenate([[0], breaks + 1])
+        hi = np.concatenate([breaks, [len(counts) - 1]])
+        return [(int(np.floor(counts[a])), int(np.ceil(counts[b]))) for a, b in zip(lo, hi) if b - a >= 2]
+
+    def cut(self, start: int, end: int) -> list[tuple[dict, np.ndarray, dict]]:
+        b = self.builder
+        if not b.encoders:
+            return []
+        y0, y1 = sorted((b.y_of_encoder(start), b.y_of_encoder(end)))
+        hm = b.heightmap(y0, y1)
+        with self._lock:
+            recipe, classifier = self.recipe, self.classifier
+        parts = inspect_heightmap(hm, recipe, classifier, profiles=b.profile_spans())
+        # a region cut off by the window's edge is a neighbour's sliver (windows are padded); keep whole ones
+        whole = [p for p in parts if p.region.rows.start > 0 and p.region.rows.stop < hm.z.shape[0]]
+        if parts and not whole:
+            whole = [max(parts, key=lambda p: p.record.get("footprint_mm2", 0.0))]
+        parts = whole
+        out = []
+        for part in parts:
+            record = dict(part.record)
+            record.pop("id", None)          # the store gives the station-wide unique id
+            record["recipe"] = recipe.name
+            # the count at which the footprint's centroid crosses the laser line (belt level): where the
+            # diverter must act, whatever the sheet's lean made the profiles' own counts
+            record["centre_count"] = int(round(part.record["centroid_mm"][1] / b.y_of_encoder(1)))
+            meta = {"pitch_mm": list(part.pitch_mm), "origin_mm": list(part.origin_mm),
+                    "units": "mm above the belt", "frame": "belt-fixed map frame (docs/laser.md)"}
+            out.append((record, np.asarray(part.patch, np.float32), meta))
+        return out
+
+    def forget_before(self, count: int) -> int:
+        """Free profiles before `count`, keeping what a tall part's leaning stripe still needs."""
+        return self.builder.drop_before(self.builder.y_of_encoder(count - self.ready_delay_counts))
