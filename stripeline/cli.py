@@ -9,8 +9,10 @@ from .errors import StripelineError
 # Each module here exposes `register(subparsers)`, adding its subcommands with
 # `set_defaults(func=handler)`; a handler takes the parsed args and returns an exit code.
 COMMAND_MODULES = [
+    "stripeline.edge.laser.cli",
     "stripeline.host.cli",
     "stripeline.edge.devices",
+    "stripeline.edge.daemon.cli",
     "stripeline.edge.calib.cli",
 ]
 

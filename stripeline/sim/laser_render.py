@@ -119,14 +119,22 @@ class LaserRenderer:
         opt = self.options
         width, height = self.calibration.image_size
         _, pixels, brightness = self.trace(belt_position_mm, parts)
-        col = np.rint(pixels[:, 0]).astype(np.int64)
+        # Each sample stands for the stretch of image columns it covers (half-way to its neighbours along
+        # the line), so every surface keeps its own full brightness, also where two surfaces share a column.
+        u = pixels[:, 0]
+        du = np.empty_like(u)
+        du[1:-1] = np.abs(u[2:] - u[:-2]) / 2
+        du[0], du[-1] = np.abs(u[1] - u[0]), np.abs(u[-1] - u[-2])
+        nominal = np.median(du) if len(du) else 0.0
+        coverage = np.minimum(du, 2.0 * nominal)  # a jump at a step is not coverage
+        col = np.rint(u).astype(np.int64)
         keep = (col >= 0) & (col < width) & (pixels[:, 1] > -10) & (pixels[:, 1] < height + 10) & (brightness > 0)
-        col, v, b = col[keep], pixels[keep, 1], brightness[keep]
+        col, v, b, coverage = col[keep], pixels[keep, 1], brightness[keep], coverage[keep]
         if noise and opt.speckle > 0:
             shape = 1.0 / opt.speckle ** 2
             b = b * rng.gamma(shape, 1.0 / shape, size=len(b))
         count = np.bincount(col, minlength=width).astype(float)
-        weight = b / np.maximum(count[col], 1.0)
+        weight = b * coverage
         sigma = opt.stripe_sigma_px
         reach = int(np.ceil(4 * sigma)) + 1
         rows = np.floor(v).astype(np.int64)[:, None] + np.arange(-reach, reach + 1)[None, :]

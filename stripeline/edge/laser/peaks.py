@@ -27,7 +27,12 @@ class PeakParams:
     min_level: float = 12.0  # least peak height above the local background to accept a column
     half_window: int = 3  # CoG window: peak row +- half_window
     max_sigma_px: float = 3.0  # stripe wider than this (second moment) is rejected: a smeared reflection
-    reflection_ratio: float = 0.6  # a second stripe brighter than this share of the first: ambiguous
+    reflection_ratio: float = 0.6  # a second stripe brighter than this share of the first: a double stripe
+    # What a double stripe gives: "reject" (the column is dropped, e.g. shiny parts with reflections), or
+    # the stripe at the lower or higher row when both are clean stripes: on a rig where the stripe moves
+    # to lower rows as height grows, "lower_row" keeps a part's rim where perspective lays the belt's
+    # stripe into the same columns (ScanBuilder picks the side from the calibration).
+    double: str = "reject"
 
 
 class PeakExtractor:
@@ -159,11 +164,51 @@ class PeakExtractor:
                 flat[base + np.minimum(first_block + j, self.n_blocks - 1) * width] = 0
             ratio = (rivals.max(axis=1).reshape(-1) - background) / contrast
             min_level = p.min_level * self.scale
-            valid = (contrast >= min_level) & (sigma2 <= p.max_sigma_px ** 2) & (ratio <= p.reflection_ratio)
+            clean = (contrast >= min_level) & (sigma2 <= p.max_sigma_px ** 2)
+            valid = clean & (ratio <= p.reflection_ratio)
             quality = (1.0 - np.maximum(ratio, 0.0)) * np.minimum(contrast / (4.0 * min_level), 1.0)
+        position = peak_row.reshape(-1) + offset
+        if p.double != "reject":
+            double = np.flatnonzero(clean & (ratio > p.reflection_ratio))
+            if len(double):
+                # The rival stripe's block, then its centre by plain fancy indexing (few columns).
+                f_idx, c_idx = double // width, double % width
+                rival_block = rivals[f_idx, :, c_idx].argmax(axis=1)
+                other, other_ok, other_contrast = self._centre(frames, f_idx, c_idx, rival_block)
+                take_other = (other < position[double]) if p.double == "lower_row" else (other > position[double])
+                take_other &= other_ok
+                position[double] = np.where(take_other, other, position[double])
+                contrast_kept = np.where(take_other, other_contrast, contrast[double])
+                # a double stripe is never as trustworthy as a single one
+                quality[double] = 0.5 * np.minimum(contrast_kept / (4.0 * min_level), 1.0)
+                valid[double] = True
         quality = np.where(valid, quality, 0.0).astype(np.float32).reshape(n, width)
-        position = np.where(valid, peak_row.reshape(-1) + offset, np.nan).astype(np.float32).reshape(n, width)
+        position = np.where(valid, position, np.nan).astype(np.float32).reshape(n, width)
         return position, quality
+
+    def _centre(self, frames: np.ndarray, f_idx: np.ndarray, c_idx: np.ndarray, block: np.ndarray):
+        """Stripe centre (CoG + Gaussian) in given (frame, column, block) places: (position, clean, contrast)."""
+        height = self.shape[0]
+        k, p = self.k, self.params
+        rows = np.minimum(block[:, None] * BLOCK + np.arange(BLOCK)[None, :], height - 1)
+        inside = frames[f_idx[:, None], rows, c_idx[:, None]]
+        peak = np.clip(rows[np.arange(len(rows)), inside.argmax(axis=1)], k, height - 1 - k)
+        win = frames[f_idx[:, None], peak[:, None] + np.arange(-k, k + 1)[None, :], c_idx[:, None]].astype(np.float32)
+        background = np.minimum(win[:, 0], win[:, -1])
+        signal = np.maximum(win - background[:, None], 0.0)
+        offsets = np.arange(-k, k + 1, dtype=np.float32)
+        total = signal.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cog = (signal @ offsets) / total
+            sigma2 = (signal @ (offsets * offsets)) / total - cog * cog
+            logs = np.log(np.maximum(signal[:, k - 1:k + 2], 1e-3))
+            denom = logs[:, 0] - 2.0 * logs[:, 1] + logs[:, 2]
+            gauss = 0.5 * (logs[:, 0] - logs[:, 2]) / denom
+            use_gauss = (denom < 0) & (np.abs(gauss) <= 1.0) & (signal[:, k - 1] > 0) & (signal[:, k + 1] > 0) \
+                & (win[:, k] < self.saturation)
+        contrast = win.max(axis=1) - background
+        clean = (contrast >= p.min_level * self.scale) & (sigma2 <= p.max_sigma_px ** 2)
+        return peak + np.where(use_gauss, gauss, cog), clean, contrast
 
 
 def extract_peaks(image: np.ndarray, params: PeakParams = PeakParams(), along: str = "columns"):

@@ -9,7 +9,7 @@ nearer one's value instead of a blend, so a vertical side stays sharp (wrong in 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -31,6 +31,9 @@ class ScanParams:
     min_quality: float = 0.05  # peaks below this quality are dropped
     along: str = "columns"  # stripe runs across the image ("columns": one peak per column) or down it ("rows")
     peaks: PeakParams = field(default_factory=PeakParams)
+    # double stripes in a column: "auto" keeps the one on the taller surface (side read off the
+    # calibration), or "reject" / "lower_row" / "higher_row" (see PeakParams.double)
+    double: str = "auto"
 
 
 @dataclass
@@ -154,6 +157,14 @@ class ScanBuilder:
         self.x0 = float(np.floor(np.nanmin(x_all) / pitch) * pitch)
         n_x = int(np.ceil((np.nanmax(x_all) - self.x0) / pitch)) + 1
         self.grid_x = self.x0 + pitch * np.arange(n_x)
+        if params.double == "auto":
+            mid = lut_map[:, lut_map.shape[1] // 2, 2]
+            rows = np.flatnonzero(np.isfinite(mid))
+            taller_at_lower_rows = mid[rows[0]] > mid[rows[-1]]
+            double = "lower_row" if taller_at_lower_rows else "higher_row"
+        else:
+            double = params.double
+        self.peak_params = replace(params.peaks, double=double)
         self._extractor: PeakExtractor | None = None
         self.encoders: list[int] = []
         self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float32, NaN none)
@@ -172,7 +183,7 @@ class ScanBuilder:
             if tuple(frames.shape[1:]) != expected:
                 raise ValueError(f"frame of {frames.shape[2]}x{frames.shape[1]} pixels does not match the "
                                  f"calibration's image_size {expected[1]}x{expected[0]}")
-            self._extractor = PeakExtractor(shape, frames.dtype, self.params.peaks)
+            self._extractor = PeakExtractor(shape, frames.dtype, self.peak_params)
         return self._extractor.batch(frames)
 
     def add_frame(self, image: np.ndarray, encoder: int) -> Profile:

@@ -2,9 +2,9 @@
 
 The top surface is the footprint eroded by `top_inset_mm` (edge cells mix wall, belt and top). Its spread
 is the 1st-99th percentile range and its slope the tilt of its least-squares plane. The maximum height of a
-planar top (plane residual below `planar_rms_mm`) is that plane's maximum on the footprint boundary
-(midway between the last cell in and the first out), which the rim's own mixed cells cannot bias; for a
-curved top it is the maximum of the top after a 3x3 mean (noise would bias a raw maximum upwards).
+planar top (plane residual below PLANAR_RMS_MM) is that plane's maximum over the footprint cells that lie
+on it, so neither noise nor the rim's mixed cells bias it; for a curved top it is the maximum of the top
+after a 3x3 mean (noise would bias a raw maximum upwards).
 """
 
 from __future__ import annotations
@@ -57,16 +57,11 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
     slope = math.degrees(math.atan(math.hypot(coef[0], coef[1])))
 
     if rms <= PLANAR_RMS_MM:
-        # boundary midpoints: between each footprint cell and its 4-neighbours outside it
-        padded = np.pad(mask, 1)
-        mids = []
-        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            outside = ~padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
-            edge = mask & outside
-            mids.append(np.column_stack([xx[edge] + dc * px / 2, yy[edge] + dr * py / 2]))
-        mids = np.vstack(mids)
-        plane = (mids[:, 0] - tx.mean()) * coef[0] + (mids[:, 1] - ty.mean()) * coef[1] + coef[2]
-        max_height = float(plane.max())
+        # the plane's maximum over footprint cells that sit on it (not wall, belt or blended rim cells)
+        plane = (xx - tx.mean()) * coef[0] + (yy - ty.mean()) * coef[1] + coef[2]
+        with np.errstate(invalid="ignore"):
+            on_plane = mask & np.isfinite(z) & (np.abs(z - plane) <= max(3.0 * rms, 0.15))
+        max_height = float(plane[on_plane].max()) if on_plane.any() else float(tz.max())
     else:
         weight = top.astype(np.float64)
         num = ndimage.uniform_filter(np.where(top, z, 0.0), 3, mode="constant")

@@ -1,0 +1,103 @@
+"""Commands `stripeline replay` (a recording to measured parts) and `stripeline bench laser` (extraction speed)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ...errors import RecordingError, StripelineError
+from ...recording import Recording
+
+
+def bench_subparsers(subparsers):
+    """The `bench` command's own subparsers, created by whichever area registers first (shared by areas)."""
+    bench = subparsers.choices.get("bench")
+    if bench is None:
+        bench = subparsers.add_parser("bench", help="benchmarks of one area (figures, not assertions)")
+        bench.set_defaults(func=lambda args: bench.print_help() or 2)
+        bench.stripeline_subcommands = bench.add_subparsers(dest="bench_area", metavar="AREA")
+    return bench.stripeline_subcommands
+
+
+def register(subparsers) -> None:
+    rp = subparsers.add_parser("replay", help="reconstruct a laser scan recording: parts, height map, cloud, STL",
+                               description="Reconstruct a scan recording (docs/recording.md) and write scan.json, "
+                                           "heightmap.tiff/.json, cloud.ply and part-<id>.stl to --out.")
+    rp.add_argument("recording", type=Path, help="recording folder (frames/, frames.csv, calibration.json)")
+    rp.add_argument("--out", "-o", type=Path, required=True, help="output folder (created)")
+    rp.add_argument("--recipe", type=Path, default=None, help="recipe TOML (default: the packaged paper-001 recipe)")
+    rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    rp.set_defaults(func=_replay)
+
+    bl = bench_subparsers(subparsers).add_parser("laser", help="peak-extraction speed on frames already in memory")
+    bl.add_argument("--frames", type=Path, required=True, help="a recording folder, or a folder of PNG frames")
+    bl.add_argument("--json", action="store_true", help="print {\"profiles_per_s\", \"frame_shape\", ...} as JSON")
+    bl.add_argument("--seconds", type=float, default=2.0, help="how long to time (default 2 s)")
+    bl.add_argument("--max-frames", type=int, default=64, help="frames loaded into memory (default 64)")
+    bl.set_defaults(func=_bench)
+
+
+def _replay(args) -> int:
+    from ..replay import replay
+
+    scan = replay(args.recording, args.out, args.recipe, progress=not args.quiet)
+    passed = sum(1 for p in scan["parts"] if p["decision"] == "pass")
+    print(f"{args.out}: {scan['frames']} frames, {len(scan['parts'])} parts ({passed} pass)")
+    return 0
+
+
+def load_bench_frames(folder: Path, limit: int) -> np.ndarray:
+    if (folder / "frames.csv").is_file():
+        rec = Recording(folder)
+        frames = [rec.load_frame(i) for i in range(min(limit, len(rec)))]
+    else:
+        paths = sorted(folder.glob("*.png"))[:limit] or sorted((folder / "frames").glob("*.png"))[:limit]
+        if not paths:
+            raise RecordingError(f"{folder}: no PNG frames (give a recording folder or a folder of .png frames)")
+        frames = []
+        for path in paths:
+            image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise RecordingError(f"{path}: not a readable PNG")
+            frames.append(image)
+    if len({f.shape for f in frames}) != 1:
+        raise RecordingError(f"{folder}: frames differ in size; the benchmark needs one frame size")
+    return np.stack(frames)
+
+
+def time_extraction(frames: np.ndarray, seconds: float = 2.0, batch: int = 8) -> dict:
+    """Profiles per second of PeakExtractor.batch on one core over frames in memory."""
+    from .peaks import PeakExtractor
+
+    cv2.setNumThreads(1)
+    extractor = PeakExtractor(frames.shape[1:], frames.dtype)
+    extractor.batch(frames[:batch])  # warm-up: index arrays, caches
+    done, start = 0, time.perf_counter()
+    while True:
+        for i in range(0, len(frames), batch):
+            chunk = frames[i:i + batch]
+            extractor.batch(chunk)
+            done += len(chunk)
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            break
+    return {"profiles_per_s": done / elapsed, "frame_shape": list(frames.shape[1:]), "frames_timed": done,
+            "batch": batch, "threads": 1}
+
+
+def _bench(args) -> int:
+    frames = load_bench_frames(args.frames, args.max_frames)
+    if args.seconds <= 0:
+        raise StripelineError("--seconds must be positive")
+    result = time_extraction(frames, args.seconds)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{result['profiles_per_s']:.0f} profiles/s on {result['frame_shape'][1]}x{result['frame_shape'][0]} frames "
+              f"(one core, batches of {result['batch']})")
+    return 0

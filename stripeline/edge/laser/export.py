@@ -1,0 +1,100 @@
+"""Writers for CAD and viewers: binary PLY point clouds and watertight binary STL meshes of height-map parts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+
+def write_ply(path, points: np.ndarray) -> None:
+    """Binary little-endian PLY of (N, 3) points (float32 x, y, z in mm)."""
+    pts = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment stripeline laser scan, map frame, mm\n"
+        f"element vertex {len(pts)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    )
+    with Path(path).open("wb") as handle:
+        handle.write(header.encode("ascii"))
+        handle.write(pts.tobytes())
+
+
+def read_ply(path) -> np.ndarray:
+    """Points of a PLY written by write_ply (for tests and tools)."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    return np.frombuffer(data[end:], dtype="<f4").reshape(-1, 3)
+
+
+def heightfield_mesh(heights: np.ndarray, mask: np.ndarray, origin, pitch):
+    """Closed triangle mesh (vertices (V, 3), faces (F, 3)) of a part: top surface, walls, flat bottom at z=0.
+
+    heights: (R, C) mm (NaN allowed where mask is False); mask: cells of the part; origin: map (x, y) of
+    cell [0, 0]; pitch: (x, y) mm. Faces wind counter-clockwise seen from outside (outward normals).
+    """
+    mask = np.asarray(mask, dtype=bool)
+    z = np.where(mask, np.nan_to_num(heights, nan=0.0), 0.0)
+    z = np.clip(z, 0.0, None)
+    rows, cols = mask.shape
+    index = -np.ones(mask.shape, dtype=np.int64)
+    index[mask] = np.arange(mask.sum())
+    rr, cc = np.nonzero(mask)
+    top = np.column_stack([origin[0] + cc * pitch[0], origin[1] + rr * pitch[1], z[rr, cc]])
+    # quads whose four corners are all on the part
+    quad = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1] & mask[1:, 1:]
+    qr, qc = np.nonzero(quad)
+    a, b = index[qr, qc], index[qr, qc + 1]
+    c, d = index[qr + 1, qc], index[qr + 1, qc + 1]
+    faces_top = np.vstack([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    n = len(top)
+    bottom = top.copy()
+    bottom[:, 2] = 0.0
+    faces_bottom = faces_top[:, ::-1] + n
+    # boundary edges: used by one top triangle only
+    edges = np.vstack([faces_top[:, [0, 1]], faces_top[:, [1, 2]], faces_top[:, [2, 0]]])
+    key = np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1])
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    boundary = edges[counts[inverse] == 1]
+    ea, eb = boundary[:, 0], boundary[:, 1]
+    walls = np.vstack([np.column_stack([eb, ea, ea + n]), np.column_stack([eb, ea + n, eb + n])])
+    return np.vstack([top, bottom]), np.vstack([faces_top, faces_bottom, walls])
+
+
+def write_stl(path, vertices: np.ndarray, faces: np.ndarray, name: str = "stripeline part") -> None:
+    """Binary STL (mm) of a triangle mesh."""
+    tri = vertices[faces].astype(np.float64)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.divide(normal, length, out=np.zeros_like(normal), where=length > 0)
+    record = np.zeros(len(faces), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    record["n"] = normal
+    record["v"] = tri
+    with Path(path).open("wb") as handle:
+        handle.write(name.encode("ascii", "replace")[:80].ljust(80, b" "))
+        handle.write(np.uint32(len(faces)).tobytes())
+        handle.write(record.tobytes())
+
+
+def read_stl(path):
+    """(vertices per triangle (F, 3, 3), normals (F, 3)) of a binary STL (for tests and tools)."""
+    data = Path(path).read_bytes()
+    count = int(np.frombuffer(data[80:84], "<u4")[0])
+    record = np.frombuffer(data[84:84 + 50 * count], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    return record["v"].astype(np.float64), record["n"].astype(np.float64)
+
+
+def mesh_volume(triangles: np.ndarray) -> float:
+    """Enclosed volume of a closed, outward-wound triangle soup (F, 3, 3) (divergence theorem)."""
+    return float(np.einsum("ij,ij->i", triangles[:, 0], np.cross(triangles[:, 1], triangles[:, 2])).sum() / 6.0)
+
+
+def part_stl(path, patch: np.ndarray, mask: np.ndarray, origin, pitch, stride: int = 2) -> None:
+    """STL of one part from its height-map patch; `stride` thins the grid (CAD needs no 0.2 mm facets)."""
+    seen = np.isfinite(patch) & mask
+    if seen.any() and not seen.all():
+        _, (ri, ci) = ndimage.distance_transform_edt(~seen, return_indices=True)
+        patch = patch[ri, ci]
+    sub = (slice(None, None, stride), slice(None, None, stride))
+    vertices, faces = heightfield_mesh(patch[sub], mask[sub], origin, (pitch[0] * stride, pitch[1] * stride))
+    write_stl(path, vertices, faces)

@@ -1,0 +1,182 @@
+"""`stripeline replay`: a scan recording in, scan.json + height map + point cloud + one STL per part out.
+
+Also takes a still pair (a folder with NAME.png laser-off and NAME_laser.png laser-on, like the ITI
+step-board data): without a calibration there is nothing to triangulate, so it writes the extracted
+centre line in pixels (centreline.csv) from the laser-on minus laser-off difference.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..calibration import Calibration
+from ..errors import RecordingError
+from ..recording import Recording, to_laser_image
+from .laser.export import part_stl, write_ply
+from .laser.peaks import PeakExtractor, PeakParams
+from .laser.scan import ScanBuilder, ScanParams
+from .parts.inspect import inspect_heightmap
+from .parts.recipe import Recipe
+
+BATCH = 16  # frames per extraction batch
+CONSISTENT_WITHIN = 0.10  # paper 001's check: the belt speed stays within +-10 % of its mean
+SPEED_WINDOW_S = 0.25  # speeds are measured over this long (encoder counts are coarse per frame)
+
+
+def belt_velocity(records, mm_per_count: float) -> dict:
+    """Mean, min and max belt speed (mm/s) from the frame log, and whether it kept within +-10 % of the mean."""
+    t = np.array([r.t_us for r in records], dtype=np.float64) * 1e-6
+    pos = np.array([r.encoder for r in records], dtype=np.float64) * mm_per_count
+    if len(t) < 2 or t[-1] <= t[0]:
+        return {"mean_mm_s": 0.0, "min_mm_s": 0.0, "max_mm_s": 0.0, "consistent": False}
+    mean = (pos[-1] - pos[0]) / (t[-1] - t[0])
+    # windowed speeds: from each frame to the first frame at least SPEED_WINDOW_S later
+    j = np.searchsorted(t, t + SPEED_WINDOW_S)
+    ok = j < len(t)
+    if ok.any():
+        speeds = (pos[j[ok]] - pos[ok]) / (t[j[ok]] - t[ok])
+    else:
+        speeds = np.array([mean])
+    lo, hi = float(speeds.min()), float(speeds.max())
+    consistent = bool(mean > 0 and lo >= (1 - CONSISTENT_WITHIN) * mean and hi <= (1 + CONSISTENT_WITHIN) * mean)
+    return {"mean_mm_s": float(mean), "min_mm_s": lo, "max_mm_s": hi, "consistent": consistent}
+
+
+class Progress:
+    """Progress on stderr: a line per ~5 % for long runs (nothing for short ones)."""
+
+    def __init__(self, total: int, enabled: bool = True, label: str = "replay") -> None:
+        self.total, self.label = total, label
+        self.enabled = enabled and total >= 200
+        self.step = max(1, total // 20)
+        self.start = time.monotonic()
+
+    def update(self, done: int) -> None:
+        if self.enabled and (done % self.step < BATCH or done == self.total):
+            rate = done / max(time.monotonic() - self.start, 1e-9)
+            print(f"{self.label}: {done}/{self.total} frames ({rate:.0f} frames/s)", file=sys.stderr, flush=True)
+
+
+def load_frames_batch(recording: Recording, start: int, stop: int) -> np.ndarray:
+    frames = [recording.load_frame(i) for i in range(start, stop)]
+    shapes = {f.shape for f in frames}
+    dtypes = {f.dtype for f in frames}
+    if len(shapes) > 1 or len(dtypes) > 1:
+        first = frames[0]
+        for i, f in enumerate(frames):
+            if f.shape != first.shape or f.dtype != first.dtype:
+                rec = recording.records[start + i]
+                raise RecordingError(f"{recording.frame_path(rec.index)}: frame {rec.index} is {f.shape} {f.dtype}, "
+                                     f"earlier frames are {first.shape} {first.dtype}")
+    return np.stack(frames)
+
+
+def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: ScanParams = ScanParams()) -> dict:
+    """Reconstruct a recording (or a still pair) into out_dir; returns the scan.json contents."""
+    rec_dir, out_dir = Path(rec_dir), Path(out_dir)
+    if rec_dir.is_dir() and not (rec_dir / "frames.csv").exists() and find_still_pair(rec_dir):
+        return replay_still_pair(rec_dir, out_dir)
+    recording = Recording(rec_dir)
+    calibration = Calibration.load(recording.calibration_path)
+    recipe = Recipe.load(recipe_path) if recipe_path else Recipe.default()
+    width, height = calibration.image_size
+    first = recording.load_frame(0)
+    if first.shape != (height, width):
+        raise RecordingError(f"{recording.frame_path(recording.records[0].index)}: frame is {first.shape[1]}x{first.shape[0]} "
+                             f"but calibration.json says image_size {width}x{height}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    builder = ScanBuilder(calibration, params)
+    meter = Progress(len(recording), progress)
+    cloud = []
+    for start in range(0, len(recording), BATCH):
+        stop = min(start + BATCH, len(recording))
+        frames = load_frames_batch(recording, start, stop)
+        encoders = [r.encoder for r in recording.records[start:stop]]
+        for profile in builder.add_frames(frames, encoders):
+            v = profile.valid
+            cloud.append(np.column_stack([profile.x[v], profile.y[v], profile.z[v]]).astype(np.float32))
+        meter.update(stop)
+    heightmap = builder.heightmap()
+    parts = inspect_heightmap(heightmap, recipe, profiles=builder.profile_spans())
+    heightmap.save(out_dir)
+    write_ply(out_dir / "cloud.ply", np.vstack(cloud) if cloud else np.zeros((0, 3), np.float32))
+    for part in parts:
+        part_stl(out_dir / f"part-{part.record['id']}.stl", part.patch, part.region.mask, part.origin_mm, part.pitch_mm)
+    scan = {
+        "frames": len(recording),
+        "profiles": int(sum(1 for z in builder.profile_spans()[2] if np.isfinite(z).any())),
+        "points": int(sum(len(c) for c in cloud)),
+        "velocity": belt_velocity(recording.records, calibration.mm_per_count),
+        "recipe": recipe.name,
+        "parts": [p.record for p in parts],
+    }
+    (out_dir / "scan.json").write_text(json.dumps(scan, indent=2) + "\n")
+    return scan
+
+
+# ---- still pairs (laser off / on) ---------------------------------------------------------------
+
+def find_still_pair(folder: Path):
+    """(laser_off, laser_on) PNG paths for NAME.png + NAME_laser.png in folder, or None."""
+    for on in sorted(folder.glob("*_laser.png")):
+        off = on.with_name(on.name[: -len("_laser.png")] + ".png")
+        if off.is_file():
+            return off, on
+    return None
+
+
+def still_pair_centreline(off_path: Path, on_path: Path, params: PeakParams = PeakParams(min_level=20.0)):
+    """Sub-pixel laser centre from laser-on minus laser-off (red channel): (line index, position, quality).
+
+    The line's orientation is read off the difference image: mostly vertical lines are extracted per row.
+    """
+    images = []
+    for path in (off_path, on_path):
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise RecordingError(f"{path}: not a readable PNG")
+        images.append(to_laser_image(image, "red"))
+    off, on = images
+    if off.shape != on.shape:
+        raise RecordingError(f"{on_path}: {on.shape} does not match the laser-off image {off.shape}")
+    # the difference keeps only the laser: board print and room light cancel
+    diff = cv2.subtract(on, off)
+    ys, xs = np.nonzero(diff > params.min_level)
+    along = "rows" if len(ys) and np.ptp(ys) > np.ptp(xs) else "columns"
+    img = cv2.transpose(diff) if along == "rows" else diff
+    position, quality = PeakExtractor(img.shape, img.dtype, params)(np.ascontiguousarray(img))
+    return along, position, quality
+
+
+def replay_still_pair(folder: Path, out_dir: Path) -> dict:
+    off, on = find_still_pair(folder)
+    along, position, quality = still_pair_centreline(off, on)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    valid = np.isfinite(position)
+    with (out_dir / "centreline.csv").open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["u", "v", "quality"])
+        for i in np.flatnonzero(valid):
+            u, v = (float(position[i]), float(i)) if along == "rows" else (float(i), float(position[i]))
+            writer.writerow([f"{u:.3f}", f"{v:.3f}", f"{float(quality[i]):.3f}"])
+    scan = {
+        "frames": 1,
+        "profiles": 1,
+        "mode": "still-pair",
+        "calibrated": False,
+        "laser_off": off.name,
+        "laser_on": on.name,
+        "line_along": along,
+        "points": int(valid.sum()),
+        "parts": [],
+        "note": "no calibration.json: centre line in pixels only (centreline.csv); nothing triangulated",
+    }
+    (out_dir / "scan.json").write_text(json.dumps(scan, indent=2) + "\n")
+    return scan
