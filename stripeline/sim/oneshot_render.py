@@ -303,7 +303,9 @@ def _albedo(scene: Scene, idx):
 
 def _finish(scene: Scene, lin_rgb: np.ndarray, cam: Device, ss: int, seed: int) -> np.ndarray:
     """Linear camera samples to the 8-bit picture: pixel integration, optics blur, gamma, noise."""
-    img = lin_rgb.reshape(cam.v_pixels, ss, cam.h_pixels, ss, 3).mean(axis=(1, 3))
+    img = lin_rgb.reshape(cam.v_pixels * ss, cam.h_pixels * ss, 3)
+    if ss > 1:  # pixel integration: the mean of each ss x ss block
+        img = cv2.resize(img, (cam.h_pixels, cam.v_pixels), interpolation=cv2.INTER_AREA)
     if scene.camera_blur > 0:
         img = cv2.GaussianBlur(img, (0, 0), scene.camera_blur)
     img = np.clip(img * scene.gain, 0, 1) ** (1.0 / scene.gamma) * 255.0
@@ -320,7 +322,7 @@ def _linear_pattern(scene: Scene, pattern_rgb: np.ndarray) -> np.ndarray:
 
 
 def render(rig: Rig, scene: Scene, pattern_rgb: np.ndarray, which: str = "cam1",
-           depth_map=None) -> Capture:
+           depth_map=None, truth: bool = True) -> Capture:
     """Render what camera `which` sees of `scene` lit by the projector showing `pattern_rgb` (RGB uint8)."""
     cam = getattr(rig, which)
     proj = rig.projector
@@ -335,6 +337,8 @@ def render(rig: Rig, scene: Scene, pattern_rgb: np.ndarray, which: str = "cam1",
     light = _sample_pattern(lin, smp) @ np.asarray(scene.crosstalk, np.float32).T
     col = _albedo(scene, smp.idx) * (light + np.asarray(scene.ambient, np.float32))
     image = _finish(scene, col, cam, ss, scene.seed + (0 if which == "cam1" else 7919))
+    if not truth:
+        return Capture(image, None, None, None)
     # Ground truth at the pixel centres (one ray each).
     gt = _samples(rig, scene, cam, 1, depth_map)
     shape = (cam.v_pixels, cam.h_pixels)
@@ -350,9 +354,12 @@ def true_depth(scene: Scene, dev: Device, nx, ny):
 
 
 # --- calibration captures: a 9 x 9 dot grid on a flat panel at known heights ------------------------------
-def dot_grid(cols: int = 9, rows: int = 9, width: int = 1024, height: int = 768, step_x: float = 100.0,
-             step_y: float = 75.0):
-    """Projector pixel coordinates (row-major) of a dot grid centred on the projector's centre."""
+def dot_grid(cols: int = 9, rows: int = 9, width: int = 1024, height: int = 768, step_x: float = 80.0,
+             step_y: float = 60.0):
+    """Projector pixel coordinates (row-major) of a dot grid centred on the projector's centre.
+
+    The default spacing keeps all 81 dots inside both cameras of the nominal rig from 0 to 150 mm.
+    """
     xs = width / 2 + (np.arange(cols) - (cols - 1) / 2) * step_x
     ys = height / 2 + (np.arange(rows) - (rows - 1) / 2) * step_y
     gx, gy = np.meshgrid(xs, ys)
@@ -362,15 +369,16 @@ def dot_grid(cols: int = 9, rows: int = 9, width: int = 1024, height: int = 768,
 def dot_pattern(points, width: int = 1024, height: int = 768, radius: float = 5.0) -> np.ndarray:
     """An anti-aliased white-dot projector image (RGB uint8) with dots centred on `points`."""
     ss = 4
-    yy, xx = np.mgrid[0:height * ss, 0:width * ss]
-    img = np.zeros((height * ss, width * ss), np.float32)
+    img = np.zeros((height, width), np.float32)
     for px, py in points:
-        x0, x1 = int((px - radius - 1) * ss), int((px + radius + 1) * ss)
-        y0, y1 = int((py - radius - 1) * ss), int((py + radius + 1) * ss)
-        sx = (xx[y0:y1, x0:x1] + 0.5) / ss - px
-        sy = (yy[y0:y1, x0:x1] + 0.5) / ss - py
-        img[y0:y1, x0:x1] = np.maximum(img[y0:y1, x0:x1], (sx * sx + sy * sy <= radius * radius))
-    img = img.reshape(height, ss, width, ss).mean(axis=(1, 3))
+        x0, x1 = max(0, int(px - radius - 2)), min(width, int(px + radius + 3))
+        y0, y1 = max(0, int(py - radius - 2)), min(height, int(py + radius + 3))
+        # Coverage of each pixel by the disc, from ss x ss samples inside it.
+        sx = x0 + (np.arange((x1 - x0) * ss) + 0.5) / ss - px
+        sy = y0 + (np.arange((y1 - y0) * ss) + 0.5) / ss - py
+        inside = (sx[None, :] ** 2 + sy[:, None] ** 2) <= radius * radius
+        cover = inside.reshape(y1 - y0, ss, x1 - x0, ss).mean(axis=(1, 3))
+        img[y0:y1, x0:x1] = np.maximum(img[y0:y1, x0:x1], cover)
     return np.repeat((img * 255).round().astype(np.uint8)[:, :, None], 3, axis=2)
 
 
@@ -387,11 +395,11 @@ def render_dot_captures(rig: Rig, out_dir, heights, grid=None, noise: float = 2.
     for i, z in enumerate(heights):
         normal = (-tilt[0], -tilt[1], 1.0)
         scene = Scene([Plane((0.0, 0.0, float(z)), normal, (0.85, 0.85, 0.85))], noise=noise,
-                      seed=seed + 31 * i, supersample=2)
+                      seed=seed + 31 * i, supersample=1)
         dm = projector_depth(rig, scene)
         view = {"z": float(z)}
         for cam in ("cam1", "cam2"):
-            cap = render(rig, scene, pattern, cam, dm)
+            cap = render(rig, scene, pattern, cam, dm, truth=False)
             name = f"{cam}_z{i:02d}.png"
             cv2.imwrite(str(out / name), cv2.cvtColor(cap.image, cv2.COLOR_RGB2BGR))
             view[cam] = name

@@ -21,6 +21,14 @@ class RigError(StripelineError):
     """A rig file (the 27 parameters and the sensor geometry) is missing, malformed or implausible."""
 
 
+def rowmul(v: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """v @ m for many 3-vectors v (..., 3) and one 3x3 m, as three broadcast multiply-adds.
+
+    NumPy's matmul is slow for a tall (N, 3) by (3, 3) product; this is several times faster.
+    """
+    return v[..., 0:1] * m[0] + v[..., 1:2] * m[1] + v[..., 2:3] * m[2]
+
+
 def rotation(psi: float, phi: float, theta: float) -> np.ndarray:
     """Eq. (6): R = Rz(theta) @ Rx(psi) @ Ry(phi); rotates device coordinates into world coordinates."""
     ct, st = math.cos(theta), math.sin(theta)
@@ -99,8 +107,9 @@ class Device:
         s = 1.0 + r2 * (self.k1 + self.k2 * r2)
         return xd * s, yd * s
 
-    def distort(self, xu, yu, iterations: int = 6):
-        """Inverse of eq. (4) by Newton's method on the radius (vectorised; exact to ~1e-12 mm)."""
+    def distort(self, xu, yu, iterations: int = 4):
+        """Inverse of eq. (4) by Newton's method on the radius (vectorised; converges quadratically, so
+        four steps reach ~1e-12 mm for lenses like the paper's, |k1 r^2| < 0.05)."""
         xu = np.asarray(xu, float)
         yu = np.asarray(yu, float)
         ru = np.hypot(xu, yu)
@@ -120,12 +129,12 @@ class Device:
         xd, yd = self.pixel_to_sensor(nx, ny)
         xu, yu = self.undistort(xd, yd)
         v = np.stack([xu, yu, np.full_like(xu, self.f)], axis=-1)
-        d = -(v @ self.R.T)  # the scene lies opposite the sensor point, through the centre
+        d = -rowmul(v, self.R.T)  # the scene lies opposite the sensor point, through the centre
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
     def to_device(self, pts):
         """World points (..., 3) to device coordinates (z negative in front of the device)."""
-        return (np.asarray(pts, float) - self.centre) @ self.R
+        return rowmul(np.asarray(pts, float) - self.centre, self.R)
 
     def project_undistorted(self, pts):
         """World points to undistorted sensor mm (xu, yu) and the device depth (positive in front)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import Device
+from .model import Device, rowmul
 
 
 class StripeSurfaces:
@@ -32,7 +32,7 @@ class StripeSurfaces:
     def ray_setup(self, origin, dirs):
         """Projector-frame origin A (3,) and directions B (N, 3) of camera rays, for `depth`."""
         p = self.projector
-        return (np.asarray(origin, float) - p.centre) @ p.R, np.asarray(dirs, float) @ p.R
+        return (np.asarray(origin, float) - p.centre) @ p.R, rowmul(np.asarray(dirs, float), p.R)
 
     def depth(self, A, B, j, iterations: int = 3):
         """Distance t along each ray (B broadcast against stripe indices j) to stripe j's surface.
