@@ -75,6 +75,7 @@ def register(subparsers) -> None:
     p = steps.add_parser("check", help="validate a calibration file: what is missing or implausible")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
+    p.add_argument("--quiet", action="store_true", help="accepted for symmetry; check prints no progress")
     p.set_defaults(func=_check)
 
 

@@ -9,13 +9,14 @@ import numpy as np
 TOPHAT_PX = 21
 
 
-def laser_signal(on: np.ndarray, off: np.ndarray | None = None) -> np.ndarray:
+def laser_signal(on: np.ndarray, off: np.ndarray | None = None, albedo: np.ndarray | None = None) -> np.ndarray:
     """A float image in which the laser is bright and the board is (nearly) zero.
 
     With a laser-off image of the same pose the difference is exact (red channel for colour). Without
-    one, colour images use the red excess over green and blue, which the neutral print does not have;
-    greyscale images use a white top-hat, which keeps only structures narrower than TOPHAT_PX, so a
-    black-and-white chessboard's squares vanish and the line stays.
+    one, colour images use the red excess over green and blue, which the neutral print does not have.
+    Greyscale images without one need the print's expected albedo (board_view.board_albedo): black and
+    white areas each get their own smooth background, and the edges between them are left out; without
+    it a white top-hat keeps whatever is narrower than TOPHAT_PX (the line, but also corner tips).
     """
     on = on.astype(np.float32)
     if off is not None:
@@ -31,8 +32,29 @@ def laser_signal(on: np.ndarray, off: np.ndarray | None = None) -> np.ndarray:
         # Where the red channel saturates the excess shrinks; the top-hat of red recovers those pixels.
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TOPHAT_PX, TOPHAT_PX))
         return np.maximum(excess, 0.5 * cv2.morphologyEx(r, cv2.MORPH_TOPHAT, kernel) * (excess > 0))
+    if albedo is not None:
+        return _print_removed(on, albedo)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TOPHAT_PX, TOPHAT_PX))
     return cv2.morphologyEx(on, cv2.MORPH_TOPHAT, kernel)
+
+
+def _print_removed(grey: np.ndarray, albedo: np.ndarray, sigma: float = 6.0) -> np.ndarray:
+    """grey minus the local level of its own print class (black or white), zero on edges and off the board."""
+    a = cv2.GaussianBlur(np.nan_to_num(albedo, nan=0.5), (0, 0), 1.0)
+    a[np.isnan(albedo)] = 0.5
+    out = np.zeros_like(grey)
+    for cls in (a < 0.12, a > 0.88):
+        mask = cls.copy()
+        for _ in range(2):
+            # Normalised convolution: the mean of this class's pixels nearby; the second pass leaves out
+            # the laser pixels the first one found, so the line does not raise its own background.
+            m = mask.astype(np.float32)
+            level = cv2.GaussianBlur(grey * m, (0, 0), sigma) / np.maximum(cv2.GaussianBlur(m, (0, 0), sigma), 1e-6)
+            resid = grey - level
+            spread = 1.4826 * float(np.median(np.abs(resid[cls]))) if np.any(cls) else 0.0
+            mask = cls & (resid < 3 * spread + 1.0)
+        out = np.where(cls, resid, out)
+    return np.clip(out, 0, None)
 
 
 def line_centres(signal: np.ndarray, mask: np.ndarray | None = None, *, min_peak: float | None = None,

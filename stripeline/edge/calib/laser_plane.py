@@ -12,6 +12,7 @@ import numpy as np
 from ...calibration import Calibration, Plane, intersect_plane
 from ...errors import StripelineError
 from .board import Board
+from .board_view import board_albedo
 from .detect import detect, load_image
 from .laser_line import laser_signal, line_centres
 from .plane_fit import PlaneFitError, fit_plane
@@ -64,8 +65,11 @@ def laser_points_on_board(on: np.ndarray, off: np.ndarray | None, board: Board, 
     # Only pixels inside the corners' hull are certainly on the board plane.
     cv2.fillConvexPoly(mask, cv2.convexHull(det.image_points.astype(np.int32)), 1)
     mask = cv2.erode(mask, np.ones((5, 5), np.uint8)).astype(bool)
+    albedo = None
+    if off is None and on.ndim == 2:
+        albedo = board_albedo(board, pose.rotation, pose.translation, calib, on.shape)
     try:
-        signal = laser_signal(on, off)
+        signal = laser_signal(on, off, albedo)
     except ValueError as exc:
         raise LaserPlaneError(f"{name}: {exc}") from None
     centres = line_centres(signal, mask)
@@ -75,7 +79,7 @@ def laser_points_on_board(on: np.ndarray, off: np.ndarray | None, board: Board, 
     pts = intersect_plane(calib.rays(centres), pose.plane)
     board_xy = (pts - pose.translation) @ pose.rotation[:, :2]
     inl = _line_inliers(board_xy, line_threshold_mm, rng)
-    if inl.sum() < MIN_LINE_POINTS:
+    if inl.sum() < max(MIN_LINE_POINTS, len(inl) // 2):
         raise PoseError(f"{name}: the laser points on the board are not a straight line (only {inl.sum()} of "
                         f"{len(inl)} within {line_threshold_mm} mm of one); is something on the plate?")
     c = board_xy[inl].mean(axis=0)
