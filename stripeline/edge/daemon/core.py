@@ -213,8 +213,14 @@ class EdgeDaemon:
                 self.on_fault(f"processing error: {exc!r}")
             if self._stop.is_set() and self._frames.empty():
                 break
-        # windows the last frames closed; a part still under the laser when the source ended stays uncut
-        self._cut_ready(self._last_processed)
+        if not self._stop.is_set():
+            # the source ran out (a recording's end): nothing more will come, so cut what was seen
+            with self._lock:
+                for w in self._seen_high:
+                    self.tracker.on_gate(True, w[0])
+                    self.tracker.on_gate(False, w[1])
+                self._seen_high = []
+            self._cut_ready(10**15)
         self.finished.set()
 
     def _drain(self, waiting, final: bool = False) -> None:
