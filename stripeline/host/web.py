@@ -155,3 +155,42 @@ async def serve(model: HostModel, host: str, port: int, stop: asyncio.Event | No
         await (stop.wait() if stop is not None else asyncio.Event().wait())
     finally:
         await runner.cleanup()
+
+
+class WebServerThread:
+    """The dashboard on its own event loop in a background thread (the demo; tests): `.url`, `.close()`."""
+
+    def __init__(self, model: HostModel, host: str = "127.0.0.1", port: int = 8080, timeout: float = 10.0) -> None:
+        import threading
+
+        self.url: str | None = None
+        self._error: BaseException | None = None
+        self._ready = threading.Event()
+        self._loop = asyncio.new_event_loop()
+        self._stop: asyncio.Event | None = None
+        self._thread = threading.Thread(target=self._run, args=(model, host, port), name="dashboard", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout):
+            raise RuntimeError("the dashboard did not start")
+        if self._error is not None:
+            raise self._error
+
+    def _run(self, model, host, port) -> None:
+        asyncio.set_event_loop(self._loop)
+        self._stop = asyncio.Event()
+
+        def ready(url):
+            self.url = url
+            self._ready.set()
+        try:
+            self._loop.run_until_complete(serve(model, host, port, self._stop, ready))
+        except BaseException as exc:  # reported to the starting thread
+            self._error = exc
+            self._ready.set()
+        finally:
+            self._loop.close()
+
+    def close(self, timeout: float = 10.0) -> None:
+        if self._stop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(timeout)

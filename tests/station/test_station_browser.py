@@ -1,7 +1,6 @@
 """The web dashboard in real headless Chromium: loads, shows parts live as they are measured, refuses a command
 without the token, shows a station going offline."""
 
-import asyncio
 import shutil
 import sys
 import tempfile
@@ -17,7 +16,7 @@ from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402
 from stripeline.edge.publish import close_session, open_session  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
 from stripeline.host.model import HostModel  # noqa: E402
-from stripeline.host.web import serve  # noqa: E402
+from stripeline.host.web import WebServerThread  # noqa: E402
 
 pytestmark = pytest.mark.browser
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -38,32 +37,6 @@ def chrome(profile_dir):
     return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
 
 
-class WebThread:
-    """The dashboard server on its own event loop in a thread, stoppable from the test."""
-
-    def __init__(self, model, port):
-        self.url = None
-        self._ready = threading.Event()
-        self._loop = asyncio.new_event_loop()
-        self._stop = None
-        self._thread = threading.Thread(target=self._run, args=(model, port), daemon=True)
-        self._thread.start()
-        assert self._ready.wait(10), "dashboard did not start"
-
-    def _run(self, model, port):
-        asyncio.set_event_loop(self._loop)
-        self._stop = asyncio.Event()
-
-        def ready(url):
-            self.url = url
-            self._ready.set()
-        self._loop.run_until_complete(serve(model, "127.0.0.1", port, self._stop, ready))
-
-    def close(self):
-        self._loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(10)
-
-
 @pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
 def test_dashboard_in_headless_chromium(tmp_path):
     from selenium.webdriver.common.by import By
@@ -74,7 +47,7 @@ def test_dashboard_in_headless_chromium(tmp_path):
     host = open_session(connect=[ep])
     pub = edge_publisher(edge, "web1", store)
     model = HostModel(host).start()
-    web = WebThread(model, 18431)
+    web = WebServerThread(model, "127.0.0.1", 18431)
     driver = None
     stop_feed = threading.Event()
 

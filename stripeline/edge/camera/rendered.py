@@ -21,8 +21,11 @@ class RenderedSource(CameraSource):
 
     hardware_triggered = True
 
-    def __init__(self, render: Callable[[float, list], np.ndarray] | None = None, queue_size: int = 32) -> None:
+    def __init__(self, render: Callable[[float, list], np.ndarray] | None = None, queue_size: int = 32,
+                 block: bool = False) -> None:
         self.render = render
+        # block=True: a simulation that need not keep real time waits for the camera instead of losing frames
+        self.block = block
         self._exposures: queue.Queue = queue.Queue(maxsize=queue_size)
         self.dropped = 0
         self._inflight = 0      # an exposure being rendered or handed over
@@ -30,8 +33,12 @@ class RenderedSource(CameraSource):
         self.warnings = []
 
     def trigger(self, index: int, belt_position_mm: float, parts: list) -> None:
+        item = (int(index), float(belt_position_mm), parts, time.monotonic_ns() // 1000)
         try:
-            self._exposures.put_nowait((int(index), float(belt_position_mm), parts, time.monotonic_ns() // 1000))
+            if self.block:
+                self._exposures.put(item, timeout=5.0)
+            else:
+                self._exposures.put_nowait(item)
         except queue.Full:
             self.dropped += 1
 

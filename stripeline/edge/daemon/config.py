@@ -34,6 +34,8 @@ class StationConfig:
     gate_to_laser: int = 0             # encoder counts from the entry gate's beam to the laser line
     padding: int = 0                   # counts added each side of a gate window before cutting
     heartbeat_s: float = 0.2
+    duty: int = 128                    # motor PWM duty 1..255 when started
+    autostart: bool = True             # start the belt when the daemon starts (else wait for cmd/start)
     queue_frames: int = 64
     height_threshold_mm: float = 0.5
     source: Path | None = None         # the file it came from (relative paths resolve against its folder)
@@ -100,5 +102,12 @@ class StationConfig:
             store=rel(data.get("store", f"var/{station}.sqlite")), token=token,
             zenoh_mode=zen.get("mode", "peer"), listen=list(zen.get("listen", [])), connect=list(zen.get("connect", [])),
             heartbeat_s=float(mcu.get("heartbeat_s", 0.2)),
+            duty=_duty(mcu.get("duty", 128), where), autostart=bool(mcu.get("autostart", True)),
             queue_frames=int(proc.get("queue_frames", 64)), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
             source=path, raw=data, **ints)
+
+
+def _duty(value, where: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 255:
+        raise ConfigError(f"{where}: 'mcu.duty' must be a whole number 1..255 (motor PWM), got {value!r}")
+    return value

@@ -1,0 +1,231 @@
+"""`stripeline demo`: the whole simulated station: firmware in s51 with the plant, live renderer, edge daemon, dashboard."""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+import random
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+DEMO_ENDPOINT = "tcp/127.0.0.1:7447"
+DEMO_TOKEN = "demo-token-change-me"
+
+
+@dataclass(frozen=True)
+class DemoGeometry:
+    """Where things are along the belt (plant belt coordinates, mm) and how fast it runs."""
+
+    laser_mm: float = 110.0          # the laser line, between IR gate A (60 mm) and gate B (160 mm)
+    diverter_mm: float = 310.0       # the reject diverter, downstream of the laser
+    speed_mm_s: float = 30.0
+    trigger_interval: int = 6        # counts between camera triggers (1.13 mm at 5.3 counts/mm)
+    image_size: tuple = (376, 240)   # half of paper 001's 752x480 at twice the pixel footprint: renders in ~15 ms
+    mm_per_px: float = 0.42
+    gap_mm: tuple = (25.0, 45.0)     # free belt between parts, uniform
+
+
+def random_parts(n: int, rng: random.Random, defect_rate: float = 0.1):
+    """Parts of the three default classes in random order (paper 001's cylinders: flat, low slope, steep slope),
+    with a few defective ones (too low: fail the recipe's max_height_mm limit). Returns PartSpec-style dicts."""
+    out = []
+    for _ in range(n):
+        kind = rng.choice(("flat", "low-slope", "steep-slope"))
+        radius = rng.uniform(16.0, 19.0)
+        spec = {"kind": "cylinder", "x_mm": rng.uniform(-10.0, 10.0), "radius_mm": radius,
+                "slope_dir_deg": rng.uniform(0.0, 360.0)}
+        if kind == "flat":
+            spec.update(height_mm=rng.uniform(18.0, 22.0), slope_deg=rng.uniform(0.0, 2.0))
+        elif kind == "low-slope":
+            spec.update(height_mm=rng.uniform(20.0, 24.0), slope_deg=rng.uniform(9.0, 16.0))
+        else:
+            spec.update(height_mm=rng.uniform(22.0, 26.0), slope_deg=rng.uniform(28.0, 34.0))
+        if rng.random() < defect_rate:
+            # a part that came out of the press far too thin: flat, but below the 3 mm minimum height
+            spec.update(height_mm=rng.uniform(2.0, 2.6), slope_deg=0.0)
+        out.append(spec)
+    return out
+
+
+class DemoScene:
+    """The plant scenario and the renderer's view of the same parts, kept in one place so they agree."""
+
+    def __init__(self, n_parts: int = 2000, seed: int = 1, geometry: DemoGeometry = DemoGeometry()) -> None:
+        from .sim.laser_parts import PartSpec, class_for_top_range
+        from .sim.laser_scene import paper_calibration
+        from .sim.plant import Part, Scenario
+
+        self.geometry = g = geometry
+        rng = random.Random(seed)
+        specs = random_parts(n_parts, rng)
+        parts, self.truth = [], []
+        for i, spec in enumerate(specs):
+            shape = PartSpec(y_mm=0.0, **spec)
+            x0, x1, y0, y1 = shape.bounds()
+            parts.append(Part(length_mm=y1 - y0, gap_mm=rng.uniform(*g.gap_mm), payload={"index": i, **spec}))
+            t = shape.truth()
+            self.truth.append({"index": i, "class": class_for_top_range(t["top_range_mm"]), **t})
+        # the first part starts just upstream of gate A, so the belt is busy within a few seconds
+        self.scenario = Scenario(parts=parts, start_mm=40.0, speed_max_mm_s=200.0, seed=seed)
+        self.counts_per_mm = self.scenario.counts_per_mm
+        self.calibration = paper_calibration(image_size=g.image_size, mm_per_px=g.mm_per_px,
+                                             mm_per_count=1.0 / self.counts_per_mm)
+        # Each part in the renderer's belt-fixed map frame: map y = Y is under the laser when the belt has
+        # travelled Y mm, i.e. when the part's centre reaches the laser line.
+        fronts, f = [], self.scenario.start_mm
+        for p in parts:
+            fronts.append(f)
+            f -= p.length_mm + p.gap_mm
+        self.fronts0 = fronts
+        self.specs = []
+        for p, f0, spec in zip(parts, fronts, specs):
+            y = g.laser_mm - f0 + p.length_mm / 2
+            self.specs.append(PartSpec(y_mm=y, **spec))
+        self._ys = [s.y_mm for s in self.specs]
+        self.gate_to_laser = int(round((g.laser_mm - self.scenario.gate_a_mm) * self.counts_per_mm))
+        self.reject_offset = int(round((g.diverter_mm - g.laser_mm) * self.counts_per_mm))
+        self._renderer = None
+        self._rng = None
+
+    @property
+    def duty(self) -> int:
+        return max(1, min(255, round(255 * self.geometry.speed_mm_s / self.scenario.speed_max_mm_s)))
+
+    def parts_near(self, belt_mm: float, reach_mm: float = 60.0):
+        lo = bisect.bisect_left(self._ys, belt_mm - reach_mm)
+        hi = bisect.bisect_right(self._ys, belt_mm + reach_mm)
+        return self.specs[lo:hi]
+
+    def render(self, belt_mm: float, _parts=None):
+        """The camera frame when the belt has travelled belt_mm (runs in the daemon's capture thread)."""
+        if self._renderer is None:
+            import numpy as np
+
+            from .calibration import Calibration
+            from .sim.laser_render import LaserRenderer
+            self._renderer = LaserRenderer(Calibration.from_dict(self.calibration))
+            self._rng = np.random.default_rng(7)
+        return self._renderer.render(belt_mm, self.parts_near(belt_mm), self._rng)
+
+    def part_centre_at(self, index: int, belt_mm: float) -> float:
+        """Belt coordinate (mm) of part `index`'s centre when the belt has travelled belt_mm."""
+        return self.fronts0[index] + belt_mm - self.scenario.parts[index].length_mm / 2
+
+    def station_config(self, workdir: Path, mcu_url: str, listen=(DEMO_ENDPOINT,), connect=(), mode="peer",
+                       store: Path | None = None):
+        from .edge.daemon.config import StationConfig
+
+        calib_path = workdir / "calibration.json"
+        calib_path.write_text(json.dumps(self.calibration, indent=2) + "\n")
+        return StationConfig.from_dict({
+            "station": "demo1",
+            "calibration": str(calib_path),
+            "store": str(store or workdir / "demo1.sqlite"),
+            "mcu": {"url": mcu_url, "trigger_interval": self.geometry.trigger_interval,
+                    "gate_to_laser": self.gate_to_laser, "reject_offset": self.reject_offset,
+                    "padding": 10, "duty": self.duty},
+            "camera": {"source": "renderer"},
+            "processing": {"queue_frames": 64},
+            "zenoh": {"mode": mode, "listen": list(listen), "connect": list(connect), "token": DEMO_TOKEN},
+        })
+
+
+class DemoRun:
+    """Emulated MCU + renderer camera + edge daemon, as a context manager (tests use it directly).
+
+    `realtime=False` lets the simulation run as fast as s51 and the renderer allow: the trigger callback then
+    waits for the camera instead of dropping exposures (simulated time simply runs slower)."""
+
+    def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
+                 connect=(), mode="peer", on_part=None) -> None:
+        self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
+        self.listen, self.connect, self.mode, self.on_part = listen, connect, mode, on_part
+
+    def __enter__(self) -> "DemoRun":
+        from .edge.camera.rendered import RenderedSource
+        from .edge.daemon.station import Station
+        from .sim.hil import EmulatedMcu
+
+        self.source = RenderedSource(self.scene.render, queue_size=32, block=not self.realtime)
+        self.mcu = EmulatedMcu(self.scene.scenario, realtime=self.realtime,
+                               on_trigger=lambda k, count, belt_mm: self.source.trigger(k, belt_mm, None))
+        self.mcu.start()
+        try:
+            config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode)
+            self.station = Station(config, source=self.source, on_part=self.on_part).__enter__()
+        except BaseException:
+            self.mcu.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.station.close()
+        finally:
+            self.mcu.stop()
+
+
+def register(subparsers) -> None:
+    from .edge.publish import add_zenoh_args
+
+    p = subparsers.add_parser("demo", help="run the whole simulated station and its web dashboard")
+    p.add_argument("--headless", action="store_true", help="no web dashboard (for tests and CI)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--port", type=int, default=8080, help="dashboard port on 127.0.0.1 (default 8080)")
+    p.add_argument("--seed", type=int, default=1, help="random order of the parts")
+    p.add_argument("--speed", type=float, default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 30)")
+    add_zenoh_args(p, listen=[DEMO_ENDPOINT])
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from .edge.daemon.cli import wait_until_stopped
+    from .edge.publish import close_session, endpoints_from_args, open_session
+    from .host.model import HostModel
+
+    mode, connect, listen = endpoints_from_args(args)
+    scene = DemoScene(seed=args.seed, geometry=DemoGeometry(speed_mm_s=args.speed))
+    workdir = Path(tempfile.mkdtemp(prefix="stripeline-demo-"))
+    counts = {}
+
+    def on_part(result):
+        r = result.record
+        counts[r["class"]] = counts.get(r["class"], 0) + 1
+        print(f"part #{r['seq']:<4} {r['class']:<12} {r['decision']:<4} max {r['max_height_mm']:5.1f} mm"
+              f"{'  -> reject at count %d' % r['reject_at'] if 'reject_at' in r else ''}", flush=True)
+
+    t0 = time.monotonic()
+    try:
+        with DemoRun(scene, workdir, realtime=True, listen=listen, connect=connect, mode=mode, on_part=on_part) as demo:
+            print(f"demo: firmware in s51 ({demo.mcu.url}), edge 'demo1' on {listen}, token {DEMO_TOKEN!r}", flush=True)
+            if args.headless:
+                wait_until_stopped(args.duration)
+            else:
+                from .host.web import WebServerThread
+                # the dashboard is an ordinary Zenoh peer of the edge, as it would be on another machine
+                session = open_session("peer", [ep for ep in listen if not ep.endswith(":0")] or connect, [])
+                model = HostModel(session).start()
+                try:
+                    web = WebServerThread(model, "127.0.0.1", args.port)
+                    print(f"dashboard: {web.url}  (Ctrl-C stops)", flush=True)
+                    try:
+                        wait_until_stopped(args.duration)
+                    finally:
+                        web.close()
+                finally:
+                    model.close()
+                    close_session(session)
+            c = demo.station.daemon.counters
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    minutes = (time.monotonic() - t0) / 60
+    print(f"demo: {c.parts} parts in {minutes:.1f} min ({c.parts / max(minutes, 1e-9):.1f}/min) "
+          f"{dict(sorted(counts.items()))}; frames {c.frames_captured}, dropped {c.dropped_capture}/{c.dropped_processing}, "
+          f"rejects {c.rejects_scheduled}, max latency {c.max_latency_ms:.0f} ms", flush=True)
+    return 0
