@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "stripeline.edge.devices",
     "stripeline.edge.daemon.cli",
     "stripeline.edge.calib.cli",
+    "stripeline.edge.oneshot.cli",
 ]
 
 

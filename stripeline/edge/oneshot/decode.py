@@ -96,7 +96,8 @@ def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, m
     # Row-major order: in every row the edges alternate start, stop, start, stop.
     rs, cs, ce = pts[0::2, 1], pts[0::2, 0], pts[1::2, 0]
     width = ce - cs
-    keep = (width >= min_width) & (width <= max_width)
+    # Runs cut by the image border have a biased centre: drop them.
+    keep = (width >= min_width) & (width <= max_width) & (cs > 0) & (ce < w)
     rs, cs, ce = rs[keep], cs[keep], ce[keep]
     n = len(rs)
     if n == 0:

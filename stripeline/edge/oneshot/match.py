@@ -23,6 +23,7 @@ class MatchParams:
     votes_min: int = 3
     centre_tol: float | None = 1.5  # camera II pixels at 1024 columns (scaled); None: the paper's colour-only check
     tie_pmv: float = 0.15  # candidates this close to the best PMV are told apart by their centre residual
+    resid_ratio: float = 0.5  # ... and the best must land at most this share of the runner-up's residual
 
 
 @dataclass
@@ -103,8 +104,9 @@ def possible_matching_values(st1: Stripes, labels2, cam1: Device, cam2: Device, 
     match &= ok
     pmv = match.mean(axis=1)
     seen_share = (seen & ok).mean(axis=1)
-    with np.errstate(invalid="ignore"):
-        resid = np.nanmean(np.where(match, res, np.nan), axis=1) if np.any(match) else np.full(pmv.shape, np.nan)
+    n_ok = match.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        resid = np.where(n_ok > 0, np.where(match, res, 0.0).sum(axis=1) / n_ok, np.nan)
     pmv[j < 0] = 0.0
     return pmv, seen_share, j, resid
 
@@ -218,6 +220,10 @@ def greedy_match(st1: Stripes, pmv: np.ndarray, j: np.ndarray, p: MatchParams, f
                 r = np.nan_to_num(resid[s, close], nan=np.inf)
                 if np.isfinite(r).any():
                     best = close[np.argmin(r)]
+                if len(close) > 1:
+                    r2 = np.sort(r)[:2]
+                    if not r2[0] < p.resid_ratio * r2[1]:
+                        continue  # two stripes explain camera II about equally well: leave it unmatched
             out[s], score[s] = j[s, best], pmv[s, best]
         stripe = int(out[s])
         taken[stripe] = np.maximum(taken.get(stripe, 0.0), occ[s])

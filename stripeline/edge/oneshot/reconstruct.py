@@ -115,7 +115,7 @@ class Reconstructor:
             # Point by point, camera II must not contradict: where it sees the point, the colour must agree
             # (a segment can carry a few runs of another stripe where two stripes touch at an occlusion).
             col = self.pattern.colour[jr]
-            tol = None if centres2 is None else 2 * p.centre_tol * max(0.5, img2.shape[1] / 1024)
+            tol = None if centres2 is None else p.centre_tol * max(0.5, img2.shape[1] / 1024)
             seen, agree, _ = check_in_camera2(X, cam2, labels2, col, centres2, tol)
             keep = ~seen | agree
             rejected = int((~keep).sum())

@@ -1,0 +1,360 @@
+"""`stripeline oneshot`: reconstruct a stereo pair, and the steps before it (rig, colours, pattern, calibrate, renders)."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from stripeline.errors import StripelineError
+
+STEPS = ("calibrate", "colours", "pattern", "rig", "render", "render-dots", "render-colours")
+
+USAGE = """stripeline oneshot CAM1 CAM2 --calib RIG --pattern PATTERN --out cloud.ply [--json]
+       stripeline oneshot {rig,render-dots,calibrate,render-colours,colours,pattern,render} ... (each with -h)"""
+
+DESCRIPTION = """One-shot colour-stripe reconstruction with a projector and two cameras (paper 000).
+
+The chain, each step its own command:
+  rig             write the nominal rig description (initial guess for calibrate; truth for renders)
+  render-dots     render the calibration captures: a 9x9 dot grid on a panel at 16 heights
+  calibrate       fit the 27 parameters to the captures (E1, E2, E3 reported)
+  render-colours  render the colour trials (R, G, B in 11 levels: 1,331 colours per camera)
+  colours         select the pattern's colours from trial images (paper's Table 1)
+  pattern         make the stripe pattern (paper: 66 stripes in six colours; or De Bruijn)
+  render          render a scene lit by the pattern, both cameras, with ground truth
+  CAM1 CAM2       reconstruct: decode, match, triangulate, write a binary PLY"""
+
+
+class OneshotUsageError(StripelineError):
+    """Bad arguments to `stripeline oneshot`."""
+
+
+def _read_rgb(path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise OneshotUsageError(f"{path}: cannot read this image (missing, or not a format OpenCV reads)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _write_rgb(path, img) -> None:
+    if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+        raise OneshotUsageError(f"{path}: cannot write the image here")
+
+
+def _size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"(\d+)x(\d+)", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"size must look like 1024x768, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _heights(text: str) -> list[float]:
+    """'0:150:10' (start:stop:step, stop included) or '0,10,20'."""
+    try:
+        if ":" in text:
+            a, b, c = (float(x) for x in text.split(":"))
+            return list(np.arange(a, b + c / 2, c))
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"heights must be start:stop:step or a comma list, got {text!r}") from None
+
+
+def _emit(args, report: dict, lines: list[str]) -> None:
+    if getattr(args, "json", False):
+        print(json.dumps(report, indent=1))
+    else:
+        print("\n".join(lines))
+
+
+# --- steps ----------------------------------------------------------------------------------------------
+def cmd_rig(args) -> int:
+    from .model import nominal_rig
+
+    rig = nominal_rig()
+    if args.size:
+        rig = rig.with_camera_size(*args.size)
+    rig.save(args.out)
+    print(f"wrote {args.out}: nominal rig (paper 000, Table 2, made self-consistent)")
+    return 0
+
+
+def cmd_render_dots(args) -> int:
+    from stripeline.sim.oneshot_render import render_dot_captures
+
+    from .model import Rig
+
+    rig = Rig.load(args.rig)
+    if args.size:
+        rig = rig.with_camera_size(*args.size)
+    man = render_dot_captures(rig, args.out, args.heights, noise=args.noise, seed=args.seed,
+                              tilt=tuple(args.tilt))
+    print(f"wrote {len(man['views'])} views x 2 cameras and manifest.json to {args.out}")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .calibrate import calibrate, load_captures
+    from .model import Rig
+
+    initial = Rig.load(args.rig)
+    obs = load_captures(args.manifest)
+    t0 = time.perf_counter()
+    rig = calibrate(initial, obs, fit_tilt=args.tilt)
+    rig.report["time_s"] = round(time.perf_counter() - t0, 3)
+    rig.save(args.out)
+    r = rig.report
+    lines = [f"calibrated from {r['dots']} dots in {r['views']} views -> {args.out}",
+             f"mean E1 {r['E1_mean_mm']:.3f} mm, E2 {r['E2_mean_mm']:.3f} mm, E3 {r['E3_mean_mm']:.3f} mm",
+             f"{'parameter':10s} {'value':>14s} {'sigma':>12s}"]
+    lines += [f"{n:10s} {v['value']:14.6f} {v['sigma']:12.6f}" for n, v in r["parameters"].items()]
+    _emit(args, r, lines)
+    return 0
+
+
+def cmd_render_colours(args) -> int:
+    from stripeline.sim.oneshot_render import Plane, Scene, render_colour_trials
+
+    from .model import Rig
+
+    rig = Rig.load(args.rig)
+    levels = np.round(np.linspace(0, 255, args.levels)).astype(int) if args.levels != 11 else \
+        np.array([0, 30, 55, 80, 105, 130, 155, 180, 205, 230, 255])
+    cols = list(itertools.product(levels, repeat=3))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = Scene([Plane((0, 0, 0), (0, 0, 1), (0.85, 0.85, 0.85))], noise=args.noise, supersample=1)
+    for cam in ("cam1", "cam2"):
+        for rgb, img in render_colour_trials(rig, cols, scene, cam):
+            _write_rgb(out / f"r{rgb[0]:03d}_g{rgb[1]:03d}_b{rgb[2]:03d}_{cam}.png", img)
+    print(f"wrote {2 * len(cols)} trial images to {out}")
+    return 0
+
+
+TRIAL_NAME = re.compile(r"r(\d{1,3})_g(\d{1,3})_b(\d{1,3})(?:_.*)?\.(png|jpg|jpeg|bmp|tif|tiff)$", re.I)
+
+
+def cmd_colours(args) -> int:
+    from .colours import ColourError, ColourStats, merge_stats, sample_points, select_colours
+
+    d = Path(args.trials)
+    if not d.is_dir():
+        raise OneshotUsageError(f"{d}: not a directory of trial images")
+    stats, skipped = [], []
+    for f in sorted(d.iterdir()):
+        m = TRIAL_NAME.match(f.name)
+        if not m:
+            continue
+        rgb = tuple(int(m.group(i)) for i in (1, 2, 3))
+        try:
+            stats.append(ColourStats.from_samples(rgb, sample_points(_read_rgb(f), args.points)))
+        except ColourError:
+            skipped.append(f.name)  # too dark to sample: not a usable colour
+    if not stats:
+        raise OneshotUsageError(f"{d}: no trial images named like r180_g130_b000_cam1.png")
+    table = select_colours(merge_stats(stats), count=args.count)
+    Path(args.out).write_text(json.dumps(table.to_dict(), indent=1) + "\n")
+    report = {"trials": len(stats), "too_dark": len(skipped), "selected": [e.to_dict() for e in table.entries]}
+    lines = [f"{len(stats)} trial images ({len(skipped)} too dark); selected {len(table)} colours -> {args.out}",
+             f"{'colour':10s} {'R,G,B':>13s} {'H min':>6s} {'mean':>6s} {'max':>6s} {'S mean':>7s} {'V mean':>7s}"]
+    for e in table.entries:
+        lines.append(f"{e.name:10s} {','.join(map(str, e.rgb)):>13s} {e.hue[0] % 1:6.3f} {e.hue[1]:6.3f} "
+                     f"{e.hue[2] % 1:6.3f} {e.sat[1]:7.3f} {e.val[1]:7.3f}" + ("  (by saturation)" if e.achromatic else ""))
+    _emit(args, report, lines)
+    return 0
+
+
+def cmd_pattern(args) -> int:
+    from .colours import ColourTable
+    from .pattern import Pattern, debruijn_pattern, paper_pattern
+
+    table = ColourTable.from_dict(_load_json(args.colours), args.colours)
+    if args.from_image:
+        pat = Pattern.load(args.from_image, table)
+    elif args.kind == "paper":
+        pat = paper_pattern(table, args.count or 66, args.width, args.gap, args.projector[0], args.projector[1])
+    else:
+        pat = debruijn_pattern(table, args.window, args.count, args.width, args.gap, *args.projector)
+    pat.save(args.out)
+    if args.image:
+        _write_rgb(args.image, pat.to_image())
+    win = f", every {pat.window} neighbours name the position" if pat.window else ", repeating (needs camera II)"
+    print(f"wrote {args.out}: {len(pat)} stripes in {len(table)} colours ({pat.kind}{win})")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from stripeline.sim.oneshot_render import Scene, projector_depth, render
+
+    from .model import Rig
+    from .pattern import Pattern
+
+    rig = Rig.load(args.rig)
+    if args.size:
+        rig = rig.with_camera_size(*args.size)
+    pat = Pattern.load(args.pattern)
+    scene = Scene.load(args.scene) if args.scene else demo_scene()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    img = pat.to_image()
+    dm = projector_depth(rig, scene)
+    for cam in ("cam1", "cam2"):
+        cap = render(rig, scene, img, cam, dm)
+        _write_rgb(out / f"{cam}.png", cap.image)
+        np.savez_compressed(out / f"{cam}_truth.npz", points=cap.points.astype(np.float32),
+                            proj_u=cap.proj_u.astype(np.float32), object_id=cap.object_id.astype(np.int16))
+    print(f"wrote {out}/cam1.png, cam2.png and their ground truth (*_truth.npz)")
+    return 0
+
+
+def demo_scene():
+    from stripeline.sim.oneshot_render import Box, Cylinder, Plane, Scene, Sphere
+
+    return Scene([Plane((0, 0, 0), (0, 0, 1), (0.8, 0.8, 0.8)), Sphere((0, 0, 60), 60, (0.9, 0.85, 0.8)),
+                  Box((-150, 50, 25), (80, 60, 50), 0.3, (0.75, 0.8, 0.8)),
+                  Cylinder((120, -80, 30), (0, 1, 0), 30, 120, (0.8, 0.8, 0.75))])
+
+
+def cmd_reconstruct(args) -> int:
+    from .colours import ColourTable
+    from .match import MatchParams
+    from .model import Rig
+    from .pattern import Pattern
+    from .ply import write_ply
+    from .reconstruct import Reconstructor
+
+    rig = Rig.load(args.calib)
+    colours = ColourTable.from_dict(_load_json(args.colours), args.colours) if args.colours else None
+    pat = Pattern.load(args.pattern, colours)
+    params = MatchParams(z_range=tuple(args.z_range), centre_tol=None if args.paper_check else 1.5)
+    rec = Reconstructor(rig, pat, params, use_code=not args.no_code)
+    cloud = rec.run(_read_rgb(args.cam1), _read_rgb(args.cam2))
+    write_ply(args.out, cloud.points, cloud.colour, cloud.stripe)
+    r = dict(cloud.report, out=str(args.out))
+    lines = [f"{r['points']} points -> {args.out}",
+             f"stripes seen {r['stripes_seen']}, matched {r['stripes_matched']} "
+             f"({r['matched_by_code']} by code), conflicts removed {r['conflicts_removed']}",
+             f"time {r['time_s']['total'] * 1000:.1f} ms"]
+    _emit(args, r, lines)
+    return 0
+
+
+def _load_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise OneshotUsageError(f"{path}: file not found") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise OneshotUsageError(f"{path}: not readable JSON ({exc})") from None
+
+
+# --- argument parsing -------------------------------------------------------------------------------------
+def _parsers() -> dict:
+    P = lambda name, help: argparse.ArgumentParser(prog=f"stripeline oneshot {name}", description=help)  # noqa: E731
+    ps = {}
+    p = ps["rig"] = P("rig", "Write the nominal rig description (27 parameters and sensor sizes).")
+    p.add_argument("--out", required=True)
+    p.add_argument("--size", type=_size, help="camera pixel count, e.g. 512x384 (same sensor)")
+    p.set_defaults(func=cmd_rig)
+
+    p = ps["render-dots"] = P("render-dots", "Render the calibration captures (dot grid, panel heights).")
+    p.add_argument("--rig", required=True, help="the rig to render with (the truth)")
+    p.add_argument("--out", required=True, help="directory for the images and manifest.json")
+    p.add_argument("--heights", type=_heights, default=_heights("0:150:10"), help="panel heights, mm")
+    p.add_argument("--size", type=_size, help="camera pixel count, e.g. 512x384")
+    p.add_argument("--noise", type=float, default=2.0, help="camera noise, counts (sigma)")
+    p.add_argument("--tilt", type=float, nargs=2, default=(0.0, 0.0), metavar=("DZDX", "DZDY"))
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_render_dots)
+
+    p = ps["calibrate"] = P("calibrate", "Fit the 27 rig parameters to dot captures (minimise E1, E2, E3).")
+    p.add_argument("manifest", help="manifest.json of the captures (see docs/oneshot.md)")
+    p.add_argument("--rig", required=True, help="initial guess: a rig description (stripeline oneshot rig)")
+    p.add_argument("--out", required=True, help="calibrated rig file to write")
+    p.add_argument("--tilt", action="store_true", help="also fit the panel's tilt (two more parameters)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = ps["render-colours"] = P("render-colours", "Render colour trials: stripes of each input colour.")
+    p.add_argument("--rig", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--levels", type=int, default=11, help="levels per component (paper: 11)")
+    p.add_argument("--noise", type=float, default=1.5)
+    p.set_defaults(func=cmd_render_colours)
+
+    p = ps["colours"] = P("colours", "Select non-overlapping colours from trial images (paper's Table 1).")
+    p.add_argument("trials", help="directory of images named r<R>_g<G>_b<B>[_anything].png")
+    p.add_argument("--out", required=True, help="colour table to write")
+    p.add_argument("--count", type=int, help="how many colours (default: as many as fit, the paper's rule)")
+    p.add_argument("--points", type=int, default=15, help="sample points per image (paper: 15)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_colours)
+
+    p = ps["pattern"] = P("pattern", "Make a stripe pattern (paper's repeating one, De Bruijn, or from an image).")
+    p.add_argument("--colours", required=True, help="colour table (stripeline oneshot colours)")
+    p.add_argument("--out", required=True, help="pattern JSON to write")
+    p.add_argument("--kind", choices=("paper", "debruijn"), default="paper")
+    p.add_argument("--count", type=int, help="stripes (paper: 66; De Bruijn: as many as fit)")
+    p.add_argument("--width", type=int, default=8, help="stripe width, projector pixels")
+    p.add_argument("--gap", type=int, default=7, help="gap between stripes, projector pixels")
+    p.add_argument("--window", type=int, default=3, help="De Bruijn window n")
+    p.add_argument("--projector", type=_size, default=(1024, 768))
+    p.add_argument("--image", help="also write the projector image (PNG)")
+    p.add_argument("--from-image", help="read the stripe sequence from an image of what was projected")
+    p.set_defaults(func=cmd_pattern)
+
+    p = ps["render"] = P("render", "Render a scene lit by the pattern in both cameras, with ground truth.")
+    p.add_argument("--rig", required=True)
+    p.add_argument("--pattern", required=True)
+    p.add_argument("--scene", help="scene JSON (default: plane, sphere, box and cylinder)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--size", type=_size)
+    p.set_defaults(func=cmd_render)
+
+    p = ps["reconstruct"] = argparse.ArgumentParser(prog="stripeline oneshot", usage=USAGE,
+                                                    description=DESCRIPTION,
+                                                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("cam1", help="image of camera I (points come from it)")
+    p.add_argument("cam2", help="image of camera II (checks the matches)")
+    p.add_argument("--calib", required=True, help="calibrated rig file")
+    p.add_argument("--pattern", required=True, help="pattern JSON, or an image of it (then --colours)")
+    p.add_argument("--colours", help="colour table, when the pattern is given as an image")
+    p.add_argument("--out", required=True, help="binary PLY to write")
+    p.add_argument("--z-range", type=float, nargs=2, default=(-100.0, 250.0), metavar=("ZMIN", "ZMAX"),
+                   help="working volume in world z, mm")
+    p.add_argument("--paper-check", action="store_true",
+                   help="check matches by camera II's colour alone, as the paper (no centre residual)")
+    p.add_argument("--no-code", action="store_true", help="ignore a De Bruijn code: match as the paper")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=cmd_reconstruct)
+    return ps
+
+
+def dispatch(args) -> int:
+    argv = list(args.rest)
+    ps = _parsers()
+    if argv and argv[0] in STEPS:
+        sub = ps[argv[0]].parse_args(argv[1:])
+    else:
+        sub = ps["reconstruct"].parse_args(argv)
+    return sub.func(sub)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("oneshot", help="one-shot colour-stripe reconstruction (paper 000) and its steps",
+                              usage=USAGE, description=DESCRIPTION,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    # The steps and the reconstruction share one command word, so the rest is parsed here.
+    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    p.set_defaults(func=dispatch)
+
+
+if __name__ == "__main__":
+    sys.exit(dispatch(argparse.Namespace(rest=sys.argv[1:])))
