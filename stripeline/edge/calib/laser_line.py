@@ -28,10 +28,7 @@ def laser_signal(on: np.ndarray, off: np.ndarray | None = None, albedo: np.ndarr
         return np.clip(diff[:, :, 2] if diff.ndim == 3 else diff, 0, None)
     if on.ndim == 3:
         b, g, r = on[:, :, 0], on[:, :, 1], on[:, :, 2]
-        excess = np.clip(r - np.maximum(g, b), 0, None)
-        # Where the red channel saturates the excess shrinks; the top-hat of red recovers those pixels.
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TOPHAT_PX, TOPHAT_PX))
-        return np.maximum(excess, 0.5 * cv2.morphologyEx(r, cv2.MORPH_TOPHAT, kernel) * (excess > 0))
+        return np.clip(r - np.maximum(g, b), 0, None)
     if albedo is not None:
         return _print_removed(on, albedo)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TOPHAT_PX, TOPHAT_PX))
@@ -58,13 +55,14 @@ def _print_removed(grey: np.ndarray, albedo: np.ndarray, sigma: float = 6.0) -> 
 
 
 def line_centres(signal: np.ndarray, mask: np.ndarray | None = None, *, min_peak: float | None = None,
-                 half_window: int = 6) -> np.ndarray:
+                 half_window: int = 6, smooth: float = 2.0) -> np.ndarray:
     """Sub-pixel centres (M, 2) of a roughly straight line: one per column (or row, if the line is steep).
 
-    Per scan line: the maximum of the lightly smoothed signal, then the centre of mass of what lies above
-    half of that peak within +-half_window (robust to a saturated, flat-topped line).
+    Per scan line: the maximum of the smoothed signal, then the centre of mass of the smoothed signal
+    above half of that peak within +-half_window (robust to a saturated, flat-topped line). Smoothing
+    (sigma `smooth` px) matters on real images: laser speckle makes the raw profile ragged.
     """
-    sig = cv2.GaussianBlur(signal.astype(np.float32), (0, 0), 1.0)
+    sig = cv2.GaussianBlur(signal.astype(np.float32), (0, 0), smooth)
     if mask is not None:
         sig = np.where(mask, sig, 0.0)
     strong = sig > 0.5 * float(sig.max()) if sig.max() > 0 else np.zeros(sig.shape, bool)
@@ -73,9 +71,7 @@ def line_centres(signal: np.ndarray, mask: np.ndarray | None = None, *, min_peak
         return np.empty((0, 2))
     steep = np.ptp(ys) > np.ptp(xs)  # scan rows for a steep line, columns for a flat one
     work = sig.T if steep else sig  # line runs along axis 1 of `work`
-    raw = (signal.T if steep else signal).astype(np.float32)
-    if mask is not None:
-        raw = np.where(mask.T if steep else mask, raw, 0.0)
+    raw = work
     noise = float(np.median(np.abs(sig[sig > 0]))) if np.any(sig > 0) else 0.0
     floor = min_peak if min_peak is not None else max(6.0 * noise, 0.15 * float(np.percentile(work.max(axis=0), 95)))
     peak_row = np.argmax(work, axis=0)

@@ -33,7 +33,7 @@ class LaserView:
     tilt_deg: float
 
 
-def _line_inliers(board_xy: np.ndarray, threshold: float, rng) -> np.ndarray:
+def line_inliers(board_xy: np.ndarray, threshold: float, rng) -> np.ndarray:
     """RANSAC line on the board plane: the laser on a flat plate is straight there."""
     n = len(board_xy)
     picks = rng.integers(0, n, size=(200, 2))
@@ -78,7 +78,7 @@ def laser_points_on_board(on: np.ndarray, off: np.ndarray | None, board: Board, 
                         f"{MIN_LINE_POINTS}); the line must cross the board inside its corners")
     pts = intersect_plane(calib.rays(centres), pose.plane)
     board_xy = (pts - pose.translation) @ pose.rotation[:, :2]
-    inl = _line_inliers(board_xy, line_threshold_mm, rng)
+    inl = line_inliers(board_xy, line_threshold_mm, rng)
     if inl.sum() < max(MIN_LINE_POINTS, len(inl) // 2):
         raise PoseError(f"{name}: the laser points on the board are not a straight line (only {inl.sum()} of "
                         f"{len(inl)} within {line_threshold_mm} mm of one); is something on the plate?")
