@@ -1,0 +1,52 @@
+# AT89C51 conveyor firmware: SDCC build within the chip's limits, and host-gcc unit tests.
+# `make` builds build/conveyor.ihx and prints code/data/stack use; `make test` runs the unit tests.
+
+SDCC     ?= sdcc
+CC_HOST  ?= gcc
+BUILD    := build
+PROTO    := ../proto
+# AT89C51: 4 KB flash, 128 B internal RAM, no external RAM
+CODE_MAX := 4096
+IRAM_MAX := 128
+# Worst case from the listings: the tick interrupt's frame, 11 B (9 pushes + return), on
+# top of the deepest main-loop chain, 8 B (main -> link_poll, 1-2 saved registers,
+# -> tx_u8). Both interrupts have one priority, so their frames never stack.
+STACK_MIN := 19
+SDCCFLAGS := -mmcs51 --model-small --iram-size $(IRAM_MAX) --xram-size 0 --code-size $(CODE_MAX) \
+             --Werror -I$(PROTO)
+HOSTFLAGS := -std=c99 -Wall -Wextra -Werror -O1 -I$(PROTO)
+
+SRCS := main_8051.c conveyor.c link.c crc16.c
+RELS := $(SRCS:%.c=$(BUILD)/%.rel)
+HDRS := $(wildcard *.h) $(PROTO)/stripeline_proto.h
+
+.PHONY: all test clean sizes
+
+all: $(BUILD)/conveyor.ihx sizes
+
+$(BUILD)/%.rel: %.c $(HDRS) | $(BUILD)
+	$(SDCC) $(SDCCFLAGS) -c $< -o $@
+
+# The linker enforces CODE_MAX and IRAM_MAX itself (the build fails beyond them).
+$(BUILD)/conveyor.ihx: $(RELS)
+	$(SDCC) $(SDCCFLAGS) $(RELS) -o $@
+
+sizes: $(BUILD)/conveyor.ihx
+	@code=$$(awk '/ROM\/EPROM\/FLASH/{print $$4}' $(BUILD)/conveyor.mem); \
+	stack=$$(sed -n 's/.*Stack starts at: 0x\([0-9a-f]*\).* with \([0-9]*\) bytes available.*/\2/p' $(BUILD)/conveyor.mem); \
+	data=$$(( $(IRAM_MAX) - stack )); \
+	echo "firmware: code $$code / $(CODE_MAX) B, data $$data / $(IRAM_MAX) B (registers, variables, bits), stack $$stack B free (need $(STACK_MIN))"; \
+	if [ "$$stack" -lt $(STACK_MIN) ]; then echo "error: only $$stack B left for the stack, need $(STACK_MIN)"; exit 1; fi
+
+$(BUILD):
+	mkdir -p $(BUILD)
+
+# Host unit tests: the portable modules compiled with gcc, against proto/vectors.txt.
+$(BUILD)/test_host: test_host.c conveyor.c link.c crc16.c $(HDRS) $(PROTO)/vectors.txt | $(BUILD)
+	$(CC_HOST) $(HOSTFLAGS) test_host.c conveyor.c link.c crc16.c -o $@
+
+test: $(BUILD)/test_host
+	$(BUILD)/test_host $(PROTO)/vectors.txt
+
+clean:
+	rm -rf $(BUILD)

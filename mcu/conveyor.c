@@ -1,0 +1,268 @@
+/* Conveyor logic: a lean 3600 Hz tick interrupt and a 1 ms main-loop step (soft start, debounce, events, safety). */
+#include "conveyor.h"
+#include "hal.h"
+
+volatile union conv_count_u conv_cnt;
+volatile uint32_t conv_ms;
+volatile uint8_t conv_faults;
+volatile uint8_t conv_duty_target, conv_duty_now;
+volatile uint16_t conv_speed_window;
+volatile uint16_t trig_n, trig_k;
+volatile uint16_t trig_left;
+volatile uint8_t rej_n, rej_fired;
+volatile uint8_t ev_head;
+volatile uint8_t conv_hb;
+volatile uint8_t conv_flags;
+struct conv_event ev_ring[EVENT_SLOTS];
+
+/* RAM is the scarce resource (128 B with the stack), hence the narrow fields:
+ * reject targets keep their low 16 bits, sorted, compared as signed 16-bit
+ * differences (the link refuses schedules more than REJECT_MAX_AHEAD ahead). */
+static uint16_t rej_at[REJECT_SLOTS];
+static volatile uint8_t rej_pulse_ms;
+static uint16_t spd_start;      /* low 16 bits of the count at the window start */
+static uint8_t ms_acc;          /* 5/18 ms per tick, accumulated */
+static uint8_t ms_seen;         /* low byte of the last ms conv_poll handled */
+static volatile uint8_t gate_c8[2]; /* low byte of the count at a gate's last level change */
+static volatile uint8_t gate_n[2];  /* ticks since that change (saturates at 255) */
+
+#define GATE_MS_BACK ((DEBOUNCE_TICKS * 5) / 18)
+
+static void ev_push(uint8_t kind, uint8_t back)
+{
+    uint8_t i = ev_head & (EVENT_SLOTS - 1);
+    CRITICAL_BEGIN();
+    ev_ring[i].count = conv_cnt.w[0] - back;
+    ev_ring[i].ms = (uint16_t)conv_ms;
+    CRITICAL_END();
+    ev_ring[i].kind = kind;
+    if ((kind & 0xF0) == EVK_GATE)
+        ev_ring[i].ms -= GATE_MS_BACK;
+    ev_head++;
+}
+
+static void motor_stop(void)
+{
+    CRITICAL_BEGIN();
+    conv_flags &= ~CF_MOTOR_ON;
+    conv_duty_now = 0;
+    HAL_MOTOR_EN(0);
+    HAL_PWM(0);
+    CRITICAL_END();
+}
+
+/* Latch a fault: the motor stops and the edge hears about it once, by event. */
+static void fault(uint8_t code)
+{
+    motor_stop();
+    conv_faults |= (uint8_t)(1u << (code - 1));
+    ev_push(EVK_FAULT | code, 0);
+}
+
+void conv_init(void)
+{
+    uint8_t i;
+    conv_count = 0;
+    conv_ms = 0;
+    conv_faults = 0;
+    conv_duty_target = 0;
+    conv_speed_window = 0;
+    trig_n = trig_k = 0;
+    trig_left = 0;
+    rej_n = rej_fired = 0;
+    rej_pulse_ms = 0;
+    ev_head = 0;
+    conv_hb = 0;
+    spd_start = 0;
+    ms_acc = 0;
+    ms_seen = 0;
+    for (i = 0; i < 2; i++)
+        gate_n[i] = 255;
+    conv_flags = CF_GATE_A | CF_GATE_B | CF_RAW_A | CF_RAW_B;
+    motor_stop();
+    HAL_TRIG(0);
+    HAL_REJECT(0);
+    HAL_LED(0);
+    ev_push(EVK_BOOT, 0);
+}
+
+/* A gate's raw level: remember the count at every change; conv_poll debounces. */
+#define GATE_SAMPLE(i_, level_, raw_bit_) do { \
+        flip = conv_flags & (raw_bit_); \
+        if (level_) \
+            flip ^= (raw_bit_); \
+        if (flip) { \
+            conv_flags ^= (raw_bit_); \
+            gate_c8[i_] = (uint8_t)now; \
+            gate_n[i_] = 0; \
+        } else if (gate_n[i_] != 255) { \
+            gate_n[i_]++; \
+        } \
+    } while (0)
+
+#ifdef __SDCC_mcs51
+void conv_tick(void) __interrupt(3)
+#else
+void conv_tick(void)
+#endif
+{
+    uint16_t now;
+    uint8_t flip;
+
+    /* The hardware counter is the low 16 bits of the count; a wrap since the last tick
+     * carries into the high half (the tick runs far more often than 65536 counts). */
+    HAL_ENCODER_READ(now);
+    if (now < conv_cnt.w[0])
+        conv_cnt.w[1]++;
+    trig_left -= now - conv_cnt.w[0];
+    conv_cnt.w[0] = now;
+
+    /* camera trigger: one tick wide, and at least one tick low between pulses */
+    if (conv_flags & CF_TRIG_PULSE) {
+        conv_flags &= ~CF_TRIG_PULSE;
+        HAL_TRIG(0);
+    } else if (trig_n && (int16_t)trig_left <= 0) {
+        HAL_TRIG(1);
+        conv_flags |= CF_TRIG_PULSE;
+        trig_k++;
+        trig_left += trig_n;
+    }
+
+    /* reject: the earliest schedule, compared on the low 16 bits; conv_poll ends the pulse */
+    if (rej_n && !rej_pulse_ms && (int16_t)(now - rej_at[0]) >= 0) {
+        HAL_REJECT(1);
+        rej_pulse_ms = REJECT_PULSE_MS;
+        rej_fired++;
+        rej_n--;
+        rej_at[0] = rej_at[1];
+        rej_at[1] = rej_at[2];
+        rej_at[2] = rej_at[3];
+    }
+
+    GATE_SAMPLE(0, HAL_GATE_A(), CF_RAW_A);
+    GATE_SAMPLE(1, HAL_GATE_B(), CF_RAW_B);
+
+    /* 3600 ticks/s -> 1000 ms/s exactly: 5 ms per 18 ticks */
+    ms_acc += 5;
+    if (ms_acc >= 18) {
+        ms_acc -= 18;
+        conv_ms++;
+    }
+
+    /* software PWM at 200 Hz: ms_acc runs through all of 0..17 once every 18 ticks (in
+     * the order 5k mod 18), so it doubles as a dithered 18-step PWM phase */
+    if (conv_flags & CF_MOTOR_ON)
+        HAL_PWM(conv_duty_now > (uint8_t)(ms_acc * 14));
+}
+
+/* Debounce (a macro, in conv_poll: a function here would cost RAM for its arguments):
+ * a level that has held DEBOUNCE_TICKS ticks and differs from the debounced one is an
+ * edge, reported with the count of its first tick. */
+#define GATE_POLL(i_, raw_bit_, stable_bit_) do { \
+        back = 0xFF; \
+        CRITICAL_BEGIN(); \
+        /* raw and stable levels differ (raw bit = stable bit << 4) */ \
+        if ((((conv_flags >> 4) ^ conv_flags) & (stable_bit_)) && gate_n[i_] >= DEBOUNCE_TICKS) { \
+            conv_flags ^= (stable_bit_); \
+            back = (uint8_t)conv_cnt.w[0] - gate_c8[i_]; \
+        } \
+        CRITICAL_END(); \
+        if (back != 0xFF) \
+            ev_push((conv_flags & (stable_bit_)) ? EVK_GATE | (i_) : EVK_GATE | EVK_BLOCKED | (i_), back); \
+    } while (0)
+
+void conv_poll(void)
+{
+    uint8_t back;
+    while (ms_seen != (uint8_t)conv_ms) {
+        ms_seen++;
+        GATE_POLL(0, CF_RAW_A, CF_GATE_A);
+        GATE_POLL(1, CF_RAW_B, CF_GATE_B);
+
+        if (conv_flags & CF_MOTOR_ON) {
+            /* soft start: one duty step every RAMP_MS_PER_STEP ms up to the commanded duty */
+            if ((ms_seen & (RAMP_MS_PER_STEP - 1)) == 0 && conv_duty_now < conv_duty_target)
+                conv_duty_now++;
+            if (conv_duty_now > conv_duty_target)
+                conv_duty_now = conv_duty_target;
+            /* heartbeat: no valid frame for HB_TIMEOUT_MS */
+            if (conv_hb >= HB_TIMEOUT_MS / 2)
+                fault(FAULT_HEARTBEAT);
+        }
+        if ((ms_seen & 1) == 0 && conv_hb != 0xFF)
+            conv_hb++;
+
+        if (rej_pulse_ms && --rej_pulse_ms == 0)
+            HAL_REJECT(0);
+
+        if ((ms_seen & (TELEMETRY_MS - 1)) == 0)
+            conv_flags |= CF_TELEMETRY;
+
+        if (ms_seen == 0) {         /* SPEED_WINDOW_MS = 256 */
+            CRITICAL_BEGIN();
+            conv_speed_window = conv_cnt.w[0] - spd_start;
+            CRITICAL_END();
+            spd_start += conv_speed_window;
+            /* jam: driven at the commanded duty for a whole window and not one count */
+            if ((conv_flags & CF_MOTOR_ON) && conv_duty_now == conv_duty_target && conv_duty_target) {
+                if ((conv_flags & CF_JAM_ARMED) && conv_speed_window == 0)
+                    fault(FAULT_JAM);
+                else
+                    conv_flags |= CF_JAM_ARMED;
+            } else {
+                conv_flags &= ~CF_JAM_ARMED;
+            }
+        }
+    }
+    /* LED: steady with a fault latched, else blinking at ~1 Hz */
+    HAL_LED(conv_faults || (ms_seen & 0x80));
+}
+
+uint8_t conv_motor(uint8_t on, uint8_t duty)
+{
+    if (!on) {
+        motor_stop();
+        return 0;
+    }
+    if (conv_faults)
+        return E_FAULT_LATCHED;
+    CRITICAL_BEGIN();
+    conv_duty_target = duty;
+    if (!(conv_flags & CF_MOTOR_ON)) {
+        conv_duty_now = 0;          /* a fresh start ramps from standstill */
+        conv_flags = (conv_flags | CF_MOTOR_ON) & ~CF_JAM_ARMED;
+        HAL_MOTOR_EN(1);
+    }
+    CRITICAL_END();
+    return 0;
+}
+
+void conv_set_trigger(uint16_t n)
+{
+    CRITICAL_BEGIN();
+    trig_n = n;
+    trig_k = 0;
+    trig_left = n;
+    CRITICAL_END();
+}
+
+/* c: the low 16 bits of the target (the link checked it is ahead and in range). */
+uint8_t conv_schedule_reject(uint16_t c)
+{
+    uint8_t i, err = 0;
+    CRITICAL_BEGIN();
+    if (rej_n >= REJECT_SLOTS)
+        err = E_QUEUE_FULL;
+    else {
+        /* insertion keeps the earliest first (ordered by distance ahead of now) */
+        i = rej_n;
+        while (i && (uint16_t)(rej_at[i - 1] - conv_cnt.w[0]) > (uint16_t)(c - conv_cnt.w[0])) {
+            rej_at[i] = rej_at[i - 1];
+            i--;
+        }
+        rej_at[i] = c;
+        rej_n++;
+    }
+    CRITICAL_END();
+    return err;
+}

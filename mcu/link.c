@@ -1,0 +1,368 @@
+/* UART link: decodes SLIP frames byte by byte, checks CRC, runs commands, sends replies, events, triggers, telemetry. */
+#include "link.h"
+#include "conveyor.h"
+#include "crc16.h"
+#include "hal.h"
+
+volatile uint8_t link_crc_errors, link_framing_errors, link_overruns, link_dropped;
+
+/* One receive buffer: the edge keeps at most one command in flight (protocol.md), so
+ * the interrupt never needs a second one; bytes arriving while it is full are counted. */
+static union {
+    uint8_t b[MAX_CMD_FRAME];
+    struct {
+        uint8_t type, seq;
+        union {
+            uint8_t u8[4];
+            uint16_t u16;
+            uint32_t u32;       /* little-endian, as SDCC and x86 store it */
+        } p;
+    } f;
+} rx;
+static volatile uint8_t rx_len;
+static volatile uint8_t rx_state;
+#define RX_ESC 0x01
+#define RX_BAD 0x02     /* framing error in this frame: drop it at the next END */
+#define RX_READY 0x04
+
+static uint8_t last_seq;        /* seq of the last executed command (0: none since reset) */
+static uint8_t ev_sent;         /* seq of the next event to transmit */
+static uint8_t trig_sent;       /* low byte of the last trigger k transmitted */
+static uint16_t tx_crc;
+static uint32_t txv;            /* value being transmitted (saves every sender a local) */
+static uint8_t tx_n;            /* bytes of txv left to send */
+
+void link_init(void)
+{
+    rx_len = 0;
+    rx_state = 0;
+    last_seq = 0;
+    ev_sent = 0;
+    trig_sent = 0;
+    link_crc_errors = link_framing_errors = link_overruns = link_dropped = 0;
+}
+
+#ifdef __SDCC_mcs51
+volatile uint8_t hal_tx_idle;
+
+void link_uart_isr(void) __interrupt(4)
+{
+    uint8_t c;
+    if (TI) {
+        TI = 0;
+        hal_tx_idle = 1;
+    }
+    if (!RI)
+        return;
+    RI = 0;
+    c = SBUF;
+#else
+void link_rx_byte(uint8_t c)
+{
+#endif
+    if (rx_state & RX_READY) {
+        link_overruns++;            /* main loop still owns the buffer */
+        return;
+    }
+    if (c == SLIP_END) {
+        if (rx_state & RX_BAD)
+            link_framing_errors++;
+        else if (rx_len)
+            rx_state = RX_READY;
+        if (!(rx_state & RX_READY)) {
+            rx_len = 0;
+            rx_state = 0;
+        }
+        return;
+    }
+    if (rx_state & RX_ESC) {
+        rx_state &= ~RX_ESC;
+        if (c == SLIP_ESC_END)
+            c = SLIP_END;
+        else if (c == SLIP_ESC_ESC)
+            c = SLIP_ESC;
+        else
+            rx_state |= RX_BAD;
+    } else if (c == SLIP_ESC) {
+        rx_state |= RX_ESC;
+        return;
+    }
+    if (rx_len < MAX_CMD_FRAME)
+        rx.b[rx_len++] = c;
+    else
+        rx_state |= RX_BAD;         /* longer than any command */
+}
+
+/* ---- transmit: bytes are stuffed and CRC'd as they go, no frame buffer ---- */
+static void tx_u8(uint8_t b)
+{
+    CRC16_STEP(tx_crc, b);
+    if (b == SLIP_END || b == SLIP_ESC) {
+        HAL_UART_TX(SLIP_ESC);
+        b = (b == SLIP_END) ? SLIP_ESC_END : SLIP_ESC_ESC;
+    }
+    HAL_UART_TX(b);
+}
+
+/* Stack budget: the deepest main-loop chain is main -> link_poll -> tx_u8 (4 B), because
+ * an interrupt frame of the tick (11 B) and one of the UART on top of it (7 B) must fit
+ * in the 24 B below the bit area. So everything else in the transmit path is a macro. */
+
+/* send the n low bytes of txv, little-endian */
+#define TX_V(n) do { \
+        tx_n = (n); \
+        do { \
+            tx_u8((uint8_t)txv); \
+            txv >>= 8; \
+        } while (--tx_n); \
+    } while (0)
+
+#define TX_BEGIN(type_, seq_) do { \
+        HAL_UART_TX(SLIP_END);      /* a leading END flushes line noise at the receiver */ \
+        tx_crc = CRC16_INIT; \
+        tx_u8(type_); \
+        tx_u8(seq_); \
+    } while (0)
+
+/* CRC big-endian, as the CCITT check value reads (tx_u8 also folds the CRC bytes into
+ * tx_crc; it is spent by then) */
+#define TX_END() do { \
+        txv = tx_crc; \
+        tx_u8((uint8_t)(txv >> 8)); \
+        tx_u8((uint8_t)txv); \
+        HAL_UART_TX(SLIP_END); \
+    } while (0)
+
+/* multi-byte values shared with the tick are read with interrupts off */
+#define TX_ATOMIC(expr, n) do { CRITICAL_BEGIN(); txv = (expr); CRITICAL_END(); TX_V(n); } while (0)
+
+/* Events and triggers keep 16 bits of their count; the rest comes from the current
+ * count, which is less than REJECT_MAX_AHEAD counts later when they are sent. */
+#define TX_COUNT16(lo_) do { \
+        CRITICAL_BEGIN(); \
+        txv = conv_count; \
+        CRITICAL_END(); \
+        txv -= (uint16_t)((uint16_t)txv - (lo_)); \
+        TX_V(4); \
+    } while (0)
+
+static const CODE uint8_t hello[] = {
+    FW_VERSION_MAJOR, FW_VERSION_MINOR, PROTO_VERSION,
+    (CLOCK_HZ / 1000) & 0xFF, (CLOCK_HZ / 1000) >> 8,
+    TICK_HZ & 0xFF, TICK_HZ >> 8,
+    DEBOUNCE_TICKS,
+    HB_TIMEOUT_MS & 0xFF, HB_TIMEOUT_MS >> 8,
+    SPEED_WINDOW_MS & 0xFF, SPEED_WINDOW_MS >> 8,
+    EVENT_SLOTS, REJECT_SLOTS,
+    's', 't', 'r', 'i', 'p', 'e', 'l', 'i', 'n', 'e', '-', 'c', '5', '1',
+};
+
+/* what link_poll sends this time */
+#define R_NONE 0
+#define R_HELLO 1
+#define R_STATUS 2
+#define R_EVENT 3
+#define R_TRIGGER 4
+
+/* Trigger k fired at count (now + trig_left) - (k_fired - k + 1) * N: triggers are
+ * exactly N counts apart, so the last 255 of the current run are recomputed on demand.
+ * `arg` is the trigger k, or the event seq for R_EVENT. */
+static uint16_t arg;
+#define ev_arg (*(uint8_t *)&arg)
+
+static uint8_t trigger_known(void)
+{
+    uint8_t ok;
+    CRITICAL_BEGIN();
+    ok = arg != 0 && trig_n != 0 && (uint16_t)(trig_k - arg) <= 254;
+    CRITICAL_END();
+    return ok;
+}
+
+/* low 16 bits of trigger arg's count (trigger_known() must hold) */
+static uint16_t trigger_lo(void)
+{
+    uint16_t lo;
+    uint8_t back;
+    CRITICAL_BEGIN();
+    lo = conv_cnt.w[0] + trig_left;
+    back = (uint8_t)(trig_k - arg);
+    CRITICAL_END();
+    do {
+        lo -= trig_n;
+    } while (back--);
+    return lo;
+}
+
+/* Handle one received frame (CRC, dispatch, reply) or send one thing that is due. */
+void link_poll(void)
+{
+    uint8_t i, err, reply, seq;
+
+    reply = R_NONE;
+    err = 0;
+    seq = 0;
+    if (rx_state & RX_READY) {
+        tx_crc = CRC16_INIT;
+        for (i = 0; i < rx_len; i++)
+            CRC16_STEP(tx_crc, rx.b[i]);
+        /* a frame followed by its own CRC leaves the register at 0 */
+        if (rx_len < 4 || tx_crc != 0) {
+            link_crc_errors++;
+            rx_len = 0;
+            rx_state = 0;
+            return;
+        }
+        conv_hb = 0;                /* any valid frame keeps the motor alive */
+        seq = rx.f.seq;
+        /* rx stays held (RX_READY) until the answer is out: the edge waits for it anyway */
+        /* a retransmission (same seq as the last command executed) is answered again
+         * but not executed twice */
+        i = (seq == last_seq && seq != 0);
+        switch (rx.f.type) {
+        case CMD_HELLO:
+            reply = R_HELLO;
+            break;
+        case CMD_STATUS:
+            reply = R_STATUS;
+            break;
+        case CMD_HEARTBEAT:
+            break;
+        case CMD_MOTOR:
+            if (rx_len != 4 + 2)
+                err = E_BAD_LEN;
+            else if (!i)
+                err = conv_motor(rx.f.p.u8[0], rx.f.p.u8[1]);
+            break;
+        case CMD_SET_TRIGGER:
+            if (rx_len != 4 + 2)
+                err = E_BAD_LEN;
+            else if (rx.f.p.u16 > TRIGGER_MAX)
+                err = E_BAD_ARG;
+            else if (!i) {
+                conv_set_trigger(rx.f.p.u16);
+                trig_sent = 0;
+            }
+            break;
+        case CMD_SCHEDULE_REJECT:
+            if (rx_len != 4 + 4)
+                err = E_BAD_LEN;
+            else if (!i) {
+                CRITICAL_BEGIN();
+                txv = rx.f.p.u32 - conv_count;
+                CRITICAL_END();
+                if ((int32_t)txv <= 0)
+                    err = E_LATE;
+                else if (txv > REJECT_MAX_AHEAD)
+                    err = E_RANGE;
+                else
+                    err = conv_schedule_reject(rx.f.p.u16);
+            }
+            break;
+        case CMD_CLEAR_FAULTS:
+            conv_faults = 0;
+            break;
+        case CMD_REPLAY:
+            if (rx_len != 4 + 1)
+                err = E_BAD_LEN;
+            else if ((uint8_t)(ev_head - rx.f.p.u8[0] - 1) >= EVENT_SLOTS)
+                err = E_GONE;       /* not stored (overwritten, or not yet happened) */
+            else {
+                ev_arg = rx.f.p.u8[0];
+                reply = R_EVENT;
+            }
+            break;
+        case CMD_GET_TRIGGER:
+            if (rx_len != 4 + 2)
+                err = E_BAD_LEN;
+            else {
+                arg = rx.f.p.u16;
+                if (trigger_known())
+                    reply = R_TRIGGER;
+                else
+                    err = E_GONE;
+            }
+            break;
+        default:
+            err = E_UNKNOWN_CMD;
+        }
+        /* a refused command may be retried with the same seq */
+        last_seq = err ? 0 : seq;
+    } else if (ev_sent != ev_head) {
+        if ((uint8_t)(ev_head - ev_sent) > EVENT_SLOTS) {
+            /* the ring wrapped before the UART caught up: those events are lost */
+            link_dropped += (uint8_t)(ev_head - ev_sent) - EVENT_SLOTS;
+            ev_sent = ev_head - EVENT_SLOTS;
+        }
+        ev_arg = ev_sent++;
+        reply = R_EVENT;
+    } else if (trig_sent != (uint8_t)trig_k) {
+        /* in order; one lost on the line is recomputed on request (CMD_GET_TRIGGER) */
+        trig_sent++;
+        CRITICAL_BEGIN();
+        arg = trig_k - (uint8_t)((uint8_t)trig_k - trig_sent);
+        CRITICAL_END();
+        if (trigger_known())
+            reply = R_TRIGGER;
+    } else if (conv_flags & CF_TELEMETRY) {
+        CRITICAL_BEGIN();
+        conv_flags &= ~CF_TELEMETRY;
+        CRITICAL_END();
+        reply = R_STATUS;
+        seq = 0;                    /* periodic telemetry */
+    }
+
+    switch (reply) {
+    case R_HELLO:
+        TX_BEGIN(MSG_HELLO_R, seq);
+        for (i = 0; i < sizeof(hello); i++)
+            tx_u8(hello[i]);
+        TX_END();
+        break;
+    case R_STATUS:
+        TX_BEGIN(MSG_STATUS, seq);
+        TX_ATOMIC(conv_ms, 4);
+        TX_ATOMIC(conv_count, 4);
+        TX_ATOMIC(conv_speed_window, 2);  /* counts per SPEED_WINDOW_MS */
+        tx_u8(conv_flags & (CF_MOTOR_ON | CF_GATE_A | CF_GATE_B));
+        tx_u8(conv_duty_target);
+        tx_u8(conv_duty_now);
+        tx_u8(conv_faults);
+        TX_ATOMIC(trig_n, 2);
+        TX_ATOMIC(trig_k, 2);
+        tx_u8(rej_n);
+        tx_u8(rej_fired);
+        tx_u8(ev_head);
+        tx_u8(link_crc_errors);
+        tx_u8(link_framing_errors);
+        tx_u8(link_overruns);
+        tx_u8(link_dropped);
+        TX_END();
+        break;
+    case R_EVENT:
+        i = ev_arg & (EVENT_SLOTS - 1);
+        TX_BEGIN(MSG_EVENT, ev_arg);
+        tx_u8(ev_ring[i].kind);
+        TX_COUNT16(ev_ring[i].count);
+        txv = ev_ring[i].ms;
+        TX_V(2);
+        TX_END();
+        break;
+    case R_TRIGGER:
+        TX_BEGIN(MSG_TRIGGER, (uint8_t)arg);
+        txv = arg;
+        TX_V(2);
+        TX_COUNT16(trigger_lo());
+        TX_END();
+        break;
+    }
+    if (rx_state & RX_READY) {
+        TX_BEGIN(err ? MSG_NAK : MSG_ACK, seq);
+        tx_u8(rx.f.type);
+        if (err)
+            tx_u8(err);
+        TX_END();
+        rx_len = 0;
+        rx_state = 0;
+    }
+}
