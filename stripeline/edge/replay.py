@@ -132,10 +132,15 @@ def find_still_pair(folder: Path):
     return None
 
 
-def still_pair_centreline(off_path: Path, on_path: Path, params: PeakParams = PeakParams(min_level=20.0)):
+STILL_PARAMS = PeakParams(min_level=20.0, half_window=5, max_sigma_px=4.0)
+
+
+def still_pair_centreline(off_path: Path, on_path: Path, params: PeakParams = STILL_PARAMS, smooth=(5, 9)):
     """Sub-pixel laser centre from laser-on minus laser-off (red channel): (line index, position, quality).
 
-    The line's orientation is read off the difference image: mostly vertical lines are extracted per row.
+    The line's orientation is found by trying both: a mostly vertical line is extracted per row. A still
+    has time for what a live frame has not: the difference is smoothed with a Gaussian `smooth` =
+    (across, along the line) pixels wide, which averages laser speckle along the line before the CoG.
     """
     images = []
     for path in (off_path, on_path):
@@ -148,11 +153,18 @@ def still_pair_centreline(off_path: Path, on_path: Path, params: PeakParams = Pe
         raise RecordingError(f"{on_path}: {on.shape} does not match the laser-off image {off.shape}")
     # the difference keeps only the laser: board print and room light cancel
     diff = cv2.subtract(on, off)
-    ys, xs = np.nonzero(diff > params.min_level)
-    along = "rows" if len(ys) and np.ptp(ys) > np.ptp(xs) else "columns"
-    img = cv2.transpose(diff) if along == "rows" else diff
-    position, quality = PeakExtractor(img.shape, img.dtype, params)(np.ascontiguousarray(img))
-    return along, position, quality
+    # Both orientations; the line runs the way that finds a clean stripe in the larger share of lines.
+    best = None
+    across, length = smooth
+    for along in ("columns", "rows"):
+        # cv2 kernel sizes are (width, height): a line across the image runs along x
+        img = cv2.GaussianBlur(diff, (length, across) if along == "columns" else (across, length), 0)
+        img = np.ascontiguousarray(cv2.transpose(img)) if along == "rows" else img
+        position, quality = PeakExtractor(img.shape, img.dtype, params)(img)
+        share = float(np.isfinite(position).mean())
+        if best is None or share > best[0]:
+            best = (share, along, position, quality)
+    return best[1], best[2], best[3]
 
 
 def replay_still_pair(folder: Path, out_dir: Path) -> dict:

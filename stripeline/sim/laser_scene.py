@@ -99,9 +99,13 @@ class BeltMotion:
 
 
 def scan_frames(calibration: dict, parts, motion: BeltMotion = BeltMotion(), fps: float = 81.0,
-                length_mm: float | None = None, start_count: int = 0, options: RenderOptions = RenderOptions(),
+                length_mm: float | None = None, start_count: int = 1000, options: RenderOptions = RenderOptions(),
                 seed: int = 0):
-    """Yield (t_us, encoder, frame) for a scan that carries every part past the laser."""
+    """Yield (t_us, encoder, frame, belt travel mm) for a scan that carries every part past the laser.
+
+    Parts are placed by belt travel; the encoder starts at `start_count`, so in the pipeline's map frame
+    (y = encoder * mm_per_count) a part's y is its travel position plus start_count * mm_per_count.
+    """
     calib = Calibration.from_dict(calibration)
     renderer = LaserRenderer(calib, options)
     rng = np.random.default_rng(seed)
@@ -116,17 +120,19 @@ def scan_frames(calibration: dict, parts, motion: BeltMotion = BeltMotion(), fps
     for i, (ts, pos) in enumerate(zip(t, position)):
         # The encoder counts whole pulses; the renderer uses the true position.
         encoder = start_count + int(math.floor(pos / mm_per_count))
-        frame = renderer.render(pos - 0.0, parts, rng)
+        frame = renderer.render(pos, parts, rng)
         yield int(round(ts * 1e6)), encoder, frame, pos
 
 
 def write_scan(out_dir, calibration: dict, parts, motion: BeltMotion = BeltMotion(), fps: float = 81.0,
-               length_mm: float | None = None, start_count: int = 0, options: RenderOptions = RenderOptions(),
+               length_mm: float | None = None, start_count: int = 1000, options: RenderOptions = RenderOptions(),
                seed: int = 0, progress: bool = False) -> dict:
     """Write a complete recording (frames, frames.csv, calibration.json, truth.json); returns the truth."""
     truth = {
         "source": "stripeline.sim.laser_scene",
         "start_count": start_count,
+        # add to a part's y (belt travel) to get its y in the pipeline's map frame
+        "map_offset_mm": start_count * Calibration.from_dict(calibration).mm_per_count,
         "mm_per_count": Calibration.from_dict(calibration).mm_per_count,
         "motion": motion.__dict__,
         "fps": fps,

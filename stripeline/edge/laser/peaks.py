@@ -33,6 +33,9 @@ class PeakParams:
     # to lower rows as height grows, "lower_row" keeps a part's rim where perspective lays the belt's
     # stripe into the same columns (ScanBuilder picks the side from the calibration).
     double: str = "reject"
+    # Gaussian refinement where the stripe is narrow (sigma up to this, px): three samples then carry its
+    # shape exactly; wider (speckled, defocused) stripes are better served by the window's CoG.
+    gauss_max_sigma_px: float = 1.6
 
 
 class PeakExtractor:
@@ -51,8 +54,8 @@ class PeakExtractor:
         if self.dtype not in (np.uint8, np.uint16):
             raise ValueError(f"peak extraction takes 8- or 16-bit images, got {self.dtype}")
         k = int(params.half_window)
-        if not 1 <= k < BLOCK:
-            raise ValueError(f"half_window must be 1..{BLOCK - 1}, got {k}")
+        if not 1 <= k <= 3 * BLOCK:
+            raise ValueError(f"half_window must be 1..{3 * BLOCK}, got {k}")
         if height < 2 * k + 3 or height < BLOCK:
             raise ValueError(f"image of {height} rows is too short for a window of +-{k}")
         self.k = k
@@ -151,7 +154,7 @@ class PeakExtractor:
             denom = logs[0] - 2.0 * logs[1] + logs[2]
             gauss = 0.5 * (logs[0] - logs[2]) / denom
             use_gauss = (denom < 0) & (np.abs(gauss) <= 1.0) & (contrast + background < self.saturation) \
-                & (signal[k - 1] > 0) & (signal[k + 1] > 0)
+                & (signal[k - 1] > 0) & (signal[k + 1] > 0) & (sigma2 <= p.gauss_max_sigma_px ** 2)
             offset = np.where(use_gauss, gauss, cog)
 
             # 4. quality: contrast, width, and the brightest competitor outside the window (reflections).
@@ -164,7 +167,13 @@ class PeakExtractor:
                 flat[base + np.minimum(first_block + j, self.n_blocks - 1) * width] = 0
             ratio = (rivals.max(axis=1).reshape(-1) - background) / contrast
             min_level = p.min_level * self.scale
-            clean = (contrast >= min_level) & (sigma2 <= p.max_sigma_px ** 2)
+            # Width: a log-parabola's own sigma (-1/denom) sees a stripe wider than the window; where
+            # the three samples do not make a parabola (flat top), the window's second moment.
+            # (on the raw grey levels: subtracting a background taken inside a wide stripe would narrow it)
+            raw = np.log(np.maximum(window[k - 1:k + 2], 1.0))
+            raw_denom = raw[0] - 2.0 * raw[1] + raw[2]
+            width2 = np.where(raw_denom < 0, -1.0 / raw_denom, sigma2)
+            clean = (contrast >= min_level) & (width2 <= p.max_sigma_px ** 2)
             valid = clean & (ratio <= p.reflection_ratio)
             quality = (1.0 - np.maximum(ratio, 0.0)) * np.minimum(contrast / (4.0 * min_level), 1.0)
         position = peak_row.reshape(-1) + offset
@@ -205,9 +214,13 @@ class PeakExtractor:
             denom = logs[:, 0] - 2.0 * logs[:, 1] + logs[:, 2]
             gauss = 0.5 * (logs[:, 0] - logs[:, 2]) / denom
             use_gauss = (denom < 0) & (np.abs(gauss) <= 1.0) & (signal[:, k - 1] > 0) & (signal[:, k + 1] > 0) \
-                & (win[:, k] < self.saturation)
+                & (win[:, k] < self.saturation) & (sigma2 <= p.gauss_max_sigma_px ** 2)
         contrast = win.max(axis=1) - background
-        clean = (contrast >= p.min_level * self.scale) & (sigma2 <= p.max_sigma_px ** 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            raw = np.log(np.maximum(win[:, k - 1:k + 2], 1.0))
+            raw_denom = raw[:, 0] - 2.0 * raw[:, 1] + raw[:, 2]
+            width2 = np.where(raw_denom < 0, -1.0 / raw_denom, sigma2)
+        clean = (contrast >= p.min_level * self.scale) & (width2 <= p.max_sigma_px ** 2)
         return peak + np.where(use_gauss, gauss, cog), clean, contrast
 
 

@@ -1,0 +1,40 @@
+"""Shared fixtures of the laser tests: one rendered scan on paper 001's geometry, reconstructed once."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # laser_stripes.py helper
+
+
+@pytest.fixture(scope="session")
+def paper_scan():
+    """Paper 001's rig, its three cylinders plus a box and a dome, belt speed wobbling +-30 %.
+
+    Returns (calibration dict, parts, builder, heightmap, inspected parts, map y offset of the truth).
+    """
+    from stripeline.calibration import Calibration
+    from stripeline.edge.laser import ScanBuilder
+    from stripeline.edge.parts import Recipe, inspect_heightmap
+    from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames
+
+    calibration = paper_calibration()
+    calib = Calibration.from_dict(calibration)
+    parts = paper_parts()
+    builder = ScanBuilder(calib)
+    frames, encoders = [], []
+    motion = BeltMotion(speed_mm_s=20.0, wobble=0.3, seed=7)
+    for _, encoder, frame, _ in scan_frames(calibration, parts, motion, seed=3):
+        frames.append(frame)
+        encoders.append(encoder)
+        if len(frames) == 16:
+            builder.add_frames(np.stack(frames), encoders)
+            frames, encoders = [], []
+    if frames:
+        builder.add_frames(np.stack(frames), encoders)
+    heightmap = builder.heightmap()
+    inspected = inspect_heightmap(heightmap, Recipe.default(), profiles=builder.profile_spans())
+    offset = 1000 * calib.mm_per_count  # scan_frames starts the encoder at 1000
+    return calibration, parts, builder, heightmap, inspected, offset
