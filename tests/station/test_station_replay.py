@@ -64,8 +64,9 @@ def test_replay_publishes_every_part_with_its_true_class(tmp_path, scan):
         assert [p["class"] for p in parts] == want
         assert [p["seq"] for p in parts] == list(range(1, len(want) + 1))
         for got, true in zip(parts, truth["parts"]):
-            # the reject/centre count is where the footprint's centroid crosses the laser
-            assert abs(got["centre_count"] * truth["mm_per_count"] - true["centroid_mm"][1]) < 1.0
+            # the reject/centre count is where the footprint's centroid crosses the laser (truth counts from start)
+            travelled = (got["centre_count"] - truth.get("start_count", 0)) * truth["mm_per_count"]
+            assert abs(travelled - true["centroid_mm"][1]) < 1.0
             # coarse on purpose (half-size camera, 1 mm between profiles): the laser tests own accuracy
             assert abs(got["max_height_mm"] - true["max_height_mm"]) < 1.5
         assert [m["seq"] for m in maps] == [p["seq"] for p in parts]
