@@ -47,7 +47,7 @@ def line_inliers(board_xy: np.ndarray, threshold: float, rng) -> np.ndarray:
     inl = dist[best] < threshold
     for _ in range(2):
         c = board_xy[inl].mean(axis=0)
-        _, _, vt = np.linalg.svd(board_xy[inl] - c)
+        _, _, vt = np.linalg.svd(board_xy[inl] - c, full_matrices=False)
         inl = np.abs((board_xy - c) @ vt[1]) < threshold
     return inl
 
@@ -83,7 +83,7 @@ def laser_points_on_board(on: np.ndarray, off: np.ndarray | None, board: Board, 
         raise PoseError(f"{name}: the laser points on the board are not a straight line (only {inl.sum()} of "
                         f"{len(inl)} within {line_threshold_mm} mm of one); is something on the plate?")
     c = board_xy[inl].mean(axis=0)
-    _, _, vt = np.linalg.svd(board_xy[inl] - c)
+    _, _, vt = np.linalg.svd(board_xy[inl] - c, full_matrices=False)
     line_rms = float(np.sqrt(np.mean(((board_xy[inl] - c) @ vt[1]) ** 2)))
     return LaserView(name, pts[inl], line_rms, pose.tilt_deg)
 
