@@ -13,6 +13,7 @@ COMMAND_MODULES = [
     "stripeline.host.cli",
     "stripeline.edge.devices",
     "stripeline.edge.daemon.cli",
+    "stripeline.demo",
     "stripeline.edge.calib.cli",
     "stripeline.edge.oneshot.cli",
 ]

@@ -11,7 +11,7 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 DEMO_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -56,14 +56,15 @@ def random_parts(n: int, rng: random.Random, defect_rate: float = 0.1):
 class DemoScene:
     """The plant scenario and the renderer's view of the same parts, kept in one place so they agree."""
 
-    def __init__(self, n_parts: int = 2000, seed: int = 1, geometry: DemoGeometry = DemoGeometry()) -> None:
+    def __init__(self, n_parts: int = 2000, seed: int = 1, geometry: DemoGeometry = DemoGeometry(),
+                 specs: list[dict] | None = None) -> None:
         from .sim.laser_parts import PartSpec, class_for_top_range
         from .sim.laser_scene import paper_calibration
         from .sim.plant import Part, Scenario
 
         self.geometry = g = geometry
         rng = random.Random(seed)
-        specs = random_parts(n_parts, rng)
+        specs = list(specs) if specs is not None else random_parts(n_parts, rng)
         parts, self.truth = [], []
         for i, spec in enumerate(specs):
             shape = PartSpec(y_mm=0.0, **spec)

@@ -33,7 +33,8 @@ class StationConfig:
     reject_offset: int = 0             # encoder counts from the laser line to the diverter
     gate_to_laser: int = 0             # encoder counts from the entry gate's beam to the laser line
     padding: int = 0                   # counts added each side of a gate window before cutting
-    heartbeat_s: float = 0.2
+    heartbeat_s: float = 0.1
+    auto_recover: bool = True          # restart the belt after a heartbeat fault once the link is healthy again
     duty: int = 128                    # motor PWM duty 1..255 when started
     autostart: bool = True             # start the belt when the daemon starts (else wait for cmd/start)
     queue_frames: int = 64
@@ -101,7 +102,7 @@ class StationConfig:
             calibration=rel(data.get("calibration")), recipe=rel(data.get("recipe")),
             store=rel(data.get("store", f"var/{station}.sqlite")), token=token,
             zenoh_mode=zen.get("mode", "peer"), listen=list(zen.get("listen", [])), connect=list(zen.get("connect", [])),
-            heartbeat_s=float(mcu.get("heartbeat_s", 0.2)),
+            heartbeat_s=float(mcu.get("heartbeat_s", 0.1)), auto_recover=bool(mcu.get("auto_recover", True)),
             duty=_duty(mcu.get("duty", 128), where), autostart=bool(mcu.get("autostart", True)),
             queue_frames=int(proc.get("queue_frames", 64)), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
             source=path, raw=data, **ints)

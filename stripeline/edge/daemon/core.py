@@ -32,6 +32,8 @@ class Counters:
     rejects_late: int = 0          # a failing part cut too late for its reject count: raise reject_offset
     max_latency_ms: float = 0.0    # frame that closed a part's window -> part stored and handed to Zenoh
     last_latency_ms: float = 0.0
+    cpu_processing_s: float = 0.0  # CPU time of the processing thread (pipeline, store, cut)
+    cpu_capture_s: float = 0.0     # CPU time of the capture thread (camera read/decode; the renderer in the demo)
 
 
 class DaemonError(StripelineError):
@@ -172,6 +174,7 @@ class EdgeDaemon:
             for frame in self.source.frames(self._stop):
                 frame.received_us = time.monotonic_ns() // 1000
                 self.counters.frames_captured += 1
+                self.counters.cpu_capture_s = time.thread_time()
                 try:
                     self._frames.put_nowait(frame)
                 except queue.Full:
@@ -246,6 +249,7 @@ class EdgeDaemon:
             self.on_fault(f"pipeline: {exc}")
             return
         self.counters.frames_processed += 1
+        self.counters.cpu_processing_s = time.thread_time()
         self._last_processed = max(self._last_processed, encoder)
         if profile is not None and self.publisher is not None and self.counters.frames_processed % 8 == 0:
             self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # live view, decimated; may drop
@@ -286,6 +290,8 @@ class EdgeDaemon:
             windows = self.tracker.ready(encoder - self.ready_delay)
         for window in windows:
             self._finish_part(window, t_us)
+        if windows:
+            self.counters.cpu_processing_s = time.thread_time()
 
     def _finish_part(self, window: PartWindow, closed_t_us: int | None) -> None:
         cuts = self.pipeline.cut(window.start, window.end)
@@ -343,6 +349,7 @@ class EdgeDaemon:
         if self.mcu is None:
             raise DaemonError("this station has no MCU link (replay): nothing to start")
         self.mcu.motor(True)
+        self.clear_faults()
         self.running = True
         return {"running": True}
 

@@ -1,0 +1,158 @@
+"""The daemon's side of the MCU link (issue 3's McuLink): events to the daemon, rejects and motor from it."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from ..link import FaultEvent, GateEdge, LostEvent, McuError, McuLink, McuReset, TriggerPulse
+
+log = logging.getLogger(__name__)
+
+
+class McuAdapter:
+    """Opens the link, sets the trigger interval, starts the belt (if `autostart`), and turns the link's events
+    into daemon calls: gate A edges open part windows, trigger pulses pair frames, faults are shown. The MCU's
+    periodic status gives timestamped counts (for free-running cameras and the belt speed) and error counters.
+    Events that arrive before the daemon attaches are held, not lost."""
+
+    def __init__(self, link: McuLink, config) -> None:
+        self.link = link
+        self.config = config
+        self.daemon = None
+        self._held: list = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._clock_offset: float | None = None    # host monotonic s minus MCU uptime s (minimum seen)
+        self.rejects_refused = 0
+        self.recoveries = 0
+        self._last_recover = 0.0
+        self.lost = {"event": 0, "trigger": 0}
+
+    @classmethod
+    def open(cls, url: str, config) -> "McuAdapter":
+        # the firmware stops the belt 400 ms after the last heartbeat: send them well inside that
+        link = McuLink(url, heartbeat_s=min(config.heartbeat_s, 0.15))
+        adapter = cls(link, config)
+        link.on_event = adapter._on_event
+        link.open()
+        try:
+            link.clear_faults()
+            link.set_trigger(config.trigger_interval)
+            if config.autostart:
+                link.motor(True, config.duty)
+        except McuError:
+            link.close()
+            raise
+        return adapter
+
+    # ---- daemon side ----
+
+    def attach(self, daemon) -> None:
+        with self._lock:
+            self.daemon = daemon
+            held, self._held = self._held, []
+        for item in held:
+            self._deliver(item)
+        self._thread = threading.Thread(target=self._poll_status, name="mcu-status", daemon=True)
+        self._thread.start()
+
+    def detach(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2)
+        with self._lock:
+            self.daemon = None
+
+    def schedule_reject(self, count: int) -> None:
+        try:
+            self.link.schedule_reject(count)
+        except McuError as exc:
+            # too late, or all reject slots busy: the part is not diverted, and the dashboard must say so
+            self.rejects_refused += 1
+            if self.daemon is not None:
+                self.daemon.on_fault(f"reject at count {count} not scheduled: {exc}")
+
+    def motor(self, on: bool) -> None:
+        if on:
+            self.link.clear_faults()   # a latched fault (heartbeat, jam) refuses the motor until cleared
+        self.link.motor(on, self.config.duty)
+
+    def info(self) -> dict:
+        h = self.link.hello_info
+        st = self.link.last_status
+        return {"url": self.link.url, "firmware": f"{h.banner} {h.fw_version[0]}.{h.fw_version[1]}" if h else None,
+                "link": dict(self.link.stats), "rejects_refused": self.rejects_refused, "recoveries": self.recoveries, "lost": dict(self.lost),
+                "motor_on": bool(st.motor_on) if st else None, "faults_latched": st.faults if st else None,
+                "rejects_pending": st.rejects_pending if st else None, "rejects_fired": st.rejects_fired if st else None}
+
+    def close(self) -> None:
+        self.detach()
+        try:
+            self.link.motor(False, 0)   # leave the belt stopped, not running without its daemon
+        except McuError as exc:
+            log.warning("could not stop the belt on close: %s", exc)
+        finally:
+            self.link.close()
+
+    # ---- link side (the link's reader thread) ----
+
+    def _on_event(self, item) -> None:
+        with self._lock:
+            if self.daemon is None:
+                self._held.append(item)
+                return
+        self._deliver(item)
+
+    def _deliver(self, item) -> None:
+        d = self.daemon
+        if d is None:
+            return
+        if isinstance(item, TriggerPulse):
+            d.on_trigger(item.index, item.count)
+        elif isinstance(item, GateEdge):
+            if item.gate == "A":            # the entry gate opens and closes windows; B only confirms exit
+                d.on_gate(item.blocked, item.count)
+        elif isinstance(item, FaultEvent):
+            d.on_fault(f"MCU fault: {item.name} (code {item.code}) at count {item.count}")
+        elif isinstance(item, McuReset):
+            d.on_fault(f"MCU reset detected; counts continue from {item.count_offset}")
+        elif isinstance(item, LostEvent):
+            self.lost[item.kind] = self.lost.get(item.kind, 0) + 1
+            if item.kind == "event":
+                d.on_fault(f"an MCU event (seq {item.seq}) was lost: a gate edge may be missing")
+
+    def _poll_status(self) -> None:
+        last_uptime = None
+        while not self._stop.wait(0.02):
+            st = self.link.last_status
+            d = self.daemon
+            if st is None or d is None or st.uptime_ms == last_uptime:
+                continue
+            last_uptime = st.uptime_ms
+            now = time.monotonic()
+            # MCU uptime -> host clock: the smallest (arrival - uptime) is the one with the least delay
+            offset = now - st.uptime_ms / 1000.0
+            if self._clock_offset is None or offset < self._clock_offset or offset > self._clock_offset + 1.0:
+                self._clock_offset = offset   # (a jump of over 1 s is an MCU reset: start again)
+            t_us = int((self._clock_offset + st.uptime_ms / 1000.0) * 1e6)
+            d.on_count(t_us, st.count + self.link.count_offset)
+            d.counters.serial_errors = (st.crc_errors + st.framing_errors + st.overruns
+                                        + self.link.decoder.crc_errors + self.link.decoder.framing_errors)
+            if st.faults & 1 and d.running and self.config.auto_recover and now - self._last_recover > 2.0:
+                self._recover(d)
+
+    def _recover(self, d) -> None:
+        """A heartbeat fault (the edge was slow to answer, the belt stopped safely): once the link answers
+        again, clear it and restart the belt. Counted and shown; a jam or other fault is left for a person."""
+        self._last_recover = time.monotonic()
+        try:
+            self.link.clear_faults()
+            self.link.motor(True, self.config.duty)
+        except McuError as exc:
+            log.warning("recovering from the heartbeat fault failed: %s", exc)
+            return
+        self.recoveries += 1
+        d.on_fault(f"belt restarted after a heartbeat fault ({self.recoveries} so far)")
