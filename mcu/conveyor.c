@@ -1,4 +1,4 @@
-/* Conveyor logic: a lean 3600 Hz tick interrupt and a 1 ms main-loop step (soft start, debounce, events, safety). */
+/* Conveyor logic: a lean 1800 Hz tick interrupt and a 1 ms main-loop step (soft start, debounce, events, safety). */
 #include "conveyor.h"
 #include "hal.h"
 
@@ -21,12 +21,12 @@ struct conv_event ev_ring[EVENT_SLOTS];
 static uint16_t rej_at[REJECT_SLOTS];
 static volatile uint8_t rej_pulse_ms;
 static uint16_t spd_start;      /* low 16 bits of the count at the window start */
-static uint8_t ms_acc;          /* 5/18 ms per tick, accumulated */
+static uint8_t ms_acc;          /* 5/9 ms per tick, accumulated */
 static uint8_t ms_seen;         /* low byte of the last ms conv_poll handled */
 static volatile uint8_t gate_c8[2]; /* low byte of the count at a gate's last level change */
 static volatile uint8_t gate_n[2];  /* ticks since that change (saturates at 255) */
 
-#define GATE_MS_BACK ((DEBOUNCE_TICKS * 5) / 18)
+#define GATE_MS_BACK ((DEBOUNCE_TICKS * 5) / 9)
 
 static void ev_push(uint8_t kind, uint8_t back)
 {
@@ -109,6 +109,8 @@ void conv_tick(void)
     uint16_t now;
     uint8_t flip;
 
+    HAL_TICK_RELOAD();
+
     /* The hardware counter is the low 16 bits of the count; a wrap since the last tick
      * carries into the high half (the tick runs far more often than 65536 counts). */
     HAL_ENCODER_READ(now);
@@ -142,17 +144,17 @@ void conv_tick(void)
     GATE_SAMPLE(0, HAL_GATE_A(), CF_RAW_A);
     GATE_SAMPLE(1, HAL_GATE_B(), CF_RAW_B);
 
-    /* 3600 ticks/s -> 1000 ms/s exactly: 5 ms per 18 ticks */
+    /* 1800 ticks/s -> 1000 ms/s exactly: 5 ms per 9 ticks */
     ms_acc += 5;
-    if (ms_acc >= 18) {
-        ms_acc -= 18;
+    if (ms_acc >= 9) {
+        ms_acc -= 9;
         conv_ms++;
     }
 
-    /* software PWM at 200 Hz: ms_acc runs through all of 0..17 once every 18 ticks (in
-     * the order 5k mod 18), so it doubles as a dithered 18-step PWM phase */
+    /* software PWM at 200 Hz: ms_acc runs through all of 0..8 once every 9 ticks (in
+     * the order 5k mod 9), so it doubles as a dithered 9-step PWM phase */
     if (conv_flags & CF_MOTOR_ON)
-        HAL_PWM(conv_duty_now > (uint8_t)(ms_acc * 14));
+        HAL_PWM(conv_duty_now > (uint8_t)(ms_acc * 28));
 }
 
 /* Debounce (a macro, in conv_poll: a function here would cost RAM for its arguments):

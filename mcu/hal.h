@@ -6,6 +6,7 @@
 #include "pins.h"
 
 #ifdef __SDCC_mcs51
+#define PACKED
 #define CRITICAL_BEGIN() do { EA = 0; } while (0)
 #define CRITICAL_END() do { EA = 1; } while (0)
 #define CODE __code
@@ -18,9 +19,13 @@
 /* Inputs: 1 = beam received (clear), 0 = blocked. */
 #define HAL_GATE_A() (PIN_GATE_A)
 #define HAL_GATE_B() (PIN_GATE_B)
+/* Timer1 runs in mode 1 from 0xFE00: reload the high byte only, right after the
+ * overflow (TL1 keeps counting, so the period stays exactly 512 machine cycles) */
+#define HAL_TICK_RELOAD() (TH1 = 0xFE)
 /* Timer0 counter, read TH0 twice so a carry between the byte reads is never mixed in */
 #define HAL_ENCODER_READ(v) do { uint8_t h_; do { h_ = TH0; (v) = TL0; } while (h_ != TH0); (v) |= (uint16_t)h_ << 8; } while (0)
 #else
+#define PACKED __attribute__((packed))  /* the 8051 has no alignment; match it on the host */
 #define CRITICAL_BEGIN() do { } while (0)
 #define CRITICAL_END() do { } while (0)
 #define CODE
@@ -35,6 +40,7 @@ extern uint8_t host_gate[2];
 #define HAL_GATE_A() (host_gate[0])
 #define HAL_GATE_B() (host_gate[1])
 extern uint16_t host_encoder;
+#define HAL_TICK_RELOAD() do { } while (0)
 #define HAL_ENCODER_READ(v) ((v) = host_encoder)
 #endif
 

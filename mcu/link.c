@@ -10,9 +10,9 @@ volatile uint8_t link_crc_errors, link_framing_errors, link_overruns, link_dropp
  * the interrupt never needs a second one; bytes arriving while it is full are counted. */
 static union {
     uint8_t b[MAX_CMD_FRAME];
-    struct {
+    struct PACKED {
         uint8_t type, seq;
-        union {
+        union PACKED {
             uint8_t u8[4];
             uint16_t u16;
             uint32_t u32;       /* little-endian, as SDCC and x86 store it */
@@ -158,6 +158,7 @@ static const CODE uint8_t hello[] = {
 };
 
 /* what link_poll sends this time */
+#define NO_COMMAND 0xFF
 #define R_NONE 0
 #define R_HELLO 1
 #define R_STATUS 2
@@ -200,7 +201,7 @@ void link_poll(void)
     uint8_t i, err, reply, seq;
 
     reply = R_NONE;
-    err = 0;
+    err = NO_COMMAND;
     seq = 0;
     if (rx_state & RX_READY) {
         tx_crc = CRC16_INIT;
@@ -214,6 +215,7 @@ void link_poll(void)
             return;
         }
         conv_hb = 0;                /* any valid frame keeps the motor alive */
+        err = 0;
         seq = rx.f.seq;
         /* rx stays held (RX_READY) until the answer is out: the edge waits for it anyway */
         /* a retransmission (same seq as the last command executed) is answered again
@@ -356,7 +358,8 @@ void link_poll(void)
         TX_END();
         break;
     }
-    if (rx_state & RX_READY) {
+    /* (not rx_state: another frame may have completed while this one was answered) */
+    if (err != NO_COMMAND) {
         TX_BEGIN(err ? MSG_NAK : MSG_ACK, seq);
         tx_u8(rx.f.type);
         if (err)

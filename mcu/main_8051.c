@@ -7,8 +7,9 @@
  * Timer budget (AT89C51: Timer0 and Timer1 only).
  *  - Timer0, mode 1, counter (C/T=1): the encoder on T0/P3.4 in hardware, 16 bits,
  *    extended to 32 bits by the tick (it runs far more often than the counter wraps).
- *  - Timer1, mode 2, timer, reload 0: overflows every 256 machine cycles = 1/3600 s,
- *    the tick interrupt.
+ *  - Timer1, mode 1, timer, high byte reloaded to 0xFE in the interrupt: overflows
+ *    every 512 machine cycles = 1/1800 s, the tick. (A 3600 Hz tick left the main
+ *    loop 40 % of the CPU, too little to keep up with the UART.)
  *  - UART, mode 2: 9-bit frames at fosc/64 = 172800 baud with TB8 = 1, which the PC
  *    reads as 8N2. Mode 2 needs no timer, which is what frees Timer1 for the tick.
  *    (Timer0 mode 3 would also leave a time base, but in s51 0.6.4 Timer1 keeps setting
@@ -18,8 +19,8 @@
 void main(void)
 {
     EA = 0;
-    TMOD = 0x25;            /* T1: mode 2 timer; T0: mode 1 counter */
-    TH1 = 0x00;
+    TMOD = 0x15;            /* T1: mode 1 timer; T0: mode 1 counter */
+    TH1 = 0xFE;
     TL1 = 0x00;
     TH0 = 0;
     TL0 = 0;

@@ -60,9 +60,9 @@
 
 /* Timing constants of this firmware (reported in HELLO_R) */
 #define CLOCK_HZ 11059200UL
-#define TICK_HZ 3600          /* Timer1 mode 2, 256 machine cycles */
+#define TICK_HZ 1800          /* Timer1 mode 1 reloaded to 512 machine cycles */
 #define UART_BAUD 172800UL    /* UART mode 2: fosc/64, 11 bits per byte (8N2 on the PC) */
-#define DEBOUNCE_TICKS 8      /* gate level stable for 8 ticks (2.2 ms) */
+#define DEBOUNCE_TICKS 4      /* gate level stable for 4 ticks (2.2 ms) */
 #define HB_TIMEOUT_MS 400     /* well inside the 500 ms requirement */
 #define SPEED_WINDOW_MS 256
 #define TELEMETRY_MS 128

@@ -28,7 +28,7 @@ XTAL_HZ = 11_059_200
 P1_BITS = {"en": 0, "pwm": 1, "trig": 2, "reject": 3, "led": 4}
 VCD_IN_VARS = [("e", "pin3.4"), ("a", "pin3.2"), ("b", "pin3.3"), ("h", "pin2.7")]
 PIN_IDS = {"enc": "e", "A": "a", "B": "b"}
-BYTE_SLOT_S = 0.0002                       # host -> MCU byte pacing (see protocol.md)
+BYTE_SLOT_S = 0.0003                       # host -> MCU byte pacing (see protocol.md)
 
 
 class HilError(StripelineError):
@@ -46,6 +46,15 @@ def ensure_firmware(path: Path | None = None) -> Path:
     if proc.returncode != 0 or not fw.exists():
         raise HilError(f"building the firmware failed (make -C mcu):\n{proc.stdout}{proc.stderr}")
     return fw
+
+
+def _die_with_parent():
+    """In the child: get SIGTERM when the Python process dies, so no s51 is left parked on a FIFO."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, 15)   # PR_SET_PDEATHSIG, SIGTERM
+    except OSError:
+        pass
 
 
 def _ps(t: float) -> int:
@@ -86,7 +95,8 @@ class _S51:
         self.proc = subprocess.Popen(
             ["s51", "-t", "C51", "-b", "-X", f"{XTAL_HZ}", "-C", str(self.dir / "init.cmd"),
              "-S", f"in={self.paths['uart_in']},out={self.paths['uart_out']}", str(firmware)],
-            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=self.dir)
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=self.dir,
+            preexec_fn=_die_with_parent)
         # `run` from the console: in a -C file s51 0.6.4 advances time without the CPU
         # running; the console pipe stays open (EOF would end the session)
         self.proc.stdin.write(b"run\n")
