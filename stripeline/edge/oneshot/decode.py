@@ -66,7 +66,7 @@ def _window(width: int) -> int:
 
 
 def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, min_contrast: int = 20,
-           min_width: int = 2, max_width: int | None = None, min_rows: int = 8) -> Stripes:
+           min_width: int = 2, max_width: int | None = None, min_rows: int = 8, tail: int = 1) -> Stripes:
     """Find the stripes in an RGB uint8 image.
 
     A pixel is lit where its value (max of R, G, B) is above half-way between the local minimum and
@@ -104,14 +104,17 @@ def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, m
         z = np.zeros(0, int)
         return Stripes((h, w), z, z, z, np.zeros(0), z, z, z, z, np.zeros((0, 2), int))
     # Gather only the pixels of the runs (a fraction of the image) and sum them run by run.
-    length = ce - cs
+    # The centroid window is the run plus `tail` pixels each side: the stripe's tails below the
+    # half-way threshold count too, which keeps narrow stripes from locking onto pixel positions.
+    ws, we = np.maximum(cs - tail, 0), np.minimum(ce + tail, w)
+    length = we - ws
     first = np.zeros(n, np.int64)
     np.cumsum(length[:-1], out=first[1:])
     total = int(first[-1] + length[-1])
-    col = np.arange(total) - np.repeat(first - cs, length)
+    col = np.arange(total) - np.repeat(first - ws, length)
     flat = np.repeat(rs.astype(np.int64) * w, length) + col
     vv = v.ravel()[flat]
-    wgt = (vv.astype(np.float32) - lo.ravel()[flat])
+    wgt = np.maximum(vv.astype(np.float32) - lo.ravel()[flat], 0)
     sw = np.add.reduceat(wgt, first)
     swx = np.add.reduceat(wgt * (col + 0.5).astype(np.float32), first)
     # The run's colour from its three middle pixels: the brightest, least mixed part of the stripe.

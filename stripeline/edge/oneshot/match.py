@@ -69,10 +69,14 @@ def check_in_camera2(X: np.ndarray, cam2: Device, labels2: np.ndarray, colour: n
     nx, ny = cam2.project(X)
     h, w = labels2.shape
     with np.errstate(invalid="ignore"):
-        seen = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
-    ix = np.where(seen, nx, 0).astype(int)
-    iy = np.where(seen, ny, 0).astype(int)
-    match = seen & (labels2[iy, ix] == colour + 1)
+        inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
+    ix = np.where(inside, nx, 0).astype(int)
+    iy = np.where(inside, ny, 0).astype(int)
+    lab = labels2[iy, ix]
+    # "Seen": camera II sees stripe light there.  Dark (shadow, occlusion, out of view) is no evidence
+    # either way; light of another colour is evidence against.
+    seen = inside & (lab > 0)
+    match = seen & (lab == colour + 1)
     if centres2 is None or tol is None:
         return seen, match, np.where(match, 0.0, np.nan)
     res = np.abs(nx - centres2[iy, ix])
@@ -112,7 +116,8 @@ def possible_matching_values(st1: Stripes, labels2, cam1: Device, cam2: Device, 
 
 
 def debruijn_votes(st: Stripes, pattern: Pattern, max_gap_factor: float = 2.5):
-    """Per segment: the projector stripe its n-windows of neighbouring colours name most, and that share.
+    """Per segment: the projector stripe its n-windows of neighbouring colours name most, that share, the
+    number of votes; and per run the stripe its own windows name (-1 where none).
 
     In every row the runs are in order; n consecutive classified runs whose spacing is regular (no
     stripe lost between them) form a window, whose colour code names its first stripe in the pattern.
@@ -123,7 +128,7 @@ def debruijn_votes(st: Stripes, pattern: Pattern, max_gap_factor: float = 2.5):
     share = np.zeros(S)
     votes = np.zeros(S, int)
     if not n or len(st.x) < n or S == 0:
-        return best, share, votes
+        return best, share, votes, np.full(len(st.x), -1)
     table = np.full(k**n, -1)
     for code, pos in pattern.window_table().items():
         table[code] = pos
@@ -156,6 +161,16 @@ def debruijn_votes(st: Stripes, pattern: Pattern, max_gap_factor: float = 2.5):
         j_list.append(pos[good] + m)
     seg = np.concatenate(seg_list)
     jv = np.concatenate(j_list)
+    rv = np.concatenate([start[good] + m for m in range(n)])
+    # Each run's own reading: the stripe most of its windows name (ties: the lower index).
+    run_j = np.full(N, -1)
+    if len(rv):
+        J0 = len(pattern)
+        keys, cnt0 = np.unique(rv.astype(np.int64) * J0 + jv, return_counts=True)
+        o = np.lexsort((-cnt0, keys // J0))
+        kr = keys[o] // J0
+        first = np.concatenate([[True], kr[1:] != kr[:-1]])
+        run_j[kr[first]] = keys[o][first] % J0
     keep = seg >= 0
     seg, jv = seg[keep], jv[keep]
     J = len(pattern)
@@ -166,7 +181,7 @@ def debruijn_votes(st: Stripes, pattern: Pattern, max_gap_factor: float = 2.5):
     with np.errstate(invalid="ignore", divide="ignore"):
         share = np.where(total > 0, votes / total, 0.0)
     best = np.where(total > 0, best, -1)
-    return best, share, votes
+    return best, share, votes, run_j
 
 
 def greedy_match(st1: Stripes, pmv: np.ndarray, j: np.ndarray, p: MatchParams, forced=None,

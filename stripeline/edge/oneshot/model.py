@@ -47,8 +47,11 @@ class Device:
     Pixel (nx, ny) maps to sensor millimetres by eq. (1)-(2) (y up, origin at the sensor centre); the
     radial distortion of eq. (4) gives undistorted sensor coordinates as a power series in the distorted
     ones, so back-projection is closed-form and projection inverts the series by Newton's method.  The
-    sensor point sits at R @ (xu, yu, f) from the optical centre and the device looks along -R @ e_z,
-    so the picture is upright (no inversion) and a world point in front has a negative device z.
+    sensor point sits at R @ (xu, yu, f) from the optical centre, behind the lens, and the ray of eq. (7)
+    runs from it through the centre into the scene, along -R @ (xu, yu, f): the device looks along
+    -R @ e_z (so the paper's Table 2 cameras face its origin) and, as on a physical sensor, the picture
+    is turned by 180 degrees (a pixel right of centre sees towards the device's -x).  A world point in
+    front of the device has a negative device z.
     """
 
     x: float

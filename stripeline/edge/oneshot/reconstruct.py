@@ -85,7 +85,7 @@ class Reconstructor:
             pmv, seen, j, resid = possible_matching_values(st1, labels2, cam1, cam2, self.surf, self.cand, p,
                                                            centres2)
             if self.use_code:
-                best, share, votes = debruijn_votes(st1, self.pattern)
+                best, share, votes, run_code = debruijn_votes(st1, self.pattern)
                 ok = (best >= 0) & (share >= p.vote_min) & (votes >= p.votes_min)
                 col = np.argmax(j == best[:, None], axis=1)
                 pm, sn = pmv[np.arange(S), col], seen[np.arange(S), col]
@@ -103,6 +103,11 @@ class Reconstructor:
         runs = np.flatnonzero(seg >= 0)
         runs = runs[m.stripe[seg[runs]] >= 0]
         jr = m.stripe[seg[runs]]
+        if forced is not None:
+            # A code-matched segment can still carry runs of another stripe chained onto it; where a
+            # run's own windows name a different stripe, that run goes.
+            other = m.by_code[seg[runs]] & (run_code[runs] >= 0) & (run_code[runs] != jr)
+            runs, jr = runs[~other], jr[~other]
         d = cam1.rays(st1.x[runs], st1.y[runs])
         A, B = self.surf.ray_setup(cam1.centre, d)
         t = self.surf.depth(A, B, jr)
@@ -111,16 +116,17 @@ class Reconstructor:
             good = np.isfinite(t) & (X[:, 2] >= p.z_range[0]) & (X[:, 2] <= p.z_range[1])
         runs, X, jr = runs[good], X[good], jr[good]
         rejected = 0
+        col = self.pattern.colour[jr]
+        tol = None if centres2 is None else p.centre_tol * max(0.5, img2.shape[1] / 1024)
+        seen, agree, _ = check_in_camera2(X, cam2, labels2, col, centres2, tol)
         if self.verify and len(X):
-            # Point by point, camera II must not contradict: where it sees the point, the colour must agree
-            # (a segment can carry a few runs of another stripe where two stripes touch at an occlusion).
-            col = self.pattern.colour[jr]
-            tol = None if centres2 is None else p.centre_tol * max(0.5, img2.shape[1] / 1024)
-            seen, agree, _ = check_in_camera2(X, cam2, labels2, col, centres2, tol)
+            # Point by point, camera II must not contradict: where it sees stripe light at the point, the
+            # colour (and centre) must agree.
             keep = ~seen | agree
             rejected = int((~keep).sum())
-            runs, X, jr = runs[keep], X[keep], jr[keep]
-        runs, X, jr, dropped = continuity_filter(st1.segment[runs], runs, X, jr, cam1.centre, self.jump_mm)
+            runs, X, jr, seen, agree = runs[keep], X[keep], jr[keep], seen[keep], agree[keep]
+        runs, X, jr, dropped = continuity_filter(st1.segment[runs], runs, X, jr, cam1.centre, self.jump_mm,
+                                                 seen, agree)
         px = np.stack([st1.x[runs], st1.y[runs]], axis=1)
         xi = np.clip(px[:, 0].astype(int), 0, img1.shape[1] - 1)
         colour = img1[st1.row[runs], xi]
@@ -143,11 +149,13 @@ class Reconstructor:
         return Cloud(X, colour, jr, px, report, st1, m)
 
 
-def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, keep_share: float = 0.3, min_piece: int = 5):
-    """Drop points that break a segment's depth continuity (stray runs where two stripes touched).
+def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, seen=None, agree=None, min_piece: int = 5,
+                      confirm: float = 0.7):
+    """Drop points that break a segment's depth continuity (runs of another stripe chained onto it).
 
     Each segment's points, in row order, are cut where the depth along the ray jumps by more than
-    `jump_mm`; pieces shorter than `min_piece` or than `keep_share` of the segment's longest piece go.
+    `jump_mm`.  The longest piece of a segment stays (it carried the match); another piece stays only if
+    camera II confirms at least `confirm` of the points it sees there; pieces under `min_piece` go.
     """
     if len(runs) == 0 or not jump_mm:
         return runs, X, jr, 0
@@ -158,9 +166,16 @@ def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, keep_share: floa
     piece = np.cumsum(cut) - 1
     plen = np.bincount(piece)
     pseg = s[cut]
-    longest = np.zeros(int(s.max()) + 1, int)
-    np.maximum.at(longest, pseg, plen)
-    keep_piece = (plen >= min_piece) & (plen >= keep_share * longest[pseg])
+    # The longest piece of each segment: sort pieces by (segment, -length) and take the first of each.
+    po = np.lexsort((-plen, pseg))
+    longest = np.zeros(len(plen), bool)
+    longest[po[np.concatenate([[True], pseg[po][1:] != pseg[po][:-1]])]] = True
+    keep_piece = longest.copy()
+    if seen is not None:
+        n_seen = np.bincount(piece, seen[o].astype(float), len(plen))
+        n_agree = np.bincount(piece, agree[o].astype(float), len(plen))
+        keep_piece |= (n_seen >= 3) & (n_agree >= confirm * n_seen)
+    keep_piece &= plen >= min_piece
     keep = np.zeros(len(runs), bool)
     keep[o] = keep_piece[piece]
     return runs[keep], X[keep], jr[keep], int((~keep).sum())
