@@ -227,11 +227,12 @@ class EdgeDaemon:
         self.finished.set()
 
     def _drain(self, waiting, final: bool = False) -> None:
-        # the MCU's trigger report can trail the image by a few ms over serial; wait up to 0.5 s for it
+        # the MCU's trigger report trails the image by a few ms over serial, more when a line error makes the
+        # link ask again (retries take up to ~1.5 s): wait up to 2 s before counting the frame as unpaired
         while waiting:
             frame, arrived = waiting[0]
             encoder = self._encoder_of(frame)
-            if encoder is None and not final and time.monotonic() - arrived < 0.5:
+            if encoder is None and not final and time.monotonic() - arrived < 2.0:
                 return
             waiting.popleft()
             if encoder is None:

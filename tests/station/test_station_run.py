@@ -1,0 +1,66 @@
+"""A whole run of the simulated station: the real firmware in s51 under the plant, the live renderer, the edge
+daemon over the pty link, results on Zenoh. Checked against the plant's truth: every part that crossed gate A
+is published exactly once with its right class and decision, and each failing part's reject pulse fired when
+that part's centre was at the diverter."""
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from station_util import wait_for  # noqa: E402
+
+from stripeline.demo import DemoGeometry, DemoRun, DemoScene  # noqa: E402
+from stripeline.edge.publish import close_session, open_session  # noqa: E402
+
+pytestmark = [pytest.mark.hil,
+              pytest.mark.skipif(shutil.which("s51") is None, reason="s51 not installed (make setup installs sdcc-ucsim)")]
+
+FLAT = {"kind": "cylinder", "x_mm": -4.0, "radius_mm": 17.0, "height_mm": 20.0, "slope_deg": 0.0, "slope_dir_deg": 0.0}
+LOW = {"kind": "cylinder", "x_mm": 5.0, "radius_mm": 18.0, "height_mm": 22.0, "slope_deg": 12.0, "slope_dir_deg": 40.0}
+STEEP = {"kind": "cylinder", "x_mm": 0.0, "radius_mm": 18.0, "height_mm": 24.0, "slope_deg": 31.0, "slope_dir_deg": 200.0}
+THIN = {"kind": "cylinder", "x_mm": 3.0, "radius_mm": 17.0, "height_mm": 2.4, "slope_deg": 0.0, "slope_dir_deg": 0.0}
+
+
+def test_whole_run_over_the_emulated_mcu(tmp_path):
+    specs = [STEEP, FLAT, THIN, LOW, FLAT, STEEP]
+    scene = DemoScene(specs=specs, seed=4, geometry=DemoGeometry(speed_mm_s=40.0))
+    port = 17460
+    host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    got = []
+    sub = host.declare_subscriber("stripeline/demo1/part", lambda s: got.append(json.loads(s.payload.to_string())))
+    try:
+        with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"]) as demo:
+            last = len(specs) - 1
+            # until the last part's centre is past the diverter (its reject, if any, has fired)
+            done = lambda: scene.part_centre_at(last, demo.mcu.snapshot()["belt_mm"]) > scene.geometry.diverter_mm + 5
+            assert wait_for(done, timeout=150, step=0.2), f"belt stuck: {demo.mcu.snapshot()} {demo.station.daemon.faults}"
+            assert wait_for(lambda: len(got) >= len(specs), timeout=10)
+            demo.station.daemon.cmd_stop({})     # belt off: no more triggers, so the books can be closed
+            assert demo.station.daemon.drain(10)
+            time.sleep(0.5)   # anything published twice would arrive now
+            plant = demo.mcu.plant
+            counters = demo.station.daemon.counters
+            faults = list(demo.station.daemon.faults)
+        crossed = sorted({e.part for e in plant.gate_edges if e.gate == "A" and e.blocked})
+        assert crossed == list(range(len(specs)))
+        # every part once, in order, with the right class; the thin one fails on its height
+        assert [p["seq"] for p in got] == list(range(1, len(specs) + 1)), faults
+        assert [p["class"] for p in got] == [t["class"] for t in scene.truth]
+        assert [p["decision"] for p in got] == ["pass", "pass", "fail", "pass", "pass", "pass"]
+        # the thin part's reject: one pulse, fired with that part's centre at the diverter (+-1 mm)
+        assert len(plant.rejects) == 1
+        pulse = plant.rejects[0]
+        centre = scene.part_centre_at(2, pulse.belt_mm)
+        assert abs(centre - scene.geometry.diverter_mm) < 1.0, (centre, pulse)
+        assert abs(pulse.count - got[2]["reject_at"]) <= 1
+        assert counters.rejects_late == 0
+        # frames are accounted for: processed, or counted as dropped (visible), never silently lost
+        assert counters.frames_captured == counters.frames_processed + counters.dropped_capture + counters.dropped_processing
+    finally:
+        sub.undeclare()
+        close_session(host)
