@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 
 from ...calibration import Calibration
 from ...errors import StripelineError
@@ -231,13 +230,28 @@ def fit_division(obj, img, k, dist, rvecs, tvecs, image_size, *, fix_aspect=Fals
                for v in range(n_views)]
         return np.concatenate(out)
 
-    sparsity = lil_matrix((2 * sum(counts), n_intr + 6 * n_views), dtype=int)
-    row = 0
-    for v, c in enumerate(counts):
-        sparsity[row:row + 2 * c, :n_intr] = 1
-        sparsity[row:row + 2 * c, n_intr + 6 * v:n_intr + 6 * v + 6] = 1
-        row += 2 * c
-    fit = least_squares(residuals, x0, jac_sparsity=sparsity, method="trf", x_scale="jac", xtol=1e-10, ftol=1e-10, max_nfev=200)
+    rows = np.repeat(np.arange(n_views), 2 * np.asarray(counts))  # view of each residual
+
+    def jacobian(x):
+        # Forward differences, but each pose parameter is stepped in all views at once (views do not
+        # interact), so a dense Jacobian costs n_intr + 6 residual evaluations instead of n_intr + 6 V.
+        base = residuals(x)
+        jac = np.zeros((len(base), len(x)))
+        for i in range(n_intr):
+            step = 1e-7 * max(abs(x[i]), 1e-3)
+            xp = x.copy()
+            xp[i] += step
+            jac[:, i] = (residuals(xp) - base) / step
+        for j in range(6):
+            cols = n_intr + 6 * np.arange(n_views) + j
+            steps = 1e-7 * np.maximum(np.abs(x[cols]), 1e-3)
+            xp = x.copy()
+            xp[cols] += steps
+            jac[np.arange(len(base)), cols[rows]] = (residuals(xp) - base) / steps[rows]
+        return jac
+
+    fit = least_squares(residuals, x0, jac=jacobian, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10,
+                        max_nfev=100)
     # Stopping on the evaluation limit still leaves the best point found; only a failed start is fatal.
     if fit.status < 0 or not np.all(np.isfinite(fit.x)):
         raise CameraCalibrationError(f"the division-model fit did not converge ({fit.message}); try --model brown")
