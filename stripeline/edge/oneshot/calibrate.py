@@ -158,7 +158,9 @@ def _on_plane(dev: Device, px, z, ab):
     """Points where the rays of pixels px (N, 2) meet the panel z = Z + a x + b y."""
     d = dev.rays(px[:, 0], px[:, 1])
     n = np.array([-ab[0], -ab[1], 1.0])
-    t = (z - dev.centre @ n) / (d @ n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (z - dev.centre @ n) / (d @ n)
+    t = np.where(t > 0, t, np.nan)  # the panel behind the device: this guess cannot be right
     return dev.centre + t[:, None] * d
 
 
