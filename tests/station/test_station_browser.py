@@ -64,7 +64,7 @@ def test_dashboard_in_headless_chromium(tmp_path):
 
     feeder = threading.Thread(target=feed, daemon=True)
     try:
-        with tempfile.TemporaryDirectory() as profile:
+        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
             driver = chrome(profile)
             driver.get(web.url)
             assert "stripeline" in driver.title
@@ -98,6 +98,8 @@ def test_dashboard_in_headless_chromium(tmp_path):
             pub.close()
             close_session(edge)
             assert wait_for(lambda: "offline" in driver.find_element(By.CSS_SELECTOR, "section.station .badge").text, 20)
+            driver.quit()
+            driver = None
     finally:
         stop_feed.set()
         if driver is not None:

@@ -37,7 +37,7 @@ def test_demo_in_headless_chromium():
     try:
         url = wait_for(lambda: next((m.group(1) for m in map(re.compile(r"dashboard: (http://\S+)").search, lines) if m), None), 60)
         assert url, "the demo printed no dashboard URL:\n" + "".join(lines)
-        with tempfile.TemporaryDirectory() as profile:
+        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
             driver = chrome(profile)
             driver.get(url)
             assert "stripeline" in driver.title
@@ -61,6 +61,8 @@ def test_demo_in_headless_chromium():
             assert wait_for(lambda: re.search(r"running\s+false", health()), 10)
             assert wait_for(lambda: re.search(r"belt speed mm s\s+0\.0", health()), 15), health()
             assert len(rows()) >= n_before
+            driver.quit()
+            driver = None
     finally:
         if driver is not None:
             driver.quit()
