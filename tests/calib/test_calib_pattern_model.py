@@ -40,8 +40,9 @@ def test_least_squares_model_removes_most_of_the_noise():
 
 def test_paper_method_improves_with_the_centre_search_and_least_squares_is_at_least_as_good():
     design, true, noisy = markers(sigma=1.2)
-    paper = paper_pattern_model(design, noisy)
-    assert paper.evaluations >= 100 ** 3
+    # A 60^3 plane grid instead of the paper's 100^3 keeps the test short; the bench runs the full one.
+    paper = paper_pattern_model(design, noisy, plane_steps=60)
+    assert paper.evaluations >= 60 ** 3
     assert np.sum(paper.mse) <= np.sum(paper.mse_initial)  # the centre search only keeps improvements
     assert np.all(mse(paper.points, true) < mse(noisy, true))  # the paper's method does denoise
     least_squares = model_points(design, noisy)

@@ -149,6 +149,19 @@ def test_laser_plane_found_directly_without_laser_off_images(session, calibrated
     assert angle < 0.1 and offset < 0.15
 
 
+def test_laser_plane_with_pattern_model(session, calibrated, tmp_path):
+    root, truth = session
+    out, _ = calibrated
+    copy = tmp_path / "c.json"
+    copy.write_text(out.read_text())
+    pairs = [f"{root / on},{root / off}" for on, off in truth["files"]["laser"]]
+    code, rep = _Capture().run(["calibrate", "laser-plane", *pairs, "--board", BOARD, "--camera", str(copy),
+                                "--pattern-model"])
+    assert code == 0
+    angle, offset = plane_errors(json.loads(copy.read_text())["laser_plane"], truth["laser_plane"])
+    assert angle < 0.1 and offset < 0.1
+
+
 def test_laser_plane_refusals_say_why(session, calibrated, tmp_path, capsys):
     root, truth = session
     out, _ = calibrated
