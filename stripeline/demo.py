@@ -144,9 +144,10 @@ class DemoRun:
     waits for the camera instead of dropping exposures (simulated time simply runs slower)."""
 
     def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
-                 connect=(), mode="peer", on_part=None) -> None:
+                 connect=(), mode="peer", on_part=None, record_to=None) -> None:
         self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
         self.listen, self.connect, self.mode, self.on_part = listen, connect, mode, on_part
+        self.record_to = record_to
 
     def __enter__(self) -> "DemoRun":
         from .edge.camera.rendered import RenderedSource
@@ -159,7 +160,8 @@ class DemoRun:
         self.mcu.start()
         try:
             config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode)
-            self.station = Station(config, source=self.source, on_part=self.on_part).__enter__()
+            self.station = Station(config, source=self.source, on_part=self.on_part,
+                                   record_to=self.record_to).__enter__()
         except BaseException:
             self.mcu.stop()
             raise
@@ -181,6 +183,8 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int, default=8080, help="dashboard port on 127.0.0.1 (default 8080)")
     p.add_argument("--seed", type=int, default=1, help="random order of the parts")
     p.add_argument("--speed", type=float, default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 30)")
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="also save the session as a scan recording (replay it with `edge run`, camera source recording)")
     add_zenoh_args(p, listen=[DEMO_ENDPOINT])
     p.set_defaults(func=run)
 
@@ -203,7 +207,8 @@ def run(args) -> int:
 
     t0 = time.monotonic()
     try:
-        with DemoRun(scene, workdir, realtime=True, listen=listen, connect=connect, mode=mode, on_part=on_part) as demo:
+        with DemoRun(scene, workdir, realtime=True, listen=listen, connect=connect, mode=mode, on_part=on_part,
+                     record_to=args.record) as demo:
             print(f"demo: firmware in s51 ({demo.mcu.url}), edge 'demo1' on {listen}, token {DEMO_TOKEN!r}", flush=True)
             if args.headless:
                 wait_until_stopped(args.duration)

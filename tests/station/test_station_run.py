@@ -64,3 +64,39 @@ def test_whole_run_over_the_emulated_mcu(tmp_path):
     finally:
         sub.undeclare()
         close_session(host)
+
+
+def test_a_live_session_recorded_replays_to_the_same_parts(tmp_path):
+    """`record`: the live session (emulated MCU, renderer camera) saved as a scan recording; replaying it
+    through the same pipeline, with no MCU, finds the same parts with the same classes."""
+    from stripeline.edge.daemon.config import StationConfig
+    from stripeline.edge.daemon.station import Station
+    from stripeline.recording import Recording
+
+    specs = [LOW, FLAT, STEEP]
+    scene = DemoScene(specs=specs, seed=6, geometry=DemoGeometry(speed_mm_s=40.0))
+    rec_dir = tmp_path / "rec"
+    (tmp_path / "live").mkdir()
+    with DemoRun(scene, tmp_path / "live", realtime=True, listen=["tcp/127.0.0.1:17462"], record_to=rec_dir) as demo:
+        done = lambda: scene.part_centre_at(len(specs) - 1, demo.mcu.snapshot()["belt_mm"]) > scene.geometry.laser_mm + 40
+        assert wait_for(done, timeout=120, step=0.2)
+        demo.station.daemon.cmd_stop({})
+        assert demo.station.daemon.drain(10)
+        live = [r.record for r in demo.station.daemon.results]
+        frames = demo.station.daemon.counters.frames_processed
+    rec = Recording(rec_dir)
+    assert len(rec) == frames
+    counts = [r.encoder for r in rec.records]
+    assert counts == sorted(counts) and counts[-1] - counts[0] > 100
+    config = StationConfig.from_dict({
+        "station": "again", "calibration": str(rec.calibration_path), "store": str(tmp_path / "again.sqlite"),
+        "camera": {"source": "recording", "path": str(rec_dir), "pace": "fast"},
+        "zenoh": {"listen": ["tcp/127.0.0.1:17463"], "token": "0123456789"}})
+    with Station(config) as again:
+        assert again.daemon.finished.wait(60)
+        replayed = [r.record for r in again.daemon.results]
+    assert [p["class"] for p in live] == [t["class"] for t in scene.truth]
+    assert [p["class"] for p in replayed] == [p["class"] for p in live]
+    for a, b in zip(live, replayed):
+        assert abs(a["max_height_mm"] - b["max_height_mm"]) < 0.05
+        assert abs(a["centre_count"] - b["centre_count"]) <= 2
