@@ -28,7 +28,8 @@ def test_sloped_cylinder_top_is_planar_and_disc_shaped():
     x, y = _grid()
     rng = np.random.default_rng(0)
     z = np.where(np.hypot(x, y) < 20, 20 + math.tan(math.radians(30)) * x, 0) + rng.normal(0, 0.05, x.shape)
-    fill, rms, rect_fill, aspect = _features(z.astype(np.float32))
+    plane_range, fill, rms, rect_fill, aspect = _features(z.astype(np.float32))
+    assert plane_range == pytest.approx(40 * math.tan(math.radians(30)), rel=0.02)
     assert rms == pytest.approx(0.05, abs=0.02)
     assert rect_fill == pytest.approx(math.pi / 4, abs=0.03)
     assert aspect == pytest.approx(1.0, abs=0.05)
@@ -38,13 +39,13 @@ def test_sloped_cylinder_top_is_planar_and_disc_shaped():
 def test_box_fills_its_rectangle_and_dome_is_curved():
     x, y = _grid()
     box = np.where((abs(x) < 25) & (abs(y) < 12), 15.0, 0.0).astype(np.float32)
-    _, rms, rect_fill, aspect = _features(box)
+    _, _, rms, rect_fill, aspect = _features(box)
     assert rect_fill == pytest.approx(1.0, abs=0.03)
     assert aspect == pytest.approx(50 / 24, rel=0.04)
     assert rms < 0.01
     dome = np.sqrt(np.maximum(30.0 ** 2 - x ** 2 - y ** 2, 0)) - 15.0  # a spherical cap 15 mm high
     dome = np.where(dome > 0, dome, 0).astype(np.float32)
-    fill, rms, _, _ = _features(dome)
+    _, fill, rms, _, _ = _features(dome)
     assert rms > 1.0
     assert fill == pytest.approx(15 * (3 * 30 - 15) / (3 * (2 * 30 * 15 - 15 ** 2)), abs=0.03)
 

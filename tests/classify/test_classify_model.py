@@ -23,7 +23,7 @@ def _toy_features(rng, n_per_class=30):
             h = rng.uniform(15, 30)
             tr = top_range * d / 37 + rng.normal(0, 0.1)
             area = np.pi * d * d / 4
-            rows.append([h + tr / 2, h, tr, slope + rng.normal(0, 0.5), area * h, area,
+            rows.append([h + tr / 2, h, tr, slope + rng.normal(0, 0.5), area * h, area, tr * 1.15,
                          h / (h + tr / 2), rng.uniform(0.03, 0.08), rng.uniform(0.77, 0.80), rng.uniform(1.0, 1.05)])
             labels.append(label)
     return np.asarray(rows), np.asarray(labels)
@@ -65,7 +65,7 @@ def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
     assert "top_plane_rms_mm" in prediction.reason
     between = x[0].copy()  # halfway between flat and low-slope: not sure enough
     between[FEATURE_NAMES.index("top_range_mm")] = 4.2
-    between[FEATURE_NAMES.index("slope_deg")] = 6.0
+    between[FEATURE_NAMES.index("plane_range_mm")] = 4.2 * 1.15
     assert runner.predict(between)[0].class_name == "unknown"
 
 

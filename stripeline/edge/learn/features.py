@@ -18,8 +18,10 @@ MEASUREMENT_FEATURES = (
     "footprint_mm2",
 )
 SHAPE_FEATURES = (
-    "fill_ratio",        # volume / (footprint * max height): 1 for a flat prism, lower for slopes and domes
-    "top_plane_rms_mm",  # RMS distance of the top surface from its best-fit plane: ~noise for planar tops
+    "plane_range_mm",    # range of the top's best-fit plane over the whole footprint: the top's true spread,
+                         # which top_range_mm (percentiles of an inset top) underestimates on steep tops
+    "fill_ratio",        # mean height / 99th-percentile height: 1 for a flat prism, lower for slopes and domes
+    "top_plane_rms_mm",  # robust RMS distance of the top from its best-fit plane: ~noise for planar tops
     "rect_fill",         # footprint / its minimum-area rectangle: pi/4 for a disc, 1 for a box
     "aspect_ratio",      # long side / short side of that rectangle
 )
@@ -54,8 +56,8 @@ def part_features(measurements: dict, patch: np.ndarray, pitch_mm) -> np.ndarray
 
 
 def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_mm3: float,
-                   footprint_mm2: float) -> tuple[float, float, float, float]:
-    """(fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio) of the part in `patch`."""
+                   footprint_mm2: float) -> tuple[float, float, float, float, float]:
+    """(plane_range_mm, fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio) of the part in `patch`."""
     patch = np.asarray(patch, dtype=np.float32)
     if patch.ndim != 2 or patch.size == 0:
         raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
@@ -64,7 +66,11 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     if not mask.any():
         raise FeatureError("part patch holds no point above the belt")
 
-    fill = volume_mm3 / (footprint_mm2 * max_height_mm) if footprint_mm2 > 0 and max_height_mm > 0 else 0.0
+    # Against the 99th percentile of the footprint's heights, not max_height_mm: a few spikes
+    # (reflections) must not change the shape.
+    heights = patch[mask & np.isfinite(patch)]
+    top_height = float(np.percentile(heights, 99)) if heights.size else 0.0
+    fill = volume_mm3 / (footprint_mm2 * top_height) if footprint_mm2 > 0 and top_height > 0 else 0.0
 
     inset = max(1, int(round(TOP_INSET_MM / min(pitch_x, pitch_y))))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inset + 1, 2 * inset + 1))
@@ -76,10 +82,12 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     x = cols * pitch_x
     z = patch[rows, cols].astype(np.float64)
     design = np.column_stack([x - x.mean(), y - y.mean(), np.ones_like(x)])
-    coef, *_ = np.linalg.lstsq(design, z, rcond=None)
-    plane_rms = float(np.sqrt(np.mean((z - design @ coef) ** 2)))
+    coef, plane_rms = _robust_plane(design, z)
 
     rows, cols = np.nonzero(mask)
+    # The plane over the footprint's cells, widened by half a cell each way (cells have extent).
+    plane = (cols * pitch_x - x.mean()) * coef[0] + (rows * pitch_y - y.mean()) * coef[1]
+    plane_range = float(plane.max() - plane.min()) + abs(coef[0]) * pitch_x + abs(coef[1]) * pitch_y
     points = np.column_stack([cols * pitch_x, rows * pitch_y]).astype(np.float32)
     (_, _), (w, h), _ = cv2.minAreaRect(points)
     # minAreaRect runs through pixel centres; a pixel reaches half a pitch beyond its centre
@@ -89,7 +97,28 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     rect_area = w * h
     rect_fill = float(mask.sum() * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
     aspect = float(max(w, h) / min(w, h)) if min(w, h) > 0 else 1.0
-    return float(fill), plane_rms, rect_fill, aspect
+    return plane_range, float(fill), plane_rms, rect_fill, aspect
+
+
+def _robust_plane(design: np.ndarray, z: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, float]:
+    """Least-squares plane refitted without outliers; (coefficients, robust RMS of the residual).
+
+    Isolated spikes (a reflection mistaken for the stripe) must not make a planar top look curved,
+    so the spread is 1.4826 * median absolute residual (the RMS for Gaussian noise), and cells beyond
+    4 of those are left out of the next fit. A curved top has a wide residual everywhere and keeps it.
+    """
+    keep = np.ones(len(z), dtype=bool)
+    coef = np.zeros(3)
+    sigma = 0.0
+    for _ in range(rounds):
+        coef, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
+        residual = z - design @ coef
+        sigma = float(1.4826 * np.median(np.abs(residual[keep])))
+        new_keep = np.abs(residual) <= max(4 * sigma, 1e-6)
+        if new_keep.sum() < 6 or np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    return coef, sigma
 
 
 def _pitch(pitch_mm) -> tuple[float, float]:

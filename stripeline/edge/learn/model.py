@@ -11,7 +11,7 @@ from .features import FEATURE_NAMES
 
 # The softmax sees only features that say what a class is, not how big the part is, so a size it
 # was not trained on does not move the decision; the envelope below checks every feature.
-CLASS_FEATURES = ("top_range_mm", "slope_deg")
+CLASS_FEATURES = ("top_range_mm", "plane_range_mm")
 # Below this probability a part is `unknown` (between two classes, or unlike both).
 MIN_PROBABILITY = 0.8
 # The envelope of a class: its training min..max per feature, widened by this fraction of the

@@ -1,0 +1,158 @@
+"""Rendered training parts: random cylinders and boxes of the default classes, scanned by the real pipeline.
+
+Parts are drawn per class from a range of true top spreads (class by top_range_mm, as the renderer's
+ground truth defines it) on a fixed set of sizes. The sizes used for training and the sizes kept for
+testing are disjoint on purpose, so a test shows the model works on sizes it never saw. Each scan is
+rendered frame by frame (stripeline.sim.laser_render), fed to ScanBuilder and inspected with the recipe
+exactly as `stripeline replay` does, so the model learns from what the station really measures.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ...calibration import Calibration
+from ...sim.laser_parts import FLAT_BELOW_MM, STEEP_FROM_MM, PartSpec
+from ...sim.laser_render import RenderOptions
+from ...sim.laser_scene import BeltMotion, paper_calibration, scan_frames
+from ..laser.scan import ScanBuilder
+from ..parts.classifier import RulesClassifier
+from ..parts.inspect import inspect_heightmap
+from ..parts.recipe import Recipe
+from .features import part_features
+from .training import LabelledPart
+
+DEFAULT_CLASSES = ("flat", "low-slope", "steep-slope")
+# True top spread drawn per class; a margin round the class borders (3 and 15 mm), where the truth
+# itself is a coin toss at the station's resolution.
+CLASS_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.6), "low-slope": (FLAT_BELOW_MM + 0.6, STEEP_FROM_MM - 1.0),
+                      "steep-slope": (STEEP_FROM_MM + 1.0, 28.0)}
+MAX_SLOPE_DEG = 40.0  # steeper tops turn away from a 30-degree light sheet
+
+
+@dataclass(frozen=True)
+class SizeSet:
+    """The dimensions parts are drawn from (mm)."""
+
+    radii: tuple[float, ...]
+    heights: tuple[float, ...]
+    box_sides: tuple[float, ...]
+
+
+TRAINING_SIZES = SizeSet(radii=(11.0, 14.0, 18.0, 23.0), heights=(14.0, 20.0, 27.0), box_sides=(20.0, 28.0, 36.0, 44.0))
+# Between the training sizes, never equal to one: what the tests check generalisation on.
+UNSEEN_SIZES = SizeSet(radii=(12.5, 16.0, 20.5), heights=(17.0, 23.5), box_sides=(24.0, 32.0, 40.0))
+
+
+def random_part(rng: np.random.Generator, class_name: str, sizes: SizeSet, box_share: float = 0.3) -> PartSpec:
+    """A cylinder or box whose true top spread lies in the class's range, centred at the origin."""
+    lo, hi = CLASS_TOP_RANGE_MM[class_name]
+    for _ in range(200):
+        box = rng.random() < box_share
+        slope_dir = float(rng.uniform(0, 360))
+        if box:
+            width, length = (float(v) for v in rng.choice(sizes.box_sides, 2))
+            angle = float(rng.uniform(0, 180))
+            # spread of a plane tilted towards slope_dir over a box turned by angle
+            rel = math.radians(slope_dir - angle)
+            reach = abs(math.cos(rel)) * width + abs(math.sin(rel)) * length
+        else:
+            radius = float(rng.choice(sizes.radii))
+            reach = 2 * radius
+        top_max = min(hi, reach * math.tan(math.radians(MAX_SLOPE_DEG)))
+        if top_max < lo:
+            continue
+        # Flat tops: half of them truly level, the rest tilted a little.
+        top = 0.0 if class_name == "flat" and rng.random() < 0.5 else float(rng.uniform(lo, top_max))
+        heights = [h for h in sizes.heights if h - top / 2 > 3.0]
+        if not heights:
+            continue
+        height = float(rng.choice(heights))
+        slope = math.degrees(math.atan(top / reach))
+        if box:
+            return PartSpec("box", 0.0, 0.0, height, width_mm=width, length_mm=length, slope_deg=slope,
+                            slope_dir_deg=slope_dir, angle_deg=angle)
+        return PartSpec("cylinder", 0.0, 0.0, height, radius_mm=radius, slope_deg=slope, slope_dir_deg=slope_dir)
+    raise ValueError(f"no {class_name} part fits the sizes {sizes}")
+
+
+def lay_out(parts, rng: np.random.Generator, start_mm: float = 30.0, gap_mm: float = 20.0, spread_x_mm: float = 8.0):
+    """The parts one after another along the belt, each shifted a little across it."""
+    placed, y = [], start_mm
+    for part in parts:
+        _, _, y0, y1 = part.bounds()
+        half = (y1 - y0) / 2
+        placed.append(replace(part, x_mm=float(rng.uniform(-spread_x_mm, spread_x_mm)), y_mm=y + half))
+        y += 2 * half + gap_mm
+    return placed
+
+
+def random_conditions(rng: np.random.Generator) -> tuple[BeltMotion, RenderOptions]:
+    """Belt wobble, speed and sensor conditions varied from scan to scan."""
+    motion = BeltMotion(speed_mm_s=float(rng.uniform(30, 45)), wobble=float(rng.uniform(0.0, 0.3)),
+                        period_s=float(rng.uniform(1.0, 2.5)), seed=int(rng.integers(1 << 30)))
+    options = RenderOptions(laser_dn=float(rng.uniform(150, 190)), noise_dn=float(rng.uniform(1.0, 2.2)),
+                            speckle=float(rng.uniform(0.18, 0.3)), ambient_dn=float(rng.uniform(5, 12)))
+    return motion, options
+
+
+def scan_parts(parts, recipe: Recipe, motion: BeltMotion, options: RenderOptions, seed: int,
+               calibration: dict | None = None, classifier=None):
+    """Render a scan of `parts`, reconstruct and inspect it: [(InspectedPart, truth dict or None)].
+
+    Every detected part is paired with the true part nearest its centroid (None if none within 10 mm).
+    """
+    calibration = calibration or paper_calibration()
+    calib = Calibration.from_dict(calibration)
+    builder = ScanBuilder(calib)
+    batch, encoders = [], []
+    for _, encoder, frame, _ in scan_frames(calibration, parts, motion, options=options, seed=seed):
+        batch.append(frame)
+        encoders.append(encoder)
+        if len(batch) == 64:
+            builder.add_frames(np.stack(batch), encoders)
+            batch, encoders = [], []
+    if batch:
+        builder.add_frames(np.stack(batch), encoders)
+    inspected = inspect_heightmap(builder.heightmap(), recipe, classifier=classifier, profiles=builder.profile_spans())
+    # scan_frames starts the encoder at 1000 counts: map y = belt travel + that offset.
+    offset = 1000 * calib.mm_per_count
+    truths = [p.truth() for p in parts]
+    centres = np.array([[t["centroid_mm"][0], t["centroid_mm"][1] + offset] for t in truths])
+    out = []
+    for part in inspected:
+        distance = np.hypot(*(centres - np.asarray(part.record["centroid_mm"])).T)
+        nearest = int(distance.argmin())
+        out.append((part, truths[nearest] if distance[nearest] < 10.0 else None))
+    return out
+
+
+def rendered_parts(n_parts: int, seed: int, recipe: Recipe, sizes: SizeSet = TRAINING_SIZES,
+                   classes=DEFAULT_CLASSES, parts_per_scan: int = 6, progress: bool = True) -> list[LabelledPart]:
+    """`n_parts` labelled parts, classes in turn, rendered in scans of `parts_per_scan`; fixed by the seed."""
+    rng = np.random.default_rng(seed)
+    rules = RulesClassifier(recipe)  # inspected with the rules, so the report can compare them
+    out: list[LabelledPart] = []
+    scan = 0
+    while len(out) < n_parts:
+        if scan > 3 * (n_parts // parts_per_scan + 1):
+            raise RuntimeError(f"only {len(out)} of {n_parts} rendered parts were found by the pipeline after "
+                               f"{scan} scans: check the recipe's segmentation settings")
+        count = min(parts_per_scan, n_parts - len(out))
+        wanted = [classes[(len(out) + i) % len(classes)] for i in range(count)]
+        parts = lay_out([random_part(rng, c, sizes) for c in wanted], rng)
+        motion, options = random_conditions(rng)
+        for part, truth in scan_parts(parts, recipe, motion, options, seed=int(rng.integers(1 << 30)), classifier=rules):
+            if truth is None:
+                continue
+            out.append(LabelledPart(part_features(part.record, part.patch, part.pitch_mm), truth["class"],
+                                    f"synthetic seed {seed} scan {scan} part {part.record['id']}",
+                                    part.record["class"]))
+        scan += 1
+        if progress:
+            print(f"train: rendered {len(out)}/{n_parts} parts", file=sys.stderr, flush=True)
+    return out[:n_parts]
