@@ -119,6 +119,9 @@ def _summary(report: dict, keys) -> dict:
 
 
 def _load_base(args) -> Calibration:
+    if not Path(args.camera).exists():
+        raise CalibrationError(f"{args.camera}: calibration file not found; run 'stripeline calibrate camera ... "
+                               f"--out {args.camera}' first")
     return Calibration.load(args.camera, require=())
 
 

@@ -71,7 +71,6 @@ def line_centres(signal: np.ndarray, mask: np.ndarray | None = None, *, min_peak
         return np.empty((0, 2))
     steep = np.ptp(ys) > np.ptp(xs)  # scan rows for a steep line, columns for a flat one
     work = sig.T if steep else sig  # line runs along axis 1 of `work`
-    raw = work
     noise = float(np.median(np.abs(sig[sig > 0]))) if np.any(sig > 0) else 0.0
     floor = min_peak if min_peak is not None else max(6.0 * noise, 0.15 * float(np.percentile(work.max(axis=0), 95)))
     peak_row = np.argmax(work, axis=0)
@@ -82,7 +81,7 @@ def line_centres(signal: np.ndarray, mask: np.ndarray | None = None, *, min_peak
     offsets = np.arange(-half_window, half_window + 1)
     rows = peak_row[cols][:, None] + offsets[None, :]
     inside = (rows >= 0) & (rows < work.shape[0])
-    vals = np.where(inside, raw[np.clip(rows, 0, work.shape[0] - 1), cols[:, None]], 0.0)
+    vals = np.where(inside, work[np.clip(rows, 0, work.shape[0] - 1), cols[:, None]], 0.0)
     top = vals.max(axis=1, keepdims=True)
     weights = np.clip(vals - 0.5 * top, 0, None)
     # Keep only the contiguous run around the peak: a second bright thing in the window must not pull.
