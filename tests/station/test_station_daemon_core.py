@@ -89,8 +89,8 @@ def test_core_cuts_each_part_once_and_schedules_its_reject(tmp_path):
             n += 1
             if len(delayed) > 3:             # the serial report trails the exposure by a few triggers
                 daemon.on_trigger(*delayed.pop(0))
-        if c % 50 == 0:
-            threading.Event().wait(0.002)
+        if c % 8 == 0:
+            threading.Event().wait(0.002)   # a belt the processing can keep up with
     for d in delayed:
         daemon.on_trigger(*d)
     assert daemon.drain()
@@ -131,3 +131,39 @@ def test_core_counts_drops_when_processing_falls_behind(tmp_path):
     assert c.frames_captured == c.frames_processed + c.dropped_capture + c.dropped_processing
     assert daemon.status()["counters"]["dropped_capture"] == c.dropped_capture
     store.close()
+
+
+def test_free_running_frames_get_counts_interpolated_from_mcu_time(tmp_path):
+    """A camera without a hardware trigger: each frame's count comes from the MCU's timestamped counts."""
+    from stripeline.edge.camera.base import CameraSource, Frame
+
+    class FreeRunning(CameraSource):
+        hardware_triggered = False
+        info, warnings = {"source": "test"}, []
+
+        def __init__(self):
+            self.ready = threading.Event()
+
+        def frames(self, stop):
+            self.ready.wait(5)
+            for i in range(50):
+                # 100 fps, timestamps between the MCU samples
+                yield Frame(np.zeros((2, 2), np.float32), 5_000 + i * 10_000, i)
+
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    pipeline = HeightPipeline()
+    source = FreeRunning()
+    daemon = EdgeDaemon(config(), source, pipeline, store, mcu=ScriptedMcu()).start()
+    # MCU status every 128 ms: 2 counts per ms, then the belt slows to 1 count per ms after 256 ms
+    t, c = 0, 0
+    while t <= 2_000_000:
+        daemon.on_count(t, c)
+        c += 256 if t < 256_000 else 128
+        t += 128_000
+    source.ready.set()
+    daemon._stop.wait(0.5)
+    assert daemon.drain()
+    daemon.stop()
+    want = [round(2 * (5 + 10 * i)) if 5 + 10 * i <= 256 else round(512 + (5 + 10 * i - 256)) for i in range(50)]
+    assert [e for e, _ in pipeline.seen] == want
+    assert abs(daemon.belt_speed_mm_s - 1000.0) < 1e-6     # 1 count/ms at 1 mm/count

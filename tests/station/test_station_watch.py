@@ -65,3 +65,13 @@ def test_devices_lists_cameras_from_sysfs_and_speaks_plainly(tmp_path, capsys):
     # on this machine either libusb works (adapters listed) or the output says plainly what is missing
     assert problem is None or problem in text
     assert devices.SERIAL_BRIDGES[(0x1A86, 0x7523)] == "WCH CH340"
+
+
+def test_a_missing_camera_says_what_to_check():
+    import pytest
+
+    from stripeline.edge.camera import CameraError
+    from stripeline.edge.camera.device import DeviceSource
+
+    with pytest.raises(CameraError, match="cannot be opened: check it is plugged in"):
+        DeviceSource("/dev/video97")
