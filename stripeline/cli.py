@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "stripeline.demo",
     "stripeline.edge.calib.cli",
     "stripeline.edge.oneshot.cli",
+    "stripeline.edge.learn.cli",
 ]
 
 

@@ -1,0 +1,103 @@
+"""`stripeline train`: fit the part classifier on recordings or rendered parts, export ONNX, report held-out scores."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import StripelineError
+from ..parts.recipe import Recipe
+from . import export
+from .onnx_classifier import OnnxClassifier
+from .training import fit, format_report
+
+
+class TrainingError(StripelineError):
+    """Training data or options that cannot give a model; the message says what to change."""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train", help="train the ONNX part classifier",
+        description="Train the learned part classifier (logistic regression on measurements and shape features, "
+                    "with a per-class envelope for unknown parts) and export it to ONNX. The report gives "
+                    "held-out accuracy and confusion matrices for the model and for the recipe's rules.")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--recordings", nargs="+", type=Path, metavar="DIR",
+                        help="scan recordings labelled by DIR/labels.csv (id,class) or the renderer's truth.json")
+    source.add_argument("--synthetic", type=int, metavar="N",
+                        help="render N parts of the default classes (cylinders and boxes) and train on those")
+    p.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="where to write the model")
+    p.add_argument("--recipe", type=Path, help="recipe giving the classes and segmentation (default: the shipped one)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rendered parts and of the held-out split")
+    p.add_argument("--held-out", type=float, default=0.25, metavar="FRACTION",
+                   help="share of the parts kept out of training to score the model (default 0.25)")
+    p.add_argument("--report", type=Path, metavar="FILE.json", help="also write the report as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    recipe = Recipe.load(args.recipe) if args.recipe else Recipe.default()
+    classes = [c.name for c in recipe.classes]
+    if not 0 < args.held_out < 1:
+        raise TrainingError(f"--held-out must lie between 0 and 1, got {args.held_out}")
+    if args.out.suffix != ".onnx":
+        raise TrainingError(f"--out {args.out}: name the model file *.onnx (the recipe's classifier key points at it)")
+    if args.synthetic is not None:
+        from .synthetic import DEFAULT_CLASSES, TRAINING_SIZES, rendered_parts
+
+        if args.synthetic < 6 * len(DEFAULT_CLASSES):
+            raise TrainingError(f"--synthetic {args.synthetic}: render at least {6 * len(DEFAULT_CLASSES)} parts "
+                                f"so every class has some to train on and some held out")
+        if classes != list(DEFAULT_CLASSES):
+            raise TrainingError(f"--synthetic renders the default classes {list(DEFAULT_CLASSES)}, but the recipe has "
+                                f"{classes}; train on labelled --recordings for other classes")
+        parts = rendered_parts(args.synthetic, args.seed, recipe, progress=not args.quiet)
+        data = {"synthetic": args.synthetic, "sizes": TRAINING_SIZES.__dict__}
+    else:
+        from .dataset import recording_parts
+
+        parts = [p for d in args.recordings for p in recording_parts(d, recipe, progress=not args.quiet)]
+        data = {"recordings": [str(d) for d in args.recordings]}
+    strangers = sorted({p.label for p in parts} - set(classes))
+    if strangers:
+        raise TrainingError(f"labels {strangers} are not classes of the recipe {recipe.name!r} ({classes}); "
+                            f"fix the labels or add the classes to the recipe")
+    missing = [c for c in classes if sum(p.label == c for p in parts) < 2]
+    if missing:
+        raise TrainingError(f"class(es) {missing} have fewer than 2 labelled parts; a model needs examples of every class")
+    command = "stripeline train " + (f"--synthetic {args.synthetic}" if args.synthetic is not None else
+                                     "--recordings " + " ".join(str(d) for d in args.recordings))
+    provenance = {"command": f"{command} --seed {args.seed} --held-out {args.held_out}", "seed": args.seed,
+                  "parts": len(parts), "recipe": recipe.name, **data}
+    try:
+        model, report = fit(parts, classes, seed=args.seed, held_out=args.held_out, provenance=provenance)
+    except ValueError as exc:
+        raise TrainingError(str(exc)) from None
+    export.save(model, args.out)
+    # The file as the station will run it: onnxruntime must agree with the NumPy reference.
+    runner = OnnxClassifier(args.out)
+    x = np.stack([p.features for p in parts])
+    said = [p.class_name for p in runner.predict(x)]
+    prob, novelty = model.predict(x)
+    best = prob.argmax(axis=1)
+    expected = [classes[c] if prob[i, c] >= model.min_probability and novelty[i, c] <= 1.0 else "unknown"
+                for i, c in enumerate(best)]
+    disagree = sum(a != b for a, b in zip(said, expected))
+    report["onnx_disagreements"] = disagree
+    report["model_id"] = runner.model_id
+    print(format_report(report))
+    print(f"wrote {args.out} ({args.out.stat().st_size} bytes, model id {runner.model_id}); "
+          f"onnxruntime and NumPy disagree on {disagree} of {len(parts)} parts")
+    if disagree:
+        print(f"train: warning: onnxruntime and NumPy differ on {disagree} part(s), at the probability or "
+              f"envelope threshold (float32 against float64)", file=sys.stderr)
+    if args.report:
+        from .dataset import write_report
+
+        write_report(args.report, report)
+    return 0

@@ -1,0 +1,104 @@
+"""Labelled parts from scan recordings: reconstructed as `stripeline replay` does, labelled by truth or a file.
+
+Labels come from DIR/labels.csv if present (header `id,class`, id as in the replay's scan.json, i.e. the
+order the parts reached the laser), else from the renderer's DIR/truth.json (each detected part takes the
+class of the true part nearest its centroid).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ...calibration import Calibration
+from ...errors import RecordingError
+from ...recording import Recording
+from ..laser.scan import ScanBuilder
+from ..parts.classifier import RulesClassifier
+from ..parts.inspect import inspect_heightmap
+from ..parts.recipe import Recipe
+from ..replay import BATCH, load_frames_batch
+from .features import part_features
+from .training import LabelledPart
+
+MATCH_WITHIN_MM = 10.0
+
+
+def recording_parts(rec_dir, recipe: Recipe, progress: bool = True) -> list[LabelledPart]:
+    """Every labelled part of one recording (parts without a label are left out, with a note on stderr)."""
+    rec_dir = Path(rec_dir)
+    recording = Recording(rec_dir)
+    calibration = Calibration.load(recording.calibration_path)
+    builder = ScanBuilder(calibration)
+    for start in range(0, len(recording), BATCH):
+        stop = min(start + BATCH, len(recording))
+        builder.add_frames(load_frames_batch(recording, start, stop), [r.encoder for r in recording.records[start:stop]])
+    parts = inspect_heightmap(builder.heightmap(), recipe, classifier=RulesClassifier(recipe),
+                              profiles=builder.profile_spans())
+    labels = _labels(rec_dir, recording, calibration, parts)
+    out = []
+    for part in parts:
+        label = labels.get(part.record["id"])
+        if label is None:
+            if progress:
+                print(f"train: {rec_dir} part {part.record['id']} has no label; left out", file=sys.stderr)
+            continue
+        out.append(LabelledPart(part_features(part.record, part.patch, part.pitch_mm), label,
+                                f"{rec_dir}#{part.record['id']}", part.record["class"]))
+    if progress:
+        print(f"train: {rec_dir}: {len(out)} labelled parts", file=sys.stderr, flush=True)
+    return out
+
+
+def _labels(rec_dir: Path, recording: Recording, calibration: Calibration, parts) -> dict[int, str]:
+    path = rec_dir / "labels.csv"
+    if path.is_file():
+        return read_labels(path)
+    truth = recording.truth()
+    if truth is None:
+        raise RecordingError(f"{rec_dir}: no labels: add labels.csv (header id,class; ids as in the replay's "
+                             f"scan.json) or a renderer's truth.json")
+    try:
+        offset = float(truth["start_count"]) * float(truth.get("mm_per_count", calibration.mm_per_count))
+        truths = [(p["class"], float(p["centroid_mm"][0]), float(p["centroid_mm"][1]) + offset) for p in truth["parts"]]
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise RecordingError(f"{rec_dir / 'truth.json'}: expected start_count and parts with class and "
+                             f"centroid_mm ({exc!r})") from None
+    labels = {}
+    for part in parts:
+        cx, cy = part.record["centroid_mm"]
+        distances = [np.hypot(x - cx, y - cy) for _, x, y in truths]
+        if distances and min(distances) < MATCH_WITHIN_MM:
+            labels[part.record["id"]] = truths[int(np.argmin(distances))][0]
+    return labels
+
+
+def read_labels(path: Path) -> dict[int, str]:
+    """{part id: class} from a labels.csv; errors name the row."""
+    out: dict[int, str] = {}
+    with path.open(newline="") as handle:
+        reader = csv.reader(handle)
+        header = [h.strip() for h in next(reader, [])]
+        if header != ["id", "class"]:
+            raise RecordingError(f"{path}: row 1: header must be id,class, got {','.join(header)!r}")
+        for row_number, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != 2 or not row[1].strip():
+                raise RecordingError(f"{path}: row {row_number}: expected id,class, got {','.join(row)!r}")
+            try:
+                part_id = int(row[0])
+            except ValueError:
+                raise RecordingError(f"{path}: row {row_number}: part id must be a whole number, got {row[0]!r}") from None
+            if part_id in out:
+                raise RecordingError(f"{path}: row {row_number}: part {part_id} labelled twice")
+            out[part_id] = row[1].strip()
+    return out
+
+
+def write_report(path, report: dict) -> None:
+    Path(path).write_text(json.dumps(report, indent=2) + "\n")
