@@ -101,3 +101,30 @@ def test_division_model_recovers_kappa_and_focal_length():
     angle = np.degrees(np.arccos(np.sum(rays * truth, axis=1) / np.linalg.norm(rays, axis=1)
                                  / np.linalg.norm(truth, axis=1)))
     assert np.max(angle) < 0.02
+
+
+def test_laser_found_directly_on_grey_chessboard(tmp_path):
+    """No laser-off images, a monochrome camera: the print is modelled from the pose and removed."""
+    import math
+
+    from stripeline.edge.calib.laser_plane import calibrate_laser_plane
+    from stripeline.sim.calib_render import station_laser_plane
+
+    board = Board.parse("chessboard:9x6:25")
+    camera = station_camera()
+    laser = station_laser_plane()
+    renderer = CalibRenderer(camera, board)
+    rng = np.random.default_rng(6)
+    pairs = []
+    for i, (angles, z) in enumerate((((10, 5, 0), 470), ((-15, 10, 5), 520), ((20, -10, -5), 540))):
+        view = renderer.render(*pose(*angles, (0, 0, z), centre_on=board), laser=laser, colour=False, rng=rng)
+        assert view.image.ndim == 2
+        path = tmp_path / f"on{i}.png"
+        cv2.imwrite(str(path), view.image)
+        pairs.append((path, None))
+    plane, rep = calibrate_laser_plane(pairs, board, camera)
+    assert rep["views_used"] == 3 and all(v["points"] > 200 for v in rep["per_view"])
+    n = plane.normal if plane.normal @ laser.normal > 0 else -plane.normal
+    d = plane.d if plane.normal @ laser.normal > 0 else -plane.d
+    assert math.degrees(math.acos(min(1.0, n @ laser.normal))) < 0.1
+    assert abs(d - laser.d) < 0.1
