@@ -30,20 +30,26 @@ def read_ply(path) -> np.ndarray:
 def heightfield_mesh(heights: np.ndarray, mask: np.ndarray, origin, pitch):
     """Closed triangle mesh (vertices (V, 3), faces (F, 3)) of a part: top surface, walls, flat bottom at z=0.
 
-    heights: (R, C) mm (NaN allowed where mask is False); mask: cells of the part; origin: map (x, y) of
-    cell [0, 0]; pitch: (x, y) mm. Faces wind counter-clockwise seen from outside (outward normals).
+    Each footprint cell becomes a quad through its four corners (a corner's height is the mean of the
+    footprint cells around it), so the mesh covers the footprint exactly and encloses the part's volume.
+    heights: (R, C) mm (NaN allowed off the mask); mask: the part's cells; origin: map (x, y) of cell
+    [0, 0]'s centre; pitch: (x, y) mm. Faces wind counter-clockwise seen from outside (outward normals).
     """
     mask = np.asarray(mask, dtype=bool)
-    z = np.where(mask, np.nan_to_num(heights, nan=0.0), 0.0)
-    z = np.clip(z, 0.0, None)
+    z = np.where(mask, np.clip(np.nan_to_num(heights, nan=0.0), 0.0, None), 0.0)
     rows, cols = mask.shape
-    index = -np.ones(mask.shape, dtype=np.int64)
-    index[mask] = np.arange(mask.sum())
-    rr, cc = np.nonzero(mask)
-    top = np.column_stack([origin[0] + cc * pitch[0], origin[1] + rr * pitch[1], z[rr, cc]])
-    # quads whose four corners are all on the part
-    quad = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1] & mask[1:, 1:]
-    qr, qc = np.nonzero(quad)
+    # corner (i, j) touches cells (i-1..i, j-1..j)
+    zp = np.pad(z, 1)
+    mp = np.pad(mask, 1).astype(np.float64)
+    total = zp[:-1, :-1] + zp[:-1, 1:] + zp[1:, :-1] + zp[1:, 1:]
+    count = mp[:-1, :-1] + mp[:-1, 1:] + mp[1:, :-1] + mp[1:, 1:]
+    used = count > 0
+    index = -np.ones(used.shape, dtype=np.int64)
+    index[used] = np.arange(used.sum())
+    ci, cj = np.nonzero(used)
+    top = np.column_stack([origin[0] + (cj - 0.5) * pitch[0], origin[1] + (ci - 0.5) * pitch[1],
+                           total[used] / count[used]])
+    qr, qc = np.nonzero(mask)
     a, b = index[qr, qc], index[qr, qc + 1]
     c, d = index[qr + 1, qc], index[qr + 1, qc + 1]
     faces_top = np.vstack([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
@@ -95,6 +101,16 @@ def part_stl(path, patch: np.ndarray, mask: np.ndarray, origin, pitch, stride: i
     if seen.any() and not seen.all():
         _, (ri, ci) = ndimage.distance_transform_edt(~seen, return_indices=True)
         patch = patch[ri, ci]
-    sub = (slice(None, None, stride), slice(None, None, stride))
-    vertices, faces = heightfield_mesh(patch[sub], mask[sub], origin, (pitch[0] * stride, pitch[1] * stride))
+    if stride > 1:
+        # block means of heights, and a block is on the part if most of its cells are
+        r, c = (mask.shape[0] // stride) * stride, (mask.shape[1] // stride) * stride
+        shape = (r // stride, stride, c // stride, stride)
+        cells = mask[:r, :c].reshape(shape)
+        weight = cells.sum(axis=(1, 3))
+        heights = np.where(mask, patch, 0.0)[:r, :c].reshape(shape).sum(axis=(1, 3)) / np.maximum(weight, 1)
+        mask = weight * 2 > stride * stride
+        patch = heights
+        origin = (origin[0] + (stride - 1) * pitch[0] / 2, origin[1] + (stride - 1) * pitch[1] / 2)
+        pitch = (pitch[0] * stride, pitch[1] * stride)
+    vertices, faces = heightfield_mesh(patch, mask, origin, pitch)
     write_stl(path, vertices, faces)

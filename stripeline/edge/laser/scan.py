@@ -97,12 +97,15 @@ class HeightMap:
         return cls(z, meta["origin_mm"][0], meta["origin_mm"][1], tuple(meta["pitch_mm"]))
 
 
-def _resample(xq: np.ndarray, key: np.ndarray, group: np.ndarray, grid_group: np.ndarray, values, jump, max_gap):
+def _resample(xq: np.ndarray, key: np.ndarray, group: np.ndarray, grid_group: np.ndarray, values, jump, max_gap,
+              reach: float = np.inf):
     """Interpolate scattered samples onto query points, group by group, never across a step.
 
     key/group: samples' coordinate and group (one group per grid line); samples must be sorted by
     (group, key). xq/grid_group: query coordinates and their groups. values: list of arrays, the first
-    is the height that decides what a step is. Returns interpolated arrays (NaN where not covered).
+    is the height that decides what a step is. Across a step a query takes its nearer sample's values,
+    if that sample is within `reach` (beyond, inside a gap at a step, nothing is known: NaN).
+    Returns interpolated arrays (NaN where not covered).
     """
     big = (np.nanmax(np.abs(key)) + np.nanmax(np.abs(xq)) + 10.0) * 4.0
     sk = group * big + key
@@ -121,12 +124,29 @@ def _resample(xq: np.ndarray, key: np.ndarray, group: np.ndarray, grid_group: np
     z_left, z_right = values[0][left_c], values[0][right_c]
     blend = np.abs(z_right - z_left) <= jump
     near_right = frac >= 0.5
+    nearest = np.where(near_right, key[right_c] - xq, xq - key[left_c])
+    ok &= blend | (nearest <= reach)
     out = []
     for v in values:
         vl, vr = v[left_c], v[right_c]
         res = np.where(blend, vl + (vr - vl) * frac, np.where(near_right, vr, vl))
         out.append(np.where(ok, res, np.nan))
     return out
+
+
+def _under_envelope(group: np.ndarray, key: np.ndarray, z: np.ndarray, reach: float, jump: float, max_shift: int = 12):
+    """Mask of samples (sorted by group, key) not lying more than `jump` below a neighbour within `reach`."""
+    n = len(z)
+    higher = np.zeros(n, dtype=bool)
+    for shift in range(1, max_shift + 1):
+        if shift >= n:
+            break
+        same = (group[shift:] == group[:-shift]) & (key[shift:] - key[:-shift] <= reach)
+        if not same.any():
+            break
+        higher[:-shift] |= same & (z[shift:] > z[:-shift] + jump)
+        higher[shift:] |= same & (z[:-shift] > z[shift:] + jump)
+    return ~higher
 
 
 class ScanBuilder:
@@ -209,8 +229,9 @@ class ScanBuilder:
         x, y, z = x[order], y[order], z[order]
         n = len(self.grid_x)
         if len(x) >= 2:
+            # across a side, a cell more than ~half a pitch from the last sample is in the unseen gap
             zi, yi = _resample(self.grid_x, x, np.zeros(len(x)), np.zeros(n), [z, y],
-                               self.params.jump_mm, self.params.max_gap_x * self.pitch)
+                               self.params.jump_mm, self.params.max_gap_x * self.pitch, reach=0.6 * self.pitch)
         else:
             zi = yi = np.full(n, np.nan)
         self.encoders.append(profile.encoder)
@@ -252,6 +273,10 @@ class ScanBuilder:
             return HeightMap(np.full((n_y, n_x), np.nan, np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
         order = np.lexsort((key, g))
         g, key, z = g[order], key[order], z[order]
+        # A lit wall gives many points at one y, from the foot to the top; the surface there is the top.
+        # Drop points with a point more than jump_mm higher within half a pitch along y (same column).
+        keep = _under_envelope(g, key, z, 0.5 * pitch, self.params.jump_mm)
+        g, key, z = g[keep], key[keep], z[keep]
         q_col = np.broadcast_to(np.arange(n_x, dtype=np.float64), (n_y, n_x)).ravel()
         q_y = np.broadcast_to(grid_y[:, None], (n_y, n_x)).ravel()
         (zi,) = _resample(q_y, key, g, q_col, [z], self.params.jump_mm, self.params.max_gap_y * pitch)

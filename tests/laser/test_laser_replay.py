@@ -1,0 +1,100 @@
+"""`stripeline replay` end to end on a short rendered recording: outputs, their formats, and clear errors."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from stripeline.cli import main
+from stripeline.edge.laser.export import mesh_volume, read_ply, read_stl
+from stripeline.errors import RecordingError
+from stripeline.edge.replay import replay
+from stripeline.sim.laser_parts import PartSpec
+from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rec") / "scan"
+    parts = [PartSpec("cylinder", x_mm=3.0, y_mm=25.0, radius_mm=12.0, height_mm=16.0, slope_deg=20.0, slope_dir_deg=0.0)]
+    # a fast belt keeps the recording short (about 80 frames); its frames are 0.7 mm apart at most, so the
+    # top slopes across the belt, where the pixel pitch (not the frame spacing) resolves the rim
+    truth = write_scan(root, paper_calibration(), parts, BeltMotion(speed_mm_s=45.0, wobble=0.3, seed=5), length_mm=45.0)
+    return root, truth
+
+
+def test_replay_writes_every_output(recording, tmp_path, capsys):
+    root, truth = recording
+    out = tmp_path / "out"
+    assert main(["replay", str(root), "--out", str(out)]) == 0
+    scan = json.loads((out / "scan.json").read_text())
+    assert scan["frames"] == truth["frames"] and scan["profiles"] == scan["frames"]
+    assert set(scan["velocity"]) == {"mean_mm_s", "min_mm_s", "max_mm_s", "consistent"}
+    assert 40 < scan["velocity"]["mean_mm_s"] < 50 and scan["velocity"]["consistent"] is False  # +-30 % wobble
+    [part] = scan["parts"]
+    assert set(part) == {"id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg",
+                         "volume_mm3", "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id"}
+    t = truth["parts"][0]
+    assert part["class"] == t["class"] == "low-slope" and part["decision"] == "pass"
+    assert abs(part["max_height_mm"] - t["max_height_mm"]) <= 0.1
+    assert abs(part["volume_mm3"] / t["volume_mm3"] - 1) <= 0.02
+    first, last = part["encoder_span"]
+    assert 1000 < first < last
+
+    z = cv2.imread(str(out / "heightmap.tiff"), cv2.IMREAD_UNCHANGED)
+    meta = json.loads((out / "heightmap.json").read_text())
+    assert z.dtype == np.float32 and list(z.shape) == meta["shape"] and np.isnan(z).any()
+    assert abs(np.nanmax(z) - t["max_height_mm"]) < 0.3
+    points = read_ply(out / "cloud.ply")
+    assert len(points) == scan["points"] and abs(points[:, 2].max() - t["max_height_mm"]) < 0.3
+    triangles, normals = read_stl(out / f"part-{part['id']}.stl")
+    # closed and outward: the mesh volume is the part's (the mesh runs through cell centres: a little less)
+    assert 0.95 < mesh_volume(triangles) / t["volume_mm3"] < 1.01
+
+
+def test_frame_errors_name_file_and_row(recording, tmp_path):
+    root, _ = recording
+    broken = tmp_path / "broken"
+    shutil.copytree(root, broken)
+    (broken / "frames" / "000005.png").write_bytes(b"not a png")
+    with pytest.raises(RecordingError, match=r"000005\.png.*row 7.*not a readable PNG"):
+        replay(broken, tmp_path / "o1", progress=False)
+    (broken / "frames" / "000005.png").unlink()
+    with pytest.raises(RecordingError, match=r"000005\.png.*row 7.*missing"):
+        replay(broken, tmp_path / "o2", progress=False)
+
+
+def test_csv_errors_name_the_row(recording, tmp_path, capsys):
+    root, _ = recording
+    broken = tmp_path / "broken"
+    shutil.copytree(root, broken)
+    rows = (broken / "frames.csv").read_text().splitlines()
+    rows[3] = rows[3].rsplit(",", 1)[0] + ",10"  # encoder jumps back
+    (broken / "frames.csv").write_text("\n".join(rows) + "\n")
+    assert main(["replay", str(broken), "--out", str(tmp_path / "o")]) == 1
+    assert "row 4" in capsys.readouterr().err
+    rows[3] = "3,abc,1000"
+    (broken / "frames.csv").write_text("\n".join(rows) + "\n")
+    with pytest.raises(RecordingError, match="row 4.*whole numbers"):
+        replay(broken, tmp_path / "o", progress=False)
+
+
+def test_frames_not_matching_the_calibration_are_refused(recording, tmp_path):
+    root, _ = recording
+    broken = tmp_path / "small"
+    shutil.copytree(root, broken)
+    calib = json.loads((broken / "calibration.json").read_text())
+    calib["image_size"] = [640, 480]
+    calib["camera_matrix"][0][2] = 320.0
+    (broken / "calibration.json").write_text(json.dumps(calib))
+    with pytest.raises(RecordingError, match="752x480.*640x480"):
+        replay(broken, tmp_path / "o", progress=False)
+
+
+def test_bench_laser_json(recording, capsys):
+    root, _ = recording
+    assert main(["bench", "laser", "--frames", str(root), "--json", "--seconds", "0.2", "--max-frames", "16"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["frame_shape"] == [480, 752] and result["profiles_per_s"] > 0
