@@ -110,6 +110,10 @@ def capacity(n_parts: int, port: int) -> None:
             classes_ok = sum(1 for r, p in zip(st.daemon.results, truth["parts"]) if r.record["class"] == p["class"])
             print(f"capacity: {c.parts} parts ({classes_ok} right class) from {c.frames_processed} frames in {wall:.1f} s "
                   f"= {c.frames_processed / wall:.0f} frames/s, {c.parts / wall * 60:.0f} parts/min on one processing core")
+            print(f"capacity: processing-thread CPU bound: {c.frames_processed / max(c.cpu_processing_s, 1e-9):.0f} frames/s, "
+                  f"{c.parts / max(c.cpu_processing_s, 1e-9) * 60:.0f} parts/min of one core at this part spacing "
+                  f"({c.frames_processed / max(c.parts, 1):.0f} frames per part); max latency frame->stored "
+                  f"{c.max_latency_ms:.0f} ms")
             print(f"capacity: daemon processing thread CPU {c.cpu_processing_s:.1f} s "
                   f"({c.cpu_processing_s / max(c.frames_processed, 1) * 1e3:.2f} ms/frame, {c.cpu_processing_s / wall * 100:.0f} % "
                   f"of the wall time), frame reading (PNG decode) {c.cpu_capture_s:.1f} s, "

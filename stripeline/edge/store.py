@@ -81,9 +81,11 @@ class PartStore:
             blob = heightmap.tobytes()
         with self._lock:
             try:
+                # one transaction: the row appears complete (with its own seq inside the record) or not at all
+                self._db.execute("BEGIN IMMEDIATE")
                 cur = self._db.execute(
                     "INSERT INTO parts (part_id, station, t, record, heightmap, hm_meta) VALUES (?,?,?,?,?,?)",
-                    (part_id, self.station, t, "{}", blob, json.dumps(hm_meta) if hm_meta is not None else None))
+                    (part_id, self.station, t, "{}", blob, None))
                 seq = cur.lastrowid
                 record = dict(measurements)
                 # the station's own id wins over any id from the pipeline: it must be unique across restarts
@@ -93,7 +95,10 @@ class PartStore:
                     hm_meta["id"] = part_id
                 self._db.execute("UPDATE parts SET record=?, hm_meta=? WHERE seq=?",
                                  (json.dumps(record), json.dumps(hm_meta) if hm_meta is not None else None, seq))
+                self._db.execute("COMMIT")
             except sqlite3.Error as exc:
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
                 raise StoreError(f"{self.path}: cannot write part ({exc}); disk full?") from None
         return StoredPart(seq, part_id, record, heightmap, hm_meta, None)
 

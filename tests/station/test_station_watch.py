@@ -75,3 +75,7 @@ def test_a_missing_camera_says_what_to_check():
 
     with pytest.raises(CameraError, match="cannot be opened: check it is plugged in"):
         DeviceSource("/dev/video97")
+
+
+def test_router_command_runs_and_stops():
+    assert main(["router", "--duration", "0.5", "-l", "tcp/127.0.0.1:17485"]) == 0
