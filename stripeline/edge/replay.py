@@ -22,6 +22,7 @@ from ..recording import Recording, to_laser_image
 from .laser.export import part_stl, write_ply
 from .laser.peaks import PeakExtractor, PeakParams
 from .laser.scan import ScanBuilder, ScanParams
+from .parts.classifier import build_classifier
 from .parts.inspect import inspect_heightmap
 from .parts.recipe import Recipe
 
@@ -86,6 +87,7 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
     recording = Recording(rec_dir)
     calibration = Calibration.load(recording.calibration_path)
     recipe = Recipe.load(recipe_path) if recipe_path else Recipe.default()
+    classifier = build_classifier(recipe)  # a bad model file fails here, before any frame is read
     width, height = calibration.image_size
     first = recording.load_frame(0)
     if first.shape != (height, width):
@@ -104,7 +106,7 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
             cloud.append(np.column_stack([profile.x[v], profile.y[v], profile.z[v]]).astype(np.float32))
         meter.update(stop)
     heightmap = builder.heightmap()
-    parts = inspect_heightmap(heightmap, recipe, profiles=builder.profile_spans())
+    parts = inspect_heightmap(heightmap, recipe, classifier, profiles=builder.profile_spans())
     heightmap.save(out_dir)
     write_ply(out_dir / "cloud.ply", np.vstack(cloud) if cloud else np.zeros((0, 3), np.float32))
     for part in parts:

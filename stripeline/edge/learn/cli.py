@@ -12,7 +12,7 @@ from ...errors import StripelineError
 from ..parts.recipe import Recipe
 from . import export
 from .onnx_classifier import OnnxClassifier
-from .training import fit, format_report
+from .training import fit, format_report, load_cache, save_cache
 
 
 class TrainingError(StripelineError):
@@ -36,6 +36,9 @@ def register(subparsers) -> None:
     p.add_argument("--held-out", type=float, default=0.25, metavar="FRACTION",
                    help="share of the parts kept out of training to score the model (default 0.25)")
     p.add_argument("--report", type=Path, metavar="FILE.json", help="also write the report as JSON")
+    p.add_argument("--parts-cache", type=Path, metavar="FILE.npz",
+                   help="keep the reconstructed parts' features here and reuse them when the same data is asked "
+                        "for again (rendering is the slow step)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
@@ -56,13 +59,21 @@ def run(args: argparse.Namespace) -> int:
         if classes != list(DEFAULT_CLASSES):
             raise TrainingError(f"--synthetic renders the default classes {list(DEFAULT_CLASSES)}, but the recipe has "
                                 f"{classes}; train on labelled --recordings for other classes")
-        parts = rendered_parts(args.synthetic, args.seed, recipe, progress=not args.quiet)
         data = {"synthetic": args.synthetic, "sizes": TRAINING_SIZES.__dict__}
+        key = {"seed": args.seed, "recipe": recipe.name, **data}
+        parts = load_cache(args.parts_cache, key)
+        if parts is None:
+            parts = rendered_parts(args.synthetic, args.seed, recipe, progress=not args.quiet)
     else:
         from .dataset import recording_parts
 
-        parts = [p for d in args.recordings for p in recording_parts(d, recipe, progress=not args.quiet)]
-        data = {"recordings": [str(d) for d in args.recordings]}
+        data = {"recordings": [str(d.resolve()) for d in args.recordings]}
+        key = {"recipe": recipe.name, **data}
+        parts = load_cache(args.parts_cache, key)
+        if parts is None:
+            parts = [p for d in args.recordings for p in recording_parts(d, recipe, progress=not args.quiet)]
+    if args.parts_cache:
+        save_cache(args.parts_cache, key, parts)
     strangers = sorted({p.label for p in parts} - set(classes))
     if strangers:
         raise TrainingError(f"labels {strangers} are not classes of the recipe {recipe.name!r} ({classes}); "

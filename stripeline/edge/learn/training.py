@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from .features import FEATURE_NAMES
 from .model import PartModel, confusion_matrix, train
 from .onnx_classifier import UNKNOWN
 
@@ -96,3 +99,29 @@ def format_report(report: dict) -> str:
     for miss in report.get("misclassified", [])[:20]:
         lines.append(f"  wrong: {miss['source']} is {miss['truth']}, model said {miss['model']}")
     return "\n".join(lines)
+
+
+def save_cache(path, key: dict, parts: list[LabelledPart]) -> None:
+    """Store parts (features, labels, sources, rules' classes) with the key that produced them."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as handle:  # np.savez would append .npz to a name without it
+        np.savez_compressed(
+            handle, key=json.dumps({**key, "features": list(FEATURE_NAMES)}, sort_keys=True),
+            features=np.stack([p.features for p in parts]) if parts else np.zeros((0, len(FEATURE_NAMES)), np.float32),
+            labels=np.array([p.label for p in parts]), sources=np.array([p.source for p in parts]),
+            rules=np.array([p.rules_class for p in parts]))
+
+
+def load_cache(path, key: dict) -> list[LabelledPart] | None:
+    """The cached parts if `path` holds them for exactly this key (and these features), else None."""
+    if path is None or not Path(path).is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["key"]) != json.dumps({**key, "features": list(FEATURE_NAMES)}, sort_keys=True):
+                return None
+            return [LabelledPart(f.astype(np.float32), str(label), str(source), str(rules))
+                    for f, label, source, rules in zip(data["features"], data["labels"], data["sources"], data["rules"])]
+    except (OSError, ValueError, KeyError):
+        return None  # an unreadable cache is rebuilt, never trusted
