@@ -132,8 +132,8 @@ def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, m
 def link_runs(rs, cs, ce, x, colour, h, w, min_rows):
     """Chain runs into segments: each run continues the nearest overlapping run of its colour one row up.
 
-    A run claimed by two runs below (a fork, where two stripes touch) keeps only the nearer one, so a
-    segment never carries two stripes past a junction.  Chains are labelled by pointer doubling.
+    A run claimed by two runs below (a fork, where two stripes touch) keeps only the nearer one, and a
+    sideways jump of the centre breaks the chain, so a segment rarely carries two stripes past a junction.  Chains are labelled by pointer doubling.
     """
     n = len(rs)
     valid = np.flatnonzero(colour >= 0)
@@ -155,6 +155,9 @@ def link_runs(rs, cs, ce, x, colour, h, w, min_rows):
         r, me = order[c], order
         ok &= (cs[r] < ce[me]) & (cs[me] < ce[r])  # the two runs overlap: they touch
         d = np.abs(x[r] - x[me])
+        # ... and the centre moves less than ~half a stripe width: a sideways jump is a kink where two
+        # stripes of one colour meet at an occlusion, not one stripe going on.
+        ok &= d <= np.maximum(1.5, 0.6 * np.minimum(ce[r] - cs[r], ce[me] - cs[me]))
         better = ok & (d < bestd)
         best = np.where(better, c, best)
         bestd = np.where(better, d, bestd)

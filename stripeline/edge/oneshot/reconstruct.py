@@ -125,8 +125,7 @@ class Reconstructor:
             keep = ~seen | agree
             rejected = int((~keep).sum())
             runs, X, jr, seen, agree = runs[keep], X[keep], jr[keep], seen[keep], agree[keep]
-        runs, X, jr, dropped = continuity_filter(st1.segment[runs], runs, X, jr, cam1.centre, self.jump_mm,
-                                                 seen, agree)
+        runs, X, jr, dropped = continuity_filter(st1.segment[runs], runs, X, jr, cam1.centre, self.jump_mm)
         px = np.stack([st1.x[runs], st1.y[runs]], axis=1)
         xi = np.clip(px[:, 0].astype(int), 0, img1.shape[1] - 1)
         colour = img1[st1.row[runs], xi]
@@ -149,13 +148,14 @@ class Reconstructor:
         return Cloud(X, colour, jr, px, report, st1, m)
 
 
-def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, seen=None, agree=None, min_piece: int = 5,
-                      confirm: float = 0.7):
-    """Drop points that break a segment's depth continuity (runs of another stripe chained onto it).
+def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, min_piece: int = 5):
+    """Keep of each segment only its longest depth-continuous piece (the one that carried the match).
 
-    Each segment's points, in row order, are cut where the depth along the ray jumps by more than
-    `jump_mm`.  The longest piece of a segment stays (it carried the match); another piece stays only if
-    camera II confirms at least `confirm` of the points it sees there; pieces under `min_piece` go.
+    Runs are chained only where they overlap row to row, so a real depth step on the surface shows as
+    a new segment; a jump of more than `jump_mm` along the ray *inside* a segment means runs of another
+    stripe were chained onto it (where two stripes of one colour meet at an occlusion), and camera II
+    cannot always tell: such runs triangulated with the wrong stripe can land on a "ghost" that looks
+    right to it.  Pieces under `min_piece` points go too.
     """
     if len(runs) == 0 or not jump_mm:
         return runs, X, jr, 0
@@ -168,13 +168,8 @@ def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, seen=None, agree
     pseg = s[cut]
     # The longest piece of each segment: sort pieces by (segment, -length) and take the first of each.
     po = np.lexsort((-plen, pseg))
-    longest = np.zeros(len(plen), bool)
-    longest[po[np.concatenate([[True], pseg[po][1:] != pseg[po][:-1]])]] = True
-    keep_piece = longest.copy()
-    if seen is not None:
-        n_seen = np.bincount(piece, seen[o].astype(float), len(plen))
-        n_agree = np.bincount(piece, agree[o].astype(float), len(plen))
-        keep_piece |= (n_seen >= 3) & (n_agree >= confirm * n_seen)
+    keep_piece = np.zeros(len(plen), bool)
+    keep_piece[po[np.concatenate([[True], pseg[po][1:] != pseg[po][:-1]])]] = True
     keep_piece &= plen >= min_piece
     keep = np.zeros(len(runs), bool)
     keep[o] = keep_piece[piece]
