@@ -1,0 +1,98 @@
+"""Laser pipeline figures: peak-extraction speed (one core) and sub-pixel error, step sharpness, scan accuracy.
+
+Prints, does not assert. Run: .venv/bin/python bench/bench_laser.py [--quick]
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "laser"))
+from laser_stripes import stripe_frame  # noqa: E402
+
+from stripeline.calibration import Calibration  # noqa: E402
+from stripeline.edge.laser import PeakExtractor, ScanBuilder  # noqa: E402
+from stripeline.edge.laser.cli import time_extraction  # noqa: E402
+from stripeline.edge.parts import Recipe, inspect_heightmap  # noqa: E402
+from stripeline.sim.laser_parts import height_field  # noqa: E402
+from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames  # noqa: E402
+
+
+def numpy_cog(frame: np.ndarray) -> np.ndarray:
+    """The plain whole-column centre of gravity the issue quotes for scale."""
+    f = frame.astype(np.float32)
+    f -= np.float32(20)
+    np.maximum(f, 0, out=f)
+    rows = np.arange(frame.shape[0], dtype=np.float32)[:, None]
+    return (f * rows).sum(axis=0) / f.sum(axis=0)
+
+
+def speed_and_error(height: int, width: int, seconds: float) -> None:
+    frames, truths = zip(*(stripe_frame(height, width, seed=s) for s in range(32)))
+    frames = np.stack(frames)
+    extractor = PeakExtractor((height, width))
+    errors = np.concatenate([extractor(f)[0] - t for f, t in zip(frames, truths)])
+    result = time_extraction(frames, seconds)
+    cv2.setNumThreads(1)
+    done, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds / 2:
+        numpy_cog(frames[done % len(frames)])
+        done += 1
+    cog_rate = done / (time.perf_counter() - start)
+    print(f"peaks {width}x{height}: {result['profiles_per_s']:,.0f} profiles/s on one core "
+          f"(plain numpy CoG here: {cog_rate:,.0f}/s); sub-pixel error on clean stripes: "
+          f"RMS {np.sqrt(np.mean(errors ** 2)):.4f} px, max {np.abs(errors).max():.4f} px")
+
+
+def scan_accuracy() -> None:
+    calibration = paper_calibration()
+    calib = Calibration.from_dict(calibration)
+    parts = paper_parts()
+    builder = ScanBuilder(calib)
+    start = time.perf_counter()
+    batch, encoders = [], []
+    n = 0
+    for _, encoder, frame, _ in scan_frames(calibration, parts, BeltMotion(speed_mm_s=20.0, wobble=0.3, seed=11), seed=5):
+        batch.append(frame)
+        encoders.append(encoder)
+        n += 1
+        if len(batch) == 16:
+            builder.add_frames(np.stack(batch), encoders)
+            batch, encoders = [], []
+    if batch:
+        builder.add_frames(np.stack(batch), encoders)
+    hm = builder.heightmap()
+    inspected = inspect_heightmap(hm, Recipe.default(), profiles=builder.profile_spans())
+    print(f"scan: paper-001 rig, belt 20 mm/s +-30 %, {n} frames rendered and reconstructed in {time.perf_counter() - start:.1f} s")
+    truths = sorted((p.truth() for p in parts), key=lambda t: t["centroid_mm"][1])
+    for part, truth in zip(inspected, truths):
+        r = part.record
+        print(f"  {truth['spec']['kind']:8s} true {truth['class']:11s} -> {r['class']:11s} {r['decision']}: "
+              f"max height {r['max_height_mm'] - truth['max_height_mm']:+.3f} mm, "
+              f"volume {100 * (r['volume_mm3'] / truth['volume_mm3'] - 1):+.2f} %, "
+              f"footprint {100 * (r['footprint_mm2'] / truth['footprint_mm2'] - 1):+.2f} %, "
+              f"slope {r['slope_deg'] - truth['slope_deg']:+.2f} deg")
+    offset = 1000 * calib.mm_per_count
+    truth_map = height_field(parts, hm.xs[None, :], hm.ys[:, None] - offset)
+    wrong = np.isfinite(hm.z) & (np.abs(hm.z - truth_map) > 0.5)
+    # per row, next to each x step of the truth: how many cells in a row are wrong beside it
+    runs = []
+    for r in range(truth_map.shape[0]):
+        steps = np.flatnonzero(np.abs(np.diff(truth_map[r])) > 5.0)
+        for c in steps:
+            lo, hi = max(c - 8, 0), min(c + 9, truth_map.shape[1])
+            runs.append(int(wrong[r, lo:hi].sum()))
+    runs = np.array(runs)
+    print(f"  steps across the profile (>5 mm): {len(runs)}; wrong cells beside a step: mean {runs.mean():.2f}, "
+          f"share with at most one {np.mean(runs <= 1) * 100:.1f} %, worst {runs.max()}")
+
+
+if __name__ == "__main__":
+    quick = "--quick" in sys.argv
+    speed_and_error(480, 752, 1.0 if quick else 3.0)
+    speed_and_error(1088, 2048, 1.0 if quick else 3.0)
+    if not quick:
+        scan_accuracy()
