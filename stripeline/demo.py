@@ -60,7 +60,7 @@ class DemoScene:
                  specs: list[dict] | None = None) -> None:
         from .sim.laser_parts import PartSpec, class_for_top_range
         from .sim.laser_scene import paper_calibration
-        from .sim.plant import Part, Scenario
+        from .sim.plant import Part, Plant, Scenario
 
         self.geometry = g = geometry
         rng = random.Random(seed)
@@ -79,10 +79,8 @@ class DemoScene:
                                              mm_per_count=1.0 / self.counts_per_mm)
         # Each part in the renderer's belt-fixed map frame: map y = Y is under the laser when the belt has
         # travelled Y mm, i.e. when the part's centre reaches the laser line.
-        fronts, f = [], self.scenario.start_mm
-        for p in parts:
-            fronts.append(f)
-            f -= p.length_mm + p.gap_mm
+        # where the plant puts each part at the start (its own convention for gaps, read back, not re-derived)
+        fronts = [front for _, front, _, _ in sorted(Plant(self.scenario).parts_now())]
         self.fronts0 = fronts
         self.specs = []
         for p, f0, spec in zip(parts, fronts, specs):

@@ -41,6 +41,9 @@ class HeightPipeline:
     def part_spans(self, profile, gap):
         return []
 
+    def clear_of(self, profile, start, end):
+        return False      # never sure: windows are cut at the hard bound (ready_delay, 0 here)
+
 
 class ScriptedMcu:
     def __init__(self):

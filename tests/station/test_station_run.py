@@ -52,6 +52,9 @@ def test_whole_run_over_the_emulated_mcu(tmp_path):
         assert [p["seq"] for p in got] == list(range(1, len(specs) + 1)), faults
         assert [p["class"] for p in got] == [t["class"] for t in scene.truth]
         assert [p["decision"] for p in got] == ["pass", "pass", "fail", "pass", "pass", "pass"]
+        # the gates and the laser agree on where each part is (gate window centre vs measured centroid)
+        for p in got:
+            assert abs((p["encoder_start"] + p["encoder_end"]) / 2 - p["centre_count"]) <= 4, p
         # the thin part's reject: one pulse, fired with that part's centre at the diverter (+-1 mm)
         assert len(plant.rejects) == 1
         pulse = plant.rejects[0]

@@ -79,7 +79,8 @@ class EdgeDaemon:
         self.padding = max(config.padding, getattr(pipeline, "min_padding_counts", 0))
         self.ready_delay = getattr(pipeline, "ready_delay_counts", 0)
         self.tracker = PartTracker(0 if self.virtual_gates else config.gate_to_laser, self.padding)
-        self._seen_high: list[list[int]] = []   # virtual gates: [first, last] count of each part being seen
+        self._seen_high: list[list[int]] = []   # virtual gates: [first, last, clear run] of each part being seen
+        self._clear_runs: dict = {}              # waiting window -> [profiles in a row that saw it clear]
         self._frames: queue.Queue = queue.Queue(maxsize=config.queue_frames)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -223,7 +224,7 @@ class EdgeDaemon:
                     self.tracker.on_gate(True, w[0])
                     self.tracker.on_gate(False, w[1])
                 self._seen_high = []
-            self._cut_ready(10**15)
+            self._cut_ready(10**15 + self.ready_delay)
         self.finished.set()
 
     def _drain(self, waiting, final: bool = False) -> None:
@@ -256,26 +257,40 @@ class EdgeDaemon:
             self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # live view, decimated; may drop
         if self.virtual_gates and profile is not None:
             self._virtual_gate(encoder, profile)
-        self._cut_ready(encoder, frame.received_us)
+        self._cut_ready(encoder, frame.received_us, profile)
         if self.counters.frames_processed % 64 == 0 and hasattr(self.pipeline, "forget_before"):
             self.pipeline.forget_before(self._needed_from(encoder))
 
     def _virtual_gate(self, encoder: int, profile) -> None:
         """A replay has no IR gate: profiles that see something above the threshold make the parts; a part's
         window is where its high points lie on the belt (in counts; belt-fixed, so two parts never blur). A
-        window closes once the leaning sheet has passed its far end (a shadowed stretch does not split it)."""
+        window closes once the sheet no longer sees anything on it (a shadowed stretch does not split it)."""
         for lo, hi in self.pipeline.part_spans(profile, self.padding):
             for w in self._seen_high:
                 if lo <= w[1] + self.padding and hi >= w[0] - self.padding:
                     w[0], w[1] = min(w[0], lo), max(w[1], hi)
+                    w[2] = 0
                     break
             else:
-                self._seen_high.append([lo, hi])
-        for w in [w for w in self._seen_high if encoder - self.ready_delay > w[1] + self.padding]:
-            self._seen_high.remove(w)
-            with self._lock:
-                self.tracker.on_gate(True, w[0])
-                self.tracker.on_gate(False, w[1])
+                self._seen_high.append([lo, hi, 0])
+        for w in list(self._seen_high):
+            if self._sheet_clear(w, encoder, w[0] - self.padding, w[1] + self.padding, profile):
+                self._seen_high.remove(w)
+                with self._lock:
+                    self.tracker.on_gate(True, w[0])
+                    self.tracker.on_gate(False, w[1])
+
+    def _sheet_clear(self, state: list, encoder: int, start: int, end: int, profile) -> bool:
+        """Has the laser sheet left this stretch of belt? Its foot must be past `end`, and then two profiles
+        in a row must see nothing above the threshold on it (the sheet leans, so a tall top is lit after its
+        foot has passed). Beyond `ready_delay` (the tallest part a station takes) it is taken as left anyway."""
+        if encoder - self.ready_delay >= end:
+            return True
+        if encoder <= end or profile is None or not self.pipeline.clear_of(profile, start, end):
+            state[-1] = 0
+            return False
+        state[-1] += 1
+        return state[-1] >= 2
 
     def _needed_from(self, encoder: int) -> int:
         with self._lock:
@@ -285,10 +300,15 @@ class EdgeDaemon:
             starts += [w[0] - self.padding for w in self._seen_high]
         return min(starts + [encoder - self.padding - self.tracker.gate_to_laser])
 
-    def _cut_ready(self, encoder: int, t_us: int | None = None) -> None:
+    def _cut_ready(self, encoder: int, t_us: int | None = None, profile=None) -> None:
         with self._lock:
-            # a window is complete once the leaning sheet has also passed over its tallest possible top
-            windows = self.tracker.ready(encoder - self.ready_delay)
+            windows = []
+            for w in self.tracker.waiting:
+                state = self._clear_runs.setdefault(w, [0])
+                if self._sheet_clear(state, encoder, w.start, w.end, profile):
+                    windows.append(w)
+                    self.tracker.take(w)
+                    self._clear_runs.pop(w, None)
         for window in windows:
             self._finish_part(window, t_us)
         if windows:

@@ -70,6 +70,16 @@ class LaserPipeline:
         hi = np.concatenate([breaks, [len(counts) - 1]])
         return [(int(np.floor(counts[a])), int(np.ceil(counts[b]))) for a, b in zip(lo, hi) if b - a >= 2]
 
+    def clear_of(self, profile, start: int, end: int) -> bool:
+        """True when this profile sees nothing above the height threshold on the belt stretch [start, end]
+        (counts at which that stretch crosses the laser line)."""
+        with np.errstate(invalid="ignore"):
+            high = profile.z > max(self.height_threshold_mm, 0.5)
+        if not high.any():
+            return True
+        counts = profile.y[high] / self.builder.y_of_encoder(1)
+        return int(np.count_nonzero((counts >= start) & (counts <= end))) < 3
+
     def cut(self, start: int, end: int) -> list[tuple[dict, np.ndarray, dict]]:
         b = self.builder
         if not b.encoders:

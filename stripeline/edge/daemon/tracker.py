@@ -55,6 +55,10 @@ class PartTracker:
         self._waiting = [w for w in self._waiting if w.end > laser_count]
         return done
 
+    def take(self, window: PartWindow) -> None:
+        """Remove a window the caller has decided to cut."""
+        self._waiting.remove(window)
+
     @property
     def open_since(self) -> int | None:
         """Gate count of a part whose beam is blocked right now (None when clear)."""
