@@ -281,11 +281,14 @@ class EdgeDaemon:
                     self.tracker.on_gate(False, w[1])
 
     def _sheet_clear(self, state: list, encoder: int, start: int, end: int, profile) -> bool:
-        """Has the laser sheet left this stretch of belt? Its foot must be past `end`, and then two profiles
-        in a row must see nothing above the threshold on it (the sheet leans, so a tall top is lit after its
-        foot has passed). Beyond `ready_delay` (the tallest part a station takes) it is taken as left anyway."""
+        """Has the laser sheet left this stretch of belt? Where the sheet lights tops ahead of their feet, once
+        its foot is past `end` and two profiles in a row see nothing above the threshold there. Where tops are
+        lit later, or for stand-in pipelines, only after `ready_delay` counts more (the tallest part the
+        station takes, leaning sheet)."""
         if encoder - self.ready_delay >= end:
             return True
+        if getattr(self.pipeline, "tops_lit_later", True):
+            return False     # a top may still be lit after its foot: only the hard bound is safe
         if encoder <= end or profile is None or not self.pipeline.clear_of(profile, start, end):
             state[-1] = 0
             return False
