@@ -66,7 +66,7 @@ def _window(width: int) -> int:
 
 
 def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, min_contrast: int = 20,
-           min_width: int = 2, max_width: int | None = None, min_rows: int = 8, tail: int = 1) -> Stripes:
+           min_width: int = 2, max_width: int | None = None, min_rows: int = 8, tail: int = 1, link: bool = True) -> Stripes:
     """Find the stripes in an RGB uint8 image.
 
     A pixel is lit where its value (max of R, G, B) is above half-way between the local minimum and
@@ -107,25 +107,35 @@ def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, m
     # The centroid window is the run plus `tail` pixels each side: the stripe's tails below the
     # half-way threshold count too, which keeps narrow stripes from locking onto pixel positions.
     ws, we = np.maximum(cs - tail, 0), np.minimum(ce + tail, w)
-    length = we - ws
-    first = np.zeros(n, np.int64)
-    np.cumsum(length[:-1], out=first[1:])
-    total = int(first[-1] + length[-1])
-    col = np.arange(total) - np.repeat(first - ws, length)
-    flat = np.repeat(rs.astype(np.int64) * w, length) + col
-    vv = v.ravel()[flat]
-    wgt = np.maximum(vv.astype(np.float32) - lo.ravel()[flat], 0)
-    sw = np.add.reduceat(wgt, first)
-    swx = np.add.reduceat(wgt * (col + 0.5).astype(np.float32), first)
+    # Row sums over [ws, we) from running sums along each row of the weight (value above the local
+    # minimum) and of weight x column: two look-ups per run instead of touching each of its pixels.
+    # Integers keep them exact (255 x 1024 x 1024 < 2**31).
+    wimg = cv2.subtract(v, lo)
+    cw = np.zeros((h, w + 1), np.int32)
+    np.cumsum(wimg, axis=1, dtype=np.int32, out=cw[:, 1:])
+    cwx = np.zeros((h, w + 1), np.int32)
+    np.cumsum(wimg * np.arange(w, dtype=np.int32), axis=1, dtype=np.int32, out=cwx[:, 1:])
+    base = rs.astype(np.int64) * (w + 1)
+    fw, fcw = cw.ravel(), cwx.ravel()
+    sw = (fw[base + we] - fw[base + ws]).astype(np.float64)
+    swx = (fcw[base + we] - fcw[base + ws]) + 0.5 * sw  # pixel i's centre is i + 0.5
     # The run's colour from its three middle pixels: the brightest, least mixed part of the stripe.
-    mid_flat = rs.astype(np.int64) * w + (cs + ce) // 2
-    pix = image.reshape(-1, 3)
-    mean_rgb = (pix[mid_flat].astype(np.float32) + pix[np.maximum(mid_flat - 1, rs * w + cs)]
-                + pix[np.minimum(mid_flat + 1, rs * w + ce - 1)]) / 3.0
+    mid = rs.astype(np.int64) * w + (cs + ce) // 2
+    left = np.maximum(mid - 1, rs * w + cs)
+    right = np.minimum(mid + 1, rs * w + ce - 1)
+    mean_rgb = np.empty((n, 3), np.int32)
+    for k, ch in enumerate((r, g, b)):
+        f = ch.ravel()
+        mean_rgb[:, k] = f[left].astype(np.int32) + f[mid] + f[right]
+    mean_rgb //= 3
     with np.errstate(invalid="ignore", divide="ignore"):
         x = np.where(sw > 0, swx / sw, (cs + ce) / 2.0)
-    colour = colours.classify_rgb(mean_rgb).astype(int)
-    segment, seg_colour, seg_len, seg_rows = link_runs(rs, cs, ce, x, colour, h, w, min_rows)
+    colour = colours.classify_rgb_fast(mean_rgb).astype(int)
+    if link:
+        segment, seg_colour, seg_len, seg_rows = link_runs(rs, cs, ce, x, colour, h, w, min_rows)
+    else:  # runs only (camera II's check needs no segments)
+        z = np.zeros(0, int)
+        segment, seg_colour, seg_len, seg_rows = np.full(n, -1), z, z, np.zeros((0, 2), int)
     return Stripes((h, w), rs, cs, ce, x, colour, segment, seg_colour, seg_len, seg_rows)
 
 

@@ -199,53 +199,48 @@ def greedy_match(st1: Stripes, pmv: np.ndarray, j: np.ndarray, p: MatchParams, f
     alive = (pmv >= p.min_pmv) & (j >= 0)
     n_cand = int(alive.sum())
     removed = 0
-    # Which rows of camera I each segment occupies: one projector stripe can be seen once per row.
-    h = st1.shape[0]
-    occ = np.zeros((S, h), np.float32)
-    m = st1.segment >= 0
-    occ[st1.segment[m], st1.row[m]] = 1.0
-    taken: dict[int, np.ndarray] = {}
+    # Rows shared by every two segments of camera I: one projector stripe is seen once per row, except
+    # where it falls on an object and on the floor beside it, so only a large share is a conflict.
+    # A segment is a chain with one run in each of its consecutive rows, so rows shared = range overlap.
+    a, b = st1.seg_rows[:, 0], st1.seg_rows[:, 1]
+    shared = np.minimum(b[:, None], b[None, :]) - np.maximum(a[:, None], a[None, :]) + 1
+    lens = st1.seg_len.astype(np.float32)
+    limit = np.maximum(p.overlap_rows, p.overlap_share * np.minimum(lens[:, None], lens[None, :]))
+    conflict = shared > limit  # (S, S)
+    taken: dict[int, list] = {}  # projector stripe -> segments matched to it
     # Decoded segments first (their code names the stripe), then by length: the paper's priority.
     has_code = np.zeros(S, bool) if forced is None else forced >= 0
     order = np.lexsort((-st1.seg_len, ~has_code))
-
-    lens = st1.seg_len.astype(np.float32)
-
-    def limit(s):
-        # A stripe can be seen twice in some rows (on an object and on the floor beside it), so only a
-        # large share of shared rows is a conflict.
-        return np.maximum(p.overlap_rows, p.overlap_share * np.minimum(lens, lens[s]))
+    # Python scalars in the loop: the loop runs once per segment and each step is small.
+    pmv_l, j_l = pmv.tolist(), j.tolist()
+    resid_l = None if resid is None else np.nan_to_num(resid, nan=np.inf).tolist()
+    conf_l = conflict.tolist()
 
     def clashes(s, stripe):
-        t = taken.get(stripe)
-        return t is not None and float(occ[s] @ t) > max(p.overlap_rows, p.overlap_share * lens[s])
+        return any(conf_l[s][o] for o in taken.get(stripe, ()))
 
-    for s in order:
+    for s in order.tolist():
         if has_code[s] and not clashes(s, int(forced[s])):
             out[s], score[s], by_code[s] = forced[s], 1.0, True
         else:
-            cand = np.flatnonzero(alive[s])
-            cand = np.array([c for c in cand if not clashes(s, int(j[s, c]))], int)
-            if len(cand) == 0:
+            cand = [c for c in np.flatnonzero(alive[s]).tolist() if not clashes(s, j_l[s][c])]
+            if not cand:
                 continue
-            best = cand[np.argmax(pmv[s, cand])]
-            if resid is not None:
+            best = max(cand, key=lambda c: pmv_l[s][c])
+            if resid_l is not None:
                 # Near-ties in PMV: the candidate whose points land closest to camera II's stripe centres.
-                close = cand[pmv[s, cand] >= pmv[s, best] - p.tie_pmv]
-                r = np.nan_to_num(resid[s, close], nan=np.inf)
-                if np.isfinite(r).any():
-                    best = close[np.argmin(r)]
-                if len(close) > 1:
-                    r2 = np.sort(r)[:2]
-                    if not r2[0] < p.resid_ratio * r2[1]:
-                        continue  # two stripes explain camera II about equally well: leave it unmatched
-            out[s], score[s] = j[s, best], pmv[s, best]
+                close = [c for c in cand if pmv_l[s][c] >= pmv_l[s][best] - p.tie_pmv]
+                close.sort(key=lambda c: resid_l[s][c])
+                if resid_l[s][close[0]] < np.inf:
+                    best = close[0]
+                if len(close) > 1 and not resid_l[s][close[0]] < p.resid_ratio * resid_l[s][close[1]]:
+                    continue  # two stripes explain camera II about equally well: leave it unmatched
+            out[s], score[s] = j_l[s][best], pmv_l[s][best]
         stripe = int(out[s])
-        taken[stripe] = np.maximum(taken.get(stripe, 0.0), occ[s])
+        taken.setdefault(stripe, []).append(s)
         alive[s] = False
         # Every other segment's possible match to this stripe on shared rows is now impossible.
-        overlap = (occ @ occ[s]) > limit(s)
-        kill = alive & (j == stripe) & overlap[:, None]
+        kill = alive & (j == stripe) & conflict[s][:, None]
         removed += int(kill.sum())
         alive &= ~kill
     return Matches(out, score, by_code, removed, n_cand)

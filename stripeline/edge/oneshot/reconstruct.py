@@ -74,7 +74,7 @@ class Reconstructor:
         cam1, cam2 = self._cameras(img1.shape, img2.shape)
         colours = self.pattern.colours
         st1 = decode(img1, colours)
-        st2 = decode(img2, colours)
+        st2 = decode(img2, colours, link=False)
         labels2 = st2.label_image()
         centres2 = st2.centre_image() if self.params.centre_tol is not None else None
         t1 = time.perf_counter()
@@ -133,7 +133,6 @@ class Reconstructor:
         report = {
             "points": int(len(X)),
             "stripes_seen": int(S),
-            "stripes_seen_cam2": int(len(st2.seg_len)),
             "stripes_matched": int((m.stripe >= 0).sum()),
             "matched_by_code": int(m.by_code.sum()),
             "projector_stripes_found": int(len(np.unique(m.stripe[m.stripe >= 0]))),

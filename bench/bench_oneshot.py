@@ -1,0 +1,119 @@
+"""Benchmark of one-shot reconstruction: speed of a 1024x768 stereo pair on one core, accuracy, calibration."""
+
+import os
+import sys
+import tempfile
+import time
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from stripeline.edge.oneshot.calibrate import _projector_from, calibrate, load_captures  # noqa: E402
+from stripeline.edge.oneshot.cli import demo_scene  # noqa: E402
+from stripeline.edge.oneshot.colours import ColourError, ColourStats, merge_stats, sample_points, select_colours  # noqa: E402
+from stripeline.edge.oneshot.model import Rig, nominal_rig  # noqa: E402
+from stripeline.edge.oneshot.pattern import debruijn_pattern, paper_pattern  # noqa: E402
+from stripeline.edge.oneshot.reconstruct import Reconstructor  # noqa: E402
+from stripeline.sim.oneshot_eval import evaluate  # noqa: E402
+from stripeline.sim.oneshot_render import (Plane, Scene, projector_depth, render, render_colour_trials,  # noqa: E402
+                                           render_dot_captures)
+
+cv2.setNumThreads(1)  # one core, as the target says
+
+
+def colour_table(rig):
+    levels = (0, 30, 55, 80, 105, 130, 155, 180, 205, 230, 255)  # the paper's 1,331 colours
+    scene = Scene([Plane((0, 0, 0), (0, 0, 1), (0.85, 0.85, 0.85))], noise=1.5, supersample=1)
+    cols = [(r, g, b) for r in levels for g in levels for b in levels]
+    stats = []
+    t0 = time.perf_counter()
+    for cam in ("cam1", "cam2"):
+        for rgb, img in render_colour_trials(rig, cols, scene, cam):
+            try:
+                stats.append(ColourStats.from_samples(rgb, sample_points(img)))
+            except ColourError:
+                pass
+    table = select_colours(merge_stats(stats), count=6)
+    print(f"colour trials: {len(cols)} colours x 2 cameras, selection of 6 in {time.perf_counter() - t0:.1f} s:")
+    for e in table.entries:
+        print(f"  {e.name:9s} rgb {str(e.rgb):16s} hue {e.hue[0] % 1:.3f}..{e.hue[2] % 1:.3f} "
+              f"(mean {e.hue[1]:.3f})  S {e.sat[1]:.2f}  V {e.val[1]:.2f}")
+    return table
+
+
+def speed_and_accuracy(rig, name, pattern, repeats=20):
+    scene = demo_scene()
+    img = pattern.to_image()
+    dm = projector_depth(rig, scene)
+    c1, c2 = render(rig, scene, img, "cam1", dm), render(rig, scene, img, "cam2", dm)
+    rec = Reconstructor(rig, pattern)
+    rec.run(c1.image, c2.image)  # warm-up
+    times, stages = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        cloud = rec.run(c1.image, c2.image)
+        times.append(time.perf_counter() - t0)
+        stages.append(cloud.report["time_s"])
+    ev = evaluate(cloud, c1, scene, rig.cam1, pattern)
+    med = float(np.median(times))
+    st = {k: np.median([s[k] for s in stages]) * 1000 for k in ("decode", "match", "triangulate")}
+    r = cloud.report
+    print(f"{name}: 1024x768 pair, one core: median {med * 1000:.1f} ms = {1 / med:.1f} reconstructions/s "
+          f"(decode {st['decode']:.1f}, match {st['match']:.1f}, triangulate {st['triangulate']:.1f} ms; "
+          f"best {1 / min(times):.1f}/s)")
+    print(f"  {r['points']} points; stripes seen {r['stripes_seen']}, matched {r['stripes_matched']} "
+          f"({r['matched_by_code']} by code), conflicts removed {r['conflicts_removed']}")
+    print(f"  vs ground truth: {ev['matched_correctly']}/{ev['visible_stripes']} visible stripes right "
+          f"({100 * ev['share_correct']:.1f} %), {ev['matched_wrongly']} wrong; point RMS {ev['rms_mm']:.3f} mm, "
+          f"p99 {ev['p99_abs_mm']:.3f} mm, max {ev['max_abs_mm']:.2f} mm")
+    return c1, c2, scene
+
+
+def one_camera(rig, pattern, c1, scene):
+    cloud = Reconstructor(rig, pattern).run(c1.image, np.zeros_like(c1.image))
+    ev = evaluate(cloud, c1, scene, rig.cam1, pattern)
+    print(f"De Bruijn, camera II covered: {ev['matched_correctly']}/{ev['visible_stripes']} right "
+          f"({100 * ev['share_correct']:.1f} %), {ev['matched_wrongly']} wrong, RMS {ev['rms_mm']:.3f} mm")
+
+
+def calibration(rig):
+    truth = Rig(_projector_from(rig.projector, [930.0, 0.300, 0.012, -0.00012, 0.000004, 26.1]),
+                rig.cam1.with_params(rig.cam1.params + [12, -8, 6, 0.004, -0.010, 0.006, 0.0001, 0.000005, 0.15]),
+                rig.cam2.with_params(rig.cam2.params + [-9, 7, -5, -0.005, 0.008, -0.004, -0.0002, 4e-6, -0.1]))
+    with tempfile.TemporaryDirectory() as d:
+        render_dot_captures(truth, d, np.arange(16) * 10.0, noise=2.0)
+        t0 = time.perf_counter()
+        obs = load_captures(os.path.join(d, "manifest.json"))
+        t1 = time.perf_counter()
+        cal = calibrate(rig, obs)
+        t2 = time.perf_counter()
+    r = cal.report
+    dev = np.abs(cal.params - truth.params)
+    names = list(r["parameters"])
+    sig = np.array([r["parameters"][n]["sigma"] for n in names])
+    worst = max((dev[i] / sig[i], names[i]) for i in range(27) if sig[i] > 0)
+    print(f"calibration, 1024x768, {r['dots']} dots in {r['views']} views: mean E1 {r['E1_mean_mm']:.3f}, "
+          f"E2 {r['E2_mean_mm']:.3f}, E3 {r['E3_mean_mm']:.3f} mm (paper: 0.199, 0.172, 0.177); "
+          f"dots found in {t1 - t0:.1f} s, fit {t2 - t1:.1f} s")
+    pos = [i for i, n in enumerate(names) if n[0] in "xyz"]
+    ang = [i for i, n in enumerate(names) if n.split("_")[0] in ("psi", "phi", "theta")]
+    foc = [i for i, n in enumerate(names) if n.startswith("f_")]
+    print(f"  vs truth: positions within {dev[pos].max():.3f} mm, angles within {dev[ang].max() * 1000:.3f} mrad, "
+          f"focal lengths within {dev[foc].max() * 1000:.1f} um; worst {worst[0]:.1f} sigma ({worst[1]})")
+
+
+def main():
+    rig = nominal_rig()
+    table = colour_table(rig)
+    speed_and_accuracy(rig, "paper pattern (66 stripes, 6 colours)", paper_pattern(table))
+    db = debruijn_pattern(table, n=3)
+    c1, _, scene = speed_and_accuracy(rig, f"De Bruijn B(6,3) pattern ({len(db)} stripes)", db)
+    one_camera(rig, db, c1, scene)
+    if os.environ.get("ONESHOT_BENCH_CALIB", "1") != "0":
+        calibration(rig)
+
+
+if __name__ == "__main__":
+    main()
