@@ -50,19 +50,21 @@ def speed_and_accuracy(rig, name, pattern, repeats=20):
     c1, c2 = render(rig, scene, img, "cam1", dm), render(rig, scene, img, "cam2", dm)
     rec = Reconstructor(rig, pattern)
     rec.run(c1.image, c2.image)  # warm-up
-    times, stages = [], []
+    times, cpu, stages = [], [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, p0 = time.perf_counter(), time.process_time()
         cloud = rec.run(c1.image, c2.image)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - p0)  # CPU time: what one core spends, even on a busy machine
         stages.append(cloud.report["time_s"])
     ev = evaluate(cloud, c1, scene, rig.cam1, pattern)
     med = float(np.median(times))
     st = {k: np.median([s[k] for s in stages]) * 1000 for k in ("decode", "match", "triangulate")}
     r = cloud.report
-    print(f"{name}: 1024x768 pair, one core: median {med * 1000:.1f} ms = {1 / med:.1f} reconstructions/s "
-          f"(decode {st['decode']:.1f}, match {st['match']:.1f}, triangulate {st['triangulate']:.1f} ms; "
-          f"best {1 / min(times):.1f}/s)")
+    cmed = float(np.median(cpu))
+    print(f"{name}: 1024x768 pair, one core: CPU {cmed * 1000:.1f} ms median = {1 / cmed:.1f} "
+          f"reconstructions/s (best {1 / min(cpu):.1f}/s); wall {med * 1000:.1f} ms median = {1 / med:.1f}/s "
+          f"(decode {st['decode']:.1f}, match {st['match']:.1f}, triangulate {st['triangulate']:.1f} ms wall)")
     print(f"  {r['points']} points; stripes seen {r['stripes_seen']}, matched {r['stripes_matched']} "
           f"({r['matched_by_code']} by code), conflicts removed {r['conflicts_removed']}")
     print(f"  vs ground truth: {ev['matched_correctly']}/{ev['visible_stripes']} visible stripes right "
