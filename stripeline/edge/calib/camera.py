@@ -32,6 +32,7 @@ class CameraResult:
     rvecs: list[np.ndarray] = field(default_factory=list)
     tvecs: list[np.ndarray] = field(default_factory=list)
     brown_rms_px: float = float("nan")
+    sigma_intrinsics: list[float] = field(default_factory=list)  # std of fx, fy, cx, cy (px)
 
     def report(self) -> dict:
         cal = self.calibration
@@ -45,6 +46,9 @@ class CameraResult:
             "fx": cal.camera_matrix[0, 0], "fy": cal.camera_matrix[1, 1],
             "cx": cal.camera_matrix[0, 2], "cy": cal.camera_matrix[1, 2],
             "dist_coeffs": [float(v) for v in cal.dist_coeffs],
+            "sigma_fx_fy_cx_cy": [round(v, 4) for v in self.sigma_intrinsics],
+            # Relative focal-length uncertainty: every length the station measures scales with it.
+            "f_rel_sigma": float(self.sigma_intrinsics[0] / cal.camera_matrix[0, 0]) if self.sigma_intrinsics else None,
             "coverage_fraction": round(float(np.mean(self.coverage > 0)), 3),
             "coverage_map": self.coverage.astype(int).tolist(),
         }
@@ -96,8 +100,12 @@ def calibrate_camera(detections: list[Detection], model: str = "brown", *, fix_a
         k_init = np.eye(3)
         k_init[0, 0] = k_init[1, 1] = max(image_size)
         k_init[0, 2], k_init[1, 2] = (image_size[0] - 1) / 2, (image_size[1] - 1) / 2
-        rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, k_init if fix_aspect else None, None,
-                                                         flags=flags)
+        rms, k, dist, rvecs, tvecs, std_intr, _, _ = cv2.calibrateCameraExtended(
+            obj, img, image_size, k_init if fix_aspect else None, None, flags=flags)
+        # Standard deviations of fx, fy, cx, cy from the fit's covariance (corner noise only).
+        sigma = [float(v) for v in np.ravel(std_intr)[:4]]
+        if fix_aspect:  # OpenCV then fits fy alone and reports fx's deviation as 0
+            sigma[0] = float(sigma[1] * k[0, 0] / k[1, 1])
         centre = [np.mean(d.object_points, axis=0) for d in views]
         tilts = [board_tilt_deg(r, t, c) for r, t, c in zip(rvecs, tvecs, centre)]
         too_oblique = [i for i, a in enumerate(tilts) if a > max_tilt_deg]
@@ -113,7 +121,8 @@ def calibrate_camera(detections: list[Detection], model: str = "brown", *, fix_a
     if model == "division":
         if progress:
             progress("fitting the division model (kappa)")
-        k, kappa, rvecs, tvecs, rms = fit_division(obj, img, k, dist, rvecs, tvecs, image_size, fix_aspect=fix_aspect)
+        k, kappa, rvecs, tvecs, rms, sigma = fit_division(obj, img, k, dist, rvecs, tvecs, image_size,
+                                                          fix_aspect=fix_aspect)
         data = {"image_size": list(image_size), "camera_matrix": k.tolist(), "dist_coeffs": [0.0] * 5,
                 "distortion_model": "division", "division_kappa": kappa}
     else:
@@ -131,7 +140,8 @@ def calibrate_camera(detections: list[Detection], model: str = "brown", *, fix_a
     rms_detected = math.sqrt(sum(all_err) / sum(v["corners"] for v in per_view))
     return CameraResult(calib, rms_detected, per_view, rejected,
                         coverage_map([d.image_points for d in views], image_size),
-                        [np.asarray(r).ravel() for r in rvecs], [np.asarray(t).ravel() for t in tvecs], brown_rms)
+                        [np.asarray(r).ravel() for r in rvecs], [np.asarray(t).ravel() for t in tvecs], brown_rms,
+                        sigma)
 
 
 def _require_views(views, rejected) -> None:
@@ -258,4 +268,8 @@ def fit_division(obj, img, k, dist, rvecs, tvecs, image_size, *, fix_aspect=Fals
     intr, kappa, poses = unpack(fit.x)
     k_out = np.array([[intr[0], 0.0, intr[2]], [0.0, intr[1], intr[3]], [0.0, 0.0, 1.0]])
     rms = float(np.sqrt(np.mean(np.sum(fit.fun.reshape(-1, 2) ** 2, axis=1))))
-    return k_out, float(kappa), [p[:3] for p in poses], [p[3:] for p in poses], rms
+    dof = max(len(fit.fun) - len(fit.x), 1)
+    cov = float(fit.fun @ fit.fun) / dof * np.linalg.pinv(fit.jac.T @ fit.jac)
+    std = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sigma = [std[0], std[0] * aspect, std[1], std[2]] if fix_aspect else list(std[:4])
+    return k_out, float(kappa), [p[:3] for p in poses], [p[3:] for p in poses], rms, [float(v) for v in sigma]

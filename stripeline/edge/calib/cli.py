@@ -152,7 +152,7 @@ def _camera(args) -> int:
                 report["note"] = (f"{out} kept its laser plane, belt and motion, measured with the previous camera; "
                                   f"re-run those steps")
     new.quality["camera"] = _summary(report, ("model", "rms_px", "views_used", "views_rejected", "board",
-                                              "coverage_fraction", "pattern_model"))
+                                              "coverage_fraction", "pattern_model", "f_rel_sigma"))
     _save(new, out)
     _emit(args, report, _camera_text(report))
     return 0
@@ -166,6 +166,8 @@ def _camera_text(r: dict) -> str:
         lines.append(f"  division kappa {r['division_kappa']:.6f} (Brown fit RMS {r['brown_rms_px']:.4f} px)")
     else:
         lines.append("  dist k1 k2 p1 p2 k3: " + " ".join(f"{v:.6g}" for v in r["dist_coeffs"]))
+    if r.get("sigma_fx_fy_cx_cy"):
+        lines.append("  std fx fy cx cy: " + " ".join(f"{v:.3f}" for v in r["sigma_fx_fy_cx_cy"]) + " px")
     lines.append("  per view RMS px: " + ", ".join(f"{v['name']} {v['rms_px']:.3f}" for v in r["per_view"]))
     for rej in r["rejected"]:
         lines.append(f"  rejected {rej['name']}: {rej['reason']}")

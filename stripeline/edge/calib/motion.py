@@ -67,13 +67,17 @@ def calibrate_motion(images, counts, board: Board, calib: Calibration, *, patter
         cov = cov + cov_resid
     length = float(np.linalg.norm(motion))
     unit = motion / length
-    sigma_len = float(math.sqrt(max(unit @ cov @ unit, 0.0)))
+    sigma_pose = float(math.sqrt(max(unit @ cov @ unit, 0.0)))
+    # The camera's focal-length uncertainty scales every pose distance, so it scales the motion too.
+    f_rel = (calib.quality.get("camera") or {}).get("f_rel_sigma") or 0.0
+    sigma_len = math.hypot(sigma_pose, f_rel * length)
     rotations = [rotation_angle_deg(poses[0][1].rotation, p.rotation) for _, p in poses[1:]]
     report = {
         "motion_per_count": [float(v) for v in motion],
         "mm_per_count": length,
         "mm_per_count_sigma": sigma_len,
         "relative_sigma": sigma_len / length,
+        "sigma_from_poses": sigma_pose, "sigma_from_focal_length": f_rel * length,
         "vector_sigma": [float(math.sqrt(max(v, 0))) for v in np.diag(cov)],
         "views_used": len(poses), "views_rejected": len(rejected), "rejected": rejected,
         "counts": [float(v) for v in c],
