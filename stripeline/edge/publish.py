@@ -233,8 +233,8 @@ class StationPublisher:
                 status.update(station=self.station, t=time.time(), pending=self.store.pending_count(),
                               published=self.published, publish_errors=self.publish_errors)
                 self._status_pub.put(json.dumps(status))
-            except zenoh.ZError as exc:
-                log.warning("status publish failed: %s", exc)
+            except Exception as exc:  # one bad tick (a closing store, a status bug) must not end the telemetry
+                log.warning("status publish failed: %r", exc)
 
     # ---- queryables ----
 

@@ -35,6 +35,17 @@ class StationView:
     speed: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SPEED_POINTS))
     heightmap: np.ndarray | None = None
     hm_meta: dict | None = None
+    caught_up: bool = False       # the recent history has been fetched once
+
+    def resume_from(self) -> int:
+        """The seq after which parts may be missing here: the first hole in what was seen, else the newest."""
+        if not self.seen:
+            return 0
+        lo = min(self.seen)
+        for seq in range(lo, self.last_seq + 1):
+            if seq not in self.seen:
+                return seq - 1
+        return self.last_seq
 
     @property
     def online(self) -> bool:
@@ -118,9 +129,13 @@ class HostModel:
         with self._lock:
             if v.last_seq and part["seq"] > v.last_seq + 1:
                 gap_from = v.last_seq
+            first = not v.caught_up
+        self._take(v, part)
         if gap_from is not None:
             self.fetch_since(v.station, gap_from)
-        self._take(v, part)
+        if first:
+            # heard live before the history came in: fetch the recent past too (each seq is taken once)
+            threading.Thread(target=self._catch_up, args=(v.station,), daemon=True).start()
 
     def _take(self, v: StationView, part: dict) -> bool:
         with self._lock:
@@ -129,6 +144,8 @@ class HostModel:
                 return False
             v.seen.add(seq)
             v.last_seq = max(v.last_seq, seq)
+            if len(v.seen) > 20000:   # keep the de-duplication set bounded on a long-running dashboard
+                v.seen = {s for s in v.seen if s > v.last_seq - 10000}
             v.parts.append(part)
             v.counts[part.get("class", "?")] += 1
             v.decisions[part.get("decision", "?")] += 1
@@ -187,9 +204,11 @@ class HostModel:
 
     def _catch_up(self, station: str) -> None:
         v = self.view(station)
-        since = v.last_seq
-        if not since:
-            # first sight: only the recent history, not the station's whole life
+        with self._lock:
+            first, v.caught_up = not v.caught_up, True
+            since = v.resume_from()
+        if first:
+            # first sight: the recent history, not the station's whole life
             try:
                 for reply in self.session.get(f"{ROOT}/{station}/part/last", timeout=5.0):
                     if reply.ok is not None:

@@ -137,3 +137,42 @@ def test_two_stations_through_a_python_router_reach_one_host_model(tmp_path):
             close_session(s)
         for st in stores:
             st.close()
+
+
+def test_dashboard_back_after_outage_gets_backlog_and_history_once(tmp_path):
+    """The dashboard's model is away while parts are measured: when it comes back it gets the waiting parts
+    (store-and-forward) and the history (parts?since) both, and takes each seq exactly once."""
+    ep = "tcp/127.0.0.1:17413"
+    store = PartStore(tmp_path / "p.sqlite", "back")
+    edge = open_session(listen=[ep])
+    model = host = None
+    try:
+        pub = edge_publisher(edge, "back", store)
+        host = open_session(connect=[ep])
+        model = HostModel(host).start()
+        assert wait_for(lambda: pub.has_subscribers)
+        _add(store, pub, 3)
+        assert wait_for(lambda: "back" in model.stations and len(model.stations["back"].parts) == 3)
+        model.close()
+        close_session(host)
+        assert wait_for(lambda: not pub.has_subscribers)
+        _add(store, pub, 4, "steep")
+        host = open_session(connect=[ep])
+        model = HostModel(host).start()
+        events = []
+        model.listeners.append(lambda e: events.append(e) if e["type"] == "part" else None)
+        ok = wait_for(lambda: "back" in model.stations and len(model.stations["back"].parts) == 7, 15)
+        assert ok, ([p["seq"] for p in model.stations["back"].parts], store.pending_count())
+        assert wait_for(lambda: store.pending_count() == 0)
+        v = model.stations["back"]
+        assert sorted(p["seq"] for p in v.parts) == list(range(1, 8))
+        assert sorted(e["part"]["seq"] for e in events) == list(range(1, 8))   # one event per part, no repeats
+        assert v.counts == {"flat": 3, "steep": 4}
+        pub.close()
+    finally:
+        if model is not None:
+            model.close()
+        if host is not None:
+            close_session(host)
+        close_session(edge)
+        store.close()
