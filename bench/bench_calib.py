@@ -18,7 +18,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stripeline.calibration import Calibration  # noqa: E402
 from stripeline.edge.calib.board import Board  # noqa: E402
 from stripeline.edge.calib.camera import calibrate_camera  # noqa: E402
 from stripeline.edge.calib.detect import Detection, detect, load_and_detect  # noqa: E402
