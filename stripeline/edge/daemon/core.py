@@ -212,9 +212,11 @@ class EdgeDaemon:
             try:
                 self._drain(waiting)
             except Exception as exc:  # a bug on one frame or part must not stop the station silently
-                log.exception("processing failed")
+                text = f"processing error: {exc!r}"
+                if text not in self.faults:      # the traceback once per distinct error, then only counted
+                    log.exception("processing failed")
                 self.counters.dropped_processing += 1
-                self.on_fault(f"processing error: {exc!r}")
+                self.on_fault(text)
             if self._stop.is_set() and self._frames.empty():
                 break
         if not self._stop.is_set():
