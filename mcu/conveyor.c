@@ -28,11 +28,12 @@ static volatile uint8_t gate_n[2];  /* ticks since that change (saturates at 255
 
 #define GATE_MS_BACK ((DEBOUNCE_TICKS * 5) / 9)
 
-static void ev_push(uint8_t kind, uint8_t back)
+/* Store an event with the low 16 bits of its encoder count (the sender restores the rest). */
+static void ev_push(uint8_t kind, uint16_t count_lo)
 {
     uint8_t i = ev_head & (EVENT_SLOTS - 1);
+    ev_ring[i].count = count_lo;
     CRITICAL_BEGIN();
-    ev_ring[i].count = conv_cnt.w[0] - back;
     ev_ring[i].ms = (uint16_t)conv_ms;
     CRITICAL_END();
     ev_ring[i].kind = kind;
@@ -54,9 +55,13 @@ static void motor_stop(void)
 /* Latch a fault: the motor stops and the edge hears about it once, by event. */
 static void fault(uint8_t code)
 {
+    uint16_t lo;
     motor_stop();
     conv_faults |= (uint8_t)(1u << (code - 1));
-    ev_push(EVK_FAULT | code, 0);
+    CRITICAL_BEGIN();
+    lo = conv_cnt.w[0];
+    CRITICAL_END();
+    ev_push(EVK_FAULT | code, lo);
 }
 
 void conv_init(void)
@@ -161,21 +166,24 @@ void conv_tick(void)
  * a level that has held DEBOUNCE_TICKS ticks and differs from the debounced one is an
  * edge, reported with the count of its first tick. */
 #define GATE_POLL(i_, raw_bit_, stable_bit_) do { \
-        back = 0xFF; \
+        edge = 0; \
         CRITICAL_BEGIN(); \
         /* raw and stable levels differ (raw bit = stable bit << 4) */ \
         if ((((conv_flags >> 4) ^ conv_flags) & (stable_bit_)) && gate_n[i_] >= DEBOUNCE_TICKS) { \
             conv_flags ^= (stable_bit_); \
-            back = (uint8_t)conv_cnt.w[0] - gate_c8[i_]; \
+            /* the count at the change: now, less the low byte's advance since then */ \
+            lo = conv_cnt.w[0] - (uint8_t)((uint8_t)conv_cnt.w[0] - gate_c8[i_]); \
+            edge = 1; \
         } \
         CRITICAL_END(); \
-        if (back != 0xFF) \
-            ev_push((conv_flags & (stable_bit_)) ? EVK_GATE | (i_) : EVK_GATE | EVK_BLOCKED | (i_), back); \
+        if (edge) \
+            ev_push((conv_flags & (stable_bit_)) ? EVK_GATE | (i_) : EVK_GATE | EVK_BLOCKED | (i_), lo); \
     } while (0)
 
 void conv_poll(void)
 {
-    uint8_t back;
+    uint8_t edge;
+    uint16_t lo = 0;
     while (ms_seen != (uint8_t)conv_ms) {
         ms_seen++;
         GATE_POLL(0, CF_RAW_A, CF_GATE_A);

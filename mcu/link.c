@@ -198,11 +198,12 @@ static uint16_t trigger_lo(void)
 /* Handle one received frame (CRC, dispatch, reply) or send one thing that is due. */
 void link_poll(void)
 {
-    uint8_t i, err, reply, seq;
+    uint8_t i, err, reply, seq, cmd;
 
     reply = R_NONE;
     err = NO_COMMAND;
     seq = 0;
+    cmd = 0;
     if (rx_state & RX_READY) {
         tx_crc = CRC16_INIT;
         for (i = 0; i < rx_len; i++)
@@ -217,7 +218,6 @@ void link_poll(void)
         conv_hb = 0;                /* any valid frame keeps the motor alive */
         err = 0;
         seq = rx.f.seq;
-        /* rx stays held (RX_READY) until the answer is out: the edge waits for it anyway */
         /* a retransmission (same seq as the last command executed) is answered again
          * but not executed twice */
         i = (seq == last_seq && seq != 0);
@@ -288,8 +288,15 @@ void link_poll(void)
         default:
             err = E_UNKNOWN_CMD;
         }
-        /* a refused command may be retried with the same seq */
-        last_seq = err ? 0 : seq;
+        /* a refused command may be retried with the same seq; heartbeats (sent with seq 0
+         * between commands) leave the duplicate filter alone */
+        if (rx.f.type != CMD_HEARTBEAT)
+            last_seq = err ? 0 : seq;
+        /* free the buffer before answering: the answer takes a while, and the next frame
+         * may already be on its way (arguments the answer needs are in `arg`) */
+        cmd = rx.f.type;
+        rx_len = 0;
+        rx_state = 0;
     } else if (ev_sent != ev_head) {
         if ((uint8_t)(ev_head - ev_sent) > EVENT_SLOTS) {
             /* the ring wrapped before the UART caught up: those events are lost */
@@ -342,13 +349,18 @@ void link_poll(void)
         TX_END();
         break;
     case R_EVENT:
+        /* every event goes out three times: the edge drops the copies, and on a noisy line
+         * (1 % of bytes) all three are lost in 0.2 % of events instead of 12 % for one;
+         * the ring is too small (RAM) to lean on replays alone */
         i = ev_arg & (EVENT_SLOTS - 1);
-        TX_BEGIN(MSG_EVENT, ev_arg);
-        tx_u8(ev_ring[i].kind);
-        TX_COUNT16(ev_ring[i].count);
-        txv = ev_ring[i].ms;
-        TX_V(2);
-        TX_END();
+        for (reply = 0; reply < EVENT_COPIES; reply++) {
+            TX_BEGIN(MSG_EVENT, ev_arg);
+            tx_u8(ev_ring[i].kind);
+            TX_COUNT16(ev_ring[i].count);
+            txv = ev_ring[i].ms;
+            TX_V(2);
+            TX_END();
+        }
         break;
     case R_TRIGGER:
         TX_BEGIN(MSG_TRIGGER, (uint8_t)arg);
@@ -361,11 +373,9 @@ void link_poll(void)
     /* (not rx_state: another frame may have completed while this one was answered) */
     if (err != NO_COMMAND) {
         TX_BEGIN(err ? MSG_NAK : MSG_ACK, seq);
-        tx_u8(rx.f.type);
+        tx_u8(cmd);
         if (err)
             tx_u8(err);
         TX_END();
-        rx_len = 0;
-        rx_state = 0;
     }
 }

@@ -88,8 +88,8 @@ def main():
         ("noise_then_frame", bytes([0x55, 0xAA, 0x13]) + f(P.CMD_HEARTBEAT, 13), ack(13, P.CMD_HEARTBEAT), 1, 0,
          "garbage before a frame: the garbage is one bad frame, the next frame is answered"),
         ("clear", f(P.CMD_CLEAR_FAULTS, 14), ack(14, P.CMD_CLEAR_FAULTS), 0, 0, "CLEAR_FAULTS -> ACK"),
-        ("replay_boot", f(P.CMD_REPLAY, 15, 0), P.encode_frame(P.MSG_EVENT, 0, bytes([P.EVK_BOOT]) + bytes(6)) +
-         ack(15, P.CMD_REPLAY), 0, 0, "REPLAY event 0 -> the BOOT event again, then ACK"),
+        ("replay_boot", f(P.CMD_REPLAY, 15, 0), P.EVENT_COPIES * P.encode_frame(P.MSG_EVENT, 0, bytes([P.EVK_BOOT]) + bytes(6)) +
+         ack(15, P.CMD_REPLAY), 0, 0, "REPLAY event 0 -> the BOOT event again (three times, as every event), then ACK"),
         ("replay_future", f(P.CMD_REPLAY, 16, 5), nak(16, P.CMD_REPLAY, P.E_GONE), 0, 0,
          "REPLAY of an event that has not happened -> NAK E_GONE"),
         ("get_trigger_none", f(P.CMD_GET_TRIGGER, 17, 1), nak(17, P.CMD_GET_TRIGGER, P.E_GONE), 0, 0,

@@ -69,6 +69,7 @@
 #define REJECT_PULSE_MS 20
 #define RAMP_MS_PER_STEP 4    /* soft start: duty +1/255 every 4 ms, 0 -> full in 1.02 s */
 #define EVENT_SLOTS 4
+#define EVENT_COPIES 3        /* each EVENT frame is sent this many times */
 #define REJECT_SLOTS 4
 #define REJECT_MAX_AHEAD 32767  /* counts; also the age limit of a stored event */
 #define TRIGGER_MAX 32767       /* largest N */

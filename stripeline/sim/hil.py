@@ -183,7 +183,10 @@ class EmulatedMcu:
         self._base = 0.0                   # plant time at which the current s51 started
         self._levels = {name: 1 for name in P1_BITS}   # active-low outputs, idle high
         self._drive = 0.0
-        self.trace = hashlib.sha256()      # determinism: every pin event and UART byte
+        # determinism: pin events with their times, bytes to the MCU with theirs, and the
+        # MCU's byte stream (when a read picks its bytes up does not matter)
+        self.trace = hashlib.sha256()
+        self._trace_out = hashlib.sha256()
         self.uart_to_host = bytearray() if host_script is not None else None
         self._script = sorted(host_script or [], key=lambda e: e[0])   # [(t, bytes)] instead of the pty
         self.corrupted = {"to_mcu": 0, "to_host": 0}
@@ -237,6 +240,7 @@ class EmulatedMcu:
         self._tag += 1
         self._base = self.t
         self._vcd = _VcdReader()
+        self._pending = []
         self._hb = 0
         self._levels = {name: 1 for name in P1_BITS}
         self._s51 = _S51(self.workdir, self.firmware, self._tag)
@@ -270,7 +274,7 @@ class EmulatedMcu:
 
     @property
     def trace_hash(self) -> str:
-        return self.trace.hexdigest()
+        return hashlib.sha256(self.trace.digest() + self._trace_out.digest()).hexdigest()
 
     def inject_reset(self):
         """Reset the MCU at the next quantum (as a power glitch would)."""
@@ -311,7 +315,11 @@ class EmulatedMcu:
         while view:
             n = os.write(s.vcd_in, view)
             view = view[n:]
-        changes = self._read_until_beat(target)
+        self._pending += self._read_until_beat(target)
+        # a quantum's outputs are those stamped before its beat, however the reads split them
+        # (s51 may report a write at the beat's own time after the beat): deterministic
+        changes = [c for c in self._pending if c[0] < target]
+        self._pending = [c for c in self._pending if c[0] >= target]
         self._apply_outputs(changes, t0, t1)
         self._uart_exchange(t1)
         with self._lock:
@@ -334,13 +342,14 @@ class EmulatedMcu:
                     data = os.read(s.vcd_out, 65536)
                 except BlockingIOError:
                     data = b""
+                beat = False
                 for t_ps, name, val in self._vcd.feed(data):
                     if name == "pin2.7":
-                        if val == self._hb and t_ps >= target_ps:
-                            out.append((t_ps, name, val))
-                            return out
+                        beat = beat or (val == self._hb and t_ps >= target_ps)
                         continue
                     out.append((t_ps, name, val))
+                if beat:
+                    return out
             if s.proc.poll() is not None:
                 raise HilError(f"s51 exited with code {s.proc.returncode} (firmware {self.firmware})")
             if time.monotonic() > deadline:
@@ -395,7 +404,7 @@ class EmulatedMcu:
         except BlockingIOError:
             data = b""
         if data:
-            self.trace.update(b"<" + data)
+            self._trace_out.update(data)
             self.bytes_moved["to_host"] += len(data)
             data = self._noise(data, "to_host")
             if self.uart_to_host is not None:
@@ -420,6 +429,6 @@ class EmulatedMcu:
         if self._to_mcu:
             b = bytes(self._to_mcu[:1])
             del self._to_mcu[:1]
-            self.trace.update(b">" + b)
+            self.trace.update(f">{_ps(t1)}:".encode() + b)
             self.bytes_moved["to_mcu"] += 1
             os.write(s.uart_in, self._noise(b, "to_mcu"))

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 
 @dataclass
 class Part:
-    """One part on the belt: its length along the belt, the free belt ahead of it, and an opaque payload."""
+    """One part on the belt: its length along the belt, the free belt between it and the part ahead
+    (ignored for the first part, placed by Scenario.start_mm), and an opaque payload."""
 
     length_mm: float
     gap_mm: float = 50.0
@@ -71,16 +73,18 @@ class Plant:
         self.count = 0        # encoder rising edges delivered
         self.enc_level = 0
         self.cpm = scenario.counts_per_mm
+        # part 0's front is at start_mm; each later part trails the one before by its gap
         fronts, f = [], scenario.start_mm
-        for p in scenario.parts:
+        for i, p in enumerate(scenario.parts):
+            if i:
+                f -= scenario.parts[i - 1].length_mm + p.gap_mm
             fronts.append(f)
-            f -= p.length_mm + p.gap_mm
         self.fronts0 = fronts
         self.gate_blocked = {"A": False, "B": False}
         self.gate_edges: list[GateEdge] = []
         self.triggers: list[PulseRecord] = []
         self.rejects: list[PulseRecord] = []
-        self.speed_log: list[tuple] = []  # (t, v)
+        self.history = deque(maxlen=20000)  # (t, x) at the end of each step: the last ~20 s
         # belt-coordinate intervals over which each gate is blocked, sorted
         self._gate_events = {g: self._gate_schedule(pos) for g, pos in
                              (("A", scenario.gate_a_mm), ("B", scenario.gate_b_mm))}
@@ -116,6 +120,7 @@ class Plant:
             self.v = 0.0
         x1 = x0 + v * dt
         events = []
+        new_edges = []
         if x1 > x0:
             # encoder: rising edge at each whole count, falling edge half a count later
             half0 = int(math.floor(x0 * self.cpm * 2 + 1e-9))
@@ -131,8 +136,9 @@ class Plant:
                     te = t0 + max(0.0, xe - x0) / v
                     events.append((te, g, 0 if blocked else 1))
                     self.gate_blocked[g] = blocked
-                    self.gate_edges.append(GateEdge(te, g, blocked, self.truth_count(min(xe, x1)), part))
+                    new_edges.append(GateEdge(te, g, blocked, self.truth_count(min(xe, x1)), part))
         events.sort(key=lambda e: e[0])
+        self.gate_edges.extend(sorted(new_edges, key=lambda e: e.t))
         for te, pin, level in events:
             if pin == "enc":
                 self.enc_level = level
@@ -140,7 +146,20 @@ class Plant:
                     self.count += 1
         self.t, self.x = t0 + dt, x1
         self._v_now = v
+        self.history.append((self.t, x1))
         return events
+
+    def x_back_at(self, t: float) -> float:
+        """Belt position at an earlier time t (from the history, linear between steps)."""
+        prev = None
+        for tt, xx in reversed(self.history):
+            if tt <= t:
+                if prev is None:
+                    return xx
+                (t1, x1) = prev
+                return xx + (x1 - xx) * (t - tt) / (t1 - tt) if t1 > tt else xx
+            prev = (tt, xx)
+        return 0.0
 
     def x_at(self, t: float) -> float:
         """Belt position at a time inside the last quantum (linear within it)."""

@@ -111,6 +111,38 @@ class _Resequencer:
         return out
 
 
+class _Jobs:
+    """The service thread's work, most urgent first: a restore, then event replays (the MCU keeps
+    only EVENT_SLOTS events), then status checks, then triggers (recomputable for 255 pulses)."""
+
+    RANK = {"restore": 0, "resync": 0, "event": 1, "check": 2, "trigger": 3}
+
+    def __init__(self):
+        self._q = queue.PriorityQueue()
+        self._n = 0
+        self._lock = threading.Lock()
+        self._checks = 0
+
+    def put(self, job):
+        with self._lock:
+            if job[0] == "check":
+                if self._checks:
+                    return                  # one pending check is enough
+                self._checks += 1
+            self._n += 1
+            self._q.put((self.RANK[job[0]], self._n, job))
+
+    def get(self, timeout):
+        job = self._q.get(timeout=timeout)[2]
+        if job[0] == "check":
+            with self._lock:
+                self._checks -= 1
+        return job
+
+    def empty(self):
+        return self._q.empty()
+
+
 class McuLink:
     """Link to the conveyor MCU over `serial.serial_for_url(url)` (a port, or the emulated MCU's pty).
 
@@ -122,7 +154,7 @@ class McuLink:
     Encoder counts are continuous across MCU resets (the link adds `count_offset`).
     """
 
-    def __init__(self, url: str, *, baudrate: int = P.UART_BAUD, timeout: float = 0.25, retries: int = 6,
+    def __init__(self, url: str, *, baudrate: int = P.UART_BAUD, timeout: float = 0.25, retries: int = 8,
                  heartbeat_s: float = 0.1, auto_heartbeat: bool = True, on_event=None, reconnect: bool = True,
                  byte_gap_s: float = 0.0):
         self.url = url
@@ -143,6 +175,9 @@ class McuLink:
         self._ser = None
         self._seq = 0
         self._cmd_lock = threading.Lock()
+        self._write_lock = threading.Lock()       # whole frames only on the wire
+        self._last_write = 0.0
+        self._rtt = timeout / 4                   # smoothed command round trip, s
         self._cv = threading.Condition()
         self._answers = {}                    # seq -> Ack/Nak
         self._data = {}                       # seq -> Hello/Status reply
@@ -151,7 +186,7 @@ class McuLink:
         self._triggers = _Resequencer(65536)
         self._trig_index = 0
         self._trig_last_k = 0
-        self._repair = queue.Queue()
+        self._repair = _Jobs()
         self._last_raw_count = 0
         self._last_uptime = None
         self._config = {"trigger": 0, "motor": None}
@@ -162,7 +197,8 @@ class McuLink:
     def open(self):
         self._open_port()
         self._stop.clear()
-        for target, name in ((self._reader, "mcu-reader"), (self._service, "mcu-service")):
+        for target, name in ((self._reader, "mcu-reader"), (self._service, "mcu-service"),
+                             (self._heartbeats, "mcu-heartbeat")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -222,6 +258,10 @@ class McuLink:
         self._seq = self._seq % 255 + 1        # 1..255: 0 means "none" to the MCU
         return self._seq
 
+    # queries whose data frame must arrive with the ACK (a lost one is asked again, same seq:
+    # the MCU answers a repeated query again)
+    _WANT_DATA = {P.CMD_HELLO, P.CMD_STATUS}
+
     def command(self, cmd: int, *args):
         """Send one command, wait for its ACK; returns (Ack, data reply or None). Raises on NAK/timeout."""
         with self._cmd_lock:
@@ -230,15 +270,20 @@ class McuLink:
             for attempt in range(self.retries):
                 if attempt:
                     self.stats["retries"] += 1
-                self._write(frame)
-                deadline = time.monotonic() + self.timeout
+                with self._write_lock:
+                    self._write(frame)
+                sent = time.monotonic()
+                # wait a few round trips (as measured), never longer than `timeout`
+                deadline = sent + min(self.timeout, max(0.05, 4.0 * self._rtt))
                 with self._cv:
                     while seq not in self._answers and time.monotonic() < deadline:
                         self._cv.wait(timeout=max(0.0, deadline - time.monotonic()))
                     ans = self._answers.pop(seq, None)
                     data = self._data.pop(seq, None)
-                if ans is None:
+                if ans is None or (cmd in self._WANT_DATA and data is None and isinstance(ans, P.Ack)):
+                    self._rtt = min(self.timeout, self._rtt * 1.5)
                     continue
+                self._rtt = 0.8 * self._rtt + 0.2 * (time.monotonic() - sent)
                 if isinstance(ans, P.Nak):
                     self.stats["naks"] += 1
                     raise CommandRefused(f"MCU refused {P.COMMAND_NAMES.get(cmd, cmd)}: {ans.reason}", ans)
@@ -251,6 +296,7 @@ class McuLink:
         ser = self._ser
         if ser is None:
             return
+        self._last_write = time.monotonic()
         try:
             if self.byte_gap_s:
                 for b in frame:
@@ -267,8 +313,9 @@ class McuLink:
         return data
 
     def status(self) -> P.Status:
+        """A fresh status frame (the reader has already taken note of it)."""
         _, data = self.command(P.CMD_STATUS)
-        return self._note_status(data) if data else self.last_status
+        return data
 
     def motor(self, on: bool, duty: int = 255):
         if not 0 <= int(duty) <= 255:
@@ -296,7 +343,10 @@ class McuLink:
         self.command(P.CMD_CLEAR_FAULTS)
 
     def heartbeat(self):
-        self.command(P.CMD_HEARTBEAT)
+        """Send one heartbeat frame without waiting (seq 0: it never disturbs a command's retries,
+        and a lost one is replaced by the next; any valid frame, retries included, also counts)."""
+        with self._write_lock:
+            self._write(P.encode_command(P.CMD_HEARTBEAT, 0))
 
     @property
     def faults(self) -> int:
@@ -317,11 +367,16 @@ class McuLink:
                 self._reconnect()
                 continue
             if data:
+                bad = self.decoder.crc_errors + self.decoder.framing_errors
                 for frame in self.decoder.feed(data):
                     try:
                         self._dispatch(P.decode_message(frame))
                     except ValueError as exc:
                         log.debug("ignored frame: %s", exc)
+                if self.decoder.crc_errors + self.decoder.framing_errors != bad and self.hello_info is not None:
+                    # a frame was damaged on the way: if it was an event, find out now, while
+                    # the MCU still holds it (a status carries the event head)
+                    self._repair.put(("check",))
 
     def _reconnect(self):
         if not self.reconnect:
@@ -345,6 +400,8 @@ class McuLink:
 
     def _dispatch(self, msg):
         if isinstance(msg, (P.Ack, P.Nak)):
+            if msg.seq == 0:
+                return                              # a heartbeat's answer
             with self._cv:
                 self._answers[msg.seq] = msg
                 self._cv.notify_all()
@@ -358,8 +415,8 @@ class McuLink:
             self._note_status(msg)
         elif isinstance(msg, P.Event):
             with self._cv:
-                if msg.is_boot and msg.seq == 0 and self.hello_info is not None and self._last_uptime:
-                    self._on_reset(None)           # the MCU announces its restart
+                # (a reset is recognised by the uptime going back in STATUS, not by the BOOT
+                # event: copies and replays of that one can arrive at any time)
                 ready, missing = self._events.push(msg.seq, msg)
             for s in missing:
                 self._repair.put(("event", s))
@@ -442,19 +499,23 @@ class McuLink:
                 log.exception("on_event callback failed")
 
     # ---- heartbeat and repairs ----------------------------------------------------
+    def _heartbeats(self):
+        """Its own thread, so that no command's retries can starve the MCU's failsafe."""
+        while not self._stop.wait(self.heartbeat_s / 2):
+            # any frame counts as a heartbeat: skip it when a command went out recently (a
+            # heartbeat landing while the MCU answers a command would only be dropped)
+            if self.auto_heartbeat and self.hello_info is not None and \
+                    time.monotonic() - self._last_write >= self.heartbeat_s:
+                self.heartbeat()
+
     def _service(self):
-        next_hb = time.monotonic()
         while not self._stop.is_set():
             try:
-                job = self._repair.get(timeout=0.01)
+                job = self._repair.get(timeout=0.05)
             except queue.Empty:
-                job = None
+                continue
             try:
-                if job:
-                    self._do_repair(job)
-                if self.auto_heartbeat and time.monotonic() >= next_hb and self.hello_info is not None:
-                    next_hb = time.monotonic() + self.heartbeat_s
-                    self.heartbeat()
+                self._do_repair(job)
             except (McuTimeout, CommandRefused) as exc:
                 log.warning("link service: %s", exc)
 
@@ -484,6 +545,8 @@ class McuLink:
                 self._emit(LostEvent("trigger", k))
                 for tr in ready:
                     self._deliver_trigger(tr)
+        elif kind == "check":
+            self.status()
         elif kind in ("restore", "resync"):
             self._restore()
 
