@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from stripeline.edge.oneshot.calibrate import (CalibrationFitError, _projector_from, calibrate, detect_dots,
-                                               errors, load_captures, order_grid)
+from stripeline.edge.oneshot.calibrate import (CalibrationFitError, _projector_from, angles_of, calibrate,
+                                               detect_dots, errors, load_captures, opencv_guess, order_grid)
+from stripeline.edge.oneshot.model import rotation
 from stripeline.edge.oneshot.model import Rig
 from stripeline.edge.oneshot.reconstruct import Reconstructor
 from stripeline.sim.oneshot_eval import evaluate
@@ -101,3 +102,21 @@ def test_a_hopeless_initial_guess_is_refused(fitted, rig):
     far = rig.with_params(rig.params + np.r_[np.zeros(9), [0, 0, 0, 0, 3.0, 0, 0, 0, 0], np.zeros(9)])  # faces away
     with pytest.raises(CalibrationFitError, match="too far"):
         calibrate(far, obs)
+
+
+def test_opencv_initial_guess_from_a_rough_description(fitted, rig):
+    truth, obs, cal = fitted
+    # Cameras described 40-60 mm and 0.05-0.08 rad off, focal lengths 1.2-1.5 mm off.
+    rough = rig.with_params(rig.params + np.r_[np.zeros(9), [60, -40, 50, 0.05, -0.08, 0.05, 0, 0, 1.5],
+                                               [-50, 40, -40, -0.06, 0.07, -0.05, 0, 0, -1.2]])
+    assert np.mean([e.mean() for e in errors(rough.with_camera_size(512, 384), obs)]) > 50
+    guess = opencv_guess(rough.with_camera_size(512, 384), obs)
+    assert np.mean([e.mean() for e in errors(guess, obs)]) < 2.0  # OpenCV lands close to the answer
+    assert np.abs(guess.cam1.centre - truth.cam1.centre).max() < 30
+    fit = calibrate(rough, obs, init="opencv")
+    assert fit.report["E1_mean_mm"] <= 0.2 and np.allclose(fit.params, cal.params, atol=0.05)
+
+
+def test_angles_of_inverts_eq_6():
+    for a in ([0.1, -0.7, 0.3], [-0.4, 1.2, -2.0], [0.0, 0.0, 0.0]):
+        assert np.allclose(angles_of(rotation(*a)), a)

@@ -177,7 +177,52 @@ def errors(rig: Rig, obs: DotObservations, ab=(0.0, 0.0)):
     return (np.linalg.norm(xp - x1, axis=1), np.linalg.norm(xp - x2, axis=1), np.linalg.norm(x1 - x2, axis=1))
 
 
-def calibrate(initial: Rig, obs: DotObservations, fit_tilt: bool = False) -> Rig:
+_FLIP = np.diag([-1.0, 1.0, -1.0])  # device frame (looks along -z, picture turned) -> OpenCV camera frame
+
+
+def angles_of(R: np.ndarray) -> tuple[float, float, float]:
+    """(psi, phi, theta) with R = Rz(theta) Rx(psi) Ry(phi), eq. (6)."""
+    psi = float(np.arcsin(np.clip(R[2, 1], -1, 1)))
+    phi = float(np.arctan2(-R[2, 0], R[2, 2]))
+    theta = float(np.arctan2(-R[0, 1], R[1, 1]))
+    return psi, phi, theta
+
+
+def opencv_camera_guess(cam: Device, projector: Device, obs: DotObservations, which: str) -> Device:
+    """A camera's nine parameters from OpenCV's own calibration of it (the issue's better initial guess).
+
+    The dots' 3-D positions come from the projector of the rig description met with the known panel
+    heights; `cv2.calibrateCamera` (non-planar target, so it starts from the description's focal length)
+    fits K, k1, k2 and the pose, which convert to the paper's model: f from fx and the pixel size,
+    centre and eq. (6) angles from the pose, and the distortion series inverted to first order.
+    """
+    cam = cam.with_size(*obs.cam_size)
+    X = _on_plane(projector, obs.proj, obs.z, (0.0, 0.0))
+    px = obs.cam1 if which == "cam1" else obs.cam2
+    pw, ph = cam.pixel_mm
+    K0 = np.array([[cam.f / pw, 0, cam.h_pixels / 2 - 0.5], [0, cam.f / ph, cam.v_pixels / 2 - 0.5], [0, 0, 1]])
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_ZERO_TANGENT_DIST
+             | cv2.CALIB_FIX_K3 | cv2.CALIB_FIX_ASPECT_RATIO)
+    ok = np.isfinite(X).all(axis=1)
+    rms, K, dist, rv, tv = cv2.calibrateCamera([X[ok].astype(np.float32)], [(px[ok] - 0.5).astype(np.float32)],
+                                               (cam.h_pixels, cam.v_pixels), K0, np.zeros(5), flags=flags)
+    Rcv, _ = cv2.Rodrigues(rv[0])
+    R = Rcv.T @ _FLIP
+    C = (-Rcv.T @ tv[0]).ravel()
+    f = float((K[0, 0] * pw + K[1, 1] * ph) / 2)
+    k1cv, k2cv = float(dist.ravel()[0]), float(dist.ravel()[1])
+    psi, phi, theta = angles_of(R)
+    return cam.with_params([C[0], C[1], C[2], psi, phi, theta, -k1cv / f**2, (3 * k1cv**2 - k2cv) / f**4, f])
+
+
+def opencv_guess(initial: Rig, obs: DotObservations) -> Rig:
+    """The rig description's projector with both cameras as OpenCV calibrates them."""
+    p = initial.projector
+    return Rig(p, opencv_camera_guess(initial.cam1, p, obs, "cam1").with_size(initial.cam1.h_pixels, initial.cam1.v_pixels),
+               opencv_camera_guess(initial.cam2, p, obs, "cam2").with_size(initial.cam2.h_pixels, initial.cam2.v_pixels))
+
+
+def calibrate(initial: Rig, obs: DotObservations, fit_tilt: bool = False, init: str = "rig") -> Rig:
     """Least-squares estimate of the 27 parameters, minimising E1, E2, E3 over every dot.
 
     World frame as in the paper: the origin is where the projector's centre pixel meets the panel at
@@ -185,6 +230,10 @@ def calibrate(initial: Rig, obs: DotObservations, fit_tilt: bool = False) -> Rig
     flat panels cannot see, and x_p, y_p follow from the origin.  So 24 parameters are free (26 with
     the panel tilt), and 27 are reported, with one-sigma uncertainties from the Jacobian.
     """
+    if init == "opencv":
+        initial = opencv_guess(initial, obs)
+    elif init != "rig":
+        raise CalibrationFitError(f"initial guess must be 'rig' or 'opencv', not {init!r}")
     w, h = obs.cam_size
     base = Rig(initial.projector, initial.cam1.with_size(w, h), initial.cam2.with_size(w, h))
     p0 = base.projector
@@ -240,6 +289,8 @@ def calibrate(initial: Rig, obs: DotObservations, fit_tilt: bool = False) -> Rig
         "parameters": {n: {"value": float(v), "sigma": float(s)} for n, v, s in zip(names, rig.params, sigma)},
         "held": {"theta_p": "gauge (turn about z)", "x_p, y_p": "from the origin convention"},
         "iterations": int(sol.nfev),
+        "initial_guess": init,
+        "initial_E_mean_mm": float(np.mean([e.mean() for e in errors(initial, obs)])),
     }
     if fit_tilt:
         report["panel_tilt"] = {"dz_dx": float(ab[0]), "dz_dy": float(ab[1])}

@@ -107,12 +107,13 @@ def cmd_calibrate(args) -> int:
     initial = Rig.load(args.rig)
     obs = load_captures(args.manifest)
     t0 = time.perf_counter()
-    rig = calibrate(initial, obs, fit_tilt=args.tilt)
+    rig = calibrate(initial, obs, fit_tilt=args.tilt, init=args.init)
     rig.report["time_s"] = round(time.perf_counter() - t0, 3)
     rig.save(args.out)
     r = rig.report
     lines = [f"calibrated from {r['dots']} dots in {r['views']} views -> {args.out}",
-             f"mean E1 {r['E1_mean_mm']:.3f} mm, E2 {r['E2_mean_mm']:.3f} mm, E3 {r['E3_mean_mm']:.3f} mm",
+             f"mean E1 {r['E1_mean_mm']:.3f} mm, E2 {r['E2_mean_mm']:.3f} mm, E3 {r['E3_mean_mm']:.3f} mm "
+             f"(initial guess '{r['initial_guess']}': {r['initial_E_mean_mm']:.2f} mm)",
              f"{'parameter':10s} {'value':>14s} {'sigma':>12s}"]
     lines += [f"{n:10s} {v['value']:14.6f} {v['sigma']:12.6f}" for n, v in r["parameters"].items()]
     _emit(args, r, lines)
@@ -279,6 +280,8 @@ def _parsers() -> dict:
     p.add_argument("--rig", required=True, help="initial guess: a rig description (stripeline oneshot rig)")
     p.add_argument("--out", required=True, help="calibrated rig file to write")
     p.add_argument("--tilt", action="store_true", help="also fit the panel's tilt (two more parameters)")
+    p.add_argument("--init", choices=("rig", "opencv"), default="rig",
+                   help="initial guess: the rig description, or each camera as OpenCV calibrates it")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_calibrate)
 

@@ -14,7 +14,7 @@ from .triangulate import StripeSurfaces
 
 @dataclass
 class MatchParams:
-    samples: int = 24  # points per segment used for its possible matching values
+    samples: int = 16  # points per segment used for its possible matching values
     min_pmv: float = 0.6  # a candidate needs this share of its points confirmed by camera II
     z_range: tuple = (-100.0, 250.0)  # working volume in world z (mm): candidates outside are impossible
     overlap_rows: int = 3  # two segments on one projector stripe conflict if they share more rows than this
@@ -46,11 +46,16 @@ def candidate_table(pattern: Pattern):
     return tab
 
 
+def _stable_order(keys: np.ndarray, n_keys: int) -> np.ndarray:
+    """Stable argsort of small non-negative integer keys (radix sort when they fit in 16 bits)."""
+    return np.argsort(keys.astype(np.uint16) if n_keys < 65535 else keys, kind="stable")
+
+
 def sample_runs(st: Stripes, m: int) -> np.ndarray:
     """(S, m) run indices spread evenly along each segment (repeats for short segments)."""
     S = len(st.seg_len)
     runs = np.flatnonzero(st.segment >= 0)
-    order = runs[np.argsort(st.segment[runs], kind="stable")]
+    order = runs[_stable_order(st.segment[runs], S)]
     first = np.zeros(S, int)
     np.cumsum(st.seg_len[:-1], out=first[1:])
     pos = np.floor((np.arange(m) + 0.5) / m * st.seg_len[:, None]).astype(int)

@@ -10,7 +10,7 @@ import numpy as np
 from stripeline.errors import StripelineError
 
 from .decode import decode
-from .match import (MatchParams, candidate_table, check_in_camera2, debruijn_votes, greedy_match,
+from .match import (MatchParams, _stable_order, candidate_table, check_in_camera2, debruijn_votes, greedy_match,
                     possible_matching_values)
 from .model import Rig
 from .pattern import Pattern
@@ -158,8 +158,9 @@ def continuity_filter(seg, runs, X, jr, origin, jump_mm: float, min_piece: int =
     """
     if len(runs) == 0 or not jump_mm:
         return runs, X, jr, 0
-    o = np.argsort(seg, kind="stable")  # stable: row order kept within each segment
-    t = np.linalg.norm(X[o] - origin, axis=1)
+    o = _stable_order(seg, int(seg.max()) + 1)  # stable: row order kept within each segment
+    dx = X[o] - origin
+    t = np.sqrt(np.einsum("ij,ij->i", dx, dx))
     s = seg[o]
     cut = np.concatenate([[True], (s[1:] != s[:-1]) | (np.abs(np.diff(t)) > jump_mm)])
     piece = np.cumsum(cut) - 1
