@@ -8,7 +8,6 @@ import pytest
 
 from stripeline.calibration import Calibration
 from stripeline.cli import main
-from stripeline.sim.calib_render import write_station_set
 
 BOARD = "chessboard:9x6:25"
 
@@ -17,7 +16,10 @@ BOARD = "chessboard:9x6:25"
 def session(tmp_path_factory):
     """The rendered session, and a calibration file built from it by the five commands in turn."""
     root = tmp_path_factory.mktemp("station")
-    truth = write_station_set(root, BOARD, colour=True, seed=3)
+    # Through the CLI, as a user would try it: `stripeline calibrate render DIR`.
+    assert main(["calibrate", "render", str(root), "--board", BOARD, "--seed", "3", "--quiet"]) == 0
+    truth = json.loads((root / "truth.json").read_text())
+    assert truth["board"] == BOARD and len(truth["files"]["camera"]) == 20
     return root, truth
 
 

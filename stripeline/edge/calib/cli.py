@@ -72,6 +72,16 @@ def register(subparsers) -> None:
     p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
     p.set_defaults(func=_belt)
 
+    p = steps.add_parser("render", help="render a simulated calibration session with ground truth (to try the steps)")
+    p.add_argument("out_dir", metavar="DIR")
+    p.add_argument("--board", default="chessboard:9x6:25", help=SPEC_HELP)
+    p.add_argument("--model", choices=("brown", "division"), default="brown", help="distortion of the simulated lens")
+    p.add_argument("--grey", action="store_true", help="monochrome images (default: colour, red laser)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true", help="print the ground truth as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
+    p.set_defaults(func=_render)
+
     p = steps.add_parser("check", help="validate a calibration file: what is missing or implausible")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
@@ -254,6 +264,30 @@ def _belt(args) -> int:
             f"{np.round(plane.normal, 6).tolist()}; residual RMS {report['residual_rms_mm']:.4f} mm over "
             f"{report['points']} points\n  written to {out}")
     _emit(args, report | {"out": str(out)}, text)
+    return 0
+
+
+def _render(args) -> int:
+    from ...sim.calib_render import write_station_set
+
+    board = Board.parse(args.board)
+    progress = _progress(args)
+    if progress:
+        progress(f"rendering a calibration session into {args.out_dir}")
+    truth = write_station_set(args.out_dir, board.spec, model=args.model, colour=not args.grey, seed=args.seed)
+    files = truth["files"]
+    b, d = board.spec, args.out_dir
+    laser = " ".join(f"{d}/{on},{d}/{off}" for on, off in files["laser"])
+    text = "\n".join([
+        f"rendered into {d} (ground truth in {d}/truth.json); try:",
+        f"  stripeline calibrate camera {d}/camera_*.png --board {b} --model {args.model} --out {d}/calibration.json",
+        f"  stripeline calibrate laser-plane {laser} --board {b} --camera {d}/calibration.json",
+        f"  stripeline calibrate motion {' '.join(f'{d}/{f}' for f in files['motion'])} --counts "
+        f"{' '.join(str(c) for c in truth['counts'])} --board {b} --camera {d}/calibration.json",
+        f"  stripeline calibrate belt {' '.join(f'{d}/{f}' for f in files['belt'])} --board {b} --thickness "
+        f"{truth['thickness_mm']:g} --camera {d}/calibration.json",
+        f"  stripeline calibrate check {d}/calibration.json"])
+    _emit(args, truth, text)
     return 0
 
 
