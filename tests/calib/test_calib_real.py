@@ -8,7 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from stripeline.calibration import Calibration
 from stripeline.cli import main
+from stripeline.errors import CalibrationError
 from stripeline.edge.calib.board import Board
 from stripeline.edge.calib.detect import detect, load_image
 from stripeline.edge.calib.laser_line import laser_signal, line_centres
@@ -43,6 +45,23 @@ def test_opencv_chessboard_matches_published_reference(stereo_left, tmp_path):
     assert worst["name"] == "left02.jpg" and worst["rms_px"] == pytest.approx(1.18, abs=0.1)
     saved = json.loads(out.read_text())
     assert saved["quality"]["camera"]["rms_px"] == rep["rms_px"]
+    # A camera-only file is not enough to measure with: the pipeline's loader names what is missing.
+    with pytest.raises(CalibrationError, match="laser_plane"):
+        Calibration.load(out)
+
+
+def test_camera_step_keeps_the_other_steps_and_says_so(stereo_left, tmp_path):
+    out = tmp_path / "cal.json"
+    out.write_text(json.dumps({
+        "image_size": [640, 480], "camera_matrix": [[500, 0, 320], [0, 500, 240], [0, 0, 1]],
+        "dist_coeffs": [0, 0, 0, 0, 0], "laser_plane": {"normal": [0, 0.866, -0.5], "d": -150},
+        "belt_plane": {"normal": [0, 0, -1], "d": -300}, "motion_per_count": [0, 0.05, 0], "station": "A3"}))
+    code, rep = run_json(["calibrate", "camera", *map(str, stereo_left[:6]), "--board", "chessboard:9x6:25",
+                          "--out", str(out)])
+    assert code == 0 and "re-run those steps" in rep["note"]
+    calib = Calibration.load(out)  # complete again, with the new camera
+    assert calib.camera_matrix[0, 0] == pytest.approx(rep["fx"]) and calib.extras == {"station": "A3"}
+    assert calib.laser_plane.d == pytest.approx(-150, rel=1e-3)
 
 
 def test_opencv_chessboard_division_model(stereo_left, tmp_path):
