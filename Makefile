@@ -14,6 +14,7 @@ APT_BINS := sdcc s51 socat chromium chromedriver
 .PHONY: setup sysdeps venv test test-py hil firmware bench demo clean
 
 setup: sysdeps venv
+	@$(PY) -m stripeline.edge.laser.native  # the C peak kernel (falls back to numpy, saying so)
 
 sysdeps:
 	@missing=""; for b in $(APT_BINS); do command -v $$b >/dev/null 2>&1 || missing="$$missing $$b"; done; \

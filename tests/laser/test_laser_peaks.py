@@ -75,3 +75,44 @@ def test_bad_frames_are_refused_clearly():
         extractor(np.zeros((100, 160), np.uint8))
     with pytest.raises(ValueError, match="8- or 16-bit"):
         PeakExtractor((120, 160), np.float32)
+
+
+def test_c_kernel_and_numpy_agree(monkeypatch):
+    """The C twin follows the same rules: identical centres and qualities (within float rounding)."""
+    from stripeline.edge.laser import native
+
+    lib, why = native.load()
+    assert lib is not None, f"the C kernel must build here (gcc is installed): {why}"
+    for height in (240, 243):  # 243: a short last block of rows
+        frames = []
+        for seed in range(3):
+            frame, _ = stripe_frame(height, 320, seed=seed, noise=2.0, ramp=30.0)
+            frame[20:24, 100:130] = 200  # double stripes
+            frame[-3:, 200:210] = 255  # light at the very bottom edge
+            frames.append(frame)
+        _agree(np.stack(frames))
+
+
+def _agree(frames):
+    for dtype in (np.uint8, np.uint16):
+        stack = frames.astype(dtype) * (257 if dtype == np.uint16 else 1)
+        for double in ("reject", "lower_row", "higher_row"):
+            params = PeakParams(double=double)
+            c_pos, c_q = PeakExtractor(stack.shape[1:], dtype, params, backend="native").batch(stack)
+            n_pos, n_q = PeakExtractor(stack.shape[1:], dtype, params, backend="numpy").batch(stack)
+            np.testing.assert_array_equal(np.isnan(c_pos), np.isnan(n_pos))
+            np.testing.assert_allclose(c_pos, n_pos, atol=2e-4, equal_nan=True)
+            np.testing.assert_allclose(c_q, n_q, atol=2e-4)
+
+
+def test_numpy_fallback_says_so(monkeypatch, capsys):
+    from stripeline.edge.laser import native, peaks
+
+    monkeypatch.setattr(native, "_LOADED", {})
+    monkeypatch.setattr(peaks, "_NOTED", [])
+    monkeypatch.setenv("STRIPELINE_PEAKS", "numpy")
+    extractor = PeakExtractor((120, 160))
+    assert extractor.backend == "numpy"
+    assert "numpy" in capsys.readouterr().err
+    frame, truth = stripe_frame(120, 160, seed=0)
+    assert np.abs(extractor(frame)[0] - truth).max() <= 0.05

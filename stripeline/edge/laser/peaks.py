@@ -1,9 +1,11 @@
 """Sub-pixel laser-stripe peak per image column: coarse block search, narrow window, CoG + Gaussian refinement.
 
-Speed comes from touching the full frame once: a max over blocks of 8 rows (one SIMD pass, numpy's
+Speed comes from touching the full frame once: a max over blocks of 4 rows (one SIMD pass, numpy's
 fastest reduction on a C-ordered image). Everything after works on a few rows per column gathered with
 cv2.remap (nearest), which is several times cheaper than numpy fancy indexing. Whole-column centre of
-gravity reads and multiplies every pixel in float and runs about 3x slower.
+gravity reads and multiplies every pixel in float and runs about 3x slower. The same rules run in C
+(_peaks.c, one streaming pass) when it builds: numpy's per-call cost caps this file's path below the
+10,000 profiles/s a 752x480 profiler needs on one core.
 
 Result per column: the stripe centre in pixel coordinates (pixel centres at integers, OpenCV's
 convention) or NaN, and a quality score in [0, 1] (0 = rejected: too dark, too wide, or a second stripe
@@ -12,6 +14,7 @@ nearly as bright, i.e. a reflection).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import cv2
@@ -38,15 +41,27 @@ class PeakParams:
     gauss_max_sigma_px: float = 1.6
 
 
+_NOTED = []
+
+
+def _note_fallback(why: str) -> None:
+    """Say once per process that extraction runs on numpy, and why (no silent slow path)."""
+    if not _NOTED:
+        _NOTED.append(why)
+        print(f"stripeline: C peak kernel unavailable ({why}); extracting peaks with numpy (slower)", file=sys.stderr)
+
+
 class PeakExtractor:
     """Extraction for one frame shape, with index arrays prepared once.
 
     `extractor(frame)` does one frame; `extractor.batch(frames)` does a stack (N, H, W) in one go, which
     spreads numpy's per-call overhead over many frames (replay and benchmarks use it; a live daemon
-    calls it per frame and is still well over the camera rate).
+    calls it per frame and is still well over the camera rate). backend: "native" (the C twin in
+    _peaks.c, same rules, built by native.py), "numpy", or "auto" (native when it builds).
     """
 
-    def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams()) -> None:
+    def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams(),
+                 backend: str = "auto") -> None:
         height, width = int(shape[0]), int(shape[1])
         self.params = params
         self.shape = (height, width)
@@ -67,6 +82,22 @@ class PeakExtractor:
         self.span_blocks = (2 * k) // BLOCK + 2 if (2 * k) % BLOCK else (2 * k) // BLOCK + 1
         self.max_batch = max(1, min(32000 // height, 32000 // width))
         self._prepared = {}
+        if params.double not in ("reject", "lower_row", "higher_row"):
+            raise ValueError(f"PeakParams.double must be reject, lower_row or higher_row, got {params.double!r}")
+        if backend not in ("auto", "native", "numpy"):
+            raise ValueError(f"backend must be auto, native or numpy, got {backend!r}")
+        self.native = None
+        if backend != "numpy":
+            from . import native
+
+            lib, why = native.load()
+            if lib is None and backend == "native":
+                raise RuntimeError(f"C peak kernel unavailable: {why}")
+            if lib is None:
+                _note_fallback(why)
+            else:
+                self.native = native.NativePeaks(lib, self.shape, self.dtype, params, self.saturation, self.scale)
+        self.backend = "native" if self.native is not None else "numpy"
 
     def _arrays(self, n: int):
         """Index arrays for a batch of n frames (cached per n: replay uses one or two batch sizes)."""
@@ -77,9 +108,10 @@ class PeakExtractor:
             cols = np.arange(width, dtype=np.float32)
             frame_row0 = (np.arange(n, dtype=np.float32) * height)[:, None]  # first row of each frame in the stack
             self._prepared[n] = dict(
-                block_index=np.arange(self.n_blocks, dtype=idx)[None, :, None],
+                block_index=np.arange(self.n_blocks - 1, -1, -1, dtype=idx)[None, :, None],
                 scratch=np.empty((n, self.n_blocks, width), dtype=idx),
                 row_in_block=np.arange(BLOCK, dtype=self.dtype)[:, None, None],
+                row_in_block_rev=np.arange(BLOCK - 1, -1, -1, dtype=self.dtype)[:, None, None],
                 map_x_block=np.ascontiguousarray(np.broadcast_to(cols, (BLOCK, n, width))).reshape(BLOCK, n * width),
                 map_x_window=np.ascontiguousarray(np.broadcast_to(cols, (2 * k + 1, n, width))).reshape(2 * k + 1, n * width),
                 block_offsets=(np.arange(BLOCK, dtype=np.float32)[:, None, None] + frame_row0[None]),
@@ -102,6 +134,8 @@ class PeakExtractor:
                              f"{self.shape} {self.dtype}")
         if not frames.flags.c_contiguous:
             frames = np.ascontiguousarray(frames)
+        if self.native is not None:
+            return self.native.batch(frames)
         if len(frames) > self.max_batch:
             parts = [self.batch(frames[i:i + self.max_batch]) for i in range(0, len(frames), self.max_batch)]
             return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
@@ -121,16 +155,20 @@ class PeakExtractor:
         peak_value = blocks.max(axis=1)  # (n, W)
         scratch = a["scratch"]
         np.equal(blocks, peak_value[:, None], out=scratch, casting="unsafe")
+        # first block holding the maximum (as the C twin): the largest reversed index
         np.multiply(scratch, a["block_index"], out=scratch)
-        best_block = scratch.max(axis=1).astype(np.int32)
+        best_block = (self.n_blocks - 1) - scratch.max(axis=1).astype(np.int32)
 
         # 2. the exact peak row inside that block (rows gathered with remap: x = column, y = stacked row).
         block_rows = (best_block * BLOCK).astype(np.float32) + a["block_offsets"]  # (BLOCK, n, W)
+        if height % BLOCK:  # a short last block must not read the next frame's first rows
+            np.minimum(block_rows, a["frame_row0"] + (height - 1), out=block_rows)
         inside = cv2.remap(stacked, a["map_x_block"], block_rows.reshape(BLOCK, n * width), cv2.INTER_NEAREST)
-        # Last row equal to the maximum (rows past the image end repeat the border row, never a new max).
+        # The middle of the rows equal to the maximum (a saturated run), from its first and last row.
         hits = (inside.reshape(BLOCK, n, width) == peak_value).view(np.uint8)
-        in_block = (hits * a["row_in_block"]).max(axis=0)
-        peak_row = best_block * BLOCK + in_block
+        last = (hits * a["row_in_block"]).max(axis=0).astype(np.int32)
+        first = (BLOCK - 1) - (hits * a["row_in_block_rev"]).max(axis=0).astype(np.int32)
+        peak_row = best_block * BLOCK + (first + last) // 2
         np.maximum(peak_row, k, out=peak_row)
         np.minimum(peak_row, height - 1 - k, out=peak_row)
 
@@ -163,8 +201,9 @@ class PeakExtractor:
             base = a["flat_base"]
             # The window spans at most span_blocks blocks: blank them all, leaving the other stripes.
             first_block = (peak_row - k) // BLOCK
+            last_block = np.minimum((peak_row + k) // BLOCK, self.n_blocks - 1)
             for j in range(self.span_blocks):
-                flat[base + np.minimum(first_block + j, self.n_blocks - 1) * width] = 0
+                flat[base + np.minimum(first_block + j, last_block) * width] = 0
             ratio = (rivals.max(axis=1).reshape(-1) - background) / contrast
             min_level = p.min_level * self.scale
             # Width: a log-parabola's own sigma (-1/denom) sees a stripe wider than the window; where
