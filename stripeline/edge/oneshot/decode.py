@@ -33,30 +33,34 @@ class Stripes:
     def y(self) -> np.ndarray:
         return self.row + 0.5
 
-    def centre_image(self) -> np.ndarray:
-        """float32 image: on every pixel of a classified run, that run's sub-pixel centre column; NaN elsewhere."""
-        h, w = self.shape
-        out = np.full(h * w, np.nan, np.float32)
+    def _paint(self):
+        """Flat pixel indices of every classified run's pixels, and which run each belongs to."""
         ok = np.flatnonzero(self.colour >= 0)
         length = (self.stop - self.start)[ok]
+        first = np.zeros(len(ok), np.int64)
         if len(ok):
-            first = np.zeros(len(ok), np.int64)
             np.cumsum(length[:-1], out=first[1:])
-            base = self.row[ok].astype(np.int64) * w + self.start[ok]
-            flat = np.arange(int(length.sum())) + np.repeat(base - first, length)
-            out[flat] = np.repeat(self.x[ok].astype(np.float32), length)
-        return out.reshape(h, w)
+        base = self.row[ok].astype(np.int64) * self.shape[1] + self.start[ok]
+        flat = np.arange(int(length.sum())) + np.repeat(base - first, length)
+        return flat, np.repeat(ok, length)
+
+    def camera2_images(self):
+        """Both images camera II's check needs, painted in one pass: label_image() and centre_image()."""
+        h, w = self.shape
+        flat, run = self._paint()
+        lab = np.zeros(h * w, np.int8)
+        cen = np.full(h * w, np.nan, np.float32)
+        lab[flat] = self.colour[run] + 1
+        cen[flat] = self.x[run]
+        return lab.reshape(h, w), cen.reshape(h, w)
+
+    def centre_image(self) -> np.ndarray:
+        """float32 image: on every pixel of a classified run, that run's sub-pixel centre column; NaN elsewhere."""
+        return self.camera2_images()[1]
 
     def label_image(self) -> np.ndarray:
         """int8 image: colour class + 1 where a classified run lies, 0 elsewhere."""
-        h, w = self.shape
-        acc = np.zeros((h, w + 1), np.int16)
-        ok = self.colour >= 0
-        c = (self.colour[ok] + 1).astype(np.int16)
-        # Runs are separated by unlit pixels, so no start coincides with another run's stop.
-        acc[self.row[ok], self.start[ok]] = c
-        acc[self.row[ok], self.stop[ok]] = -c
-        return np.cumsum(acc, axis=1, dtype=np.int16)[:, :w].astype(np.int8)
+        return self.camera2_images()[0]
 
 
 def _window(width: int) -> int:
@@ -107,18 +111,21 @@ def decode(image: np.ndarray, colours: ColourTable, window: int | None = None, m
     # The centroid window is the run plus `tail` pixels each side: the stripe's tails below the
     # half-way threshold count too, which keeps narrow stripes from locking onto pixel positions.
     ws, we = np.maximum(cs - tail, 0), np.minimum(ce + tail, w)
-    # Row sums over [ws, we) from running sums along each row of the weight (value above the local
-    # minimum) and of weight x column: two look-ups per run instead of touching each of its pixels.
-    # Integers keep them exact (255 x 1024 x 1024 < 2**31).
+    # Row sums over [ws, we) from integral images (OpenCV's are fast) of the weight (value above the
+    # local minimum) and of weight x column centre: four look-ups per run instead of touching each of
+    # its pixels.  The weights are small integers, so both sums are exact.
     wimg = cv2.subtract(v, lo)
-    cw = np.zeros((h, w + 1), np.int32)
-    np.cumsum(wimg, axis=1, dtype=np.int32, out=cw[:, 1:])
-    cwx = np.zeros((h, w + 1), np.int32)
-    np.cumsum(wimg * np.arange(w, dtype=np.int32), axis=1, dtype=np.int32, out=cwx[:, 1:])
-    base = rs.astype(np.int64) * (w + 1)
-    fw, fcw = cw.ravel(), cwx.ravel()
-    sw = (fw[base + we] - fw[base + ws]).astype(np.float64)
-    swx = (fcw[base + we] - fcw[base + ws]) + 0.5 * sw  # pixel i's centre is i + 0.5
+    ramp = np.broadcast_to(np.arange(w, dtype=np.float32) + 0.5, (h, w))
+    i_w = cv2.integral(wimg, sdepth=cv2.CV_32S).ravel()
+    i_wx = cv2.integral(cv2.multiply(wimg, ramp, dtype=cv2.CV_32F), sdepth=cv2.CV_64F).ravel()
+    top = rs.astype(np.int64) * (w + 1)
+    bot = top + (w + 1)
+
+    def row_sum(img):
+        return (img[bot + we] - img[bot + ws]) - (img[top + we] - img[top + ws])
+
+    sw = row_sum(i_w).astype(np.float64)
+    swx = row_sum(i_wx)
     # The run's colour from its three middle pixels: the brightest, least mixed part of the stripe.
     mid = rs.astype(np.int64) * w + (cs + ce) // 2
     left = np.maximum(mid - 1, rs * w + cs)
@@ -154,20 +161,22 @@ def link_runs(rs, cs, ce, x, colour, h, w, min_rows):
     # Runs arrive in (row, x) order; a stable (radix) sort by colour makes (colour, row, x) order.
     order = valid[np.argsort(colour[valid].astype(np.int8), kind="stable")]
     grp = colour[order].astype(np.int64) * (h + 1) + rs[order]
-    key = grp * (w + 1) + x[order]
-    pos = np.searchsorted(key, (grp - 1) * (w + 1) + x[order])
+    x_sorted = x[order]
+    key = grp * (w + 1) + x_sorted
+    pos = np.searchsorted(key, key - (w + 1))  # where each run's x falls in the row above
     nv = len(order)
     best = np.full(nv, -1)
     bestd = np.full(nv, np.inf)
+    cs_o, ce_o, x_o = cs[order], ce[order], x_sorted
+    wd_o = ce_o - cs_o
     for cand in (pos - 1, pos):
         c = np.clip(cand, 0, nv - 1)
         ok = (cand >= 0) & (cand < nv) & (grp[c] == grp - 1)
-        r, me = order[c], order
-        ok &= (cs[r] < ce[me]) & (cs[me] < ce[r])  # the two runs overlap: they touch
-        d = np.abs(x[r] - x[me])
+        ok &= (cs_o[c] < ce_o) & (cs_o < ce_o[c])  # the two runs overlap: they touch
+        d = np.abs(x_o[c] - x_o)
         # ... and the centre moves less than ~half a stripe width: a sideways jump is a kink where two
         # stripes of one colour meet at an occlusion, not one stripe going on.
-        ok &= d <= np.maximum(1.5, 0.6 * np.minimum(ce[r] - cs[r], ce[me] - cs[me]))
+        ok &= d <= np.maximum(1.5, 0.6 * np.minimum(wd_o[c], wd_o))
         better = ok & (d < bestd)
         best = np.where(better, c, best)
         bestd = np.where(better, d, bestd)

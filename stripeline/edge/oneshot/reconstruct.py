@@ -75,8 +75,9 @@ class Reconstructor:
         colours = self.pattern.colours
         st1 = decode(img1, colours)
         st2 = decode(img2, colours, link=False)
-        labels2 = st2.label_image()
-        centres2 = st2.centre_image() if self.params.centre_tol is not None else None
+        labels2, centres2 = st2.camera2_images()
+        if self.params.centre_tol is None:
+            centres2 = None  # the paper's check: colour alone
         t1 = time.perf_counter()
         p = self.params
         S = len(st1.seg_len)
