@@ -104,3 +104,13 @@ def test_images_must_fit_the_rig(rig, paper_pat):
         rec.run(np.zeros((100, 300, 3), np.uint8), np.zeros((768, 1024, 3), np.uint8))
     with pytest.raises(ReconstructionError, match="8-bit colour"):
         rec.run(np.zeros((768, 1024), np.uint8), np.zeros((768, 1024, 3), np.uint8))
+
+
+def test_nothing_to_see_gives_no_points(rig, paper_pat, db_pat):
+    black = np.zeros((384, 512, 3), np.uint8)
+    noise = np.random.default_rng(0).integers(0, 256, (384, 512, 3), dtype=np.uint8)
+    small = rig.with_camera_size(512, 384)
+    for pat in (paper_pat, db_pat):
+        assert Reconstructor(small, pat).run(black, black).report["points"] == 0
+        # Random colour noise has runs of every colour, but no stripe that camera II confirms.
+        assert Reconstructor(small, pat).run(noise, noise).report["stripes_matched"] == 0
