@@ -42,9 +42,21 @@ def speed_and_error(height: int, width: int, seconds: float) -> None:
         numpy_cog(frames[done % len(frames)])
         done += 1
     cog_rate = done / (time.perf_counter() - start)
-    print(f"peaks {width}x{height}: {result['profiles_per_s']:,.0f} profiles/s on one core "
-          f"(plain numpy CoG here: {cog_rate:,.0f}/s); sub-pixel error on clean stripes: "
+    numpy_path = time_extraction_numpy(frames, seconds / 2)
+    print(f"peaks {width}x{height} ({result['backend']}): {result['profiles_per_s']:,.0f} profiles/s on one core "
+          f"(per CPU second {result['cpu_profiles_per_s']:,.0f}, best pass {result['best_profiles_per_s']:,.0f}); "
+          f"numpy path {numpy_path:,.0f}/s; plain numpy CoG {cog_rate:,.0f}/s; sub-pixel error on clean stripes: "
           f"RMS {np.sqrt(np.mean(errors ** 2)):.4f} px, max {np.abs(errors).max():.4f} px")
+
+
+def time_extraction_numpy(frames: np.ndarray, seconds: float) -> float:
+    extractor = PeakExtractor(frames.shape[1:], frames.dtype, backend="numpy")
+    done, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for i in range(0, len(frames), 8):
+            extractor.batch(frames[i:i + 8])
+        done += len(frames)
+    return done / (time.perf_counter() - start)
 
 
 def scan_accuracy() -> None:

@@ -98,3 +98,23 @@ def test_bench_laser_json(recording, capsys):
     assert main(["bench", "laser", "--frames", str(root), "--json", "--seconds", "0.2", "--max-frames", "16"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["frame_shape"] == [480, 752] and result["profiles_per_s"] > 0
+
+
+@pytest.mark.parametrize("layout", ["16-bit", "colour"])
+def test_16_bit_and_colour_frames_give_the_same_part(recording, tmp_path, layout):
+    root, truth = recording
+    other = tmp_path / layout
+    shutil.copytree(root, other)
+    for path in sorted((other / "frames").glob("*.png")):
+        grey = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if layout == "16-bit":
+            image = grey.astype(np.uint16) * 257
+        else:  # the laser in the red channel, some room light in the others
+            image = np.dstack([np.full_like(grey, 40), np.full_like(grey, 60), grey])
+        cv2.imwrite(str(path), image)
+    scan = replay(other, tmp_path / "out", progress=False)
+    [part] = scan["parts"]
+    t = truth["parts"][0]
+    assert part["class"] == t["class"]
+    assert abs(part["max_height_mm"] - t["max_height_mm"]) <= 0.1
+    assert abs(part["volume_mm3"] / t["volume_mm3"] - 1) <= 0.02

@@ -71,23 +71,32 @@ def load_bench_frames(folder: Path, limit: int) -> np.ndarray:
 
 
 def time_extraction(frames: np.ndarray, seconds: float = 2.0, batch: int = 8) -> dict:
-    """Profiles per second of PeakExtractor.batch on one core over frames in memory."""
+    """Profiles per second of PeakExtractor.batch on one core over frames in memory.
+
+    `profiles_per_s` is wall-clock over the whole run; on a shared machine the process also waits for
+    the CPU, so `cpu_profiles_per_s` (process CPU time) and `best_profiles_per_s` (the fastest pass over
+    the frames) say what one core does when it is ours.
+    """
     from .peaks import PeakExtractor
 
     cv2.setNumThreads(1)
     extractor = PeakExtractor(frames.shape[1:], frames.dtype)
     extractor.batch(frames[:batch])  # warm-up: index arrays, caches
-    done, start = 0, time.perf_counter()
+    done, best = 0, 0.0
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     while True:
+        t0 = time.perf_counter()
         for i in range(0, len(frames), batch):
-            chunk = frames[i:i + batch]
-            extractor.batch(chunk)
-            done += len(chunk)
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds:
+            extractor.batch(frames[i:i + batch])
+        best = max(best, len(frames) / (time.perf_counter() - t0))
+        done += len(frames)
+        wall = time.perf_counter() - wall0
+        if wall >= seconds:
             break
-    return {"profiles_per_s": done / elapsed, "frame_shape": list(frames.shape[1:]), "frames_timed": done,
-            "batch": batch, "threads": 1}
+    cpu = time.process_time() - cpu0
+    return {"profiles_per_s": done / wall, "frame_shape": list(frames.shape[1:]), "cpu_profiles_per_s": done / cpu,
+            "best_profiles_per_s": best, "frames_timed": done, "batch": batch, "threads": 1,
+            "backend": extractor.backend}
 
 
 def _bench(args) -> int:
@@ -99,5 +108,6 @@ def _bench(args) -> int:
         print(json.dumps(result))
     else:
         print(f"{result['profiles_per_s']:.0f} profiles/s on {result['frame_shape'][1]}x{result['frame_shape'][0]} frames "
-              f"(one core, batches of {result['batch']})")
+              f"(one core, {result['backend']}, batches of {result['batch']}; per CPU second "
+              f"{result['cpu_profiles_per_s']:.0f}, best pass {result['best_profiles_per_s']:.0f})")
     return 0
