@@ -14,10 +14,16 @@ from .features import FEATURE_NAMES
 CLASS_FEATURES = ("top_range_mm", "plane_range_mm")
 # Below this probability a part is `unknown` (between two classes, or unlike both).
 MIN_PROBABILITY = 0.8
-# The envelope of a class: its training min..max per feature, widened by this fraction of the
-# class's own spread plus this fraction of the feature's spread over all classes.
-ENVELOPE_CLASS_MARGIN = 0.25
-ENVELOPE_GLOBAL_MARGIN = 0.5
+# The envelope: per feature, the training min..max widened by a tolerance. Shape features that say what
+# kind of solid a part is get a range per class (a dome's curved top is unlike every planar-topped class);
+# the others (sizes, tilt, the spread the classes are cut along) get one range over all training parts,
+# so "outside what the model saw" means a size or tilt beyond the training set, not another class's range.
+PER_CLASS_ENVELOPE = ("fill_ratio", "top_plane_rms_mm")
+ENVELOPE_MARGIN = 0.25          # of the range's own width
+ENVELOPE_STD_MARGIN = 0.5       # of the feature's standard deviation over all training parts
+# Smallest tolerance per shape feature: below these the renderer's clean noise would make the envelope
+# tighter than a real sensor's noise (0.1 mm RMS is far below a dome's millimetres of curvature).
+ENVELOPE_FLOOR = {"top_plane_rms_mm": 0.1, "fill_ratio": 0.03, "rect_fill": 0.03, "aspect_ratio": 0.05}
 
 
 @dataclass
@@ -56,7 +62,7 @@ def envelope_novelty(features: np.ndarray, lower: np.ndarray, upper: np.ndarray,
 
 
 def train(features: np.ndarray, labels: np.ndarray, classes: list[str], *,
-          class_features=CLASS_FEATURES, l2: float = 1e-3, provenance: dict | None = None) -> PartModel:
+          class_features=CLASS_FEATURES, l2: float = 1e-6, provenance: dict | None = None) -> PartModel:
     """Fit the model on (N, F) features and integer labels into `classes`; deterministic for given data."""
     features = np.asarray(features, dtype=np.float64)
     labels = np.asarray(labels, dtype=np.int64)
@@ -97,12 +103,17 @@ def train(features: np.ndarray, labels: np.ndarray, classes: list[str], *,
     weights = result.x[: k * n_classes].reshape(k, n_classes)
     bias = result.x[k * n_classes:]
 
-    global_spread = features.max(axis=0) - features.min(axis=0)
-    lower = np.stack([features[labels == c].min(axis=0) for c in range(n_classes)])
-    upper = np.stack([features[labels == c].max(axis=0) for c in range(n_classes)])
-    tolerance = ENVELOPE_CLASS_MARGIN * (upper - lower) + ENVELOPE_GLOBAL_MARGIN * features.std(axis=0)
+    lower = np.tile(features.min(axis=0), (n_classes, 1))
+    upper = np.tile(features.max(axis=0), (n_classes, 1))
+    for name in PER_CLASS_ENVELOPE:
+        j = FEATURE_NAMES.index(name)
+        for c in range(n_classes):
+            lower[c, j] = features[labels == c, j].min()
+            upper[c, j] = features[labels == c, j].max()
+    floor = np.array([ENVELOPE_FLOOR.get(name, 0.0) for name in FEATURE_NAMES])
+    tolerance = ENVELOPE_MARGIN * (upper - lower) + ENVELOPE_STD_MARGIN * features.std(axis=0)
     # A feature constant over the whole training set still needs a non-zero tolerance.
-    tolerance = np.maximum(tolerance, 1e-3 * np.maximum(global_spread, np.abs(features).max(axis=0)) + 1e-6)
+    tolerance = np.maximum(np.maximum(tolerance, floor), 1e-3 * np.abs(features).max(axis=0) + 1e-6)
 
     return PartModel(classes=list(classes), feature_names=list(FEATURE_NAMES), class_features=list(class_features),
                      mean=mean, scale=scale, weights=weights, bias=bias,
