@@ -158,9 +158,10 @@ def test_dashboard_back_after_outage_gets_backlog_and_history_once(tmp_path):
         assert wait_for(lambda: not pub.has_subscribers)
         _add(store, pub, 4, "steep")
         host = open_session(connect=[ep])
-        model = HostModel(host).start()
+        model = HostModel(host)
         events = []
         model.listeners.append(lambda e: events.append(e) if e["type"] == "part" else None)
+        model.start()
         ok = wait_for(lambda: "back" in model.stations and len(model.stations["back"].parts) == 7, 15)
         assert ok, ([p["seq"] for p in model.stations["back"].parts], store.pending_count())
         assert wait_for(lambda: store.pending_count() == 0)
