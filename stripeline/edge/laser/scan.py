@@ -189,6 +189,7 @@ class ScanBuilder:
         self.encoders: list[int] = []
         self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float32, NaN none)
         self._rows_z: list[np.ndarray] = []
+        self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
         self.points_seen = 0
 
     # ---- per frame ---------------------------------------------------------------------------
@@ -237,6 +238,8 @@ class ScanBuilder:
         self.encoders.append(profile.encoder)
         self._rows_z.append(zi.astype(np.float32))
         self._rows_y.append(yi.astype(np.float32))
+        seen = np.isfinite(yi)
+        self._spans.append((float(yi[seen].min()), float(yi[seen].max())) if seen.any() else (np.inf, -np.inf))
         self.points_seen += int(valid.sum())
 
     def drop_before(self, y_mm: float) -> int:
@@ -244,7 +247,7 @@ class ScanBuilder:
         keep = 0
         while keep < len(self._rows_y) and not np.any(self._rows_y[keep] >= y_mm):
             keep += 1
-        del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep]
+        del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep], self._spans[:keep]
         return keep
 
     # ---- height map --------------------------------------------------------------------------
@@ -257,11 +260,20 @@ class ScanBuilder:
         """The height map over [y_from, y_to] (mm, map frame) from the profiles seen so far."""
         if not self._rows_y:
             raise ValueError("no profiles yet: add frames before asking for a height map")
-        Y = np.vstack(self._rows_y).astype(np.float64)
-        Z = np.vstack(self._rows_z).astype(np.float64)
+        pitch = self.pitch
+        # only profiles reaching into the range (with a margin for interpolation at its ends)
+        margin = self.params.max_gap_y * pitch
+        lo_q = -np.inf if y_from is None else y_from - margin
+        hi_q = np.inf if y_to is None else y_to + margin
+        use = [i for i, (a, b) in enumerate(self._spans) if b >= lo_q and a <= hi_q]
+        if not use:
+            use = list(range(len(self._spans)))
+        Y = np.vstack([self._rows_y[i] for i in use]).astype(np.float64)
+        Z = np.vstack([self._rows_z[i] for i in use]).astype(np.float64)
+        if not np.isfinite(Y).any() and (y_from is None or y_to is None):
+            raise ValueError("no stripe was found in any frame yet: nothing to build a height map from")
         lo = np.nanmin(Y) if y_from is None else y_from
         hi = np.nanmax(Y) if y_to is None else y_to
-        pitch = self.pitch
         y0 = float(np.floor(lo / pitch) * pitch)
         n_y = max(1, int(np.floor((hi - y0) / pitch)) + 1)
         grid_y = y0 + pitch * np.arange(n_y)

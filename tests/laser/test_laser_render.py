@@ -1,0 +1,69 @@
+"""The renderer's own truth: stripes land where the geometry says, and the pipeline inverts them."""
+
+import numpy as np
+import pytest
+
+from stripeline.calibration import Calibration
+from stripeline.edge.laser import BeltMap, ScanBuilder, Triangulator, extract_peaks
+from stripeline.sim.laser_parts import PartSpec
+from stripeline.sim.laser_render import LaserRenderer, RenderOptions
+from stripeline.sim.laser_scene import paper_calibration
+
+
+@pytest.fixture(scope="module")
+def calib():
+    return Calibration.from_dict(paper_calibration())
+
+
+def test_belt_map_round_trip(calib):
+    belt_map = BeltMap(calib)
+    pts = np.random.default_rng(0).uniform([-50, 0, 0], [50, 300, 40], (200, 3))
+    for encoder in (0.0, 1234.5):
+        back = belt_map.to_map(belt_map.from_map(pts, encoder), encoder)
+        assert np.abs(back - pts).max() < 1e-9
+    # a belt point at map y = Y is under the laser line (x = 0) when encoder * mm_per_count = Y
+    y = 100.0
+    cam = belt_map.from_map(np.array([[0.0, y, 0.0]]), y / calib.mm_per_count)
+    assert abs(calib.laser_plane.signed_distance(cam)[0]) < 1e-6
+
+
+def test_noise_free_frame_matches_its_truth_and_triangulates_back(calib):
+    part = PartSpec("box", x_mm=0.0, y_mm=40.0, width_mm=30.0, length_mm=40.0, height_mm=12.0)
+    renderer = LaserRenderer(calib, RenderOptions(speckle=0.0, noise_dn=0.0, shot_gain=0.0))
+    frame, truth_rows = renderer.render_with_truth(40.0, [part], noise=False)
+    position, _ = extract_peaks(frame)
+    both = np.isfinite(position) & np.isfinite(truth_rows)
+    assert both.sum() > 600
+    assert np.abs(position[both] - truth_rows[both]).max() < 0.05
+    points = Triangulator(calib).map_points(position, 40.0 / calib.mm_per_count)
+    ok = np.isfinite(points[:, 2])
+    on_top = ok & (np.abs(points[:, 0]) < 13)
+    on_belt = ok & (np.abs(points[:, 0]) > 20)
+    assert np.abs(points[on_top, 2] - 12.0).max() < 0.02
+    assert np.abs(points[on_belt, 2]).max() < 0.02
+
+
+def test_laser_shadow_and_occlusion_leave_gaps(calib):
+    """Beside and behind a tall part some belt is unlit or hidden: the profile has holes there, not heights."""
+    part = PartSpec("cylinder", x_mm=0.0, y_mm=30.0, radius_mm=15.0, height_mm=30.0)
+    renderer = LaserRenderer(calib)
+    # the sheet leans: it crosses the top's centre line some way from where it meets the belt
+    position = max(np.arange(0.0, 80.0, 2.0), key=lambda b: (np.abs(renderer.trace(b, [part])[0][:, 2] - 30) < 1e-6).sum())
+    points, _, _ = renderer.trace(position, [part])
+    lit_top = np.abs(points[:, 2] - 30.0) < 1e-6
+    assert lit_top.sum() > 100
+    # no lit point inside the part's footprint below its top (the sheet cannot reach under it)
+    inside = np.hypot(points[:, 0], points[:, 1] - 30.0) < 14.9
+    assert np.all(points[inside, 2] > 29.9)
+    # the sheet on the belt is broken where the part shadows it
+    belt = points[np.abs(points[:, 2]) < 1e-6]
+    gaps = np.diff(np.sort(belt[:, 0]))
+    assert gaps.max() > 25.0
+
+
+def test_builder_refuses_frames_of_another_size(calib):
+    builder = ScanBuilder(calib)
+    with pytest.raises(ValueError, match="image_size"):
+        builder.add_frame(np.zeros((240, 376), np.uint8), 0)
+    with pytest.raises(ValueError, match="add frames"):
+        builder.heightmap()
