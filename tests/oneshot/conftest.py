@@ -2,16 +2,12 @@
 
 import itertools
 
-import cv2
-import numpy as np
 import pytest
 
 from stripeline.edge.oneshot.colours import ColourError, ColourStats, merge_stats, sample_points, select_colours
 from stripeline.edge.oneshot.model import nominal_rig
 from stripeline.edge.oneshot.pattern import debruijn_pattern, paper_pattern
 from stripeline.sim.oneshot_render import Plane, Scene, render_colour_trials
-
-cv2.setNumThreads(1)
 
 
 @pytest.fixture(scope="session")
@@ -47,7 +43,3 @@ def paper_pat(colours):
 @pytest.fixture(scope="session")
 def db_pat(colours):
     return debruijn_pattern(colours, n=3)
-
-
-def pytest_configure(config):
-    np.seterr(all="ignore")
