@@ -73,11 +73,16 @@ class Calibration:
         """Build and validate; `require` lists the fields this use cannot do without."""
         if not isinstance(data, dict):
             raise CalibrationError(f"{source}: expected a JSON object at the top level")
-        for name in set(require) | set(CAMERA_FIELDS):
-            if data.get(name) is None:
-                raise CalibrationError(
-                    f"{source}: required field '{name}' is missing; run the matching "
-                    f"'stripeline calibrate' step or add it by hand (see docs/calibration.md)")
+        # Name every missing field, in a fixed order, so one run of the message says all that is to do.
+        missing = [name for name in dict.fromkeys(CAMERA_FIELDS + tuple(require)) if data.get(name) is None]
+        if missing:
+            steps = {"laser_plane": "laser-plane", "belt_plane": "belt", "motion_per_count": "motion"}
+            todo = sorted({steps.get(name, "camera") for name in missing})
+            fields = ", ".join(f"'{name}'" for name in missing)
+            raise CalibrationError(
+                f"{source}: required field{'s' if len(missing) > 1 else ''} {fields} "
+                f"{'are' if len(missing) > 1 else 'is'} missing; run 'stripeline calibrate "
+                f"{' / '.join(todo)}' or add {'them' if len(missing) > 1 else 'it'} by hand (see docs/calibration.md)")
 
         image_size = _vector(data, "image_size", 2, source)
         if not all(v > 0 and float(v).is_integer() for v in image_size):

@@ -128,6 +128,8 @@ def calibrate_camera(detections: list[Detection], model: str = "brown", *, fix_a
     else:
         data = {"image_size": list(image_size), "camera_matrix": k.tolist(), "dist_coeffs": dist.tolist()}
     calib = Calibration.from_dict(data, require=())
+    # The later steps read the focal-length uncertainty from here (the CLI adds the rest of the report).
+    calib.quality["camera"] = {"f_rel_sigma": float(sigma[0] / calib.camera_matrix[0, 0])}
     per_view = []
     for d, r, t, tilt in zip(views, rvecs, tvecs, tilts):
         rot, _ = cv2.Rodrigues(np.asarray(r, dtype=np.float64))
