@@ -71,6 +71,12 @@ def station(seed: int) -> None:
             ang, off = plane_err(plane, truth["laser_plane"])
             print(f"  laser plane ({label}): angle err {ang:.4f} deg, offset at the working point {off:+.4f} mm, "
                   f"residual RMS {rep['residual_rms_mm']:.4f} mm, {rep['points']} points, {t / len(pairs) * 1000:.0f} ms/view")
+        (plane, rep), _ = timed(lambda: calibrate_laser_plane([(root / a, root / b) for a, b in files["laser"]], board,
+                                                              cal, pattern_model=True))
+        ang, off = plane_err(plane, truth["laser_plane"])
+        pm_cam = calibrate_camera(dets, pattern_model=True).calibration.camera_matrix
+        print(f"  with --pattern-model: laser plane angle err {ang:.4f} deg, offset {off:+.4f} mm; camera fx err "
+              f"{100 * (pm_cam[0, 0] / kt[0, 0] - 1):+.4f} %")
         (motion, rep), _ = timed(lambda: calibrate_motion([root / f for f in files["motion"]], truth["counts"], board, cal))
         mt = np.asarray(truth["motion_per_count"])
         print(f"  motion: {np.linalg.norm(motion) * 1000:.4f} um/count (truth {np.linalg.norm(mt) * 1000:.4f}), err "
