@@ -129,3 +129,11 @@ def test_iti_laser_found_without_laser_off_image(iti):
         rms, inliers, total = straightness_mm(line_centres(laser_signal(on), mask), homography)
         assert inliers > 240 and inliers >= 0.85 * total
         assert rms < 0.15
+
+
+def test_progress_goes_to_stderr_and_the_report_to_stdout(stereo_left, tmp_path, capsys):
+    assert main(["calibrate", "camera", *map(str, stereo_left[:4]), "--board", "chessboard:9x6:25",
+                 "--out", str(tmp_path / "c.json")]) == 0
+    captured = capsys.readouterr()
+    assert "detecting chessboard in left01.jpg (1/4)" in captured.err
+    assert captured.out.startswith("camera (brown, chessboard:9x6:25): RMS") and "coverage" in captured.out
