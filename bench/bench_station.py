@@ -158,13 +158,16 @@ def live(seconds: float, port: int) -> None:
                 t_tail = float(np.interp(tail_travel, x_log, t_log))
                 latencies.append((t_recv - t_tail) * 1e3)
         lat = np.array(latencies)
+        load = os.getloadavg()[0]
+        print(f"live: machine load average {load:.1f} on {os.cpu_count()} cores during the run")
         print(f"live: {len(got)} parts in {wall:.0f} s = {len(got) / wall * 60:.1f} parts/min at "
               f"{snap['speed_mm_s']:.0f} mm/s ({right} right class); frames {c.frames_captured}, dropped "
               f"{c.dropped_capture}/{c.dropped_processing}, rejects {c.rejects_scheduled}, late {c.rejects_late}")
         if lat.size:
             print(f"live: latency part tail leaves the laser line -> part on Zenoh: median {np.median(lat):.0f} ms, "
-                  f"p95 {np.percentile(lat, 95):.0f} ms, max {lat.max():.0f} ms (includes waiting for the sheet to clear "
-                  f"the tallest possible top, {demo.station.pipeline.ready_delay_counts / scene.counts_per_mm:.0f} mm of belt)")
+                  f"p95 {np.percentile(lat, 95):.0f} ms, max {lat.max():.0f} ms (window padding, two clear profiles, "
+                  f"trigger reports over the emulated UART, cut, store, Zenoh); daemon frame->stored max "
+                  f"{c.max_latency_ms:.0f} ms")
         print(f"live: daemon processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core; "
               f"MCU link {cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "
               f"simulation: renderer {c.cpu_capture_s / wall * 100:.1f} %, "
