@@ -3,8 +3,8 @@
  * Pass 1 streams the frame row by row (contiguous, vectorised by the compiler) into the maximum of
  * each block of 4 rows (16-bit, so the later passes vectorise in one lane width). Pass 2 finds each
  * column's brightest block, then the peak row inside it; pass 3 the brightest block outside the stripe's
- * window (a rival stripe); pass 4 fits each column's window: background = darker window end, CoG,
- * three-point log-parabola, widths, quality.
+ * window (a rival stripe); pass 4 fits all windows column-parallel (gathered into rows, so the
+ * arithmetic vectorises): background = darker window end, CoG, three-point log-parabola, widths, quality.
  * Built by stripeline/edge/laser/native.py with the system's gcc; peaks.py is the fallback.
  */
 #include <math.h>
@@ -81,7 +81,7 @@ static int NAME(const T *img, int h, int stride, int c, int p, const sl_params *
 int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, float *__restrict pos,  \
          float *__restrict quality, uint16_t *__restrict colmax, uint16_t *__restrict best,              \
          uint16_t *__restrict lo, uint16_t *__restrict hi, uint16_t *__restrict blocks,                  \
-         uint16_t *__restrict rival, uint16_t *__restrict rival_block) {                                 \
+         uint16_t *__restrict rival, uint16_t *__restrict rival_block, float *__restrict fwork) {        \
     int nb = (h + BLOCK - 1) / BLOCK, k = q->k;                                                         \
     if (k < 1 || 2 * k + 1 > 64 || h < 2 * k + 3) return -1;                                            \
     init_log_table();                                                                                   \
@@ -131,37 +131,77 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
             rival[c] = better ? v : rival[c];                                                           \
         }                                                                                               \
     }                                                                                                   \
-    /* pass 4: fit each column's window */                                                              \
+    /* pass 4: fit every column's window, column-parallel (structure of arrays, so it vectorises):  \
+       gather the window rows, then background, CoG, log-parabola, widths and quality per column */  \
+    int n_win = 2 * k + 1;                                                                              \
+    float *__restrict win = fwork, *__restrict bgv = fwork + (size_t)n_win * w;                         \
+    float *__restrict tot = bgv + w, *__restrict mo1 = tot + w, *__restrict mo2 = mo1 + w;              \
+    float *__restrict top = mo2 + w;                                                                    \
+    for (int j = 0; j < n_win; j++) {                                                                   \
+        float *__restrict wj = win + (size_t)j * w;                                                     \
+        for (int c = 0; c < w; c++) wj[c] = (float)img[(size_t)((int)pos[c] - k + j) * stride + c];     \
+    }                                                                                                   \
     for (int c = 0; c < w; c++) {                                                                       \
-        float centre, contrast, bg;                                                                     \
-        int p = (int)pos[c];                                                                            \
-        int clean = FIT(img, h, stride, c, p, q, &centre, &contrast, &bg);                              \
-        float ratio = contrast > 0.f ? ((float)rival[c] - bg) / contrast : 1.f;                         \
-        if (ratio < 0.f) ratio = 0.f;                                                                   \
-        float strength = contrast / (4.f * q->min_level);                                               \
-        if (strength > 1.f) strength = 1.f;                                                             \
-        if (clean && ratio <= q->reflection_ratio) {                                                    \
-            pos[c] = centre;                                                                            \
-            quality[c] = (1.f - ratio) * strength;                                                      \
-        } else if (clean && q->double_mode != 0) {                                                      \
-            /* double stripe: the rival's own peak row inside its block, then its fit */                \
-            int b0 = rival_block[c] * BLOCK, top = b0;                                                  \
-            T bv = 0;                                                                                   \
-            for (int r = b0; r < b0 + BLOCK && r < h; r++) {                                            \
-                T v = img[(size_t)r * stride + c];                                                      \
-                if (v > bv) { bv = v; top = r; }                                                        \
-            }                                                                                           \
-            float other, ocontrast, obg;                                                                \
-            int oclean = FIT(img, h, stride, c, top, q, &other, &ocontrast, &obg);                      \
-            int take = oclean && (q->double_mode == 1 ? other < centre : other > centre);              \
-            float kept = take ? ocontrast : contrast;                                                   \
-            float s2 = kept / (4.f * q->min_level);                                                     \
-            pos[c] = take ? other : centre;                                                             \
-            quality[c] = 0.5f * (s2 > 1.f ? 1.f : s2);                                                  \
-        } else {                                                                                        \
-            pos[c] = NAN;                                                                               \
-            quality[c] = 0.f;                                                                           \
+        float a = win[c], b = win[(size_t)(n_win - 1) * w + c];                                         \
+        bgv[c] = a < b ? a : b; tot[c] = 0.f; mo1[c] = 0.f; mo2[c] = 0.f; top[c] = 0.f;                 \
+    }                                                                                                   \
+    for (int j = 0; j < n_win; j++) {                                                                   \
+        const float *__restrict wj = win + (size_t)j * w;                                               \
+        float o = (float)(j - k);                                                                       \
+        for (int c = 0; c < w; c++) {                                                                   \
+            float v = wj[c], sg = v - bgv[c];                                                           \
+            sg = sg > 0.f ? sg : 0.f;                                                                   \
+            tot[c] += sg; mo1[c] += sg * o; mo2[c] += sg * o * o;                                       \
+            top[c] = v > top[c] ? v : top[c];                                                           \
         }                                                                                               \
+    }                                                                                                   \
+    const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;       \
+    const float *__restrict wc = win + (size_t)(k + 1) * w;                                             \
+    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;         \
+    int doubles = 0;                                                                                    \
+    for (int c = 0; c < w; c++) {                                                                       \
+        float bg = bgv[c], total = tot[c];                                                              \
+        float cog = total > 0.f ? mo1[c] / total : 0.f;                                                 \
+        float sigma2 = total > 0.f ? mo2[c] / total - cog * cog : 0.f;                                  \
+        float sa = wa[c] - bg, sb = wb[c] - bg, sc = wc[c] - bg;                                        \
+        float la = log_signal(sa), lb = log_signal(sb), lc = log_signal(sc);                            \
+        float denom = la - 2.f * lb + lc;                                                               \
+        float gauss = denom != 0.f ? 0.5f * (la - lc) / denom : 0.f;                                    \
+        float raw_denom = log_raw(wa[c]) - 2.f * log_raw(wb[c]) + log_raw(wc[c]);                       \
+        float width2 = raw_denom < 0.f ? -1.f / raw_denom : sigma2;                                     \
+        int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[c] < q->saturation && sa > 0.f &&     \
+                        sc > 0.f && sigma2 <= gmax2;                                                    \
+        float contrast = top[c] - bg;                                                                   \
+        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2;                         \
+        float ratio = contrast > 0.f ? ((float)rival[c] - bg) / contrast : 1.f;                         \
+        ratio = ratio < 0.f ? 0.f : ratio;                                                              \
+        float strength = contrast / (4.f * q->min_level);                                               \
+        strength = strength > 1.f ? 1.f : strength;                                                     \
+        int single = clean && ratio <= q->reflection_ratio;                                             \
+        doubles |= clean && !single;                                                                    \
+        tot[c] = clean && !single ? 1.f : 0.f;  /* reuse: marks a double stripe */                      \
+        pos[c] = single ? pos[c] + (use_gauss ? gauss : cog) : (clean ? pos[c] + (use_gauss ? gauss : cog) : NAN); \
+        quality[c] = single ? (1.f - ratio) * strength : 0.f;                                           \
+        mo2[c] = contrast;  /* reuse: kept for the double stripes */                                    \
+    }                                                                                                   \
+    /* double stripes (few columns): reject, or fit the rival too and keep the requested side */       \
+    for (int c = 0; doubles && c < w; c++) {                                                            \
+        if (tot[c] == 0.f) continue;                                                                    \
+        if (q->double_mode == 0) { pos[c] = NAN; quality[c] = 0.f; continue; }                          \
+        float centre = pos[c], contrast = mo2[c];                                                       \
+        int b0 = rival_block[c] * BLOCK, peak_row = b0;                                                 \
+        T bv = 0;                                                                                       \
+        for (int r = b0; r < b0 + BLOCK && r < h; r++) {                                                \
+            T v = img[(size_t)r * stride + c];                                                          \
+            if (v > bv) { bv = v; peak_row = r; }                                                       \
+        }                                                                                               \
+        float other, ocontrast, obg;                                                                    \
+        int oclean = FIT(img, h, stride, c, peak_row, q, &other, &ocontrast, &obg);                     \
+        int take = oclean && (q->double_mode == 1 ? other < centre : other > centre);                  \
+        float kept = take ? ocontrast : contrast;                                                       \
+        float s2 = kept / (4.f * q->min_level);                                                         \
+        pos[c] = take ? other : centre;                                                                 \
+        quality[c] = 0.5f * (s2 > 1.f ? 1.f : s2);                                                      \
     }                                                                                                   \
     return 0;                                                                                           \
 }
@@ -175,10 +215,11 @@ DEFINE_PEAKS(sl_peaks_u16, fit_u16, uint16_t)
 #define DEFINE_BATCH(NAME, ONE, T)                                                                    \
 int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
          float *pos, float *quality, uint16_t *colmax, uint16_t *best, uint16_t *lo, uint16_t *hi,    \
-         uint16_t *blocks, uint16_t *rival, uint16_t *rival_block) {                                  \
+         uint16_t *blocks, uint16_t *rival, uint16_t *rival_block, float *fwork) {                    \
     for (int i = 0; i < n; i++) {                                                                     \
         int status = ONE(img + (size_t)i * frame_stride, h, w, stride, q, pos + (size_t)i * w,        \
-                         quality + (size_t)i * w, colmax, best, lo, hi, blocks, rival, rival_block);  \
+                         quality + (size_t)i * w, colmax, best, lo, hi, blocks, rival, rival_block,   \
+                         fwork);                                                                      \
         if (status != 0) return status;                                                               \
     }                                                                                                 \
     return 0;                                                                                         \

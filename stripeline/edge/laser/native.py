@@ -87,7 +87,7 @@ def load():
             for name in ("sl_peaks_batch_u8", "sl_peaks_batch_u16"):
                 func = getattr(lib, name)
                 func.restype = ci
-                func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp] + [vp] * 7
+                func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp] + [vp] * 8
         except OSError as exc:
             lib, why = None, str(exc)
     _LOADED["lib"], _LOADED["why"] = lib, why
@@ -108,7 +108,8 @@ class NativePeaks:
         n_blocks = (height + 3) // 4
         # work buffers: column max, best block, window's first/last block, block maxima, rival, its block
         self._buffers = [np.empty(width, np.uint16) for _ in range(4)] + [np.empty((n_blocks, width), np.uint16)] \
-            + [np.empty(width, np.uint16) for _ in range(2)]
+            + [np.empty(width, np.uint16) for _ in range(2)] \
+            + [np.empty((2 * int(params.half_window) + 1 + 5) * width, np.float32)]  # the window fits' rows
         self._work = [a.ctypes.data for a in self._buffers]
         self._params_ptr = ctypes.addressof(self.params)
 
