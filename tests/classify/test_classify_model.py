@@ -55,7 +55,7 @@ def test_exported_graph_passes_checker_and_matches_numpy(toy_model, model_file):
 
 
 def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
-    _, x, _ = toy_model
+    _, x, y = toy_model
     runner = OnnxClassifier(model_file)
     odd = x[0].copy()
     odd[FEATURE_NAMES.index("top_plane_rms_mm")] = 3.0  # a curved top, unlike any planar one seen
@@ -63,10 +63,16 @@ def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
     assert prediction.class_name == "unknown"
     assert prediction.nearest_class == "flat"
     assert "top_plane_rms_mm" in prediction.reason
-    between = x[0].copy()  # halfway between flat and low-slope: not sure enough
-    between[FEATURE_NAMES.index("top_range_mm")] = 4.2
-    between[FEATURE_NAMES.index("plane_range_mm")] = 4.2 * 1.15
-    assert runner.predict(between)[0].class_name == "unknown"
+    # From the flattest low-slope part down to the steepest flat one: the answer goes from one class to
+    # the other through a band where the model is not sure enough, never straight across.
+    walk = np.repeat(x[y == 1][np.argmin(x[y == 1, 2])][None], 200, axis=0)
+    top = np.linspace(x[y == 1, 2].min(), x[y == 0, 2].max(), 200)
+    walk[:, FEATURE_NAMES.index("top_range_mm")] = top
+    walk[:, FEATURE_NAMES.index("plane_range_mm")] = top * 1.15
+    walk[:, FEATURE_NAMES.index("fill_ratio")] = walk[:, 1] / (walk[:, 1] + top / 2)
+    said = [p.class_name for p in runner.predict(walk)]
+    changes = [said[0]] + [b for a, b in zip(said, said[1:]) if b != a]
+    assert changes == ["low-slope", "unknown", "flat"]
 
 
 def test_model_id_follows_file_content(toy_model, tmp_path):

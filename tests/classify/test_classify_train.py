@@ -1,0 +1,78 @@
+"""`stripeline train` on a recording: labelled by truth.json or labels.csv, reproducible, bad labels refused."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from stripeline.cli import main
+from stripeline.edge.learn.onnx_classifier import OnnxClassifier
+from stripeline.edge.learn.synthetic import UNSEEN_SIZES, lay_out, random_part
+from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
+
+CLASSES = ("flat", "low-slope", "steep-slope")
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(77)
+    parts = lay_out([random_part(rng, CLASSES[i % 3], UNSEEN_SIZES) for i in range(6)], rng)
+    root = tmp_path_factory.mktemp("train") / "rec"
+    truth = write_scan(root, paper_calibration(), parts, BeltMotion(speed_mm_s=45.0, wobble=0.2, seed=8), seed=8)
+    return root, truth
+
+
+def _copy_with_labels(recording, tmp_path, labels_text):
+    """A second view of the recording (frames shared) with a labels.csv beside it."""
+    root = tmp_path / "labelled"
+    root.mkdir()
+    (root / "frames").symlink_to(recording / "frames")
+    for name in ("frames.csv", "calibration.json", "recording.json"):
+        shutil.copy(recording / name, root / name)
+    (root / "labels.csv").write_text(labels_text)
+    return root
+
+
+def test_train_from_truth_is_reproducible_and_reports(recording, tmp_path, capsys):
+    root, truth = recording
+    args = ["train", "--recordings", str(root), "--seed", "3", "--held-out", "0.5", "--quiet"]
+    assert main(args + ["--out", str(tmp_path / "a.onnx"), "--report", str(tmp_path / "a.json")]) == 0
+    out = capsys.readouterr().out
+    assert "model: held-out accuracy" in out and "rules: held-out accuracy" in out
+    assert main(args + ["--out", str(tmp_path / "b.onnx")]) == 0
+    assert (tmp_path / "a.onnx").read_bytes() == (tmp_path / "b.onnx").read_bytes()
+    report = json.loads((tmp_path / "a.json").read_text())
+    assert report["train_parts"] == 3 and report["held_out_parts"] == 3
+    for who in ("model", "rules"):
+        matrix = np.array(report[who]["confusion"])
+        assert matrix.shape == (3, 4)
+        assert matrix.sum(axis=1).tolist() == [1, 1, 1]  # one held-out part of each true class
+        assert report[who]["accuracy"] == pytest.approx(np.trace(matrix[:, :3]) / 3)
+    assert report["onnx_disagreements"] == 0
+    runner = OnnxClassifier(tmp_path / "a.onnx")
+    assert runner.classes == list(CLASSES) and runner.model_id == report["model_id"]
+    assert sorted(p["class"] for p in truth["parts"]) == sorted(CLASSES * 2)
+
+
+def test_labels_file_overrides_truth_and_is_checked(recording, tmp_path, capsys):
+    root, _ = recording
+    labelled = _copy_with_labels(root, tmp_path, "id,class\n1,flat\n2,round\n")
+    assert main(["train", "--recordings", str(labelled), "--out", str(tmp_path / "m.onnx"), "--quiet"]) == 1
+    assert "labels ['round'] are not classes of the recipe" in capsys.readouterr().err
+    (labelled / "labels.csv").write_text("id,class\n1,flat\nsix,flat\n")
+    assert main(["train", "--recordings", str(labelled), "--out", str(tmp_path / "m.onnx"), "--quiet"]) == 1
+    assert "labels.csv: row 3: part id must be a whole number" in capsys.readouterr().err
+    (labelled / "labels.csv").write_text("id,class\n1,flat\n2,flat\n3,low-slope\n")
+    assert main(["train", "--recordings", str(labelled), "--out", str(tmp_path / "m.onnx"), "--quiet"]) == 1
+    assert "['low-slope', 'steep-slope'] have fewer than 2 labelled parts" in capsys.readouterr().err
+    assert not (tmp_path / "m.onnx").exists()
+
+
+def test_train_options_are_checked(tmp_path, capsys):
+    assert main(["train", "--synthetic", "5", "--out", str(tmp_path / "m.onnx")]) == 1
+    assert "render at least 18 parts" in capsys.readouterr().err
+    assert main(["train", "--synthetic", "30", "--out", str(tmp_path / "m.bin")]) == 1
+    assert "name the model file *.onnx" in capsys.readouterr().err
