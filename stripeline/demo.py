@@ -139,11 +139,15 @@ class DemoRun:
     """Emulated MCU + renderer camera + edge daemon, as a context manager (tests use it directly).
 
     `realtime=False` lets the simulation run as fast as s51 and the renderer allow: the trigger callback then
-    waits for the camera instead of dropping exposures (simulated time simply runs slower)."""
+    waits for the camera instead of dropping exposures (simulated time simply runs slower); `wait_for_camera`
+    asks for that waiting in real-time runs too."""
 
     def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
-                 connect=(), mode="peer", on_part=None, record_to=None) -> None:
+                 connect=(), mode="peer", on_part=None, record_to=None, wait_for_camera: bool | None = None) -> None:
         self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
+        # the plant waits for the camera (simulated time slows) instead of losing exposures: always off the
+        # wall clock, and in tests on a loaded machine, where drops would test the machine, not the station
+        self.wait_for_camera = (not realtime) if wait_for_camera is None else wait_for_camera
         self.listen, self.connect, self.mode, self.on_part = listen, connect, mode, on_part
         self.record_to = record_to
 
@@ -152,7 +156,7 @@ class DemoRun:
         from .edge.daemon.station import Station
         from .sim.hil import EmulatedMcu
 
-        self.source = RenderedSource(self.scene.render, queue_size=32, block=not self.realtime)
+        self.source = RenderedSource(self.scene.render, queue_size=32, block=self.wait_for_camera)
         self.mcu = EmulatedMcu(self.scene.scenario, realtime=self.realtime,
                                on_trigger=lambda k, count, belt_mm: self.source.trigger(k, belt_mm, None))
         self.mcu.start()

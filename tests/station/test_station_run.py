@@ -34,7 +34,8 @@ def test_whole_run_over_the_emulated_mcu(tmp_path):
     got = []
     sub = host.declare_subscriber("stripeline/demo1/part", lambda s: got.append(json.loads(s.payload.to_string())))
     try:
-        with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"]) as demo:
+        with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"],
+                     wait_for_camera=True) as demo:
             last = len(specs) - 1
             # until the last part's centre is past the diverter (its reject, if any, has fired)
             done = lambda: scene.part_centre_at(last, demo.mcu.snapshot()["belt_mm"]) > scene.geometry.diverter_mm + 5
@@ -61,7 +62,7 @@ def test_whole_run_over_the_emulated_mcu(tmp_path):
         centre = scene.part_centre_at(2, pulse.belt_mm)
         assert abs(centre - scene.geometry.diverter_mm) < 1.0, (centre, pulse)
         assert abs(pulse.count - got[2]["reject_at"]) <= 1
-        assert counters.rejects_late == 0
+        assert counters.rejects_late == 0 and counters.dropped_capture == 0
         # frames are accounted for: processed, or counted as dropped (visible), never silently lost
         assert counters.frames_captured == counters.frames_processed + counters.dropped_capture + counters.dropped_processing
     finally:
@@ -80,7 +81,8 @@ def test_a_live_session_recorded_replays_to_the_same_parts(tmp_path):
     scene = DemoScene(specs=specs, seed=6, geometry=DemoGeometry(speed_mm_s=40.0))
     rec_dir = tmp_path / "rec"
     (tmp_path / "live").mkdir()
-    with DemoRun(scene, tmp_path / "live", realtime=True, listen=["tcp/127.0.0.1:17462"], record_to=rec_dir) as demo:
+    with DemoRun(scene, tmp_path / "live", realtime=True, listen=["tcp/127.0.0.1:17462"], record_to=rec_dir,
+                 wait_for_camera=True) as demo:
         done = lambda: scene.part_centre_at(len(specs) - 1, demo.mcu.snapshot()["belt_mm"]) > scene.geometry.laser_mm + 40
         assert wait_for(done, timeout=120, step=0.2)
         demo.station.daemon.cmd_stop({})

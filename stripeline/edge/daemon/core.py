@@ -88,6 +88,7 @@ class EdgeDaemon:
         self._speed = collections.deque(maxlen=64)    # (t_s, count) for the belt speed
         self._last_encoder = 0
         self._last_processed = 0
+        self._beat = time.monotonic()
         self.running = False
         self.finished = threading.Event()      # the source ran out (a recording replayed to its end)
         self.results: list[PartResult] = []
@@ -197,9 +198,16 @@ class EdgeDaemon:
         value = self.interp.count_at(frame.t_us)
         return None if value is None else int(value)
 
+    def healthy(self) -> bool:
+        """The processing thread is alive and went round its loop within the last second (the heartbeat
+        to the MCU depends on it: a hung daemon must stop the belt)."""
+        t = self._threads[1] if len(self._threads) > 1 else None
+        return t is not None and t.is_alive() and time.monotonic() - self._beat < 1.0
+
     def _process_loop(self) -> None:
         waiting: collections.deque = collections.deque()   # frames whose trigger report has not arrived yet
         while True:
+            self._beat = time.monotonic()
             try:
                 frame = self._frames.get(timeout=0.05)
             except queue.Empty:

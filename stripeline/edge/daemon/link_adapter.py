@@ -28,12 +28,15 @@ class McuAdapter:
         self._clock_offset: float | None = None    # host monotonic s minus MCU uptime s (minimum seen)
         self.rejects_refused = 0
         self.recoveries = 0
+        self.missed_heartbeats = 0
         self._last_recover = 0.0
         self.lost = {"event": 0, "trigger": 0}
 
     @classmethod
     def open(cls, url: str, config) -> "McuAdapter":
-        # the firmware stops the belt 400 ms after the last heartbeat: send them well inside that
+        # The heartbeat is the daemon's, not the link's: it is sent only while the processing thread is alive
+        # and turning, so a hung daemon stops the belt (no part passes uninspected). The firmware stops the
+        # belt 400 ms after the last one; until the daemon attaches, the link's own heartbeat keeps it alive.
         link = McuLink(url, heartbeat_s=min(config.heartbeat_s, 0.15))
         adapter = cls(link, config)
         link.on_event = adapter._on_event
@@ -58,11 +61,15 @@ class McuAdapter:
             self._deliver(item)
         self._thread = threading.Thread(target=self._poll_status, name="mcu-status", daemon=True)
         self._thread.start()
+        self.link.auto_heartbeat = False
+        self._hb_thread = threading.Thread(target=self._heartbeat, name="mcu-heartbeat", daemon=True)
+        self._hb_thread.start()
 
     def detach(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2)
+        for t in (self._thread, getattr(self, "_hb_thread", None)):
+            if t is not None:
+                t.join(2)
         with self._lock:
             self.daemon = None
 
@@ -84,7 +91,7 @@ class McuAdapter:
         h = self.link.hello_info
         st = self.link.last_status
         return {"url": self.link.url, "firmware": f"{h.banner} {h.fw_version[0]}.{h.fw_version[1]}" if h else None,
-                "link": dict(self.link.stats), "rejects_refused": self.rejects_refused, "recoveries": self.recoveries, "lost": dict(self.lost),
+                "link": dict(self.link.stats), "rejects_refused": self.rejects_refused, "recoveries": self.recoveries, "heartbeats_withheld": self.missed_heartbeats, "lost": dict(self.lost),
                 "motor_on": bool(st.motor_on) if st else None, "faults_latched": st.faults if st else None,
                 "rejects_pending": st.rejects_pending if st else None, "rejects_fired": st.rejects_fired if st else None}
 
@@ -124,6 +131,18 @@ class McuAdapter:
             if item.kind == "event":
                 d.on_fault(f"an MCU event (seq {item.seq}) was lost: a gate edge may be missing")
 
+    def _heartbeat(self) -> None:
+        period = min(self.config.heartbeat_s, 0.15)
+        while not self._stop.wait(period):
+            d = self.daemon
+            if d is None or not d.healthy():
+                self.missed_heartbeats += 1      # on purpose: the MCU will stop the belt
+                continue
+            try:
+                self.link.heartbeat()
+            except McuError as exc:
+                log.warning("heartbeat not answered: %s", exc)
+
     def _poll_status(self) -> None:
         last_uptime = None
         while not self._stop.wait(0.02):
@@ -141,7 +160,7 @@ class McuAdapter:
             d.on_count(t_us, st.count + self.link.count_offset)
             d.counters.serial_errors = (st.crc_errors + st.framing_errors + st.overruns
                                         + self.link.decoder.crc_errors + self.link.decoder.framing_errors)
-            if st.faults & 1 and d.running and self.config.auto_recover and now - self._last_recover > 2.0:
+            if st.faults & 1 and d.running and d.healthy() and self.config.auto_recover and now - self._last_recover > 2.0:
                 self._recover(d)
 
     def _recover(self, d) -> None:
