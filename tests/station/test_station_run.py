@@ -105,3 +105,24 @@ def test_a_live_session_recorded_replays_to_the_same_parts(tmp_path):
     for a, b in zip(live, replayed):
         assert abs(a["max_height_mm"] - b["max_height_mm"]) < 0.05
         assert abs(a["centre_count"] - b["centre_count"]) <= 2
+
+
+def test_a_hung_daemon_stops_the_belt_and_it_restarts_when_it_recovers(tmp_path):
+    """The heartbeat to the MCU follows the processing thread: if processing hangs, the firmware's 400 ms
+    failsafe stops the belt (nothing passes uninspected); when processing turns again, the belt restarts."""
+    import threading as th
+
+    scene = DemoScene(specs=[FLAT, LOW], seed=7, geometry=DemoGeometry(speed_mm_s=40.0))
+    with DemoRun(scene, tmp_path, realtime=True, listen=["tcp/127.0.0.1:17466"], wait_for_camera=True) as demo:
+        daemon = demo.station.daemon
+        assert wait_for(lambda: daemon.counters.frames_processed > 20 and demo.mcu.snapshot()["motor_on"], 60)
+        release = th.Event()
+        original = daemon.pipeline.add_frame
+        daemon.pipeline.add_frame = lambda image, encoder: (release.wait(20), original(image, encoder))[1]
+        assert wait_for(lambda: not demo.mcu.snapshot()["motor_on"], 20), "the belt kept running under a hung daemon"
+        assert wait_for(lambda: demo.mcu.snapshot()["speed_mm_s"] < 1.0, 10)
+        assert any("heartbeat" in f for f in daemon.faults)
+        release.set()
+        daemon.pipeline.add_frame = original
+        assert wait_for(lambda: demo.mcu.snapshot()["motor_on"] and demo.mcu.snapshot()["speed_mm_s"] > 10, 30)
+        assert demo.station.mcu.recoveries >= 1
