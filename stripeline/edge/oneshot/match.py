@@ -166,16 +166,12 @@ def debruijn_votes(st: Stripes, pattern: Pattern, max_gap_factor: float = 2.5):
         j_list.append(pos[good] + m)
     seg = np.concatenate(seg_list)
     jv = np.concatenate(j_list)
-    rv = np.concatenate([start[good] + m for m in range(n)])
-    # Each run's own reading: the stripe most of its windows name (ties: the lower index).
+    # Each run's own reading: the window centred on it where there is one, else another.
     run_j = np.full(N, -1)
-    if len(rv):
-        J0 = len(pattern)
-        keys, cnt0 = np.unique(rv.astype(np.int64) * J0 + jv, return_counts=True)
-        o = np.lexsort((-cnt0, keys // J0))
-        kr = keys[o] // J0
-        first = np.concatenate([[True], kr[1:] != kr[:-1]])
-        run_j[kr[first]] = keys[o][first] % J0
+    for m in [n // 2] + [m for m in range(n) if m != n // 2]:
+        r = start[good] + m
+        free = run_j[r] < 0
+        run_j[r[free]] = pos[good][free] + m
     keep = seg >= 0
     seg, jv = seg[keep], jv[keep]
     J = len(pattern)
