@@ -183,8 +183,10 @@ def main() -> int:
     ap.add_argument("--parts", type=int, default=9, help="parts in the capacity recording")
     ap.add_argument("--live-s", type=float, default=60.0, help="seconds of the live demo run")
     ap.add_argument("--skip-live", action="store_true")
+    ap.add_argument("--skip-capacity", action="store_true")
     args = ap.parse_args()
-    capacity(args.parts, 17490)
+    if not args.skip_capacity:
+        capacity(args.parts, 17490)
     if not args.skip_live:
         live(args.live_s, 17491)
     return 0
