@@ -46,7 +46,7 @@ extern uint16_t host_encoder;
 
 /* Blocking UART transmit of one byte (the tick interrupt keeps running meanwhile). */
 #ifdef __SDCC_mcs51
-extern volatile uint8_t hal_tx_idle;  /* set by the UART interrupt on TI */
+extern volatile __bit hal_tx_idle;  /* set by the UART interrupt on TI */
 #define HAL_UART_TX(b) do { while (!hal_tx_idle) ; hal_tx_idle = 0; SBUF = (b); } while (0)
 #else
 void host_uart_tx(uint8_t b);

@@ -25,25 +25,26 @@ static volatile uint8_t rx_state;
 #define RX_BAD 0x02     /* framing error in this frame: drop it at the next END */
 #define RX_READY 0x04
 
-static uint8_t last_seq;        /* seq of the last executed command (0: none since reset) */
+static uint8_t last_seq;        /* seq of the newest command (0: none since reset) */
+static uint8_t last_err;        /* and its answer, repeated to a retransmission */
 static uint8_t ev_sent;         /* seq of the next event to transmit */
 static uint8_t trig_sent;       /* low byte of the last trigger k transmitted */
 static uint16_t tx_crc;
 static uint32_t txv;            /* value being transmitted (saves every sender a local) */
-static uint8_t tx_n;            /* bytes of txv left to send */
 
 void link_init(void)
 {
     rx_len = 0;
     rx_state = 0;
     last_seq = 0;
+    last_err = 0;
     ev_sent = 0;
     trig_sent = 0;
     link_crc_errors = link_framing_errors = link_overruns = link_dropped = 0;
 }
 
 #ifdef __SDCC_mcs51
-volatile uint8_t hal_tx_idle;
+volatile __bit hal_tx_idle;
 
 void link_uart_isr(void) __interrupt(4)
 {
@@ -108,14 +109,17 @@ static void tx_u8(uint8_t b)
  * an interrupt frame of the tick (11 B) and one of the UART on top of it (7 B) must fit
  * in the 24 B below the bit area. So everything else in the transmit path is a macro. */
 
-/* send the n low bytes of txv, little-endian */
-#define TX_V(n) do { \
-        tx_n = (n); \
-        do { \
-            tx_u8((uint8_t)txv); \
-            txv >>= 8; \
-        } while (--tx_n); \
+/* send the 2 or 4 low bytes of txv, little-endian */
+#define TX_V2() do { \
+        tx_u8((uint8_t)txv); \
+        tx_u8((uint8_t)(txv >> 8)); \
     } while (0)
+#define TX_V4() do { \
+        TX_V2(); \
+        tx_u8((uint8_t)(txv >> 16)); \
+        tx_u8((uint8_t)(txv >> 24)); \
+    } while (0)
+#define TX_V(n) TX_V##n()
 
 #define TX_BEGIN(type_, seq_) do { \
         HAL_UART_TX(SLIP_END);      /* a leading END flushes line noise at the receiver */ \
@@ -154,6 +158,8 @@ static const CODE uint8_t hello[] = {
     HB_TIMEOUT_MS & 0xFF, HB_TIMEOUT_MS >> 8,
     SPEED_WINDOW_MS & 0xFF, SPEED_WINDOW_MS >> 8,
     EVENT_SLOTS, REJECT_SLOTS,
+};
+static const CODE uint8_t banner[] = {
     's', 't', 'r', 'i', 'p', 'e', 'l', 'i', 'n', 'e', '-', 'c', '5', '1',
 };
 
@@ -207,7 +213,7 @@ void link_poll(void)
     if (rx_state & RX_READY) {
         tx_crc = CRC16_INIT;
         for (i = 0; i < rx_len; i++)
-            CRC16_STEP(tx_crc, rx.b[i]);
+            tx_crc = crc16_update(tx_crc, rx.b[i]);
         /* a frame followed by its own CRC leaves the register at 0 */
         if (rx_len < 4 || tx_crc != 0) {
             link_crc_errors++;
@@ -218,9 +224,11 @@ void link_poll(void)
         conv_hb = 0;                /* any valid frame keeps the motor alive */
         err = 0;
         seq = rx.f.seq;
-        /* a retransmission (same seq as the last command executed) is answered again
-         * but not executed twice */
-        i = (seq == last_seq && seq != 0);
+        /* Duplicate filter for the commands that change state (MOTOR, SET_TRIGGER,
+         * SCHEDULE_REJECT, CLEAR_FAULTS): the edge numbers its commands upwards, so a seq
+         * not newer than the last one (mod 256) is a retransmission, or a late copy of a
+         * command the edge gave up on: answered again, never executed again. */
+        i = last_seq && (int8_t)(seq - last_seq) <= 0;
         switch (rx.f.type) {
         case CMD_HELLO:
             reply = R_HELLO;
@@ -262,7 +270,8 @@ void link_poll(void)
             }
             break;
         case CMD_CLEAR_FAULTS:
-            conv_faults = 0;
+            if (!i)
+                conv_faults = 0;
             break;
         case CMD_REPLAY:
             if (rx_len != 4 + 1)
@@ -288,10 +297,17 @@ void link_poll(void)
         default:
             err = E_UNKNOWN_CMD;
         }
-        /* a refused command may be retried with the same seq; heartbeats (sent with seq 0
-         * between commands) leave the duplicate filter alone */
-        if (rx.f.type != CMD_HEARTBEAT)
-            last_seq = err ? 0 : seq;
+        /* the numbering covers every command but heartbeats (seq 0); queries are answered
+         * whatever their seq, a stale state-changing command gets its first answer */
+        if (rx.f.type != CMD_HEARTBEAT) {
+            if (!i) {
+                last_seq = seq;
+                last_err = err;
+            } else if (rx.f.type == CMD_MOTOR || rx.f.type == CMD_SET_TRIGGER ||
+                       rx.f.type == CMD_SCHEDULE_REJECT || rx.f.type == CMD_CLEAR_FAULTS) {
+                err = (seq == last_seq) ? last_err : 0;
+            }
+        }
         /* free the buffer before answering: the answer takes a while, and the next frame
          * may already be on its way (arguments the answer needs are in `arg`) */
         cmd = rx.f.type;
@@ -326,6 +342,9 @@ void link_poll(void)
         TX_BEGIN(MSG_HELLO_R, seq);
         for (i = 0; i < sizeof(hello); i++)
             tx_u8(hello[i]);
+        tx_u8(last_seq);            /* so a new edge session numbers on from here */
+        for (i = 0; i < sizeof(banner); i++)
+            tx_u8(banner[i]);
         TX_END();
         break;
     case R_STATUS:

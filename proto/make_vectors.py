@@ -55,7 +55,7 @@ def main():
 
     hello_payload = bytes([1, 0, P.PROTO_VERSION]) + (11059).to_bytes(2, "little") + \
         P.TICK_HZ.to_bytes(2, "little") + bytes([P.DEBOUNCE_TICKS]) + P.HB_TIMEOUT_MS.to_bytes(2, "little") + \
-        P.SPEED_WINDOW_MS.to_bytes(2, "little") + bytes([P.EVENT_SLOTS, P.REJECT_SLOTS]) + b"stripeline-c51"
+        P.SPEED_WINDOW_MS.to_bytes(2, "little") + bytes([P.EVENT_SLOTS, P.REJECT_SLOTS, 1]) + b"stripeline-c51"
     status0 = (0).to_bytes(4, "little") * 2 + (0).to_bytes(2, "little") + bytes([0x0C, 0, 0, 0]) + \
         (0).to_bytes(2, "little") * 2 + bytes([0, 0, 1, 0, 0, 0, 0])
     f = P.encode_command
@@ -68,13 +68,15 @@ def main():
         ("motor_on", f(P.CMD_MOTOR, 6, True, 200), ack(6, P.CMD_MOTOR), 0, 0, "MOTOR on 200 -> ACK"),
         ("motor_dup", f(P.CMD_MOTOR, 6, True, 200), ack(6, P.CMD_MOTOR), 0, 0,
          "the same seq again (a retry): ACKed again, executed once"),
+        ("motor_stale", f(P.CMD_MOTOR, 4, False, 0), ack(4, P.CMD_MOTOR), 0, 0,
+         "an older seq arriving late (a copy the edge gave up on): not executed (the motor stays on)"),
         ("set_trigger", f(P.CMD_SET_TRIGGER, 7, 50), ack(7, P.CMD_SET_TRIGGER), 0, 0, "SET_TRIGGER 50 -> ACK"),
         ("reject", f(P.CMD_SCHEDULE_REJECT, 8, 100), ack(8, P.CMD_SCHEDULE_REJECT), 0, 0,
          "reject at count 100 -> ACK"),
         ("reject_late", f(P.CMD_SCHEDULE_REJECT, 9, 0), nak(9, P.CMD_SCHEDULE_REJECT, P.E_LATE), 0, 0,
          "reject at count 0 (now) -> NAK E_LATE"),
-        ("reject_far", f(P.CMD_SCHEDULE_REJECT, 0xC0, 0xDBC0), nak(0xC0, P.CMD_SCHEDULE_REJECT, P.E_RANGE), 0, 0,
-         "reject 56256 counts ahead (stuffed seq and count) -> NAK E_RANGE"),
+        ("reject_far", f(P.CMD_SCHEDULE_REJECT, 0x0A, 0xDBC0), nak(0x0A, P.CMD_SCHEDULE_REJECT, P.E_RANGE), 0, 0,
+         "reject 56256 counts ahead (END and ESC in the count, stuffed) -> NAK E_RANGE"),
         ("unknown", P.encode_frame(0x42, 10), nak(10, 0x42, P.E_UNKNOWN_CMD), 0, 0, "command 0x42 -> NAK"),
         ("bad_len", P.encode_frame(P.CMD_MOTOR, 11, b"\x01"), nak(11, P.CMD_MOTOR, P.E_BAD_LEN), 0, 0,
          "MOTOR with one payload byte -> NAK E_BAD_LEN"),

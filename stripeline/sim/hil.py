@@ -161,13 +161,15 @@ class EmulatedMcu:
     """
 
     def __init__(self, scenario: Scenario | None = None, *, firmware=None, quantum_s: float = 0.001,
-                 realtime: bool = False, on_trigger=None, workdir=None, host_script=None):
+                 realtime: bool = False, on_trigger=None, workdir=None, host_script=None,
+                 duration_s: float | None = None):
         if shutil.which("s51") is None:
             raise HilError("s51 is not installed: run `make setup` (Debian package sdcc-ucsim)")
         self.scenario = scenario or Scenario()
         self.firmware = ensure_firmware(firmware)
         self.quantum = quantum_s
         self.realtime = realtime
+        self.duration = duration_s           # stop advancing here (a run of fixed length)
         self.on_trigger = on_trigger
         self.plant = Plant(self.scenario)
         self._own_dir = workdir is None
@@ -285,6 +287,9 @@ class EmulatedMcu:
     def _run(self):
         try:
             while not self._stop.is_set():
+                if self.duration is not None and self.t >= self.duration - 1e-9:
+                    self._stop.wait(0.01)      # parked: the run is over, the state stays readable
+                    continue
                 self._quantum()
         except Exception as exc:  # surfaced to callers by wait_until
             self._error = exc if isinstance(exc, StripelineError) else HilError(f"lock-step failed: {exc!r}")

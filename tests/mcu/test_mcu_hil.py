@@ -133,7 +133,9 @@ def test_jam_stops_the_motor_and_reports_the_fault():
 
 
 def test_line_noise_loses_no_gate_event_and_no_command():
-    parts = [Part(30.0, 60.0, i) for i in range(6)]
+    # parts 150 mm apart: at most four gate events in ~0.9 s, the MCU's ring (EVENT_SLOTS), so
+    # a lost event is asked again before it is overwritten
+    parts = [Part(30.0, 150.0, i) for i in range(5)]
     sc = Scenario(parts=parts, start_mm=10.0, gate_a_mm=40.0, gate_b_mm=110.0, line_noise=0.01, seed=11)
     with EmulatedMcu(sc) as st, McuLink(st.url, timeout=0.5, retries=12) as link:
         link.set_trigger(40)
@@ -148,7 +150,7 @@ def test_line_noise_loses_no_gate_event_and_no_command():
             link.schedule_reject(c)
             assert link.status().rejects_pending == i + 1, "a reject command was lost or doubled"
         deadline = st.t + 8.0
-        while st.t < deadline and len(st.plant.gate_edges) < 24 or link.status().count < targets[-1] + 20:
+        while st.t < deadline and len(st.plant.gate_edges) < 20 or link.status().count < targets[-1] + 20:
             st.wait_until(st.t + 0.3)
         settle(st, link, 0.6)
         events = drain(link)
@@ -158,7 +160,7 @@ def test_line_noise_loses_no_gate_event_and_no_command():
         stats = dict(link.stats)
     lost = [e for e in events if isinstance(e, LostEvent)]
     assert corrupted["to_mcu"] >= 2 and corrupted["to_host"] > 20, corrupted
-    assert len(plant.gate_edges) == 24
+    assert len(plant.gate_edges) == 20
     assert not lost, (lost, stats)
     assert_same_edges(gates, plant.gate_edges)
     assert stats["replays"] + stats["retries"] > 0, stats   # the noise did bite, and was repaired
@@ -201,9 +203,8 @@ def test_same_scenario_gives_the_same_trace_twice():
     sc = Scenario(parts=[Part(10.0, 10.0, "x")], start_mm=5.0, gate_a_mm=20.0, seed=21)
     hashes, counts = [], []
     for _ in range(2):
-        with EmulatedMcu(sc, host_script=script) as st:
+        with EmulatedMcu(sc, host_script=script, duration_s=1.5) as st:
             st.wait_until(1.5)
-            st.stop()
             hashes.append(st.trace_hash)
             counts.append((st.plant.count, len(st.plant.triggers), bytes(st.uart_to_host)))
     assert counts[0][0] > 100 and counts[0][1] > 10

@@ -85,6 +85,7 @@ class _Resequencer:
         if ahead >= self.mod // 2:
             return [], []                       # a duplicate of something delivered
         self.held[seq] = item
+        self.missing_since.pop(seq, None)
         now = time.monotonic()
         missing = []
         for i in range(ahead):
@@ -155,7 +156,7 @@ class McuLink:
     """
 
     def __init__(self, url: str, *, baudrate: int = P.UART_BAUD, timeout: float = 0.25, retries: int = 8,
-                 heartbeat_s: float = 0.1, auto_heartbeat: bool = True, on_event=None, reconnect: bool = True,
+                 heartbeat_s: float = 0.05, auto_heartbeat: bool = True, on_event=None, reconnect: bool = True,
                  byte_gap_s: float = 0.0):
         self.url = url
         self.baudrate = baudrate
@@ -248,6 +249,8 @@ class McuLink:
                 f"{self.url}: firmware {hello.banner!r} speaks protocol {hello.proto_version}, this edge speaks "
                 f"{BANNER!r} protocol {P.PROTO_VERSION}: flash mcu/build/conveyor.ihx from this checkout")
         self.hello_info = hello
+        with self._cmd_lock:
+            self._seq = hello.last_seq        # number on from the MCU's last state-changing command
         st = self.status()
         self._last_uptime = st.uptime_ms
         self._events.reset(st.event_head)      # start with what happens from now on
@@ -262,12 +265,13 @@ class McuLink:
     # the MCU answers a repeated query again)
     _WANT_DATA = {P.CMD_HELLO, P.CMD_STATUS}
 
-    def command(self, cmd: int, *args):
+    def command(self, cmd: int, *args, retries: int | None = None):
         """Send one command, wait for its ACK; returns (Ack, data reply or None). Raises on NAK/timeout."""
+        retries = self.retries if retries is None else retries
         with self._cmd_lock:
             seq = self._next_seq()
             frame = P.encode_command(cmd, seq, *args)
-            for attempt in range(self.retries):
+            for attempt in range(retries):
                 if attempt:
                     self.stats["retries"] += 1
                 with self._write_lock:
@@ -289,7 +293,7 @@ class McuLink:
                     raise CommandRefused(f"MCU refused {P.COMMAND_NAMES.get(cmd, cmd)}: {ans.reason}", ans)
                 return ans, data
             raise McuTimeout(
-                f"no answer from the MCU at {self.url} to {P.COMMAND_NAMES.get(cmd, cmd)} after {self.retries} "
+                f"no answer from the MCU at {self.url} to {P.COMMAND_NAMES.get(cmd, cmd)} after {retries} "
                 f"tries: check power, cable and baud rate ({P.UART_BAUD} 8N2)")
 
     def _write(self, frame: bytes):
@@ -520,39 +524,52 @@ class McuLink:
                 log.warning("link service: %s", exc)
 
     def _do_repair(self, job):
+        """One try per turn: a repair that times out goes back in the queue, so that a more
+        urgent one (an event about to leave the MCU's ring) is not kept waiting behind it."""
         kind = job[0]
-        if kind == "event":
-            seq = job[1]
+        tries = job[2] if len(job) > 2 else 0
+        if kind in ("event", "trigger"):
+            cmd = P.CMD_REPLAY if kind == "event" else P.CMD_GET_TRIGGER
+            seqr = self._events if kind == "event" else self._triggers
             try:
                 self.stats["replays"] += 1
-                self.command(P.CMD_REPLAY, seq)      # the EVENT frame itself arrives before the ACK
+                self.command(cmd, job[1], retries=1)   # the frame itself arrives before the ACK
+            except McuTimeout:
+                refused = tries >= 12
             except CommandRefused:
+                refused = True
+            else:
+                refused = False
+            if not refused:
+                with self._cv:
+                    still_missing = job[1] in seqr.missing_since
+                if still_missing:
+                    # no answer, or the ACK came but the resent frame was damaged: again
+                    self._repair.put((kind, job[1], tries + 1))
+                return
+            if refused:
                 self.stats["lost"] += 1
                 with self._cv:
-                    ready = self._events.give_up(seq)
-                self._emit(LostEvent("event", seq))
-                for ev in ready:
-                    self._deliver_event(ev)
-        elif kind == "trigger":
-            k = job[1]
-            try:
-                self.stats["replays"] += 1
-                self.command(P.CMD_GET_TRIGGER, k)
-            except CommandRefused:
-                self.stats["lost"] += 1
-                with self._cv:
-                    ready = self._triggers.give_up(k)
-                self._emit(LostEvent("trigger", k))
-                for tr in ready:
-                    self._deliver_trigger(tr)
+                    ready = seqr.give_up(job[1])
+                self._emit(LostEvent(kind, job[1]))
+                for item in ready:
+                    if kind == "event":
+                        self._deliver_event(item)
+                    else:
+                        self._deliver_trigger(item)
         elif kind == "check":
-            self.status()
+            try:
+                self.command(P.CMD_STATUS, retries=2)
+            except McuTimeout:
+                pass
         elif kind in ("restore", "resync"):
             self._restore()
 
     def _restore(self):
         """After a reset or reconnect: check the firmware, re-apply trigger, motor and pending rejects."""
         self.hello_info = self.hello()
+        with self._cmd_lock:
+            self._seq = max(self._seq, 0) if self.hello_info.last_seq == 0 else self.hello_info.last_seq
         st = self.status()
         n = self._config["trigger"]
         if n:

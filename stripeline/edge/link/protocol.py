@@ -183,6 +183,7 @@ class Hello:
     speed_window_ms: int
     event_slots: int
     reject_slots: int
+    last_seq: int
     banner: str
 
 
@@ -264,10 +265,10 @@ def decode_message(frame: Frame):
             return Ack(s, p[0])
         if t == MSG_NAK and len(p) == 2:
             return Nak(s, p[0], p[1])
-        if t == MSG_HELLO_R and len(p) >= 14:
-            major, minor, proto, khz, tick, deb, hb, win, evs, rjs = struct.unpack_from("<BBBHHBHHBB", p)
-            return Hello(s, (major, minor), proto, khz, tick, deb, hb, win, evs, rjs,
-                         p[14:].decode("ascii", "replace"))
+        if t == MSG_HELLO_R and len(p) >= 15:
+            major, minor, proto, khz, tick, deb, hb, win, evs, rjs, last = struct.unpack_from("<BBBHHBHHBBB", p)
+            return Hello(s, (major, minor), proto, khz, tick, deb, hb, win, evs, rjs, last,
+                         p[15:].decode("ascii", "replace"))
         if t == MSG_STATUS and len(p) == _STATUS.size:
             (ms, count, win, flags, dt, dn, faults, tn, tk, rn, rf, evh, ce, fe, ov, dr) = _STATUS.unpack(p)
             return Status(s, ms, count, win, bool(flags & 0x02), bool(flags & 0x04), bool(flags & 0x08),
