@@ -79,3 +79,12 @@ def test_a_missing_camera_says_what_to_check():
 
 def test_router_command_runs_and_stops():
     assert main(["router", "--duration", "0.5", "-l", "tcp/127.0.0.1:17485"]) == 0
+
+
+def test_renderer_camera_outside_the_demo_is_refused_plainly(tmp_path):
+    import pytest
+
+    from stripeline.edge.camera import CameraError, open_source
+
+    with pytest.raises(CameraError, match="runs inside `stripeline demo`"):
+        open_source({"source": "renderer"})

@@ -15,6 +15,9 @@ def open_source(camera: dict, **kwargs) -> CameraSource:
         from .replay import RecordingSource
         return RecordingSource(camera["path"], pace=camera.get("pace", "realtime"))
     if kind == "renderer":
+        if kwargs.get("render") is None:
+            raise CameraError("camera source 'renderer' draws the simulated plant's parts: it runs inside "
+                              "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
         from .rendered import RenderedSource
         return RenderedSource(**kwargs)
     raise CameraError(f"unknown camera source {kind!r}; use device, recording or renderer")
