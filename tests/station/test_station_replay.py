@@ -98,3 +98,13 @@ def test_bad_station_config_names_the_key(tmp_path):
     with pytest.raises(ConfigError, match="mcu.reject_offset"):
         StationConfig.load(bad)
     assert main(["edge", "run", "--config", str(tmp_path / "missing.toml")]) == 1
+
+
+def test_live_station_without_mcu_url_says_so(tmp_path, scan):
+    scan_dir, _ = scan
+    config = StationConfig.from_dict({"station": "live1", "calibration": str(scan_dir / "calibration.json"),
+                                      "store": str(tmp_path / "p.sqlite"), "camera": {"source": "device", "device": 0},
+                                      "zenoh": {"token": TOKEN}})
+    with pytest.raises(ConfigError, match="'mcu.url' is missing"):
+        with Station(config):
+            pass

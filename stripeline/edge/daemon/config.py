@@ -98,7 +98,7 @@ class StationConfig:
             raise ConfigError(f"{where}: 'mcu.trigger_interval' must be at least 1 count")
         proc = data.get("processing", {})
         return cls(
-            station=station, mcu_url=str(mcu.get("url", "emulated")), camera=camera,
+            station=station, mcu_url=str(mcu.get("url", "")), camera=camera,
             calibration=rel(data.get("calibration")), recipe=rel(data.get("recipe")),
             store=rel(data.get("store", f"var/{station}.sqlite")), token=token,
             zenoh_mode=zen.get("mode", "peer"), listen=list(zen.get("listen", [])), connect=list(zen.get("connect", [])),

@@ -46,6 +46,10 @@ class Station:
             from ...errors import CalibrationError
             raise CalibrationError(f"{cfg.source or 'station config'}: 'calibration' is missing; the station "
                                    f"refuses to measure without one (run 'stripeline calibrate')")
+        if self.mcu is None and cfg.camera.get("source") != "recording" and not cfg.mcu_url:
+            from .config import ConfigError
+            raise ConfigError(f"{cfg.source or 'station config'}: 'mcu.url' is missing: a live station needs "
+                              f"its conveyor MCU (e.g. /dev/ttyUSB0; `stripeline devices` lists candidates)")
         self.calibration = Calibration.load(cfg.calibration)
         self.calibration_dict = json.loads(cfg.calibration.read_text())
         self.pipeline = LaserPipeline(self.calibration, cfg.recipe, cfg.height_threshold_mm)
