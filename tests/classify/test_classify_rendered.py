@@ -22,7 +22,7 @@ from stripeline.edge.parts.inspect import inspect_heightmap
 from stripeline.edge.parts.recipe import Recipe
 from stripeline.sim.laser_parts import PartSpec
 from stripeline.sim.laser_render import RenderOptions
-from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames, write_scan
+from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
 
 CLASSES = ("flat", "low-slope", "steep-slope")
 # Noisier than the renderer's defaults, with the full +-30 % wobble the issue asks for.
@@ -99,18 +99,6 @@ def test_daemon_classifies_with_the_model(scanned):
         same = by_place[tuple(np.round(record["centroid_mm"], 3))]
         assert record["class"] == same["class"]
         assert record["model_id"] == same["model_id"]
-
-
-def test_replay_runs_the_learned_recipe(tmp_path):
-    cv2.setNumThreads(1)
-    parts = lay_out([PartSpec("cylinder", 0.0, 0.0, 21.0, radius_mm=15.5, slope_deg=16.0, slope_dir_deg=70.0),
-                     PartSpec("dome", 0.0, 0.0, 12.0, radius_mm=15.0)], np.random.default_rng(3))
-    write_scan(tmp_path / "rec", paper_calibration(), parts, BeltMotion(speed_mm_s=45.0, wobble=0.3, seed=4), seed=4)
-    assert main(["replay", str(tmp_path / "rec"), "--out", str(tmp_path / "out"), "--recipe", str(LEARNED_RECIPE)]) == 0
-    scan = json.loads((tmp_path / "out" / "scan.json").read_text())
-    assert [p["class"] for p in scan["parts"]] == ["low-slope", "unknown"]
-    assert [p["decision"] for p in scan["parts"]] == ["pass", "fail"]
-    assert scan["parts"][0]["model_id"] == OnnxClassifier(DEFAULT_MODEL).model_id
 
 
 def _recipe_with_model(tmp_path, model_bytes: bytes):

@@ -1,4 +1,5 @@
-"""`stripeline train` on a recording: labelled by truth.json or labels.csv, reproducible, bad labels refused."""
+"""`stripeline train` on a recording (truth.json or labels.csv, reproducible, bad labels refused); the
+same recording replayed with the learned recipe."""
 
 import json
 import shutil
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from stripeline.cli import main
+from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
 from stripeline.edge.learn.onnx_classifier import OnnxClassifier
 from stripeline.edge.learn.synthetic import UNSEEN_SIZES, lay_out, random_part
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
@@ -61,7 +63,7 @@ def test_labels_file_overrides_truth_and_is_checked(recording, tmp_path, capsys)
     root, _ = recording
     labelled = _copy_with_labels(root, tmp_path, "id,class\n1,flat\n2,round\n")
     assert main(["train", "--recordings", str(labelled), "--out", str(tmp_path / "m.onnx"), "--quiet"]) == 1
-    assert "labels ['round'] are not classes of the recipe" in capsys.readouterr().err
+    assert "labels.csv: labels ['round'] are not classes of the recipe" in capsys.readouterr().err
     (labelled / "labels.csv").write_text("id,class\n1,flat\nsix,flat\n")
     assert main(["train", "--recordings", str(labelled), "--out", str(tmp_path / "m.onnx"), "--quiet"]) == 1
     assert "labels.csv: row 3: part id must be a whole number" in capsys.readouterr().err
@@ -76,3 +78,14 @@ def test_train_options_are_checked(tmp_path, capsys):
     assert "render at least 18 parts" in capsys.readouterr().err
     assert main(["train", "--synthetic", "30", "--out", str(tmp_path / "m.bin")]) == 1
     assert "name the model file *.onnx" in capsys.readouterr().err
+
+
+def test_replay_runs_the_learned_recipe(recording, tmp_path):
+    root, truth = recording
+    assert main(["replay", str(root), "--out", str(tmp_path / "out"), "--recipe", str(LEARNED_RECIPE)]) == 0
+    scan = json.loads((tmp_path / "out" / "scan.json").read_text())
+    # truth.json lists parts in the order they reach the laser, as scan.json does
+    assert [p["class"] for p in scan["parts"]] == [p["class"] for p in truth["parts"]]
+    assert {p["decision"] for p in scan["parts"]} == {"pass"}
+    assert {p["model_id"] for p in scan["parts"]} == {OnnxClassifier(DEFAULT_MODEL).model_id}
+    assert all(0.8 <= p["probability"] <= 1 for p in scan["parts"])

@@ -8,15 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import StripelineError
 from ..parts.recipe import Recipe
 from . import export
+from .dataset import TrainingError, check_labels, write_report
 from .onnx_classifier import OnnxClassifier
 from .training import fit, format_report, load_cache, save_cache
-
-
-class TrainingError(StripelineError):
-    """Training data or options that cannot give a model; the message says what to change."""
 
 
 def register(subparsers) -> None:
@@ -74,13 +70,7 @@ def run(args: argparse.Namespace) -> int:
             parts = [p for d in args.recordings for p in recording_parts(d, recipe, progress=not args.quiet)]
     if args.parts_cache:
         save_cache(args.parts_cache, key, parts)
-    strangers = sorted({p.label for p in parts} - set(classes))
-    if strangers:
-        raise TrainingError(f"labels {strangers} are not classes of the recipe {recipe.name!r} ({classes}); "
-                            f"fix the labels or add the classes to the recipe")
-    missing = [c for c in classes if sum(p.label == c for p in parts) < 2]
-    if missing:
-        raise TrainingError(f"class(es) {missing} have fewer than 2 labelled parts; a model needs examples of every class")
+    check_labels("training parts", [p.label for p in parts], classes)
     command = "stripeline train " + (f"--synthetic {args.synthetic}" if args.synthetic is not None else
                                      "--recordings " + " ".join(str(d) for d in args.recordings))
     provenance = {"command": f"{command} --seed {args.seed} --held-out {args.held_out}", "seed": args.seed,
@@ -108,7 +98,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"train: warning: onnxruntime and NumPy differ on {disagree} part(s), at the probability or "
               f"envelope threshold (float32 against float64)", file=sys.stderr)
     if args.report:
-        from .dataset import write_report
-
         write_report(args.report, report)
     return 0

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ...calibration import Calibration
-from ...errors import RecordingError
+from ...errors import RecordingError, StripelineError
 from ...recording import Recording
 from ..laser.scan import ScanBuilder
 from ..parts.classifier import RulesClassifier
@@ -28,18 +28,25 @@ from .training import LabelledPart
 MATCH_WITHIN_MM = 10.0
 
 
+class TrainingError(StripelineError):
+    """Training data or options that cannot give a model; the message says what to change."""
+
+
 def recording_parts(rec_dir, recipe: Recipe, progress: bool = True) -> list[LabelledPart]:
     """Every labelled part of one recording (parts without a label are left out, with a note on stderr)."""
     rec_dir = Path(rec_dir)
     recording = Recording(rec_dir)
     calibration = Calibration.load(recording.calibration_path)
+    given = read_labels(rec_dir / "labels.csv") if (rec_dir / "labels.csv").is_file() else None
+    if given is not None:  # check the file before the slow reconstruction
+        check_labels(rec_dir / "labels.csv", given.values(), [c.name for c in recipe.classes])
     builder = ScanBuilder(calibration)
     for start in range(0, len(recording), BATCH):
         stop = min(start + BATCH, len(recording))
         builder.add_frames(load_frames_batch(recording, start, stop), [r.encoder for r in recording.records[start:stop]])
     parts = inspect_heightmap(builder.heightmap(), recipe, classifier=RulesClassifier(recipe),
                               profiles=builder.profile_spans())
-    labels = _labels(rec_dir, recording, calibration, parts)
+    labels = given if given is not None else _truth_labels(rec_dir, recording, calibration, parts)
     out = []
     for part in parts:
         label = labels.get(part.record["id"])
@@ -54,10 +61,20 @@ def recording_parts(rec_dir, recipe: Recipe, progress: bool = True) -> list[Labe
     return out
 
 
-def _labels(rec_dir: Path, recording: Recording, calibration: Calibration, parts) -> dict[int, str]:
-    path = rec_dir / "labels.csv"
-    if path.is_file():
-        return read_labels(path)
+def check_labels(where, labels, classes) -> None:
+    """Every label must be a class of the recipe, and every class needs two examples."""
+    labels = list(labels)
+    strangers = sorted(set(labels) - set(classes))
+    if strangers:
+        raise TrainingError(f"{where}: labels {strangers} are not classes of the recipe ({classes}); "
+                            f"fix the labels or add the classes to the recipe")
+    missing = [c for c in classes if labels.count(c) < 2]
+    if missing:
+        raise TrainingError(f"{where}: class(es) {missing} have fewer than 2 labelled parts; "
+                            f"a model needs examples of every class")
+
+
+def _truth_labels(rec_dir: Path, recording: Recording, calibration: Calibration, parts) -> dict[int, str]:
     truth = recording.truth()
     if truth is None:
         raise RecordingError(f"{rec_dir}: no labels: add labels.csv (header id,class; ids as in the replay's "
