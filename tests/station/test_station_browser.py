@@ -46,6 +46,11 @@ def test_dashboard_in_headless_chromium(tmp_path):
     edge = open_session(listen=[ep])
     host = open_session(connect=[ep])
     pub = edge_publisher(edge, "web1", store)
+    # a second station on the same network: one dashboard shows both
+    store2 = PartStore(tmp_path / "p2.sqlite", "web0")
+    pub2 = edge_publisher(edge, "web0", store2)
+    store2.add({"class": "flat", "decision": "pass", "max_height_mm": 4.0}, np.zeros((3, 3), np.float32))
+    pub2.notify()
     model = HostModel(host).start()
     web = WebServerThread(model, "127.0.0.1", 18431)
     driver = None
@@ -71,33 +76,39 @@ def test_dashboard_in_headless_chromium(tmp_path):
             feeder.start()
             card = wait_for(lambda: driver.find_elements(By.CSS_SELECTOR, 'section.station[data-station="web1"]'), 15)
             assert card, "the station's card never appeared"
-            assert wait_for(lambda: "online" in driver.find_element(By.CSS_SELECTOR, "section.station .badge").text, 10)
-            rows = wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, "section.station table.parts tbody tr")) >= 3, 15)
+            assert wait_for(lambda: [c.get_attribute("data-station") for c in
+                                     driver.find_elements(By.CSS_SELECTOR, "section.station")] == ["web0", "web1"], 15)
+            assert wait_for(lambda: driver.find_elements(
+                By.CSS_SELECTOR, 'section.station[data-station="web0"] table.parts tbody tr'), 15)
+            web1 = 'section.station[data-station="web1"]'
+            assert wait_for(lambda: "online" in driver.find_element(By.CSS_SELECTOR, f"{web1} .badge").text, 10)
+            rows = wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, f"{web1} table.parts tbody tr")) >= 3, 15)
             assert rows, "parts did not appear live"
-            first = driver.find_elements(By.CSS_SELECTOR, "section.station table.parts tbody tr")[0]
+            first = driver.find_elements(By.CSS_SELECTOR, f"{web1} table.parts tbody tr")[0]
             seq_before = int(first.get_attribute("data-seq"))
-            assert wait_for(lambda: int(driver.find_elements(By.CSS_SELECTOR, "section.station table.parts tbody tr")[0]
+            assert wait_for(lambda: int(driver.find_elements(By.CSS_SELECTOR, f"{web1} table.parts tbody tr")[0]
                                         .get_attribute("data-seq")) > seq_before, 10), "no new part without reload"
             # the height map image loads and the colour scale is labelled
             assert wait_for(lambda: driver.execute_script(
-                "const i=document.querySelector('img.map'); return i.complete && i.naturalWidth > 0"), 10)
-            assert driver.find_element(By.CSS_SELECTOR, ".scale .hi").text.endswith("mm")
+                "const i=document.querySelector('section[data-station=web1] img.map'); return i.complete && i.naturalWidth > 0"), 10)
+            assert driver.find_element(By.CSS_SELECTOR, f"{web1} .scale .hi").text.endswith("mm")
             # a command without the token is refused, and nothing reaches the station's handler
-            driver.find_element(By.CSS_SELECTOR, "button.cmd-stop").click()
+            driver.find_element(By.CSS_SELECTOR, f"{web1} button.cmd-stop").click()
             result = wait_for(lambda: (lambda t: t if "refused" in t else None)(
-                driver.find_element(By.CSS_SELECTOR, ".cmd-result").text), 10)
+                driver.find_element(By.CSS_SELECTOR, f"{web1} .cmd-result").text), 10)
             assert result and "token" in result
             assert pub.calls == []
             # with the token it goes through
             driver.find_element(By.ID, "token").send_keys(TOKEN)
-            driver.find_element(By.CSS_SELECTOR, "button.cmd-start").click()
-            assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, ".cmd-result").text == "start: done", 10)
+            driver.find_element(By.CSS_SELECTOR, f"{web1} button.cmd-start").click()
+            assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, f"{web1} .cmd-result").text == "start: done", 10)
             assert [c[0] for c in pub.calls] == ["start"]
             # the station goes away: the page says so without a reload
             stop_feed.set()
             pub.close()
+            pub2.close()
             close_session(edge)
-            assert wait_for(lambda: "offline" in driver.find_element(By.CSS_SELECTOR, "section.station .badge").text, 20)
+            assert wait_for(lambda: "offline" in driver.find_element(By.CSS_SELECTOR, f"{web1} .badge").text, 20)
             driver.quit()
             driver = None
     finally:
@@ -109,3 +120,4 @@ def test_dashboard_in_headless_chromium(tmp_path):
         close_session(host)
         close_session(edge)
         store.close()
+        store2.close()
