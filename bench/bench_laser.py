@@ -45,7 +45,8 @@ def speed_and_error(height: int, width: int, seconds: float) -> None:
     numpy_path = time_extraction_numpy(frames, seconds / 2)
     print(f"peaks {width}x{height} ({result['backend']}): {result['profiles_per_s']:,.0f} profiles/s on one core "
           f"(per CPU second {result['cpu_profiles_per_s']:,.0f}, best pass {result['best_profiles_per_s']:,.0f}); "
-          f"numpy path {numpy_path:,.0f}/s; plain numpy CoG {cog_rate:,.0f}/s; sub-pixel error on clean stripes: "
+          f"numpy path {numpy_path:,.0f}/s; plain numpy CoG {cog_rate:,.0f}/s, so {result['profiles_per_s'] / cog_rate:.1f}x "
+          f"the CoG at the same load (the issue's CoG: 2,800-3,400/s); sub-pixel error on clean stripes: "
           f"RMS {np.sqrt(np.mean(errors ** 2)):.4f} px, max {np.abs(errors).max():.4f} px")
 
 
@@ -90,16 +91,24 @@ def scan_accuracy() -> None:
     offset = 1000 * calib.mm_per_count
     truth_map = height_field(parts, hm.xs[None, :], hm.ys[:, None] - offset)
     wrong = np.isfinite(hm.z) & (np.abs(hm.z - truth_map) > 0.5)
-    # per row, next to each x step of the truth: how many cells in a row are wrong beside it
-    runs = []
-    for r in range(truth_map.shape[0]):
-        steps = np.flatnonzero(np.abs(np.diff(truth_map[r])) > 5.0)
-        for c in steps:
-            lo, hi = max(c - 8, 0), min(c + 9, truth_map.shape[1])
-            runs.append(int(wrong[r, lo:hi].sum()))
-    runs = np.array(runs)
-    print(f"  steps across the profile (>5 mm): {len(runs)}; wrong cells beside a step: mean {runs.mean():.2f}, "
-          f"share with at most one {np.mean(runs <= 1) * 100:.1f} %, worst {runs.max()}")
+    # steps along the profile (x) on sides running along y (where the outline turns along x, the frame
+    # spacing sets the error instead): how many of the two cells beside each step are wrong
+    d = np.abs(np.diff(truth_map, axis=0)) > 0.5
+    near_y = np.zeros_like(wrong)
+    near_y[1:] |= d
+    near_y[:-1] |= d
+    step = (np.abs(np.diff(truth_map, axis=1)) > 0.5) & ~near_y[:, 1:] & ~near_y[:, :-1]
+    beside = wrong[:, 1:].astype(int) + wrong[:, :-1].astype(int)
+    counts = beside[step]
+    band = np.zeros_like(wrong)
+    jump = np.abs(np.diff(truth_map, axis=1)) > 0.5
+    band[:, 1:] |= jump
+    band[:, :-1] |= jump
+    band |= near_y
+    stray = int((wrong & ~band).sum())
+    print(f"  steps across the profile on sides: {len(counts)}; wrong cells beside a step: none {np.mean(counts == 0) * 100:.1f} %, "
+          f"one {np.mean(counts == 1) * 100:.1f} %, both {np.mean(counts == 2) * 100:.1f} %; wrong cells away from "
+          f"any step: {stray} of {(truth_map > 0).sum()} part cells")
 
 
 if __name__ == "__main__":

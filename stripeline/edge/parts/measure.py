@@ -3,8 +3,9 @@
 The top surface is the footprint eroded by `top_inset_mm` (edge cells mix wall, belt and top). Its spread
 is the 1st-99th percentile range and its slope the tilt of its least-squares plane. The maximum height of a
 planar top (plane residual below PLANAR_RMS_MM) is that plane's maximum over the footprint cells that lie
-on it, so neither noise nor the rim's mixed cells bias it; for a curved top it is the maximum of the top
-after a 3x3 mean (noise would bias a raw maximum upwards).
+on it, rim cells taken half a cell further out along the tilt, so neither noise nor the rim's mixed cells
+bias it; for a curved top it is the maximum of the top after a 3x3 mean (noise would bias a raw maximum
+upwards).
 """
 
 from __future__ import annotations
@@ -61,7 +62,13 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
         plane = (xx - tx.mean()) * coef[0] + (yy - ty.mean()) * coef[1] + coef[2]
         with np.errstate(invalid="ignore"):
             on_plane = mask & np.isfinite(z) & (np.abs(z - plane) <= max(3.0 * rms, 0.15))
-        max_height = float(plane[on_plane].max()) if on_plane.any() else float(tz.max())
+        # A rim cell's centre lies 0 to 1 cell inside the true rim (cells past it are belt or mixed and
+        # were dropped): half a cell further along the tilt is, on average, the rim itself.
+        padded = np.pad(on_plane, 1)
+        inner = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
+        reach = 0.5 * (abs(coef[0]) * px + abs(coef[1]) * py)
+        lifted = plane + np.where(on_plane & ~inner, reach, 0.0)
+        max_height = float(lifted[on_plane].max()) if on_plane.any() else float(tz.max())
     else:
         weight = top.astype(np.float64)
         num = ndimage.uniform_filter(np.where(top, z, 0.0), 3, mode="constant")
