@@ -230,10 +230,12 @@ def run(args) -> int:
                     model.close()
                     close_session(session)
             c = demo.station.daemon.counters
+            camera_dropped = demo.source.dropped    # exposures the renderer could not keep up with
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     minutes = (time.monotonic() - t0) / 60
     print(f"demo: {c.parts} parts in {minutes:.1f} min ({c.parts / max(minutes, 1e-9):.1f}/min) "
-          f"{dict(sorted(counts.items()))}; frames {c.frames_captured}, dropped {c.dropped_capture}/{c.dropped_processing}, "
+          f"{dict(sorted(counts.items()))}; frames {c.frames_captured}, dropped at capture "
+          f"{c.dropped_capture + camera_dropped}, at processing {c.dropped_processing}, "
           f"rejects {c.rejects_scheduled}, max latency {c.max_latency_ms:.0f} ms", flush=True)
     return 0

@@ -198,11 +198,13 @@ class EdgeDaemon:
         value = self.interp.count_at(frame.t_us)
         return None if value is None else int(value)
 
+    STALL_S = 3.0   # a processing loop silent this long is hung (a slow first cut on a busy machine is not)
+
     def healthy(self) -> bool:
-        """The processing thread is alive and went round its loop within the last second (the heartbeat
-        to the MCU depends on it: a hung daemon must stop the belt)."""
+        """The processing thread is alive and went round its loop within STALL_S (the heartbeat to the MCU
+        depends on it: a hung daemon must stop the belt)."""
         t = self._threads[1] if len(self._threads) > 1 else None
-        return t is not None and t.is_alive() and time.monotonic() - self._beat < 1.0
+        return t is not None and t.is_alive() and time.monotonic() - self._beat < self.STALL_S
 
     def _process_loop(self) -> None:
         waiting: collections.deque = collections.deque()   # frames whose trigger report has not arrived yet
