@@ -26,6 +26,9 @@ def register(subparsers):
     sub.add_parser("clear", help="clear latched faults")
     w = sub.add_parser("watch", help="print events (gate edges, triggers, faults) while heartbeating")
     w.add_argument("--seconds", type=float, default=10.0)
+    em = sub.add_parser("emulate", help="run the emulated MCU (real firmware in s51, conveyor plant) and print "
+                                        "its pty for -e; paced to real time")
+    em.add_argument("--seconds", type=float, default=600.0, help="how long to run (simulated = wall seconds)")
     p.set_defaults(func=run)
 
 
@@ -38,7 +41,21 @@ def _print_status(st):
           f"{st.framing_errors} overrun {st.overruns} dropped events {st.dropped_events}")
 
 
+def emulate(args) -> int:
+    from ...sim.hil import EmulatedMcu
+    from ...sim.plant import Part, Scenario
+
+    sc = Scenario(parts=[Part(30.0, 80.0, f"part{i}") for i in range(50)], start_mm=10.0)
+    with EmulatedMcu(sc, realtime=True) as station:
+        print(f"emulated MCU on {station.url} (try: stripeline mcu -e {station.url} status); Ctrl-C stops it",
+              flush=True)
+        station.wait_until(args.seconds, timeout=args.seconds + 60)
+    return 0
+
+
 def run(args) -> int:
+    if args.mcu_cmd == "emulate":
+        return emulate(args)
     link = McuLink(args.connect, auto_heartbeat=args.mcu_cmd in ("watch", "motor"))
     with link:
         c = args.mcu_cmd

@@ -1,0 +1,79 @@
+"""HIL figures: simulated seconds per wall second, the highest encoder rate counted without loss, firmware sizes."""
+
+import math
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from stripeline.edge.link import McuLink  # noqa: E402
+from stripeline.edge.link import protocol as P  # noqa: E402
+from stripeline.sim.hil import EmulatedMcu  # noqa: E402
+from stripeline.sim.plant import Part, Scenario  # noqa: E402
+
+
+def firmware_sizes():
+    out = subprocess.run(["make", "-s", "-C", str(REPO / "mcu"), "sizes"], capture_output=True, text=True).stdout
+    m = re.search(r"code (\d+) / (\d+) B, data (\d+) / (\d+) B.*stack (\d+) B free", out)
+    if not m:
+        return out.strip()
+    code, cmax, data, dmax, stack = m.groups()
+    return f"code {code}/{cmax} B, internal RAM {data}/{dmax} B used by variables, {stack} B left for the stack"
+
+
+def hil_speed(seconds=4.0):
+    """A scripted run (no edge attached) and one with McuLink heartbeating and the belt moving."""
+    script = [(0.01, P.encode_command(P.CMD_SET_TRIGGER, 1, 20)), (0.02, P.encode_command(P.CMD_MOTOR, 2, True, 255))]
+    script += [(0.05 + 0.1 * i, P.encode_command(P.CMD_HEARTBEAT, 0)) for i in range(int(seconds * 10))]
+    sc = Scenario(parts=[Part(30.0, 60.0, i) for i in range(4)], start_mm=10.0)
+    with EmulatedMcu(sc, host_script=script, duration_s=seconds) as st:
+        t0 = time.monotonic()
+        st.wait_until(seconds)
+        scripted = seconds / (time.monotonic() - t0)
+    with EmulatedMcu(sc) as st, McuLink(st.url) as link:
+        link.set_trigger(20)
+        link.motor(True, 255)
+        t0, s0 = time.monotonic(), st.t
+        st.wait_until(s0 + seconds)
+        linked = (st.t - s0) / (time.monotonic() - t0)
+    return scripted, linked
+
+
+def encoder_rate(rate_hz):
+    """Belt fast enough for rate_hz encoder counts/s; after it stops, does the MCU's count equal the plant's?"""
+    d = 5.0                                             # a 5 mm roller: 31.8 counts per mm
+    cpm = 500 / (math.pi * d)
+    sc = Scenario(roller_diameter_mm=d, speed_max_mm_s=rate_hz / cpm, motor_tau_s=0.05, wobble=0.0,
+                  speed_noise=0.0, seed=2)
+    with EmulatedMcu(sc) as st, McuLink(st.url, timeout=1.0) as link:
+        link.motor(True, 255)
+        st.wait_until(st.t + 1.6)                       # 1 s soft start, then full speed
+        top = link.status().speed_cps
+        link.motor(False)
+        st.wait_until(st.t + 0.5)
+        mcu = link.status().count
+        return top, mcu, st.plant.count
+
+
+def main():
+    print("firmware:", firmware_sizes())
+    scripted, linked = hil_speed()
+    print(f"HIL speed: {scripted:.2f} simulated s per wall s (scripted host), {linked:.2f} with McuLink attached "
+          f"(1 ms lock-step quantum, belt at ~1 kHz encoder; this machine is shared, figures vary with load)")
+    best = 0
+    for rate in (10_000, 50_000, 100_000, 150_000):
+        t0 = time.monotonic()
+        top, mcu, plant = encoder_rate(rate)
+        ok = mcu == plant
+        best = max(best, top) if ok else best
+        print(f"encoder {rate / 1000:.0f} kHz asked: {top / 1000:.1f} kHz reached, MCU count {mcu}, plant {plant}: "
+              f"{'no loss' if ok else f'LOST {plant - mcu}'} ({time.monotonic() - t0:.1f} s wall)")
+    print(f"highest encoder rate shown without loss: {best / 1000:.1f} kHz")
+
+
+if __name__ == "__main__":
+    main()
