@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "stripeline.edge.calib.cli",
     "stripeline.edge.oneshot.cli",
     "stripeline.edge.learn.cli",
+    "stripeline.edge.link.cli",
 ]
 
 
