@@ -79,13 +79,14 @@ def load_frames_batch(recording: Recording, start: int, stop: int) -> np.ndarray
     return np.stack(frames)
 
 
-def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: ScanParams = ScanParams()) -> dict:
+def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: ScanParams = ScanParams(),
+           calibration_path=None) -> dict:
     """Reconstruct a recording (or a still pair) into out_dir; returns the scan.json contents."""
     rec_dir, out_dir = Path(rec_dir), Path(out_dir)
     if rec_dir.is_dir() and not (rec_dir / "frames.csv").exists() and find_still_pair(rec_dir):
         return replay_still_pair(rec_dir, out_dir)
     recording = Recording(rec_dir)
-    calibration = Calibration.load(recording.calibration_path)
+    calibration = Calibration.load(calibration_path or recording.calibration_path)
     recipe = Recipe.load(recipe_path) if recipe_path else Recipe.default()
     classifier = build_classifier(recipe)  # a bad model file fails here, before any frame is read
     width, height = calibration.image_size

@@ -118,3 +118,14 @@ def test_16_bit_and_colour_frames_give_the_same_part(recording, tmp_path, layout
     assert part["class"] == t["class"]
     assert abs(part["max_height_mm"] - t["max_height_mm"]) <= 0.1
     assert abs(part["volume_mm3"] / t["volume_mm3"] - 1) <= 0.02
+
+
+def test_missing_calibration_is_named_and_calib_overrides(recording, tmp_path, capsys):
+    root, truth = recording
+    bare = tmp_path / "bare"
+    shutil.copytree(root, bare)
+    (bare / "calibration.json").rename(tmp_path / "elsewhere.json")
+    assert main(["replay", str(bare), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    assert "calibration.json: calibration file not found" in capsys.readouterr().err
+    assert main(["replay", str(bare), "--out", str(tmp_path / "o"), "--quiet", "--calib", str(tmp_path / "elsewhere.json")]) == 0
+    assert json.loads((tmp_path / "o" / "scan.json").read_text())["parts"][0]["class"] == truth["parts"][0]["class"]

@@ -21,6 +21,10 @@ def bench_subparsers(subparsers):
         bench = subparsers.add_parser("bench", help="benchmarks of one area (figures, not assertions)")
         bench.set_defaults(func=lambda args: bench.print_help() or 2)
         bench.stripeline_subcommands = bench.add_subparsers(dest="bench_area", metavar="AREA")
+    if not hasattr(bench, "stripeline_subcommands"):
+        # made by another area in its own way: use its subparsers if it has them
+        found = [a for a in bench._actions if isinstance(a, argparse._SubParsersAction)]
+        bench.stripeline_subcommands = found[0] if found else bench.add_subparsers(dest="bench_area", metavar="AREA")
     return bench.stripeline_subcommands
 
 
@@ -31,6 +35,7 @@ def register(subparsers) -> None:
     rp.add_argument("recording", type=Path, help="recording folder (frames/, frames.csv, calibration.json)")
     rp.add_argument("--out", "-o", type=Path, required=True, help="output folder (created)")
     rp.add_argument("--recipe", type=Path, default=None, help="recipe TOML (default: the packaged paper-001 recipe)")
+    rp.add_argument("--calib", type=Path, default=None, help="calibration.json to use instead of the recording's own")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     rp.set_defaults(func=_replay)
 
@@ -45,7 +50,7 @@ def register(subparsers) -> None:
 def _replay(args) -> int:
     from ..replay import replay
 
-    scan = replay(args.recording, args.out, args.recipe, progress=not args.quiet)
+    scan = replay(args.recording, args.out, args.recipe, progress=not args.quiet, calibration_path=args.calib)
     passed = sum(1 for p in scan["parts"] if p["decision"] == "pass")
     print(f"{args.out}: {scan['frames']} frames, {len(scan['parts'])} parts ({passed} pass)")
     return 0

@@ -153,7 +153,8 @@ class ScanBuilder:
     """Incremental reconstruction: add frames with their encoder counts, ask for height maps and parts.
 
     `add_frame(image, encoder) -> Profile` is all a live daemon calls per frame; `heightmap(y_from, y_to)`
-    and `parts(...)` (stripeline.edge.parts.inspect) work on what has been seen; `drop_before(y)` frees
+    covers what has been seen between two belt positions (`y_of_encoder` converts counts), and
+    stripeline.edge.parts.inspect_heightmap(...) cuts and measures the parts in it; `drop_before(y)` frees
     profiles that are done with.
     """
 
