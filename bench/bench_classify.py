@@ -44,7 +44,7 @@ def main() -> None:
     print(f"unseen sizes, noise, +-30 % wobble: {len(truth)} parts; model {100 * acc_model:.1f} % right, "
           f"rules {100 * acc_rules:.1f} % right (model unknown on {said_model.count('unknown')})")
 
-    repeats = 200
+    repeats = 50
     timings = {"features": [], "onnx": [], "classify": [], "rules": []}
     for part, _ in inspected:
         t0 = time.perf_counter()

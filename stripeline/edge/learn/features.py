@@ -84,18 +84,20 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     design = np.column_stack([x - x.mean(), y - y.mean(), np.ones_like(x)])
     coef, plane_rms = _robust_plane(design, z)
 
-    rows, cols = np.nonzero(mask)
+    # A plane's extremes over the footprint, and the footprint's minimum-area rectangle, are those of its
+    # outline (same convex hull): a few hundred points instead of every cell.
+    outline, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    points = np.vstack([c.reshape(-1, 2) for c in outline]).astype(np.float64) * np.array([pitch_x, pitch_y])
     # The plane over the footprint's cells, widened by half a cell each way (cells have extent).
-    plane = (cols * pitch_x - x.mean()) * coef[0] + (rows * pitch_y - y.mean()) * coef[1]
+    plane = (points[:, 0] - x.mean()) * coef[0] + (points[:, 1] - y.mean()) * coef[1]
     plane_range = float(plane.max() - plane.min()) + abs(coef[0]) * pitch_x + abs(coef[1]) * pitch_y
-    points = np.column_stack([cols * pitch_x, rows * pitch_y]).astype(np.float32)
-    (_, _), (w, h), _ = cv2.minAreaRect(points)
+    (_, _), (w, h), _ = cv2.minAreaRect(points.astype(np.float32))
     # minAreaRect runs through pixel centres; a pixel reaches half a pitch beyond its centre
     # (the rectangle may be turned, so take the mean pitch).
     w += 0.5 * (pitch_x + pitch_y)
     h += 0.5 * (pitch_x + pitch_y)
     rect_area = w * h
-    rect_fill = float(mask.sum() * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
+    rect_fill = float(np.count_nonzero(mask) * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
     aspect = float(max(w, h) / min(w, h)) if min(w, h) > 0 else 1.0
     return plane_range, float(fill), plane_rms, rect_fill, aspect
 
@@ -111,7 +113,12 @@ def _robust_plane(design: np.ndarray, z: np.ndarray, rounds: int = 3) -> tuple[n
     coef = np.zeros(3)
     sigma = 0.0
     for _ in range(rounds):
-        coef, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
+        # Normal equations: a 3x3 solve (the design is centred, so they are well conditioned).
+        kept = design[keep]
+        try:
+            coef = np.linalg.solve(kept.T @ kept, kept.T @ z[keep])
+        except np.linalg.LinAlgError:  # all cells on one line: no plane to fit
+            coef = np.linalg.lstsq(kept, z[keep], rcond=None)[0]
         residual = z - design @ coef
         sigma = float(1.4826 * np.median(np.abs(residual[keep])))
         new_keep = np.abs(residual) <= max(4 * sigma, 1e-6)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import StripelineError
+from ..parts.classifier import Classification
 from . import export
 from .features import FEATURE_NAMES, FeatureError, part_features
 
@@ -136,8 +137,6 @@ class OnnxClassifier:
 
     def classify(self, measurements: dict, patch: np.ndarray, pitch_mm):
         """The pipeline's entry point: a Classification(class_name, probability, model_id)."""
-        from ..parts.classifier import Classification
-
         prediction = self.predict_part(measurements, patch, pitch_mm)
         return Classification(prediction.class_name, prediction.probability, self.model_id)
 
