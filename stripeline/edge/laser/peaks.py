@@ -29,7 +29,7 @@ class PeakParams:
 
     min_level: float = 12.0  # least peak height above the local background to accept a column
     half_window: int = 3  # CoG window: peak row +- half_window
-    max_sigma_px: float = 3.0  # stripe wider than this (second moment) is rejected: a smeared reflection
+    max_sigma_px: float = 3.0  # stripe wider than this (log-parabola sigma) is rejected: a smeared reflection
     reflection_ratio: float = 0.6  # a second stripe brighter than this share of the first: a double stripe
     # What a double stripe gives: "reject" (the column is dropped, e.g. shiny parts with reflections), or
     # the stripe at the lower or higher row when both are clean stripes: on a rig where the stripe moves
@@ -57,7 +57,8 @@ class PeakExtractor:
     `extractor(frame)` does one frame; `extractor.batch(frames)` does a stack (N, H, W) in one go, which
     spreads numpy's per-call overhead over many frames (replay and benchmarks use it; a live daemon
     calls it per frame and is still well over the camera rate). backend: "native" (the C twin in
-    _peaks.c, same rules, built by native.py), "numpy", or "auto" (native when it builds).
+    _peaks.c, same rules, built by native.py), "numpy", or "auto" (native when it builds). An extractor
+    owns work buffers: one per thread.
     """
 
     def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams(),
