@@ -125,3 +125,10 @@ def test_replay_refuses_a_bad_model_before_reading_frames(tmp_path, capsys):
     assert main(["replay", str(rec), "--out", str(tmp_path / "out"), "--recipe", str(recipe)]) == 1
     err = capsys.readouterr().err
     assert "model.onnx: not a valid ONNX model" in err
+
+
+def test_model_for_other_classes_than_the_recipe_is_refused(tmp_path):
+    recipe = _recipe_with_model(tmp_path, DEFAULT_MODEL.read_bytes())
+    recipe.write_text(recipe.read_text().replace('name = "steep-slope"', 'name = "tall"'))
+    with pytest.raises(ModelError, match=r"model classes .*'steep-slope'.* not all in the recipe's classes"):
+        build_classifier(Recipe.load(recipe))

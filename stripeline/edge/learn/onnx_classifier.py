@@ -35,7 +35,8 @@ class Prediction:
 class OnnxClassifier:
     """`classify(measurements, patch, pitch_mm)` with a model file made by `stripeline train`."""
 
-    def __init__(self, path, *, threads: int = 1) -> None:
+    def __init__(self, path, *, recipe_classes=None, threads: int = 1) -> None:
+        """recipe_classes: the recipe's class names; a model that answers other classes is refused."""
         import onnx
         import onnxruntime as ort
         from onnx import numpy_helper
@@ -53,6 +54,9 @@ class OnnxClassifier:
                              f"the file may be truncated or corrupt: rebuild it with `stripeline train`") from None
         meta = {prop.key: prop.value for prop in proto.metadata_props}
         self.classes, self.min_probability, self.max_novelty = self._read_contract(meta)
+        if recipe_classes is not None and not set(self.classes) <= set(recipe_classes):
+            raise ModelError(f"{self.path}: model classes {self.classes} are not all in the recipe's classes "
+                             f"{list(recipe_classes)}; add them to the recipe or train a model on its classes")
         self.model_id = f"{self.path.stem}-{hashlib.sha256(data).hexdigest()[:12]}"
         tensors = {t.name: numpy_helper.to_array(t) for t in proto.graph.initializer}
         self._envelope = {k: tensors.get(k) for k in ("lower", "upper", "tolerance")}

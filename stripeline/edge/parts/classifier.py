@@ -44,7 +44,7 @@ def build_classifier(recipe: Recipe):
         return RulesClassifier(recipe)
     from ..learn.onnx_classifier import OnnxClassifier  # the learn package owns the ONNX runner
 
-    return OnnxClassifier(recipe.model_path())
+    return OnnxClassifier(recipe.model_path(), recipe_classes=[c.name for c in recipe.classes])
 
 
 def decide(recipe: Recipe, measurements: dict, classification: Classification) -> str:
