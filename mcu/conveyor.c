@@ -154,6 +154,11 @@ void conv_tick(void)
     if (ms_acc >= 9) {
         ms_acc -= 9;
         conv_ms++;
+        /* the speed window closes here, in the interrupt: the main loop may be late */
+        if ((uint8_t)conv_ms == 0) {
+            conv_speed_window = now - spd_start;
+            spd_start = now;
+        }
     }
 
     /* software PWM at 200 Hz: ms_acc runs through all of 0..8 once every 9 ticks (in
@@ -208,14 +213,13 @@ void conv_poll(void)
         if ((ms_seen & (TELEMETRY_MS - 1)) == 0)
             conv_flags |= CF_TELEMETRY;
 
-        if (ms_seen == 0) {         /* SPEED_WINDOW_MS = 256 */
+        if (ms_seen == 0) {         /* SPEED_WINDOW_MS = 256; the tick closed the window */
             CRITICAL_BEGIN();
-            conv_speed_window = conv_cnt.w[0] - spd_start;
+            lo = conv_speed_window;
             CRITICAL_END();
-            spd_start += conv_speed_window;
             /* jam: driven at the commanded duty for a whole window and not one count */
             if ((conv_flags & CF_MOTOR_ON) && conv_duty_now == conv_duty_target && conv_duty_target) {
-                if ((conv_flags & CF_JAM_ARMED) && conv_speed_window == 0)
+                if ((conv_flags & CF_JAM_ARMED) && lo == 0)
                     fault(FAULT_JAM);
                 else
                     conv_flags |= CF_JAM_ARMED;

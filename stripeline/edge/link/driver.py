@@ -568,8 +568,9 @@ class McuLink:
     def _restore(self):
         """After a reset or reconnect: check the firmware, re-apply trigger, motor and pending rejects."""
         self.hello_info = self.hello()
-        with self._cmd_lock:
-            self._seq = max(self._seq, 0) if self.hello_info.last_seq == 0 else self.hello_info.last_seq
+        if self.hello_info.last_seq:                # (0 after a reset: any seq is new to it)
+            with self._cmd_lock:
+                self._seq = self.hello_info.last_seq
         st = self.status()
         n = self._config["trigger"]
         if n:
