@@ -114,3 +114,46 @@ def test_nothing_to_see_gives_no_points(rig, paper_pat, db_pat):
         assert Reconstructor(small, pat).run(black, black).report["points"] == 0
         # Random colour noise has runs of every colour, but no stripe that camera II confirms.
         assert Reconstructor(small, pat).run(noise, noise).report["stripes_matched"] == 0
+
+
+def test_coloured_surfaces_and_ambient_light(rig, paper_pat):
+    """A reddish box and ball (albedo 0.9, 0.5, 0.5) under twice the ambient light still decode."""
+    from stripeline.sim.oneshot_render import Box, Sphere
+
+    small = rig.with_camera_size(512, 384)
+    red = (0.9, 0.5, 0.5)
+    scene = Scene([Plane((0, 0, 0), (0, 0, 1), (0.8, 0.8, 0.8)), Box((-20, 10, 30), (150, 120, 60), 0.2, red),
+                   Sphere((120, -60, 40), 40, red)], ambient=(0.06, 0.06, 0.06), seed=4)
+    c1, c2 = _pair(small, scene, paper_pat)
+    cloud = Reconstructor(small, paper_pat).run(c1.image, c2.image)
+    ev = evaluate(cloud, c1, scene, small.cam1, paper_pat)
+    assert ev["share_correct"] >= 0.95, ev
+    # The red surfaces shift the stripes' hues: a few stripes on them may be mismatched (how many
+    # depends on the colour table; their points then spoil the RMS, so it is not asserted here: see
+    # docs/oneshot.md, Limits), but none on the grey floor, and the right ones stay precise.
+    assert ev["matched_wrongly"] <= 0.03 * ev["visible_stripes"], ev
+    assert ev["rms_correct_mm"] <= 0.3, ev
+    from stripeline.sim.oneshot_eval import true_stripe_of_runs
+
+    st, m = cloud.segments, cloud.matches
+    truth = true_stripe_of_runs(st, c1, paper_pat)
+    for s in np.flatnonzero(_plane_objects(cloud, scene, small.cam1) & (m.stripe >= 0)):
+        t = truth[st.segment == s]
+        t = t[t >= 0]
+        assert len(t) == 0 or np.bincount(t).argmax() == m.stripe[s]
+
+
+def test_scene_files_are_checked(tmp_path):
+    from stripeline.sim.oneshot_render import SceneError
+
+    f = tmp_path / "scene.json"
+    f.write_text('{"objects": [{"kind": "sphere", "centre": [0, 0, 10], "radius": 5}], "noise": 0.5}')
+    sc = Scene.load(f)
+    assert sc.noise == 0.5 and sc.objects[0].radius == 5
+    assert np.isclose(sc.distance(np.array([[0.0, 0.0, 20.0]]))[0], 5.0)
+    f.write_text('{"objects": [{"kind": "torus"}]}')
+    with pytest.raises(SceneError, match="kind must be one of"):
+        Scene.load(f)
+    f.write_text('{"objects": [{"kind": "sphere", "centre": [0, 0, 0]}]}')
+    with pytest.raises(SceneError, match="sphere"):
+        Scene.load(f)
