@@ -111,6 +111,8 @@ class Plant:
         # motor and belt: first order towards the drive, plus ripple and noise
         target = sc.speed_max_mm_s * max(0.0, min(1.0, drive))
         self.v += (target - self.v) * (1.0 - math.exp(-dt / sc.motor_tau_s))
+        if target == 0.0 and self.v < 0.5:
+            self.v = 0.0                  # static friction: an undriven belt stops, it does not creep
         self._noise += (self.rng.gauss(0.0, 1.0) - self._noise) * min(1.0, dt / 0.05)
         circ = math.pi * sc.roller_diameter_mm
         ripple = 1.0 + sc.wobble * math.sin(2 * math.pi * x0 / circ) + sc.speed_noise * self._noise
