@@ -1,6 +1,6 @@
 """Learned part classifier: time per part (features + onnxruntime) and accuracy against the rules on unseen parts.
 
-Renders BENCH_CLASSIFY_PARTS parts (default 12) of sizes the shipped model was not trained on, with noise
+Renders BENCH_CLASSIFY_PARTS parts (default 24) of sizes the shipped model was not trained on, with noise
 and +-30 % belt wobble, reconstructs them with the laser pipeline and scores the shipped model and the
 recipe rules on the same parts; then times classification per part on one core.
 """
@@ -23,7 +23,7 @@ from stripeline.sim.laser_scene import BeltMotion
 
 def main() -> None:
     cv2.setNumThreads(1)
-    n_parts = int(os.environ.get("BENCH_CLASSIFY_PARTS", "12"))
+    n_parts = int(os.environ.get("BENCH_CLASSIFY_PARTS", "24"))
     recipe = Recipe.default()
     rules = RulesClassifier(recipe)
     model = OnnxClassifier(DEFAULT_MODEL)

@@ -24,6 +24,10 @@ ENVELOPE_STD_MARGIN = 0.5       # of the feature's standard deviation over all t
 # Smallest tolerance per shape feature: below these the renderer's clean noise would make the envelope
 # tighter than a real sensor's noise (0.1 mm RMS is far below a dome's millimetres of curvature).
 ENVELOPE_FLOOR = {"top_plane_rms_mm": 0.1, "fill_ratio": 0.03, "rect_fill": 0.03, "aspect_ratio": 0.05}
+# Left out of the envelope: the pipeline's max_height_mm takes the odd spike (a reflection read as the
+# stripe) up to tens of millimetres; the part's height is checked robustly through mean_height_mm
+# and fill_ratio (against the 99th-percentile height) instead.
+ENVELOPE_SKIP = ("max_height_mm",)
 
 
 @dataclass
@@ -62,7 +66,7 @@ def envelope_novelty(features: np.ndarray, lower: np.ndarray, upper: np.ndarray,
 
 
 def train(features: np.ndarray, labels: np.ndarray, classes: list[str], *,
-          class_features=CLASS_FEATURES, l2: float = 1e-6, provenance: dict | None = None) -> PartModel:
+          class_features=CLASS_FEATURES, l2: float = 1e-7, provenance: dict | None = None) -> PartModel:
     """Fit the model on (N, F) features and integer labels into `classes`; deterministic for given data."""
     features = np.asarray(features, dtype=np.float64)
     labels = np.asarray(labels, dtype=np.int64)
@@ -110,8 +114,12 @@ def train(features: np.ndarray, labels: np.ndarray, classes: list[str], *,
         for c in range(n_classes):
             lower[c, j] = features[labels == c, j].min()
             upper[c, j] = features[labels == c, j].max()
+    for name in ENVELOPE_SKIP:
+        j = FEATURE_NAMES.index(name)
+        lower[:, j], upper[:, j] = -np.inf, np.inf
     floor = np.array([ENVELOPE_FLOOR.get(name, 0.0) for name in FEATURE_NAMES])
-    tolerance = ENVELOPE_MARGIN * (upper - lower) + ENVELOPE_STD_MARGIN * features.std(axis=0)
+    with np.errstate(invalid="ignore"):  # inf - inf on the skipped features: their tolerance is moot
+        tolerance = np.nan_to_num(ENVELOPE_MARGIN * (upper - lower), posinf=1.0) + ENVELOPE_STD_MARGIN * features.std(axis=0)
     # A feature constant over the whole training set still needs a non-zero tolerance.
     tolerance = np.maximum(np.maximum(tolerance, floor), 1e-3 * np.abs(features).max(axis=0) + 1e-6)
 
