@@ -27,7 +27,7 @@ def main() -> None:
     recipe = Recipe.default()
     rules = RulesClassifier(recipe)
     model = OnnxClassifier(DEFAULT_MODEL)
-    rng = np.random.default_rng(99)
+    rng = np.random.default_rng(int(os.environ.get("BENCH_CLASSIFY_SEED", "99")))
     inspected = []
     while len(inspected) < n_parts:
         count = min(6, n_parts - len(inspected))
