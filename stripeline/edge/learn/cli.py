@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out.suffix != ".onnx":
         raise TrainingError(f"--out {args.out}: name the model file *.onnx (the recipe's classifier key points at it)")
     if args.synthetic is not None:
-        from .synthetic import DEFAULT_CLASSES, TRAINING_SIZES, rendered_parts
+        from .synthetic import BORDER_SHARE, DEFAULT_CLASSES, TRAINING_SIZES, TRAINING_TOP_RANGE_MM, rendered_parts
 
         if args.synthetic < 6 * len(DEFAULT_CLASSES):
             raise TrainingError(f"--synthetic {args.synthetic}: render at least {6 * len(DEFAULT_CLASSES)} parts "
@@ -55,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         if classes != list(DEFAULT_CLASSES):
             raise TrainingError(f"--synthetic renders the default classes {list(DEFAULT_CLASSES)}, but the recipe has "
                                 f"{classes}; train on labelled --recordings for other classes")
-        data = {"synthetic": args.synthetic, "sizes": TRAINING_SIZES.__dict__}
+        data = {"synthetic": args.synthetic, "sizes": TRAINING_SIZES.__dict__, "top_range_mm": TRAINING_TOP_RANGE_MM,
+                "border_share": BORDER_SHARE}
         key = {"seed": args.seed, "recipe": recipe.name, **data}
         parts = load_cache(args.parts_cache, key)
         if parts is None:

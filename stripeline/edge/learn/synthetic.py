@@ -27,10 +27,18 @@ from .features import part_features
 from .training import LabelledPart
 
 DEFAULT_CLASSES = ("flat", "low-slope", "steep-slope")
-# True top spread drawn per class; a margin round the class borders (3 and 15 mm), where the truth
-# itself is a coin toss at the station's resolution.
+# True top spread drawn per class for the test and bench parts: a margin round the class borders (3 and
+# 15 mm), where the truth itself is a coin toss at the station's resolution.
 CLASS_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.6), "low-slope": (FLAT_BELOW_MM + 0.6, STEEP_FROM_MM - 1.0),
                       "steep-slope": (STEEP_FROM_MM + 1.0, 28.0)}
+# Training parts go right up to the borders (0.1 mm short), and half of them lie within BORDER_BAND_MM
+# of a border of their class: with a gap in the training spreads the learned border could sit anywhere in
+# it (a steep part just above 15 mm, whose inset top_range_mm reads low, came out between two classes),
+# and with few parts near a border its place is a guess from two or three of them.
+TRAINING_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.1), "low-slope": (FLAT_BELOW_MM + 0.1, STEEP_FROM_MM - 0.1),
+                         "steep-slope": (STEEP_FROM_MM + 0.1, 28.0)}
+BORDER_BAND_MM = 1.5
+BORDER_SHARE = 0.5
 MAX_SLOPE_DEG = 40.0  # steeper tops turn away from a 30-degree light sheet
 
 
@@ -48,9 +56,19 @@ TRAINING_SIZES = SizeSet(radii=(11.0, 14.0, 18.0, 23.0), heights=(14.0, 20.0, 27
 UNSEEN_SIZES = SizeSet(radii=(12.5, 16.0, 20.5), heights=(17.0, 23.5), box_sides=(24.0, 32.0, 40.0))
 
 
-def random_part(rng: np.random.Generator, class_name: str, sizes: SizeSet, box_share: float = 0.3) -> PartSpec:
-    """A cylinder or box whose true top spread lies in the class's range, centred at the origin."""
-    lo, hi = CLASS_TOP_RANGE_MM[class_name]
+def random_part(rng: np.random.Generator, class_name: str, sizes: SizeSet, box_share: float = 0.3,
+                top_ranges: dict | None = None, border_share: float = 0.0) -> PartSpec:
+    """A cylinder or box whose true top spread lies in the class's range (CLASS_TOP_RANGE_MM), centred at the origin.
+
+    border_share: the share of parts drawn within BORDER_BAND_MM of one of the class's borders with
+    another class (chosen at random), the rest across the whole range.
+    """
+    lo, hi = (top_ranges or CLASS_TOP_RANGE_MM)[class_name]
+    if border_share > 0 and rng.random() < border_share:
+        # A border is an end of the range shared with another class (28 mm and 0 mm are not).
+        borders = [b for b in (FLAT_BELOW_MM, STEEP_FROM_MM) if lo - 0.5 < b < hi + 0.5]
+        border = float(rng.choice(borders))
+        lo, hi = (max(lo, border - BORDER_BAND_MM), hi) if border > hi else (lo, min(hi, border + BORDER_BAND_MM))
     for _ in range(200):
         box = rng.random() < box_share
         slope_dir = float(rng.uniform(0, 360))
@@ -66,8 +84,9 @@ def random_part(rng: np.random.Generator, class_name: str, sizes: SizeSet, box_s
         top_max = min(hi, reach * math.tan(math.radians(MAX_SLOPE_DEG)))
         if top_max < lo:
             continue
-        # Flat tops: half of them truly level, the rest tilted a little.
-        top = 0.0 if class_name == "flat" and rng.random() < 0.5 else float(rng.uniform(lo, top_max))
+        # Flat tops: half of them truly level, the rest tilted a little (near a border: all tilted).
+        level = class_name == "flat" and lo == 0.0 and rng.random() < 0.5
+        top = 0.0 if level else float(rng.uniform(lo, top_max))
         heights = [h for h in sizes.heights if h - top / 2 > 3.0]
         if not heights:
             continue
@@ -144,7 +163,7 @@ def rendered_parts(n_parts: int, seed: int, recipe: Recipe, sizes: SizeSet = TRA
                                f"{scan} scans: check the recipe's segmentation settings")
         count = min(parts_per_scan, n_parts - len(out))
         wanted = [classes[(len(out) + i) % len(classes)] for i in range(count)]
-        parts = lay_out([random_part(rng, c, sizes) for c in wanted], rng)
+        parts = lay_out([random_part(rng, c, sizes, top_ranges=TRAINING_TOP_RANGE_MM, border_share=BORDER_SHARE) for c in wanted], rng)
         motion, options = random_conditions(rng)
         for part, truth in scan_parts(parts, recipe, motion, options, seed=int(rng.integers(1 << 30)), classifier=rules):
             if truth is None:
