@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from ..parts.recipe import Recipe
-from . import export
 from .dataset import TrainingError, check_labels, write_report
 from .onnx_classifier import OnnxClassifier
 from .training import fit, format_report, load_cache, save_cache
@@ -80,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         model, report = fit(parts, classes, seed=args.seed, held_out=args.held_out, provenance=provenance)
     except ValueError as exc:
         raise TrainingError(str(exc)) from None
+    from . import export  # onnx is slow to import: only when a model is written
+
     export.save(model, args.out)
     # The file as the station will run it: onnxruntime must agree with the NumPy reference.
     runner = OnnxClassifier(args.out)

@@ -9,14 +9,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from .contract import FORMAT, INPUT, OPSET, OUTPUT_NOVELTY, OUTPUT_PROBABILITIES
 from .model import PartModel
-
-# The runner refuses files whose `stripeline.format` differs: bump it when the contract changes.
-FORMAT = "stripeline-part-classifier/1"
-OPSET = 17
-INPUT = "features"
-OUTPUT_PROBABILITIES = "probabilities"
-OUTPUT_NOVELTY = "novelty"
 
 
 def to_onnx(model: PartModel) -> onnx.ModelProto:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ...errors import StripelineError
 from ..parts.classifier import Classification
-from . import export
+from . import contract  # names only: onnx itself is imported when a model loads
 from .features import FEATURE_NAMES, FeatureError, part_features
 
 UNKNOWN = "unknown"
@@ -76,9 +76,9 @@ class OnnxClassifier:
 
     def _read_contract(self, meta: dict):
         fmt = meta.get("stripeline.format")
-        if fmt != export.FORMAT:
+        if fmt != contract.FORMAT:
             raise ModelError(f"{self.path}: not a stripeline part classifier (format {fmt!r}, expected "
-                             f"{export.FORMAT!r}); train one with `stripeline train`")
+                             f"{contract.FORMAT!r}); train one with `stripeline train`")
         try:
             classes = json.loads(meta["classes"])
             features = json.loads(meta["features"])
@@ -100,11 +100,11 @@ class OnnxClassifier:
         """Run one part of zeros now, so a mismatched graph fails at start-up rather than on the first part."""
         inputs = self._session.get_inputs()
         names = [o.name for o in self._session.get_outputs()]
-        if len(inputs) != 1 or inputs[0].name != export.INPUT or names != [export.OUTPUT_PROBABILITIES, export.OUTPUT_NOVELTY]:
+        if len(inputs) != 1 or inputs[0].name != contract.INPUT or names != [contract.OUTPUT_PROBABILITIES, contract.OUTPUT_NOVELTY]:
             raise ModelError(f"{self.path}: graph inputs {[i.name for i in inputs]} / outputs {names} do not match "
-                             f"[{export.INPUT}] / [{export.OUTPUT_PROBABILITIES}, {export.OUTPUT_NOVELTY}]")
+                             f"[{contract.INPUT}] / [{contract.OUTPUT_PROBABILITIES}, {contract.OUTPUT_NOVELTY}]")
         try:
-            prob, novelty = self._session.run(None, {export.INPUT: np.zeros((1, len(FEATURE_NAMES)), np.float32)})
+            prob, novelty = self._session.run(None, {contract.INPUT: np.zeros((1, len(FEATURE_NAMES)), np.float32)})
         except Exception as exc:  # onnxruntime's shape errors
             raise ModelError(f"{self.path}: model does not accept {len(FEATURE_NAMES)} features ({str(exc)[:200]})") from None
         expected = (1, len(self.classes))
@@ -115,7 +115,7 @@ class OnnxClassifier:
     def predict(self, features: np.ndarray) -> list[Prediction]:
         """Predictions for an (N, F) batch of feature vectors."""
         x = np.ascontiguousarray(np.atleast_2d(features), dtype=np.float32)
-        prob, novelty = self._session.run(None, {export.INPUT: x})
+        prob, novelty = self._session.run(None, {contract.INPUT: x})
         best = prob.argmax(axis=1)
         out = []
         for i, c in enumerate(best):
