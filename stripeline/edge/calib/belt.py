@@ -10,10 +10,10 @@ import numpy as np
 from ...calibration import Calibration, Plane, intersect_plane
 from ...errors import StripelineError
 from .board import Board
-from .detect import detect, load_image
+from .detect import load_image
 from .laser_line import laser_signal, line_centres
 from .plane_fit import PlaneFitError, fit_plane
-from .pose import PoseError, board_pose
+from .pose import poses_of_views
 
 
 class BeltError(StripelineError):
@@ -28,17 +28,9 @@ def _towards_camera(normal: np.ndarray, d: float) -> Plane:
 def belt_from_plate(images, board: Board, calib: Calibration, *, thickness_mm: float = 0.0,
                     pattern_model: bool = False, progress=None):
     """The plate's surface in every view, lowered by its thickness; one plane through all the corners."""
-    points, rejected, per_view = [], [], []
-    for i, path in enumerate(images):
-        name = Path(path).name
-        if progress:
-            progress(f"board pose in {name} ({i + 1}/{len(images)})")
-        det = detect(load_image(path), board, name)
-        try:
-            pose = board_pose(det, calib, pattern_model=pattern_model)
-        except PoseError as exc:
-            rejected.append({"name": name, "reason": str(exc).split(": ", 1)[-1]})
-            continue
+    points, per_view = [], []
+    poses, rejected = poses_of_views(images, board, calib, pattern_model=pattern_model, progress=progress)
+    for _, name, pose in poses:
         toward = _towards_camera(pose.plane.normal, pose.plane.d).normal
         points.append(pose.to_camera(pose.object_points) - thickness_mm * toward)
         per_view.append({"name": name, "tilt_deg": round(pose.tilt_deg, 1), "pose_rms_px": round(pose.rms_px, 4)})

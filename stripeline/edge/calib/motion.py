@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
 from ...calibration import Calibration
 from ...errors import StripelineError
 from .board import Board
-from .detect import detect, load_image
-from .pose import PoseError, board_pose, rotation_angle_deg
+from .pose import poses_of_views, rotation_angle_deg
 
 MAX_ROTATION_DEG = 1.0  # the plate rides the belt: it translates, it should not turn
 
@@ -30,16 +28,8 @@ def calibrate_motion(images, counts, board: Board, calib: Calibration, *, patter
     counts = np.asarray(counts, dtype=np.float64)
     if np.ptp(counts) == 0:
         raise MotionError("all images have the same encoder count: move the belt between them")
-    poses, rejected = [], []
-    for i, path in enumerate(images):
-        name = Path(path).name
-        if progress:
-            progress(f"board pose in {name} ({i + 1}/{len(images)})")
-        det = detect(load_image(path), board, name)
-        try:
-            poses.append((counts[i], board_pose(det, calib, pattern_model=pattern_model)))
-        except PoseError as exc:
-            rejected.append({"name": name, "reason": str(exc).split(": ", 1)[-1]})
+    found, rejected = poses_of_views(images, board, calib, pattern_model=pattern_model, progress=progress)
+    poses = [(counts[i], pose) for i, _, pose in found]
     if len(poses) < 2 or np.ptp([c for c, _ in poses]) == 0:
         why = "; ".join(f"{r['name']}: {r['reason']}" for r in rejected)
         raise MotionError(f"fewer than two usable views at different counts (rejected: {why})")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -11,7 +12,7 @@ import numpy as np
 from ...calibration import Calibration, Plane
 from ...errors import StripelineError
 from .camera import board_tilt_deg
-from .detect import Detection
+from .detect import Detection, detect, load_image
 
 
 class PoseError(StripelineError):
@@ -81,6 +82,22 @@ def board_pose(det: Detection, calib: Calibration, max_tilt_deg: float = 75.0, p
         raise PoseError(f"{det.name}: too oblique: board at {tilt:.0f} deg to the line of sight (limit "
                         f"{max_tilt_deg:.0f}); tilt it less")
     return pose
+
+
+def poses_of_views(images, board, calib: Calibration, *, pattern_model: bool = False, progress=None):
+    """The board pose in each image. Returns (poses, rejected): poses as (index, name, BoardPose); a view
+    whose pose fails goes to `rejected` as {"name", "reason"}, so the report can say why it was left out."""
+    poses, rejected = [], []
+    for i, path in enumerate(images):
+        name = Path(path).name
+        if progress:
+            progress(f"board pose in {name} ({i + 1}/{len(images)})")
+        det = detect(load_image(path), board, name)
+        try:
+            poses.append((i, name, board_pose(det, calib, pattern_model=pattern_model)))
+        except PoseError as exc:
+            rejected.append({"name": name, "reason": str(exc).split(": ", 1)[-1]})
+    return poses, rejected
 
 
 def rotation_angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
