@@ -11,7 +11,7 @@ STAMP    := $(VENV)/.installed
 APT_PKGS := sdcc sdcc-ucsim socat chromium chromium-driver
 APT_BINS := sdcc s51 socat chromium chromedriver
 
-.PHONY: setup sysdeps venv test test-py hil firmware bench demo clean
+.PHONY: setup sysdeps venv lock test hil firmware bench demo clean
 
 setup: sysdeps venv
 	@$(PY) -m stripeline.edge.laser.native  # the C peak kernel (falls back to numpy, saying so)
@@ -27,11 +27,20 @@ sysdeps:
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+# The four Python parts (proto/, edge/, host/, sim/), editable, in one stripeline namespace; every
+# package, direct or not, at the version requirements.lock names.
+PARTS    := proto edge host sim
+PART_REQS := -e ./proto[zenoh] -e ./edge[train] -e ./host -e ./sim -r tests/requirements.txt
+
+$(STAMP): $(foreach p,$(PARTS),$(p)/pyproject.toml) tests/requirements.txt requirements.lock
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -e '.[test]'
+	$(PIP) install -q -c requirements.lock $(PART_REQS)
 	touch $(STAMP)
+
+# Re-pin the whole tree after changing a part's dependencies (then commit requirements.lock).
+lock: $(STAMP)
+	$(PIP) freeze --exclude-editable | grep -v '^pip==' > requirements.lock
 
 firmware: sysdeps
 	$(MAKE) -C mcu

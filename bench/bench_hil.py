@@ -11,7 +11,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from stripeline.edge.link import McuLink  # noqa: E402
-from stripeline.edge.link import protocol as P  # noqa: E402
+from stripeline.proto import uart as P  # noqa: E402
 from stripeline.sim.hil import EmulatedMcu  # noqa: E402
 from stripeline.sim.plant import Part, Scenario  # noqa: E402
 

@@ -13,7 +13,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "laser"))
 from laser_stripes import stripe_frame  # noqa: E402
 
-from stripeline.calibration import Calibration  # noqa: E402
+from stripeline.edge.calibration import Calibration  # noqa: E402
 from stripeline.edge.laser import PeakExtractor, ScanBuilder  # noqa: E402
 from stripeline.edge.laser.cli import time_extraction  # noqa: E402
 from stripeline.edge.parts import Recipe, inspect_heightmap  # noqa: E402

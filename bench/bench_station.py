@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from stripeline.edge.daemon.config import StationConfig  # noqa: E402
 from stripeline.edge.daemon.station import Station  # noqa: E402
-from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.proto.session import close_session, open_session  # noqa: E402
 
 TOKEN = "bench-token-123"
 TICK = os.sysconf("SC_CLK_TCK")
@@ -124,7 +124,7 @@ def capacity(n_parts: int, port: int) -> None:
 
 
 def live(seconds: float, port: int) -> None:
-    from stripeline.demo import DemoRun, DemoScene
+    from stripeline.sim.demo import DemoRun, DemoScene
 
     scene = DemoScene(seed=5)
     got: dict[int, tuple[float, dict]] = {}

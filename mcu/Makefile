@@ -20,9 +20,16 @@ SRCS := main_8051.c conveyor.c link.c crc16.c
 RELS := $(SRCS:%.c=$(BUILD)/%.rel)
 HDRS := $(wildcard *.h) $(PROTO)/stripeline_proto.h
 
+# The simulators ship the image they emulate as package data (../sim/stripeline/sim/firmware, gitignored).
+SIM_FW   := ../sim/stripeline/sim/firmware/conveyor.ihx
+
 .PHONY: all test clean sizes
 
-all: $(BUILD)/conveyor.ihx sizes
+all: $(BUILD)/conveyor.ihx sizes $(SIM_FW)
+
+$(SIM_FW): $(BUILD)/conveyor.ihx
+	mkdir -p $(dir $@)
+	cp $< $@
 
 $(BUILD)/%.rel: %.c $(HDRS) | $(BUILD)
 	$(SDCC) $(SDCCFLAGS) -c $< -o $@
@@ -49,4 +56,4 @@ test: $(BUILD)/test_host
 	$(BUILD)/test_host $(PROTO)/vectors.txt
 
 clean:
-	rm -rf $(BUILD)
+	rm -rf $(BUILD) $(SIM_FW)

@@ -4,7 +4,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from stripeline.edge.link import protocol as P  # noqa: E402
+from stripeline.proto import uart as P  # noqa: E402
 
 OUT = Path(__file__).with_name("vectors.txt")
 

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from stripeline.calibration import Calibration, intersect_plane
-from stripeline.errors import CalibrationError, RecordingError
-from stripeline.recording import Recording, RecordingWriter
+from stripeline.edge.calibration import Calibration, intersect_plane
+from stripeline.edge.errors import CalibrationError, RecordingError
+from stripeline.edge.recording import Recording, RecordingWriter
 
 
 def good_calibration() -> dict:

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from stripeline.calibration import Calibration
-from stripeline.cli import main
-from stripeline.errors import CalibrationError
+from stripeline.edge.calibration import Calibration
+from stripeline.proto.cli import main
+from stripeline.edge.errors import CalibrationError
 from stripeline.edge.calib.board import Board
 from stripeline.edge.calib.detect import detect, load_image
 from stripeline.edge.calib.laser_line import laser_signal, line_centres

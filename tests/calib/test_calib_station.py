@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from stripeline.calibration import Calibration
-from stripeline.cli import main
+from stripeline.edge.calibration import Calibration
+from stripeline.proto.cli import main
 
 BOARD = "chessboard:9x6:25"
 

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from stripeline.calibration import Calibration
-from stripeline.cli import main
+from stripeline.edge.calibration import Calibration
+from stripeline.proto.cli import main
 from stripeline.edge.daemon.pipeline import LaserPipeline
 from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
 from stripeline.edge.learn.onnx_classifier import ModelError, OnnxClassifier

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stripeline.cli import main
+from stripeline.proto.cli import main
 from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
 from stripeline.edge.learn.onnx_classifier import OnnxClassifier
 from stripeline.edge.learn.synthetic import UNSEEN_SIZES, lay_out, random_part

@@ -15,7 +15,7 @@ def paper_scan():
 
     Returns (calibration dict, parts, builder, heightmap, inspected parts, map y offset of the truth).
     """
-    from stripeline.calibration import Calibration
+    from stripeline.edge.calibration import Calibration
     from stripeline.edge.laser import ScanBuilder
     from stripeline.edge.parts import Recipe, inspect_heightmap
     from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stripeline.cli import main
+from stripeline.proto.cli import main
 
 BASELINE_RMS_MM = {"primary": 0.091, "secondary": 0.060}  # the data set's README, a simple extractor
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stripeline.calibration import Calibration
+from stripeline.edge.calibration import Calibration
 from stripeline.edge.laser import BeltMap, ScanBuilder, Triangulator, extract_peaks
 from stripeline.sim.laser_parts import PartSpec
 from stripeline.sim.laser_render import LaserRenderer, RenderOptions

@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
-from stripeline.cli import main
+from stripeline.proto.cli import main
 from stripeline.edge.laser.export import mesh_volume, read_ply, read_stl
-from stripeline.errors import RecordingError
+from stripeline.edge.errors import RecordingError
 from stripeline.edge.replay import replay
 from stripeline.sim.laser_parts import PartSpec
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan

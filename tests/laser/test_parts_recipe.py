@@ -6,7 +6,7 @@ import pytest
 from stripeline.edge.laser.export import heightfield_mesh, mesh_volume, read_ply, write_ply
 from stripeline.edge.laser.scan import HeightMap
 from stripeline.edge.parts import Recipe, build_classifier, decide, inspect_heightmap, measure, segment
-from stripeline.errors import RecipeError
+from stripeline.edge.errors import RecipeError
 
 MEASURED = dict(max_height_mm=20.0, mean_height_mm=18.0, top_range_mm=5.0, slope_deg=10.0, volume_mm3=9000.0,
                 footprint_mm2=500.0, centroid_mm=[0.0, 0.0])

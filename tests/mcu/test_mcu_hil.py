@@ -5,7 +5,7 @@ import time
 import pytest
 
 from stripeline.edge.link import CommandRefused, FaultEvent, GateEdge, LostEvent, McuLink, McuReset, TriggerPulse
-from stripeline.edge.link import protocol as P
+from stripeline.proto import uart as P
 from stripeline.sim.hil import EmulatedMcu
 from stripeline.sim.plant import Part, Scenario
 

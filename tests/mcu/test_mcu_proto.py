@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from stripeline.edge.link import protocol as P
+from stripeline.proto import uart as P
 from stripeline.edge.link.driver import _Resequencer
 from stripeline.sim.plant import Part, Plant, Scenario
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from stripeline.cli import main
+from stripeline.proto.cli import main
 from stripeline.edge.oneshot.ply import read_ply
 
 

@@ -13,7 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402
 
-from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.proto.session import close_session, open_session  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
 from stripeline.host.model import HostModel  # noqa: E402
 from stripeline.host.web import WebServerThread  # noqa: E402

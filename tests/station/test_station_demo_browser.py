@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from station_util import wait_for  # noqa: E402
 from test_station_browser import CHROMEDRIVER, chrome  # noqa: E402
 
-from stripeline.demo import DEMO_TOKEN  # noqa: E402
+from stripeline.sim.demo import DEMO_TOKEN  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.browser, pytest.mark.hil,

@@ -11,7 +11,7 @@ import zenoh
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402
 
-from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.proto.session import close_session, open_session  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
 from stripeline.host.model import HostModel  # noqa: E402
 

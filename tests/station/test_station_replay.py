@@ -10,10 +10,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import TOKEN, wait_for  # noqa: E402
 
-from stripeline.cli import main  # noqa: E402
+from stripeline.proto.cli import main  # noqa: E402
 from stripeline.edge.daemon.config import ConfigError, StationConfig  # noqa: E402
 from stripeline.edge.daemon.station import Station  # noqa: E402
-from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.proto.session import close_session, open_session  # noqa: E402
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, write_scan  # noqa: E402
 
 

@@ -14,8 +14,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import wait_for  # noqa: E402
 
-from stripeline.demo import DemoGeometry, DemoRun, DemoScene  # noqa: E402
-from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene  # noqa: E402
+from stripeline.proto.session import close_session, open_session  # noqa: E402
 
 pytestmark = [pytest.mark.hil,
               pytest.mark.skipif(shutil.which("s51") is None, reason="s51 not installed (make setup installs sdcc-ucsim)")]
@@ -75,7 +75,7 @@ def test_a_live_session_recorded_replays_to_the_same_parts(tmp_path):
     through the same pipeline, with no MCU, finds the same parts with the same classes."""
     from stripeline.edge.daemon.config import StationConfig
     from stripeline.edge.daemon.station import Station
-    from stripeline.recording import Recording
+    from stripeline.edge.recording import Recording
 
     specs = [LOW, FLAT, STEEP]
     scene = DemoScene(specs=specs, seed=6, geometry=DemoGeometry(speed_mm_s=40.0))

@@ -10,9 +10,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import edge_publisher, wait_for  # noqa: E402
 
-from stripeline.cli import main  # noqa: E402
+from stripeline.proto.cli import main  # noqa: E402
 from stripeline.edge import devices  # noqa: E402
-from stripeline.edge.publish import close_session, open_session  # noqa: E402
+from stripeline.proto.session import close_session, open_session  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
 from stripeline.host.model import HostModel  # noqa: E402
 from stripeline.host.watch import watch  # noqa: E402

@@ -1,4 +1,4 @@
-"""Zenoh side of the edge: session set-up, the station's key space (proto/zenoh.md), store-and-forward of parts."""
+"""Zenoh side of the edge: everything the station publishes and serves (proto/zenoh.md), parts stored first."""
 
 from __future__ import annotations
 
@@ -12,95 +12,16 @@ from typing import Callable
 import numpy as np
 import zenoh
 
-from ..errors import StripelineError
+from stripeline.proto.keys import StationKeys
+
+from .errors import StripelineError
+
 from .store import PartStore, StoredPart
 
 log = logging.getLogger(__name__)
 
-ROOT = "stripeline"
 JSON = zenoh.Encoding.APPLICATION_JSON
 OCTETS = zenoh.Encoding.APPLICATION_OCTET_STREAM
-
-
-class ZenohError(StripelineError):
-    """A Zenoh session could not be set up; the message names the endpoint or setting at fault."""
-
-
-# ---- sessions -----------------------------------------------------------------------------------
-
-def add_zenoh_args(parser, listen=(), connect=(), mode: str = "peer") -> None:
-    """The flags every stripeline network program takes (zenoh-python example style)."""
-    parser.add_argument("-e", "--connect", action="append", default=None, metavar="ENDPOINT",
-                        help=f"endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; default {list(connect) or 'none'})")
-    parser.add_argument("-l", "--listen", action="append", default=None, metavar="ENDPOINT",
-                        help=f"endpoint to listen on (repeatable; default {list(listen) or 'none'})")
-    parser.add_argument("-m", "--mode", choices=("peer", "client", "router"), default=mode,
-                        help=f"Zenoh mode (default {mode})")
-    parser.set_defaults(_zenoh_defaults={"listen": list(listen), "connect": list(connect)})
-
-
-def endpoints_from_args(args) -> tuple[str, list[str], list[str]]:
-    defaults = getattr(args, "_zenoh_defaults", {"listen": [], "connect": []})
-    listen = args.listen if args.listen is not None else defaults["listen"]
-    connect = args.connect if args.connect is not None else defaults["connect"]
-    return args.mode, list(connect), list(listen)
-
-
-def zenoh_config(mode: str = "peer", connect=(), listen=()) -> zenoh.Config:
-    """Peer mode with explicit endpoints and no multicast scouting (shared/notes/zenoh.md A1, A7.5)."""
-    for ep in list(connect) + list(listen):
-        if "/" not in ep:
-            raise ZenohError(f"endpoint {ep!r} needs a protocol, e.g. tcp/127.0.0.1:7447")
-    conf = zenoh.Config()
-    try:
-        conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        if mode == "client" and connect:
-            # a client retries its router instead of failing at once when the router starts later
-            conf.insert_json5("connect/timeout_ms", "-1")
-    except zenoh.ZError as exc:
-        raise ZenohError(f"bad Zenoh setting: {exc}") from None
-    return conf
-
-
-def open_session(mode: str = "peer", connect=(), listen=()) -> zenoh.Session:
-    try:
-        return zenoh.open(zenoh_config(mode, connect, listen))
-    except zenoh.ZError as exc:
-        raise ZenohError(f"cannot open a Zenoh session (mode {mode}, listen {list(listen)}, connect {list(connect)}): "
-                         f"{exc}; is the port already in use, or the router down?") from None
-
-
-def close_session(session: zenoh.Session, timeout: float = 5.0) -> bool:
-    """Close with a bound: close() can hang for ~10 s on a lossy link (zenoh #2675); never hang the exit."""
-    done = threading.Event()
-
-    def closer():
-        try:
-            session.close()
-        finally:
-            done.set()
-
-    threading.Thread(target=closer, name="zenoh-close", daemon=True).start()
-    ok = done.wait(timeout)
-    if not ok:
-        log.warning("Zenoh session did not close within %.1f s; leaving it to the process exit", timeout)
-    return ok
-
-
-def keys(station: str) -> dict[str, str]:
-    base = f"{ROOT}/{station}"
-    return {name: f"{base}/{name}" for name in
-            ("part", "heightmap", "profile", "status", "alive", "part/last", "parts", "config", "calibration",
-             "cmd/start", "cmd/stop", "cmd/recipe")}
-
-
-def check_station_id(station: str) -> str:
-    if not station or any(c in station for c in "/*$?#@ ") :
-        raise StripelineError(f"station id {station!r} must be one non-empty key chunk without / * $ ? # @ or spaces")
-    return station
 
 
 # ---- the edge's publisher -----------------------------------------------------------------------
@@ -118,9 +39,9 @@ class StationPublisher:
                  status: Callable[[], dict], commands: dict[str, Callable[[dict], dict]],
                  status_period: float = 0.5) -> None:
         self.session = session
-        self.station = check_station_id(station)
+        self.keys = StationKeys(station)
+        self.station = station
         self.store = store
-        self.keys = keys(station)
         self._token = token
         self._config = config
         self._calibration = calibration
@@ -140,22 +61,23 @@ class StationPublisher:
         s = self.session
         k = self.keys
         block = zenoh.CongestionControl.BLOCK
-        self._part_pub = s.declare_publisher(k["part"], congestion_control=block, encoding=JSON)
-        self._hm_pub = s.declare_publisher(k["heightmap"], congestion_control=block, encoding=OCTETS)
-        self._status_pub = s.declare_publisher(k["status"], congestion_control=block, encoding=JSON)
+        self._part_pub = s.declare_publisher(k.part, congestion_control=block, encoding=JSON)
+        self._hm_pub = s.declare_publisher(k.heightmap, congestion_control=block, encoding=OCTETS)
+        self._status_pub = s.declare_publisher(k.status, congestion_control=block, encoding=JSON)
         # live profiles may drop: the dashboard wants the newest, never a backlog
-        self._profile_pub = s.declare_publisher(k["profile"], congestion_control=zenoh.CongestionControl.DROP,
+        self._profile_pub = s.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.DROP,
                                                 encoding=OCTETS, express=True)
         # a matching listener wakes the flusher when a subscriber or router appears
         self._matching = self._part_pub.declare_matching_listener(lambda status: self._wake.set())
         self._declared += [self._part_pub, self._hm_pub, self._status_pub, self._profile_pub, self._matching]
-        for name, handler in (("part/last", self._q_last), ("parts", self._q_since), ("config", self._q_config),
-                              ("calibration", self._q_calibration), ("cmd/start", self._q_cmd),
-                              ("cmd/stop", self._q_cmd), ("cmd/recipe", self._q_cmd)):
-            qbl = s.declare_queryable(k[name])     # channel, served by our own thread (callbacks must not block)
+        queryables = [("part/last", k.part_last, self._q_last), ("parts", k.parts(), self._q_since),
+                      ("config", k.config, self._q_config), ("calibration", k.calibration, self._q_calibration)]
+        queryables += [(f"cmd/{name}", k.cmd(name), self._q_cmd) for name in self._commands]
+        for name, key, handler in queryables:
+            qbl = s.declare_queryable(key)     # channel, served by our own thread (callbacks must not block)
             self._declared.append(qbl)
             self._spawn(f"q-{name}", self._serve, qbl, handler)
-        self._token_alive = s.liveliness().declare_token(k["alive"])
+        self._token_alive = s.liveliness().declare_token(k.alive)
         self._spawn("flush", self._flush_loop)
         self._spawn("status", self._status_loop)
         self._wake.set()

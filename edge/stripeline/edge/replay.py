@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..calibration import Calibration
-from ..errors import RecordingError
-from ..recording import Recording, to_laser_image
+from .calibration import Calibration
+from .errors import RecordingError
+from .recording import Recording, to_laser_image
 from .laser.export import part_stl, write_ply
 from .laser.peaks import PeakExtractor, PeakParams
 from .laser.scan import ScanBuilder, ScanParams

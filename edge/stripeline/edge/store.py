@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import StripelineError
+from .errors import StripelineError
 
 
 class StoreError(StripelineError):

@@ -1,10 +1,11 @@
-"""CLI for the host side: `stripeline host web` and `stripeline host watch`."""
+"""CLI for the host side: `stripeline host web`, `stripeline host watch` and `stripeline router`."""
 
 from __future__ import annotations
 
 import asyncio
 
-from ..edge.publish import add_zenoh_args, close_session, endpoints_from_args, open_session
+from stripeline.proto.session import add_zenoh_args, close_session, endpoints_from_args, open_session, wait_until_stopped
+
 from .model import HostModel
 
 DEMO_EDGE = "tcp/127.0.0.1:7447"
@@ -24,6 +25,13 @@ def register(subparsers) -> None:
     watch.add_argument("--stations", default="*", help="station id or key pattern to show (default all)")
     add_zenoh_args(watch, connect=[DEMO_EDGE])
     watch.set_defaults(func=run_watch)
+
+
+def register_router(subparsers) -> None:
+    router = subparsers.add_parser("router", help="a Zenoh router (Python, mode=router) relaying between stations and hosts")
+    router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    add_zenoh_args(router, listen=["tcp/127.0.0.1:7446"], mode="router")
+    router.set_defaults(func=run_router)
 
 
 def run_web(args) -> int:
@@ -53,3 +61,14 @@ def run_watch(args) -> int:
     finally:
         model.close()
         close_session(session)
+
+
+def run_router(args) -> int:
+    mode, connect, listen = endpoints_from_args(args)
+    session = open_session(mode, connect, listen)
+    try:
+        print(f"router: listening on {listen}, connected to {connect}; Ctrl-C stops", flush=True)
+        wait_until_stopped(args.duration)
+    finally:
+        close_session(session)
+    return 0

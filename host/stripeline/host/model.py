@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from ..edge.publish import ROOT
+from stripeline.proto.keys import COMMANDS, StationKeys
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,7 @@ class HostModel:
 
     def __init__(self, session: zenoh.Session, stations: str = "*") -> None:
         self.session = session
-        self.pattern = f"{ROOT}/{stations}"
+        self.keys = StationKeys(stations)
         self.stations: dict[str, StationView] = {}
         self.listeners: list = []
         self._lock = threading.RLock()
@@ -78,10 +78,10 @@ class HostModel:
     def start(self) -> "HostModel":
         s = self.session
         self._subs = [
-            (s.declare_subscriber(f"{self.pattern}/part"), self._on_part),
-            (s.declare_subscriber(f"{self.pattern}/heightmap"), self._on_heightmap),
-            (s.declare_subscriber(f"{self.pattern}/status"), self._on_status),
-            (s.liveliness().declare_subscriber(f"{self.pattern}/alive", history=True), self._on_alive),
+            (s.declare_subscriber(self.keys.part), self._on_part),
+            (s.declare_subscriber(self.keys.heightmap), self._on_heightmap),
+            (s.declare_subscriber(self.keys.status), self._on_status),
+            (s.liveliness().declare_subscriber(self.keys.alive, history=True), self._on_alive),
         ]
         for sub, handler in self._subs:
             t = threading.Thread(target=self._pump, args=(sub, handler), daemon=True, name="host-sub")
@@ -156,7 +156,7 @@ class HostModel:
         """Fill in parts after `since` from the station's store; returns how many were new here."""
         taken = 0
         try:
-            replies = self.session.get(f"{ROOT}/{station}/parts?since={int(since)};limit={limit}", timeout=5.0)
+            replies = self.session.get(StationKeys(station).parts(since=since, limit=limit), timeout=5.0)
             for reply in replies:
                 if reply.ok is None:
                     continue
@@ -210,7 +210,7 @@ class HostModel:
         if first:
             # first sight: the recent history, not the station's whole life
             try:
-                for reply in self.session.get(f"{ROOT}/{station}/part/last", timeout=5.0):
+                for reply in self.session.get(StationKeys(station).part_last, timeout=5.0):
                     if reply.ok is not None:
                         since = max(0, int(json.loads(reply.ok.payload.to_string())["seq"]) - RECENT)
             except zenoh.ZError:
@@ -221,11 +221,11 @@ class HostModel:
 
     def command(self, station: str, name: str, token: str = "", **extra) -> dict:
         """Send cmd/<name> with the token; returns the station's reply (ok or refusal) as a dict."""
-        if name not in ("start", "stop", "recipe"):
-            return {"ok": False, "error": f"unknown command {name!r}; use start, stop or recipe"}
+        if name not in COMMANDS:
+            return {"ok": False, "error": f"unknown command {name!r}; use {', '.join(COMMANDS)}"}
         body = json.dumps({"token": token, **extra})
         try:
-            for reply in self.session.get(f"{ROOT}/{station}/cmd/{name}", payload=body, timeout=5.0):
+            for reply in self.session.get(StationKeys(station).cmd(name), payload=body, timeout=5.0):
                 sample = reply.ok if reply.ok is not None else reply.err
                 try:
                     return json.loads(sample.payload.to_string())

@@ -147,7 +147,7 @@ async def serve(model: HostModel, host: str, port: int, stop: asyncio.Event | No
         await site.start()
     except OSError as exc:
         await runner.cleanup()
-        from ..errors import StripelineError
+        from stripeline.proto.errors import StripelineError
         raise StripelineError(f"cannot serve the dashboard on {host}:{port} ({exc.strerror}); pick another --port") from None
     if ready is not None:
         ready(f"http://{host}:{port}/")

@@ -1,42 +1,93 @@
-"""The `stripeline` command: one argparse tree, each subsystem registering its own subcommands."""
+"""The `stripeline` command: one argparse tree whose commands come from the installed parts' manifests.
+
+Each part (stripeline-edge, -host, -sim) names a manifest in the `stripeline.commands` entry-point group:
+a dict `word -> (summary, ("module[:function]", ...))`. The summaries make `stripeline --help` without
+importing any area; only the modules of the command being run are imported, each calling its
+`register(subparsers)` (or the function named after the colon),
+adding its subcommands with `set_defaults(func=handler)` (a handler takes the parsed args and returns an
+exit code). Two parts may add leaves to one word (`calibrate render` comes from the simulators):
+they share the word's sub-parsers through `command_group`.
+"""
+
+from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+from importlib.metadata import entry_points
 
+from . import __version__
 from .errors import StripelineError
 
-# Each module here exposes `register(subparsers)`, adding its subcommands with
-# `set_defaults(func=handler)`; a handler takes the parsed args and returns an exit code.
-COMMAND_MODULES = [
-    "stripeline.edge.laser.cli",
-    "stripeline.host.cli",
-    "stripeline.edge.devices",
-    "stripeline.edge.daemon.cli",
-    "stripeline.demo",
-    "stripeline.edge.calib.cli",
-    "stripeline.edge.oneshot.cli",
-    "stripeline.edge.learn.cli",
-    "stripeline.edge.link.cli",
-]
+ENTRY_POINT_GROUP = "stripeline.commands"
+# Parts in the order their manifests are read: the first part to name a word gives its summary.
+PART_ORDER = ("proto", "edge", "host", "sim")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_table() -> dict[str, tuple[str, list[str]]]:
+    """word -> (summary, modules that register it), merged over every installed part's manifest."""
+    found = sorted(entry_points(group=ENTRY_POINT_GROUP),
+                   key=lambda ep: (PART_ORDER.index(ep.name) if ep.name in PART_ORDER else len(PART_ORDER), ep.name))
+    table: dict[str, tuple[str, list[str]]] = {}
+    for ep in found:
+        manifest = ep.load()
+        for word, (summary, modules) in manifest.items():
+            if word in table:
+                table[word][1].extend(modules)
+            else:
+                table[word] = (summary, list(modules))
+    return table
+
+
+def command_group(subparsers, word: str, *, help: str, dest: str, metavar: str = "ACTION", **kwargs):
+    """The sub-parsers of command `word`, made by whichever module registers it first and shared after."""
+    parser = subparsers.choices.get(word)
+    if parser is None:
+        parser = subparsers.add_parser(word, help=help, **kwargs)
+        parser.set_defaults(func=lambda args: parser.print_help() or 2)
+    group = getattr(parser, "stripeline_subcommands", None)
+    if group is None:
+        group = parser.add_subparsers(dest=dest, metavar=metavar)
+        parser.stripeline_subcommands = group
+    return group
+
+
+def _word_of(argv: list[str]) -> str | None:
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg
+        if arg in ("-h", "--help", "--version"):
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser for `argv`: the named command in full, every other command as its summary only."""
     parser = argparse.ArgumentParser(prog="stripeline", description="Open structured-light inspection station.")
-    from . import __version__
-
     parser.add_argument("--version", action="version", version=f"stripeline {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(subparsers)
+    table = command_table()
+    word = _word_of(list(sys.argv[1:] if argv is None else argv))
+    if word in table:
+        for spec in table[word][1]:
+            module, _, function = spec.partition(":")
+            getattr(importlib.import_module(module), function or "register")(subparsers)
+    for other, (summary, _) in table.items():
+        if other not in subparsers.choices:
+            placeholder = subparsers.add_parser(other, help=summary, add_help=False)
+            placeholder.set_defaults(func=lambda args: parser.print_help() or 2)
     return parser
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
+        if not command_table():
+            print("stripeline: no commands installed: install a part (pip install ./edge, ./host or ./sim)",
+                  file=sys.stderr)
         return 2
     try:
         return int(args.func(args) or 0)

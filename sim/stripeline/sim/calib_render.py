@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..calibration import Calibration, Plane
-from ..edge.calib.board import Board
+from stripeline.edge.calibration import Calibration, Plane
+from stripeline.edge.calib.board import Board
 
 
 def pose(rx_deg: float = 0.0, ry_deg: float = 0.0, rz_deg: float = 0.0, t=(0.0, 0.0, 500.0),

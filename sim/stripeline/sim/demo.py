@@ -58,9 +58,9 @@ class DemoScene:
 
     def __init__(self, n_parts: int = 2000, seed: int = 1, geometry: DemoGeometry = DemoGeometry(),
                  specs: list[dict] | None = None) -> None:
-        from .sim.laser_parts import PartSpec, class_for_top_range
-        from .sim.laser_scene import paper_calibration
-        from .sim.plant import Part, Plant, Scenario
+        from .laser_parts import PartSpec, class_for_top_range
+        from .laser_scene import paper_calibration
+        from .plant import Part, Plant, Scenario
 
         self.geometry = g = geometry
         rng = random.Random(seed)
@@ -106,8 +106,8 @@ class DemoScene:
         if self._renderer is None:
             import numpy as np
 
-            from .calibration import Calibration
-            from .sim.laser_render import LaserRenderer
+            from stripeline.edge.calibration import Calibration
+            from .laser_render import LaserRenderer
             self._renderer = LaserRenderer(Calibration.from_dict(self.calibration))
             self._rng = np.random.default_rng(7)
         return self._renderer.render(belt_mm, self.parts_near(belt_mm), self._rng)
@@ -118,7 +118,7 @@ class DemoScene:
 
     def station_config(self, workdir: Path, mcu_url: str, listen=(DEMO_ENDPOINT,), connect=(), mode="peer",
                        store: Path | None = None):
-        from .edge.daemon.config import StationConfig
+        from stripeline.edge.daemon.config import StationConfig
 
         calib_path = workdir / "calibration.json"
         calib_path.write_text(json.dumps(self.calibration, indent=2) + "\n")
@@ -152,9 +152,9 @@ class DemoRun:
         self.record_to = record_to
 
     def __enter__(self) -> "DemoRun":
-        from .edge.camera.rendered import RenderedSource
-        from .edge.daemon.station import Station
-        from .sim.hil import EmulatedMcu
+        from stripeline.edge.camera.rendered import RenderedSource
+        from stripeline.edge.daemon.station import Station
+        from .hil import EmulatedMcu
 
         self.source = RenderedSource(self.scene.render, queue_size=32, block=self.wait_for_camera)
         self.mcu = EmulatedMcu(self.scene.scenario, realtime=self.realtime,
@@ -177,7 +177,7 @@ class DemoRun:
 
 
 def register(subparsers) -> None:
-    from .edge.publish import add_zenoh_args
+    from stripeline.proto.session import add_zenoh_args
 
     p = subparsers.add_parser("demo", help="run the whole simulated station and its web dashboard")
     p.add_argument("--headless", action="store_true", help="no web dashboard (for tests and CI)")
@@ -192,9 +192,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from .edge.daemon.cli import wait_until_stopped
-    from .edge.publish import close_session, endpoints_from_args, open_session
-    from .host.model import HostModel
+    from stripeline.proto.session import close_session, endpoints_from_args, open_session, wait_until_stopped
+    from stripeline.host.model import HostModel
 
     mode, connect, listen = endpoints_from_args(args)
     scene = DemoScene(seed=args.seed, geometry=DemoGeometry(speed_mm_s=args.speed))
@@ -215,7 +214,7 @@ def run(args) -> int:
             if args.headless:
                 wait_until_stopped(args.duration)
             else:
-                from .host.web import WebServerThread
+                from stripeline.host.web import WebServerThread
                 # the dashboard is an ordinary Zenoh peer of the edge, as it would be on another machine
                 session = open_session("peer", [ep for ep in listen if not ep.endswith(":0")] or connect, [])
                 model = HostModel(session).start()

@@ -17,11 +17,13 @@ import time
 import tty
 from pathlib import Path
 
-from ..errors import StripelineError
+from stripeline.proto.errors import StripelineError
 from .plant import Plant, Scenario
 
-REPO = Path(__file__).resolve().parents[2]
-FIRMWARE = REPO / "mcu" / "build" / "conveyor.ihx"
+# The firmware image ships as package data: `make -C mcu` builds it and copies it here (gitignored),
+# so an installed package runs the firmware it was built with. STRIPELINE_FIRMWARE or a path overrides it.
+PACKAGED_FIRMWARE = Path(__file__).resolve().parent / "firmware" / "conveyor.ihx"
+FIRMWARE_ENV = "STRIPELINE_FIRMWARE"
 XTAL_HZ = 11_059_200
 
 # output pins (P1, active low) and the VCD ids the plant writes on (P3 inputs, P2.7 beat)
@@ -35,16 +37,18 @@ class HilError(StripelineError):
     """The emulated MCU could not start or stopped answering; the message says what to check."""
 
 
-def ensure_firmware(path: Path | None = None) -> Path:
-    """The built firmware, building it with `make -C mcu` if it is missing."""
-    fw = Path(path) if path else FIRMWARE
-    if fw.exists():
-        return fw
-    if shutil.which("sdcc") is None:
-        raise HilError("sdcc is not installed: run `make setup` (or apt-get install sdcc sdcc-ucsim)")
-    proc = subprocess.run(["make", "-s", "-C", str(REPO / "mcu")], capture_output=True, text=True)
-    if proc.returncode != 0 or not fw.exists():
-        raise HilError(f"building the firmware failed (make -C mcu):\n{proc.stdout}{proc.stderr}")
+def ensure_firmware(path: Path | str | None = None) -> Path:
+    """The firmware image to run: `path`, else $STRIPELINE_FIRMWARE, else the one packaged with the simulators."""
+    if path:
+        fw, said = Path(path), "the firmware path given"
+    elif os.environ.get(FIRMWARE_ENV):
+        fw, said = Path(os.environ[FIRMWARE_ENV]), f"${FIRMWARE_ENV}"
+    else:
+        fw, said = PACKAGED_FIRMWARE, "the simulators' package"
+    if not fw.is_file():
+        raise HilError(f"no firmware image at {fw} ({said}): build it with `make -C mcu` in the stripeline "
+                       f"checkout (it copies mcu/build/conveyor.ihx into the simulators' package), or point "
+                       f"{FIRMWARE_ENV} at a conveyor.ihx")
     return fw
 
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf
 
-from ..calibration import Calibration
-from ..edge.laser.geometry import BeltMap
+from stripeline.edge.calibration import Calibration
+from stripeline.edge.laser.geometry import BeltMap
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..calibration import Calibration
-from ..recording import RecordingWriter
+from stripeline.edge.calibration import Calibration
+from stripeline.edge.recording import RecordingWriter
 from .laser_parts import PartSpec
 from .laser_render import LaserRenderer, RenderOptions
 

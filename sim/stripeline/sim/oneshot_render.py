@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from stripeline.edge.oneshot.model import Device, Rig
-from stripeline.errors import StripelineError
+from stripeline.proto.errors import StripelineError
 
 
 class SceneError(StripelineError):

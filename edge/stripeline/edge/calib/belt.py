@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ...calibration import Calibration, Plane, intersect_plane
-from ...errors import StripelineError
+from ..calibration import Calibration, Plane, intersect_plane
+from ..errors import StripelineError
 from .board import Board
 from .detect import load_image
 from .laser_line import laser_signal, line_centres

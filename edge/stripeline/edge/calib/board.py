@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ...errors import StripelineError
+from ..errors import StripelineError
 
 
 class BoardError(StripelineError):

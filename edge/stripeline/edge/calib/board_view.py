@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ...calibration import Calibration
+from ..calibration import Calibration
 from .board import Board
 
 TEXTURE_PX_PER_MM = 4.0

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from ...calibration import Calibration
-from ...errors import StripelineError
+from ..calibration import Calibration
+from ..errors import StripelineError
 from .detect import Detection
 
 MIN_VIEWS = 3

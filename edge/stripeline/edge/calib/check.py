@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ...calibration import ALL_REQUIRED, CAMERA_FIELDS, Calibration
-from ...errors import CalibrationError
+from ..calibration import ALL_REQUIRED, CAMERA_FIELDS, Calibration
+from ..errors import CalibrationError
 
 # Plausibility bounds for an inspection station camera; outside them a value is probably a mistake.
 FOV_DEG = (3.0, 120.0)

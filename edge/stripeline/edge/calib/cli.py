@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ...calibration import Calibration
-from ...errors import CalibrationError
+from ..calibration import Calibration
+from ..errors import CalibrationError
 from .board import SPEC_HELP, Board
 
 
@@ -268,7 +268,7 @@ def _belt(args) -> int:
 
 
 def _render(args) -> int:
-    from ...sim.calib_render import write_station_set
+    from stripeline.sim.calib_render import write_station_set
 
     board = Board.parse(args.board)
     progress = _progress(args)

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...errors import StripelineError
+from ..errors import StripelineError
 from .board import Board
 
 # Edge spread (Gaussian sigma, px) above which corners are too soft to locate reliably.

@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...calibration import Calibration, Plane, intersect_plane
-from ...errors import StripelineError
+from ..calibration import Calibration, Plane, intersect_plane
+from ..errors import StripelineError
 from .board import Board
 from .board_view import board_albedo
 from .detect import detect, load_image

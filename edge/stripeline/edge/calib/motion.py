@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from ...calibration import Calibration
-from ...errors import StripelineError
+from ..calibration import Calibration
+from ..errors import StripelineError
 from .board import Board
 from .pose import poses_of_views, rotation_angle_deg
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...calibration import Plane
-from ...errors import StripelineError
+from ..calibration import Plane
+from ..errors import StripelineError
 
 
 class PlaneFitError(StripelineError):

@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...calibration import Calibration, Plane
-from ...errors import StripelineError
+from ..calibration import Calibration, Plane
+from ..errors import StripelineError
 from .camera import board_tilt_deg
 from .detect import Detection, detect, load_image
 

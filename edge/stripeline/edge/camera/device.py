@@ -8,7 +8,7 @@ import time
 
 import cv2
 
-from ...recording import to_laser_image
+from ..recording import to_laser_image
 from .base import CameraError, CameraSource, Frame
 
 log = logging.getLogger(__name__)

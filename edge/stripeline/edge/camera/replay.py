@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 import time
 
-from ...recording import Recording
+from ..recording import Recording
 from .base import CameraError, CameraSource, Frame
 
 

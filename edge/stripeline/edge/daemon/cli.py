@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
-import time
 
-from ..publish import add_zenoh_args, close_session, endpoints_from_args, open_session
+from stripeline.proto.session import add_zenoh_args, endpoints_from_args, wait_until_stopped
 
 
 def register(subparsers) -> None:
@@ -26,24 +23,6 @@ def register(subparsers) -> None:
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record)
 
-    router = subparsers.add_parser("router", help="a Zenoh router (Python, mode=router) relaying between stations and hosts")
-    router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    add_zenoh_args(router, listen=["tcp/127.0.0.1:7446"], mode="router")
-    router.set_defaults(func=run_router)
-
-
-def wait_until_stopped(duration: float | None, done: threading.Event | None = None) -> None:
-    """Block until Ctrl-C / SIGTERM, `duration` elapses, or `done` is set; SIGTERM is turned into a clean stop."""
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    end = None if duration is None else time.monotonic() + duration
-    try:
-        while not stop.is_set() and (end is None or time.monotonic() < end) and not (done and done.is_set()):
-            stop.wait(0.2)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _overrides(args, config):
@@ -84,15 +63,4 @@ def run_record(args) -> int:
         wait_until_stopped(args.duration, station.daemon.finished)
         n = station.daemon.counters.frames_processed
     print(f"recorded {n} frames into {args.out}")
-    return 0
-
-
-def run_router(args) -> int:
-    mode, connect, listen = endpoints_from_args(args)
-    session = open_session(mode, connect, listen)
-    try:
-        print(f"router: listening on {listen}, connected to {connect}; Ctrl-C stops", flush=True)
-        wait_until_stopped(args.duration)
-    finally:
-        close_session(session)
     return 0

@@ -6,8 +6,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ...errors import StripelineError
-from ..publish import check_station_id
+from ..errors import StripelineError
+from stripeline.proto.keys import check_station_id
 
 
 class ConfigError(StripelineError):

@@ -9,7 +9,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from ...errors import StripelineError
+from ..errors import StripelineError
 from ..camera import CameraSource, Frame
 from .pairing import CountInterpolator, TriggerPairer
 from .tracker import PartTracker, PartWindow

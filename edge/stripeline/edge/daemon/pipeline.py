@@ -6,7 +6,7 @@ import threading
 
 import numpy as np
 
-from ...calibration import Calibration
+from ..calibration import Calibration
 from ..laser.scan import ScanBuilder
 from ..parts.classifier import build_classifier
 from ..parts.inspect import inspect_heightmap

@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import logging
 
-from ...calibration import Calibration
-from ..publish import StationPublisher, close_session, open_session
+from ..calibration import Calibration
+from stripeline.proto.session import close_session, open_session
+
+from ..publish import StationPublisher
 from ..store import PartStore
 from .core import EdgeDaemon
 
@@ -43,7 +45,7 @@ class Station:
 
         cfg = self.config
         if cfg.calibration is None:
-            from ...errors import CalibrationError
+            from ..errors import CalibrationError
             raise CalibrationError(f"{cfg.source or 'station config'}: 'calibration' is missing; the station "
                                    f"refuses to measure without one (run 'stripeline calibrate')")
         if self.mcu is None and cfg.camera.get("source") != "recording" and not cfg.mcu_url:
@@ -67,7 +69,7 @@ class Station:
         self._closers.append(lambda: close_session(self.session))
         recorder = None
         if self.record_to is not None:
-            from ...recording import RecordingWriter
+            from ..recording import RecordingWriter
             recorder = RecordingWriter(self.record_to, self.calibration_dict,
                                        {"source": self.source.info, "station": cfg.station})
             self._closers.append(recorder.close)

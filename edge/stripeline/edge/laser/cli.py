@@ -10,8 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...errors import RecordingError, StripelineError
-from ...recording import Recording
+from ..errors import RecordingError, StripelineError
+from ..recording import Recording
 
 
 def bench_subparsers(subparsers):

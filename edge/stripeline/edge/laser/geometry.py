@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...calibration import Calibration
-from ...errors import CalibrationError
+from ..calibration import Calibration
+from ..errors import CalibrationError
 
 
 class BeltMap:

@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...calibration import Calibration
+from ..calibration import Calibration
 from .peaks import PeakExtractor, PeakParams
 from .triangulate import Triangulator
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...calibration import Calibration, intersect_plane
+from ..calibration import Calibration, intersect_plane
 from .geometry import BeltMap
 
 

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ...calibration import Calibration
-from ...errors import RecordingError, StripelineError
-from ...recording import Recording
+from ..calibration import Calibration
+from ..errors import RecordingError, StripelineError
+from ..recording import Recording
 from ..laser.scan import ScanBuilder
 from ..parts.classifier import RulesClassifier
 from ..parts.inspect import inspect_heightmap

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import StripelineError
+from ..errors import StripelineError
 from ..parts.classifier import Classification
 from . import contract  # names only: onnx itself is imported when a model loads
 from .features import FEATURE_NAMES, FeatureError, part_features

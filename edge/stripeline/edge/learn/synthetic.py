@@ -15,10 +15,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ...calibration import Calibration
-from ...sim.laser_parts import FLAT_BELOW_MM, STEEP_FROM_MM, PartSpec
-from ...sim.laser_render import RenderOptions
-from ...sim.laser_scene import BeltMotion, paper_calibration, scan_frames
+from ..calibration import Calibration
+from stripeline.sim.laser_parts import FLAT_BELOW_MM, STEEP_FROM_MM, PartSpec
+from stripeline.sim.laser_render import RenderOptions
+from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
 from ..laser.scan import ScanBuilder
 from ..parts.classifier import RulesClassifier
 from ..parts.inspect import inspect_heightmap

@@ -42,8 +42,8 @@ def _print_status(st):
 
 
 def emulate(args) -> int:
-    from ...sim.hil import EmulatedMcu
-    from ...sim.plant import Part, Scenario
+    from stripeline.sim.hil import EmulatedMcu
+    from stripeline.sim.plant import Part, Scenario
 
     sc = Scenario(parts=[Part(30.0, 80.0, f"part{i}") for i in range(50)], start_mm=10.0)
     with EmulatedMcu(sc, realtime=True) as station:

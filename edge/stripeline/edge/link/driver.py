@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import serial
 
-from . import protocol as P
+from stripeline.proto import uart as P
 from .errors import CommandRefused, McuTimeout, NoBoardError, WrongFirmwareError
 
 log = logging.getLogger(__name__)

@@ -1,6 +1,6 @@
 """Typed errors of the MCU link; each message says what to check."""
 
-from ...errors import StripelineError
+from ..errors import StripelineError
 
 
 class McuError(StripelineError):

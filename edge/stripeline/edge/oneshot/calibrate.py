@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from stripeline.errors import StripelineError
+from ..errors import StripelineError
 
 from .model import PARAM_NAMES, Device, Rig
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stripeline.errors import StripelineError
+from ..errors import StripelineError
 
 STEPS = ("calibrate", "colours", "pattern", "rig", "render", "render-dots", "render-colours")
 

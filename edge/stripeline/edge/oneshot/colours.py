@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stripeline.errors import StripelineError
+from ..errors import StripelineError
 
 LEVELS = (0, 30, 55, 80, 105, 130, 155, 180, 205, 230, 255)  # the paper's 11 levels per component
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stripeline.errors import StripelineError
+from ..errors import StripelineError
 
 # Order of the nine parameters, as in the paper's eq. (8) and (9).
 PARAM_NAMES = ("x", "y", "z", "psi", "phi", "theta", "k1", "k2", "f")

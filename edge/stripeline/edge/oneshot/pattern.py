@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stripeline.errors import StripelineError
+from ..errors import StripelineError
 
 from .colours import ColourError, ColourTable
 

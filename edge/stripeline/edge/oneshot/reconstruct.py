@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stripeline.errors import StripelineError
+from ..errors import StripelineError
 
 from .decode import decode
 from .match import (MatchParams, _stable_order, candidate_table, check_in_camera2, debruijn_votes, greedy_match,
