@@ -11,7 +11,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from stripeline.edge.oneshot.calibrate import _projector_from, calibrate, load_captures  # noqa: E402
-from stripeline.edge.oneshot.cli import demo_scene  # noqa: E402
+from stripeline.sim.oneshot_render import demo_scene  # noqa: E402
 from stripeline.edge.oneshot.colours import ColourError, ColourStats, merge_stats, sample_points, select_colours  # noqa: E402
 from stripeline.edge.oneshot.model import Rig, nominal_rig  # noqa: E402
 from stripeline.edge.oneshot.pattern import debruijn_pattern, paper_pattern  # noqa: E402

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from stripeline.edge.oneshot.reconstruct import ReconstructionError, Reconstructor
-from stripeline.edge.oneshot.cli import demo_scene
+from stripeline.sim.oneshot_render import demo_scene
 from stripeline.sim.oneshot_eval import evaluate
 from stripeline.sim.oneshot_render import Plane, Scene, projector_depth, render
 

@@ -432,3 +432,10 @@ def render_colour_trials(rig: Rig, colours, scene: Scene, which: str = "cam1", s
         c_lin = (np.asarray(rgb, np.float32) / 255.0) ** scene.gamma
         col = alb * (m * (xt @ c_lin)[None, :] + np.asarray(scene.ambient, np.float32))
         yield tuple(int(c) for c in rgb), _finish(scene, col, cam, ss, scene.seed + 101 * i + (which == "cam2"))
+
+
+def demo_scene() -> Scene:
+    """The default scene of `stripeline oneshot render`: a plane with a sphere, a box and a lying cylinder."""
+    return Scene([Plane((0, 0, 0), (0, 0, 1), (0.8, 0.8, 0.8)), Sphere((0, 0, 60), 60, (0.9, 0.85, 0.8)),
+                  Box((-150, 50, 25), (80, 60, 50), 0.3, (0.75, 0.8, 0.8)),
+                  Cylinder((120, -80, 30), (0, 1, 0), 30, 120, (0.8, 0.8, 0.75))])

@@ -1,4 +1,6 @@
-"""`stripeline calibrate ...`: camera, laser-plane, motion, belt and check, each with a report (text or --json)."""
+"""`stripeline calibrate ...`: camera, laser-plane, motion, belt and check, each with a report (text or --json).
+
+The simulators add `calibrate render` (a rendered session with ground truth) to the same word."""
 
 from __future__ import annotations
 
@@ -8,16 +10,23 @@ from pathlib import Path
 
 import numpy as np
 
+from stripeline.proto.cli import command_group
+
 from ..calibration import Calibration
 from ..errors import CalibrationError
 from .board import SPEC_HELP, Board
 
 
+def calibrate_steps(subparsers):
+    """The sub-parsers of `stripeline calibrate`, shared with the simulators' `render` step."""
+    return command_group(subparsers, "calibrate", dest="step", metavar="STEP",
+                         help="calibrate the station: camera, laser plane, motion, belt; check a file",
+                         description="Calibration steps; each writes or updates a calibration.json and prints a "
+                                     "quality report (docs/calibration.md).")
+
+
 def register(subparsers) -> None:
-    cal = subparsers.add_parser("calibrate", help="calibrate the station: camera, laser plane, motion, belt; check a file",
-                                description="Calibration steps; each writes or updates a calibration.json and prints a "
-                                            "quality report (docs/calibration.md).")
-    steps = cal.add_subparsers(dest="step", metavar="STEP", required=True)
+    steps = calibrate_steps(subparsers)
 
     def common(p, board=True, camera=True):
         if board:
@@ -72,16 +81,6 @@ def register(subparsers) -> None:
     p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
     p.set_defaults(func=_belt)
 
-    p = steps.add_parser("render", help="render a simulated calibration session with ground truth (to try the steps)")
-    p.add_argument("out_dir", metavar="DIR")
-    p.add_argument("--board", default="chessboard:9x6:25", help=SPEC_HELP)
-    p.add_argument("--model", choices=("brown", "division"), default="brown", help="distortion of the simulated lens")
-    p.add_argument("--grey", action="store_true", help="monochrome images (default: colour, red laser)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--json", action="store_true", help="print the ground truth as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
-    p.set_defaults(func=_render)
-
     p = steps.add_parser("check", help="validate a calibration file: what is missing or implausible")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
@@ -91,7 +90,7 @@ def register(subparsers) -> None:
 
 # ---- helpers ---------------------------------------------------------------------------------
 
-def _progress(args):
+def step_progress(args):
     if args.quiet:
         return None
     return lambda msg: print(f"calibrate {args.step}: {msg}", file=sys.stderr, flush=True)
@@ -111,7 +110,7 @@ def _jsonable(value):
     return value
 
 
-def _emit(args, report: dict, text: str) -> None:
+def emit_report(args, report: dict, text: str) -> None:
     if args.json:
         print(json.dumps(_jsonable(report), indent=2))
     else:
@@ -142,7 +141,7 @@ def _camera(args) -> int:
     from .detect import load_and_detect
 
     board = Board.parse(args.board)
-    progress = _progress(args)
+    progress = step_progress(args)
     dets = load_and_detect(args.images, board, progress)
     result = calibrate_camera(dets, args.model, fix_aspect=args.fix_aspect, fix_k3=args.fix_k3,
                               max_tilt_deg=args.max_tilt, pattern_model=args.pattern_model, progress=progress)
@@ -164,7 +163,7 @@ def _camera(args) -> int:
     new.quality["camera"] = _summary(report, ("model", "rms_px", "views_used", "views_rejected", "board",
                                               "coverage_fraction", "pattern_model", "f_rel_sigma"))
     _save(new, out)
-    _emit(args, report, _camera_text(report))
+    emit_report(args, report, _camera_text(report))
     return 0
 
 
@@ -205,7 +204,7 @@ def _laser_plane(args) -> int:
     calib = _load_base(args)
     plane, report = calibrate_laser_plane(_pairs(args.images), board, calib, max_rms_mm=args.max_rms,
                                           inlier_mm=args.inlier, pattern_model=args.pattern_model,
-                                          progress=_progress(args))
+                                          progress=step_progress(args))
     calib.laser_plane = plane
     calib.quality["laser_plane"] = _summary(report, ("residual_rms_mm", "points", "views_used", "views_rejected"))
     out = args.out or args.camera
@@ -217,7 +216,7 @@ def _laser_plane(args) -> int:
     text += [f"  {v['name']}: {v['points']} points, line RMS {v['line_rms_mm']:.4f} mm" for v in report["per_view"]]
     text += [f"  rejected {r['name']}: {r['reason']}" for r in report["rejected"]]
     text.append(f"  written to {out}")
-    _emit(args, report | {"out": str(out)}, "\n".join(text))
+    emit_report(args, report | {"out": str(out)}, "\n".join(text))
     return 0
 
 
@@ -227,7 +226,7 @@ def _motion(args) -> int:
     board = Board.parse(args.board)
     calib = _load_base(args)
     motion, report = calibrate_motion(args.images, args.counts, board, calib, pattern_model=args.pattern_model,
-                                      progress=_progress(args))
+                                      progress=step_progress(args))
     calib.motion_per_count = motion
     calib.quality["motion"] = _summary(report, ("mm_per_count", "mm_per_count_sigma", "views_used", "max_rotation_deg"))
     out = args.out or args.camera
@@ -239,7 +238,7 @@ def _motion(args) -> int:
     text += [f"  warning: {w}" for w in report["warnings"]]
     text += [f"  rejected {r['name']}: {r['reason']}" for r in report["rejected"]]
     text.append(f"  written to {out}")
-    _emit(args, report | {"out": str(out)}, "\n".join(text))
+    emit_report(args, report | {"out": str(out)}, "\n".join(text))
     return 0
 
 
@@ -247,7 +246,7 @@ def _belt(args) -> int:
     from .belt import BeltError, belt_from_laser, belt_from_plate
 
     calib = _load_base(args)
-    progress = _progress(args)
+    progress = step_progress(args)
     if args.laser:
         pairs = _pairs(args.images)
         plane, report = belt_from_laser([p[0] for p in pairs], calib, offs=[p[1] for p in pairs], progress=progress)
@@ -263,31 +262,7 @@ def _belt(args) -> int:
     text = (f"belt ({report['method']}): camera {report['camera_height_mm']:.3f} mm above the belt, normal "
             f"{np.round(plane.normal, 6).tolist()}; residual RMS {report['residual_rms_mm']:.4f} mm over "
             f"{report['points']} points\n  written to {out}")
-    _emit(args, report | {"out": str(out)}, text)
-    return 0
-
-
-def _render(args) -> int:
-    from stripeline.sim.calib_render import write_station_set
-
-    board = Board.parse(args.board)
-    progress = _progress(args)
-    if progress:
-        progress(f"rendering a calibration session into {args.out_dir}")
-    truth = write_station_set(args.out_dir, board.spec, model=args.model, colour=not args.grey, seed=args.seed)
-    files = truth["files"]
-    b, d = board.spec, args.out_dir
-    laser = " ".join(f"{d}/{on},{d}/{off}" for on, off in files["laser"])
-    text = "\n".join([
-        f"rendered into {d} (ground truth in {d}/truth.json); try:",
-        f"  stripeline calibrate camera {d}/camera_*.png --board {b} --model {args.model} --out {d}/calibration.json",
-        f"  stripeline calibrate laser-plane {laser} --board {b} --camera {d}/calibration.json",
-        f"  stripeline calibrate motion {' '.join(f'{d}/{f}' for f in files['motion'])} --counts "
-        f"{' '.join(str(c) for c in truth['counts'])} --board {b} --camera {d}/calibration.json",
-        f"  stripeline calibrate belt {' '.join(f'{d}/{f}' for f in files['belt'])} --board {b} --thickness "
-        f"{truth['thickness_mm']:g} --camera {d}/calibration.json",
-        f"  stripeline calibrate check {d}/calibration.json"])
-    _emit(args, truth, text)
+    emit_report(args, report | {"out": str(out)}, text)
     return 0
 
 
@@ -299,5 +274,5 @@ def _check(args) -> int:
     report = {"file": args.file, "ok": not errors, "findings": findings}
     text = [f"{args.file}: " + ("usable" if not errors else f"NOT usable ({len(errors)} error(s))")]
     text += [f"  {f['level']:7s} {f['field']}: {f['message']}" for f in findings]
-    _emit(args, report, "\n".join(text))
+    emit_report(args, report, "\n".join(text))
     return 0 if not errors else 1

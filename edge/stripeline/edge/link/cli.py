@@ -1,19 +1,34 @@
-"""`stripeline mcu ...`: talk to the conveyor MCU (a real port or the emulated one) from the shell."""
+"""`stripeline mcu ...`: talk to the conveyor MCU (a real port or the emulated one) from the shell.
+
+The simulators add `mcu emulate` (the real firmware in s51 under the conveyor plant) to the same word."""
 
 from __future__ import annotations
 
 import time
 
+from stripeline.proto.cli import command_group
+
 from .driver import FaultEvent, GateEdge, McuLink, McuReset, TriggerPulse
 
 
-def register(subparsers):
-    p = subparsers.add_parser("mcu", help="talk to the conveyor MCU over its serial link")
+def mcu_actions(subparsers):
+    """The sub-parsers of `stripeline mcu`, shared with the simulators' `emulate` action."""
+    parser_made = "mcu" in subparsers.choices
+    actions = command_group(subparsers, "mcu", dest="mcu_cmd", help="talk to the conveyor MCU over its serial link")
+    if not parser_made:
+        _link_flags(subparsers.choices["mcu"])
+    return actions
+
+
+def _link_flags(p) -> None:
     p.add_argument("-e", "--connect", default="/dev/ttyUSB0",
                    help="serial URL (pyserial serial_for_url): /dev/ttyUSB0, the emulator's pty, rfc2217://...")
     p.add_argument("-l", "--listen", default=None, help="not used: the MCU link is a client (kept for uniformity)")
     p.add_argument("-m", "--mode", default="client", choices=["client"], help="link mode (client only)")
-    sub = p.add_subparsers(dest="mcu_cmd", metavar="ACTION", required=True)
+
+
+def register(subparsers) -> None:
+    sub = mcu_actions(subparsers)
     sub.add_parser("hello", help="print the firmware banner, versions and build options")
     sub.add_parser("status", help="print one status frame")
     m = sub.add_parser("motor", help="motor on (soft start to DUTY) or off")
@@ -26,10 +41,8 @@ def register(subparsers):
     sub.add_parser("clear", help="clear latched faults")
     w = sub.add_parser("watch", help="print events (gate edges, triggers, faults) while heartbeating")
     w.add_argument("--seconds", type=float, default=10.0)
-    em = sub.add_parser("emulate", help="run the emulated MCU (real firmware in s51, conveyor plant) and print "
-                                        "its pty for -e; paced to real time")
-    em.add_argument("--seconds", type=float, default=600.0, help="how long to run (simulated = wall seconds)")
-    p.set_defaults(func=run)
+    for action in sub.choices.values():
+        action.set_defaults(func=run)
 
 
 def _print_status(st):
@@ -41,21 +54,7 @@ def _print_status(st):
           f"{st.framing_errors} overrun {st.overruns} dropped events {st.dropped_events}")
 
 
-def emulate(args) -> int:
-    from stripeline.sim.hil import EmulatedMcu
-    from stripeline.sim.plant import Part, Scenario
-
-    sc = Scenario(parts=[Part(30.0, 80.0, f"part{i}") for i in range(50)], start_mm=10.0)
-    with EmulatedMcu(sc, realtime=True) as station:
-        print(f"emulated MCU on {station.url} (try: stripeline mcu -e {station.url} status); Ctrl-C stops it",
-              flush=True)
-        station.wait_until(args.seconds, timeout=args.seconds + 60)
-    return 0
-
-
 def run(args) -> int:
-    if args.mcu_cmd == "emulate":
-        return emulate(args)
     link = McuLink(args.connect, auto_heartbeat=args.mcu_cmd in ("watch", "motor"))
     with link:
         c = args.mcu_cmd

@@ -1,12 +1,12 @@
-"""`stripeline oneshot`: reconstruct a stereo pair, and the steps before it (rig, colours, pattern, calibrate, renders)."""
+"""`stripeline oneshot`: reconstruct a stereo pair, and the steps before it (rig, colours, pattern, calibrate).
+
+The simulators add their steps (render-dots, render-colours, render) to the same word with `add_steps`."""
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -15,22 +15,9 @@ import numpy as np
 
 from ..errors import StripelineError
 
-STEPS = ("calibrate", "colours", "pattern", "rig", "render", "render-dots", "render-colours")
-
-USAGE = """stripeline oneshot CAM1 CAM2 --calib RIG --pattern PATTERN --out cloud.ply [--json]
-       stripeline oneshot {rig,render-dots,calibrate,render-colours,colours,pattern,render} ... (each with -h)"""
-
-DESCRIPTION = """One-shot colour-stripe reconstruction with a projector and two cameras (paper 000).
-
-The chain, each step its own command:
-  rig             write the nominal rig description (initial guess for calibrate; truth for renders)
-  render-dots     render the calibration captures: a 9x9 dot grid on a panel at 16 heights
-  calibrate       fit the 27 parameters to the captures (E1, E2, E3 reported)
-  render-colours  render the colour trials (R, G, B in 11 levels: 1,331 colours per camera)
-  colours         select the pattern's colours from trial images (paper's Table 1)
-  pattern         make the stripe pattern (paper: 66 stripes in six colours; or De Bruijn)
-  render          render a scene lit by the pattern, both cameras, with ground truth
-  CAM1 CAM2       reconstruct: decode, match, triangulate, write a binary PLY"""
+# The chain of steps before a reconstruction, in the order a user runs them; the simulators add theirs.
+# name -> (rank in the chain, one-line summary, function making the step's parser with `func` set)
+STEPS_HELP = "each with -h"
 
 
 class OneshotUsageError(StripelineError):
@@ -44,27 +31,16 @@ def _read_rgb(path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def _write_rgb(path, img) -> None:
+def write_rgb(path, img) -> None:
     if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
         raise OneshotUsageError(f"{path}: cannot write the image here")
 
 
-def _size(text: str) -> tuple[int, int]:
+def size_arg(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"(\d+)x(\d+)", text)
     if not m:
         raise argparse.ArgumentTypeError(f"size must look like 1024x768, got {text!r}")
     return int(m.group(1)), int(m.group(2))
-
-
-def _heights(text: str) -> list[float]:
-    """'0:150:10' (start:stop:step, stop included) or '0,10,20'."""
-    try:
-        if ":" in text:
-            a, b, c = (float(x) for x in text.split(":"))
-            return list(np.arange(a, b + c / 2, c))
-        return [float(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"heights must be start:stop:step or a comma list, got {text!r}") from None
 
 
 def _emit(args, report: dict, lines: list[str]) -> None:
@@ -86,20 +62,6 @@ def cmd_rig(args) -> int:
     return 0
 
 
-def cmd_render_dots(args) -> int:
-    from stripeline.sim.oneshot_render import render_dot_captures
-
-    from .model import Rig
-
-    rig = Rig.load(args.rig)
-    if args.size:
-        rig = rig.with_camera_size(*args.size)
-    man = render_dot_captures(rig, args.out, args.heights, noise=args.noise, seed=args.seed,
-                              tilt=tuple(args.tilt))
-    print(f"wrote {len(man['views'])} views x 2 cameras and manifest.json to {args.out}")
-    return 0
-
-
 def cmd_calibrate(args) -> int:
     from .calibrate import calibrate, load_captures
     from .model import Rig
@@ -117,25 +79,6 @@ def cmd_calibrate(args) -> int:
              f"{'parameter':10s} {'value':>14s} {'sigma':>12s}"]
     lines += [f"{n:10s} {v['value']:14.6f} {v['sigma']:12.6f}" for n, v in r["parameters"].items()]
     _emit(args, r, lines)
-    return 0
-
-
-def cmd_render_colours(args) -> int:
-    from stripeline.sim.oneshot_render import Plane, Scene, render_colour_trials
-
-    from .model import Rig
-
-    rig = Rig.load(args.rig)
-    levels = np.round(np.linspace(0, 255, args.levels)).astype(int) if args.levels != 11 else \
-        np.array([0, 30, 55, 80, 105, 130, 155, 180, 205, 230, 255])
-    cols = list(itertools.product(levels, repeat=3))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    scene = Scene([Plane((0, 0, 0), (0, 0, 1), (0.85, 0.85, 0.85))], noise=args.noise, supersample=1)
-    for cam in ("cam1", "cam2"):
-        for rgb, img in render_colour_trials(rig, cols, scene, cam):
-            _write_rgb(out / f"r{rgb[0]:03d}_g{rgb[1]:03d}_b{rgb[2]:03d}_{cam}.png", img)
-    print(f"wrote {2 * len(cols)} trial images to {out}")
     return 0
 
 
@@ -185,42 +128,10 @@ def cmd_pattern(args) -> int:
         pat = debruijn_pattern(table, args.window, args.count, args.width, args.gap, *args.projector)
     pat.save(args.out)
     if args.image:
-        _write_rgb(args.image, pat.to_image())
+        write_rgb(args.image, pat.to_image())
     win = f", every {pat.window} neighbours name the position" if pat.window else ", repeating (needs camera II)"
     print(f"wrote {args.out}: {len(pat)} stripes in {len(table)} colours ({pat.kind}{win})")
     return 0
-
-
-def cmd_render(args) -> int:
-    from stripeline.sim.oneshot_render import Scene, projector_depth, render
-
-    from .model import Rig
-    from .pattern import Pattern
-
-    rig = Rig.load(args.rig)
-    if args.size:
-        rig = rig.with_camera_size(*args.size)
-    pat = Pattern.load(args.pattern)
-    scene = Scene.load(args.scene) if args.scene else demo_scene()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    img = pat.to_image()
-    dm = projector_depth(rig, scene)
-    for cam in ("cam1", "cam2"):
-        cap = render(rig, scene, img, cam, dm)
-        _write_rgb(out / f"{cam}.png", cap.image)
-        np.savez_compressed(out / f"{cam}_truth.npz", points=cap.points.astype(np.float32),
-                            proj_u=cap.proj_u.astype(np.float32), object_id=cap.object_id.astype(np.int16))
-    print(f"wrote {out}/cam1.png, cam2.png and their ground truth (*_truth.npz)")
-    return 0
-
-
-def demo_scene():
-    from stripeline.sim.oneshot_render import Box, Cylinder, Plane, Scene, Sphere
-
-    return Scene([Plane((0, 0, 0), (0, 0, 1), (0.8, 0.8, 0.8)), Sphere((0, 0, 60), 60, (0.9, 0.85, 0.8)),
-                  Box((-150, 50, 25), (80, 60, 50), 0.3, (0.75, 0.8, 0.8)),
-                  Cylinder((120, -80, 30), (0, 1, 0), 30, 120, (0.8, 0.8, 0.75))])
 
 
 def cmd_reconstruct(args) -> int:
@@ -257,25 +168,20 @@ def _load_json(path):
 
 
 # --- argument parsing -------------------------------------------------------------------------------------
-def _parsers() -> dict:
-    P = lambda name, help: argparse.ArgumentParser(prog=f"stripeline oneshot {name}", description=help)  # noqa: E731
-    ps = {}
-    p = ps["rig"] = P("rig", "Write the nominal rig description (27 parameters and sensor sizes).")
+def step_parser(name: str, description: str) -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(prog=f"stripeline oneshot {name}", description=description)
+
+
+def _rig_parser():
+    p = step_parser("rig", "Write the nominal rig description (27 parameters and sensor sizes).")
     p.add_argument("--out", required=True)
-    p.add_argument("--size", type=_size, help="camera pixel count, e.g. 512x384 (same sensor)")
+    p.add_argument("--size", type=size_arg, help="camera pixel count, e.g. 512x384 (same sensor)")
     p.set_defaults(func=cmd_rig)
+    return p
 
-    p = ps["render-dots"] = P("render-dots", "Render the calibration captures (dot grid, panel heights).")
-    p.add_argument("--rig", required=True, help="the rig to render with (the truth)")
-    p.add_argument("--out", required=True, help="directory for the images and manifest.json")
-    p.add_argument("--heights", type=_heights, default=_heights("0:150:10"), help="panel heights, mm")
-    p.add_argument("--size", type=_size, help="camera pixel count, e.g. 512x384")
-    p.add_argument("--noise", type=float, default=2.0, help="camera noise, counts (sigma)")
-    p.add_argument("--tilt", type=float, nargs=2, default=(0.0, 0.0), metavar=("DZDX", "DZDY"))
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=cmd_render_dots)
 
-    p = ps["calibrate"] = P("calibrate", "Fit the 27 rig parameters to dot captures (minimise E1, E2, E3).")
+def _calibrate_parser():
+    p = step_parser("calibrate", "Fit the 27 rig parameters to dot captures (minimise E1, E2, E3).")
     p.add_argument("manifest", help="manifest.json of the captures (see docs/oneshot.md)")
     p.add_argument("--rig", required=True, help="initial guess: a rig description (stripeline oneshot rig)")
     p.add_argument("--out", required=True, help="calibrated rig file to write")
@@ -284,23 +190,22 @@ def _parsers() -> dict:
                    help="initial guess: the rig description, or each camera as OpenCV calibrates it")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_calibrate)
+    return p
 
-    p = ps["render-colours"] = P("render-colours", "Render colour trials: stripes of each input colour.")
-    p.add_argument("--rig", required=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--levels", type=int, default=11, help="levels per component (paper: 11)")
-    p.add_argument("--noise", type=float, default=1.5)
-    p.set_defaults(func=cmd_render_colours)
 
-    p = ps["colours"] = P("colours", "Select non-overlapping colours from trial images (paper's Table 1).")
+def _colours_parser():
+    p = step_parser("colours", "Select non-overlapping colours from trial images (paper's Table 1).")
     p.add_argument("trials", help="directory of images named r<R>_g<G>_b<B>[_anything].png")
     p.add_argument("--out", required=True, help="colour table to write")
     p.add_argument("--count", type=int, help="how many colours (default: as many as fit, the paper's rule)")
     p.add_argument("--points", type=int, default=15, help="sample points per image (paper: 15)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_colours)
+    return p
 
-    p = ps["pattern"] = P("pattern", "Make a stripe pattern (paper's repeating one, De Bruijn, or from an image).")
+
+def _pattern_parser():
+    p = step_parser("pattern", "Make a stripe pattern (paper's repeating one, De Bruijn, or from an image).")
     p.add_argument("--colours", required=True, help="colour table (stripeline oneshot colours)")
     p.add_argument("--out", required=True, help="pattern JSON to write")
     p.add_argument("--kind", choices=("paper", "debruijn"), default="paper")
@@ -308,22 +213,41 @@ def _parsers() -> dict:
     p.add_argument("--width", type=int, default=8, help="stripe width, projector pixels")
     p.add_argument("--gap", type=int, default=7, help="gap between stripes, projector pixels")
     p.add_argument("--window", type=int, default=3, help="De Bruijn window n")
-    p.add_argument("--projector", type=_size, default=(1024, 768))
+    p.add_argument("--projector", type=size_arg, default=(1024, 768))
     p.add_argument("--image", help="also write the projector image (PNG)")
     p.add_argument("--from-image", help="read the stripe sequence from an image of what was projected")
     p.set_defaults(func=cmd_pattern)
+    return p
 
-    p = ps["render"] = P("render", "Render a scene lit by the pattern in both cameras, with ground truth.")
-    p.add_argument("--rig", required=True)
-    p.add_argument("--pattern", required=True)
-    p.add_argument("--scene", help="scene JSON (default: plane, sphere, box and cylinder)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--size", type=_size)
-    p.set_defaults(func=cmd_render)
 
-    p = ps["reconstruct"] = argparse.ArgumentParser(prog="stripeline oneshot", usage=USAGE,
-                                                    description=DESCRIPTION,
-                                                    formatter_class=argparse.RawDescriptionHelpFormatter)
+EDGE_STEPS = {
+    "rig": (10, "write the nominal rig description (initial guess for calibrate; truth for renders)", _rig_parser),
+    "calibrate": (30, "fit the 27 parameters to the captures (E1, E2, E3 reported)", _calibrate_parser),
+    "colours": (50, "select the pattern's colours from trial images (paper's Table 1)", _colours_parser),
+    "pattern": (60, "make the stripe pattern (paper: 66 stripes in six colours; or De Bruijn)", _pattern_parser),
+}
+
+
+def _usage(steps: dict) -> str:
+    return ("stripeline oneshot CAM1 CAM2 --calib RIG --pattern PATTERN --out cloud.ply [--json]\n"
+            f"       stripeline oneshot {{{','.join(_chain(steps))}}} ... ({STEPS_HELP})")
+
+
+def _description(steps: dict) -> str:
+    lines = ["One-shot colour-stripe reconstruction with a projector and two cameras (paper 000).", "",
+             "The chain, each step its own command:"]
+    lines += [f"  {name:15s} {steps[name][1]}" for name in _chain(steps)]
+    lines.append(f"  {'CAM1 CAM2':15s} reconstruct: decode, match, triangulate, write a binary PLY")
+    return "\n".join(lines)
+
+
+def _chain(steps: dict) -> list[str]:
+    return sorted(steps, key=lambda name: steps[name][0])
+
+
+def _reconstruct_parser(steps: dict) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="stripeline oneshot", usage=_usage(steps), description=_description(steps),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("cam1", help="image of camera I (points come from it)")
     p.add_argument("cam2", help="image of camera II (checks the matches)")
     p.add_argument("--calib", required=True, help="calibrated rig file")
@@ -337,27 +261,34 @@ def _parsers() -> dict:
     p.add_argument("--no-code", action="store_true", help="ignore a De Bruijn code: match as the paper")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_reconstruct)
-    return ps
+    return p
+
+
 
 
 def dispatch(args) -> int:
     argv = list(args.rest)
-    ps = _parsers()
-    if argv and argv[0] in STEPS:
-        sub = ps[argv[0]].parse_args(argv[1:])
+    steps = args.oneshot_steps
+    if argv and argv[0] in steps:
+        sub = steps[argv[0]][2]().parse_args(argv[1:])
     else:
-        sub = ps["reconstruct"].parse_args(argv)
+        sub = _reconstruct_parser(steps).parse_args(argv)
     return sub.func(sub)
 
 
 def register(subparsers) -> None:
+    steps = dict(EDGE_STEPS)
     p = subparsers.add_parser("oneshot", help="one-shot colour-stripe reconstruction (paper 000) and its steps",
-                              usage=USAGE, description=DESCRIPTION,
+                              usage=_usage(steps), description=_description(steps),
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     # The steps and the reconstruction share one command word, so the rest is parsed here.
     p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
-    p.set_defaults(func=dispatch)
+    p.set_defaults(func=dispatch, oneshot_steps=steps)
 
 
-if __name__ == "__main__":
-    sys.exit(dispatch(argparse.Namespace(rest=sys.argv[1:])))
+def add_steps(subparsers, more: dict) -> None:
+    """Add steps to `stripeline oneshot` (registered first by `register`): name -> (rank, summary, parser maker)."""
+    parser = subparsers.choices["oneshot"]
+    steps = parser.get_default("oneshot_steps")
+    steps.update(more)
+    parser.usage, parser.description = _usage(steps), _description(steps)
