@@ -16,16 +16,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from stripeline.edge.calib.board import Board  # noqa: E402
-from stripeline.edge.calib.camera import calibrate_camera  # noqa: E402
-from stripeline.edge.calib.detect import Detection, detect, load_and_detect  # noqa: E402
-from stripeline.edge.calib.laser_plane import calibrate_laser_plane  # noqa: E402
-from stripeline.edge.calib.motion import calibrate_motion  # noqa: E402
-from stripeline.edge.calib.belt import belt_from_plate  # noqa: E402
-from stripeline.edge.calib.pattern_model import model_points, paper_grid_search, paper_pattern_model  # noqa: E402
-from stripeline.sim.calib_render import camera_poses, pose, station_camera, write_station_set  # noqa: E402
+from stripeline.edge.calib.board import Board
+from stripeline.edge.calib.camera import calibrate_camera
+from stripeline.edge.calib.detect import Detection, detect, load_and_detect
+from stripeline.edge.calib.laser_plane import calibrate_laser_plane
+from stripeline.edge.calib.motion import calibrate_motion
+from stripeline.edge.calib.belt import belt_from_plate
+from stripeline.edge.calib.pattern_model import model_points, paper_grid_search, paper_pattern_model
+from stripeline.sim.calib_render import camera_poses, pose, station_camera, write_station_set
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 

@@ -1,24 +1,20 @@
 """Benchmark of one-shot reconstruction: speed of a 1024x768 stereo pair on one core, accuracy, calibration."""
 
 import os
-import sys
 import tempfile
 import time
 
 import cv2
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from stripeline.edge.oneshot.calibrate import _projector_from, calibrate, load_captures  # noqa: E402
-from stripeline.sim.oneshot_render import demo_scene  # noqa: E402
-from stripeline.edge.oneshot.colours import ColourError, ColourStats, merge_stats, sample_points, select_colours  # noqa: E402
-from stripeline.edge.oneshot.model import Rig, nominal_rig  # noqa: E402
-from stripeline.edge.oneshot.pattern import debruijn_pattern, paper_pattern  # noqa: E402
-from stripeline.edge.oneshot.reconstruct import Reconstructor  # noqa: E402
-from stripeline.sim.oneshot_eval import evaluate  # noqa: E402
-from stripeline.sim.oneshot_render import (Plane, Scene, projector_depth, render, render_colour_trials,  # noqa: E402
-                                           render_dot_captures)
+from stripeline.edge.oneshot.calibrate import _projector_from, calibrate, load_captures
+from stripeline.edge.oneshot.colours import ColourError, ColourStats, merge_stats, sample_points, select_colours
+from stripeline.edge.oneshot.model import Rig, nominal_rig
+from stripeline.edge.oneshot.pattern import debruijn_pattern, paper_pattern
+from stripeline.edge.oneshot.reconstruct import Reconstructor
+from stripeline.sim.oneshot_eval import evaluate
+from stripeline.sim.oneshot_render import (Plane, Scene, demo_scene, projector_depth, render,
+                                           render_colour_trials, render_dot_captures)
 
 cv2.setNumThreads(1)  # one core, as the target says
 
