@@ -1,10 +1,8 @@
 """Writes proto/vectors.txt: wire frames with their meaning, from the protocol tables (run once, output committed)."""
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from stripeline.proto import uart as P  # noqa: E402
+from stripeline.proto import uart as P
 
 OUT = Path(__file__).with_name("vectors.txt")
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from stripeline.proto import uart as P
+from stripeline.proto.uart import constants
 from stripeline.edge.link.driver import _Resequencer
 from stripeline.sim.plant import Part, Plant, Scenario
 
@@ -30,10 +31,10 @@ def vectors(kind):
 
 def test_python_constants_match_the_header():
     defs = header_defines()
-    shared = [name for name in defs if hasattr(P, name)]
+    shared = [name for name in defs if hasattr(constants, name)]
     assert len(shared) >= 40, shared
-    wrong = {n: (defs[n], getattr(P, n)) for n in shared if defs[n] != getattr(P, n)}
-    assert not wrong, f"protocol.py disagrees with proto/stripeline_proto.h: {wrong}"
+    wrong = {n: (defs[n], getattr(constants, n)) for n in shared if defs[n] != getattr(constants, n)}
+    assert not wrong, f"stripeline/proto/uart/constants.py disagrees with proto/stripeline_proto.h: {wrong}"
 
 
 def test_crc_check_value():

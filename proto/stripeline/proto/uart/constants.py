@@ -1,0 +1,70 @@
+"""The protocol's numbers: command and message types, error codes, build figures (one copy of stripeline_proto.h)."""
+
+# Mirrors proto/stripeline_proto.h (tests/mcu/test_mcu_proto.py checks every value).
+PROTO_VERSION = 1
+SLIP_END, SLIP_ESC, SLIP_ESC_END, SLIP_ESC_ESC = 0xC0, 0xDB, 0xDC, 0xDD
+MAX_CMD_FRAME = 8
+
+CMD_HELLO = 0x01
+CMD_STATUS = 0x02
+CMD_MOTOR = 0x03
+CMD_SET_TRIGGER = 0x04
+CMD_SCHEDULE_REJECT = 0x05
+CMD_CLEAR_FAULTS = 0x06
+CMD_HEARTBEAT = 0x07
+CMD_REPLAY = 0x08
+CMD_GET_TRIGGER = 0x09
+
+MSG_ACK = 0x80
+MSG_NAK = 0x81
+MSG_HELLO_R = 0x82
+MSG_STATUS = 0x83
+MSG_EVENT = 0x90
+MSG_TRIGGER = 0x91
+
+EVK_GATE = 0x10
+EVK_FAULT = 0x20
+EVK_BOOT = 0x30
+EVK_GATE_B = 0x01
+EVK_BLOCKED = 0x02
+
+FAULT_HEARTBEAT = 1
+FAULT_JAM = 2
+FAULT_NAMES = {FAULT_HEARTBEAT: "heartbeat lost", FAULT_JAM: "jam"}
+
+E_BAD_LEN = 1
+E_UNKNOWN_CMD = 2
+E_BAD_ARG = 3
+E_FAULT_LATCHED = 4
+E_QUEUE_FULL = 5
+E_LATE = 6
+E_GONE = 7
+E_RANGE = 8
+ERROR_NAMES = {
+    E_BAD_LEN: "bad payload length",
+    E_UNKNOWN_CMD: "unknown command",
+    E_BAD_ARG: "bad argument",
+    E_FAULT_LATCHED: "a fault is latched (clear faults first)",
+    E_QUEUE_FULL: "reject queue full",
+    E_LATE: "encoder count already passed",
+    E_GONE: "no longer stored on the MCU",
+    E_RANGE: "too far ahead",
+}
+
+UART_BAUD = 172800
+TICK_HZ = 1800
+DEBOUNCE_TICKS = 4
+SPEED_WINDOW_MS = 256
+TELEMETRY_MS = 128
+HB_TIMEOUT_MS = 400
+EVENT_SLOTS = 4
+EVENT_COPIES = 3
+REJECT_SLOTS = 4
+REJECT_MAX_AHEAD = 32767
+TRIGGER_MAX = 32767
+
+COMMAND_NAMES = {
+    CMD_HELLO: "hello", CMD_STATUS: "status", CMD_MOTOR: "motor", CMD_SET_TRIGGER: "set-trigger",
+    CMD_SCHEDULE_REJECT: "schedule-reject", CMD_CLEAR_FAULTS: "clear-faults",
+    CMD_HEARTBEAT: "heartbeat", CMD_REPLAY: "replay", CMD_GET_TRIGGER: "get-trigger",
+}
