@@ -5,8 +5,9 @@ from .base import CameraError, CameraSource, Frame
 __all__ = ["CameraError", "CameraSource", "Frame", "open_source"]
 
 
-def open_source(camera: dict, **kwargs) -> CameraSource:
-    """Build the source a station config's [camera] table names."""
+def open_source(camera: dict) -> CameraSource:
+    """Build the source a station config's [camera] table names (the renderer is built by the demo itself,
+    which hands it to the station)."""
     kind = camera.get("source", "renderer")
     if kind == "device":
         from .device import DeviceSource
@@ -15,9 +16,6 @@ def open_source(camera: dict, **kwargs) -> CameraSource:
         from .replay import RecordingSource
         return RecordingSource(camera["path"], pace=camera.get("pace", "realtime"))
     if kind == "renderer":
-        if kwargs.get("render") is None:
-            raise CameraError("camera source 'renderer' draws the simulated plant's parts: it runs inside "
-                              "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
-        from .rendered import RenderedSource
-        return RenderedSource(**kwargs)
+        raise CameraError("camera source 'renderer' draws the simulated plant's parts: it runs inside "
+                          "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
     raise CameraError(f"unknown camera source {kind!r}; use device, recording or renderer")

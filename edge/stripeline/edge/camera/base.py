@@ -1,9 +1,10 @@
-"""The camera interface every source implements, and the frame it hands over."""
+"""The base every camera source builds on (the daemon's Camera port, with its defaults), and the frame it hands over."""
 
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 
@@ -24,26 +25,22 @@ class Frame:
 
 
 class CameraSource:
-    """Yields frames until exhausted or `stop` is set. `info` says what the source is and what it really
-    applied (exposure and gain read back); `warnings` lists settings the driver ignored."""
+    """The base of the sources: yields frames until exhausted or `stop` is set. `info` says what the source
+    is and what it really applied (exposure and gain read back); `warnings` lists settings the driver
+    ignored. The defaults are a source with no queue of its own and nothing to release."""
 
     hardware_triggered = False
+    dropped = 0          # exposures the source lost itself (a queue of its own that overflowed)
     info: dict
-    warnings: list
+    warnings: list[str]
 
-    def frames(self, stop: threading.Event):
+    def frames(self, stop: threading.Event) -> Iterator[Frame]:
         raise NotImplementedError
 
     @property
     def backlog(self) -> int:
-        """Exposures taken but not yet handed over (0 for sources that have no queue of their own)."""
+        """Exposures taken but not yet handed over."""
         return 0
 
     def close(self) -> None:
         pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -21,7 +21,7 @@ class RenderedSource(CameraSource):
 
     hardware_triggered = True
 
-    def __init__(self, render: Callable[[float, list], np.ndarray] | None = None, queue_size: int = 32,
+    def __init__(self, render: Callable[[float, list], np.ndarray], queue_size: int = 32,
                  block: bool = False) -> None:
         self.render = render
         # block=True: a simulation that need not keep real time waits for the camera instead of losing frames
