@@ -42,7 +42,7 @@ def test_tracker_places_windows_at_the_laser_and_drops_flicker():
     assert t.on_gate(False, 302) is None and t.rejected_short == 1
     t.on_gate(True, 400)
     t.on_gate(False, 450)
-    assert t.ready(689) == []
-    assert [x.gate_in for x in t.ready(700)] == [100]
-    assert [x.gate_in for x in t.ready(10_000)] == [400]
+    assert [(x.gate_in, x.start, x.end) for x in t.waiting] == [(100, 590, 690), (400, 890, 960)]
+    t.take(w)
+    assert [x.gate_in for x in t.waiting] == [400]
     assert t.on_gate(False, 999) is None and t.unpaired_edges == 1

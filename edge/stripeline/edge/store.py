@@ -121,10 +121,6 @@ class PartStore:
         rows = self._select("ORDER BY seq DESC LIMIT 1", (), with_heightmap)
         return rows[0] if rows else None
 
-    def count(self) -> int:
-        with self._lock:
-            return self._db.execute("SELECT COUNT(*) FROM parts").fetchone()[0]
-
     def pending_count(self) -> int:
         with self._lock:
             return self._db.execute("SELECT COUNT(*) FROM parts WHERE delivered IS NULL").fetchone()[0]

@@ -28,11 +28,10 @@ class LaserPipeline:
         # its foot is, so a window is complete only that many counts after its end has reached the laser.
         n = self.builder.triangulator.belt_map.rotation @ calibration.laser_plane.normal
         lean = float(n[2] / n[1])                             # map y of a lit point per mm of its height
-        self.sheet_lean = abs(lean)
         # lean > 0: a top is lit ahead of its foot, so once the sheet's foot has passed a stretch of belt,
         # nothing on it can be lit again; lean < 0: tops are lit later, so wait for the tallest possible
         self.tops_lit_later = lean < 0
-        self.ready_delay_counts = int(np.ceil(self.sheet_lean * max_part_height_mm / mpc))
+        self.ready_delay_counts = int(np.ceil(abs(lean) * max_part_height_mm / mpc))
         self._lock = threading.Lock()   # reload comes from a Zenoh command thread
         self.reload(recipe_path)
 
@@ -47,10 +46,6 @@ class LaserPipeline:
         classifier = build_classifier(recipe)
         with self._lock:
             self.recipe, self.classifier = recipe, classifier
-
-    @property
-    def recipe_name(self) -> str:
-        return self.recipe.name
 
     def add_frame(self, image: np.ndarray, encoder: int):
         return self.builder.add_frame(image, encoder)

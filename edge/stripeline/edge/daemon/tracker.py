@@ -49,14 +49,8 @@ class PartTracker:
         self._waiting.append(window)
         return window
 
-    def ready(self, laser_count: int) -> list[PartWindow]:
-        """Windows the laser has fully passed by `laser_count` (the newest processed frame's count)."""
-        done = [w for w in self._waiting if w.end <= laser_count]
-        self._waiting = [w for w in self._waiting if w.end > laser_count]
-        return done
-
     def take(self, window: PartWindow) -> None:
-        """Remove a window the caller has decided to cut."""
+        """Remove a window the caller has decided to cut (when is the caller's: windows.PartWindows)."""
         self._waiting.remove(window)
 
     @property
