@@ -5,6 +5,7 @@ The laser pipeline is a small stand-in here (the whole run over the real pipelin
 import threading
 
 import numpy as np
+import pytest
 
 from stripeline.edge.camera.rendered import RenderedSource
 from stripeline.edge.daemon.config import StationConfig
@@ -16,10 +17,17 @@ REJECT_OFFSET = 400
 
 
 class HeightPipeline:
-    """Stand-in: each frame's brightest pixel is the height under the laser; a part is what rose above 0.5."""
+    """Stand-in: each frame's brightest pixel is the height under the laser; a part is what rose above 0.5.
+    It keeps every frame (the scans here are short) and never knows a stretch is clear, so windows are cut
+    at the hard bound (ready_delay_counts, 0 here)."""
+
+    min_padding_counts = 0
+    ready_delay_counts = 0
+    tops_lit_later = True
 
     def __init__(self):
         self.seen = []
+        self.recipes = []
 
     def add_frame(self, image, encoder):
         self.seen.append((encoder, float(image.max())))
@@ -42,12 +50,19 @@ class HeightPipeline:
         return []
 
     def clear_of(self, profile, start, end):
-        return False      # never sure: windows are cut at the hard bound (ready_delay, 0 here)
+        return False
+
+    def forget_before(self, count):
+        return 0
+
+    def reload(self, recipe_path):
+        self.recipes.append(recipe_path)
 
 
 class ScriptedMcu:
     def __init__(self):
         self.rejects = []
+        self.motor_calls = []
         self.daemon = None
 
     def attach(self, daemon):
@@ -57,7 +72,10 @@ class ScriptedMcu:
         pass
 
     def schedule_reject(self, count):
-        self.rejects.append((count, self.daemon._last_encoder))
+        self.rejects.append((count, self.daemon.belt.encoder))
+
+    def motor(self, on):
+        self.motor_calls.append(on)
 
     def info(self):
         return {"kind": "scripted"}
@@ -80,7 +98,7 @@ def test_core_cuts_each_part_once_and_schedules_its_reject(tmp_path):
     delayed = []
     n = 0
     for c in range(0, 1400):
-        daemon._note_count(c * 1e-3, c)       # the MCU's count as it runs
+        daemon.belt.note(c * 1e-3, c)         # the MCU's count as it runs
         for a, b, _ in parts:
             if c == a:
                 daemon.on_gate(True, c)
@@ -164,9 +182,68 @@ def test_free_running_frames_get_counts_interpolated_from_mcu_time(tmp_path):
         c += 256 if t < 256_000 else 128
         t += 128_000
     source.ready.set()
-    daemon._stop.wait(0.5)
+    threading.Event().wait(0.5)
     assert daemon.drain()
     daemon.stop()
     want = [round(2 * (5 + 10 * i)) if 5 + 10 * i <= 256 else round(512 + (5 + 10 * i - 256)) for i in range(50)]
     assert [e for e, _ in pipeline.seen] == want
-    assert abs(daemon.belt_speed_mm_s - 1000.0) < 1e-6     # 1 count/ms at 1 mm/count
+    assert abs(daemon.belt.speed_mm_s - 1000.0) < 1e-6     # 1 count/ms at 1 mm/count
+
+
+# the status sample's counters as proto/zenoh.md documents them
+DOCUMENTED_COUNTERS = {"frames_captured", "dropped_capture", "dropped_processing", "trigger_gaps", "serial_errors",
+                       "frames_processed", "parts", "rejects_scheduled", "rejects_late", "empty_windows",
+                       "max_latency_ms", "last_latency_ms"}
+
+
+def test_commands_drive_the_mcu_and_status_reports_them(tmp_path):
+    from stripeline.edge.daemon.control import DaemonError
+    from stripeline.edge.daemon.ports import McuEvents
+
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    mcu = ScriptedMcu()
+    pipeline = HeightPipeline()
+    source = RenderedSource(lambda pos, _: np.zeros((2, 2), np.float32))
+    daemon = EdgeDaemon(config(), source, pipeline, store, mcu=mcu).start()
+    try:
+        assert mcu.daemon is daemon and isinstance(daemon, McuEvents)   # the MCU's events come to the daemon
+        assert daemon.running
+        daemon.on_fault("MCU fault: jam (code 2) at count 10")
+        assert daemon.controls.stop({}) == {"running": False} and not daemon.running
+        status = daemon.status()
+        assert status["running"] is False and status["faults"] == ["MCU fault: jam (code 2) at count 10"]
+        assert daemon.controls.start({}) == {"running": True} and daemon.running
+        assert mcu.motor_calls == [False, True]
+        assert list(daemon.faults) == []          # a start clears the faults shown
+        with pytest.raises(DaemonError, match="needs"):
+            daemon.controls.recipe({})
+        assert daemon.controls.recipe({"recipe": "r.toml"}) == {"recipe": "r.toml"} and pipeline.recipes == ["r.toml"]
+        assert set(daemon.controls.commands()) == {"start", "stop", "recipe"}
+        status = daemon.status()
+        assert set(status) == {"running", "belt_speed_mm_s", "encoder", "queue", "counters", "faults", "camera",
+                               "camera_warnings", "mcu"}
+        assert DOCUMENTED_COUNTERS <= set(status["counters"])
+        assert status["camera"] == {"source": "renderer", "hardware_triggered": True}
+        assert status["mcu"] == {"kind": "scripted"}
+    finally:
+        daemon.stop()
+    replay = EdgeDaemon(config(), RenderedSource(lambda pos, _: np.zeros((2, 2), np.float32)), HeightPipeline(),
+                        store).start()
+    try:
+        for command in (replay.controls.start, replay.controls.stop):
+            with pytest.raises(DaemonError, match="no MCU link"):
+                command({})
+        assert replay.status()["mcu"] is None
+    finally:
+        replay.stop()
+        store.close()
+
+
+def test_faults_are_listed_once_each_and_bounded():
+    from stripeline.edge.daemon.health import Faults
+
+    faults = Faults(keep=3)
+    assert faults.add("a") and not faults.add("a")
+    for text in "bcd":
+        faults.add(text)
+    assert list(faults) == ["b", "c", "d"]        # the newest three; the oldest went first

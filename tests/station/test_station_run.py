@@ -39,9 +39,9 @@ def test_whole_run_over_the_emulated_mcu(tmp_path):
             last = len(specs) - 1
             # until the last part's centre is past the diverter (its reject, if any, has fired)
             done = lambda: scene.part_centre_at(last, demo.mcu.snapshot()["belt_mm"]) > scene.geometry.diverter_mm + 5
-            assert wait_for(done, timeout=150, step=0.2), f"belt stuck: {demo.mcu.snapshot()} {demo.station.daemon.faults}"
+            assert wait_for(done, timeout=150, step=0.2), f"belt stuck: {demo.mcu.snapshot()} {list(demo.station.daemon.faults)}"
             assert wait_for(lambda: len(got) >= len(specs), timeout=10)
-            demo.station.daemon.cmd_stop({})     # belt off: no more triggers, so the books can be closed
+            demo.station.daemon.controls.stop({})     # belt off: no more triggers, so the books can be closed
             assert demo.station.daemon.drain(10)
             time.sleep(0.5)   # anything published twice would arrive now
             plant = demo.mcu.plant
@@ -85,7 +85,7 @@ def test_a_live_session_recorded_replays_to_the_same_parts(tmp_path):
                  wait_for_camera=True) as demo:
         done = lambda: scene.part_centre_at(len(specs) - 1, demo.mcu.snapshot()["belt_mm"]) > scene.geometry.laser_mm + 40
         assert wait_for(done, timeout=120, step=0.2)
-        demo.station.daemon.cmd_stop({})
+        demo.station.daemon.controls.stop({})
         assert demo.station.daemon.drain(10)
         live = [r.record for r in demo.station.daemon.results]
         frames = demo.station.daemon.counters.frames_processed
@@ -117,12 +117,13 @@ def test_a_hung_daemon_stops_the_belt_and_it_restarts_when_it_recovers(tmp_path)
         daemon = demo.station.daemon
         assert wait_for(lambda: daemon.counters.frames_processed > 20 and demo.mcu.snapshot()["motor_on"], 60)
         release = th.Event()
-        original = daemon.pipeline.add_frame
-        daemon.pipeline.add_frame = lambda image, encoder: (release.wait(20), original(image, encoder))[1]
+        pipeline = demo.station.pipeline
+        original = pipeline.add_frame
+        pipeline.add_frame = lambda image, encoder: (release.wait(20), original(image, encoder))[1]
         assert wait_for(lambda: not demo.mcu.snapshot()["motor_on"], 20), "the belt kept running under a hung daemon"
         assert wait_for(lambda: demo.mcu.snapshot()["speed_mm_s"] < 1.0, 10)
         assert any("heartbeat" in f for f in daemon.faults)
         release.set()
-        daemon.pipeline.add_frame = original
+        pipeline.add_frame = original
         assert wait_for(lambda: demo.mcu.snapshot()["motor_on"] and demo.mcu.snapshot()["speed_mm_s"] > 10, 30)
         assert demo.station.mcu.recoveries >= 1

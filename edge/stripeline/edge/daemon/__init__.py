@@ -1,1 +1,1 @@
-"""The edge daemon: station config, encoder pairing, part tracking, and the capture/processing threads."""
+"""The edge daemon: its collaborators' ports, capture, pairing, part windows, finishing, health, commands, the Station."""

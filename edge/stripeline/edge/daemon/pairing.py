@@ -7,6 +7,8 @@ import threading
 
 import numpy as np
 
+from ..camera.base import Frame
+
 
 class TriggerPairer:
     """Hardware-triggered cameras: frame k is the exposure of MCU trigger k, so its count is that trigger's.
@@ -77,3 +79,21 @@ class CountInterpolator:
         value = np.where(query <= t[-1], np.interp(query, t, c), c[-1] + rate * (query - t[-1]))
         out = np.rint(value).astype(np.int64)
         return int(out) if out.ndim == 0 else out
+
+
+class FrameCounts:
+    """A frame's encoder count, whichever way it is known: its own (a recording), its MCU trigger's (a
+    hardware-triggered camera) or interpolated at its timestamp (a free-running one); None while unknown."""
+
+    def __init__(self, hardware_triggered: bool) -> None:
+        self.hardware_triggered = hardware_triggered
+        self.triggers = TriggerPairer()
+        self.times = CountInterpolator()
+
+    def count_of(self, frame: Frame) -> int | None:
+        if frame.encoder is not None:
+            return frame.encoder
+        if self.hardware_triggered:
+            return self.triggers.encoder_for(frame.index)
+        value = self.times.count_at(frame.t_us)
+        return None if value is None else int(value)

@@ -73,13 +73,14 @@ class Station:
             recorder = RecordingWriter(self.record_to, self.calibration_dict,
                                        {"source": self.source.info, "station": cfg.station})
             self._closers.append(recorder.close)
-        self.daemon = EdgeDaemon(cfg, self.source, self.pipeline, self.store, None, self.mcu,
-                                 self.calibration.mm_per_count, recorder, self.on_part)
+        # the publisher answers status and commands from the daemon made next (split in the next commit)
         self.publisher = StationPublisher(
             self.session, cfg.station, self.store, token=cfg.token, config=cfg.public,
-            calibration=lambda: self.calibration_dict, status=self.daemon.status,
-            commands={"start": self.daemon.cmd_start, "stop": self.daemon.cmd_stop, "recipe": self.daemon.cmd_recipe})
-        self.daemon.publisher = self.publisher
+            calibration=lambda: self.calibration_dict, status=lambda: self.daemon.status(),
+            commands={name: (lambda request, name=name: self.daemon.controls.commands()[name](request))
+                      for name in ("start", "stop", "recipe")})
+        self.daemon = EdgeDaemon(cfg, self.source, self.pipeline, self.store, self.publisher, self.mcu,
+                                 self.calibration.mm_per_count, recorder, self.on_part)
         self.publisher.start()
         self._closers.append(self.publisher.close)
         self.daemon.start()

@@ -1,0 +1,107 @@
+"""The processing thread's job: give each frame its encoder count, run the pipeline, finish the windows it closes."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import threading
+import time
+
+from ..camera.base import Frame
+from ..errors import StripelineError
+from .finish import PartFinisher
+from .health import Counters, Faults
+from .pairing import FrameCounts
+from .ports import PartSink, Pipeline, Recorder
+from .windows import PartWindows
+
+log = logging.getLogger(__name__)
+
+
+class Processor:
+    """`run(stop)` takes frames from the capture queue until its end marker (or `stop` with the queue empty).
+    `beat` is when it last went round its loop (the MCU heartbeat follows it). `publisher` and `recorder`
+    are None when absent."""
+
+    # the MCU's trigger report trails the image by a few ms over serial, more when a line error makes the
+    # link ask again (retries take up to ~1.5 s): a frame waits this long for its count before it is dropped
+    PAIRING_WAIT_S = 2.0
+    PROFILE_EVERY = 8      # frames per live profile published (the dashboard needs no more)
+    FORGET_EVERY = 64      # frames between freeing the profiles no window needs
+
+    def __init__(self, frames: queue.Queue, counts: FrameCounts, pipeline: Pipeline, windows: PartWindows,
+                 finisher: PartFinisher, counters: Counters, faults: Faults,
+                 publisher: PartSink | None = None, recorder: Recorder | None = None) -> None:
+        self.frames = frames
+        self.counts = counts
+        self.pipeline = pipeline
+        self.windows = windows
+        self.finisher = finisher
+        self.counters = counters
+        self.faults = faults
+        self.publisher = publisher
+        self.recorder = recorder
+        self.beat = time.monotonic()
+
+    def run(self, stop: threading.Event) -> None:
+        # frames whose count is not known yet, oldest first; bounded by PAIRING_WAIT_S of frames
+        waiting: collections.deque[tuple[Frame, float]] = collections.deque()
+        while True:
+            self.beat = time.monotonic()
+            try:
+                frame = self.frames.get(timeout=0.05)
+            except queue.Empty:
+                frame = False
+            if frame is None:
+                self._pair(waiting, final=True)
+                break
+            if frame is not False:
+                waiting.append((frame, time.monotonic()))
+            try:
+                self._pair(waiting)
+            except Exception as exc:  # a bug on one frame or part must not stop the station silently
+                if self.faults.add(f"processing error: {exc!r}"):   # the traceback once per distinct error
+                    log.exception("processing failed")
+                self.counters.dropped_processing += 1
+            if stop.is_set() and self.frames.empty():
+                break
+        if not stop.is_set():
+            # the source ran out (a recording's end): nothing more will come, so cut what was seen
+            self._finish(self.windows.close_all(), None)
+
+    def _pair(self, waiting: collections.deque, final: bool = False) -> None:
+        while waiting:
+            frame, arrived = waiting[0]
+            encoder = self.counts.count_of(frame)
+            if encoder is None and not final and time.monotonic() - arrived < self.PAIRING_WAIT_S:
+                return
+            waiting.popleft()
+            if encoder is None:
+                self.counters.dropped_processing += 1
+                continue
+            self._process(frame, encoder)
+
+    def _process(self, frame: Frame, encoder: int) -> None:
+        if self.recorder is not None:
+            self.recorder.write(frame.image, frame.t_us, encoder)
+        try:
+            profile = self.pipeline.add_frame(frame.image, encoder)
+        except (StripelineError, ValueError) as exc:
+            self.counters.dropped_processing += 1
+            self.faults.add(f"pipeline: {exc}")
+            return
+        c = self.counters
+        c.frames_processed += 1
+        c.cpu_processing_s = time.thread_time()
+        if profile is not None and self.publisher is not None and c.frames_processed % self.PROFILE_EVERY == 0:
+            self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # may drop
+        self._finish(self.windows.advance(encoder, profile), frame.received_us)
+        if c.frames_processed % self.FORGET_EVERY == 0:
+            self.pipeline.forget_before(self.windows.needed_from(encoder))
+
+    def _finish(self, windows, closed_t_us: int | None) -> None:
+        for window in windows:
+            self.finisher.finish(window, closed_t_us)
+        if windows:
+            self.counters.cpu_processing_s = time.thread_time()
