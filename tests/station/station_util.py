@@ -2,7 +2,7 @@
 
 import time
 
-from stripeline.edge.publish import StationPublisher
+from stripeline.edge.publish import PartPublisher, StationServer
 
 TOKEN = "test-token-123"
 
@@ -18,19 +18,37 @@ def wait_for(predicate, timeout=10.0, step=0.02):
     return None
 
 
-def edge_publisher(session, station, store, commands=None):
-    calls = []
+class EdgeOnZenoh:
+    """A station's Zenoh side with no daemon behind it: the part publisher and the status/command server
+    (fixed status; each command only records its call in `calls`)."""
 
-    def cmd(name):
+    def __init__(self, session, station, store, commands=None):
+        self.calls = []
+        self.parts = PartPublisher(session, station, store).start()
+        self.server = StationServer(
+            session, station, self.parts, token=TOKEN, config=lambda: {"station": station},
+            calibration=lambda: {"image_size": [752, 480]},
+            status=lambda: {"belt_speed_mm_s": 120.0, "counters": {"frames_captured": 1}},
+            commands=commands or {n: self._recorder(n) for n in ("start", "stop", "recipe")},
+            status_period=0.2).start()
+
+    def _recorder(self, name):
         def run(request):
-            calls.append((name, request))
+            self.calls.append((name, request))
             return {"done": name}
         return run
 
-    pub = StationPublisher(session, station, store, token=TOKEN, config=lambda: {"station": station},
-                           calibration=lambda: {"image_size": [752, 480]},
-                           status=lambda: {"belt_speed_mm_s": 120.0, "counters": {"frames_captured": 1}},
-                           commands=commands or {n: cmd(n) for n in ("start", "stop", "recipe")},
-                           status_period=0.2)
-    pub.calls = calls
-    return pub.start()
+    def notify(self):
+        self.parts.notify()
+
+    @property
+    def has_subscribers(self):
+        return self.parts.has_subscribers
+
+    def close(self):
+        self.server.close()
+        self.parts.close()
+
+
+def edge_publisher(session, station, store, commands=None):
+    return EdgeOnZenoh(session, station, store, commands)

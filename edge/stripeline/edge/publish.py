@@ -1,4 +1,4 @@
-"""Zenoh side of the edge: everything the station publishes and serves (proto/zenoh.md), parts stored first."""
+"""Zenoh side of the edge (proto/zenoh.md): parts out, stored first; and the station's status, queryables and commands."""
 
 from __future__ import annotations
 
@@ -24,91 +24,90 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 OCTETS = zenoh.Encoding.APPLICATION_OCTET_STREAM
 
 
-# ---- the edge's publisher -----------------------------------------------------------------------
+class _ZenohSide:
+    """What both halves share: their threads (named pub-<station>-<what>), queryables served by their own
+    thread, and undeclaring everything on close."""
 
-class StationPublisher:
-    """Everything the station says on Zenoh. Parts go out from the store, in seq order, only while someone
-    (a subscriber or a router) matches `part`; otherwise they wait in the store and go out when one appears.
+    JOINED = ()   # names of the threads close() waits for (the queryable servers end with their queryables)
 
-    `commands` maps "start" / "stop" / "recipe" to callables taking the request dict and returning a reply
-    dict; each is served only with the station's token.
-    """
-
-    def __init__(self, session: zenoh.Session, station: str, store: PartStore, *, token: str,
-                 config: Callable[[], dict], calibration: Callable[[], dict | None],
-                 status: Callable[[], dict], commands: dict[str, Callable[[dict], dict]],
-                 status_period: float = 0.5) -> None:
+    def __init__(self, session: zenoh.Session, station: str) -> None:
         self.session = session
-        self.keys = StationKeys(station)
         self.station = station
-        self.store = store
-        self._token = token
-        self._config = config
-        self._calibration = calibration
-        self._status = status
-        self._commands = commands
-        self._status_period = status_period
-        self._wake = threading.Event()
+        self.keys = StationKeys(station)
         self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self._declared = []
-        self.published = 0
-        self.publish_errors = 0
+        self._threads: dict[str, threading.Thread] = {}
+        self._declared: list = []
 
-    # ---- lifecycle ----
+    def _spawn(self, name: str, target, *args) -> None:
+        t = threading.Thread(target=target, args=args, name=f"pub-{self.station}-{name}", daemon=True)
+        t.start()
+        self._threads[name] = t
 
-    def start(self) -> "StationPublisher":
-        s = self.session
-        k = self.keys
-        block = zenoh.CongestionControl.BLOCK
-        self._part_pub = s.declare_publisher(k.part, congestion_control=block, encoding=JSON)
-        self._hm_pub = s.declare_publisher(k.heightmap, congestion_control=block, encoding=OCTETS)
-        self._status_pub = s.declare_publisher(k.status, congestion_control=block, encoding=JSON)
-        # live profiles may drop: the dashboard wants the newest, never a backlog
-        self._profile_pub = s.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.DROP,
-                                                encoding=OCTETS, express=True)
-        # a matching listener wakes the flusher when a subscriber or router appears
-        self._matching = self._part_pub.declare_matching_listener(lambda status: self._wake.set())
-        self._declared += [self._part_pub, self._hm_pub, self._status_pub, self._profile_pub, self._matching]
-        queryables = [("part/last", k.part_last, self._q_last), ("parts", k.parts(), self._q_since),
-                      ("config", k.config, self._q_config), ("calibration", k.calibration, self._q_calibration)]
-        queryables += [(f"cmd/{name}", k.cmd(name), self._q_cmd) for name in self._commands]
-        for name, key, handler in queryables:
-            qbl = s.declare_queryable(key)     # channel, served by our own thread (callbacks must not block)
-            self._declared.append(qbl)
-            self._spawn(f"q-{name}", self._serve, qbl, handler)
-        self._token_alive = s.liveliness().declare_token(k.alive)
-        self._spawn("flush", self._flush_loop)
-        self._spawn("status", self._status_loop)
-        self._wake.set()
-        return self
+    def _queryable(self, name: str, key: str, handler) -> None:
+        qbl = self.session.declare_queryable(key)     # channel, served by our own thread (callbacks must not block)
+        self._declared.append(qbl)
+        self._spawn(f"q-{name}", self._serve, qbl, handler)
 
-    def close(self) -> None:
+    def _serve(self, qbl, handler) -> None:
+        for query in qbl:               # ends when the queryable or the session is closed
+            with query:                 # leaving the block sends the final reply
+                try:
+                    handler(query)
+                except zenoh.ZError as exc:
+                    log.warning("query %s failed: %s", query.selector, exc)
+                except Exception as exc:  # a bad request must not kill the server thread
+                    log.exception("query %s raised", query.selector)
+                    query.reply_err(json.dumps({"ok": False, "error": f"internal error: {exc}"}))
+
+    def _close(self) -> None:
         self._stop.set()
-        self._wake.set()
-        for t in self._threads:
-            if t.name.endswith(("flush", "status")):
-                t.join(timeout=3)
-        for d in reversed(self._declared + [getattr(self, "_token_alive", None)]):
-            if d is None:
-                continue
+        for name in self.JOINED:
+            if name in self._threads:
+                self._threads[name].join(timeout=3)
+        for d in reversed(self._declared):
             try:
                 d.undeclare()
             except zenoh.ZError:
                 pass  # already gone with the session
 
-    def __enter__(self) -> "StationPublisher":
-        return self.start()
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+# ---- parts out ----------------------------------------------------------------------------------
 
-    def _spawn(self, name, target, *args) -> None:
-        t = threading.Thread(target=target, args=args, name=f"pub-{self.station}-{name}", daemon=True)
-        t.start()
-        self._threads.append(t)
+class PartPublisher(_ZenohSide):
+    """The station's parts. They go out from the store, in seq order, only while someone (a subscriber or a
+    router) matches `part`; otherwise they wait in the store and go out when one appears. Also the live
+    profiles (which may drop) and the parts' history (`part/last`, `parts?since=SEQ`)."""
 
-    # ---- parts ----
+    JOINED = ("flush",)
+
+    def __init__(self, session: zenoh.Session, station: str, store: PartStore) -> None:
+        super().__init__(session, station)
+        self.store = store
+        self._wake = threading.Event()
+        self.published = 0
+        self.publish_errors = 0
+
+    def start(self) -> "PartPublisher":
+        s, k = self.session, self.keys
+        block = zenoh.CongestionControl.BLOCK
+        self._part_pub = s.declare_publisher(k.part, congestion_control=block, encoding=JSON)
+        self._hm_pub = s.declare_publisher(k.heightmap, congestion_control=block, encoding=OCTETS)
+        # live profiles may drop: the dashboard wants the newest, never a backlog
+        self._profile_pub = s.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.DROP,
+                                                encoding=OCTETS, express=True)
+        # a matching listener wakes the flusher when a subscriber or router appears
+        self._matching = self._part_pub.declare_matching_listener(lambda status: self._wake.set())
+        self._declared += [self._part_pub, self._hm_pub, self._profile_pub, self._matching]
+        self._queryable("part/last", k.part_last, self._q_last)
+        self._queryable("parts", k.parts(), self._q_since)
+        self._spawn("flush", self._flush_loop)
+        self._wake.set()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()      # the flusher sees the stop now, not at its next timeout
+        self._close()
 
     def notify(self) -> None:
         """A part was stored: send it (and anything still waiting) as soon as someone listens."""
@@ -117,6 +116,16 @@ class StationPublisher:
     @property
     def has_subscribers(self) -> bool:
         return bool(self._part_pub.matching_status.matching)
+
+    def delivery(self) -> dict:
+        """The status sample's delivery fields: parts stored but not yet delivered, sent, failed sends."""
+        return {"pending": self.store.pending_count(), "published": self.published,
+                "publish_errors": self.publish_errors}
+
+    def publish_profile(self, encoder: int, profile: np.ndarray) -> None:
+        profile = np.ascontiguousarray(profile, dtype="<f4")
+        self._profile_pub.put(profile.tobytes(), attachment=json.dumps(
+            {"encoder": int(encoder), "shape": list(profile.shape), "dtype": profile.dtype.str}))
 
     def _flush_loop(self) -> None:
         while not self._stop.is_set():
@@ -143,43 +152,12 @@ class StationPublisher:
         self.store.mark_delivered(part.seq)
         self.published += 1
 
-    def publish_profile(self, encoder: int, profile: np.ndarray) -> None:
-        profile = np.ascontiguousarray(profile, dtype="<f4")
-        self._profile_pub.put(profile.tobytes(), attachment=json.dumps(
-            {"encoder": int(encoder), "shape": list(profile.shape), "dtype": profile.dtype.str}))
-
-    def _status_loop(self) -> None:
-        while not self._stop.wait(self._status_period):
-            try:
-                status = dict(self._status())
-                status.update(station=self.station, t=time.time(), pending=self.store.pending_count(),
-                              published=self.published, publish_errors=self.publish_errors)
-                self._status_pub.put(json.dumps(status))
-            except Exception as exc:  # one bad tick (a closing store, a status bug) must not end the telemetry
-                log.warning("status publish failed: %r", exc)
-
-    # ---- queryables ----
-
-    def _serve(self, qbl, handler) -> None:
-        for query in qbl:               # ends when the queryable or the session is closed
-            with query:                 # leaving the block sends the final reply
-                try:
-                    handler(query)
-                except zenoh.ZError as exc:
-                    log.warning("query %s failed: %s", query.selector, exc)
-                except Exception as exc:  # a bad request must not kill the server thread
-                    log.exception("query %s raised", query.selector)
-                    query.reply_err(json.dumps({"ok": False, "error": f"internal error: {exc}"}))
-
-    def _reply(self, query, obj, key=None) -> None:
-        query.reply(key or query.key_expr, json.dumps(obj), encoding=JSON)
-
     def _q_last(self, query) -> None:
         part = self.store.last(with_heightmap=False)
         if part is None:
             query.reply_err(json.dumps({"ok": False, "error": "no part measured yet"}))
         else:
-            self._reply(query, part.record)
+            _reply(query, part.record)
 
     def _q_since(self, query) -> None:
         params = _params(query)
@@ -189,17 +167,65 @@ class StationPublisher:
         except ValueError:
             query.reply_err(json.dumps({"ok": False, "error": "since and limit must be whole numbers, e.g. parts?since=12"}))
             return
-        self._reply(query, [p.record for p in self.store.since(since, limit)])
+        _reply(query, [p.record for p in self.store.since(since, limit)])
 
-    def _q_config(self, query) -> None:
-        self._reply(query, self._config())
+
+# ---- the station's status and commands ----------------------------------------------------------
+
+class StationServer(_ZenohSide):
+    """The station itself on Zenoh: its liveliness token, `status` every `status_period` s (the daemon's
+    fields and `parts`' delivery figures), the `config` and `calibration` queryables, and the commands.
+
+    `commands` maps "start" / "stop" / "recipe" to callables taking the request dict and returning a reply
+    dict; each is served only with the station's token.
+    """
+
+    JOINED = ("status",)
+
+    def __init__(self, session: zenoh.Session, station: str, parts: PartPublisher, *, token: str,
+                 config: Callable[[], dict], calibration: Callable[[], dict | None],
+                 status: Callable[[], dict], commands: dict[str, Callable[[dict], dict]],
+                 status_period: float = 0.5) -> None:
+        super().__init__(session, station)
+        self.parts = parts
+        self._token = token
+        self._config = config
+        self._calibration = calibration
+        self._status = status
+        self._commands = commands
+        self._status_period = status_period
+
+    def start(self) -> "StationServer":
+        s, k = self.session, self.keys
+        self._status_pub = s.declare_publisher(k.status, congestion_control=zenoh.CongestionControl.BLOCK,
+                                               encoding=JSON)
+        self._declared.append(self._status_pub)
+        self._queryable("config", k.config, lambda query: _reply(query, self._config()))
+        self._queryable("calibration", k.calibration, self._q_calibration)
+        for name in self._commands:
+            self._queryable(f"cmd/{name}", k.cmd(name), self._q_cmd)
+        self._declared.append(s.liveliness().declare_token(k.alive))
+        self._spawn("status", self._status_loop)
+        return self
+
+    def close(self) -> None:
+        self._close()
+
+    def _status_loop(self) -> None:
+        while not self._stop.wait(self._status_period):
+            try:
+                status = dict(self._status())
+                status.update(station=self.station, t=time.time(), **self.parts.delivery())
+                self._status_pub.put(json.dumps(status))
+            except Exception as exc:  # one bad tick (a closing store, a status bug) must not end the telemetry
+                log.warning("status publish failed: %r", exc)
 
     def _q_calibration(self, query) -> None:
         calib = self._calibration()
         if calib is None:
             query.reply_err(json.dumps({"ok": False, "error": "this station has no calibration loaded"}))
         else:
-            self._reply(query, calib)
+            _reply(query, calib)
 
     def _q_cmd(self, query) -> None:
         name = str(query.key_expr).rsplit("/", 1)[-1]
@@ -225,7 +251,11 @@ class StationPublisher:
         except StripelineError as exc:
             query.reply_err(json.dumps({"ok": False, "command": name, "error": str(exc)}))
             return
-        self._reply(query, {"ok": True, "command": name, **(result or {})})
+        _reply(query, {"ok": True, "command": name, **(result or {})})
+
+
+def _reply(query, obj) -> None:
+    query.reply(query.key_expr, json.dumps(obj), encoding=JSON)
 
 
 def _params(query) -> dict:

@@ -5,25 +5,33 @@ from __future__ import annotations
 import json
 import logging
 
-from ..calibration import Calibration
 from stripeline.proto.session import close_session, open_session
 
-from ..publish import StationPublisher
+from ..calibration import Calibration
+from ..errors import CalibrationError
+from ..publish import PartPublisher, StationServer
 from ..store import PartStore
+from .config import ConfigError, StationConfig
 from .core import EdgeDaemon
+from .finish import OnPart
+from .ports import Camera
 
 log = logging.getLogger(__name__)
 
 
 class Station:
     """`with Station(config) as st:` runs the daemon; leaving the block stops it and closes everything,
-    even when start-up fails half way. `source` and `mcu` may be given (the demo passes the renderer and
-    the emulated MCU's link); otherwise they are built from the config."""
+    even when start-up fails half way. `source` may be given (the demo passes its renderer); otherwise it
+    is built from the config. The MCU link is opened from `mcu.url`, except for a recording (no MCU).
 
-    def __init__(self, config, source=None, mcu=None, record_to=None, on_part=None) -> None:
+    Built in dependency order, each part complete when made: the part publisher, then the daemon that
+    hands it parts, then the server whose status and commands are the daemon's."""
+
+    def __init__(self, config: StationConfig, source: Camera | None = None, record_to=None,
+                 on_part: OnPart | None = None) -> None:
         self.config = config
         self.source = source
-        self.mcu = mcu
+        self.mcu = None
         self.record_to = record_to
         self.on_part = on_part
         self._closers: list = []
@@ -44,12 +52,11 @@ class Station:
         from .pipeline import LaserPipeline
 
         cfg = self.config
+        replay = cfg.camera.get("source") == "recording"
         if cfg.calibration is None:
-            from ..errors import CalibrationError
             raise CalibrationError(f"{cfg.source or 'station config'}: 'calibration' is missing; the station "
                                    f"refuses to measure without one (run 'stripeline calibrate')")
-        if self.mcu is None and cfg.camera.get("source") != "recording" and not cfg.mcu_url:
-            from .config import ConfigError
+        if not replay and not cfg.mcu_url:
             raise ConfigError(f"{cfg.source or 'station config'}: 'mcu.url' is missing: a live station needs "
                               f"its conveyor MCU (e.g. /dev/ttyUSB0; `stripeline devices` lists candidates)")
         self.calibration = Calibration.load(cfg.calibration)
@@ -58,10 +65,9 @@ class Station:
         if self.source is None:
             self.source = open_source(cfg.camera)
         self._closers.append(self.source.close)
-        if self.mcu is None and cfg.camera.get("source") != "recording":
+        if not replay:
             from .link_adapter import McuAdapter
             self.mcu = McuAdapter.open(cfg.mcu_url, cfg)
-        if self.mcu is not None:
             self._closers.append(self.mcu.close)
         self.store = PartStore(cfg.store, cfg.station)
         self._closers.append(self.store.close)
@@ -73,21 +79,22 @@ class Station:
             recorder = RecordingWriter(self.record_to, self.calibration_dict,
                                        {"source": self.source.info, "station": cfg.station})
             self._closers.append(recorder.close)
-        # the publisher answers status and commands from the daemon made next (split in the next commit)
-        self.publisher = StationPublisher(
-            self.session, cfg.station, self.store, token=cfg.token, config=cfg.public,
-            calibration=lambda: self.calibration_dict, status=lambda: self.daemon.status(),
-            commands={name: (lambda request, name=name: self.daemon.controls.commands()[name](request))
-                      for name in ("start", "stop", "recipe")})
+        self.publisher = PartPublisher(self.session, cfg.station, self.store)
+        self._closers.append(self.publisher.close)
+        self.publisher.start()
         self.daemon = EdgeDaemon(cfg, self.source, self.pipeline, self.store, self.publisher, self.mcu,
                                  self.calibration.mm_per_count, recorder, self.on_part)
-        self.publisher.start()
-        self._closers.append(self.publisher.close)
+        self.server = StationServer(
+            self.session, cfg.station, self.publisher, token=cfg.token, config=cfg.public,
+            calibration=lambda: self.calibration_dict, status=self.daemon.status,
+            commands=self.daemon.controls.commands())
+        self._closers.append(self.server.close)
+        self.server.start()
         self.daemon.start()
         self._closers.append(self.daemon.stop)
 
     def close(self) -> None:
-        # reverse order: daemon first (no new parts), then publisher, MCU, store, session
+        # reverse order: daemon first (no new parts), then server, publisher, recorder, session, store, MCU, camera
         while self._closers:
             closer = self._closers.pop()
             try:
