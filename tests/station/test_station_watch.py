@@ -1,6 +1,7 @@
 """`stripeline host watch` and `stripeline devices`: what they print, from live data / this machine."""
 
 import io
+import re
 import sys
 import threading
 from pathlib import Path
@@ -40,6 +41,60 @@ def test_watch_prints_parts_and_station_health(tmp_path):
         assert "ONLINE" in text and "speed  120.0 mm/s" in text and "pass 1 fail 1" in text
         pub.close()
     finally:
+        model.close()
+        close_session(host)
+        close_session(edge)
+        store.close()
+
+
+def test_malformed_samples_are_refused_counted_and_shown_and_the_feed_goes_on(tmp_path, monkeypatch):
+    """Off the network: bad JSON, a bad field, a height map whose shape is not its payload's or is too big, a part
+    claiming another station, one station too many. Each is refused by its schema and counted, none stops the feed."""
+    import json
+    import struct
+
+    from stripeline.host import model as host_model
+
+    monkeypatch.setattr(host_model, "MAX_STATIONS", 1)   # the good station takes the only place
+    ep = "tcp/127.0.0.1:17481"
+    store = PartStore(tmp_path / "p.sqlite", "w2")
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    model = HostModel(host).start()
+    pubs = {k: edge.declare_publisher(f"stripeline/bad1/{k}") for k in ("part", "heightmap", "status")}
+    extra = edge.declare_publisher("stripeline/extra1/status")
+    out = io.StringIO()
+    pub = None
+    try:
+        assert wait_for(lambda: all(p.matching_status.matching for p in [*pubs.values(), extra]))
+        pub = edge_publisher(edge, "w2", store)
+        assert wait_for(lambda: "w2" in model.stations and model.stations["w2"].online)
+        t = threading.Thread(target=watch, args=(model, 2.5, out, 1.0))
+        t.start()
+        good = {"id": "bad1-1", "station": "bad1", "seq": 1, "t": 1.0, "class": "flat", "decision": "pass"}
+        pubs["part"].put(b"{not json")
+        pubs["part"].put(json.dumps(good | {"seq": "one"}))
+        pubs["part"].put(json.dumps(good | {"station": "w2"}))
+        meta = {"seq": 1, "id": "bad1-1", "shape": [1000, 1000], "dtype": "<f4"}
+        pubs["heightmap"].put(struct.pack("<4f", 1, 2, 3, 4), attachment=json.dumps(meta))
+        pubs["heightmap"].put(b"\0" * 16, attachment=json.dumps(meta | {"shape": [2048, 1024]}))
+        pubs["heightmap"].put(b"\0" * 16)
+        pubs["status"].put('{"station": "bad1", "t": NaN}')
+        extra.put(json.dumps({"station": "extra1", "t": 1.0}))
+        store.add({"class": "flat", "decision": "pass", "max_height_mm": 4.0}, np.zeros((2, 2), np.float32))
+        pub.notify()
+        assert wait_for(lambda: sum(model.refused.values()) == 8 and len(model.stations["w2"].parts) == 1)
+        assert model.refused == {"part": 3, "heightmap": 3, "status": 2}
+        assert set(model.stations) == {"w2"}      # nothing malformed made a station appear
+        assert model.snapshot()["refused"] == {"part": 3, "heightmap": 3, "status": 2}
+        t.join(10)
+        text = out.getvalue()
+        assert "#1     flat" in text
+        assert re.search(r"refused [1-8] malformed messages; last: stripeline/(bad1|extra1)/(part|heightmap|status): ", text), text
+        pub.close()
+    finally:
+        for p in [*pubs.values(), extra]:
+            p.undeclare()
         model.close()
         close_session(host)
         close_session(edge)

@@ -7,18 +7,45 @@ import json
 import logging
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field
 
-import numpy as np
 import zenoh
 
-from stripeline.proto.keys import COMMANDS, StationKeys
+from stripeline.proto.errors import StripelineError
+from stripeline.proto.keys import COMMANDS, StationKeys, check_station_id, station_of
+from stripeline.proto.payloads import (PayloadError, decode_heightmap, parse_command_reply, parse_heightmap_attachment,
+                                       parse_part, parse_parts_reply, parse_status)
+
+from .picture import finite_range
 
 log = logging.getLogger(__name__)
 
 STALE_S = 3.0          # no status for this long: the station is shown offline even if its token lingers
 RECENT = 50            # parts kept per station for the table
 SPEED_POINTS = 300     # belt-speed samples kept per station for the chart
+MAX_STATIONS = 256     # stations one dashboard keeps; samples from more are refused (counted)
+LOGGED_REFUSALS = 10   # refusals of one kind logged each; after that every REFUSAL_LOG_EVERY-th
+REFUSAL_LOG_EVERY = 1000
+
+
+class RefusedError(PayloadError):
+    """A well-formed message this host will not take (e.g. from one station too many)."""
+
+
+@dataclass(frozen=True)
+class HeightMap:
+    """One part's height map as received: row-major float32 cells (mm, NaN unseen) and its seen range."""
+
+    rows: int
+    cols: int
+    cells: array
+    lo: float
+    hi: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.rows, self.cols)
 
 
 @dataclass
@@ -33,7 +60,7 @@ class StationView:
     counts: collections.Counter = field(default_factory=collections.Counter)
     decisions: collections.Counter = field(default_factory=collections.Counter)
     speed: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SPEED_POINTS))
-    heightmap: np.ndarray | None = None
+    heightmap: HeightMap | None = None
     hm_meta: dict | None = None
     caught_up: bool = False       # the recent history has been fetched once
 
@@ -71,6 +98,8 @@ class HostModel:
         self.keys = StationKeys(stations)
         self.stations: dict[str, StationView] = {}
         self.listeners: list = []
+        self.refused: collections.Counter = collections.Counter()   # message kind -> refused, since start
+        self.last_refusal = ""
         self._lock = threading.RLock()
         self._threads: list[threading.Thread] = []
         self._closing = False
@@ -103,8 +132,19 @@ class HostModel:
         for sample in sub:  # channel subscriber: ends when undeclared or the session closes
             try:
                 handler(sample)
-            except Exception:  # one malformed sample must not stop the feed
-                log.exception("bad sample on %s", sample.key_expr)
+            except PayloadError as exc:
+                self._refuse(str(sample.key_expr).rsplit("/", 1)[-1], sample.key_expr, exc)
+            except Exception:  # a bug in a handler must not stop the feed
+                log.exception("sample on %s not handled", sample.key_expr)
+
+    def _refuse(self, kind: str, source, exc: PayloadError) -> None:
+        """Count a message that failed its schema (proto.payloads) and say so, without flooding the log."""
+        with self._lock:
+            self.refused[kind] += 1
+            n = self.refused[kind]
+            self.last_refusal = f"{source}: {exc}"
+        if n <= LOGGED_REFUSALS or n % REFUSAL_LOG_EVERY == 0:
+            log.warning("refused %s #%d from %s: %s", kind, n, source, exc)
 
     def _emit(self, event: dict) -> None:
         for fn in list(self.listeners):
@@ -113,18 +153,25 @@ class HostModel:
     def view(self, station: str) -> StationView:
         with self._lock:
             if station not in self.stations:
-                self.stations[station] = StationView(station)
+                if len(self.stations) >= MAX_STATIONS:
+                    raise RefusedError(f"station {station!r} is one more than the {MAX_STATIONS} stations this "
+                                       f"dashboard shows; give it its own dashboard (--stations PATTERN)", "station")
+                self.stations[station] = StationView(check_station_id(station))
             return self.stations[station]
 
     @staticmethod
     def _station_of(key) -> str:
-        return str(key).split("/")[1]
+        station = station_of(key)
+        if station is None:
+            raise PayloadError(f"key {str(key)!r} is not a station key (stripeline/<station>/...)")
+        return station
 
     # ---- handlers ----
 
     def _on_part(self, sample) -> None:
-        part = json.loads(sample.payload.to_string())
-        v = self.view(part.get("station") or self._station_of(sample.key_expr))
+        station = self._station_of(sample.key_expr)
+        part = parse_part(sample.payload.to_bytes(), station)
+        v = self.view(station)
         gap_from = None
         with self._lock:
             if v.last_seq and part["seq"] > v.last_seq + 1:
@@ -139,7 +186,7 @@ class HostModel:
 
     def _take(self, v: StationView, part: dict) -> bool:
         with self._lock:
-            seq = int(part["seq"])
+            seq = part["seq"]
             if seq in v.seen:
                 return False
             v.seen.add(seq)
@@ -147,8 +194,8 @@ class HostModel:
             if len(v.seen) > 20000:   # keep the de-duplication set bounded on a long-running dashboard
                 v.seen = {s for s in v.seen if s > v.last_seq - 10000}
             v.parts.append(part)
-            v.counts[part.get("class", "?")] += 1
-            v.decisions[part.get("decision", "?")] += 1
+            v.counts[part["class"]] += 1
+            v.decisions[part["decision"]] += 1
         self._emit({"type": "part", "station": v.station, "part": part})
         return True
 
@@ -156,38 +203,48 @@ class HostModel:
         """Fill in parts after `since` from the station's store; returns how many were new here."""
         taken = 0
         try:
-            replies = self.session.get(StationKeys(station).parts(since=since, limit=limit), timeout=5.0)
-            for reply in replies:
+            key = StationKeys(station).parts(since=since, limit=limit)
+            for reply in self.session.get(key, timeout=5.0):
                 if reply.ok is None:
                     continue
-                v = self.view(station)
-                for part in sorted(json.loads(reply.ok.payload.to_string()), key=lambda p: p["seq"]):
+                try:
+                    parts = parse_parts_reply(reply.ok.payload.to_bytes(), station)
+                    v = self.view(station)
+                except PayloadError as exc:
+                    self._refuse("parts", key, exc)
+                    continue
+                for part in sorted(parts, key=lambda p: p["seq"]):
                     taken += self._take(v, part)
         except zenoh.ZError as exc:
             log.warning("history query to %s failed: %s", station, exc)
         return taken
 
     def _on_heightmap(self, sample) -> None:
-        meta = json.loads(sample.attachment.to_string()) if sample.attachment is not None else {}
-        hm = np.frombuffer(sample.payload.to_bytes(), dtype=meta.get("dtype", "<f4")).reshape(meta["shape"])
-        v = self.view(self._station_of(sample.key_expr))
-        finite = hm[np.isfinite(hm)]
+        station = self._station_of(sample.key_expr)
+        if sample.attachment is None:
+            raise PayloadError("height map sample has no attachment; it must carry {\"seq\", \"id\", \"shape\", \"dtype\"}",
+                               "attachment")
+        meta = parse_heightmap_attachment(sample.attachment.to_bytes())
+        cells = decode_heightmap(meta, sample.payload.to_bytes())
+        v = self.view(station)
         # the colour scale's ends, so the page can label the image it is shown
-        meta["min_mm"] = float(finite.min()) if finite.size else 0.0
-        meta["max_mm"] = float(finite.max()) if finite.size else 0.0
+        lo, hi = finite_range(cells)
+        meta["min_mm"], meta["max_mm"] = lo, hi
+        hm = HeightMap(meta["shape"][0], meta["shape"][1], cells, lo, hi)
         with self._lock:
             v.heightmap, v.hm_meta = hm, meta
         self._emit({"type": "heightmap", "station": v.station, "meta": meta})
 
     def _on_status(self, sample) -> None:
-        status = json.loads(sample.payload.to_string())
-        v = self.view(self._station_of(sample.key_expr))
+        station = self._station_of(sample.key_expr)
+        status = parse_status(sample.payload.to_bytes(), station)
+        v = self.view(station)
         with self._lock:
             v.last_status, v.last_status_t = status, time.time()
             if not v.alive:
                 v.alive = True  # status is proof of life even if the token event is still on its way
             if "belt_speed_mm_s" in status:
-                v.speed.append([status.get("t", time.time()), status["belt_speed_mm_s"]])
+                v.speed.append([status["t"], status["belt_speed_mm_s"]])
         self._emit({"type": "status", "station": v.station, "status": status, "online": v.online})
 
     def _on_alive(self, sample) -> None:
@@ -209,11 +266,15 @@ class HostModel:
             since = v.resume_from()
         if first:
             # first sight: the recent history, not the station's whole life
+            key = StationKeys(station).part_last
             try:
-                for reply in self.session.get(StationKeys(station).part_last, timeout=5.0):
+                for reply in self.session.get(key, timeout=5.0):
                     if reply.ok is not None:
-                        since = max(0, int(json.loads(reply.ok.payload.to_string())["seq"]) - RECENT)
+                        since = max(0, parse_part(reply.ok.payload.to_bytes(), station)["seq"] - RECENT)
             except zenoh.ZError:
+                return
+            except PayloadError as exc:
+                self._refuse("part", key, exc)
                 return
         self.fetch_since(station, since)
 
@@ -225,16 +286,22 @@ class HostModel:
             return {"ok": False, "error": f"unknown command {name!r}; use {', '.join(COMMANDS)}"}
         body = json.dumps({"token": token, **extra})
         try:
-            for reply in self.session.get(StationKeys(station).cmd(name), payload=body, timeout=5.0):
+            key = StationKeys(station).cmd(name)
+        except StripelineError as exc:  # a station id from a web request: not necessarily a valid one
+            return {"ok": False, "error": str(exc)}
+        try:
+            for reply in self.session.get(key, payload=body, timeout=5.0):
                 sample = reply.ok if reply.ok is not None else reply.err
                 try:
-                    return json.loads(sample.payload.to_string())
-                except json.JSONDecodeError:
-                    return {"ok": False, "error": sample.payload.to_string()}
+                    return parse_command_reply(sample.payload.to_bytes())
+                except PayloadError as exc:
+                    self._refuse("cmd", key, exc)
+                    return {"ok": False, "error": f"the station's reply was not understood: {exc}"}
         except zenoh.ZError as exc:
             return {"ok": False, "error": f"command not delivered: {exc}"}
         return {"ok": False, "error": f"station {station} did not answer (offline?)"}
 
     def snapshot(self) -> dict:
         with self._lock:
-            return {"stations": [v.summary() for v in sorted(self.stations.values(), key=lambda v: v.station)]}
+            return {"stations": [v.summary() for v in sorted(self.stations.values(), key=lambda v: v.station)],
+                    "refused": dict(self.refused), "last_refusal": self.last_refusal}

@@ -33,6 +33,7 @@ def watch(model: HostModel, duration: float | None = None, out=sys.stdout, statu
     model.listeners.append(events.put)
     end = None if duration is None else time.monotonic() + duration
     next_status = time.monotonic() + status_every
+    refused_shown = 0
     try:
         while end is None or time.monotonic() < end:
             try:
@@ -47,6 +48,10 @@ def watch(model: HostModel, duration: float | None = None, out=sys.stdout, statu
                 next_status += status_every
                 for v in list(model.stations.values()):
                     print(format_status(v), file=out, flush=True)
+                refused = sum(model.refused.values())
+                if refused > refused_shown:
+                    refused_shown = refused
+                    print(f"{'':>10} refused {refused} malformed messages; last: {model.last_refusal}", file=out, flush=True)
     finally:
         model.listeners.remove(events.put)
     return 0

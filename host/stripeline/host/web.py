@@ -7,36 +7,14 @@ import json
 import logging
 from importlib import resources
 
-import cv2
-import numpy as np
 from aiohttp import web
 
+from stripeline.proto.errors import StripelineError
+
 from .model import HostModel
+from .picture import colorscale_png, heightmap_png
 
 log = logging.getLogger(__name__)
-
-COLORMAP = cv2.COLORMAP_VIRIDIS
-
-
-def heightmap_png(hm: np.ndarray, lo: float, hi: float, max_side: int = 480) -> bytes:
-    """Height map (mm, NaN unseen) -> PNG with the viridis scale between lo and hi; unseen cells are grey."""
-    span = max(hi - lo, 1e-6)
-    finite = np.isfinite(hm)
-    scaled = np.zeros(hm.shape, np.uint8)
-    scaled[finite] = np.clip((hm[finite] - lo) / span * 255.0, 0, 255).astype(np.uint8)
-    rgb = cv2.applyColorMap(scaled, COLORMAP)
-    rgb[~finite] = (64, 64, 64)
-    scale = max_side / max(hm.shape)
-    if scale > 1:  # small patches: blow up with nearest so cells stay visible
-        rgb = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    ok, png = cv2.imencode(".png", rgb)
-    return png.tobytes()
-
-
-def colorscale_png(height: int = 256, width: int = 24) -> bytes:
-    ramp = np.linspace(255, 0, height).astype(np.uint8)[:, None].repeat(width, axis=1)
-    ok, png = cv2.imencode(".png", cv2.applyColorMap(ramp, COLORMAP))
-    return png.tobytes()
 
 
 class Dashboard:
@@ -91,7 +69,8 @@ class Dashboard:
         v = self.model.stations.get(station)
         if v is None or v.heightmap is None:
             raise web.HTTPNotFound(text=f"no height map from station {station} yet")
-        png = await asyncio.to_thread(heightmap_png, v.heightmap, v.hm_meta["min_mm"], v.hm_meta["max_mm"])
+        hm = v.heightmap
+        png = await asyncio.to_thread(heightmap_png, hm.cells, hm.rows, hm.cols, hm.lo, hm.hi)
         return web.Response(body=png, content_type="image/png", headers={"Cache-Control": "no-store"})
 
     async def command(self, request) -> web.Response:
@@ -118,7 +97,8 @@ class Dashboard:
                     event = await asyncio.wait_for(q.get(), timeout=1.0)
                 except asyncio.TimeoutError:
                     # a tick each second lets the page notice a station going stale (offline)
-                    event = {"type": "tick", "online": {s: v.online for s, v in self.model.stations.items()}}
+                    event = {"type": "tick", "online": {s: v.online for s, v in self.model.stations.items()},
+                             "refused": dict(self.model.refused), "last_refusal": self.model.last_refusal}
                 if event is None:
                     break
                 await resp.write(f"data: {json.dumps(event)}\n\n".encode())
@@ -147,7 +127,6 @@ async def serve(model: HostModel, host: str, port: int, stop: asyncio.Event | No
         await site.start()
     except OSError as exc:
         await runner.cleanup()
-        from stripeline.proto.errors import StripelineError
         raise StripelineError(f"cannot serve the dashboard on {host}:{port} ({exc.strerror}); pick another --port") from None
     if ready is not None:
         ready(f"http://{host}:{port}/")
