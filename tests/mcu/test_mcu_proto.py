@@ -8,7 +8,7 @@ import pytest
 
 from stripeline.proto import uart as P
 from stripeline.proto.uart import constants
-from stripeline.edge.link.driver import _Resequencer
+from stripeline.edge.link.sequencing import Resequencer
 from stripeline.sim.plant import Part, Plant, Scenario
 
 PROTO = Path(__file__).resolve().parents[2] / "proto"
@@ -90,7 +90,7 @@ def test_decoder_resynchronises_after_garbage_and_loses_nothing_else():
 
 
 def test_resequencer_delivers_in_order_and_reports_gaps():
-    r = _Resequencer(256)
+    r = Resequencer(256)
     r.reset(254)
     assert r.push(254, "a") == (["a"], [])
     ready, missing = r.push(1, "d")                 # 255 and 0 lost, across the wrap

@@ -1,9 +1,12 @@
-"""The edge's link to the AT89C51 conveyor controller: protocol codec, driver and `stripeline mcu` commands."""
+"""The edge's link to the AT89C51 conveyor controller: the McuLink driver, its events and `stripeline mcu` commands."""
 
-from .driver import FaultEvent, GateEdge, LostEvent, McuLink, McuReset, TriggerPulse
+from .driver import McuLink
 from .errors import CommandRefused, McuError, McuTimeout, NoBoardError, WrongFirmwareError
+from .events import EventSink, FaultEvent, GateEdge, LinkEvent, LostEvent, McuReset, TriggerPulse
+from .transport import PortOpener, SerialPort
 
 __all__ = [
-    "McuLink", "GateEdge", "TriggerPulse", "FaultEvent", "McuReset", "LostEvent",
+    "McuLink", "GateEdge", "TriggerPulse", "FaultEvent", "McuReset", "LostEvent", "LinkEvent", "EventSink",
+    "PortOpener", "SerialPort",
     "McuError", "NoBoardError", "WrongFirmwareError", "McuTimeout", "CommandRefused",
 ]

@@ -1,0 +1,101 @@
+"""What the MCU link delivers (gate edges, trigger pulses, faults, resets, lost events) and the sinks they go to."""
+
+from __future__ import annotations
+
+import logging
+import queue
+from dataclasses import dataclass
+from typing import Protocol
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GateEdge:
+    """A debounced IR gate edge: gate 'A' (entry) or 'B' (exit), encoder count and MCU time at the edge."""
+
+    gate: str
+    blocked: bool
+    count: int
+    ms: int
+    seq: int
+
+
+@dataclass(frozen=True)
+class TriggerPulse:
+    """A camera trigger pulse: `index` counts every pulse since the link opened; `count` is the encoder count."""
+
+    index: int
+    k: int
+    count: int
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """A fault the MCU latched (it stopped the motor): its code, name, encoder count and MCU time."""
+
+    code: int
+    name: str
+    count: int
+    ms: int
+
+
+@dataclass(frozen=True)
+class McuReset:
+    """The MCU restarted (power glitch, watchdog, reflash); counts continue through `count_offset`."""
+
+    count_offset: int
+    uptime_before_ms: int
+
+
+@dataclass(frozen=True)
+class LostEvent:
+    """An event the MCU no longer had when asked again (its ring had wrapped)."""
+
+    kind: str
+    seq: int
+
+
+LinkEvent = GateEdge | TriggerPulse | FaultEvent | McuReset | LostEvent
+
+
+class EventSink(Protocol):
+    """Takes the link's events, in order, on the link's threads: it must return quickly and never call the link's
+    commands (their answers arrive on the thread that is waiting for it)."""
+
+    def __call__(self, event: LinkEvent) -> None: ...
+
+
+class EventQueue(queue.Queue):
+    """The link's own sink when the caller gives none (`link.events`, read by `get`): bounded, so a link nobody
+    reads from keeps the newest EVENTS_MAX events; the older ones are dropped and counted in `dropped`."""
+
+    EVENTS_MAX = 10_000
+
+    def __init__(self, maxsize: int = EVENTS_MAX) -> None:
+        super().__init__(maxsize)
+        self.dropped = 0
+
+    def __call__(self, event: LinkEvent) -> None:
+        while True:
+            try:
+                self.put_nowait(event)
+                return
+            except queue.Full:
+                try:
+                    self.get_nowait()
+                    self.dropped += 1
+                except queue.Empty:
+                    pass
+
+
+def guarded(sink: EventSink) -> EventSink:
+    """`sink`, with its exceptions logged: a subscriber's bug must not kill the link's threads."""
+
+    def deliver(event: LinkEvent) -> None:
+        try:
+            sink(event)
+        except Exception:  # any bug of the subscriber's, by design
+            log.exception("on_event callback failed")
+
+    return deliver
