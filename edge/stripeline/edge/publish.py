@@ -1,4 +1,4 @@
-"""Zenoh side of the edge (proto/zenoh.md): parts out, stored first; and the station's status, queryables and commands."""
+"""Zenoh side of the edge (proto/zenoh.md): parts out, stored first; the station's status, queryables, commands."""
 
 from __future__ import annotations
 

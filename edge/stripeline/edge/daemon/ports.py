@@ -1,4 +1,4 @@
-"""The edge daemon's collaborators as typed protocols: what a camera, pipeline, store, publisher, MCU or recorder must offer.
+"""The edge daemon's collaborators as typed protocols: camera, pipeline, store, publisher, MCU, recorder.
 
 Each is passed to EdgeDaemon at construction; the daemon never probes them for optional methods. The
 optional ones (publisher, MCU, recorder) are None when absent: a replay has no MCU, a test no publisher.

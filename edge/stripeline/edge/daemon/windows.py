@@ -1,4 +1,4 @@
-"""Part windows ready to cut: opened by the entry gate (or by the laser itself in a replay), closed once the sheet has left them."""
+"""Part windows: opened by the entry gate (by the laser itself in a replay), ready once the sheet has left them."""
 
 from __future__ import annotations
 
