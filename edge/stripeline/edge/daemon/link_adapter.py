@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -14,17 +15,24 @@ log = logging.getLogger(__name__)
 class DaemonEvents:
     """The link's event sink on the daemon's side: turns the link's events into daemon calls (gate A edges open
     part windows, trigger pulses pair frames, faults are shown) and counts lost ones. Events that arrive before
-    a daemon attaches are held, not lost (between opening the link and starting the daemon, a few seconds)."""
+    a daemon attaches are held (between opening the link and starting the daemon, a few seconds): the newest
+    HELD_MAX of them, the older ones dropped and counted in `held_dropped`."""
+
+    HELD_MAX = 10_000
 
     def __init__(self) -> None:
         self.daemon = None
         self.lost = {"event": 0, "trigger": 0}
-        self._held: list[LinkEvent] = []
+        self.held_dropped = 0
+        self._held: collections.deque[LinkEvent] = collections.deque()
         self._lock = threading.Lock()
 
     def __call__(self, item: LinkEvent) -> None:
         with self._lock:
             if self.daemon is None:
+                if len(self._held) >= self.HELD_MAX:
+                    self._held.popleft()
+                    self.held_dropped += 1
                 self._held.append(item)
                 return
         self._deliver(item)
@@ -32,7 +40,7 @@ class DaemonEvents:
     def attach(self, daemon) -> None:
         with self._lock:
             self.daemon = daemon
-            held, self._held = self._held, []
+            held, self._held = self._held, collections.deque()
         for item in held:
             self._deliver(item)
 
@@ -142,6 +150,7 @@ class McuAdapter:
         return {"url": self.link.url, "firmware": f"{h.banner} {h.fw_version[0]}.{h.fw_version[1]}" if h else None,
                 "link": dict(self.link.stats), "rejects_refused": self.rejects_refused, "recoveries": self.recoveries,
                 "heartbeats_withheld": self.missed_heartbeats, "lost": dict(self.lost),
+                "held_dropped": self.events.held_dropped,
                 "motor_on": bool(st.motor_on) if st else None, "faults_latched": st.faults if st else None,
                 "rejects_pending": st.rejects_pending if st else None, "rejects_fired": st.rejects_fired if st else None}
 
