@@ -145,10 +145,6 @@ class McuLink:
         return self._clock.offset
 
     @property
-    def decoder(self) -> P.FrameDecoder:
-        return self._transport.decoder
-
-    @property
     def line_errors(self) -> int:
         """Frames from the MCU lost to the line (bad CRC or framing) since the link was made."""
         return self._transport.line_errors

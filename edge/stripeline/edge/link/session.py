@@ -33,8 +33,8 @@ class Session:
         self._lock = threading.Lock()
         self._trigger = 0
         self._motor: int | None = None         # duty while on
-        self._rejects: list[int] = []          # edge counts scheduled and not yet passed (REJECT_SLOTS at most
-                                               # accepted at a time; one reset may leave some unrestorable)
+        # edge counts scheduled and not yet passed: few, the MCU accepts REJECT_SLOTS at a time
+        self._rejects: list[int] = []
 
     def handshake(self) -> None:
         url = self._transport.url
