@@ -101,6 +101,17 @@ def test_malformed_samples_are_refused_counted_and_shown_and_the_feed_goes_on(tm
         store.close()
 
 
+def test_class_counts_stay_bounded():
+    from stripeline.host import model as host_model
+
+    model = HostModel(session=None)                      # _take needs no network
+    v = model.view("c1")
+    for seq in range(1, 101):
+        model._take(v, {"id": f"c1-{seq}", "station": "c1", "seq": seq, "t": 1.0, "class": f"k{seq}", "decision": "pass"})
+    assert len(v.counts) == host_model.MAX_CLASSES + 1 and v.counts[host_model.OTHER_CLASS] == 100 - host_model.MAX_CLASSES
+    assert sum(v.counts.values()) == 100 and v.decisions == {"pass": 100}
+
+
 def test_devices_lists_cameras_from_sysfs_and_speaks_plainly(tmp_path, capsys):
     node = tmp_path / "video0"
     node.mkdir()

@@ -27,6 +27,8 @@ SPEED_POINTS = 300     # belt-speed samples kept per station for the chart
 MAX_STATIONS = 256     # stations one dashboard keeps; samples from more are refused (counted)
 LOGGED_REFUSALS = 10   # refusals of one kind logged each; after that every REFUSAL_LOG_EVERY-th
 REFUSAL_LOG_EVERY = 1000
+MAX_CLASSES = 64       # class names counted per station; more are counted together as OTHER_CLASS
+OTHER_CLASS = "(other)"
 
 
 class RefusedError(PayloadError):
@@ -194,7 +196,8 @@ class HostModel:
             if len(v.seen) > 20000:   # keep the de-duplication set bounded on a long-running dashboard
                 v.seen = {s for s in v.seen if s > v.last_seq - 10000}
             v.parts.append(part)
-            v.counts[part["class"]] += 1
+            name = part["class"]
+            v.counts[name if name in v.counts or len(v.counts) < MAX_CLASSES else OTHER_CLASS] += 1
             v.decisions[part["decision"]] += 1
         self._emit({"type": "part", "station": v.station, "part": part})
         return True
