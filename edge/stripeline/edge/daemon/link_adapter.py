@@ -8,6 +8,8 @@ import threading
 import time
 
 from ..link import FaultEvent, GateEdge, LinkEvent, LostEvent, McuError, McuLink, McuReset, TriggerPulse
+from .config import StationConfig
+from .ports import McuEvents
 
 log = logging.getLogger(__name__)
 
@@ -21,7 +23,7 @@ class DaemonEvents:
     HELD_MAX = 10_000
 
     def __init__(self) -> None:
-        self.daemon = None
+        self.daemon: McuEvents | None = None
         self.lost = {"event": 0, "trigger": 0}
         self.held_dropped = 0
         self._held: collections.deque[LinkEvent] = collections.deque()
@@ -37,7 +39,7 @@ class DaemonEvents:
                 return
         self._deliver(item)
 
-    def attach(self, daemon) -> None:
+    def attach(self, daemon: McuEvents) -> None:
         with self._lock:
             self.daemon = daemon
             held, self._held = self._held, collections.deque()
@@ -73,7 +75,7 @@ class McuAdapter:
     free-running cameras and the belt speed) and error counters; the daemon's heartbeat goes out while it is
     healthy, and a heartbeat fault is recovered from (if `auto_recover`)."""
 
-    def __init__(self, link: McuLink, config, events: DaemonEvents) -> None:
+    def __init__(self, link: McuLink, config: StationConfig, events: DaemonEvents) -> None:
         self.link = link
         self.config = config
         self.events = events
@@ -86,7 +88,7 @@ class McuAdapter:
         self._last_recover = 0.0
 
     @classmethod
-    def open(cls, url: str, config) -> "McuAdapter":
+    def open(cls, url: str, config: StationConfig) -> "McuAdapter":
         # The heartbeat is the daemon's, not the link's: it is sent only while the processing thread is alive
         # and turning, so a hung daemon stops the belt (no part passes uninspected). The firmware stops the
         # belt 400 ms after the last one; until the daemon attaches, the link's own heartbeat keeps it alive.
@@ -103,7 +105,7 @@ class McuAdapter:
         return cls(link, config, events)
 
     @property
-    def daemon(self):
+    def daemon(self) -> McuEvents | None:
         """The attached daemon, or None."""
         return self.events.daemon
 
@@ -114,7 +116,7 @@ class McuAdapter:
 
     # ---- daemon side ----
 
-    def attach(self, daemon) -> None:
+    def attach(self, daemon: McuEvents) -> None:
         self.events.attach(daemon)
         self.link.auto_heartbeat = False
         for target, name in ((self._poll_status, "mcu-status"), (self._heartbeat, "mcu-heartbeat")):
@@ -193,7 +195,7 @@ class McuAdapter:
             if st.faults & 1 and d.running and d.healthy() and self.config.auto_recover and now - self._last_recover > 2.0:
                 self._recover(d)
 
-    def _recover(self, d) -> None:
+    def _recover(self, d: McuEvents) -> None:
         """A heartbeat fault (the edge was slow to answer, the belt stopped safely): once the link answers
         again, clear it and restart the belt. Counted and shown; a jam or other fault is left for a person."""
         self._last_recover = time.monotonic()
