@@ -16,7 +16,9 @@ from laser_stripes import stripe_frame  # noqa: E402
 from stripeline.edge.calibration import Calibration  # noqa: E402
 from stripeline.edge.laser import PeakExtractor, ScanBuilder  # noqa: E402
 from stripeline.edge.laser.cli import time_extraction  # noqa: E402
-from stripeline.edge.parts import Recipe, inspect_heightmap  # noqa: E402
+from stripeline.edge.parts.classifier import RulesClassifier  # noqa: E402
+from stripeline.edge.parts.inspect import inspect_heightmap  # noqa: E402
+from stripeline.edge.parts.recipe import Recipe  # noqa: E402
 from stripeline.sim.laser_parts import height_field  # noqa: E402
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames  # noqa: E402
 
@@ -78,7 +80,7 @@ def scan_accuracy() -> None:
     if batch:
         builder.add_frames(np.stack(batch), encoders)
     hm = builder.heightmap()
-    inspected = inspect_heightmap(hm, Recipe.default(), profiles=builder.profile_spans())
+    inspected = inspect_heightmap(hm, Recipe.default(), RulesClassifier(Recipe.default()), profiles=builder.profile_spans())
     print(f"scan: paper-001 rig, belt 20 mm/s +-30 %, {n} frames rendered and reconstructed in {time.perf_counter() - start:.1f} s")
     truths = sorted((p.truth() for p in parts), key=lambda t: t["centroid_mm"][1])
     for part, truth in zip(inspected, truths):

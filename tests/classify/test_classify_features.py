@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from stripeline.edge.learn.features import FEATURE_NAMES, FeatureError, part_features, shape_features
+from stripeline.edge.learn.contract import FEATURE_NAMES
+from stripeline.edge.learn.features import FeatureError, part_features, shape_features
 
 PITCH = (0.21, 0.3)  # (x across the belt = columns, y along the motion = rows), as HeightMap.pitch
 

@@ -7,7 +7,7 @@ import onnx
 import pytest
 
 from stripeline.edge.learn import export
-from stripeline.edge.learn.features import FEATURE_NAMES
+from stripeline.edge.learn.contract import FEATURE_NAMES, INPUT, OUTPUT_NOVELTY, OUTPUT_PROBABILITIES
 from stripeline.edge.learn.model import confusion_matrix, train
 from stripeline.edge.learn.onnx_classifier import ModelError, OnnxClassifier
 
@@ -47,7 +47,7 @@ def test_exported_graph_passes_checker_and_matches_numpy(toy_model, model_file):
     rng = np.random.default_rng(2)
     probe = x + rng.normal(0, 0.05, x.shape) * x.std(axis=0)
     prob_np, novelty_np = model.predict(probe)
-    prob_rt, novelty_rt = runner._session.run(None, {export.INPUT: probe.astype(np.float32)})
+    prob_rt, novelty_rt = runner._session.run([OUTPUT_PROBABILITIES, OUTPUT_NOVELTY], {INPUT: probe.astype(np.float32)})
     np.testing.assert_allclose(prob_rt, prob_np, atol=1e-4)
     np.testing.assert_allclose(novelty_rt, novelty_np, rtol=1e-3, atol=1e-3)
     predictions = runner.predict(x)

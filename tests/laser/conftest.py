@@ -17,7 +17,9 @@ def paper_scan():
     """
     from stripeline.edge.calibration import Calibration
     from stripeline.edge.laser import ScanBuilder
-    from stripeline.edge.parts import Recipe, inspect_heightmap
+    from stripeline.edge.parts.classifier import RulesClassifier
+    from stripeline.edge.parts.inspect import inspect_heightmap
+    from stripeline.edge.parts.recipe import Recipe
     from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames
 
     calibration = paper_calibration()
@@ -35,6 +37,6 @@ def paper_scan():
     if frames:
         builder.add_frames(np.stack(frames), encoders)
     heightmap = builder.heightmap()
-    inspected = inspect_heightmap(heightmap, Recipe.default(), profiles=builder.profile_spans())
+    inspected = inspect_heightmap(heightmap, Recipe.default(), RulesClassifier(Recipe.default()), profiles=builder.profile_spans())
     offset = 1000 * calib.mm_per_count  # scan_frames starts the encoder at 1000
     return calibration, parts, builder, heightmap, inspected, offset

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from stripeline.edge.parts import Recipe, inspect_heightmap
+from stripeline.edge.parts.classifier import RulesClassifier
+from stripeline.edge.parts.inspect import inspect_heightmap
+from stripeline.edge.parts.recipe import Recipe
 from stripeline.sim.laser_parts import height_field
 
 
@@ -83,7 +85,7 @@ def test_cut_between_encoder_counts_matches_whole_scan(paper_scan):
     y0 = builder.y_of_encoder(first) - 30.0
     y1 = builder.y_of_encoder(last) + 5.0
     window = builder.heightmap(y0, y1)
-    again = inspect_heightmap(window, Recipe.default(), profiles=builder.profile_spans())
+    again = inspect_heightmap(window, Recipe.default(), RulesClassifier(Recipe.default()), profiles=builder.profile_spans())
     match = [p for p in again if abs(p.record["centroid_mm"][1] - target.record["centroid_mm"][1]) < 0.5]
     assert len(match) == 1
     for key in ("max_height_mm", "volume_mm3", "footprint_mm2", "top_range_mm"):

@@ -5,7 +5,12 @@ import pytest
 
 from stripeline.edge.laser.export import heightfield_mesh, mesh_volume, read_ply, write_ply
 from stripeline.edge.laser.scan import HeightMap
-from stripeline.edge.parts import Recipe, build_classifier, decide, inspect_heightmap, measure, segment
+from stripeline.edge.learn.classifier import build_classifier
+from stripeline.edge.parts.classifier import RulesClassifier, decide
+from stripeline.edge.parts.inspect import inspect_heightmap
+from stripeline.edge.parts.measure import measure
+from stripeline.edge.parts.recipe import Recipe
+from stripeline.edge.parts.segment import segment
 from stripeline.edge.errors import RecipeError
 
 MEASURED = dict(max_height_mm=20.0, mean_height_mm=18.0, top_range_mm=5.0, slope_deg=10.0, volume_mm3=9000.0,
@@ -93,7 +98,7 @@ def test_measure_analytic_box():
     assert m["footprint_mm2"] == pytest.approx(60.0, rel=1e-6)
     assert m["top_range_mm"] == pytest.approx(0.0, abs=1e-6) and m["slope_deg"] == pytest.approx(0.0, abs=1e-6)
     assert m["centroid_mm"] == pytest.approx([0.0, 10.0], abs=1e-6)
-    [part] = inspect_heightmap(hm, Recipe.default())
+    [part] = inspect_heightmap(hm, Recipe.default(), RulesClassifier(Recipe.default()))
     # flat, but the default recipe's limits want at least 100 mm^2 of footprint: it fails
     assert part.record["class"] == "flat" and part.record["decision"] == "fail"
     assert np.nanmax(part.patch) == 5.0 and part.patch.shape[0] > 60  # padded patch round the part

@@ -22,7 +22,7 @@ from .recording import Recording, to_laser_image
 from .laser.export import part_stl, write_ply
 from .laser.peaks import PeakExtractor, PeakParams
 from .laser.scan import ScanBuilder, ScanParams
-from .parts.classifier import build_classifier
+from .learn.classifier import build_classifier
 from .parts.inspect import inspect_heightmap
 from .parts.recipe import Recipe
 

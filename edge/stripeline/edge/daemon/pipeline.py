@@ -8,7 +8,7 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..laser.scan import ScanBuilder
-from ..parts.classifier import build_classifier
+from ..learn.classifier import build_classifier
 from ..parts.inspect import inspect_heightmap
 from ..parts.recipe import Recipe
 

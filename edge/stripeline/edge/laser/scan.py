@@ -154,7 +154,7 @@ class ScanBuilder:
 
     `add_frame(image, encoder) -> Profile` is all a live daemon calls per frame; `heightmap(y_from, y_to)`
     covers what has been seen between two belt positions (`y_of_encoder` converts counts), and
-    stripeline.edge.parts.inspect_heightmap(...) cuts and measures the parts in it; `drop_before(y)` frees
+    stripeline.edge.parts.inspect.inspect_heightmap(...) cuts and measures the parts in it; `drop_before(y)` frees
     profiles that are done with.
     """
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..parts.classes import UNKNOWN
 from ..parts.recipe import Recipe
 from .dataset import TrainingError, check_labels, write_report
 from .onnx_classifier import OnnxClassifier
@@ -86,10 +87,7 @@ def run(args: argparse.Namespace) -> int:
     runner = OnnxClassifier(args.out)
     x = np.stack([p.features for p in parts])
     said = [p.class_name for p in runner.predict(x)]
-    prob, novelty = model.predict(x)
-    best = prob.argmax(axis=1)
-    expected = [classes[c] if prob[i, c] >= model.min_probability and novelty[i, c] <= 1.0 else "unknown"
-                for i, c in enumerate(best)]
+    expected = [classes[c] if c >= 0 else UNKNOWN for c in model.predicted_classes(x)]
     disagree = sum(a != b for a, b in zip(said, expected))
     report["onnx_disagreements"] = disagree
     report["model_id"] = runner.model_id

@@ -9,12 +9,12 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from .contract import FORMAT, INPUT, OPSET, OUTPUT_NOVELTY, OUTPUT_PROBABILITIES
+from .contract import FORMAT, INPUT, OPSET, OUTPUT_EXCURSION, OUTPUT_NOVELTY, OUTPUT_PROBABILITIES
 from .model import PartModel
 
 
 def to_onnx(model: PartModel) -> onnx.ModelProto:
-    """The graph: softmax(standardised class features @ W + b), and the per-class envelope excursion."""
+    """The graph: softmax(standardised class features @ W + b), and each feature's excursion from each class's envelope."""
     n_features = len(model.feature_names)
     n_classes = len(model.classes)
     idx = np.array([model.feature_names.index(name) for name in model.class_features], dtype=np.int64)
@@ -41,14 +41,15 @@ def to_onnx(model: PartModel) -> onnx.ModelProto:
         helper.make_node("Sub", ["lower", "x3"], ["below"]),
         helper.make_node("Sub", ["x3", "upper"], ["above"]),
         helper.make_node("Max", ["below", "above", "zero"], ["outside"]),
-        helper.make_node("Div", ["outside", "tolerance"], ["excursion"]),
-        helper.make_node("ReduceMax", ["excursion"], [OUTPUT_NOVELTY], axes=[2], keepdims=0),
+        helper.make_node("Div", ["outside", "tolerance"], [OUTPUT_EXCURSION]),
+        helper.make_node("ReduceMax", [OUTPUT_EXCURSION], [OUTPUT_NOVELTY], axes=[2], keepdims=0),
     ]
     graph = helper.make_graph(
         nodes, "stripeline_part_classifier",
         inputs=[helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["N", n_features])],
         outputs=[helper.make_tensor_value_info(OUTPUT_PROBABILITIES, TensorProto.FLOAT, ["N", n_classes]),
-                 helper.make_tensor_value_info(OUTPUT_NOVELTY, TensorProto.FLOAT, ["N", n_classes])],
+                 helper.make_tensor_value_info(OUTPUT_NOVELTY, TensorProto.FLOAT, ["N", n_classes]),
+                 helper.make_tensor_value_info(OUTPUT_EXCURSION, TensorProto.FLOAT, ["N", n_classes, n_features])],
         initializer=initializers)
     proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
                               producer_name="stripeline", producer_version="0.1.0",
@@ -61,7 +62,7 @@ def to_onnx(model: PartModel) -> onnx.ModelProto:
         "features": json.dumps(model.feature_names),
         "class_features": json.dumps(model.class_features),
         "min_probability": repr(float(model.min_probability)),
-        "max_novelty": "1.0",
+        "max_novelty": repr(float(model.max_novelty)),
         "provenance": json.dumps(model.provenance, sort_keys=True),
     }
     onnx.helper.set_model_props(proto, metadata)

@@ -7,25 +7,7 @@ import math
 import cv2
 import numpy as np
 
-# The order is part of the model's contract: a model records the names it was trained on and the
-# runner refuses a model whose list differs (docs/classifier.md).
-MEASUREMENT_FEATURES = (
-    "max_height_mm",
-    "mean_height_mm",
-    "top_range_mm",
-    "slope_deg",
-    "volume_mm3",
-    "footprint_mm2",
-)
-SHAPE_FEATURES = (
-    "plane_range_mm",    # range of the top's best-fit plane over the whole footprint: the top's true spread,
-                         # which top_range_mm (percentiles of an inset top) underestimates on steep tops
-    "fill_ratio",        # mean height / 99th-percentile height: 1 for a flat prism, lower for slopes and domes
-    "top_plane_rms_mm",  # robust RMS distance of the top from its best-fit plane: ~noise for planar tops
-    "rect_fill",         # footprint / its minimum-area rectangle: pi/4 for a disc, 1 for a box
-    "aspect_ratio",      # long side / short side of that rectangle
-)
-FEATURE_NAMES = MEASUREMENT_FEATURES + SHAPE_FEATURES
+from .contract import MEASUREMENT_FEATURES
 
 # Heights below this are belt (the belt's own noise is a few tenths of a millimetre).
 BELT_LEVEL_MM = 0.8
@@ -41,7 +23,7 @@ class FeatureError(ValueError):
 
 
 def part_features(measurements: dict, patch: np.ndarray, pitch_mm) -> np.ndarray:
-    """The float32 vector FEATURE_NAMES for one part.
+    """The float32 vector of one part, in the contract's order (contract.FEATURE_NAMES).
 
     patch: mm above the belt, NaN where unseen, rows along the motion (y), columns across (x);
     pitch_mm: (x, y) grid pitch, as stripeline.edge.laser.scan.HeightMap.pitch.

@@ -7,13 +7,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from .features import FEATURE_NAMES
+from .contract import FEATURE_NAMES, accepted_classes
 
 # The softmax sees only features that say what a class is, not how big the part is, so a size it
 # was not trained on does not move the decision; the envelope below checks every feature.
 CLASS_FEATURES = ("top_range_mm", "plane_range_mm")
 # Below this probability a part is `unknown` (between two classes, or unlike both).
 MIN_PROBABILITY = 0.8
+# Beyond this many tolerances outside its class's envelope a part is `unknown` (see the envelope below).
+MAX_NOVELTY = 1.0
 # The envelope: per feature, the training min..max widened by a tolerance. Shape features that say what
 # kind of solid a part is get a range per class (a dome's curved top is unlike every planar-topped class);
 # the others (sizes, tilt, the spread the classes are cut along) get one range over all training parts,
@@ -45,6 +47,7 @@ class PartModel:
     upper: np.ndarray         # (C, F)
     tolerance: np.ndarray     # (C, F) how far outside [lower, upper] still counts as inside
     min_probability: float = MIN_PROBABILITY
+    max_novelty: float = MAX_NOVELTY
     provenance: dict = field(default_factory=dict)
 
     def predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -56,6 +59,12 @@ class PartModel:
         prob = np.exp(logits)
         prob /= prob.sum(axis=1, keepdims=True)
         return prob, envelope_novelty(features, self.lower, self.upper, self.tolerance)
+
+    def predicted_classes(self, features: np.ndarray) -> np.ndarray:
+        """Per part, the index of the class the NumPy reference names, -1 for unknown (the contract's rule)."""
+        features = np.atleast_2d(np.asarray(features, dtype=np.float64))
+        prob, novelty = self.predict(features)
+        return accepted_classes(features, prob, novelty, self.min_probability, self.max_novelty)
 
 
 def envelope_novelty(features: np.ndarray, lower: np.ndarray, upper: np.ndarray, tolerance: np.ndarray) -> np.ndarray:

@@ -1,4 +1,9 @@
-"""Runs a part model file with onnxruntime: validated and opened once at start-up, then one call per part."""
+"""Runs a part model file with onnxruntime: validated and opened once at start-up, then one call per batch of parts.
+
+Needs onnxruntime and NumPy only: onnxruntime's session checks the graph when it loads the file, the
+model's metadata carries the contract, and the graph itself says how far each feature lies outside each
+class's envelope (for the reason a part is unknown). Feature vectors come from stripeline.edge.learn.features.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 
 from ..errors import StripelineError
-from ..parts.classifier import Classification
-from . import contract  # names only: onnx itself is imported when a model loads
-from .features import FEATURE_NAMES, FeatureError, part_features
-
-UNKNOWN = "unknown"
+from ..parts.classes import UNKNOWN
+from . import contract
 
 
 class ModelError(StripelineError):
@@ -33,45 +36,30 @@ class Prediction:
 
 
 class OnnxClassifier:
-    """`classify(measurements, patch, pitch_mm)` with a model file made by `stripeline train`."""
+    """`predict(features)` with a model file made by `stripeline train`."""
 
     def __init__(self, path, *, recipe_classes=None, threads: int = 1) -> None:
         """recipe_classes: the recipe's class names; a model that answers other classes is refused."""
-        import onnx
-        import onnxruntime as ort
-        from onnx import numpy_helper
-
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"{self.path}: classifier model not found; set the recipe's classifier to \"rules\" "
                              f"or to an .onnx file made by `stripeline train`")
         data = self.path.read_bytes()
-        try:
-            proto = onnx.load_model_from_string(data)
-            onnx.checker.check_model(proto)
-        except Exception as exc:  # onnx raises DecodeError, ValidationError and others for a bad file
-            raise ModelError(f"{self.path}: not a valid ONNX model ({type(exc).__name__}: {str(exc)[:200]}); "
-                             f"the file may be truncated or corrupt: rebuild it with `stripeline train`") from None
-        meta = {prop.key: prop.value for prop in proto.metadata_props}
-        self.classes, self.min_probability, self.max_novelty = self._read_contract(meta)
-        if recipe_classes is not None and not set(self.classes) <= set(recipe_classes):
-            raise ModelError(f"{self.path}: model classes {self.classes} are not all in the recipe's classes "
-                             f"{list(recipe_classes)}; add them to the recipe or train a model on its classes")
-        self.model_id = f"{self.path.stem}-{hashlib.sha256(data).hexdigest()[:12]}"
-        tensors = {t.name: numpy_helper.to_array(t) for t in proto.graph.initializer}
-        self._envelope = {k: tensors.get(k) for k in ("lower", "upper", "tolerance")}
-        if any(v is None or v.shape != (len(self.classes), len(FEATURE_NAMES)) for v in self._envelope.values()):
-            raise ModelError(f"{self.path}: envelope tensors missing or not ({len(self.classes)}, {len(FEATURE_NAMES)}); "
-                             f"rebuild the model with `stripeline train`")
-
         options = ort.SessionOptions()
         # One part at a time on an edge board: more threads only add hand-over cost.
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
         try:
             self._session = ort.InferenceSession(data, sess_options=options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph types
-            raise ModelError(f"{self.path}: onnxruntime cannot load the model ({str(exc)[:200]})") from None
+        except Exception as exc:  # onnxruntime's InvalidProtobuf, InvalidArgument, InvalidGraph, Fail share no base
+            raise ModelError(f"{self.path}: not a valid ONNX model ({type(exc).__name__}: {str(exc)[:200]}); "
+                             f"the file may be truncated or corrupt: rebuild it with `stripeline train`") from None
+        self.classes, self.min_probability, self.max_novelty = self._read_contract(
+            self._session.get_modelmeta().custom_metadata_map)
+        if recipe_classes is not None and not set(self.classes) <= set(recipe_classes):
+            raise ModelError(f"{self.path}: model classes {self.classes} are not all in the recipe's classes "
+                             f"{list(recipe_classes)}; add them to the recipe or train a model on its classes")
+        self.model_id = f"{self.path.stem}-{hashlib.sha256(data).hexdigest()[:12]}"
         self._check_signature()
 
     def _read_contract(self, meta: dict):
@@ -86,9 +74,10 @@ class OnnxClassifier:
             max_novelty = float(meta["max_novelty"])
         except (KeyError, ValueError) as exc:
             raise ModelError(f"{self.path}: model metadata incomplete or malformed ({exc}); rebuild it with `stripeline train`") from None
-        if list(features) != list(FEATURE_NAMES):
-            missing = [f for f in FEATURE_NAMES if f not in features]
-            extra = [f for f in features if f not in FEATURE_NAMES]
+        names = contract.FEATURE_NAMES
+        if list(features) != list(names):
+            missing = [f for f in names if f not in features]
+            extra = [f for f in features if f not in names]
             detail = (f"missing {missing}" if missing else "") + (f" unknown {extra}" if extra else "") or "order differs"
             raise ModelError(f"{self.path}: model was trained on other features than this station computes "
                              f"({detail.strip()}); retrain it with `stripeline train`")
@@ -100,53 +89,39 @@ class OnnxClassifier:
         """Run one part of zeros now, so a mismatched graph fails at start-up rather than on the first part."""
         inputs = self._session.get_inputs()
         names = [o.name for o in self._session.get_outputs()]
-        if len(inputs) != 1 or inputs[0].name != contract.INPUT or names != [contract.OUTPUT_PROBABILITIES, contract.OUTPUT_NOVELTY]:
+        if len(inputs) != 1 or inputs[0].name != contract.INPUT or names != list(contract.OUTPUTS):
             raise ModelError(f"{self.path}: graph inputs {[i.name for i in inputs]} / outputs {names} do not match "
-                             f"[{contract.INPUT}] / [{contract.OUTPUT_PROBABILITIES}, {contract.OUTPUT_NOVELTY}]")
+                             f"[{contract.INPUT}] / {list(contract.OUTPUTS)}")
+        n_features = len(contract.FEATURE_NAMES)
         try:
-            prob, novelty = self._session.run(None, {contract.INPUT: np.zeros((1, len(FEATURE_NAMES)), np.float32)})
-        except Exception as exc:  # onnxruntime's shape errors
-            raise ModelError(f"{self.path}: model does not accept {len(FEATURE_NAMES)} features ({str(exc)[:200]})") from None
-        expected = (1, len(self.classes))
-        if prob.shape != expected or novelty.shape != expected:
-            raise ModelError(f"{self.path}: model outputs {prob.shape} and {novelty.shape} for one part, "
-                             f"expected {expected} for classes {self.classes}")
+            outputs = self._session.run(None, {contract.INPUT: np.zeros((1, n_features), np.float32)})
+        except Exception as exc:  # onnxruntime's shape errors (InvalidArgument, Fail)
+            raise ModelError(f"{self.path}: model does not accept {n_features} features ({str(exc)[:200]})") from None
+        expected = [(1, len(self.classes)), (1, len(self.classes)), (1, len(self.classes), n_features)]
+        got = [o.shape for o in outputs]
+        if got != expected:
+            raise ModelError(f"{self.path}: model outputs {got} for one part, expected {expected} for classes "
+                             f"{self.classes} and {n_features} features")
 
     def predict(self, features: np.ndarray) -> list[Prediction]:
-        """Predictions for an (N, F) batch of feature vectors."""
+        """Predictions for an (N, F) batch of feature vectors (contract.FEATURE_NAMES)."""
         x = np.ascontiguousarray(np.atleast_2d(features), dtype=np.float32)
-        prob, novelty = self._session.run(None, {contract.INPUT: x})
-        best = prob.argmax(axis=1)
+        prob, novelty, excursion = self._session.run(None, {contract.INPUT: x})
+        named = contract.accepted_classes(x, prob, novelty, self.min_probability, self.max_novelty)
         out = []
-        for i, c in enumerate(best):
+        for i, c in enumerate(prob.argmax(axis=1)):
             p, n = float(prob[i, c]), float(novelty[i, c])
-            reason = ""
-            if not np.isfinite(x[i]).all():
-                reason = "a measurement is not finite"
-            elif n > self.max_novelty:
-                worst = self._worst_feature(x[i], c)
-                reason = f"{worst} outside what the model saw for {self.classes[c]}"
-            elif p < self.min_probability:
-                reason = f"probability {p:.2f} below {self.min_probability:.2f}"
-            out.append(Prediction(UNKNOWN if reason else self.classes[c], p, self.classes[c], n, reason))
+            if named[i] >= 0:
+                out.append(Prediction(self.classes[c], p, self.classes[c], n, ""))
+            else:
+                out.append(Prediction(UNKNOWN, p, self.classes[c], n, self._why_unknown(x[i], p, n, excursion[i, c], c)))
         return out
 
-    def predict_part(self, measurements: dict, patch: np.ndarray, pitch_mm) -> Prediction:
-        try:
-            features = part_features(measurements, patch, pitch_mm)
-        except FeatureError as exc:
-            # A part the features cannot describe is still a part: it fails as unknown, with the reason.
-            return Prediction(UNKNOWN, 0.0, "", float("inf"), str(exc))
-        return self.predict(features[None, :])[0]
-
-    def classify(self, measurements: dict, patch: np.ndarray, pitch_mm):
-        """The pipeline's entry point: a Classification(class_name, probability, model_id)."""
-        prediction = self.predict_part(measurements, patch, pitch_mm)
-        return Classification(prediction.class_name, prediction.probability, self.model_id)
-
-    def _worst_feature(self, x: np.ndarray, c: int) -> str:
-        """Name and value of the feature furthest outside class c's envelope (for the operator's log)."""
-        lower, upper, tolerance = (self._envelope[k][c] for k in ("lower", "upper", "tolerance"))
-        excursion = np.maximum(np.maximum(lower - x, x - upper), 0) / tolerance
-        j = int(excursion.argmax())
-        return f"{FEATURE_NAMES[j]}={float(x[j]):.3g}"
+    def _why_unknown(self, x: np.ndarray, p: float, n: float, excursion: np.ndarray, c: int) -> str:
+        """For the operator's log: what made the part unknown, the worst feature named with its value."""
+        if not np.isfinite(x).all():
+            return "a measurement is not finite"
+        if n > self.max_novelty:
+            j = int(excursion.argmax())
+            return f"{contract.FEATURE_NAMES[j]}={float(x[j]):.3g} outside what the model saw for {self.classes[c]}"
+        return f"probability {p:.2f} below {self.min_probability:.2f}"

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import FEATURE_NAMES
+from .contract import FEATURE_NAMES
 from .model import PartModel, confusion_matrix, train
-from .onnx_classifier import UNKNOWN
+from ..parts.classes import UNKNOWN
 
 
 @dataclass
@@ -70,10 +70,7 @@ def fit(parts: list[LabelledPart], classes: list[str], *, seed: int, held_out: f
 
 def evaluate(model: PartModel, x: np.ndarray, y: np.ndarray) -> dict:
     """Accuracy (unknown counts as wrong) and confusion matrix, with the NumPy reference of the graph."""
-    prob, novelty = model.predict(x)
-    best = prob.argmax(axis=1)
-    accepted = (prob[np.arange(len(best)), best] >= model.min_probability) & (novelty[np.arange(len(best)), best] <= 1.0)
-    predicted = np.where(accepted, best, -1)
+    predicted = model.predicted_classes(x)
     scores = _scores(y, predicted, len(model.classes))
     scores["predicted"] = [model.classes[p] if p >= 0 else UNKNOWN for p in predicted]
     return scores

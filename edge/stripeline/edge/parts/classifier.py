@@ -1,26 +1,18 @@
-"""Classifiers behind one interface: the recipe's rules, or an ONNX model (stripeline.edge.learn) named by it.
+"""The recipe's rules as a classifier, and the pass/fail decision on any classifier's answer.
 
-`build_classifier(recipe).classify(measurements, patch, pitch_mm) -> Classification`; `decide` turns a
-classification and the recipe's limits into pass/fail: unknown class or any broken limit fails.
+`RulesClassifier(recipe).classify(measurements, patch, pitch_mm) -> Classification`, the interface an ONNX
+model's classifier (stripeline.edge.learn.classifier) shares; `decide` turns a classification and the
+recipe's limits into pass/fail: unknown class or any broken limit fails.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 
 import numpy as np
 
+from .classes import UNKNOWN, Classification
 from .recipe import Recipe
-
-UNKNOWN = "unknown"
-
-
-@dataclass(frozen=True)
-class Classification:
-    class_name: str
-    probability: float
-    model_id: str
 
 
 class RulesClassifier:
@@ -36,15 +28,6 @@ class RulesClassifier:
             if rule.matches(measurements):
                 return Classification(rule.name, 1.0, self.model_id)
         return Classification(UNKNOWN, 1.0, self.model_id)
-
-
-def build_classifier(recipe: Recipe):
-    """The classifier a recipe asks for: "rules" (default), or an ONNX model file (issue 7's runner)."""
-    if recipe.classifier == "rules":
-        return RulesClassifier(recipe)
-    from ..learn.onnx_classifier import OnnxClassifier  # the learn package owns the ONNX runner
-
-    return OnnxClassifier(recipe.model_path(), recipe_classes=[c.name for c in recipe.classes])
 
 
 def decide(recipe: Recipe, measurements: dict, classification: Classification) -> str:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..laser.scan import HeightMap
-from .classifier import build_classifier, decide
+from .classifier import decide
 from .measure import measure
 from .recipe import Recipe
 from .segment import Region, segment
@@ -42,12 +42,13 @@ def encoder_span(region: Region, heightmap: HeightMap, encoders, rows_y, rows_z,
     return [int(min(hits)), int(max(hits))] if hits else [0, 0]
 
 
-def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier=None, profiles=None, first_id: int = 1) -> list[InspectedPart]:
+def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles=None, first_id: int = 1) -> list[InspectedPart]:
     """Every part in the height map, in the order they reached the laser.
 
+    classifier: what names each part (parts.classifier.RulesClassifier, or what
+    stripeline.edge.learn.classifier.build_classifier(recipe) gives for the recipe's `classifier` key).
     profiles: (encoders, rows_y, rows_z) from ScanBuilder.profile_spans() for encoder spans.
     """
-    classifier = classifier if classifier is not None else build_classifier(recipe)
     out = []
     for n, region in enumerate(segment(heightmap, recipe.segmentation)):
         m = measure(heightmap, region)

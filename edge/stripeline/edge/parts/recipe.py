@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..errors import RecipeError
+from .classes import UNKNOWN
 from .segment import SegmentParams
 
 MEASUREMENTS = ("max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2")
@@ -92,8 +93,8 @@ class Recipe:
             if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or not entry["name"]:
                 raise RecipeError(f"{where}: class #{i} needs a name = \"...\"")
             name = entry["name"]
-            if name == "unknown":
-                raise RecipeError(f"{where}: class #{i}: 'unknown' is reserved for parts matching no class")
+            if name == UNKNOWN:
+                raise RecipeError(f"{where}: class #{i}: '{UNKNOWN}' is reserved for parts matching no class")
             bounds = {k: _bound(v, f"{where}: class '{name}': {k}") for k, v in entry.items() if k not in ("name", "limits")}
             limits = _bounds_table(entry.get("limits", {}), f"{where}: class '{name}': limits")
             classes.append(ClassRule(name, bounds, limits))
