@@ -20,7 +20,7 @@ from stripeline.edge.parts.classifier import RulesClassifier  # noqa: E402
 from stripeline.edge.parts.inspect import inspect_heightmap  # noqa: E402
 from stripeline.edge.parts.recipe import Recipe  # noqa: E402
 from stripeline.sim.laser_parts import height_field  # noqa: E402
-from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames  # noqa: E402
+from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, paper_parts, scan_frames  # noqa: E402
 
 
 def numpy_cog(frame: np.ndarray) -> np.ndarray:
@@ -90,7 +90,7 @@ def scan_accuracy() -> None:
               f"volume {100 * (r['volume_mm3'] / truth['volume_mm3'] - 1):+.2f} %, "
               f"footprint {100 * (r['footprint_mm2'] / truth['footprint_mm2'] - 1):+.2f} %, "
               f"slope {r['slope_deg'] - truth['slope_deg']:+.2f} deg")
-    offset = 1000 * calib.mm_per_count
+    offset = START_COUNT * calib.mm_per_count
     truth_map = height_field(parts, hm.xs[None, :], hm.ys[:, None] - offset)
     wrong = np.isfinite(hm.z) & (np.abs(hm.z - truth_map) > 0.5)
     # steps along the profile (x) on sides running along y (where the outline turns along x, the frame

@@ -20,7 +20,7 @@ def paper_scan():
     from stripeline.edge.parts.classifier import RulesClassifier
     from stripeline.edge.parts.inspect import inspect_heightmap
     from stripeline.edge.parts.recipe import Recipe
-    from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames
+    from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, paper_parts, scan_frames
 
     calibration = paper_calibration()
     calib = Calibration.from_dict(calibration)
@@ -38,5 +38,5 @@ def paper_scan():
         builder.add_frames(np.stack(frames), encoders)
     heightmap = builder.heightmap()
     inspected = inspect_heightmap(heightmap, Recipe.default(), RulesClassifier(Recipe.default()), profiles=builder.profile_spans())
-    offset = 1000 * calib.mm_per_count  # scan_frames starts the encoder at 1000
+    offset = START_COUNT * calib.mm_per_count  # the map's y includes the counts before the scan
     return calibration, parts, builder, heightmap, inspected, offset

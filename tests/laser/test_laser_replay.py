@@ -12,7 +12,7 @@ from stripeline.edge.laser.export import mesh_volume, read_ply, read_stl
 from stripeline.edge.errors import RecordingError
 from stripeline.edge.replay import replay
 from stripeline.sim.laser_parts import PartSpec
-from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
+from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, write_scan
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_replay_writes_every_output(recording, tmp_path, capsys):
     assert abs(part["max_height_mm"] - t["max_height_mm"]) <= 0.1
     assert abs(part["volume_mm3"] / t["volume_mm3"] - 1) <= 0.02
     first, last = part["encoder_span"]
-    assert 1000 < first < last
+    assert START_COUNT < first < last
 
     z = cv2.imread(str(out / "heightmap.tiff"), cv2.IMREAD_UNCHANGED)
     meta = json.loads((out / "heightmap.json").read_text())

@@ -12,16 +12,32 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-# The default recipe's classes by top_range_mm (paper 001's three cylinders): flat < 3 <= low < 15 <= steep.
-FLAT_BELOW_MM = 3.0
-STEEP_FROM_MM = 15.0
+from stripeline.edge.parts.recipe import Bound, Recipe
+
 KINDS = ("cylinder", "box", "dome")
 
 
+def _default_classes() -> tuple[tuple[str, Bound], ...]:
+    """(name, top_range_mm bound) of the default recipe's classes, which are cut on top_range_mm alone."""
+    recipe = Recipe.default()
+    if any(set(c.bounds) != {"top_range_mm"} for c in recipe.classes):
+        raise ValueError(f"{recipe.source}: the renderer's truth needs classes bounded by top_range_mm alone")
+    return tuple((c.name, c.bounds["top_range_mm"]) for c in recipe.classes)
+
+
+# The default recipe is the home of the classes (paper 001's three cylinders: flat < 3 <= low-slope <
+# 15 <= steep-slope by top_range_mm); a part's true class is the recipe's class for its true top spread.
+_CLASSES = _default_classes()
+FLAT_BELOW_MM = dict(_CLASSES)["flat"].maximum
+STEEP_FROM_MM = dict(_CLASSES)["steep-slope"].minimum
+
+
 def class_for_top_range(top_range_mm: float) -> str:
-    if top_range_mm < FLAT_BELOW_MM:
-        return "flat"
-    return "low-slope" if top_range_mm < STEEP_FROM_MM else "steep-slope"
+    """The default recipe's class for a top spread (first class whose bound holds, as the rules take them)."""
+    for name, bound in _CLASSES:
+        if bound.holds(top_range_mm):
+            return name
+    raise ValueError(f"top spread {top_range_mm} mm is in no class of the default recipe")
 
 
 @dataclass(frozen=True)

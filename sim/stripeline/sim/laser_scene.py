@@ -19,6 +19,10 @@ from stripeline.edge.recording import RecordingWriter
 from .laser_parts import PartSpec
 from .laser_render import LaserRenderer, RenderOptions
 
+# Encoder count at a scan's first frame. Not 0, as on a running station, so code that takes counts for
+# travel since the scan began fails the tests: a part's map y is its travel position + START_COUNT * mm_per_count.
+START_COUNT = 1000
+
 
 def paper_calibration(image_size=(752, 480), mm_per_px: float = 0.21, distance_mm: float = 360.0,
                       triangulation_deg: float = 30.0, mm_per_count: float = 0.05,
@@ -99,7 +103,7 @@ class BeltMotion:
 
 
 def scan_frames(calibration: dict, parts, motion: BeltMotion = BeltMotion(), fps: float = 81.0,
-                length_mm: float | None = None, start_count: int = 1000, options: RenderOptions = RenderOptions(),
+                length_mm: float | None = None, start_count: int = START_COUNT, options: RenderOptions = RenderOptions(),
                 seed: int = 0):
     """Yield (t_us, encoder, frame, belt travel mm) for a scan that carries every part past the laser.
 
@@ -125,7 +129,7 @@ def scan_frames(calibration: dict, parts, motion: BeltMotion = BeltMotion(), fps
 
 
 def write_scan(out_dir, calibration: dict, parts, motion: BeltMotion = BeltMotion(), fps: float = 81.0,
-               length_mm: float | None = None, start_count: int = 1000, options: RenderOptions = RenderOptions(),
+               length_mm: float | None = None, start_count: int = START_COUNT, options: RenderOptions = RenderOptions(),
                seed: int = 0, progress: bool = False) -> dict:
     """Write a complete recording (frames, frames.csv, calibration.json, truth.json); returns the truth."""
     truth = {
