@@ -14,10 +14,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "laser"))
 from laser_stripes import stripe_frame  # noqa: E402
 
 from stripeline.edge.calibration import Calibration  # noqa: E402
-from stripeline.edge.laser import PeakExtractor, ScanBuilder  # noqa: E402
 from stripeline.edge.laser.cli import time_extraction  # noqa: E402
+from stripeline.edge.laser.peaks import PeakExtractor  # noqa: E402
 from stripeline.edge.parts.classifier import RulesClassifier  # noqa: E402
-from stripeline.edge.parts.inspect import inspect_heightmap  # noqa: E402
+from stripeline.edge.parts.inspect import inspect_frames  # noqa: E402
 from stripeline.edge.parts.recipe import Recipe  # noqa: E402
 from stripeline.sim.laser_parts import height_field  # noqa: E402
 from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, paper_parts, scan_frames  # noqa: E402
@@ -66,21 +66,11 @@ def scan_accuracy() -> None:
     calibration = paper_calibration()
     calib = Calibration.from_dict(calibration)
     parts = paper_parts()
-    builder = ScanBuilder(calib)
     start = time.perf_counter()
-    batch, encoders = [], []
-    n = 0
-    for _, encoder, frame, _ in scan_frames(calibration, parts, BeltMotion(speed_mm_s=20.0, wobble=0.3, seed=11), seed=5):
-        batch.append(frame)
-        encoders.append(encoder)
-        n += 1
-        if len(batch) == 16:
-            builder.add_frames(np.stack(batch), encoders)
-            batch, encoders = [], []
-    if batch:
-        builder.add_frames(np.stack(batch), encoders)
-    hm = builder.heightmap()
-    inspected = inspect_heightmap(hm, Recipe.default(), RulesClassifier(Recipe.default()), profiles=builder.profile_spans())
+    frames = ((frame, encoder) for _, encoder, frame, _ in
+              scan_frames(calibration, parts, BeltMotion(speed_mm_s=20.0, wobble=0.3, seed=11), seed=5))
+    scan = inspect_frames(frames, calib, Recipe.default(), RulesClassifier(Recipe.default()))
+    hm, inspected, n = scan.heightmap, scan.parts, len(scan.builder.encoders)
     print(f"scan: paper-001 rig, belt 20 mm/s +-30 %, {n} frames rendered and reconstructed in {time.perf_counter() - start:.1f} s")
     truths = sorted((p.truth() for p in parts), key=lambda t: t["centroid_mm"][1])
     for part, truth in zip(inspected, truths):

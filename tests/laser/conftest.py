@@ -3,7 +3,6 @@
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # laser_stripes.py helper
@@ -16,27 +15,16 @@ def paper_scan():
     Returns (calibration dict, parts, builder, heightmap, inspected parts, map y offset of the truth).
     """
     from stripeline.edge.calibration import Calibration
-    from stripeline.edge.laser import ScanBuilder
     from stripeline.edge.parts.classifier import RulesClassifier
-    from stripeline.edge.parts.inspect import inspect_heightmap
+    from stripeline.edge.parts.inspect import inspect_frames
     from stripeline.edge.parts.recipe import Recipe
     from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, paper_parts, scan_frames
 
     calibration = paper_calibration()
     calib = Calibration.from_dict(calibration)
     parts = paper_parts()
-    builder = ScanBuilder(calib)
-    frames, encoders = [], []
     motion = BeltMotion(speed_mm_s=20.0, wobble=0.3, seed=7)
-    for _, encoder, frame, _ in scan_frames(calibration, parts, motion, seed=3):
-        frames.append(frame)
-        encoders.append(encoder)
-        if len(frames) == 16:
-            builder.add_frames(np.stack(frames), encoders)
-            frames, encoders = [], []
-    if frames:
-        builder.add_frames(np.stack(frames), encoders)
-    heightmap = builder.heightmap()
-    inspected = inspect_heightmap(heightmap, Recipe.default(), RulesClassifier(Recipe.default()), profiles=builder.profile_spans())
+    frames = ((frame, encoder) for _, encoder, frame, _ in scan_frames(calibration, parts, motion, seed=3))
+    scan = inspect_frames(frames, calib, Recipe.default(), RulesClassifier(Recipe.default()))
     offset = START_COUNT * calib.mm_per_count  # the map's y includes the counts before the scan
-    return calibration, parts, builder, heightmap, inspected, offset
+    return calibration, parts, scan.builder, scan.heightmap, scan.parts, offset

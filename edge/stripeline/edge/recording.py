@@ -67,9 +67,17 @@ class Recording:
         return to_laser_image(image, self.laser_channel)
 
     def iter_frames(self):
-        """(FrameRecord, image) for every frame, in log order."""
+        """(FrameRecord, image) for every frame, in log order; every frame must have the first one's size and depth."""
+        first = None
         for position, record in enumerate(self.records):
-            yield record, self.load_frame(position)
+            image = self.load_frame(position)
+            if first is None:
+                first = image
+            elif image.shape != first.shape or image.dtype != first.dtype:
+                # frames are reconstructed in stacks: a stray 16-bit or resized frame would be cast or refused later
+                raise RecordingError(f"{self.frame_path(record.index)}: frame {record.index} is {image.shape} {image.dtype}, "
+                                     f"earlier frames are {first.shape} {first.dtype}")
+            yield record, image
 
     def truth(self) -> dict | None:
         path = self.root / "truth.json"

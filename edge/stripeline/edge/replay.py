@@ -21,12 +21,11 @@ from .errors import RecordingError
 from .recording import Recording, to_laser_image
 from .laser.export import part_stl, write_ply
 from .laser.peaks import PeakExtractor, PeakParams
-from .laser.scan import ScanBuilder, ScanParams
+from .laser.scan import ScanParams
 from .learn.classifier import build_classifier
-from .parts.inspect import inspect_heightmap
+from .parts.inspect import BATCH, inspect_frames
 from .parts.recipe import Recipe
 
-BATCH = 16  # frames per extraction batch
 CONSISTENT_WITHIN = 0.10  # paper 001's check: the belt speed stays within +-10 % of its mean
 SPEED_WINDOW_S = 0.25  # speeds are measured over this long (encoder counts are coarse per frame)
 
@@ -65,20 +64,6 @@ class Progress:
             print(f"{self.label}: {done}/{self.total} frames ({rate:.0f} frames/s)", file=sys.stderr, flush=True)
 
 
-def load_frames_batch(recording: Recording, start: int, stop: int) -> np.ndarray:
-    frames = [recording.load_frame(i) for i in range(start, stop)]
-    shapes = {f.shape for f in frames}
-    dtypes = {f.dtype for f in frames}
-    if len(shapes) > 1 or len(dtypes) > 1:
-        first = frames[0]
-        for i, f in enumerate(frames):
-            if f.shape != first.shape or f.dtype != first.dtype:
-                rec = recording.records[start + i]
-                raise RecordingError(f"{recording.frame_path(rec.index)}: frame {rec.index} is {f.shape} {f.dtype}, "
-                                     f"earlier frames are {first.shape} {first.dtype}")
-    return np.stack(frames)
-
-
 def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: ScanParams = ScanParams(),
            calibration_path=None) -> dict:
     """Reconstruct a recording (or a still pair) into out_dir; returns the scan.json contents."""
@@ -95,20 +80,19 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
         raise RecordingError(f"{recording.frame_path(recording.records[0].index)}: frame is {first.shape[1]}x{first.shape[0]} "
                              f"but calibration.json says image_size {width}x{height}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    builder = ScanBuilder(calibration, params)
     meter = Progress(len(recording), progress)
     cloud = []
-    for start in range(0, len(recording), BATCH):
-        stop = min(start + BATCH, len(recording))
-        frames = load_frames_batch(recording, start, stop)
-        encoders = [r.encoder for r in recording.records[start:stop]]
-        for profile in builder.add_frames(frames, encoders):
+
+    def keep(profiles) -> None:
+        for profile in profiles:
             v = profile.valid
             cloud.append(np.column_stack([profile.x[v], profile.y[v], profile.z[v]]).astype(np.float32))
-        meter.update(stop)
-    heightmap = builder.heightmap()
-    parts = inspect_heightmap(heightmap, recipe, classifier, profiles=builder.profile_spans())
-    heightmap.save(out_dir)
+        meter.update(len(cloud))
+
+    frames = ((image, record.encoder) for record, image in recording.iter_frames())
+    result = inspect_frames(frames, calibration, recipe, classifier, params=params, on_profiles=keep)
+    builder, parts = result.builder, result.parts
+    result.heightmap.save(out_dir)
     write_ply(out_dir / "cloud.ply", np.vstack(cloud) if cloud else np.zeros((0, 3), np.float32))
     for part in parts:
         part_stl(out_dir / f"part-{part.record['id']}.stl", part.patch, part.region.mask, part.origin_mm, part.pitch_mm)

@@ -17,11 +17,9 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import RecordingError, StripelineError
 from ..recording import Recording
-from ..laser.scan import ScanBuilder
 from ..parts.classifier import RulesClassifier
-from ..parts.inspect import inspect_heightmap
+from ..parts.inspect import inspect_frames
 from ..parts.recipe import Recipe
-from ..replay import BATCH, load_frames_batch
 from .features import part_features
 from .training import LabelledPart
 
@@ -40,12 +38,8 @@ def recording_parts(rec_dir, recipe: Recipe, progress: bool = True) -> list[Labe
     given = read_labels(rec_dir / "labels.csv") if (rec_dir / "labels.csv").is_file() else None
     if given is not None:  # check the file before the slow reconstruction
         check_labels(rec_dir / "labels.csv", given.values(), [c.name for c in recipe.classes])
-    builder = ScanBuilder(calibration)
-    for start in range(0, len(recording), BATCH):
-        stop = min(start + BATCH, len(recording))
-        builder.add_frames(load_frames_batch(recording, start, stop), [r.encoder for r in recording.records[start:stop]])
-    parts = inspect_heightmap(builder.heightmap(), recipe, classifier=RulesClassifier(recipe),
-                              profiles=builder.profile_spans())
+    frames = ((image, record.encoder) for record, image in recording.iter_frames())
+    parts = inspect_frames(frames, calibration, recipe, RulesClassifier(recipe)).parts
     labels = given if given is not None else _truth_labels(rec_dir, recording, calibration, parts)
     out = []
     for part in parts:

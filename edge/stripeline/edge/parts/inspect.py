@@ -1,4 +1,9 @@
-"""Height map -> inspected parts: segment, measure, classify, decide; one dict per part with the issue's fields."""
+"""Height map -> inspected parts: segment, measure, classify, decide; one dict per part with the issue's fields.
+
+`inspect_frames` is the whole offline loop (replay, training, the simulators, bench, tests): frames with
+their encoder counts -> ScanBuilder -> height map -> inspected parts. The daemon cuts its height maps by
+encoder window instead and calls `inspect_heightmap` itself.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..laser.scan import HeightMap
+from ..calibration import Calibration
+from ..laser.scan import HeightMap, ScanBuilder, ScanParams
 from .classifier import decide
 from .measure import measure
 from .recipe import Recipe
@@ -14,6 +20,7 @@ from .segment import Region, segment
 
 PART_FIELDS = ("id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3",
                "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id")
+BATCH = 16  # frames per extraction batch: spreads numpy's per-call cost, keeps a batch's memory small
 
 
 @dataclass
@@ -25,6 +32,15 @@ class InspectedPart:
     pitch_mm: tuple[float, float]
     region: Region
     origin_mm: tuple[float, float]  # map (x, y) of the patch's cell [0, 0]
+
+
+@dataclass
+class Scan:
+    """A whole reconstructed scan: the builder (its profiles), the height map over all of it, its parts."""
+
+    builder: ScanBuilder
+    heightmap: HeightMap
+    parts: list[InspectedPart]
 
 
 def encoder_span(region: Region, heightmap: HeightMap, encoders, rows_y, rows_z, threshold_mm: float) -> list[int]:
@@ -68,3 +84,30 @@ def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles
         origin = (float(heightmap.xs[region.cols.start]), float(heightmap.ys[region.rows.start]))
         out.append(InspectedPart(record, patch, heightmap.pitch, region, origin))
     return out
+
+
+def inspect_frames(frames, calibration: Calibration, recipe: Recipe, classifier, *, params: ScanParams = ScanParams(),
+                   on_profiles=None) -> Scan:
+    """Reconstruct a whole scan and inspect its parts.
+
+    frames: (image, encoder count) pairs in exposure order (any iterable: a recording, a renderer);
+    on_profiles(profiles): called with each batch's profiles as they are made (point cloud, progress).
+    """
+    builder = ScanBuilder(calibration, params)
+    images, encoders = [], []
+    for image, encoder in frames:
+        images.append(image)
+        encoders.append(encoder)
+        if len(images) == BATCH:
+            _add(builder, images, encoders, on_profiles)
+            images, encoders = [], []
+    if images:
+        _add(builder, images, encoders, on_profiles)
+    heightmap = builder.heightmap()
+    return Scan(builder, heightmap, inspect_heightmap(heightmap, recipe, classifier, profiles=builder.profile_spans()))
+
+
+def _add(builder: ScanBuilder, images: list, encoders: list, on_profiles) -> None:
+    profiles = builder.add_frames(np.stack(images), encoders)
+    if on_profiles is not None:
+        on_profiles(profiles)
