@@ -12,13 +12,13 @@ import cv2
 import numpy as np
 
 from stripeline.edge.learn import DEFAULT_MODEL
+from stripeline.edge.learn.classifier import ModelClassifier
 from stripeline.edge.learn.features import part_features
-from stripeline.edge.learn.onnx_classifier import OnnxClassifier
-from stripeline.edge.learn.synthetic import DEFAULT_CLASSES, UNSEEN_SIZES, lay_out, random_part, scan_parts
 from stripeline.edge.parts.classifier import RulesClassifier
 from stripeline.edge.parts.recipe import Recipe
 from stripeline.sim.laser_render import RenderOptions
 from stripeline.sim.laser_scene import BeltMotion
+from stripeline.sim.training_parts import CLASSES, UNSEEN_SIZES, lay_out, random_part, scan_parts
 
 
 def main() -> None:
@@ -26,16 +26,16 @@ def main() -> None:
     n_parts = int(os.environ.get("BENCH_CLASSIFY_PARTS", "24"))
     recipe = Recipe.default()
     rules = RulesClassifier(recipe)
-    model = OnnxClassifier(DEFAULT_MODEL)
+    model = ModelClassifier(DEFAULT_MODEL)
     rng = np.random.default_rng(int(os.environ.get("BENCH_CLASSIFY_SEED", "99")))
     inspected = []
     while len(inspected) < n_parts:
         count = min(6, n_parts - len(inspected))
-        parts = lay_out([random_part(rng, DEFAULT_CLASSES[(len(inspected) + i) % 3], UNSEEN_SIZES) for i in range(count)], rng)
+        parts = lay_out([random_part(rng, CLASSES[(len(inspected) + i) % 3], UNSEEN_SIZES) for i in range(count)], rng)
         motion = BeltMotion(speed_mm_s=float(rng.uniform(30, 45)), wobble=0.3, seed=int(rng.integers(1 << 30)))
         options = RenderOptions(noise_dn=2.0, speckle=0.28, ambient_dn=10.0)
-        inspected += [(p, t) for p, t in scan_parts(parts, recipe, motion, options, seed=int(rng.integers(1 << 30)),
-                                                     classifier=rules) if t is not None]
+        inspected += [(p, t) for p, t in scan_parts(parts, recipe, rules, motion, options, seed=int(rng.integers(1 << 30)))
+                      if t is not None]
     truth = [t["class"] for _, t in inspected]
     said_rules = [p.record["class"] for p, _ in inspected]
     said_model = [model.classify(p.record, p.patch, p.pitch_mm).class_name for p, _ in inspected]
@@ -52,7 +52,7 @@ def main() -> None:
             features = part_features(part.record, part.patch, part.pitch_mm)
         t1 = time.perf_counter()
         for _ in range(repeats):
-            model.predict(features[None, :])
+            model.model.predict(features[None, :])
         t2 = time.perf_counter()
         for _ in range(repeats):
             model.classify(part.record, part.patch, part.pitch_mm)

@@ -2,7 +2,7 @@
 
 One scan is rendered for the module and fed to the daemon's LaserPipeline (recipe with the learned
 classifier, so build_classifier runs the ONNX model); the same height map is then inspected with the
-learned recipe (the replay path) and with the rules, so both are scored on exactly the same parts.
+learned recipe's classifier (the replay path) and with the rules, so both are scored on exactly the same parts.
 """
 
 import json
@@ -15,14 +15,15 @@ from stripeline.edge.calibration import Calibration
 from stripeline.proto.cli import main
 from stripeline.edge.daemon.pipeline import LaserPipeline
 from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
-from stripeline.edge.learn.onnx_classifier import ModelError, OnnxClassifier
-from stripeline.edge.learn.synthetic import UNSEEN_SIZES, lay_out, random_part
-from stripeline.edge.parts.classifier import RulesClassifier, build_classifier
+from stripeline.edge.learn.classifier import build_classifier
+from stripeline.edge.learn.onnx_classifier import ModelError
+from stripeline.edge.parts.classifier import RulesClassifier
 from stripeline.edge.parts.inspect import inspect_heightmap
 from stripeline.edge.parts.recipe import Recipe
 from stripeline.sim.laser_parts import PartSpec
 from stripeline.sim.laser_render import RenderOptions
-from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
+from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, scan_frames
+from stripeline.sim.training_parts import UNSEEN_SIZES, lay_out, random_part
 
 CLASSES = ("flat", "low-slope", "steep-slope")
 # Noisier than the renderer's defaults, with the full +-30 % wobble the issue asks for.
@@ -52,10 +53,11 @@ def scanned():
         last = encoder
     heightmap = pipeline.builder.heightmap()
     spans = pipeline.builder.profile_spans()
-    learned = inspect_heightmap(heightmap, Recipe.load(LEARNED_RECIPE), profiles=spans)
+    learned_recipe = Recipe.load(LEARNED_RECIPE)
+    learned = inspect_heightmap(heightmap, learned_recipe, build_classifier(learned_recipe), profiles=spans)
     rules = inspect_heightmap(heightmap, Recipe.default(), RulesClassifier(Recipe.default()), profiles=spans)
     daemon = pipeline.cut(first, last)
-    offset = 1000 * Calibration.from_dict(calibration).mm_per_count  # scan_frames starts counting at 1000
+    offset = START_COUNT * Calibration.from_dict(calibration).mm_per_count  # the map's y includes the counts before the scan
     truths = [p.truth() for p in parts]
     return {"truth": [_truth_at(truths, offset, p.record["centroid_mm"]) for p in learned],
             "learned": [p.record for p in learned], "rules": [p.record for p in rules],
@@ -125,6 +127,14 @@ def test_replay_refuses_a_bad_model_before_reading_frames(tmp_path, capsys):
     assert main(["replay", str(rec), "--out", str(tmp_path / "out"), "--recipe", str(recipe)]) == 1
     err = capsys.readouterr().err
     assert "model.onnx: not a valid ONNX model" in err
+
+
+def test_learned_recipe_is_the_default_recipe_with_the_model():
+    """learned_recipe.toml repeats the default recipe's classes, limits and segmentation: they must not drift apart."""
+    learned, default = Recipe.load(LEARNED_RECIPE), Recipe.default()
+    assert (learned.classifier, default.classifier) == ("default_model.onnx", "rules")
+    assert learned.classes == default.classes
+    assert learned.limits == default.limits and learned.segmentation == default.segmentation
 
 
 def test_model_for_other_classes_than_the_recipe_is_refused(tmp_path):

@@ -11,8 +11,8 @@ import pytest
 from stripeline.proto.cli import main
 from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
 from stripeline.edge.learn.onnx_classifier import OnnxClassifier
-from stripeline.edge.learn.synthetic import UNSEEN_SIZES, lay_out, random_part
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
+from stripeline.sim.training_parts import UNSEEN_SIZES, lay_out, random_part
 
 CLASSES = ("flat", "low-slope", "steep-slope")
 
@@ -78,6 +78,15 @@ def test_train_options_are_checked(tmp_path, capsys):
     assert "render at least 18 parts" in capsys.readouterr().err
     assert main(["train", "--synthetic", "30", "--out", str(tmp_path / "m.bin")]) == 1
     assert "name the model file *.onnx" in capsys.readouterr().err
+
+
+def test_synthetic_without_the_simulators_says_what_to_install(tmp_path, capsys, monkeypatch):
+    from stripeline.edge.learn import cli as learn_cli
+
+    monkeypatch.setattr(learn_cli, "entry_points", lambda **selection: [])  # no package declares a parts source
+    assert main(["train", "--synthetic", "120", "--out", str(tmp_path / "m.onnx")]) == 1
+    assert "--synthetic renders parts: install the simulators (pip install ./sim)" in capsys.readouterr().err
+    assert not (tmp_path / "m.onnx").exists()
 
 
 def test_replay_runs_the_learned_recipe(recording, tmp_path):

@@ -3,34 +3,38 @@
 Parts are drawn per class from a range of true top spreads (class by top_range_mm, as the renderer's
 ground truth defines it) on a fixed set of sizes. The sizes used for training and the sizes kept for
 testing are disjoint on purpose, so a test shows the model works on sizes it never saw. Each scan is
-rendered frame by frame (stripeline.sim.laser_render), fed to ScanBuilder and inspected with the recipe
-exactly as `stripeline replay` does, so the model learns from what the station really measures.
+rendered frame by frame (laser_render), reconstructed and inspected with the recipe exactly as
+`stripeline replay` does (stripeline.edge.parts.inspect.inspect_frames), so the model learns from what the
+station really measures.
+
+`stripeline train --synthetic N` finds this module through the entry point "synthetic" of the group
+`stripeline.training_parts` (sim/pyproject.toml): CLASSES, SETTINGS and rendered_parts() are what it uses.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ..calibration import Calibration
-from stripeline.sim.laser_parts import FLAT_BELOW_MM, STEEP_FROM_MM, PartSpec
-from stripeline.sim.laser_render import RenderOptions
-from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
-from ..laser.scan import ScanBuilder
-from ..parts.classifier import RulesClassifier
-from ..parts.inspect import inspect_heightmap
-from ..parts.recipe import Recipe
-from .features import part_features
-from .training import LabelledPart
+from stripeline.edge.calibration import Calibration
+from stripeline.edge.learn.features import part_features
+from stripeline.edge.learn.training import LabelledPart
+from stripeline.edge.parts.classifier import RulesClassifier
+from stripeline.edge.parts.inspect import inspect_frames
+from stripeline.edge.parts.recipe import Recipe
 
-DEFAULT_CLASSES = ("flat", "low-slope", "steep-slope")
+from .laser_parts import FLAT_BELOW_MM, STEEP_FROM_MM, PartSpec
+from .laser_render import RenderOptions
+from .laser_scene import START_COUNT, BeltMotion, paper_calibration, scan_frames
+
 # True top spread drawn per class for the test and bench parts: a margin round the class borders (3 and
 # 15 mm), where the truth itself is a coin toss at the station's resolution.
 CLASS_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.6), "low-slope": (FLAT_BELOW_MM + 0.6, STEEP_FROM_MM - 1.0),
                       "steep-slope": (STEEP_FROM_MM + 1.0, 28.0)}
+CLASSES = tuple(CLASS_TOP_RANGE_MM)  # the classes rendered, in the default recipe's order
 # Training parts go right up to the borders (0.1 mm short), and half of them lie within BORDER_BAND_MM
 # of a border of their class: with a gap in the training spreads the learned border could sit anywhere in
 # it (a steep part just above 15 mm, whose inset top_range_mm reads low, came out between two classes),
@@ -40,6 +44,7 @@ TRAINING_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.1), "low-slope": (FLAT_
 BORDER_BAND_MM = 1.5
 BORDER_SHARE = 0.5
 MAX_SLOPE_DEG = 40.0  # steeper tops turn away from a 30-degree light sheet
+MATCH_WITHIN_MM = 10.0  # a detected part is the true part nearest its centroid, if that is this near
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,9 @@ class SizeSet:
 TRAINING_SIZES = SizeSet(radii=(11.0, 14.0, 18.0, 23.0), heights=(14.0, 20.0, 27.0), box_sides=(20.0, 28.0, 36.0, 44.0))
 # Between the training sizes, never equal to one: what the tests check generalisation on.
 UNSEEN_SIZES = SizeSet(radii=(12.5, 16.0, 20.5), heights=(17.0, 23.5), box_sides=(24.0, 32.0, 40.0))
+# What fixes the training parts besides their number and the seed: `stripeline train` keys its parts
+# cache on it and writes it into the model's provenance.
+SETTINGS = {"sizes": asdict(TRAINING_SIZES), "top_range_mm": TRAINING_TOP_RANGE_MM, "border_share": BORDER_SHARE}
 
 
 def random_part(rng: np.random.Generator, class_name: str, sizes: SizeSet, box_share: float = 0.3,
@@ -119,39 +127,30 @@ def random_conditions(rng: np.random.Generator) -> tuple[BeltMotion, RenderOptio
     return motion, options
 
 
-def scan_parts(parts, recipe: Recipe, motion: BeltMotion, options: RenderOptions, seed: int,
-               calibration: dict | None = None, classifier=None):
+def scan_parts(parts, recipe: Recipe, classifier, motion: BeltMotion, options: RenderOptions, seed: int,
+               calibration: dict | None = None):
     """Render a scan of `parts`, reconstruct and inspect it: [(InspectedPart, truth dict or None)].
 
-    Every detected part is paired with the true part nearest its centroid (None if none within 10 mm).
+    Every detected part is paired with the true part nearest its centroid (None if none within MATCH_WITHIN_MM).
     """
     calibration = calibration or paper_calibration()
     calib = Calibration.from_dict(calibration)
-    builder = ScanBuilder(calib)
-    batch, encoders = [], []
-    for _, encoder, frame, _ in scan_frames(calibration, parts, motion, options=options, seed=seed):
-        batch.append(frame)
-        encoders.append(encoder)
-        if len(batch) == 64:
-            builder.add_frames(np.stack(batch), encoders)
-            batch, encoders = [], []
-    if batch:
-        builder.add_frames(np.stack(batch), encoders)
-    inspected = inspect_heightmap(builder.heightmap(), recipe, classifier=classifier, profiles=builder.profile_spans())
-    # scan_frames starts the encoder at 1000 counts: map y = belt travel + that offset.
-    offset = 1000 * calib.mm_per_count
+    frames = ((frame, encoder) for _, encoder, frame, _ in scan_frames(calibration, parts, motion, options=options, seed=seed))
+    inspected = inspect_frames(frames, calib, recipe, classifier).parts
+    # Parts are placed by belt travel; the encoder started at START_COUNT, which the map's y includes.
+    offset = START_COUNT * calib.mm_per_count
     truths = [p.truth() for p in parts]
     centres = np.array([[t["centroid_mm"][0], t["centroid_mm"][1] + offset] for t in truths])
     out = []
     for part in inspected:
         distance = np.hypot(*(centres - np.asarray(part.record["centroid_mm"])).T)
         nearest = int(distance.argmin())
-        out.append((part, truths[nearest] if distance[nearest] < 10.0 else None))
+        out.append((part, truths[nearest] if distance[nearest] < MATCH_WITHIN_MM else None))
     return out
 
 
 def rendered_parts(n_parts: int, seed: int, recipe: Recipe, sizes: SizeSet = TRAINING_SIZES,
-                   classes=DEFAULT_CLASSES, parts_per_scan: int = 6, progress: bool = True) -> list[LabelledPart]:
+                   classes=CLASSES, parts_per_scan: int = 6, progress: bool = True) -> list[LabelledPart]:
     """`n_parts` labelled parts, classes in turn, rendered in scans of `parts_per_scan`; fixed by the seed."""
     rng = np.random.default_rng(seed)
     rules = RulesClassifier(recipe)  # inspected with the rules, so the report can compare them
@@ -165,7 +164,7 @@ def rendered_parts(n_parts: int, seed: int, recipe: Recipe, sizes: SizeSet = TRA
         wanted = [classes[(len(out) + i) % len(classes)] for i in range(count)]
         parts = lay_out([random_part(rng, c, sizes, top_ranges=TRAINING_TOP_RANGE_MM, border_share=BORDER_SHARE) for c in wanted], rng)
         motion, options = random_conditions(rng)
-        for part, truth in scan_parts(parts, recipe, motion, options, seed=int(rng.integers(1 << 30)), classifier=rules):
+        for part, truth in scan_parts(parts, recipe, rules, motion, options, seed=int(rng.integers(1 << 30))):
             if truth is None:
                 continue
             out.append(LabelledPart(part_features(part.record, part.patch, part.pitch_mm), truth["class"],

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,10 @@ from ..parts.recipe import Recipe
 from .dataset import TrainingError, check_labels, write_report
 from .onnx_classifier import OnnxClassifier
 from .training import fit, format_report, load_cache, save_cache
+
+# Entry-point group of the sources of rendered training parts: `--synthetic` takes the one named
+# "synthetic" (the simulators declare it; the edge never imports them).
+TRAINING_PARTS = "stripeline.training_parts"
 
 
 def register(subparsers) -> None:
@@ -47,20 +52,19 @@ def run(args: argparse.Namespace) -> int:
     if args.out.suffix != ".onnx":
         raise TrainingError(f"--out {args.out}: name the model file *.onnx (the recipe's classifier key points at it)")
     if args.synthetic is not None:
-        from .synthetic import BORDER_SHARE, DEFAULT_CLASSES, TRAINING_SIZES, TRAINING_TOP_RANGE_MM, rendered_parts
-
-        if args.synthetic < 6 * len(DEFAULT_CLASSES):
-            raise TrainingError(f"--synthetic {args.synthetic}: render at least {6 * len(DEFAULT_CLASSES)} parts "
+        source = training_parts("synthetic")
+        rendered = list(source.CLASSES)
+        if args.synthetic < 6 * len(rendered):
+            raise TrainingError(f"--synthetic {args.synthetic}: render at least {6 * len(rendered)} parts "
                                 f"so every class has some to train on and some held out")
-        if classes != list(DEFAULT_CLASSES):
-            raise TrainingError(f"--synthetic renders the default classes {list(DEFAULT_CLASSES)}, but the recipe has "
+        if classes != rendered:
+            raise TrainingError(f"--synthetic renders the default classes {rendered}, but the recipe has "
                                 f"{classes}; train on labelled --recordings for other classes")
-        data = {"synthetic": args.synthetic, "sizes": TRAINING_SIZES.__dict__, "top_range_mm": TRAINING_TOP_RANGE_MM,
-                "border_share": BORDER_SHARE}
+        data = {"synthetic": args.synthetic, **source.SETTINGS}
         key = {"seed": args.seed, "recipe": recipe.name, **data}
         parts = load_cache(args.parts_cache, key)
         if parts is None:
-            parts = rendered_parts(args.synthetic, args.seed, recipe, progress=not args.quiet)
+            parts = source.rendered_parts(args.synthetic, args.seed, recipe, progress=not args.quiet)
     else:
         from .dataset import recording_parts
 
@@ -100,3 +104,16 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         write_report(args.report, report)
     return 0
+
+
+def training_parts(name: str):
+    """The training-parts source `name` of the entry-point group TRAINING_PARTS.
+
+    A source has CLASSES (the class names it renders, in the recipe's order), SETTINGS (a JSON-able dict of
+    what fixes its parts besides their number and the seed: part of the parts cache's key and of the
+    model's provenance) and rendered_parts(n_parts, seed, recipe, progress) -> list[LabelledPart].
+    """
+    found = entry_points(group=TRAINING_PARTS, name=name)
+    if not found:
+        raise TrainingError(f"--{name} renders parts: install the simulators (pip install ./sim)")
+    return next(iter(found)).load()
