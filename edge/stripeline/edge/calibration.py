@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from .errors import CalibrationError
+from .files import read_json
 
 PLANE_FIELDS = ("laser_plane", "belt_plane")
 GEOMETRY_FIELDS = ("laser_plane", "belt_plane", "motion_per_count")
@@ -133,16 +134,7 @@ class Calibration:
     @classmethod
     def load(cls, path, require=ALL_REQUIRED) -> "Calibration":
         path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise CalibrationError(f"{path}: calibration file not found; run 'stripeline calibrate' or give --calib") from None
-        except OSError as exc:
-            raise CalibrationError(f"{path}: cannot read the calibration file ({exc.strerror})") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise CalibrationError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+        data = read_json(path, CalibrationError, "calibration file", "run 'stripeline calibrate' or give --calib")
         return cls.from_dict(data, require=require, source=str(path))
 
     def _check_consistency(self, source: str) -> None:

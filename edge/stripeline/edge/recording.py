@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from .errors import RecordingError
+from .files import read_json
 
 CSV_HEADER = ["index", "t_us", "encoder"]
 CHANNELS_BGR = {"blue": 0, "green": 1, "red": 2}
@@ -80,17 +81,15 @@ class Recording:
             yield record, image
 
     def truth(self) -> dict | None:
+        """The renderer's truth.json, if the recording has one."""
         path = self.root / "truth.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_json(path, RecordingError, "truth file") if path.is_file() else None
 
     def _read_meta(self) -> dict:
         path = self.root / "recording.json"
         if not path.is_file():
             return {}
-        try:
-            meta = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise RecordingError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        meta = read_json(path, RecordingError, "recording metadata file")
         if not isinstance(meta, dict):
             raise RecordingError(f"{path}: expected a JSON object")
         return meta

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import StripelineError
+from ..files import read_toml
 from stripeline.proto.keys import check_station_id
 
 
@@ -51,13 +51,7 @@ class StationConfig:
     @classmethod
     def load(cls, path) -> "StationConfig":
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: station config not found (see examples/station.toml)") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(data, path)
+        return cls.from_dict(read_toml(path, ConfigError, "station config", "see examples/station.toml"), path)
 
     @classmethod
     def from_dict(cls, data: dict, path: Path | None = None) -> "StationConfig":

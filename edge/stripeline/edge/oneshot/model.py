@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import StripelineError
+from ..files import read_json
 
 # Order of the nine parameters, as in the paper's eq. (8) and (9).
 PARAM_NAMES = ("x", "y", "z", "psi", "phi", "theta", "k1", "k2", "f")
@@ -242,13 +243,7 @@ class Rig:
     @classmethod
     def load(cls, path) -> "Rig":
         p = Path(path)
-        try:
-            d = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise RigError(f"{p}: rig file not found; make one with `stripeline oneshot calibrate`") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise RigError(f"{p}: not a readable JSON rig file ({exc})") from None
-        return cls.from_dict(d, str(p))
+        return cls.from_dict(read_json(p, RigError, "JSON rig file", "make one with `stripeline oneshot calibrate`"), str(p))
 
 
 def nominal_rig() -> Rig:

@@ -11,12 +11,12 @@ Bounds: min inclusive, max exclusive. The default recipe ships in the package (d
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 from ..errors import RecipeError
+from ..files import read_toml
 from .classes import UNKNOWN
 from .segment import SegmentParams
 
@@ -70,13 +70,7 @@ class Recipe:
     @classmethod
     def load(cls, path) -> "Recipe":
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise RecipeError(f"{path}: recipe file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise RecipeError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(data, path)
+        return cls.from_dict(read_toml(path, RecipeError, "recipe file"), path)
 
     @classmethod
     def from_dict(cls, data: dict, source: Path | None = None) -> "Recipe":
