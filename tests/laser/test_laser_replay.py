@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from stripeline.proto.cli import main
-from stripeline.edge.laser.export import mesh_volume, read_ply, read_stl
+from stripeline.edge.laser.export import mesh_volume, read_stl
+from stripeline.edge.oneshot.ply import read_ply
 from stripeline.edge.errors import RecordingError
 from stripeline.edge.replay import replay
 from stripeline.sim.laser_parts import PartSpec
@@ -48,7 +49,7 @@ def test_replay_writes_every_output(recording, tmp_path, capsys):
     assert z.dtype == np.float32 and list(z.shape) == meta["shape"] and np.isnan(z).any()
     assert abs(np.nanmax(z) - t["max_height_mm"]) < 0.3
     points = read_ply(out / "cloud.ply")
-    assert len(points) == scan["points"] and abs(points[:, 2].max() - t["max_height_mm"]) < 0.3
+    assert len(points) == scan["points"] and abs(points["z"].max() - t["max_height_mm"]) < 0.3
     triangles, normals = read_stl(out / f"part-{part['id']}.stl")
     # closed and outward: the mesh volume is the part's (the mesh runs through cell centres: a little less)
     assert 0.95 < mesh_volume(triangles) / t["volume_mm3"] < 1.01

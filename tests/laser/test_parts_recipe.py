@@ -3,13 +3,14 @@
 import numpy as np
 import pytest
 
-from stripeline.edge.laser.export import heightfield_mesh, mesh_volume, read_ply, write_ply
+from stripeline.edge.laser.export import heightfield_mesh, mesh_volume
 from stripeline.edge.laser.scan import HeightMap
 from stripeline.edge.learn.classifier import build_classifier
 from stripeline.edge.parts.classifier import RulesClassifier, decide
 from stripeline.edge.parts.inspect import inspect_heightmap
 from stripeline.edge.parts.measure import measure
 from stripeline.edge.parts.recipe import Recipe
+from stripeline.edge.oneshot.ply import read_ply, write_ply
 from stripeline.edge.parts.segment import segment
 from stripeline.edge.errors import RecipeError
 
@@ -127,5 +128,7 @@ def test_mesh_is_closed_and_encloses_the_volume():
 def test_ply_round_trip(tmp_path):
     pts = np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32)
     write_ply(tmp_path / "c.ply", pts)
-    assert np.array_equal(read_ply(tmp_path / "c.ply"), pts)
+    cloud = read_ply(tmp_path / "c.ply")
+    assert cloud.dtype.names == ("x", "y", "z")  # no colour or stripe columns when none are given
+    assert np.array_equal(np.column_stack([cloud["x"], cloud["y"], cloud["z"]]), pts)
     assert (tmp_path / "c.ply").read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")

@@ -19,10 +19,11 @@ import numpy as np
 from .calibration import Calibration
 from .errors import RecordingError
 from .recording import Recording, to_laser_image
-from .laser.export import part_stl, write_ply
+from .laser.export import part_stl
 from .laser.peaks import PeakExtractor, PeakParams
 from .laser.scan import ScanParams
 from .learn.classifier import build_classifier
+from .oneshot.ply import write_ply
 from .parts.inspect import BATCH, inspect_frames
 from .parts.recipe import Recipe
 
@@ -93,7 +94,8 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
     result = inspect_frames(frames, calibration, recipe, classifier, params=params, on_profiles=keep)
     builder, parts = result.builder, result.parts
     result.heightmap.save(out_dir)
-    write_ply(out_dir / "cloud.ply", np.vstack(cloud) if cloud else np.zeros((0, 3), np.float32))
+    write_ply(out_dir / "cloud.ply", np.vstack(cloud) if cloud else np.zeros((0, 3), np.float32),
+              comment="stripeline laser scan, map frame, mm")
     for part in parts:
         part_stl(out_dir / f"part-{part.record['id']}.stl", part.patch, part.region.mask, part.origin_mm, part.pitch_mm)
     scan = {

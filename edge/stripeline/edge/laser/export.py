@@ -1,4 +1,4 @@
-"""Writers for CAD and viewers: binary PLY point clouds and watertight binary STL meshes of height-map parts."""
+"""Watertight binary STL meshes of height-map parts, for CAD and viewers (point clouds: stripeline.edge.oneshot.ply)."""
 
 from __future__ import annotations
 
@@ -6,25 +6,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
-
-
-def write_ply(path, points: np.ndarray) -> None:
-    """Binary little-endian PLY of (N, 3) points (float32 x, y, z in mm)."""
-    pts = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3))
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment stripeline laser scan, map frame, mm\n"
-        f"element vertex {len(pts)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
-    )
-    with Path(path).open("wb") as handle:
-        handle.write(header.encode("ascii"))
-        handle.write(pts.tobytes())
-
-
-def read_ply(path) -> np.ndarray:
-    """Points of a PLY written by write_ply (for tests and tools)."""
-    data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    return np.frombuffer(data[end:], dtype="<f4").reshape(-1, 3)
 
 
 def heightfield_mesh(heights: np.ndarray, mask: np.ndarray, origin, pitch):
