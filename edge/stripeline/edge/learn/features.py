@@ -7,13 +7,11 @@ import math
 import cv2
 import numpy as np
 
+from ..parts.measure import SHAPE_TOP_INSET_MM
 from .contract import MEASUREMENT_FEATURES
 
 # Heights below this are belt (the belt's own noise is a few tenths of a millimetre).
 BELT_LEVEL_MM = 0.8
-# The top surface is the part's footprint shrunk by this much, so edge pixels (mixed belt/part
-# heights, laser shadow fringes) do not count as curvature.
-TOP_INSET_MM = 1.5
 # Unseen strips up to about this wide inside a part are bridged when finding its footprint.
 CLOSE_GAP_MM = 1.5
 
@@ -54,7 +52,7 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     top_height = float(np.percentile(heights, 99)) if heights.size else 0.0
     fill = volume_mm3 / (footprint_mm2 * top_height) if footprint_mm2 > 0 and top_height > 0 else 0.0
 
-    inset = max(1, int(round(TOP_INSET_MM / min(pitch_x, pitch_y))))
+    inset = max(1, int(round(SHAPE_TOP_INSET_MM / min(pitch_x, pitch_y))))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inset + 1, 2 * inset + 1))
     top = cv2.erode(mask.astype(np.uint8), kernel).astype(bool) & np.isfinite(patch)
     if top.sum() < 6:  # too small to shrink: fit what there is

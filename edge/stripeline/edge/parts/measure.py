@@ -1,6 +1,6 @@
 """A part's measurements from its height-map footprint: heights, top surface range and slope, volume, area.
 
-The top surface is the footprint eroded by `top_inset_mm` (edge cells mix wall, belt and top). Its spread
+The top surface is the footprint eroded by TOP_INSET_MM (edge cells mix wall, belt and top). Its spread
 is the 1st-99th percentile range and its slope the tilt of its least-squares plane. The maximum height of a
 planar top (plane residual below PLANAR_RMS_MM) is that plane's maximum over the footprint cells that lie
 on it, rim cells taken half a cell further out along the tilt, so neither noise nor the rim's mixed cells
@@ -18,7 +18,17 @@ from scipy import ndimage
 from ..laser.scan import HeightMap
 from .segment import Region
 
+# A part's top surface is its footprint shrunk by an inset, so edge cells (a mix of wall, belt and top, and
+# laser-shadow fringes) do not count as top. Two uses, two insets:
+# - the recipe's top_range_mm and slope_deg (here): the spread is read over the top itself, so every
+#   millimetre of inset shortens it on a sloped top; the 1st-99th percentile range already ignores the few
+#   mixed cells left, so the inset stays narrow (about three cells at 0.21 mm).
 TOP_INSET_MM = 0.6
+# - the classifier's shape features (stripeline.edge.learn.features: the top's plane and its RMS
+#   residual): an RMS has no such trimming, and a ring of mixed rim cells would read as curvature; the
+#   spread it takes from that plane is the plane's over the whole footprint, so a wider inset only leaves
+#   fewer cells to fit.
+SHAPE_TOP_INSET_MM = 1.5
 PLANAR_RMS_MM = 0.12
 
 
