@@ -89,13 +89,6 @@ class HeightMap:
             raise OSError(f"{path}: could not write the height map")
         (out_dir / f"{stem}.json").write_text(json.dumps(self.meta(), indent=2) + "\n")
 
-    @classmethod
-    def load(cls, out_dir, stem: str = "heightmap") -> "HeightMap":
-        out_dir = Path(out_dir)
-        meta = json.loads((out_dir / f"{stem}.json").read_text())
-        z = cv2.imread(str(out_dir / f"{stem}.tiff"), cv2.IMREAD_UNCHANGED)
-        return cls(z, meta["origin_mm"][0], meta["origin_mm"][1], tuple(meta["pitch_mm"]))
-
 
 def _resample(xq: np.ndarray, key: np.ndarray, group: np.ndarray, grid_group: np.ndarray, values, jump, max_gap,
               reach: float = np.inf):
@@ -191,7 +184,6 @@ class ScanBuilder:
         self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float32, NaN none)
         self._rows_z: list[np.ndarray] = []
         self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
-        self.points_seen = 0
 
     # ---- per frame ---------------------------------------------------------------------------
 
@@ -241,7 +233,6 @@ class ScanBuilder:
         self._rows_y.append(yi.astype(np.float32))
         seen = np.isfinite(yi)
         self._spans.append((float(yi[seen].min()), float(yi[seen].max())) if seen.any() else (np.inf, -np.inf))
-        self.points_seen += int(valid.sum())
 
     def drop_before(self, y_mm: float) -> int:
         """Forget profiles entirely before map y (mm); returns how many were dropped."""

@@ -31,14 +31,6 @@ class Bound:
     def holds(self, value: float) -> bool:
         return self.minimum <= value < self.maximum
 
-    def to_dict(self) -> dict:
-        out = {}
-        if math.isfinite(self.minimum):
-            out["min"] = self.minimum
-        if math.isfinite(self.maximum):
-            out["max"] = self.maximum
-        return out
-
 
 @dataclass(frozen=True)
 class ClassRule:
