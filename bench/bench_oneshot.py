@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from stripeline.edge.oneshot.calibrate import _projector_from, calibrate, load_captures
-from stripeline.edge.oneshot.colours import ColourError, ColourStats, merge_stats, sample_points, select_colours
+from stripeline.edge.oneshot.colours import LEVELS, ColourError, ColourStats, merge_stats, sample_points, select_colours
 from stripeline.edge.oneshot.model import Rig, nominal_rig
 from stripeline.edge.oneshot.pattern import debruijn_pattern, paper_pattern
 from stripeline.edge.oneshot.reconstruct import Reconstructor
@@ -20,7 +20,7 @@ cv2.setNumThreads(1)  # one core, as the target says
 
 
 def colour_table(rig):
-    levels = (0, 30, 55, 80, 105, 130, 155, 180, 205, 230, 255)  # the paper's 1,331 colours
+    levels = LEVELS  # the paper's 11 levels per component: 1,331 colours
     scene = Scene([Plane((0, 0, 0), (0, 0, 1), (0.85, 0.85, 0.85))], noise=1.5, supersample=1)
     cols = [(r, g, b) for r in levels for g in levels for b in levels]
     stats = []

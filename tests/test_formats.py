@@ -1,7 +1,5 @@
 """The calibration file and the scan recording: validation that names what is wrong, and geometry round trips."""
 
-import json
-
 import numpy as np
 import pytest
 

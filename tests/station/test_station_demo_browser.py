@@ -2,7 +2,6 @@
 headless Chromium: the page loads from the printed URL, parts appear as the demo runs, a command without the
 token is refused, and Stop with the token stops the belt (the page shows the station no longer running)."""
 
-import os
 import re
 import signal
 import subprocess

@@ -5,8 +5,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
-import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402

@@ -104,7 +104,6 @@ class HostModel:
         self.last_refusal = ""
         self._lock = threading.RLock()
         self._threads: list[threading.Thread] = []
-        self._closing = False
 
     def start(self) -> "HostModel":
         s = self.session
@@ -121,7 +120,6 @@ class HostModel:
         return self
 
     def close(self) -> None:
-        self._closing = True
         for sub, _ in getattr(self, "_subs", []):
             try:
                 sub.undeclare()

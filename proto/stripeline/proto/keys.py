@@ -7,10 +7,7 @@ from dataclasses import dataclass
 from .errors import StripelineError
 
 ROOT = "stripeline"
-# What a station publishes and serves, as chunks below `stripeline/<station>/`.
-PUBLICATIONS = ("part", "heightmap", "profile", "status")
-LIVELINESS = "alive"
-QUERYABLES = ("part/last", "parts", "config", "calibration")
+# The station's commands, each served at `stripeline/<station>/cmd/<name>` with the station's token.
 COMMANDS = ("start", "stop", "recipe")
 _FORBIDDEN = "/*$?#@ "
 
@@ -57,7 +54,7 @@ class StationKeys:
 
     @property
     def alive(self) -> str:
-        return self.key(LIVELINESS)
+        return self.key("alive")
 
     @property
     def part_last(self) -> str:

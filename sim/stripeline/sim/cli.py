@@ -140,13 +140,14 @@ def oneshot_render_dots(args) -> int:
 
 def oneshot_render_colours(args) -> int:
     from stripeline.edge.oneshot.cli import write_rgb
+    from stripeline.edge.oneshot.colours import LEVELS
     from stripeline.edge.oneshot.model import Rig
 
     from .oneshot_render import Plane, Scene, render_colour_trials
 
     rig = Rig.load(args.rig)
-    levels = np.round(np.linspace(0, 255, args.levels)).astype(int) if args.levels != 11 else \
-        np.array([0, 30, 55, 80, 105, 130, 155, 180, 205, 230, 255])
+    levels = np.array(LEVELS) if args.levels == len(LEVELS) else \
+        np.round(np.linspace(0, 255, args.levels)).astype(int)
     cols = list(itertools.product(levels, repeat=3))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import bisect
 import json
-import math
 import random
 import shutil
-import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -346,13 +346,6 @@ def render(rig: Rig, scene: Scene, pattern_rgb: np.ndarray, which: str = "cam1",
     return Capture(image, pts.reshape(*shape, 3), gt.u.reshape(shape), gt.idx.reshape(shape))
 
 
-def true_depth(scene: Scene, dev: Device, nx, ny):
-    """Ground truth for reconstructed points: distance along the pixel ray (nx, ny) to the scene."""
-    d = dev.rays(np.asarray(nx, float), np.asarray(ny, float)).reshape(-1, 3)
-    t, _, _ = scene.intersect(dev.centre, d)
-    return t
-
-
 # --- calibration captures: a 9 x 9 dot grid on a flat panel at known heights ------------------------------
 def dot_grid(cols: int = 9, rows: int = 9, width: int = 1024, height: int = 768, step_x: float = 80.0,
              step_y: float = 60.0):

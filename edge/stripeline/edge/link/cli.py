@@ -8,7 +8,8 @@ import time
 
 from stripeline.proto.cli import command_group
 
-from .driver import FaultEvent, GateEdge, McuLink, McuReset, TriggerPulse
+from .driver import McuLink
+from .events import FaultEvent, GateEdge, McuReset, TriggerPulse
 
 
 def mcu_actions(subparsers):

@@ -9,7 +9,6 @@ from .commands import CommandChannel
 from .counts import CountClock
 from .errors import McuError
 from .events import EventQueue, EventSink, guarded
-from .events import FaultEvent, GateEdge, McuReset, TriggerPulse  # noqa: F401  (link/cli.py imports them from here)
 from .heartbeat import Heartbeat
 from .jobs import RepairQueue
 from .receive import Router

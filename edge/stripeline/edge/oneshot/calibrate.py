@@ -134,9 +134,6 @@ def load_captures(manifest_path) -> DotObservations:
 
 
 # --- the fit -------------------------------------------------------------------------------------------
-FREE_PROJECTOR = ("z", "psi", "phi", "k1", "k2", "f")
-
-
 def _projector_from(dev: Device, v) -> Device:
     """Projector from its free parameters: the gauge puts its centre pixel's ray through the origin."""
     z, psi, phi, k1, k2, f = v
