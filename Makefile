@@ -40,7 +40,8 @@ $(STAMP): $(foreach p,$(PARTS),$(p)/pyproject.toml) tests/requirements.txt requi
 
 # Re-pin the whole tree after changing a part's dependencies (then commit requirements.lock).
 lock: $(STAMP)
-	$(PIP) freeze --exclude-editable | grep -v '^pip==' > requirements.lock
+	{ head -n 1 requirements.lock; $(PIP) freeze --exclude-editable | grep -v '^pip=='; } > requirements.lock.new
+	mv requirements.lock.new requirements.lock
 
 firmware: sysdeps
 	$(MAKE) -C mcu
