@@ -13,6 +13,7 @@ import numpy as np
 import zenoh
 
 from stripeline.proto.keys import StationKeys
+from stripeline.proto.payloads import MAX_PARTS_REPLY
 
 from .errors import StripelineError
 
@@ -163,7 +164,7 @@ class PartPublisher(_ZenohSide):
         params = _params(query)
         try:
             since = int(params.get("since", "0"))
-            limit = min(int(params.get("limit", "1000")), 5000)
+            limit = min(int(params.get("limit", "1000")), MAX_PARTS_REPLY)
         except ValueError:
             query.reply_err(json.dumps({"ok": False, "error": "since and limit must be whole numbers, e.g. parts?since=12"}))
             return
