@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from stripeline.edge.calibration import Calibration
+from stripeline.edge.learn.dataset import nearest_within
 from stripeline.edge.learn.features import part_features
 from stripeline.edge.learn.training import LabelledPart
 from stripeline.edge.parts.classifier import RulesClassifier
@@ -44,7 +45,6 @@ TRAINING_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.1), "low-slope": (FLAT_
 BORDER_BAND_MM = 1.5
 BORDER_SHARE = 0.5
 MAX_SLOPE_DEG = 40.0  # steeper tops turn away from a 30-degree light sheet
-MATCH_WITHIN_MM = 10.0  # a detected part is the true part nearest its centroid, if that is this near
 
 
 @dataclass(frozen=True)
@@ -131,7 +131,7 @@ def scan_parts(parts, recipe: Recipe, classifier, motion: BeltMotion, options: R
                calibration: dict | None = None):
     """Render a scan of `parts`, reconstruct and inspect it: [(InspectedPart, truth dict or None)].
 
-    Every detected part is paired with the true part nearest its centroid (None if none within MATCH_WITHIN_MM).
+    Every detected part is paired with the true part nearest its centroid (None if none is near: learn.dataset.nearest_within).
     """
     calibration = calibration or paper_calibration()
     calib = Calibration.from_dict(calibration)
@@ -143,9 +143,8 @@ def scan_parts(parts, recipe: Recipe, classifier, motion: BeltMotion, options: R
     centres = np.array([[t["centroid_mm"][0], t["centroid_mm"][1] + offset] for t in truths])
     out = []
     for part in inspected:
-        distance = np.hypot(*(centres - np.asarray(part.record["centroid_mm"])).T)
-        nearest = int(distance.argmin())
-        out.append((part, truths[nearest] if distance[nearest] < MATCH_WITHIN_MM else None))
+        nearest = nearest_within(part.record["centroid_mm"], centres)
+        out.append((part, None if nearest is None else truths[nearest]))
     return out
 
 

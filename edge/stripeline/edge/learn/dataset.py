@@ -79,13 +79,23 @@ def _truth_labels(rec_dir: Path, recording: Recording, calibration: Calibration,
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise RecordingError(f"{rec_dir / 'truth.json'}: expected start_count and parts with class and "
                              f"centroid_mm ({exc!r})") from None
+    centres = [(x, y) for _, x, y in truths]
     labels = {}
     for part in parts:
-        cx, cy = part.record["centroid_mm"]
-        distances = [np.hypot(x - cx, y - cy) for _, x, y in truths]
-        if distances and min(distances) < MATCH_WITHIN_MM:
-            labels[part.record["id"]] = truths[int(np.argmin(distances))][0]
+        nearest = nearest_within(part.record["centroid_mm"], centres)
+        if nearest is not None:
+            labels[part.record["id"]] = truths[nearest][0]
     return labels
+
+
+def nearest_within(point, centres, within_mm: float = MATCH_WITHIN_MM) -> int | None:
+    """Index of the centre (x, y mm) nearest `point`, or None when none lies within `within_mm`: how a
+    detected part is paired with the true part it shows."""
+    if len(centres) == 0:
+        return None
+    distance = np.hypot(*(np.asarray(centres, float) - np.asarray(point, float)).T)
+    nearest = int(distance.argmin())
+    return nearest if distance[nearest] < within_mm else None
 
 
 def read_labels(path: Path) -> dict[int, str]:
