@@ -194,6 +194,9 @@ def register_mcu(subparsers) -> None:
         "emulate", help="run the emulated MCU (real firmware in s51, conveyor plant) and print its pty for -e; "
                         "paced to real time")
     em.add_argument("--seconds", type=float, default=600.0, help="how long to run (simulated = wall seconds)")
+    em.add_argument("--firmware", type=Path, metavar="IHX",
+                    help="firmware image to run (default: $STRIPELINE_FIRMWARE, else the one packaged with the "
+                         "simulators by `make -C mcu`)")
     em.set_defaults(func=mcu_emulate)
 
 
@@ -202,7 +205,7 @@ def mcu_emulate(args) -> int:
     from .plant import Part, Scenario
 
     sc = Scenario(parts=[Part(30.0, 80.0, f"part{i}") for i in range(50)], start_mm=10.0)
-    with EmulatedMcu(sc, realtime=True) as station:
+    with EmulatedMcu(sc, realtime=True, firmware=args.firmware) as station:
         print(f"emulated MCU on {station.url} (try: stripeline mcu -e {station.url} status); Ctrl-C stops it",
               flush=True)
         station.wait_until(args.seconds, timeout=args.seconds + 60)
