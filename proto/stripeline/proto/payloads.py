@@ -100,6 +100,18 @@ class Text(Kind):
         return None
 
 
+@dataclass(frozen=True)
+class Hex(Kind):
+    """An id of exactly `length` lowercase hex digits (a part's uid, a daemon run's boot id)."""
+
+    length: int
+
+    def problem(self, value):
+        if not isinstance(value, str) or len(value) != self.length or value.strip("0123456789abcdef"):
+            return f"must be {self.length} lowercase hex digits"
+        return None
+
+
 class StationId(Kind):
     def problem(self, value):
         try:
@@ -217,6 +229,8 @@ PART = Schema("part message", (
     Field("id", Text(), required=True),
     Field("station", StationId(), required=True),
     Field("seq", SEQ, required=True),
+    Field("uid", Hex(32)),          # uuid4 hex: the part's identity across restarts and stations
+    Field("boot_id", Hex(16)),      # the daemon run that measured it (seq restarts with a new store)
     Field("t", UNIX_T, required=True),
     Field("class", Text(), required=True),
     Field("decision", Text(choices=("pass", "fail")), required=True),

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 # ---- calibrate render ----------------------------------------------------------------------------
 
 
@@ -25,7 +27,7 @@ def register_calibrate(subparsers) -> None:
     p.add_argument("--board", default="chessboard:9x6:25", help=SPEC_HELP)
     p.add_argument("--model", choices=("brown", "division"), default="brown", help="distortion of the simulated lens")
     p.add_argument("--grey", action="store_true", help="monochrome images (default: colour, red laser)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=1)
     p.add_argument("--json", action="store_true", help="print the ground truth as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
     p.set_defaults(func=calibrate_render)
@@ -92,9 +94,9 @@ def _render_dots_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="directory for the images and manifest.json")
     p.add_argument("--heights", type=heights_arg, default=heights_arg("0:150:10"), help="panel heights, mm")
     p.add_argument("--size", type=size_arg, help="camera pixel count, e.g. 512x384")
-    p.add_argument("--noise", type=float, default=2.0, help="camera noise, counts (sigma)")
-    p.add_argument("--tilt", type=float, nargs=2, default=(0.0, 0.0), metavar=("DZDX", "DZDY"))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", type=finite_float(0, 255, "counts"), default=2.0, help="camera noise, counts (sigma)")
+    p.add_argument("--tilt", type=finite_float(-10, 10), nargs=2, default=(0.0, 0.0), metavar=("DZDX", "DZDY"))
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0)
     p.set_defaults(func=oneshot_render_dots)
     return p
 
@@ -105,8 +107,8 @@ def _render_colours_parser() -> argparse.ArgumentParser:
     p = step_parser("render-colours", "Render colour trials: stripes of each input colour.")
     p.add_argument("--rig", required=True)
     p.add_argument("--out", required=True)
-    p.add_argument("--levels", type=int, default=11, help="levels per component (paper: 11)")
-    p.add_argument("--noise", type=float, default=1.5)
+    p.add_argument("--levels", type=int_range(2, 256), default=11, help="levels per component (paper: 11)")
+    p.add_argument("--noise", type=finite_float(0, 255, "counts"), default=1.5)
     p.set_defaults(func=oneshot_render_colours)
     return p
 
@@ -193,7 +195,7 @@ def register_mcu(subparsers) -> None:
     em = mcu_actions(subparsers).add_parser(
         "emulate", help="run the emulated MCU (real firmware in s51, conveyor plant) and print its pty for -e; "
                         "paced to real time")
-    em.add_argument("--seconds", type=float, default=600.0, help="how long to run (simulated = wall seconds)")
+    em.add_argument("--seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=600.0, help="how long to run (simulated = wall seconds)")
     em.add_argument("--firmware", type=Path, metavar="IHX",
                     help="firmware image to run (default: $STRIPELINE_FIRMWARE, else the one packaged with the "
                          "simulators by `make -C mcu`)")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stripeline.proto.argtypes import finite_float
 from stripeline.proto.cli import command_group
 
 from ..calibration import Calibration
@@ -46,7 +47,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="calibration file to write (updated if it exists)")
     p.add_argument("--fix-aspect", action="store_true", help="fx = fy (square pixels)")
     p.add_argument("--fix-k3", action="store_true", help="Brown: keep k3 = 0 (few or frontal views)")
-    p.add_argument("--max-tilt", type=float, default=75.0, metavar="DEG",
+    p.add_argument("--max-tilt", type=finite_float(0, 90, "deg", lo_open=True), default=75.0, metavar="DEG",
                    help="reject views whose board is more oblique than this (default 75)")
     p.add_argument("--pattern-model", action="store_true", help="replace corners by their pattern model (paper 002)")
     p.set_defaults(func=_camera)
@@ -55,15 +56,15 @@ def register(subparsers) -> None:
     p.add_argument("images", nargs="+", metavar="ON[,OFF]",
                    help="laser-on image of each pose, optionally with its laser-off image after a comma")
     common(p)
-    p.add_argument("--max-rms", type=float, default=0.5, metavar="MM",
+    p.add_argument("--max-rms", type=finite_float(0, 100, "mm", lo_open=True), default=0.5, metavar="MM",
                    help="refuse a plane whose residual RMS exceeds this (default 0.5 mm)")
-    p.add_argument("--inlier", type=float, default=0.5, metavar="MM", help="RANSAC inlier distance (default 0.5 mm)")
+    p.add_argument("--inlier", type=finite_float(0, 100, "mm", lo_open=True), default=0.5, metavar="MM", help="RANSAC inlier distance (default 0.5 mm)")
     p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
     p.set_defaults(func=_laser_plane)
 
     p = steps.add_parser("motion", help="motion per encoder count from the plate at two or more counts")
     p.add_argument("images", nargs="+", metavar="IMAGE")
-    p.add_argument("--counts", nargs="+", type=float, required=True, metavar="N", help="encoder count of each image")
+    p.add_argument("--counts", nargs="+", type=finite_float(-2**53, 2**53, "counts"), required=True, metavar="N", help="encoder count of each image")
     common(p)
     p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")
     p.set_defaults(func=_motion)
@@ -71,7 +72,7 @@ def register(subparsers) -> None:
     p = steps.add_parser("belt", help="the belt plane (height 0): plate lying on the belt, or laser on the bare belt")
     p.add_argument("images", nargs="+", metavar="IMAGE")
     p.add_argument("--board", help=SPEC_HELP + " (plate method)")
-    p.add_argument("--thickness", type=float, default=0.0, metavar="MM", help="plate thickness (plate method)")
+    p.add_argument("--thickness", type=finite_float(0, 100, "mm"), default=0.0, metavar="MM", help="plate thickness (plate method)")
     p.add_argument("--laser", action="store_true",
                    help="images show the laser on the bare belt (needs laser_plane and motion_per_count)")
     p.add_argument("--camera", required=True, metavar="FILE", help="calibration file to start from")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from stripeline.proto.argtypes import finite_float
 from stripeline.proto.session import add_zenoh_args, endpoints_from_args, wait_until_stopped
 
 
@@ -12,14 +13,14 @@ def register(subparsers) -> None:
     sub = edge.add_subparsers(dest="edge_command", metavar="ACTION", required=True)
     run = sub.add_parser("run", help="run a station from its station.toml (examples/station.toml)")
     run.add_argument("--config", required=True, help="station.toml")
-    run.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    run.add_argument("--duration", type=finite_float(0, 1e9, "s", lo_open=True), default=None, help="stop after this many seconds (default: until Ctrl-C)")
     add_zenoh_args(run)
     run.set_defaults(func=run_edge)
 
     rec = subparsers.add_parser("record", help="save a live session as a scan recording (replay it with the same pipeline)")
     rec.add_argument("--config", required=True, help="station.toml whose camera and MCU to record")
     rec.add_argument("--out", required=True, help="recording directory to create")
-    rec.add_argument("--duration", type=float, default=10.0, help="seconds to record (default 10)")
+    rec.add_argument("--duration", type=finite_float(0, 86_400, "s", lo_open=True), default=10.0, help="seconds to record (default 10)")
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record)
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 from ..errors import RecordingError, StripelineError
 from ..recording import Recording
 
@@ -42,8 +44,8 @@ def register(subparsers) -> None:
     bl = bench_subparsers(subparsers).add_parser("laser", help="peak-extraction speed on frames already in memory")
     bl.add_argument("--frames", type=Path, required=True, help="a recording folder, or a folder of PNG frames")
     bl.add_argument("--json", action="store_true", help="print {\"profiles_per_s\", \"frame_shape\", ...} as JSON")
-    bl.add_argument("--seconds", type=float, default=2.0, help="how long to time (default 2 s)")
-    bl.add_argument("--max-frames", type=int, default=64, help="frames loaded into memory (default 64)")
+    bl.add_argument("--seconds", type=finite_float(0, 3600, "s", lo_open=True), default=2.0, help="how long to time (default 2 s)")
+    bl.add_argument("--max-frames", type=int_range(1, 100_000), default=64, help="frames loaded into memory (default 64)")
     bl.set_defaults(func=_bench)
 
 

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 from ..parts.classes import UNKNOWN
 from ..parts.recipe import Recipe
 from .dataset import TrainingError, check_labels, write_report
@@ -29,12 +31,12 @@ def register(subparsers) -> None:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--recordings", nargs="+", type=Path, metavar="DIR",
                         help="scan recordings labelled by DIR/labels.csv (id,class) or the renderer's truth.json")
-    source.add_argument("--synthetic", type=int, metavar="N",
+    source.add_argument("--synthetic", type=int_range(1, 100_000), metavar="N",
                         help="render N parts of the default classes (cylinders and boxes) and train on those")
     p.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="where to write the model")
     p.add_argument("--recipe", type=Path, help="recipe giving the classes and segmentation (default: the shipped one)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the rendered parts and of the held-out split")
-    p.add_argument("--held-out", type=float, default=0.25, metavar="FRACTION",
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0, help="seed of the rendered parts and of the held-out split")
+    p.add_argument("--held-out", type=finite_float(0, 1, lo_open=True, hi_open=True), default=0.25, metavar="FRACTION",
                    help="share of the parts kept out of training to score the model (default 0.25)")
     p.add_argument("--report", type=Path, metavar="FILE.json", help="also write the report as JSON")
     p.add_argument("--parts-cache", type=Path, metavar="FILE.npz",

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import time
 
+from stripeline.proto.argtypes import finite_float, int_range
 from stripeline.proto.cli import command_group
+from stripeline.proto.uart.constants import TRIGGER_MAX
 
 from .driver import McuLink
 from .events import FaultEvent, GateEdge, McuReset, TriggerPulse
@@ -34,14 +36,14 @@ def register(subparsers) -> None:
     sub.add_parser("status", help="print one status frame")
     m = sub.add_parser("motor", help="motor on (soft start to DUTY) or off")
     m.add_argument("state", choices=["on", "off"])
-    m.add_argument("--duty", type=int, default=255, help="PWM duty 0..255 (default 255)")
+    m.add_argument("--duty", type=int_range(0, 255), default=255, help="PWM duty 0..255 (default 255)")
     t = sub.add_parser("trigger", help="camera trigger every N encoder counts (0 = off)")
-    t.add_argument("n", type=int)
+    t.add_argument("n", type=int_range(0, TRIGGER_MAX, "counts"))
     r = sub.add_parser("reject", help="pulse the reject output at encoder count C")
-    r.add_argument("count", type=int)
+    r.add_argument("count", type=int_range(0, 2**62, "counts"))
     sub.add_parser("clear", help="clear latched faults")
     w = sub.add_parser("watch", help="print events (gate edges, triggers, faults) while heartbeating")
-    w.add_argument("--seconds", type=float, default=10.0)
+    w.add_argument("--seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=10.0)
     for action in sub.choices.values():
         action.set_defaults(func=run)
 

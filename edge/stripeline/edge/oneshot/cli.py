@@ -13,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 from ..errors import StripelineError
 
 # The chain of steps before a reconstruction, in the order a user runs them; the simulators add theirs.
@@ -197,8 +199,8 @@ def _colours_parser():
     p = step_parser("colours", "Select non-overlapping colours from trial images (paper's Table 1).")
     p.add_argument("trials", help="directory of images named r<R>_g<G>_b<B>[_anything].png")
     p.add_argument("--out", required=True, help="colour table to write")
-    p.add_argument("--count", type=int, help="how many colours (default: as many as fit, the paper's rule)")
-    p.add_argument("--points", type=int, default=15, help="sample points per image (paper: 15)")
+    p.add_argument("--count", type=int_range(1, 256), help="how many colours (default: as many as fit, the paper's rule)")
+    p.add_argument("--points", type=int_range(1, 10_000), default=15, help="sample points per image (paper: 15)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_colours)
     return p
@@ -209,10 +211,10 @@ def _pattern_parser():
     p.add_argument("--colours", required=True, help="colour table (stripeline oneshot colours)")
     p.add_argument("--out", required=True, help="pattern JSON to write")
     p.add_argument("--kind", choices=("paper", "debruijn"), default="paper")
-    p.add_argument("--count", type=int, help="stripes (paper: 66; De Bruijn: as many as fit)")
-    p.add_argument("--width", type=int, default=8, help="stripe width, projector pixels")
-    p.add_argument("--gap", type=int, default=7, help="gap between stripes, projector pixels")
-    p.add_argument("--window", type=int, default=3, help="De Bruijn window n")
+    p.add_argument("--count", type=int_range(1, 4096), help="stripes (paper: 66; De Bruijn: as many as fit)")
+    p.add_argument("--width", type=int_range(1, 1024, "px"), default=8, help="stripe width, projector pixels")
+    p.add_argument("--gap", type=int_range(0, 1024, "px"), default=7, help="gap between stripes, projector pixels")
+    p.add_argument("--window", type=int_range(1, 8), default=3, help="De Bruijn window n")
     p.add_argument("--projector", type=size_arg, default=(1024, 768))
     p.add_argument("--image", help="also write the projector image (PNG)")
     p.add_argument("--from-image", help="read the stripe sequence from an image of what was projected")
@@ -254,7 +256,7 @@ def _reconstruct_parser(steps: dict) -> argparse.ArgumentParser:
     p.add_argument("--pattern", required=True, help="pattern JSON, or an image of it (then --colours)")
     p.add_argument("--colours", help="colour table, when the pattern is given as an image")
     p.add_argument("--out", required=True, help="binary PLY to write")
-    p.add_argument("--z-range", type=float, nargs=2, default=(-100.0, 250.0), metavar=("ZMIN", "ZMAX"),
+    p.add_argument("--z-range", type=finite_float(-1e5, 1e5, "mm"), nargs=2, default=(-100.0, 250.0), metavar=("ZMIN", "ZMAX"),
                    help="working volume in world z, mm")
     p.add_argument("--paper-check", action="store_true",
                    help="check matches by camera II's colour alone, as the paper (no centre residual)")
