@@ -82,7 +82,7 @@ class ScriptedMcu:
 
 
 def config(**kw):
-    return StationConfig.from_dict({"station": "core1", "zenoh": {"token": "0123456789"},
+    return StationConfig.from_dict({"station": "core1", "zenoh": {"token": "0123456789abcdef"},
                                     "mcu": {"gate_to_laser": GATE_TO_LASER, "reject_offset": REJECT_OFFSET,
                                             "trigger_interval": 4}, "processing": kw})
 
@@ -220,8 +220,8 @@ def test_commands_drive_the_mcu_and_status_reports_them(tmp_path):
         assert daemon.controls.recipe({"recipe": "r.toml"}) == {"recipe": "r.toml"} and pipeline.recipes == ["r.toml"]
         assert set(daemon.controls.commands()) == {"start", "stop", "recipe"}
         status = daemon.status()
-        assert set(status) == {"running", "belt_speed_mm_s", "encoder", "queue", "counters", "faults", "camera",
-                               "camera_warnings", "mcu"}
+        assert set(status) - {"fault_log"} == {"running", "belt_speed_mm_s", "encoder", "queue", "counters",
+                                               "faults", "camera", "camera_warnings", "mcu"}
         assert DOCUMENTED_COUNTERS <= set(status["counters"])
         assert status["camera"] == {"source": "renderer", "hardware_triggered": True}
         assert status["mcu"] == {"kind": "scripted"}

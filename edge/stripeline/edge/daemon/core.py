@@ -9,8 +9,9 @@ import time
 from .capture import Capture
 from .config import StationConfig
 from .control import Controls
+from .faults import Faults
 from .finish import OnPart, PartFinisher, PartResult
-from .health import Belt, Counters, Faults
+from .health import Belt, Counters
 from .pairing import FrameCounts
 from .ports import Camera, Mcu, PartSink, Pipeline, Recorder, Store
 from .processing import Processor
@@ -27,6 +28,7 @@ class EdgeDaemon:
     Threads `edge-capture` and `edge-process`; `controls` (start, stop, recipe) run in the caller's."""
 
     STALL_S = 3.0   # a processing loop silent this long is hung (a slow first cut on a busy machine is not)
+    FAULT_LOG_EVERY_S = 30.0   # the faults' details (counts, times) go out on a change, else this often
 
     def __init__(self, config: StationConfig, source: Camera, pipeline: Pipeline, store: Store,
                  publisher: PartSink | None = None, mcu: Mcu | None = None, mm_per_count: float = 1.0,
@@ -48,6 +50,9 @@ class EdgeDaemon:
         self._stop = threading.Event()
         self._threads: dict[str, threading.Thread] = {}
         self.finished = threading.Event()      # the source ran out (a recording replayed to its end)
+        self.store = store
+        self._fault_log_sent = (-1, 0.0)       # (faults.version, monotonic time) of the last details sent
+        self._dropped_seen = 0
 
     # ---- lifecycle ----
 
@@ -123,11 +128,25 @@ class EdgeDaemon:
     # ---- status ----
 
     def status(self) -> dict:
-        """The status sample's daemon fields (proto/zenoh.md)."""
+        """The status sample's daemon fields (proto/zenoh.md). `faults` (the texts) is in every sample;
+        `fault_log` (each with its count and first/last time) only when the list changed, or every
+        FAULT_LOG_EVERY_S, so a repeating fault is not re-sent twice a second."""
         c = dataclasses.asdict(self.counters)
-        return {"running": self.running, "belt_speed_mm_s": round(self.belt.speed_mm_s, 2),
-                "encoder": self.belt.encoder, "queue": self.capture.frames.qsize(),
-                "counters": {k: (round(v, 2) if isinstance(v, float) else v) for k, v in c.items()}
-                | {"dropped_capture": c["dropped_capture"] + self.source.dropped},
-                "faults": list(self.faults), "camera": self.source.info, "camera_warnings": list(self.source.warnings),
-                "mcu": self.mcu.info() if self.mcu is not None else None}
+        dropped = c["dropped_capture"] + self.source.dropped
+        if dropped > self._dropped_seen:
+            self._dropped_seen = dropped
+            self.faults.add("frames dropped at capture: processing is behind the camera (counter dropped_capture); "
+                            "lower the frame rate or the load, or raise processing.queue_frames")
+        counters = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in c.items()}
+        counters |= {"dropped_capture": dropped, **self.finisher.tallies(), **self.processor.tallies(),
+                     **self.store.stats(), "faults_dropped": self.faults.dropped}
+        out = {"running": self.running, "belt_speed_mm_s": round(self.belt.speed_mm_s, 2),
+               "encoder": self.belt.encoder, "queue": self.capture.frames.qsize(), "counters": counters,
+               "faults": list(self.faults), "camera": self.source.info, "camera_warnings": list(self.source.warnings),
+               "mcu": self.mcu.info() if self.mcu is not None else None}
+        version, sent = self._fault_log_sent
+        now = time.monotonic()
+        if version != self.faults.version or now - sent >= self.FAULT_LOG_EVERY_S:
+            self._fault_log_sent = (self.faults.version, now)
+            out["fault_log"] = [f.as_dict() for f in self.faults.entries()]
+        return out

@@ -1,4 +1,4 @@
-"""Finishing a part: cut its window, complete its record, schedule its reject, store it, then publish it."""
+"""Finishing a part: cut its window, complete its record, schedule its reject, then store it and publish it."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from typing import Callable
 
 import numpy as np
 
-from .health import Belt, Counters, Faults
+from .faults import Faults
+from .health import Belt, Counters
 from .ports import Mcu, PartSink, Pipeline, Store
 from .tracker import PartWindow
 
@@ -28,8 +29,14 @@ OnPart = Callable[[PartResult], None]
 class PartFinisher:
     """`finish(window, closed_t_us)` measures every part the laser saw in the window. A failing part is
     rejected at its own centre plus `reject_offset` (several parts may share one gate window), unless that
-    count has passed (`rejects_late`, and a fault says what to change). `publisher`, `mcu`, `on_part` are
-    None when absent (no Zenoh in a test, no MCU in a replay); `results` keeps the newest `keep` results."""
+    count has passed (`rejects_late`, and a fault says what to change). The reject is scheduled before the
+    part is stored, so a full disk never delays a diverter; a part the store refuses is held in memory and
+    published anyway (`store_failures`, a fault), and `tick` writes it once there is room and applies the
+    store's retention. `publisher`, `mcu`, `on_part` are None when absent (no Zenoh in a test, no MCU in a
+    replay); `results` keeps the newest `keep` results."""
+
+    RETRY_EVERY_S = 1.0     # a refused part is written again this often
+    PRUNE_EVERY_S = 60.0    # the store's retention runs this often (a batch at a time)
 
     def __init__(self, pipeline: Pipeline, store: Store, publisher: PartSink | None, mcu: Mcu | None,
                  reject_offset: int, counters: Counters, faults: Faults, belt: Belt,
@@ -44,6 +51,24 @@ class PartFinisher:
         self.belt = belt
         self.on_part = on_part
         self.results: collections.deque[PartResult] = collections.deque(maxlen=keep)
+        self.store_failures = 0       # parts the store refused (held in memory, published anyway)
+        self._next_retry = 0.0
+        self._next_prune = 0.0
+
+    def tallies(self) -> dict:
+        """The finisher's counters for status (beside health.Counters)."""
+        return {"store_failures": self.store_failures}
+
+    def tick(self, now: float | None = None) -> None:
+        """From the processing loop: write held parts again, and run retention now and then."""
+        now = time.monotonic() if now is None else now
+        if now >= self._next_retry:
+            self._next_retry = now + self.RETRY_EVERY_S
+            if self.store.stats()["parts_held"]:
+                self.store.retry_held()
+        if now >= self._next_prune:
+            self._next_prune = now + self.PRUNE_EVERY_S
+            self.store.prune()
 
     def finish(self, window: PartWindow, closed_t_us: int | None) -> None:
         cuts = self.pipeline.cut(window.start, window.end)
@@ -59,29 +84,34 @@ class PartFinisher:
         measurements = dict(measurements)
         measurements.update(encoder_start=window.start, encoder_end=window.end,
                             gate_in=window.gate_in, gate_out=window.gate_out)
+        c = self.counters
         reject_at = None
         if measurements.get("decision") != "pass":
             centre = int(measurements.get("centre_count", window.centre))
             reject_at = centre + self.reject_offset
             measurements["reject_at"] = reject_at
-        stored = self.store.add(measurements, patch, hm_meta)      # stored before it is published
+            # decided and scheduled before storing: the diverter must not wait on (or fail with) the disk
+            if self.mcu is not None:
+                if self.belt.encoder >= reject_at:
+                    c.rejects_late += 1
+                    self.faults.add("a failing part's reject came too late (its count had already passed the "
+                                    "diverter); increase mcu.reject_offset or move the diverter downstream")
+                else:
+                    self.mcu.schedule_reject(reject_at)
+                    c.rejects_scheduled += 1
+        stored = self.store.add(measurements, patch, hm_meta)      # stored (or held) before it is published
+        if not stored.durable:
+            self.store_failures += 1
+            self.faults.add(f"part store: {self.store.problem}; parts are "
+                            f"held in memory, published, and written when there is room (free disk space)")
         if self.publisher is not None:
             self.publisher.notify()
         latency_ms = 0.0
         if closed_t_us is not None:
             latency_ms = (time.monotonic_ns() // 1000 - closed_t_us) / 1000.0
-        c = self.counters
         c.parts += 1
         c.last_latency_ms = latency_ms
         c.max_latency_ms = max(c.max_latency_ms, latency_ms)
-        if reject_at is not None and self.mcu is not None:
-            if self.belt.encoder >= reject_at:
-                c.rejects_late += 1
-                self.faults.add(f"reject for part {stored.part_id} too late (count {reject_at} already passed); "
-                                f"increase mcu.reject_offset or move the diverter downstream")
-            else:
-                self.mcu.schedule_reject(reject_at)
-                c.rejects_scheduled += 1
         result = PartResult(window, stored.record, latency_ms, reject_at)
         self.results.append(result)
         if self.on_part is not None:

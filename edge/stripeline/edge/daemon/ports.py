@@ -72,8 +72,20 @@ class Pipeline(Protocol):
 class Store(Protocol):
     """The durable part log (stripeline.edge.store.PartStore): a part is stored before it is published."""
 
+    problem: str | None         # why the newest part could not be written (None: it was)
+
     def add(self, measurements: dict, heightmap: np.ndarray | None = None,
-            hm_meta: dict | None = None) -> StoredPart: ...
+            hm_meta: dict | None = None) -> StoredPart:
+        """Store a part; one the disk refuses comes back with durable False (held, published anyway)."""
+
+    def retry_held(self) -> int:
+        """Write held parts while the disk takes them; returns how many are still held."""
+
+    def prune(self) -> int:
+        """Apply retention; returns how many parts were deleted."""
+
+    def stats(self) -> dict:
+        """Counts for status: store_bytes, parts_held, store_failures, parts_lost, parts_pruned."""
 
 
 @runtime_checkable

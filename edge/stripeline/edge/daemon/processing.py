@@ -11,7 +11,8 @@ import time
 from ..camera.base import Frame
 from ..errors import StripelineError
 from .finish import PartFinisher
-from .health import Counters, Faults
+from .faults import Faults
+from .health import Counters
 from .pairing import FrameCounts
 from .ports import PartSink, Pipeline, Recorder
 from .windows import PartWindows
@@ -27,6 +28,7 @@ class Processor:
     # the MCU's trigger report trails the image by a few ms over serial, more when a line error makes the
     # link ask again (retries take up to ~1.5 s): a frame waits this long for its count before it is dropped
     PAIRING_WAIT_S = 2.0
+    MAX_WAITING = 256      # frames waiting for a count at most (images are large): older ones are dropped
     PROFILE_EVERY = 8      # frames per live profile published (the dashboard needs no more)
     FORGET_EVERY = 64      # frames between freeing the profiles no window needs
 
@@ -43,6 +45,12 @@ class Processor:
         self.publisher = publisher
         self.recorder = recorder
         self.beat = time.monotonic()
+        self.unpaired_overflow = 0     # frames dropped because too many waited for their count
+        self.unpaired = 0              # frames dropped because their count never came
+
+    def tallies(self) -> dict:
+        """The processor's counters for status (beside health.Counters)."""
+        return {"frames_unpaired_overflow": self.unpaired_overflow, "frames_unpaired": self.unpaired}
 
     def run(self, stop: threading.Event) -> None:
         # frames whose count is not known yet, oldest first; bounded by PAIRING_WAIT_S of frames
@@ -57,9 +65,16 @@ class Processor:
                 self._pair(waiting, final=True)
                 break
             if frame is not False:
+                if len(waiting) >= self.MAX_WAITING:
+                    waiting.popleft()
+                    self.unpaired_overflow += 1
+                    self.counters.dropped_processing += 1
+                    self.faults.add("frames dropped: no encoder count came for them in time (too many waiting); "
+                                    "check the MCU link and the camera trigger wiring")
                 waiting.append((frame, time.monotonic()))
             try:
                 self._pair(waiting)
+                self.finisher.tick()
             except Exception as exc:  # a bug on one frame or part must not stop the station silently
                 if self.faults.add(f"processing error: {exc!r}"):   # the traceback once per distinct error
                     log.exception("processing failed")
@@ -79,6 +94,9 @@ class Processor:
             waiting.popleft()
             if encoder is None:
                 self.counters.dropped_processing += 1
+                self.unpaired += 1
+                self.faults.add("frames dropped: no encoder count came for them in time; check the MCU link "
+                                "and the camera trigger wiring")
                 continue
             self._process(frame, encoder)
 
