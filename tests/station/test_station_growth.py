@@ -121,6 +121,7 @@ def test_the_memory_hold_is_bounded_and_its_overflow_counted(tmp_path, monkeypat
         assert s["parts_held"] == 4 and s["parts_lost"] == 6
         # the delivered ones went first: the undelivered newest are what is left
         assert [p.seq for p in store.pending()] == [7, 8, 9, 10]
+    assert store.counts["parts_lost"] == 10     # closing with the disk still full: the held ones are said lost
 
 
 def test_a_store_over_its_budget_refuses_before_writing(tmp_path):
@@ -169,6 +170,9 @@ def test_a_failing_part_is_diverted_even_when_the_disk_is_full(tmp_path, monkeyp
     text = " ".join(faults)
     assert "part store" in text and "disk is full" in text
     assert finisher.tallies()["store_failures"] == 8
+    store.limits = type(store.limits)(hold_parts=4)
+    finisher.finish(PartWindow(900, 950, 900, 950), None)
+    assert store.stats()["parts_lost"] >= 1 and any("parts lost" in f for f in faults)
     store.close()
 
 
@@ -204,6 +208,9 @@ def test_faults_count_repeats_with_first_and_last_time_and_stay_bounded():
         faults.add(f"reject for part {i} too late", now=20.0 + i)
     assert len(list(faults)) == 8 and faults.dropped == 10_000 + 1 - 8
     assert faults.add("x" * 100_000) and max(len(t) for t in faults) <= Faults.MAX_TEXT
+    version = faults.version
+    assert faults.resolve("x" * 100_000) and not faults.resolve("never raised")
+    assert faults.version == version + 1 and faults.cleared == 1 and faults.raised == 10_002
 
 
 def test_status_resends_the_fault_details_only_when_they_change(tmp_path):

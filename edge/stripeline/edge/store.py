@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import os
 import secrets
 import shutil
@@ -17,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import StripelineError
+
+log = logging.getLogger(__name__)
 
 
 class StoreError(StripelineError):
@@ -184,7 +187,7 @@ class PartStore:
     def _hold(self, part: StoredPart) -> None:
         """Keep a part the disk refused; when the hold is full the oldest delivered one goes first (it reached
         the plant), else the oldest: counted as lost (the finisher raises it as a fault)."""
-        if len(self._held) >= self.limits.hold_parts:
+        while len(self._held) >= self.limits.hold_parts:
             victim = next((s for s, p in self._held.items() if p.delivered is not None), None)
             self._held.pop(victim if victim is not None else next(iter(self._held)))
             self.counts["parts_lost"] += 1
@@ -320,6 +323,12 @@ class PartStore:
         return out
 
     def close(self) -> None:
+        """Close the file; parts still held in memory are written if the disk takes them now, else said lost."""
+        left = self.retry_held()
+        if left:
+            self.counts["parts_lost"] += left
+            log.error("%s: %d parts the disk refused (%s) are lost with this close: they were published, "
+                      "not stored", self.path, left, self.problem)
         with self._lock:
             self._db.close()
 

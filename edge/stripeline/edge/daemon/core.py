@@ -119,6 +119,10 @@ class EdgeDaemon:
     def on_fault(self, text: str) -> None:
         self.faults.add(text)
 
+    def on_fault_cleared(self, text: str) -> None:
+        """A condition the MCU side raised has ended (the MCU answers again): its fault leaves the list."""
+        self.faults.resolve(text)
+
     def healthy(self) -> bool:
         """The processing thread is alive and went round its loop within STALL_S (the heartbeat to the MCU
         depends on it: a hung daemon must stop the belt)."""

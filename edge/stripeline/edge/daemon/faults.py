@@ -34,6 +34,8 @@ class Faults:
         self._lock = threading.Lock()
         self.version = 0
         self.dropped = 0          # distinct faults pushed out by newer ones
+        self.raised = 0           # distinct faults noted (a repeat of a listed one is counted on it instead)
+        self.cleared = 0          # faults resolved because their condition ended
 
     def add(self, text: str, now: float | None = None) -> bool:
         """Note a fault; True if it is not already listed (the caller may log it once)."""
@@ -51,6 +53,19 @@ class Faults:
                 self.dropped += 1
             self._faults[text] = Fault(text, 1, now, now)
             self.version += 1
+            self.raised += 1
+            return True
+
+    def resolve(self, text: str) -> bool:
+        """The condition of fault `text` has ended: it leaves the list. True if it was listed."""
+        text = str(text)
+        if len(text) > self.MAX_TEXT:
+            text = text[:self.MAX_TEXT - 3] + "..."
+        with self._lock:
+            if self._faults.pop(text, None) is None:
+                return False
+            self.version += 1
+            self.cleared += 1
             return True
 
     def clear(self) -> None:

@@ -53,6 +53,7 @@ class PartFinisher:
         self.results: collections.deque[PartResult] = collections.deque(maxlen=keep)
         self.store_failures = 0       # parts the store refused (held in memory, published anyway)
         self._next_retry = 0.0
+        self._lost_seen = 0
         self._next_prune = 0.0
 
     def tallies(self) -> dict:
@@ -104,6 +105,11 @@ class PartFinisher:
             self.store_failures += 1
             self.faults.add(f"part store: {self.store.problem}; parts are "
                             f"held in memory, published, and written when there is room (free disk space)")
+            lost = self.store.stats()["parts_lost"]
+            if lost > self._lost_seen:
+                self._lost_seen = lost
+                self.faults.add("part store: parts lost: the disk refused them and the memory hold "
+                                "(store.hold_parts) was full (counter parts_lost); free disk space now")
         if self.publisher is not None:
             self.publisher.notify()
         latency_ms = 0.0

@@ -116,6 +116,9 @@ class McuEvents(Protocol):
 
     def on_fault(self, text: str) -> None: ...
 
+    def on_fault_cleared(self, text: str) -> None:
+        """A fault raised with this text has ended (the MCU answers again)."""
+
     def healthy(self) -> bool:
         """The processing thread is turning: the heartbeat to the MCU may be sent."""
 
