@@ -30,9 +30,10 @@ import numpy as np
 from .scene import EnvelopeScene
 
 SUB_SHEETS = np.linspace(-2.0, 2.0, 9)  # sheet offsets in units of its sigma
-RAYS_PER_SHEET = 1800
+RAYS_PER_SHEET = 1100
 X_REACH_MM = 96.0  # the fan covers |x| <= this at the belt (the view is about +-79 mm)
 EPS = 1e-7
+NOISE_BANK, NOISE_PAD = 4, 97  # read noise: frames of noise drawn per scan, random window offsets into them
 
 
 # ---- convex solids ---------------------------------------------------------------------------
@@ -133,14 +134,9 @@ def part_solid(part) -> Solid:
     if part.kind in ("dome", "cap"):
         rho, zc = part.sphere()
         s.balls.append((np.array([part.x_mm, part.y_mm, zc]), rho))
-    x0, x1, y0, y1 = part.bounds()
-    half_diagonal = 0.5 * math.hypot(x1 - x0, y1 - y0)
-    if part.kind in ("cylinder", "box", "wedge"):
-        zmax = part.height_mm + float(np.hypot(*part.gradient())) * half_diagonal
-    else:
-        zmax = part.height_mm + part.cap_mm
-    s.centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, zmax / 2])
-    s.radius = 0.5 * math.sqrt((x1 - x0) ** 2 + (y1 - y0) ** 2 + zmax ** 2) + 1.0
+    lo, hi = _part_box(part)
+    s.centre = (lo + hi) / 2
+    s.radius = 0.5 * float(np.linalg.norm(hi - lo)) + 1.0
     return s
 
 
@@ -262,54 +258,60 @@ class EnvelopeScan:
 
 
 class Renderer:
-    """Renders the frames of one scene (the rig, the solids and the splat kernel are set up once)."""
+    """Renders the frames of one scene (the rig, the solids, the fan and the empty belt's stripe are set up once).
+
+    The belt is a plane moving in itself, so its lit line is the same in every frame: its image is made once,
+    and per frame only the rays that pass near a part (on the way from the generator, or from their belt
+    spot to the camera) are traced again; their belt light is taken out and what they really light put in.
+    """
 
     def __init__(self, scene: EnvelopeScene) -> None:
         self.scene = scene
         self.rig = Rig.of(scene)
         self.solids = [part_solid(p) for p in scene.parts]
+        self.boxes = [_part_box(p) for p in scene.parts]
         w, h = scene.image_size
         self.size = (h, w)
         # the fan: rays to evenly spaced points on the sheet's foot (a Powell lens spreads power evenly)
-        foot = np.column_stack([np.linspace(-X_REACH_MM, X_REACH_MM, RAYS_PER_SHEET), np.zeros(RAYS_PER_SHEET), np.zeros(RAYS_PER_SHEET)])
+        n = RAYS_PER_SHEET
+        foot = np.column_stack([np.linspace(-X_REACH_MM, X_REACH_MM, n), np.zeros(n), np.zeros(n)])
         d = foot - self.rig.source
         self.dirs = d / np.linalg.norm(d, axis=1, keepdims=True)
         offsets = SUB_SHEETS * scene.sheet_sigma_mm
         weights = np.exp(-0.5 * SUB_SHEETS ** 2)
         self.sheet_weights = weights / weights.sum()
-        self.origins = [self.rig.source + o * self.rig.sheet_normal for o in offsets]
-        self.power = 1.0
-        self.power = scene.laser_dn / max(self._belt_peak(), 1e-9)
+        self.origins = np.array([self.rig.source + o * self.rig.sheet_normal for o in offsets])  # (K, 3), world
+        # every sub-sheet's rays on the empty belt (world frame), their splat entries at unit power
+        t_belt = -self.origins[:, None, 2] / self.dirs[None, :, 2]
+        self.belt_hits = self.origins[:, None, :] + t_belt[..., None] * self.dirs[None]  # (K, N, 3)
+        pixels = self.rig.project(self.belt_hits.reshape(-1, 3))
+        unit = np.repeat(self.sheet_weights, n)
+        idx, wts = self._entries(pixels, unit)
+        self.belt_idx = idx.reshape(len(offsets), n, -1)
+        self.belt_wts = wts.reshape(len(offsets), n, -1)
+        unit_image = np.bincount(idx.ravel(), wts.ravel(), minlength=h * w).reshape(h, w)
+        cols = unit_image[:, w // 3: 2 * w // 3].max(axis=0)
+        self.power = scene.laser_dn / max(float(np.median(cols)), 1e-12)
+        self.belt_image = (unit_image * (self.power * scene.belt_albedo)).astype(np.float32)
+        self.centre_hits = self.belt_hits[len(offsets) // 2]
+        self.margin = 3.0 * scene.sheet_sigma_mm / math.cos(math.radians(scene.sheet_deg)) + 1.0
 
-    def _belt_peak(self) -> float:
-        """Peak of the stripe on an empty belt of albedo 1 at unit power (sets the laser's power)."""
-        saved, self.solids = self.solids, []
-        img = self.stripe(0.0, belt_albedo=1.0)
-        self.solids = saved
-        w = self.size[1]
-        cols = img[:, w // 3: 2 * w // 3].max(axis=0)
-        return float(np.median(cols))
-
-    def trace(self, o: np.ndarray, d: np.ndarray, skip: np.ndarray | None = None):
-        """First hit of rays (origins (N,3) or (3,), directions (N,3)) in the part frame: t, surface index (-1 belt, -2 none), normal."""
+    def trace(self, o: np.ndarray, d: np.ndarray):
+        """First hit of rays (origins (N, 3), directions (N, 3)) in the part frame: t, surface (-1 belt, -2 none), normal."""
         n = len(d)
-        oz = o[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_best = np.where(d[:, 2] < 0, -oz / d[:, 2], np.inf)
+            t_best = np.where(d[:, 2] < 0, -o[:, 2] / d[:, 2], np.inf)
         surf = np.where(np.isfinite(t_best), -1, -2)
         normal = np.tile([0.0, 0.0, 1.0], (n, 1))
         for i, solid in enumerate(self.solids):
-            # skip rays that miss the bounding sphere
+            # only rays passing the bounding sphere
             oc = solid.centre - o
-            along = np.einsum("ij,ij->i", np.broadcast_to(oc, d.shape), d)
-            dist2 = np.einsum("ij,ij->i", np.broadcast_to(oc, d.shape), np.broadcast_to(oc, d.shape)) - along ** 2
+            along = np.einsum("ij,ij->i", oc, d)
+            dist2 = np.einsum("ij,ij->i", oc, oc) - along ** 2
             near = np.flatnonzero((dist2 <= solid.radius ** 2) & (along > -solid.radius))
-            if skip is not None:
-                near = near[skip[near] != i]
             if len(near) == 0:
                 continue
-            oo = o if o.ndim == 1 else o[near]
-            t_in, t_out, nrm = solid.interval(oo, d[near], normals=True)
+            t_in, t_out, nrm = solid.interval(o[near], d[near], normals=True)
             hit = (t_in <= t_out) & (t_in > EPS) & (t_in < t_best[near])
             idx = near[hit]
             t_best[idx] = t_in[hit]
@@ -321,12 +323,12 @@ class Renderer:
         """Whether the segment from each part-frame point to the camera centre is free of every solid."""
         free = np.ones(len(points), dtype=bool)
         seg = camera - points
+        length2 = np.einsum("ij,ij->i", seg, seg)
         for solid in self.solids:
             oc = solid.centre - points
-            length2 = np.einsum("ij,ij->i", seg, seg)
             along = np.einsum("ij,ij->i", oc, seg) / length2
-            closest = points + np.clip(along, 0, 1)[:, None] * seg
-            near = np.flatnonzero(np.einsum("ij,ij->i", closest - solid.centre, closest - solid.centre) <= solid.radius ** 2)
+            closest = points + np.clip(along, 0, 1)[:, None] * seg - solid.centre
+            near = np.flatnonzero(np.einsum("ij,ij->i", closest, closest) <= solid.radius ** 2)
             if len(near) == 0:
                 continue
             t_in, t_out = solid.interval(points[near], seg[near])
@@ -334,58 +336,111 @@ class Renderer:
             free[near[blocked]] = False
         return free
 
-    def stripe(self, travel: float, belt_albedo: float | None = None) -> np.ndarray:
-        """The laser's image (float32 HxW, DN before noise) with the belt at `travel` mm."""
+    def candidates(self, travel: float) -> np.ndarray:
+        """Fan rays (indices) whose light or view path passes near a part at this travel."""
+        near = np.zeros(len(self.dirs), dtype=bool)
+        source = self.rig.source
+        camera = self.rig.centre
+        for lo, hi in self.boxes:
+            lo = lo - np.array([self.margin, travel + self.margin, self.margin])
+            hi = hi + np.array([self.margin, -travel + self.margin, self.margin])
+            near |= _segments_meet_box(np.broadcast_to(source, self.centre_hits.shape), self.centre_hits, lo, hi)
+            near |= _segments_meet_box(self.centre_hits, np.broadcast_to(camera, self.centre_hits.shape), lo, hi)
+        return np.flatnonzero(near)
+
+    def stripe(self, travel: float) -> np.ndarray:
+        """The laser's image (float32 HxW, DN before speckle and noise) with the belt at `travel` mm."""
         scene = self.scene
-        belt_albedo = scene.belt_albedo if belt_albedo is None else belt_albedo
+        h, w = self.size
+        rays = self.candidates(travel)
+        if len(rays) == 0:
+            return self.belt_image.copy()
+        k_count = len(self.origins)
         shift = np.array([0.0, travel, 0.0])  # world -> part frame
-        pts, power = [], []
-        albedo = np.array([s.albedo for s in self.solids] + [belt_albedo])  # index -1: the belt
+        o = np.repeat(self.origins + shift, len(rays), axis=0)
+        d = np.tile(self.dirs[rays], (k_count, 1))
+        weight = np.repeat(self.sheet_weights, len(rays)) * self.power
+        albedo = np.array([s.albedo for s in self.solids] + [scene.belt_albedo])  # index -1: the belt
         specular = np.array([s.specular for s in self.solids] + [0.0])
-        for origin, weight in zip(self.origins, self.sheet_weights):
-            o = origin + shift
-            t, surf, normal = self.trace(o, self.dirs)
-            ok = surf > -2
-            hit = o + t[ok, None] * self.dirs[ok]
-            s_ok = surf[ok]
-            pts.append(hit)
-            power.append(np.full(len(hit), weight * self.power) * albedo[s_ok])
-            mirror = specular[s_ok] > 0
-            if mirror.any():
-                d_in = self.dirs[ok][mirror]
-                n_in = normal[ok][mirror]
-                refl = d_in - 2 * np.einsum("ij,ij->i", d_in, n_in)[:, None] * n_in
-                start = hit[mirror] + 1e-6 * n_in
-                t2, surf2, _ = self.trace(start, refl)
-                ok2 = surf2 > -2
-                pts.append(start[ok2] + t2[ok2, None] * refl[ok2])
-                power.append(weight * self.power * specular[s_ok][mirror][ok2] * albedo[surf2[ok2]])
+        t, surf, normal = self.trace(o, d)
+        ok = surf > -2
+        hit = o[ok] + t[ok, None] * d[ok]
+        s_ok = surf[ok]
+        pts, power = [hit], [weight[ok] * albedo[s_ok]]
+        mirror = specular[s_ok] > 0
+        if mirror.any():
+            d_in, n_in = d[ok][mirror], normal[ok][mirror]
+            refl = d_in - 2 * np.einsum("ij,ij->i", d_in, n_in)[:, None] * n_in
+            start = hit[mirror] + 1e-6 * n_in
+            t2, surf2, _ = self.trace(start, refl)
+            ok2 = surf2 > -2
+            pts.append(start[ok2] + t2[ok2, None] * refl[ok2])
+            power.append(weight[ok][mirror][ok2] * specular[s_ok][mirror][ok2] * albedo[surf2[ok2]])
         pts = np.vstack(pts)
         power = np.concatenate(power)
-        camera = self.rig.centre + shift
-        seen = self.visible(pts, camera)
-        pts, power = pts[seen], power[seen]
-        pixels = self.rig.project(pts - shift)
-        return self._splat(pixels, power)
+        seen = self.visible(pts, self.rig.centre + shift)
+        idx, wts = self._entries(self.rig.project(pts[seen] - shift), power[seen])
+        # take out these rays' light on the empty belt, put in what they light now
+        old_idx = self.belt_idx[:, rays].ravel()
+        old_wts = self.belt_wts[:, rays].ravel() * (-self.power * scene.belt_albedo)
+        all_idx = np.concatenate([old_idx, idx.ravel()])
+        lo, hi = int(all_idx.min()), int(all_idx.max())
+        delta = np.bincount(all_idx - lo, np.concatenate([old_wts, wts.ravel()]), minlength=hi - lo + 1)
+        img = self.belt_image.copy()
+        window = img.ravel()[lo:hi + 1]  # a view: only the rows touched change
+        window += delta.astype(np.float32)
+        np.maximum(window, 0.0, out=window)  # rounding of the take-out
+        return img
 
-    def _splat(self, pixels: np.ndarray, power: np.ndarray) -> np.ndarray:
+    def _entries(self, pixels: np.ndarray, power: np.ndarray):
+        """Splat entries (flat pixel index, weight), 16 per point: 2 columns (linear) x 8 rows (Gaussian lens blur)."""
         h, w = self.size
         u, v = pixels[:, 0], pixels[:, 1]
-        ok = (u >= 0) & (u < w - 1) & (v >= -4) & (v < h + 4)
-        u, v, power = u[ok], v[ok], power[ok]
+        ok = (u >= 0) & (u < w - 1) & (v >= -4) & (v < h + 4) & np.isfinite(u) & np.isfinite(v)
+        u, v = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
         u0 = np.floor(u).astype(np.int64)
         fu = u - u0
         v0 = np.floor(v).astype(np.int64)
         sigma = self.scene.psf_px
         rows = v0[:, None] + np.arange(-3, 5)[None, :]
         g = np.exp(-0.5 * ((rows - v[:, None]) / sigma) ** 2) / (math.sqrt(2 * math.pi) * sigma)
-        in_rows = (rows >= 0) & (rows < h)
-        idx, wts = [], []
-        for col, share in ((u0, 1.0 - fu), (u0 + 1, fu)):
-            idx.append((rows * w + col[:, None])[in_rows])
-            wts.append((g * (power * share)[:, None])[in_rows])
-        img = np.bincount(np.concatenate(idx), np.concatenate(wts), minlength=h * w)
-        return img.reshape(h, w).astype(np.float32)
+        g = np.where((rows >= 0) & (rows < h) & ok[:, None], g, 0.0)
+        rows = np.clip(rows, 0, h - 1)
+        p = power[:, None]
+        idx = np.concatenate([rows * w + u0[:, None], rows * w + u0[:, None] + 1], axis=1)
+        wts = np.concatenate([g * (p * (1.0 - fu)[:, None]), g * (p * fu[:, None])], axis=1)
+        return idx, wts
+
+
+def _part_box(part) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned box (lo, hi) round a part in the part frame."""
+    x0, x1, y0, y1 = part.bounds()
+    half_diagonal = 0.5 * math.hypot(x1 - x0, y1 - y0)
+    if part.planar:
+        zmax = part.height_mm + float(np.hypot(*part.gradient())) * half_diagonal
+    else:
+        zmax = part.height_mm + part.cap_mm
+    return np.array([x0, y0, 0.0]), np.array([x1, y1, zmax])
+
+
+def _segments_meet_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether segments a-b (N, 3) pass through the axis-aligned box [lo, hi] (slab test)."""
+    d = b - a
+    t0 = np.zeros(len(a))
+    t1 = np.ones(len(a))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(3):
+            inv = 1.0 / d[:, axis]
+            ta = (lo[axis] - a[:, axis]) * inv
+            tb = (hi[axis] - a[:, axis]) * inv
+            near = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
+            far = np.where(np.isnan(tb), np.inf, np.maximum(ta, tb))
+            flat = d[:, axis] == 0
+            outside = flat & ((a[:, axis] < lo[axis]) | (a[:, axis] > hi[axis]))
+            t0 = np.maximum(t0, np.where(flat, -np.inf, near))
+            t1 = np.minimum(t1, np.where(flat, np.inf, far))
+            t1 = np.where(outside, -np.inf, t1)
+    return t0 <= t1
 
 
 def render_scan(scene: EnvelopeScene) -> EnvelopeScan:
@@ -399,15 +454,22 @@ def render_scan(scene: EnvelopeScene) -> EnvelopeScan:
     background = scene.ambient_dn * (1.0 - 0.25 * r2) + rng.normal(0.0, scene.fpn_dn, w).astype(np.float32)[None, :]
     background = background.astype(np.float32)
     k = 1.0 / max(scene.speckle, 1e-3) ** 2  # gamma shape for the speckle contrast
+    # Read noise: windows at random offsets into a few frames of fresh Gaussian noise (drawing 360k
+    # normals per frame would cost more than the rendering; a pixel's noise still differs frame to frame).
+    pad = NOISE_PAD
+    bank = rng.standard_normal((NOISE_BANK, h + pad, w + pad), dtype=np.float32) * np.float32(scene.noise_dn)
     frames, records = [], []
     for ti, si in zip(t, travel):
         img = renderer.stripe(float(si))
-        lit = img > 0.02
-        if lit.any():
-            img[lit] *= rng.gamma(k, 1.0 / k, int(lit.sum())).astype(np.float32)
+        lit = np.flatnonzero(img.ravel() > 0.02)
+        if len(lit):
+            img.ravel()[lit] *= rng.gamma(k, 1.0 / k, len(lit)).astype(np.float32)
         img += background
-        img += rng.standard_normal((h, w), dtype=np.float32) * np.float32(scene.noise_dn)
-        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        b, oy, ox = int(rng.integers(NOISE_BANK)), int(rng.integers(pad)), int(rng.integers(pad))
+        img += bank[b, oy:oy + h, ox:ox + w]
+        img += np.float32(0.5)  # round to nearest on the cast
+        np.clip(img, 0.0, 255.0, out=img)
+        frames.append(img.astype(np.uint8))
         records.append((int(round(ti * 1e6)), int(math.floor(si / scene.mm_per_count))))
     truth = scene.truth()
     truth.update({

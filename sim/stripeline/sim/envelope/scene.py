@@ -23,8 +23,11 @@ entry and exit are exact (render.py) and the true measurements are closed-form:
 
 from __future__ import annotations
 
+import functools
 import math
+import tomllib
 from dataclasses import asdict, dataclass, field
+from importlib import resources
 
 import numpy as np
 
@@ -34,15 +37,18 @@ KINDS = ("cylinder", "box", "wedge", "dome", "cap")
 PLANAR = ("cylinder", "box", "wedge")
 
 
+@functools.lru_cache(maxsize=1)
 def class_borders() -> tuple[list[float], list[tuple[str, float, float]]]:
-    """The default recipe's classes by top_range_mm: (sorted borders, [(name, min, max)])."""
-    from stripeline.edge.parts.recipe import Recipe  # the recipe file is the one home of the borders
+    """The default recipe's classes by top_range_mm: (sorted borders, [(name, min, max)]).
 
+    Read from the recipe file itself (its one home), not through the pipeline's recipe code.
+    """
+    text = (resources.files("stripeline.edge.parts") / "default_recipe.toml").read_text()
     classes = []
-    for rule in Recipe.default().classes:
-        bound = rule.bounds.get("top_range_mm")
-        if bound is not None:
-            classes.append((rule.name, bound.minimum, bound.maximum))
+    for rule in tomllib.loads(text).get("class", []):
+        bound = rule.get("top_range_mm")
+        if isinstance(bound, dict):
+            classes.append((str(rule["name"]), float(bound.get("min", -math.inf)), float(bound.get("max", math.inf))))
     borders = sorted({b for _, lo, hi in classes for b in (lo, hi) if math.isfinite(b)})
     return borders, classes
 
