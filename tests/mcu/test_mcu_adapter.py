@@ -44,4 +44,5 @@ def test_what_is_held_is_bounded_and_the_overflow_counted():
     d = RecordingDaemon()
     events.attach(d)
     assert events.held_dropped == 3
-    assert len(d.calls) == DaemonEvents.HELD_MAX and d.calls[0] == ("trigger", 4, 30)
+    assert d.calls[0][0] == "fault" and "3 MCU events were dropped" in d.calls[0][1]   # said, not silent
+    assert len(d.calls) == DaemonEvents.HELD_MAX + 1 and d.calls[1] == ("trigger", 4, 30)

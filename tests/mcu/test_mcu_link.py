@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from stripeline.edge.link import GateEdge, LostEvent, McuLink, McuTimeout, NoBoardError, WrongFirmwareError
+from stripeline.edge.link import GateEdge, LinkFault, LostEvent, McuLink, McuTimeout, NoBoardError, WrongFirmwareError
 from stripeline.edge.link.events import EventQueue
 from stripeline.proto import uart as P
 
@@ -171,9 +171,12 @@ def test_a_subscribers_exception_does_not_stop_the_link():
         assert link.status().event_head == 1      # the reader still answers commands
 
 
-def test_the_links_own_queue_keeps_the_newest_and_counts_the_rest():
+def test_the_links_own_queue_keeps_the_newest_counts_the_rest_and_says_so():
     q = EventQueue(maxsize=3)
     for i in range(5):
         q(LostEvent("event", i))
-    assert [q.get().seq for _ in range(3)] == [2, 3, 4]
-    assert q.dropped == 2
+    got = [q.get() for _ in range(4)]
+    assert isinstance(got[0], LinkFault) and got[0].key == "overflow"   # its reader learns events are missing
+    assert "2 events dropped" in got[0].text
+    assert [e.seq for e in got[1:]] == [2, 3, 4]
+    assert q.dropped == 2 and q.empty()

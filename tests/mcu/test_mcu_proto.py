@@ -90,17 +90,21 @@ def test_decoder_resynchronises_after_garbage_and_loses_nothing_else():
 
 
 def test_resequencer_delivers_in_order_and_reports_gaps():
-    r = Resequencer(256)
+    r = Resequencer(256, reach=4, ahead_max=16)
     r.reset(254)
-    assert r.push(254, "a") == (["a"], [])
-    ready, missing = r.push(1, "d")                 # 255 and 0 lost, across the wrap
-    assert ready == [] and missing == [255, 0]
-    assert r.push(0, "c") == ([], [])
-    assert r.push(255, "b") == (["b", "c", "d"], [])
-    assert r.push(255, "b") == ([], [])             # a late duplicate is dropped
-    ready, missing = r.push(4, "g")
+    assert r.push(254, "a") == (["a"], [], [], False)
+    ready, missing, skipped, refused = r.push(1, "d")   # 255 and 0 lost, across the wrap
+    assert ready == [] and missing == [255, 0] and not skipped and not refused
+    assert r.push(0, "c") == ([], [], [], False)
+    assert r.push(255, "b") == (["b", "c", "d"], [], [], False)
+    assert r.push(255, "b") == ([], [], [], False)       # a late duplicate is dropped (and counted)
+    assert r.duplicates == 1
+    ready, missing, _, _ = r.push(4, "g")
     assert missing == [2, 3]
-    assert r.give_up(2) == [] and r.push(3, "f") == (["f", "g"], [])
+    assert r.give_up(2) == ([], True) and r.push(3, "f") == (["f", "g"], [], [], False)
+    assert r.push(5 + 17, "far") == ([], [], [], True) and r.refused == 1   # beyond ahead_max: refused
+    ready, missing, skipped, _ = r.push(5 + 10, "x")      # a gap longer than the reach: the older part skipped
+    assert skipped == [5, 6, 7, 8, 9, 10] and missing == [11, 12, 13, 14] and ready == []
 
 
 def test_plant_encoder_and_gates_follow_belt_travel():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 from dataclasses import dataclass
 
 
@@ -53,18 +54,23 @@ class Faults:
 
 
 class Belt:
-    """The belt's speed over the last second and its newest encoder count, from the MCU's counts."""
+    """The belt's speed over the last second and its newest encoder count, from the MCU's counts. With no
+    count noted for STALE_S (wall time) the speed is unknown and shown as 0: a silent MCU must not leave
+    the last speed on the dashboard."""
 
     WINDOW_S = 1.0
+    STALE_S = 2.0
 
     def __init__(self, mm_per_count: float) -> None:
         self.mm_per_count = mm_per_count
         self._points: collections.deque[tuple[float, int]] = collections.deque(maxlen=64)   # (t_s, count)
         self._encoder = 0
+        self._noted = 0.0              # monotonic s of the newest note
         self._lock = threading.Lock()
 
     def note(self, t_s: float, count: int) -> None:
         with self._lock:
+            self._noted = time.monotonic()
             if not self._points or t_s > self._points[-1][0]:
                 self._points.append((t_s, int(count)))
             self._encoder = max(self._encoder, int(count))
@@ -78,6 +84,6 @@ class Belt:
     def speed_mm_s(self) -> float:
         with self._lock:
             pts = [p for p in self._points if p[0] >= self._points[-1][0] - self.WINDOW_S] if self._points else []
-        if len(pts) < 2 or pts[-1][0] <= pts[0][0]:
+        if len(pts) < 2 or pts[-1][0] <= pts[0][0] or time.monotonic() - self._noted > self.STALE_S:
             return 0.0
         return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0]) * self.mm_per_count

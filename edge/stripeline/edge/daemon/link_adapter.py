@@ -7,7 +7,7 @@ import logging
 import threading
 import time
 
-from ..link import FaultEvent, GateEdge, LinkEvent, LostEvent, McuError, McuLink, McuReset, TriggerPulse
+from ..link import FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, McuError, McuLink, McuReset, TriggerPulse
 from .config import StationConfig
 from .ports import McuEvents
 
@@ -18,7 +18,11 @@ class DaemonEvents:
     """The link's event sink on the daemon's side: turns the link's events into daemon calls (gate A edges open
     part windows, trigger pulses pair frames, faults are shown) and counts lost ones. Events that arrive before
     a daemon attaches are held (between opening the link and starting the daemon, a few seconds): the newest
-    HELD_MAX of them, the older ones dropped and counted in `held_dropped`."""
+    HELD_MAX of them, the older ones dropped, counted in `held_dropped` and raised as a fault at attach.
+
+    While the link says the MCU is silent (LinkFault "silent") the station takes no parts: an entry-gate edge
+    that opens a window is not passed on (counted in `gates_refused`), and the fault is shown until the MCU
+    answers again (then it is cleared)."""
 
     HELD_MAX = 10_000
 
@@ -26,10 +30,15 @@ class DaemonEvents:
         self.daemon: McuEvents | None = None
         self.lost = {"event": 0, "trigger": 0}
         self.held_dropped = 0
+        self.silent = False
+        self.gates_refused = 0
+        self.link_faults: dict[str, str] = {}  # key -> text of the link faults now active
         self._held: collections.deque[LinkEvent] = collections.deque()
         self._lock = threading.Lock()
 
     def __call__(self, item: LinkEvent) -> None:
+        if isinstance(item, LinkFault):
+            self._note_link_fault(item)
         with self._lock:
             if self.daemon is None:
                 if len(self._held) >= self.HELD_MAX:
@@ -39,16 +48,28 @@ class DaemonEvents:
                 return
         self._deliver(item)
 
-    def attach(self, daemon: McuEvents) -> None:
+    def attach(self, daemon: McuEvents, before: list[LinkEvent] = ()) -> None:
+        """Attach `daemon`; `before` (events from before the link opened, see McuAdapter) go first."""
         with self._lock:
             self.daemon = daemon
             held, self._held = self._held, collections.deque()
-        for item in held:
+        if self.held_dropped:
+            daemon.on_fault(f"{self.held_dropped} MCU events were dropped before the daemon attached (it holds "
+                            f"{self.HELD_MAX}): parts and frames of that time may be missing")
+        for item in list(before) + list(held):
             self._deliver(item)
 
     def detach(self) -> None:
         with self._lock:
             self.daemon = None
+
+    def _note_link_fault(self, item: LinkFault) -> None:
+        if item.key == "silent":
+            self.silent = item.active
+        if item.active:
+            self.link_faults[item.key] = item.text
+        else:
+            self.link_faults.pop(item.key, None)
 
     def _deliver(self, item: LinkEvent) -> None:
         d = self.daemon
@@ -58,6 +79,9 @@ class DaemonEvents:
             d.on_trigger(item.index, item.count)
         elif isinstance(item, GateEdge):
             if item.gate == "A":            # the entry gate opens and closes windows; B only confirms exit
+                if item.blocked and self.silent:
+                    self.gates_refused += 1
+                    return
                 d.on_gate(item.blocked, item.count)
         elif isinstance(item, FaultEvent):
             d.on_fault(f"MCU fault: {item.name} (code {item.code}) at count {item.count}")
@@ -67,6 +91,50 @@ class DaemonEvents:
             self.lost[item.kind] = self.lost.get(item.kind, 0) + 1
             if item.kind == "event":
                 d.on_fault(f"an MCU event (seq {item.seq}) was lost: a gate edge may be missing")
+        elif isinstance(item, LinkFault):
+            text = SILENT_FAULT if item.key == "silent" else f"MCU link: {item.text}"
+            if item.active:
+                d.on_fault(text)
+            elif item.key == "silent":
+                d.on_fault_cleared(SILENT_FAULT)
+
+
+SILENT_FAULT = ("MCU silent: no status or answer from the conveyor MCU; the station takes no parts (no reject "
+                "could be fired) until it answers again: check its power and cable")
+
+
+def start_report(status, history: list, edge_count, gate_to_laser: int, padding: int,
+                 first_count: int) -> tuple[list[LinkEvent], str | None]:
+    """What a daemon starting on a running MCU can still take, and what it must say it missed. `status` is the
+    MCU as the link found it, `history` its events from before (the last EVENT_SLOTS, oldest first).
+
+    A part that entered gate A at count b reaches the laser at b + gate_to_laser: if that is (padding
+    included) after `first_count`, the first frame this daemon takes, its entry edges are handed on and the
+    part is measured whole; otherwise it is named in the fault as missed. Entries before the oldest event the
+    MCU still holds are unknown, and the fault gives that count range."""
+    if status is None or (status.count == 0 and not any(isinstance(e, GateEdge) for e in history)):
+        return [], None                        # a freshly booted MCU: nothing happened before this link
+    now = edge_count(status.count)
+    edges = [e for e in history if isinstance(e, GateEdge) and e.gate == "A"]
+    take: list[LinkEvent] = []
+    missed: list[int] = []
+    for e in edges:
+        if e.blocked:
+            whole = e.count + gate_to_laser - padding >= first_count
+            (take if whole else missed).append(e if whole else e.count)
+        elif take and isinstance(take[-1], GateEdge) and take[-1].blocked:
+            take.append(e)                     # the clear edge of a part being taken
+    oldest = min((e.count for e in history if isinstance(e, (GateEdge, FaultEvent))), default=now)
+    unknown_from = max(0, oldest - gate_to_laser - padding)
+    # (kept under the fault list's 300 characters: the counts are what an operator needs)
+    text = (f"started on a running MCU at count {now}{' (gate A blocked)' if not status.gate_a_clear else ''}: "
+            f"parts past the laser before it not seen; entries between counts {unknown_from} and {oldest} "
+            f"are unknown")
+    if missed:
+        text += f"; entries at counts {missed[:4]} had reached the laser: not measured"
+    if take:
+        text += f"; {sum(1 for e in take if e.blocked)} earlier entry(ies) measured"
+    return take, text
 
 
 class McuAdapter:
@@ -117,7 +185,14 @@ class McuAdapter:
     # ---- daemon side ----
 
     def attach(self, daemon: McuEvents) -> None:
-        self.events.attach(daemon)
+        self.detach()                              # (a restart: the old threads end, the stop flag is cleared)
+        self._stop.clear()
+        link = self.link
+        take, text = start_report(link.start_status, link.start_history, link.edge_count,
+                                  self.config.gate_to_laser, self.config.padding, self._first_count())
+        if text:
+            daemon.on_fault(text)
+        self.events.attach(daemon, before=take)
         self.link.auto_heartbeat = False
         for target, name in ((self._poll_status, "mcu-status"), (self._heartbeat, "mcu-heartbeat")):
             t = threading.Thread(target=target, name=name, daemon=True)
@@ -130,6 +205,16 @@ class McuAdapter:
             t.join(2)
         self._threads.clear()
         self.events.detach()
+
+    def _first_count(self) -> int:
+        """The count of the first frame the daemon can take: the first trigger after the belt's count now."""
+        st = self.link.last_status or self.link.start_status
+        return self.link.edge_count(st.count) + self.config.trigger_interval if st else 0
+
+    @property
+    def taking_parts(self) -> bool:
+        """False while the MCU is silent: no window opens, and status says so."""
+        return not self.events.silent
 
     def schedule_reject(self, count: int) -> None:
         try:
@@ -152,8 +237,12 @@ class McuAdapter:
         return {"url": self.link.url, "firmware": f"{h.banner} {h.fw_version[0]}.{h.fw_version[1]}" if h else None,
                 "link": dict(self.link.stats), "rejects_refused": self.rejects_refused, "recoveries": self.recoveries,
                 "heartbeats_withheld": self.missed_heartbeats, "lost": dict(self.lost),
-                "held_dropped": self.events.held_dropped,
-                "motor_on": bool(st.motor_on) if st else None, "faults_latched": st.faults if st else None,
+                "held_dropped": self.events.held_dropped, "silent": self.events.silent,
+                "taking_parts": self.taking_parts, "quiet_s": round(self.link.quiet_s, 2),
+                "gates_refused": self.events.gates_refused, "link_faults": dict(self.events.link_faults),
+                # (what the MCU last said: unknown while it is silent)
+                "motor_on": bool(st.motor_on) if st and not self.events.silent else None,
+                "faults_latched": st.faults if st else None,
                 "rejects_pending": st.rejects_pending if st else None, "rejects_fired": st.rejects_fired if st else None}
 
     def close(self) -> None:
@@ -190,7 +279,7 @@ class McuAdapter:
             if self._clock_offset is None or offset < self._clock_offset or offset > self._clock_offset + 1.0:
                 self._clock_offset = offset   # (a jump of over 1 s is an MCU reset: start again)
             t_us = int((self._clock_offset + st.uptime_ms / 1000.0) * 1e6)
-            d.on_count(t_us, st.count + self.link.count_offset)
+            d.on_count(t_us, self.link.edge_count(st.count))
             d.counters.serial_errors = st.crc_errors + st.framing_errors + st.overruns + self.link.line_errors
             if st.faults & 1 and d.running and d.healthy() and self.config.auto_recover and now - self._last_recover > 2.0:
                 self._recover(d)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 from stripeline.proto import uart as P
 from .commands import CommandChannel
@@ -11,7 +12,7 @@ from .errors import McuError
 from .events import EventQueue, EventSink, guarded
 from .heartbeat import Heartbeat
 from .jobs import RepairQueue
-from .receive import Router
+from .receive import SILENT_S, Router
 from .repairs import RepairService
 from .sequencing import EventStream
 from .session import Session
@@ -25,14 +26,17 @@ class McuLink:
     Commands block until ACKed (retried with the same seq, which the MCU executes once) and
     are safe from any thread. Events (GateEdge, TriggerPulse, FaultEvent, McuReset,
     LostEvent) go in order to `on_event` if given, else to `events` (a bounded queue.Queue);
-    gaps are detected by sequence number and asked for again. A heartbeat is sent every
-    `heartbeat_s` while `auto_heartbeat` is set: without it the MCU stops the motor.
-    Encoder counts are continuous across MCU resets (the link adds `count_offset`).
+    gaps are detected by sequence number and asked for again (at most as far back as the MCU
+    can answer). A heartbeat is sent every `heartbeat_s` while `auto_heartbeat` is set: without
+    it the MCU stops the motor. Nothing from the MCU for `silent_s` raises LinkFault("silent")
+    (cleared by its next frame). Encoder counts are 64-bit and continuous across the u32 wrap
+    and MCU resets (`edge_count`). Events are delivered from the reader thread only.
     """
 
     def __init__(self, url: str, *, baudrate: int = P.UART_BAUD, timeout: float = 0.25, retries: int = 8,
                  heartbeat_s: float = 0.05, auto_heartbeat: bool = True, on_event: EventSink | None = None,
-                 reconnect: bool = True, byte_gap_s: float = 0.0, open_port: PortOpener = open_serial):
+                 reconnect: bool = True, byte_gap_s: float = 0.0, open_port: PortOpener = open_serial,
+                 silent_s: float = SILENT_S):
         self.url = url
         self.events = EventQueue()
         self._on_event = on_event
@@ -44,7 +48,8 @@ class McuLink:
         self._jobs = RepairQueue()
         self._stream = EventStream(self._clock, self._jobs, sink)
         self._session = Session(self._commands, self._transport, self._clock, self._stream)
-        self._router = Router(self._commands, self._clock, self._stream, self._session, self._jobs, sink)
+        self._router = Router(self._commands, self._clock, self._stream, self._session, self._jobs, sink,
+                              silent_s=silent_s)
         self._service = RepairService(self._jobs, self._commands, self._stream, self._session)
         self._heartbeat = Heartbeat(self._transport, heartbeat_s, self._session.up, auto_heartbeat)
         self._stop = threading.Event()
@@ -54,6 +59,7 @@ class McuLink:
     def open(self) -> "McuLink":
         """Open the port, start the reader, service and heartbeat threads, check the firmware. On an error
         everything opened is closed again."""
+        self._router.last_heard = time.monotonic()
         self._transport.open()
         self._stop.clear()
         for target, args, name in ((self._transport.run, (self._stop, self._router), "mcu-reader"),
@@ -143,6 +149,30 @@ class McuLink:
     def count_offset(self) -> int:
         return self._clock.offset
 
+    def edge_count(self, mcu_count: int) -> int:
+        """An MCU u32 count (e.g. a status's) as the link's continuous 64-bit count."""
+        return self._clock.edge_count(mcu_count)
+
+    @property
+    def silent(self) -> bool:
+        """Nothing valid came from the MCU for `silent_s` (see LinkFault "silent")."""
+        return self._router.silent
+
+    @property
+    def quiet_s(self) -> float:
+        """Seconds since the newest valid frame from the MCU."""
+        return time.monotonic() - self._router.last_heard
+
+    @property
+    def start_status(self) -> P.Status | None:
+        """The MCU's status as this link found it at open (uptime > 0 s and a count: it ran before)."""
+        return self._session.start_status
+
+    @property
+    def start_history(self) -> list:
+        """The MCU's events from before this link opened (its last EVENT_SLOTS), oldest first."""
+        return list(self._session.start_history)
+
     @property
     def line_errors(self) -> int:
         """Frames from the MCU lost to the line (bad CRC or framing) since the link was made."""
@@ -152,4 +182,9 @@ class McuLink:
     def stats(self) -> dict[str, int]:
         return {"retries": self._commands.retries_sent, "replays": self._service.replays,
                 "lost": self._stream.lost, "resets": self._clock.resets,
-                "reconnects": self._transport.reconnects, "naks": self._commands.naks}
+                "reconnects": self._transport.reconnects, "naks": self._commands.naks,
+                "stale_answers": self._commands.stale_answers, "refused": self._stream.refused,
+                "duplicates": self._stream.duplicates, "repairs_queued": self._jobs.queued,
+                "repairs_peak": self._jobs.peak, "silences": self._router.silences,
+                "count_wraps": self._clock.count_wraps, "uptime_wraps": self._clock.uptime_wraps,
+                "events_dropped": self.events.dropped}

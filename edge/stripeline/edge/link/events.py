@@ -56,7 +56,18 @@ class LostEvent:
     seq: int
 
 
-LinkEvent = GateEdge | TriggerPulse | FaultEvent | McuReset | LostEvent
+@dataclass(frozen=True)
+class LinkFault:
+    """Something wrong with the link itself (not latched by the MCU): `key` names the condition ("silent",
+    "repairs", "stale", "overflow", "start", "reader"), `active` False when it has cleared, `text` says what
+    happened and what it means for the parts."""
+
+    key: str
+    text: str
+    active: bool = True
+
+
+LinkEvent = GateEdge | TriggerPulse | FaultEvent | McuReset | LostEvent | LinkFault
 
 
 class EventSink(Protocol):
@@ -67,14 +78,17 @@ class EventSink(Protocol):
 
 
 class EventQueue(queue.Queue):
-    """The link's own sink when the caller gives none (`link.events`, read by `get`): bounded, so a link nobody
-    reads from keeps the newest EVENTS_MAX events; the older ones are dropped and counted in `dropped`."""
+    """The link's own sink when the caller gives none (`link.events`, drained by its reader with `get`):
+    bounded, so a link nobody reads from keeps the newest EVENTS_MAX events; the older ones are dropped and
+    counted in `dropped`, and the next `get` after a drop returns a LinkFault("overflow") saying how many, so
+    that its reader learns that events are missing. Filled from the link's reader thread only."""
 
     EVENTS_MAX = 10_000
 
     def __init__(self, maxsize: int = EVENTS_MAX) -> None:
         super().__init__(maxsize)
         self.dropped = 0
+        self._unreported = 0
 
     def __call__(self, event: LinkEvent) -> None:
         while True:
@@ -84,9 +98,22 @@ class EventQueue(queue.Queue):
             except queue.Full:
                 try:
                     self.get_nowait()
-                    self.dropped += 1
+                    with self.mutex:
+                        self.dropped += 1
+                        self._unreported += 1
                 except queue.Empty:
                     pass
+
+    def get(self, block: bool = True, timeout: float | None = None):
+        with self.mutex:
+            n, self._unreported = self._unreported, 0
+        if n:
+            return LinkFault("overflow", f"link.events overflowed: {n} events dropped unread ({self.dropped} "
+                                         f"in all; it keeps {self.maxsize}): read it faster or give on_event")
+        return super().get(block, timeout)
+
+    def get_nowait(self):
+        return super().get(False)
 
 
 def guarded(sink: EventSink) -> EventSink:

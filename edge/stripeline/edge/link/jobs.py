@@ -20,7 +20,8 @@ class Repair:
 class RepairQueue:
     """Most urgent first: a restore, then event replays (the MCU keeps only EVENT_SLOTS events), then status
     checks, then triggers (recomputable for 255 pulses). Its length is bounded by the seqs that can be missing
-    (half of each sequence space) plus one check: a second check is not queued while one waits."""
+    (the streams ask for at most the MCU's reach: EVENT_REACH events, TRIGGER_REACH triggers) plus one check: a
+    second check is not queued while one waits."""
 
     RANK = {"restore": 0, "event": 1, "check": 2, "trigger": 3}
 
@@ -29,6 +30,8 @@ class RepairQueue:
         self._n = 0                            # arrival order within a rank
         self._lock = threading.Lock()
         self._checks = 0
+        self.queued = 0                        # jobs ever queued
+        self.peak = 0                          # the most waiting at once
 
     def put(self, job: Repair) -> None:
         with self._lock:
@@ -37,7 +40,9 @@ class RepairQueue:
                     return
                 self._checks += 1
             self._n += 1
+            self.queued += 1
             self._q.put((self.RANK[job.kind], self._n, job))
+            self.peak = max(self.peak, self._q.qsize())
 
     def get(self, timeout: float) -> Repair:
         """The most urgent job; queue.Empty if none came within `timeout` s."""

@@ -2,56 +2,114 @@
 
 from __future__ import annotations
 
+import collections
 import threading
 
 from stripeline.proto import uart as P
 from .counts import CountClock
-from .events import EventSink, FaultEvent, GateEdge, LinkEvent, LostEvent, TriggerPulse
+from .events import EventSink, FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, TriggerPulse
 from .jobs import Repair, RepairQueue
+
+# How far back the MCU can still answer: REPLAY for the last EVENT_SLOTS events, GET_TRIGGER for the last 255
+# triggers of the run. A gap reaching further back is given up at once for the part beyond (counted as lost),
+# so one gap queues at most this many repairs.
+EVENT_REACH = P.EVENT_SLOTS
+TRIGGER_REACH = 255
+# How far ahead of the newest status's head a frame may be and still be believed: the events and triggers
+# the MCU can make in a few telemetry periods. A frame further ahead is a stale replay from long ago (mod 256)
+# or a corrupted frame whose CRC happened to match: refused and counted, never delivered or repaired.
+EVENT_AHEAD_MAX = 16
+TRIGGER_AHEAD_MAX = 1024
 
 
 class Resequencer:
-    """Delivers a sequence-numbered stream in order, noting the gaps to be asked for again."""
+    """Delivers a sequence-numbered stream in order, noting the gaps to be asked for again. `reach` bounds the
+    gap that is asked for (older seqs are given up), `ahead_max` how far past the sender's known head
+    (`note_head`) a seq is believed."""
 
-    def __init__(self, modulo: int):
+    def __init__(self, modulo: int, *, reach: int, ahead_max: int):
         self.mod = modulo
+        self.reach = reach
+        self.ahead_max = ahead_max
         self.expected = None
+        self.head = None                       # the sender's next seq as its newest status said
         self.held = {}                         # seq -> item, or None for a seq given up (< modulo/2 of them)
         self.missing = set()                   # seqs known missing and not given up
+        self.duplicates = 0
+        self.refused = 0
 
     def reset(self, expected):
         self.expected = expected
+        self.head = None
         self.held.clear()
         self.missing.clear()
 
     def push(self, seq, item):
-        """Returns (deliverable items in order, seqs now known missing)."""
+        """Returns (deliverable items in order, seqs now known missing, seqs skipped as out of reach, refused)."""
         if self.expected is None:
             self.expected = seq
         ahead = (seq - self.expected) % self.mod
         if ahead >= self.mod // 2:
-            return [], []                       # a duplicate of something delivered
+            self.duplicates += 1
+            return [], [], [], False            # a duplicate of something delivered (or a stale replay)
+        if ahead > self._limit():
+            self.refused += 1
+            return [], [], [], True
         self.held[seq] = item
         self.missing.discard(seq)
-        return self._drain(), self._mark_missing(ahead)
+        skipped = self._skip_beyond_reach(seq)
+        ready = self._drain()
+        return ready, self._mark_missing(self._before(seq)), skipped, False
 
     def note_head(self, head):
-        """The sender's next seq is `head`. With nothing held, every seq before it is missing: the newest got
-        lost, and nothing later arrived to show the gap. Returns the seqs now known missing."""
-        if self.expected is None or self.held:
-            return []
+        """The sender's next seq is `head`. The part of a gap beyond reach is skipped; with nothing held, every
+        seq before the head is missing (the newest got lost, and nothing later arrived to show the gap).
+        Returns (seqs now known missing, seqs skipped, items now deliverable)."""
+        if self.expected is None:
+            return [], [], []
         ahead = (head - self.expected) % self.mod
-        return self._mark_missing(ahead) if ahead < self.mod // 2 else []
+        if ahead >= self.mod // 2:
+            return [], [], []                   # an old status (or a stream restarted since)
+        self.head = head
+        skipped = self._skip_beyond_reach(head)
+        ready = self._drain() if skipped else []
+        if self.held:
+            return [], skipped, ready
+        return self._mark_missing(self._before(head)), skipped, ready
 
     def give_up(self, seq):
-        """Skip a seq that cannot be recovered; returns what becomes deliverable."""
+        """Skip a seq that cannot be recovered; returns (what becomes deliverable, whether it was still missing)."""
+        if seq not in self.missing:
+            return [], False                    # it arrived meanwhile, or the stream was restarted
         self.missing.discard(seq)
         self.held[seq] = None
-        return self._drain()
+        return self._drain(), True
+
+    def _before(self, seq):
+        """How many seqs from the expected one up to `seq` (0 if `seq` is not ahead)."""
+        ahead = (seq - self.expected) % self.mod
+        return ahead if ahead < self.mod // 2 else 0
+
+    def _limit(self):
+        if self.head is None:
+            return self.ahead_max
+        return (self.head - self.expected) % self.mod + self.ahead_max
+
+    def _skip_beyond_reach(self, newest):
+        """Seqs more than `reach` before `newest` that are not here: the sender no longer has them (given up
+        here, delivered past by the next _drain)."""
+        skipped = []
+        for i in range(self._before(newest) - self.reach):
+            s = (self.expected + i) % self.mod
+            if s not in self.held:
+                self.held[s] = None
+                skipped.append(s)
+            self.missing.discard(s)
+        return skipped
 
     def _mark_missing(self, ahead):
         new = []
-        for i in range(ahead):
+        for i in range(min(ahead, self.reach)):
             s = (self.expected + i) % self.mod
             if s not in self.held and s not in self.missing:
                 self.missing.add(s)
@@ -71,19 +129,29 @@ class Resequencer:
 
 class EventStream:
     """Gate and fault events (seq mod 256) and trigger reports (k mod 65536) to `sink`, each stream in order,
-    counts and times made continuous by `clock`. A gap becomes a Repair job; a seq the MCU no longer has is
-    skipped with a LostEvent. Fed by the reader thread; `give_up` comes from the service thread."""
+    counts and times made continuous by `clock`. A gap becomes a Repair job (at most the MCU's reach of them);
+    a seq the MCU no longer has is skipped with a LostEvent. Everything reaches `sink` from the reader thread:
+    the service thread's give-ups wait in a small inbox until the reader's next turn (`flush`)."""
 
     def __init__(self, clock: CountClock, repairs: RepairQueue, sink: EventSink) -> None:
         self.lost = 0
+        self.refused = 0                       # frames refused as too far ahead (stale replays, bogus frames)
         self._clock = clock
         self._repairs = repairs
         self._sink = sink
-        self._events = Resequencer(256)
-        self._triggers = Resequencer(65536)
+        self._events = Resequencer(256, reach=EVENT_REACH, ahead_max=EVENT_AHEAD_MAX)
+        self._triggers = Resequencer(65536, reach=TRIGGER_REACH, ahead_max=TRIGGER_AHEAD_MAX)
+        self._trig_heads = False               # statuses' trigger k describe the current run (after its ACK)
         self._trig_index = 0                   # every pulse since the link opened
         self._trig_last_k = 0
         self._lock = threading.Lock()
+        self._given_up: collections.deque[tuple[str, int]] = collections.deque()   # from the service thread
+        self._history_wanted: set[int] = set()  # seqs from before the session, asked at the handshake
+        self._history: dict[int, LinkEvent] = {}
+
+    @property
+    def duplicates(self) -> int:
+        return self._events.duplicates + self._triggers.duplicates
 
     # ---- (re)starting the streams ----
 
@@ -94,10 +162,16 @@ class EventStream:
             self._triggers.reset(None)
 
     def restart_triggers(self) -> None:
-        """The trigger interval is (re)set: the MCU numbers its pulses from 1 again."""
+        """The trigger interval is about to be (re)set: the MCU numbers its pulses from 1 again."""
         with self._lock:
             self._triggers.reset(1)
             self._trig_last_k = 0
+            self._trig_heads = False
+
+    def triggers_restarted(self) -> None:
+        """The MCU ACKed the new interval: statuses from now on carry the new run's trigger k."""
+        with self._lock:
+            self._trig_heads = True
 
     def restart_after_reset(self) -> None:
         """The MCU restarted: its events count from 0 (its BOOT event), its triggers from the first one seen."""
@@ -105,31 +179,67 @@ class EventStream:
             self._events.reset(0)
             self._triggers.reset(None)
             self._trig_last_k = 0
+            self._trig_heads = False
 
     # ---- the reader thread's side ----
 
+    def want_history(self, seqs: list[int]) -> None:
+        """The handshake asks for these seqs from before the session: they are kept aside, not delivered."""
+        with self._lock:
+            self._history_wanted = set(seqs)
+            self._history = {}
+
+    def take_history(self) -> list[LinkEvent]:
+        """What came of the history asked for, in seq order (GateEdge and FaultEvent)."""
+        with self._lock:
+            order = sorted(self._history, key=lambda s: (s - self._events.expected) % 256)
+            out = [self._history[s] for s in order]
+            self._history_wanted, self._history = set(), {}
+        return out
+
     def event(self, msg: P.Event) -> None:
         with self._lock:
-            ready, missing = self._events.push(msg.seq, msg)
-        self._ask_again("event", missing)
-        for ev in ready:
-            self._deliver_event(ev)
+            if msg.seq in self._history_wanted:
+                item = self._convert(msg)
+                if item is not None:
+                    self._history[msg.seq] = item
+                return
+            ready, missing, skipped, refused = self._events.push(msg.seq, msg)
+        self._after_push("event", msg.seq, ready, missing, skipped, refused)
 
     def trigger(self, msg: P.Trigger) -> None:
         with self._lock:
             if self._triggers.expected is None:
                 self._triggers.reset(msg.k)
-            ready, missing = self._triggers.push(msg.k, msg)
+            ready, missing, skipped, refused = self._triggers.push(msg.k, msg)
             pulses = [self._pulse(tr) for tr in ready]
-        self._ask_again("trigger", missing)
-        for p in pulses:
-            self._sink(p)
+        self._after_push("trigger", msg.k, pulses, missing, skipped, refused)
 
-    def note_head(self, event_head: int) -> None:
-        """A status's event head: a newest event lost on the line shows only here."""
+    def note_status(self, st: P.Status) -> None:
+        """A status's event head and trigger k: a newest event lost on the line shows only here, and a gap
+        beyond the MCU's reach is given up from here."""
         with self._lock:
-            missing = self._events.note_head(event_head)
-        self._ask_again("event", missing)
+            missing, skipped, ready = self._events.note_head(st.event_head)
+            t_missing, t_skipped, t_ready = ([], [], [])
+            if self._trig_heads and st.trigger_n and self._triggers.expected is not None:
+                # (the newest k may still be on its way: a tick can fire while the status is being sent)
+                t_missing, t_skipped, t_ready = self._triggers.note_head(st.trigger_k)
+            pulses = [self._pulse(tr) for tr in t_ready]
+        self._after_push("event", None, ready, missing, skipped, False)
+        self._after_push("trigger", None, pulses, t_missing, t_skipped, False)
+
+    def flush(self) -> None:
+        """The reader thread's turn for the give-ups the service thread noted."""
+        while self._given_up:
+            kind, seq = self._given_up.popleft()
+            with self._lock:
+                ready, lost = self._stream(kind).give_up(seq)
+                pulses = [self._pulse(tr) for tr in ready] if kind == "trigger" else []
+            if not lost:
+                continue
+            self.lost += 1
+            self._sink(LostEvent(kind, seq))
+            self._deliver(kind, pulses if kind == "trigger" else ready)
 
     # ---- the service thread's side ----
 
@@ -138,29 +248,48 @@ class EventStream:
             return seq in self._stream(kind).missing
 
     def give_up(self, kind: str, seq: int) -> None:
-        """The MCU no longer has `seq`: report it lost, deliver what waited behind it."""
-        self.lost += 1
-        with self._lock:
-            ready = self._stream(kind).give_up(seq)
-            pulses = [self._pulse(tr) for tr in ready] if kind == "trigger" else []
-        self._sink(LostEvent(kind, seq))
-        if kind == "trigger":
-            for p in pulses:
-                self._sink(p)
-        else:
-            for ev in ready:
-                self._deliver_event(ev)
+        """The MCU no longer has `seq`: it is reported lost (and what waited behind it delivered) by the reader."""
+        self._given_up.append((kind, seq))
 
     # ---- internals ----
 
     def _stream(self, kind: str) -> Resequencer:
         return self._events if kind == "event" else self._triggers
 
-    def _ask_again(self, kind: str, seqs: list[int]) -> None:
-        for s in seqs:
+    def _after_push(self, kind, seq, ready, missing, skipped, refused) -> None:
+        if refused:
+            self.refused += 1
+            self._sink(LinkFault("stale", f"an MCU {kind} frame with seq {seq} was refused: too far from the "
+                                          f"stream's position (a stale replay or a corrupted frame); "
+                                          f"{self.refused} refused so far"))
+            self._repairs.put(Repair("check"))          # a status tells where the stream really is
+        if skipped:
+            self.lost += len(skipped)
+            if kind == "event":
+                for s in skipped:
+                    self._sink(LostEvent(kind, s))
+            else:
+                self._sink(LinkFault("repairs", f"{len(skipped)} trigger reports (k {skipped[0]}..{skipped[-1]}) "
+                                                f"are beyond the MCU's reach ({TRIGGER_REACH} back) and lost: "
+                                                f"frames of those pulses cannot be paired"))
+        for s in missing:
             self._repairs.put(Repair(kind, s))
+        self._deliver(kind, ready)
+
+    def _deliver(self, kind: str, items: list) -> None:
+        if kind == "trigger":
+            for p in items:
+                self._sink(p)
+        else:
+            for ev in items:
+                self._deliver_event(ev)
 
     def _deliver_event(self, ev: P.Event) -> None:
+        item = self._convert(ev)
+        if item is not None:
+            self._sink(item)
+
+    def _convert(self, ev: P.Event) -> LinkEvent | None:
         ms = self._clock.unwrap_ms(ev.ms16)
         count = self._clock.edge_count(ev.count)
         item: LinkEvent | None = None
@@ -169,8 +298,7 @@ class EventStream:
         elif ev.is_fault:
             item = FaultEvent(ev.fault_code, P.FAULT_NAMES.get(ev.fault_code, "fault"), count, ms)
         # (a BOOT event tells nothing more: a reset is recognised from the status uptime, see CountClock)
-        if item is not None:
-            self._sink(item)
+        return item
 
     def _pulse(self, tr: P.Trigger) -> TriggerPulse:
         """Called with the lock held. The index steps by k's step, so pulses given up still take their numbers."""

@@ -25,6 +25,8 @@ class Session:
     def __init__(self, commands: CommandChannel, transport: Transport, clock: CountClock,
                  stream: EventStream) -> None:
         self.hello_info: P.Hello | None = None
+        self.start_status: P.Status | None = None       # the MCU as this session found it
+        self.start_history: list = []                   # its events from before (see _history)
         self.up = threading.Event()
         self._commands = commands
         self._transport = transport
@@ -48,16 +50,36 @@ class Session:
                     f"firmware or baud rate (the MCU talks {P.UART_BAUD} baud 8N2); flash mcu/build/conveyor.ihx"
                 ) from exc
             raise
-        if hello.banner != BANNER or hello.proto_version != P.PROTO_VERSION:
-            raise WrongFirmwareError(
-                f"{url}: firmware {hello.banner!r} speaks protocol {hello.proto_version}, this edge speaks "
-                f"{BANNER!r} protocol {P.PROTO_VERSION}: flash mcu/build/conveyor.ihx from this checkout")
+        self._check_firmware(hello)
         self.hello_info = hello
         self.up.set()
         self._commands.resume(hello.last_seq)
         st = self._commands.status()
-        self._clock.start(st.uptime_ms)
+        self.start_status = st
+        self._clock.start(st)
         self._stream.start(st.event_head)
+        self.start_history = self._history(st.event_head)
+
+    def _check_firmware(self, hello: P.Hello) -> None:
+        if hello.banner != BANNER or hello.proto_version != P.PROTO_VERSION:
+            raise WrongFirmwareError(
+                f"{self._transport.url}: firmware {hello.banner!r} speaks protocol {hello.proto_version}, this "
+                f"edge speaks {BANNER!r} protocol {P.PROTO_VERSION}: flash mcu/build/conveyor.ihx from this checkout")
+
+    def _history(self, head: int) -> list:
+        """The events the MCU still holds from before this session (its last EVENT_SLOTS), oldest first: what a
+        restarted edge can learn of the parts that entered while it was away. Not delivered as events (their
+        parts' frames were not taken); the daemon's side reports them."""
+        seqs = [(head - i) % 256 for i in range(P.EVENT_SLOTS, 0, -1)]
+        self._stream.want_history(seqs)
+        for s in seqs:
+            try:
+                self._commands.command(P.CMD_REPLAY, s, retries=3)
+            except CommandRefused:
+                pass                           # E_GONE: not stored (before the MCU's boot, or overwritten)
+            except McuTimeout:
+                log.warning("event %d of the MCU's history did not come", s)
+        return self._stream.take_history()
 
     # ---- settings ----
 
@@ -66,6 +88,7 @@ class Session:
             raise ValueError(f"trigger interval must be 0..{P.TRIGGER_MAX} counts, not {n}")
         self._stream.restart_triggers()
         self._commands.command(P.CMD_SET_TRIGGER, int(n))
+        self._stream.triggers_restarted()
         with self._lock:
             self._trigger = int(n)
 
@@ -89,8 +112,11 @@ class Session:
     # ---- after a reset or reconnect (the service thread) ----
 
     def restore(self) -> None:
-        """Hello again (numbering on from the MCU's last seq), then trigger, pending rejects and motor re-applied."""
-        self.hello_info = self._commands.hello()
+        """Hello again (the firmware checked again: after a reconnect another board may be on the port; numbering
+        on from the MCU's last seq), then trigger, pending rejects and motor re-applied."""
+        hello = self._commands.hello()
+        self._check_firmware(hello)
+        self.hello_info = hello
         if self.hello_info.last_seq:                # (0 after a reset: any seq is new to it)
             self._commands.resume(self.hello_info.last_seq)
         st = self._commands.status()
@@ -100,6 +126,7 @@ class Session:
         if n:
             self._stream.restart_triggers()
             self._commands.command(P.CMD_SET_TRIGGER, n)
+            self._stream.triggers_restarted()
         with self._lock:
             rejects = list(self._rejects)
         for c in rejects:

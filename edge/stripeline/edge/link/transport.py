@@ -53,6 +53,12 @@ class Receiver(Protocol):
     def reconnected(self) -> None:
         """The port came back after it dropped: the MCU may have missed anything in between."""
 
+    def idle(self) -> None:
+        """Between reads (at least every read timeout, 20 ms): the receiver's own periodic work."""
+
+    def ended(self, why: str) -> None:
+        """The reader stops for good: the port dropped and reconnecting is off."""
+
 
 class Transport:
     """One serial port, written from any thread (whole frames only, so that retries and heartbeats never
@@ -112,7 +118,7 @@ class Transport:
 
     def run(self, stop: threading.Event, receiver: Receiver) -> None:
         """The reader thread: bytes -> frames -> messages for `receiver`, until `stop` (which a drop sets when
-        reconnecting is off)."""
+        reconnecting is off, after telling `receiver`)."""
         while not stop.is_set():
             port = self._port
             try:
@@ -122,10 +128,16 @@ class Transport:
             except (serial.SerialException, OSError, TypeError) as exc:
                 if stop.is_set():
                     return
+                if not self._reconnect:
+                    log.error("%s dropped (%s); reconnecting is off: the link stops", self.url, exc)
+                    receiver.ended(f"{self.url} dropped ({exc})")
+                    stop.set()
+                    return
                 log.warning("%s dropped (%s); reconnecting", self.url, exc)
                 if self._reopen(stop):
                     receiver.reconnected()
                 continue
+            receiver.idle()
             if data:
                 bad = self.line_errors
                 for frame in self.decoder.feed(data):
@@ -140,9 +152,6 @@ class Transport:
 
     def _reopen(self, stop: threading.Event) -> bool:
         """Close the dropped port and open it again every 0.2 s until it opens (True) or `stop` (False)."""
-        if not self._reconnect:
-            stop.set()
-            return False
         self.close()
         while not stop.is_set():
             time.sleep(0.2)

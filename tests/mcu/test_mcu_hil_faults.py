@@ -1,0 +1,154 @@
+"""Issue 12's link items on the emulated MCU (real firmware in s51): a killed MCU is a fault and stops the
+station taking parts, a paused one clears again, and a restarted daemon learns what it missed."""
+
+import os
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from stripeline.edge.daemon.config import StationConfig
+from stripeline.edge.daemon.faults import Faults
+from stripeline.edge.daemon.health import Counters
+from stripeline.edge.daemon.link_adapter import SILENT_FAULT, McuAdapter
+from stripeline.sim.hil import EmulatedMcu
+from stripeline.sim.plant import Part, Scenario
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_mcu_link import wait_for  # noqa: E402
+
+pytestmark = pytest.mark.hil
+
+
+class Daemon:
+    """The daemon's side of McuEvents, recording what the link hands it."""
+
+    def __init__(self):
+        self.running = True
+        self.counters = Counters()
+        self.faults = Faults()
+        self.gates = []
+        self.triggers = []
+
+    def on_trigger(self, number, encoder):
+        self.triggers.append(encoder)
+
+    def on_gate(self, blocked, count):
+        self.gates.append((blocked, count))
+
+    def on_count(self, t_us, count):
+        pass
+
+    def on_fault(self, text):
+        self.faults.add(text)
+
+    def on_fault_cleared(self, text):
+        self.faults.resolve(text)
+
+    def healthy(self):
+        return True
+
+
+def config(url, **kw):
+    return StationConfig(station="hil", mcu_url=url, camera={}, calibration=None, recipe=None,
+                         store=Path("/nonexistent"), token="t" * 32, **kw)
+
+
+def s51_pid(st):
+    return st._s51.proc.pid                   # (the emulator's s51 process: what `kill -9` would hit)
+
+
+def test_a_killed_mcu_is_a_fault_and_the_station_takes_no_parts():
+    with EmulatedMcu(Scenario(seed=31)) as st:
+        ad = McuAdapter.open(st.url, config(st.url, duty=255))
+        try:
+            d = Daemon()
+            ad.attach(d)
+            st.wait_until(1.0)
+            info = ad.info()
+            assert info["taking_parts"] and info["motor_on"] and not info["silent"]
+            os.kill(s51_pid(st), signal.SIGKILL)
+            assert wait_for(lambda: not ad.info()["taking_parts"], 5.0)
+            info = ad.info()
+            assert info["silent"] and info["motor_on"] is None and info["quiet_s"] >= 1.0
+            assert SILENT_FAULT in list(d.faults)
+        finally:
+            ad.link._commands._timeout = 0.05    # (closing: its motor-off goes unanswered)
+            ad.close()
+
+
+def test_a_paused_mcu_is_a_fault_while_silent_and_cleared_when_it_answers_again():
+    with EmulatedMcu(Scenario(seed=32)) as st:
+        ad = McuAdapter.open(st.url, config(st.url, duty=255))
+        try:
+            d = Daemon()
+            ad.attach(d)
+            st.wait_until(0.8)
+            os.kill(s51_pid(st), signal.SIGSTOP)   # frozen: nothing on the line
+            try:
+                assert wait_for(lambda: ad.info()["silent"], 5.0)
+                assert SILENT_FAULT in list(d.faults) and not ad.taking_parts
+            finally:
+                os.kill(s51_pid(st), signal.SIGCONT)
+            assert wait_for(lambda: not ad.info()["silent"], 5.0)
+            assert ad.taking_parts and SILENT_FAULT not in list(d.faults)
+            assert d.faults.raised >= 1 and d.faults.cleared == 1
+            t = st.t
+            st.wait_until(t + 0.5)                 # and it runs on
+        finally:
+            ad.close()
+
+
+def test_a_restarted_daemon_takes_or_names_every_part_that_entered_while_it_was_away():
+    # gate A 500 counts before the (virtual) laser; parts 20 mm long, 40 mm apart: one or two between the gate
+    # and the laser at any time
+    sc = Scenario(parts=[Part(20.0, 40.0, i) for i in range(12)], start_mm=30.0, gate_a_mm=40.0,
+                  gate_b_mm=2000.0, seed=33)
+    g2l = int(round(95.0 * sc.counts_per_mm))
+    with EmulatedMcu(sc) as st:
+        cfg = config(st.url, duty=160, trigger_interval=8, gate_to_laser=g2l, heartbeat_s=0.1)
+        ad1 = McuAdapter.open(st.url, cfg)
+        d1 = Daemon()
+        ad1.attach(d1)
+        st.wait_until(2.2)
+        # the daemon is killed: its threads stop, no heartbeat, no motor-off; the MCU stops the belt itself
+        ad1._stop.set()
+        ad1.link.close()
+        st.wait_until(st.t + 1.5)
+        ad2 = McuAdapter.open(st.url, cfg)
+        try:
+            d2 = Daemon()
+            ad2.attach(d2)
+            st.wait_until(st.t + 5.0)
+            ad2.link.status()
+            truth = [e.count for e in st.plant.gate_edges if e.gate == "A" and e.blocked]
+            clears = [e.count for e in st.plant.gate_edges if e.gate == "A" and not e.blocked]
+        finally:
+            ad2.close()
+    assert len(truth) >= 8
+    d1_last = max(d1.triggers)                      # what daemon 1 saw frames of
+    d2_first = min(d2.triggers)
+    start_faults = [f for f in d2.faults if "started on a running MCU" in f]
+    assert len(start_faults) == 1, list(d2.faults)
+    text = start_faults[0]
+    named = [int(c) for c in re.findall(r"\d+", (re.search(r"entries at counts \[([\d, ]*)\] had reached", text) or
+                                                   re.search(r"()", text)).group(1))]
+    lo, hi = map(int, re.search(r"entries between counts (\d+) and (\d+) are unknown", text).groups())
+    seen2 = [c for b, c in d2.gates if b]
+    unaccounted = []
+    for a, b in zip(truth, clears):
+        measured_by_1 = b + g2l <= d1_last and any(abs(c - a) <= 1 for bl, c in d1.gates if bl)
+        measured_by_2 = any(abs(c - a) <= 1 for c in seen2) and a + g2l >= d2_first
+        if a + g2l > d1_last and not measured_by_2 and not any(abs(c - a) <= 1 for c in named) \
+                and not lo <= a <= hi and a < d2_first:
+            unaccounted.append(a)
+        elif not (measured_by_1 or measured_by_2) and a >= d2_first:
+            unaccounted.append(a)
+    assert not unaccounted, (unaccounted, truth, d1_last, d2_first, text, d2.gates)
+    # the part(s) in flight at the kill: taken from the MCU's history, or named as missed
+    in_flight = [a for a, b in zip(truth, clears) if a < d2_first and b + g2l > d1_last]
+    assert in_flight
+    assert all(any(abs(c - a) <= 1 for c in seen2 + named) or lo <= a <= hi for a in in_flight)
