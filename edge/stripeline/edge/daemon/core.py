@@ -45,14 +45,14 @@ class EdgeDaemon:
         self.finisher = PartFinisher(pipeline, store, publisher, mcu, config.reject_offset, self.counters,
                                      self.faults, self.belt, on_part)
         self.processor = Processor(self.capture.frames, self.counts, pipeline, self.windows, self.finisher,
-                                   self.counters, self.faults, publisher, recorder)
+                                   self.counters, self.faults, publisher, recorder,
+                                   source_dropped=lambda: source.dropped)
         self.controls = Controls(mcu, pipeline, self.faults)
         self._stop = threading.Event()
         self._threads: dict[str, threading.Thread] = {}
         self.finished = threading.Event()      # the source ran out (a recording replayed to its end)
         self.store = store
         self._fault_log_sent = (-1, 0.0)       # (faults.version, monotonic time) of the last details sent
-        self._dropped_seen = 0
 
     # ---- lifecycle ----
 
@@ -137,10 +137,6 @@ class EdgeDaemon:
         FAULT_LOG_EVERY_S, so a repeating fault is not re-sent twice a second."""
         c = dataclasses.asdict(self.counters)
         dropped = c["dropped_capture"] + self.source.dropped
-        if dropped > self._dropped_seen:
-            self._dropped_seen = dropped
-            self.faults.add("frames dropped at capture: processing is behind the camera (counter dropped_capture); "
-                            "lower the frame rate or the load, or raise processing.queue_frames")
         counters = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in c.items()}
         counters |= {"dropped_capture": dropped, **self.finisher.tallies(), **self.processor.tallies(),
                      **self.store.stats(), "faults_dropped": self.faults.dropped}

@@ -7,6 +7,7 @@ import logging
 import queue
 import threading
 import time
+from typing import Callable
 
 from ..camera.base import Frame
 from ..errors import StripelineError
@@ -34,7 +35,8 @@ class Processor:
 
     def __init__(self, frames: queue.Queue, counts: FrameCounts, pipeline: Pipeline, windows: PartWindows,
                  finisher: PartFinisher, counters: Counters, faults: Faults,
-                 publisher: PartSink | None = None, recorder: Recorder | None = None) -> None:
+                 publisher: PartSink | None = None, recorder: Recorder | None = None,
+                 source_dropped: Callable[[], int] = lambda: 0) -> None:
         self.frames = frames
         self.counts = counts
         self.pipeline = pipeline
@@ -44,6 +46,8 @@ class Processor:
         self.faults = faults
         self.publisher = publisher
         self.recorder = recorder
+        self.source_dropped = source_dropped     # exposures the camera itself lost (its own queue was full)
+        self._dropped_seen = 0
         self.beat = time.monotonic()
         self.unpaired_overflow = 0     # frames dropped because too many waited for their count
         self.unpaired = 0              # frames dropped because their count never came
@@ -72,6 +76,7 @@ class Processor:
                     self.faults.add("frames dropped: no encoder count came for them in time (too many waiting); "
                                     "check the MCU link and the camera trigger wiring")
                 waiting.append((frame, time.monotonic()))
+            self._check_drops()
             try:
                 self._pair(waiting)
                 self.finisher.tick()
@@ -84,6 +89,14 @@ class Processor:
         if not stop.is_set():
             # the source ran out (a recording's end): nothing more will come, so cut what was seen
             self._finish(self.windows.close_all(), None)
+
+    def _check_drops(self) -> None:
+        """Frames lost before processing are gaps in the map: counted (dropped_capture) and raised as a fault."""
+        dropped = self.counters.dropped_capture + self.source_dropped()
+        if dropped > self._dropped_seen:
+            self._dropped_seen = dropped
+            self.faults.add("frames dropped at capture: processing is behind the camera (counter dropped_capture); "
+                            "lower the frame rate or the load, or raise processing.queue_frames")
 
     def _pair(self, waiting: collections.deque, final: bool = False) -> None:
         while waiting:
