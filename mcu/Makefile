@@ -23,7 +23,7 @@ HDRS := $(wildcard *.h) $(PROTO)/stripeline_proto.h
 # The simulators ship the image they emulate as package data (../sim/stripeline/sim/firmware, gitignored).
 SIM_FW   := ../sim/stripeline/sim/firmware/conveyor.ihx
 
-.PHONY: all test clean sizes
+.PHONY: all test clean sizes wrap
 
 all: $(BUILD)/conveyor.ihx sizes $(SIM_FW)
 
@@ -47,6 +47,18 @@ sizes: $(BUILD)/conveyor.ihx
 
 $(BUILD):
 	mkdir -p $(BUILD)
+
+# The soak's image: the same firmware with the encoder count 4096 counts and the uptime 4096 ms before their
+# u32 wraps at power-on (conveyor.h), so that a run crosses both. Never flashed: build/wrap/conveyor.ihx.
+WRAP_DEFS := -DCONV_START_COUNT=0xFFFFF000UL -DCONV_START_MS=0xFFFFF000UL
+wrap: $(BUILD)/wrap/conveyor.ihx
+
+$(BUILD)/wrap/%.rel: %.c $(HDRS)
+	mkdir -p $(BUILD)/wrap
+	$(SDCC) $(SDCCFLAGS) $(WRAP_DEFS) -c $< -o $@
+
+$(BUILD)/wrap/conveyor.ihx: $(SRCS:%.c=$(BUILD)/wrap/%.rel)
+	$(SDCC) $(SDCCFLAGS) $(WRAP_DEFS) $^ -o $@
 
 # Host unit tests: the portable modules compiled with gcc, against proto/vectors.txt.
 $(BUILD)/test_host: test_host.c conveyor.c link.c crc16.c $(HDRS) $(PROTO)/vectors.txt | $(BUILD)

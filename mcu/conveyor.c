@@ -67,8 +67,8 @@ static void fault(uint8_t code)
 void conv_init(void)
 {
     uint8_t i;
-    conv_count = 0;
-    conv_ms = 0;
+    conv_count = CONV_START_COUNT;
+    conv_ms = CONV_START_MS;
     conv_faults = 0;
     conv_duty_target = 0;
     conv_speed_window = 0;

@@ -5,6 +5,16 @@
 #include <stdint.h>
 #include "stripeline_proto.h"
 
+/* Where the encoder count and the uptime start at power-on: 0, except in the soak's build (`make -C mcu
+ * wrap`), which starts them a few seconds before their u32 wraps so that a run crosses both. The uptime's
+ * start is a multiple of 256 ms (the 1 ms steps key on its low byte). */
+#ifndef CONV_START_COUNT
+#define CONV_START_COUNT 0UL
+#endif
+#ifndef CONV_START_MS
+#define CONV_START_MS 0UL
+#endif
+
 /* One stored event (ring of EVENT_SLOTS, indexed by seq & (EVENT_SLOTS-1)). */
 struct conv_event {
     uint8_t kind;

@@ -22,8 +22,8 @@ void main(void)
     TMOD = 0x15;            /* T1: mode 1 timer; T0: mode 1 counter */
     TH1 = 0xFE;
     TL1 = 0x00;
-    TH0 = 0;
-    TL0 = 0;
+    TH0 = (uint8_t)(CONV_START_COUNT >> 8);   /* the counter is the count's low half */
+    TL0 = (uint8_t)CONV_START_COUNT;
     PCON &= 0x7F;           /* SMOD = 0: fosc/64 */
     SCON = 0x98;            /* mode 2, REN, TB8 = 1 (second stop bit) */
     hal_tx_idle = 1;

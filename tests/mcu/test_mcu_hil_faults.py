@@ -152,3 +152,50 @@ def test_a_restarted_daemon_takes_or_names_every_part_that_entered_while_it_was_
     in_flight = [a for a, b in zip(truth, clears) if a < d2_first and b + g2l > d1_last]
     assert in_flight
     assert all(any(abs(c - a) <= 1 for c in seen2 + named) or lo <= a <= hi for a in in_flight)
+
+
+WRAP_FIRMWARE = Path(__file__).resolve().parents[2] / "mcu" / "build" / "wrap" / "conveyor.ihx"
+WRAP_START = 0xFFFFF000                            # count and uptime at power-on in that build (mcu/Makefile)
+
+
+@pytest.fixture(scope="module")
+def wrap_firmware():
+    import subprocess
+    subprocess.run(["make", "-s", "-C", str(WRAP_FIRMWARE.parents[2]), "wrap"], check=True,
+                   stdout=subprocess.DEVNULL)
+    return WRAP_FIRMWARE
+
+
+def test_the_firmwares_uptime_and_encoder_wraps_are_wraps_on_the_edge(wrap_firmware):
+    from stripeline.edge.link import GateEdge, McuLink, McuReset, TriggerPulse
+    parts = [Part(30.0, 60.0, i) for i in range(8)]
+    sc = Scenario(parts=parts, start_mm=10.0, gate_a_mm=60.0, gate_b_mm=140.0, seed=34)
+    n = 25
+    with EmulatedMcu(sc, firmware=wrap_firmware) as st, McuLink(st.url, timeout=0.5) as link:
+        got = []
+        assert link.start_status.uptime_ms >= WRAP_START and link.start_status.count == WRAP_START
+        link.set_trigger(n)
+        link.motor(True, 255)
+        st.wait_until(6.5)                          # 4.1 s to the uptime wrap, ~4 s to the count's
+        link.motor(False)
+        st.wait_until(st.t + 0.8)
+        s = link.status()
+        while not link.events.empty():
+            got.append(link.events.get())
+        stats = link.stats
+        plant = st.plant
+    assert s.uptime_ms < 5000 and s.count < 3000    # both wrapped on the MCU
+    assert stats["resets"] == 0 and not [e for e in got if isinstance(e, McuReset)]
+    assert stats["uptime_wraps"] == 1 and stats["count_wraps"] == 1
+    trig = [e for e in got if isinstance(e, TriggerPulse)]
+    assert len(trig) == len(plant.triggers) > 100
+    assert [t.count for t in trig] == [WRAP_START + n * (i + 1) for i in range(len(trig))]   # straight on
+    assert trig[-1].count > 1 << 32
+    edges = [e for e in got if isinstance(e, GateEdge)]
+    truth = plant.gate_edges
+    assert len(edges) == len(truth) >= 8
+    for g in "AB":
+        mine = [e for e in edges if e.gate == g]
+        want = [e for e in truth if e.gate == g]
+        assert [e.blocked for e in mine] == [e.blocked for e in want]
+        assert all(abs(e.count - (WRAP_START + w.count)) <= 1 for e, w in zip(mine, want))
