@@ -90,3 +90,48 @@ def test_dropped_frames_are_reported_and_split_no_part(tmp_path, scan):
         travelled = (got["centre_count"] - c0) * mpc
         assert abs(travelled - true["centroid_mm"][1]) < 2.0
     store.close()
+
+
+class StoppedBelt(CameraSource):
+    """A free-running camera over a belt that stops with a part half under the laser: the frames up to the
+    part's middle, then the same view at the same count until the source ends (a recording's end)."""
+
+    hardware_triggered = False
+    warnings: list = []
+    info = {"source": "stopped"}
+    dropped = 0
+
+    def __init__(self, recording: Recording, middle: int, lead: int) -> None:
+        self.recording, self.middle, self.lead = recording, middle, lead
+
+    def frames(self, stop):
+        rec = self.recording
+        for k, j in enumerate(range(self.middle - self.lead, self.middle)):
+            yield Frame(rec.load_frame(j), rec.records[j].t_us, k, rec.records[j].encoder)
+        still, r = rec.load_frame(self.middle), rec.records[self.middle]
+        for k in range(200):
+            yield Frame(still, r.t_us + 12_000 * k, self.lead + k, r.encoder)
+
+
+def test_a_belt_stopped_under_a_part_yields_no_part(tmp_path, scan):
+    out, truth = scan
+    recording = Recording(out)
+    mpc, c0 = truth["mm_per_count"], truth.get("start_count", 0)
+    y = truth["parts"][0]["centroid_mm"][1]
+    middle = min(range(len(recording)), key=lambda k: abs((recording.records[k].encoder - c0) * mpc - y))
+    cfg = StationConfig.from_dict({"station": "stop1", "zenoh": {"token": "0123456789abcdef"},
+                                   "processing": {"queue_frames": 10_000}})
+    store = PartStore(tmp_path / "p.sqlite", "stop1")
+    daemon = EdgeDaemon(cfg, StoppedBelt(recording, middle, lead=30),
+                        LaserPipeline(Calibration.load(out / "calibration.json")), store)
+    daemon.start()
+    try:
+        assert daemon.finished.wait(60)
+        status = daemon.status()
+    finally:
+        daemon.stop()
+    # half a part is no measurement: nothing stored or published, but counted and said
+    assert store.since(0) == [] and daemon.counters.parts == 0
+    assert status["counters"]["parts_incomplete"] == 1
+    assert any("not seen whole" in f for f in status["faults"])
+    store.close()

@@ -51,10 +51,13 @@ class Processor:
         self.beat = time.monotonic()
         self.unpaired_overflow = 0     # frames dropped because too many waited for their count
         self.unpaired = 0              # frames dropped because their count never came
+        self.incomplete = 0            # windows the laser never got past the end of (not measured)
+        self.last_encoder: int | None = None
 
     def tallies(self) -> dict:
         """The processor's counters for status (beside health.Counters)."""
-        return {"frames_unpaired_overflow": self.unpaired_overflow, "frames_unpaired": self.unpaired}
+        return {"frames_unpaired_overflow": self.unpaired_overflow, "frames_unpaired": self.unpaired,
+                "parts_incomplete": self.incomplete}
 
     def run(self, stop: threading.Event) -> None:
         # frames whose count is not known yet, oldest first; bounded by PAIRING_WAIT_S of frames
@@ -87,8 +90,21 @@ class Processor:
             if stop.is_set() and self.frames.empty():
                 break
         if not stop.is_set():
-            # the source ran out (a recording's end): nothing more will come, so cut what was seen
-            self._finish(self.windows.close_all(), None)
+            # the source ran out (a recording's end): nothing more will come, so cut what was seen whole
+            self._finish(self._whole(self.windows.close_all()), None)
+
+    def _whole(self, windows):
+        """Windows the laser has passed the (padded) end of. One it never got past (the belt stopped with
+        the part under the sheet, or the recording ended there) holds part of a part: not a measurement."""
+        whole = []
+        for w in windows:
+            if self.last_encoder is not None and self.last_encoder >= w.end:
+                whole.append(w)
+                continue
+            self.incomplete += 1
+            self.faults.add("a part was not seen whole (the belt stopped or the source ended with it under the "
+                            "laser): not measured (counter parts_incomplete)")
+        return whole
 
     def _check_drops(self) -> None:
         """Frames lost before processing are gaps in the map: counted (dropped_capture) and raised as a fault."""
@@ -124,6 +140,7 @@ class Processor:
             return
         c = self.counters
         c.frames_processed += 1
+        self.last_encoder = encoder if self.last_encoder is None else max(self.last_encoder, encoder)
         c.cpu_processing_s = time.thread_time()
         if profile is not None and self.publisher is not None and c.frames_processed % self.PROFILE_EVERY == 0:
             self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # may drop
