@@ -40,6 +40,7 @@ CREATE TABLE IF NOT EXISTS parts (
     boot_id    TEXT
 );
 CREATE INDEX IF NOT EXISTS parts_pending ON parts (delivered) WHERE delivered IS NULL;
+CREATE INDEX IF NOT EXISTS parts_t ON parts (t);
 """
 
 
@@ -247,20 +248,28 @@ class PartStore:
         """Delete delivered parts past retention (docs/station.md), a batch at a time; returns how many went.
         Undelivered parts are never deleted, nor any part younger than `limits.min_keep_hours`."""
         now = time.time() if now is None else now
+        try:
+            return self._prune(now)
+        except sqlite3.Error as exc:        # a full disk can refuse even a delete: retried at the next prune
+            self.problem = f"cannot prune {self.path} ({exc})"
+            log.warning("%s", self.problem)
+            return 0
+
+    def _prune(self, now: float) -> int:
         lim = self.limits
         deleted = 0
         with self._lock:
             while True:
                 cur = self._db.execute(
                     "DELETE FROM parts WHERE seq IN (SELECT seq FROM parts WHERE delivered IS NOT NULL AND t < ? "
-                    "ORDER BY seq LIMIT ?)", (now - lim.keep_hours * 3600, PRUNE_BATCH))
+                    "ORDER BY t LIMIT ?)", (now - lim.keep_hours * 3600, PRUNE_BATCH))
                 deleted += cur.rowcount
                 if cur.rowcount < PRUNE_BATCH:
                     break
             while self._used_bytes() > lim.max_mb * 1e6 * 0.9:      # some room below the budget, not a row
                 cur = self._db.execute(
                     "DELETE FROM parts WHERE seq IN (SELECT seq FROM parts WHERE delivered IS NOT NULL AND t < ? "
-                    "ORDER BY seq LIMIT ?)", (now - lim.min_keep_hours * 3600, PRUNE_BATCH // 10))
+                    "ORDER BY t LIMIT ?)", (now - lim.min_keep_hours * 3600, PRUNE_BATCH // 10))
                 deleted += cur.rowcount
                 if cur.rowcount == 0:
                     break

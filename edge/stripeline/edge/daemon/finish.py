@@ -103,6 +103,8 @@ class PartFinisher:
         stored = self.store.add(measurements, patch, hm_meta)      # stored (or held) before it is published
         if not stored.durable:
             self.store_failures += 1
+            # retention may make room: run it soon (not at every part: a prune scans the store)
+            self._next_prune = min(self._next_prune, time.monotonic() + 5.0)
             self.faults.add(f"part store: {self.store.problem}; parts are "
                             f"held in memory, published, and written when there is room (free disk space)")
             lost = self.store.stats()["parts_lost"]
