@@ -14,6 +14,11 @@ class BoardError(StripelineError):
     """A --board spec is malformed or names an unknown dictionary."""
 
 
+# A printable target: squares from a tenth of a millimetre to a metre, at most this many a side
+# (the detector and the board image are sized by it).
+MIN_SQUARE_MM, MAX_SQUARE_MM = 0.1, 1000.0
+MAX_BOARD_SIDE = 200
+
 SPEC_HELP = ("'chessboard:COLSxROWS:SQUARE_MM' (inner corners, as OpenCV's pattern size, e.g. chessboard:9x6:25) or "
              "'charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT' (squares, e.g. charuco:5x7:40:20:DICT_6X6_250)")
 
@@ -49,8 +54,12 @@ class Board:
             raise BoardError(f"board {spec!r}: a chessboard needs at least 2x2 inner corners")
         if kind == "charuco" and (cols < 3 or rows < 3):
             raise BoardError(f"board {spec!r}: a ChArUco board needs at least 3x3 squares")
-        if not square > 0 or (kind == "charuco" and not 0 < marker < square):
-            raise BoardError(f"board {spec!r}: the square must be > 0 mm and a marker smaller than its square")
+        if not (MIN_SQUARE_MM <= square <= MAX_SQUARE_MM) or (kind == "charuco" and not 0 < marker < square):
+            raise BoardError(f"board {spec!r}: the square must be {MIN_SQUARE_MM:g}..{MAX_SQUARE_MM:g} mm (a finite "
+                             f"number) and a marker smaller than its square")
+        if max(cols, rows) > MAX_BOARD_SIDE:
+            raise BoardError(f"board {spec!r}: at most {MAX_BOARD_SIDE} corners or squares a side; a board of "
+                             f"{cols}x{rows} is no printable target")
         dictionary = ""
         if kind == "charuco":
             dictionary = parts[4].upper()

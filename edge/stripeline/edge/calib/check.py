@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import numpy as np
 
 from ..calibration import ALL_REQUIRED, CAMERA_FIELDS, Calibration
 from ..errors import CalibrationError
+from ..files import read_json
 
 # Plausibility bounds for an inspection station camera; outside them a value is probably a mistake.
 FOV_DEG = (3.0, 120.0)
@@ -27,11 +27,9 @@ def check_file(path) -> list[dict]:
     """Every finding about the file; level 'error' means the station cannot measure with it."""
     path = Path(path)
     try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        return [_item("error", "file", f"{path}: not found")]
-    except (OSError, json.JSONDecodeError) as exc:
-        return [_item("error", "file", f"{path}: cannot be read as JSON ({exc})")]
+        raw = read_json(path, CalibrationError, "calibration file")
+    except CalibrationError as exc:
+        return [_item("error", "file", str(exc))]
     findings = []
     if isinstance(raw, dict):
         for name in ALL_REQUIRED:
@@ -42,7 +40,7 @@ def check_file(path) -> list[dict]:
         return findings
     try:
         calib = Calibration.from_dict(raw, require=(), source=str(path))
-    except CalibrationError as exc:
+    except CalibrationError as exc:  # the loader's message names the field and what to do
         return findings + [_item("error", "file", str(exc))]
     return findings + check_calibration(calib)
 

@@ -15,6 +15,7 @@ from stripeline.proto.cli import command_group
 
 from ..calibration import Calibration
 from ..errors import CalibrationError
+from ..files import writable_file
 from .board import SPEC_HELP, Board
 
 
@@ -128,7 +129,13 @@ def _summary(report: dict, keys) -> dict:
     return {k: _jsonable(report[k]) for k in keys if k in report}
 
 
+def _check_out(path) -> None:
+    """Refuse a folder (or a path through a file) as --out before any work, not after it."""
+    writable_file(path, CalibrationError, "calibration file (--out)")
+
+
 def _load_base(args) -> Calibration:
+    _check_out(args.out or args.camera)
     if not Path(args.camera).exists():
         raise CalibrationError(f"{args.camera}: calibration file not found; run 'stripeline calibrate camera ... "
                                f"--out {args.camera}' first")
@@ -142,6 +149,7 @@ def _camera(args) -> int:
     from .detect import load_and_detect
 
     board = Board.parse(args.board)
+    _check_out(args.out)
     progress = step_progress(args)
     dets = load_and_detect(args.images, board, progress)
     result = calibrate_camera(dets, args.model, fix_aspect=args.fix_aspect, fix_k3=args.fix_k3,

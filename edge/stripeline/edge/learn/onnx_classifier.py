@@ -1,27 +1,24 @@
 """Runs a part model file with onnxruntime: validated and opened once at start-up, then one call per batch of parts.
 
-Needs onnxruntime and NumPy only: onnxruntime's session checks the graph when it loads the file, the
-model's metadata carries the contract, and the graph itself says how far each feature lies outside each
-class's envelope (for the reason a part is unknown). Feature vectors come from stripeline.edge.learn.features.
+Needs onnxruntime and NumPy only: stripeline.edge.learn.model_check reads the file first (size, ops,
+shapes, the contract in its metadata), so onnxruntime only ever loads a small fixed graph; the graph
+itself says how far each feature lies outside each class's envelope (for the reason a part is unknown). Feature vectors come from stripeline.edge.learn.features.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
-from ..errors import StripelineError
 from ..parts.classes import UNKNOWN
 from . import contract
+from .model_check import MAX_MODEL_BYTES, ModelError, check_model_bytes
 
-
-class ModelError(StripelineError):
-    """A classifier model file is missing, corrupt or does not fit this station's features."""
+__all__ = ["ModelError", "OnnxClassifier", "Prediction"]
 
 
 @dataclass(frozen=True)
@@ -44,7 +41,14 @@ class OnnxClassifier:
         if not self.path.is_file():
             raise ModelError(f"{self.path}: classifier model not found; set the recipe's classifier to \"rules\" "
                              f"or to an .onnx file made by `stripeline train`")
+        size = self.path.stat().st_size
+        if size > MAX_MODEL_BYTES:
+            raise ModelError(f"{self.path}: {size} bytes is too big for a part classifier (at most "
+                             f"{MAX_MODEL_BYTES}); rebuild it with `stripeline train`")
         data = self.path.read_bytes()
+        # The graph and its contract are checked before onnxruntime parses it: a hostile graph (a Loop of
+        # 10^12 iterations, a huge tensor) is refused here instead of hanging the station as it loads.
+        summary = check_model_bytes(data, self.path)
         options = ort.SessionOptions()
         # One part at a time on an edge board: more threads only add hand-over cost.
         options.intra_op_num_threads = threads
@@ -54,36 +58,13 @@ class OnnxClassifier:
         except Exception as exc:  # onnxruntime's InvalidProtobuf, InvalidArgument, InvalidGraph, Fail share no base
             raise ModelError(f"{self.path}: not a valid ONNX model ({type(exc).__name__}: {str(exc)[:200]}); "
                              f"the file may be truncated or corrupt: rebuild it with `stripeline train`") from None
-        self.classes, self.min_probability, self.max_novelty = self._read_contract(
-            self._session.get_modelmeta().custom_metadata_map)
+        self.classes, self.min_probability, self.max_novelty = (summary.classes, summary.min_probability,
+                                                                summary.max_novelty)
         if recipe_classes is not None and not set(self.classes) <= set(recipe_classes):
             raise ModelError(f"{self.path}: model classes {self.classes} are not all in the recipe's classes "
                              f"{list(recipe_classes)}; add them to the recipe or train a model on its classes")
         self.model_id = f"{self.path.stem}-{hashlib.sha256(data).hexdigest()[:12]}"
         self._check_signature()
-
-    def _read_contract(self, meta: dict):
-        fmt = meta.get("stripeline.format")
-        if fmt != contract.FORMAT:
-            raise ModelError(f"{self.path}: not a stripeline part classifier (format {fmt!r}, expected "
-                             f"{contract.FORMAT!r}); train one with `stripeline train`")
-        try:
-            classes = json.loads(meta["classes"])
-            features = json.loads(meta["features"])
-            min_probability = float(meta["min_probability"])
-            max_novelty = float(meta["max_novelty"])
-        except (KeyError, ValueError) as exc:
-            raise ModelError(f"{self.path}: model metadata incomplete or malformed ({exc}); rebuild it with `stripeline train`") from None
-        names = contract.FEATURE_NAMES
-        if list(features) != list(names):
-            missing = [f for f in names if f not in features]
-            extra = [f for f in features if f not in names]
-            detail = (f"missing {missing}" if missing else "") + (f" unknown {extra}" if extra else "") or "order differs"
-            raise ModelError(f"{self.path}: model was trained on other features than this station computes "
-                             f"({detail.strip()}); retrain it with `stripeline train`")
-        if not classes or len(set(classes)) != len(classes) or UNKNOWN in classes:
-            raise ModelError(f"{self.path}: model classes {classes!r} must be distinct names, none of them {UNKNOWN!r}")
-        return [str(c) for c in classes], min_probability, max_novelty
 
     def _check_signature(self) -> None:
         """Run one part of zeros now, so a mismatched graph fails at start-up rather than on the first part."""
