@@ -49,8 +49,13 @@ def run_edge(args) -> int:
             print(f"warning: {warning}", file=sys.stderr)
         wait_until_stopped(args.duration, station.daemon.finished)
         c = station.daemon.counters
+        store = station.store.stats()
     print(f"edge {config.station}: stopped after {c.parts} parts, {c.frames_captured} frames "
           f"({c.dropped_capture} dropped at capture, {c.dropped_processing} at processing)")
+    if store["store_failures"] or store["parts_lost"]:
+        # the disk refused parts during the run: say what became of them (the log has the details)
+        print(f"edge {config.station}: the store refused {store['store_failures']} parts (published from memory); "
+              f"{store['parts_held']} were still unwritten at the end, {store['parts_lost']} lost", file=sys.stderr)
     return 0
 
 
