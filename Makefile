@@ -11,7 +11,7 @@ STAMP    := $(VENV)/.installed
 APT_PKGS := sdcc sdcc-ucsim socat chromium chromium-driver
 APT_BINS := sdcc s51 socat chromium chromedriver
 
-.PHONY: setup sysdeps venv lock test hil firmware bench demo clean
+.PHONY: setup sysdeps venv lock test hil firmware bench demo soak clean
 
 setup: sysdeps venv
 	@$(PY) -m stripeline.edge.laser.native  # the C peak kernel (falls back to numpy, saying so)
@@ -64,6 +64,12 @@ bench: setup
 demo: setup
 	$(MAKE) -C mcu
 	$(VENV)/bin/stripeline demo
+
+# The whole emulated station at full speed with faults injected; prints JSON (SOAK_S=3600 for an hour).
+SOAK_S ?= 600
+soak: setup
+	$(MAKE) -s -C mcu all wrap
+	$(PY) -m stripeline.sim.soak --duration $(SOAK_S) --out out/soak.json
 
 clean:
 	rm -rf build out .pytest_cache

@@ -136,7 +136,8 @@ def test_a_restarted_daemon_takes_or_names_every_part_that_entered_while_it_was_
     text = start_faults[0]
     named = [int(c) for c in re.findall(r"\d+", (re.search(r"entries at counts \[([\d, ]*)\] had reached", text) or
                                                    re.search(r"()", text)).group(1))]
-    lo, hi = map(int, re.search(r"entries between counts (\d+) and (\d+) are unknown", text).groups())
+    unknown = re.search(r"entries between counts (\d+) and (\d+) are unknown", text)
+    lo, hi = map(int, unknown.groups()) if unknown else (0, -1)
     seen2 = [c for b, c in d2.gates if b]
     unaccounted = []
     for a, b in zip(truth, clears):

@@ -7,6 +7,8 @@ import logging
 import threading
 import time
 
+from stripeline.proto import uart as P
+
 from ..link import FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, McuError, McuLink, McuReset, TriggerPulse
 from .config import StationConfig
 from .ports import McuEvents
@@ -112,8 +114,12 @@ def start_report(status, history: list, edge_count, gate_to_laser: int, padding:
     included) after `first_count`, the first frame this daemon takes, its entry edges are handed on and the
     part is measured whole; otherwise it is named in the fault as missed. Entries before the oldest event the
     MCU still holds are unknown, and the fault gives that count range."""
-    if status is None or (status.count == 0 and not any(isinstance(e, GateEdge) for e in history)):
-        return [], None                        # a freshly booted MCU: nothing happened before this link
+    if status is None:
+        return [], None
+    # the MCU still holds every event since its boot (BOOT is seq 0): nothing before them is unknown
+    complete = status.event_head <= P.EVENT_SLOTS
+    if complete and not any(isinstance(e, GateEdge) for e in history):
+        return [], None                        # a freshly booted MCU: no part entered before this link
     now = edge_count(status.count)
     edges = [e for e in history if isinstance(e, GateEdge) and e.gate == "A"]
     take: list[LinkEvent] = []
@@ -128,8 +134,9 @@ def start_report(status, history: list, edge_count, gate_to_laser: int, padding:
     unknown_from = max(0, oldest - gate_to_laser - padding)
     # (kept under the fault list's 300 characters: the counts are what an operator needs)
     text = (f"started on a running MCU at count {now}{' (gate A blocked)' if not status.gate_a_clear else ''}: "
-            f"parts past the laser before it not seen; entries between counts {unknown_from} and {oldest} "
-            f"are unknown")
+            f"parts past the laser before it not seen")
+    if not complete:
+        text += f"; entries between counts {unknown_from} and {oldest} are unknown"
     if missed:
         text += f"; entries at counts {missed[:4]} had reached the laser: not measured"
     if take:

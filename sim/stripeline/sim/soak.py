@@ -1,0 +1,319 @@
+"""`make soak`: the whole emulated station at full speed for a set time, with faults injected; prints JSON.
+
+    .venv/bin/python -m stripeline.sim.soak --duration 600 [--seed 1] [--out out/soak.json]
+
+The station is the demo's (the firmware in s51 under the plant, the renderer as the camera, the edge daemon
+with its store and Zenoh publisher) run off the wall clock, plus a Zenoh subscriber that counts what is
+delivered. The firmware is the `make -C mcu wrap` build, whose encoder count and uptime start 4096 before
+their u32 wraps, so every MCU life crosses both. Over the run, at fixed fractions of it:
+
+  line noise      1 % of the UART bytes corrupted, each way, for a tenth of the run
+  mcu silent      s51 stopped (SIGSTOP) for 2.5 s, then power-cycled (a fresh s51) as it resumes
+  subscriber      the subscriber's callback stalls for 5 s (Zenoh back-pressure reaches the publisher)
+  daemon restart  the daemon cut off (heartbeat and link closed without stopping the belt, as a kill would
+                  leave it), then a new one started on the same store and MCU
+  disk full       the store's budget (store.limits.max_mb) set to what it uses, for a tenth of the run
+
+What cannot be injected is listed, with why, in the JSON's "not_injected".
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import socket
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+# when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
+PLAN = (("line_noise", 0.10, 0.10), ("mcu_silent", 0.25, 2.5), ("subscriber_stall", 0.40, 5.0),
+        ("daemon_restart", 0.55, 0.0), ("disk_full", 0.70, 0.10))
+WRAP_FIRMWARE = Path(__file__).resolve().parents[3] / "mcu" / "build" / "wrap" / "conveyor.ihx"
+RSS_EVERY_S = 2.0
+
+
+def _rss_mib(pid: int | str = "self") -> float:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def _slope(samples: list[tuple[float, float]]) -> float:
+    """Least-squares slope of (t_s, value), per hour; 0 with fewer than 3 samples."""
+    if len(samples) < 3:
+        return 0.0
+    n = len(samples)
+    mt = sum(t for t, _ in samples) / n
+    mv = sum(v for _, v in samples) / n
+    var = sum((t - mt) ** 2 for t, _ in samples)
+    return 3600.0 * sum((t - mt) * (v - mv) for t, v in samples) / var if var else 0.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Subscriber:
+    """A plant PC's view: every part record the station delivers on Zenoh, de-duplicated by uid; `stall`
+    makes the callback sleep (a subscriber that stops reading)."""
+
+    def __init__(self, endpoint: str, station: str) -> None:
+        from stripeline.proto.keys import StationKeys
+        from stripeline.proto.session import open_session
+
+        self.uids: set[str] = set()
+        self.received = 0
+        self.duplicates = 0
+        self.stall_until = 0.0
+        self._lock = threading.Lock()
+        self.session = open_session("peer", [endpoint], [])
+        self._sub = self.session.declare_subscriber(StationKeys(station).part, self._on_part)
+
+    def _on_part(self, sample) -> None:
+        while time.monotonic() < self.stall_until:
+            time.sleep(0.05)
+        try:
+            record = json.loads(bytes(sample.payload.to_bytes()))
+        except (ValueError, AttributeError):
+            return
+        key = record.get("uid") or f"{record.get('boot_id')}:{record.get('seq')}"
+        with self._lock:
+            self.received += 1
+            if key in self.uids:
+                self.duplicates += 1
+            else:
+                self.uids.add(key)
+
+    def close(self) -> None:
+        from stripeline.proto.session import close_session
+        try:
+            self._sub.undeclare()
+        finally:
+            close_session(self.session)
+
+
+class Soak:
+    """One run: the emulated MCU lives for the whole run; the daemon (a Station) may be restarted."""
+
+    def __init__(self, duration_s: float, *, seed: int = 1, workdir: Path) -> None:
+        from .demo import DemoGeometry, DemoScene
+
+        self.duration = float(duration_s)
+        self.workdir = workdir
+        self.scene = DemoScene(n_parts=max(200, int(duration_s * 2)), seed=seed, geometry=DemoGeometry())
+        self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        self.station = None
+        self.source = None
+        self.trigger_base = 0            # plant pulses before the current daemon's camera opened
+        self.lives: list[dict] = []      # per daemon life: its counters and faults when it ended
+        self.results: dict[str, dict] = {}   # uid -> record of every part measured
+        self.injected: list[dict] = []
+        self.not_injected: list[dict] = []
+        self.rss: list[tuple[float, float]] = []
+        self.rss_s51: list[float] = []
+        self._lock = threading.Lock()
+
+    # ---- the station ----
+
+    def _on_trigger(self, index: int, count: int, belt_mm: float) -> None:
+        src = self.source
+        if src is not None:
+            src.trigger(index - self.trigger_base, belt_mm, None)
+
+    def _on_part(self, result) -> None:
+        r = result.record
+        with self._lock:
+            self.results[r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}"] = r
+
+    def _start_daemon(self) -> None:
+        from stripeline.edge.camera.rendered import RenderedSource
+        from stripeline.edge.daemon.station import Station
+
+        self.trigger_base = len(self.mcu.plant.triggers)   # a new camera counts its frames from 1
+        source = RenderedSource(self.scene.render, queue_size=32, block=True)
+        config = self.scene.station_config(self.workdir, self.mcu.url, [self.endpoint], (), "peer",
+                                           store=self.workdir / "soak.sqlite")
+        self.source = source
+        self.station = Station(config, source=source, on_part=self._on_part).__enter__()
+
+    def _end_daemon(self, *, kill: bool) -> None:
+        st, self.station = self.station, None
+        if st is None:
+            return
+        d = st.daemon
+        if kill and st.mcu is not None:
+            # as `kill -9` leaves it: no more heartbeats, the link gone, the belt not stopped by the edge (the
+            # MCU stops it itself 400 ms later)
+            st.mcu._stop.set()
+            st.mcu.link._commands._timeout = 0.02
+            st.mcu.link.close()
+        self.source = None
+        self.lives.append({"parts": d.counters.parts, "published": st.publisher.published,
+                           "rejects_scheduled": d.counters.rejects_scheduled,
+                           "faults_raised": d.faults.raised, "faults_cleared": d.faults.cleared,
+                           "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None})
+        st.close()
+
+    # ---- injections ----
+
+    def _inject(self, name: str, length: float) -> None:
+        t0 = time.monotonic()
+        span = length if length > 1.0 else length * self.duration
+        if name == "line_noise":
+            self.mcu.scenario.line_noise = 0.01
+            self._sleep(span)
+            self.mcu.scenario.line_noise = 0.0
+            extra = {"corrupted": dict(self.mcu.corrupted)}
+        elif name == "mcu_silent":
+            pid = self.mcu._s51.proc.pid
+            os.kill(pid, signal.SIGSTOP)
+            self._sleep(span)
+            self.mcu.inject_reset()              # the next quantum boots a fresh s51 (the old one is ended)
+            os.kill(pid, signal.SIGCONT)
+            extra = {"s51_pid": pid, "note": "SIGSTOP then power-cycle: kill -9 would end hil.py's lock-step "
+                                             "(no revive hook in sim/hil.py yet)"}
+        elif name == "subscriber_stall":
+            self.subscriber.stall_until = time.monotonic() + span
+            self._sleep(span)
+            extra = {}
+        elif name == "daemon_restart":
+            self._end_daemon(kill=True)
+            self._sleep(1.5)                     # the MCU's heartbeat failsafe stops the belt
+            self._start_daemon()
+            extra = {}
+        elif name == "disk_full":
+            store = self.station.store
+            before = store.limits
+            used_mb = store.stats()["store_bytes"] / 1e6
+            store.limits = dataclasses.replace(before, max_mb=max(used_mb, 0.001))
+            self._sleep(span)
+            if self.station is not None and self.station.store is store:
+                store.limits = before
+            extra = {"max_mb": round(used_mb, 3)}
+        else:
+            raise ValueError(name)
+        self.injected.append({"what": name, "at_s": round(t0 - self.t0, 1),
+                              "for_s": round(time.monotonic() - t0, 1), **extra})
+
+    def _sleep(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self._sample()
+            time.sleep(min(0.25, max(0.0, end - time.monotonic())))
+
+    def _sample(self) -> None:
+        now = time.monotonic()
+        if not self.rss or now - self.t0 - self.rss[-1][0] >= RSS_EVERY_S:
+            self.rss.append((now - self.t0, _rss_mib()))
+            s51 = getattr(self.mcu, "_s51", None)
+            if s51 is not None:
+                self.rss_s51.append(_rss_mib(s51.proc.pid))
+
+    # ---- the run ----
+
+    def run(self) -> dict:
+        from .hil import EmulatedMcu, ensure_firmware
+
+        firmware = WRAP_FIRMWARE if WRAP_FIRMWARE.is_file() else ensure_firmware()
+        if firmware != WRAP_FIRMWARE:
+            self.not_injected.append({"what": "wraps", "why": "mcu/build/wrap/conveyor.ihx missing: run "
+                                                              "`make -C mcu wrap`"})
+        self.mcu = EmulatedMcu(self.scene.scenario, firmware=firmware, realtime=False,
+                               on_trigger=self._on_trigger)
+        self.mcu.start()
+        self.t0 = time.monotonic()
+        try:
+            self._start_daemon()
+            self.subscriber = Subscriber(self.endpoint, "demo1")
+            try:
+                for name, at, length in PLAN:
+                    self._sleep(max(0.0, self.t0 + at * self.duration - time.monotonic()))
+                    self._inject(name, length)
+                self._sleep(max(0.0, self.t0 + self.duration - time.monotonic()))
+                # the end: stop taking frames, let what is pending go out
+                self._sleep(2.0)
+                snap = self.mcu.snapshot()
+                self._end_daemon(kill=False)
+                self._sleep(1.0)
+            finally:
+                self.subscriber.close()
+        finally:
+            self.mcu.stop()
+        return self._report(snap)
+
+    def _report(self, snap: dict) -> dict:
+        g = self.scene.geometry
+        belt = snap["belt_mm"]
+        passed = [i for i, (f0, p) in enumerate(zip(self.scene.fronts0, self.scene.scenario.parts))
+                  if f0 - p.length_mm + belt > g.laser_mm]
+        past_diverter = [i for i, (f0, p) in enumerate(zip(self.scene.fronts0, self.scene.scenario.parts))
+                         if f0 - p.length_mm + belt > g.diverter_mm]
+        # the demo's defective parts: pressed far too thin (random_parts), failing the recipe's minimum height
+        defective = [i for i in past_diverter if self.scene.scenario.parts[i].payload["height_mm"] < 3.0]
+        results = list(self.results.values())
+        due = [r for r in results if r.get("reject_at") is not None]
+        store = self.workdir / "soak.sqlite"
+        size = sum(p.stat().st_size for p in store.parent.glob(store.name + "*") if p.is_file())
+        steady = [s for s in self.rss if s[0] >= 0.2 * self.duration]
+        return {
+            "duration_s": round(time.monotonic() - self.t0, 1), "sim_s": round(snap["t"], 1),
+            "belt_mm": round(belt, 1),
+            "parts_passed": len(passed), "parts_measured": len(results),
+            "parts_published": sum(life["published"] for life in self.lives),
+            "parts_delivered": len(self.subscriber.uids), "deliveries": self.subscriber.received,
+            "duplicates": self.subscriber.duplicates,
+            "rejects_due": len(due), "rejects_fired": snap["rejects"],
+            "defective_past_diverter": len(defective),
+            "faults_raised": sum(life["faults_raised"] for life in self.lives),
+            "faults_cleared": sum(life["faults_cleared"] for life in self.lives),
+            "mcu_resets": snap["resets"], "daemon_lives": len(self.lives),
+            "peak_rss_mib": round(max((v for _, v in self.rss), default=0.0), 1),
+            "rss_slope_mib_per_h": round(_slope(steady), 1),
+            "peak_rss_s51_mib": round(max(self.rss_s51, default=0.0), 1),
+            "store_bytes": size,
+            "injected": self.injected, "not_injected": self.not_injected,
+            "lives": self.lives,
+        }
+
+
+def _jsonable(obj):
+    return json.loads(json.dumps(obj, default=str))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m stripeline.sim.soak", description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=600.0, help="wall seconds (default 600; hours: 3600*h)")
+    p.add_argument("--seed", type=int, default=1, help="the parts' random order")
+    p.add_argument("--out", default=None, help="also write the JSON here")
+    args = p.parse_args(argv)
+    if not (args.duration == args.duration and 10.0 <= args.duration <= 7 * 86400):
+        p.error(f"--duration must be 10 s .. 7 days, not {args.duration}")
+    workdir = Path(tempfile.mkdtemp(prefix="stripeline-soak-"))
+    try:
+        report = Soak(args.duration, seed=args.seed, workdir=workdir).run()
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
