@@ -1,6 +1,7 @@
 """HIL figures: simulated seconds per wall second, the highest encoder rate counted without loss, firmware sizes."""
 
 import math
+import os
 import re
 import subprocess
 import sys
@@ -25,22 +26,47 @@ def firmware_sizes():
     return f"code {code}/{cmax} B, internal RAM {data}/{dmax} B used by variables, {stack} B left for the stack"
 
 
-def hil_speed(seconds=4.0):
-    """A scripted run (no edge attached) and one with McuLink heartbeating and the belt moving."""
+def _proc_cpu(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def calibration_loop() -> float:
+    """A plain baseline of this machine's speed right now: millions of pure-Python loop steps per wall second."""
+    n, t0 = 3_000_000, time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i & 7
+    return n / (time.perf_counter() - t0) / 1e6
+
+
+def scripted_speed(seconds: float, poll_uart: str) -> tuple[float, float, str]:
+    """A scripted host (no edge attached, deterministic): (sim-s per wall-s, sim-s per CPU-s of s51 + this
+    process, trace hash). CPU-s is load-independent: on a shared machine wall figures swing with the others."""
     script = [(0.01, P.encode_command(P.CMD_SET_TRIGGER, 1, 20)), (0.02, P.encode_command(P.CMD_MOTOR, 2, True, 255))]
     script += [(0.05 + 0.1 * i, P.encode_command(P.CMD_HEARTBEAT, 0)) for i in range(int(seconds * 10))]
     sc = Scenario(parts=[Part(30.0, 60.0, i) for i in range(4)], start_mm=10.0)
-    with EmulatedMcu(sc, host_script=script, duration_s=seconds) as st:
-        t0 = time.monotonic()
+    with EmulatedMcu(sc, host_script=script, duration_s=seconds, poll_uart=poll_uart) as st:
+        t0, c0 = time.monotonic(), time.process_time()
         st.wait_until(seconds)
-        scripted = seconds / (time.monotonic() - t0)
+        wall = time.monotonic() - t0
+        cpu = time.process_time() - c0 + _proc_cpu(st._s51.proc.pid)
+        return seconds / wall, seconds / cpu, f"{st.trace_hash[:12]} count {st.plant.count}"
+
+
+def hil_speed(seconds=4.0):
+    """The previous method (UART input polled every serial tick) and the new one (polled only while a host
+    byte waits) in the same run, then the new one with McuLink heartbeating and the belt moving."""
+    before = scripted_speed(seconds, "always")
+    after = scripted_speed(seconds, "waiting")
+    sc = Scenario(parts=[Part(30.0, 60.0, i) for i in range(4)], start_mm=10.0)
     with EmulatedMcu(sc) as st, McuLink(st.url) as link:
         link.set_trigger(20)
         link.motor(True, 255)
         t0, s0 = time.monotonic(), st.t
         st.wait_until(s0 + seconds)
         linked = (st.t - s0) / (time.monotonic() - t0)
-    return scripted, linked
+    return before, after, linked
 
 
 def encoder_rate(rate_hz):
@@ -61,9 +87,16 @@ def encoder_rate(rate_hz):
 
 def main():
     print("firmware:", firmware_sizes())
-    scripted, linked = hil_speed()
-    print(f"HIL speed: {scripted:.2f} simulated s per wall s (scripted host), {linked:.2f} with McuLink attached "
-          f"(1 ms lock-step quantum, belt at ~1 kHz encoder; this machine is shared, figures vary with load)")
+    calib = calibration_loop()
+    load = os.getloadavg()[0]
+    before, after, linked = hil_speed()
+    print(f"machine: load average {load:.1f} on {os.cpu_count()} cores; plain baseline {calib:.1f} M pure-Python "
+          f"loop steps/s (a quiet desk machine: ~25-30)")
+    print(f"HIL speed, scripted host, 1 ms lock-step quantum: previous method (UART polled every serial tick) "
+          f"{before[0]:.2f} sim-s/wall-s ({before[1]:.2f} per CPU-s); now (polled only while a host byte waits) "
+          f"{after[0]:.2f} sim-s/wall-s ({after[1]:.2f} per CPU-s) [budget >= 1.0 on the issue's slow machine, "
+          f">= 4 here]; encoder counts equal: {before[2].split()[-1] == after[2].split()[-1]}")
+    print(f"HIL speed with McuLink attached (heartbeats, status): {linked:.2f} sim-s/wall-s")
     best = 0
     for rate in (10_000, 50_000, 100_000, 150_000):
         t0 = time.monotonic()

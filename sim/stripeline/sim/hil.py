@@ -9,6 +9,7 @@ import os
 import random
 import select
 import shutil
+import struct
 import subprocess
 import tempfile
 import termios
@@ -28,7 +29,10 @@ XTAL_HZ = 11_059_200
 
 # output pins (P1, active low) and the VCD ids the plant writes on (P3 inputs, P2.7 beat)
 P1_BITS = {"en": 0, "pwm": 1, "trig": 2, "reject": 3, "led": 4}
-VCD_IN_VARS = [("e", "pin3.4"), ("a", "pin3.2"), ("b", "pin3.3"), ("h", "pin2.7")]
+# u: s51's serconf_check_often bit of UART 0. Polling the UART's input file every serial tick costs s51 two
+# thirds of its time (a select() each), so the plant turns it on, in the VCD timeline, only for the quanta
+# in which a host byte waits in the FIFO: exact and deterministic, and s51 runs ~3x faster the rest of the time
+VCD_IN_VARS = [("e", "pin3.4"), ("a", "pin3.2"), ("b", "pin3.3"), ("h", "pin2.7"), ("u", "uart_0_cfg[1].0")]
 PIN_IDS = {"enc": "e", "A": "a", "B": "b"}
 BYTE_SLOT_S = 0.0003                       # host -> MCU byte pacing (see protocol.md)
 
@@ -83,10 +87,9 @@ class _S51:
         self.vcd_in = os.open(self.paths["p2s.vcd"], os.O_RDWR)
         header = ["$timescale 1ps $end", "$scope module plant $end"]
         header += [f"$var wire 1 {i} {n} $end" for i, n in VCD_IN_VARS]
-        header += ["$upscope $end", "$enddefinitions $end", "#0", "0e", "1a", "1b", "0h", ""]
+        header += ["$upscope $end", "$enddefinitions $end", "#0", "0e", "1a", "1b", "0h", "0u", ""]
         os.write(self.vcd_in, "\n".join(header).encode())
         cmd = [
-            "set mem uart_0_cfg 1 1",      # poll the UART input every cycle (else ~1 byte/10^6 instr)
             "set hw vcd[0] new 1",
             f'set hw vcd[1] output "{self.paths["s2p.vcd"]}"',
             "set hw vcd[1] add port_2_cfg 1 7 7",
@@ -168,12 +171,15 @@ class EmulatedMcu:
 
     def __init__(self, scenario: Scenario | None = None, *, firmware=None, quantum_s: float = 0.001,
                  realtime: bool = False, on_trigger=None, workdir=None, host_script=None,
-                 duration_s: float | None = None):
+                 duration_s: float | None = None, poll_uart: str = "waiting"):
         if shutil.which("s51") is None:
             raise HilError("s51 is not installed: run `make setup` (Debian package sdcc-ucsim)")
         self.scenario = scenario or Scenario()
         self.firmware = ensure_firmware(firmware)
         self.quantum = quantum_s
+        if poll_uart not in ("waiting", "always"):
+            raise ValueError(f"poll_uart must be 'waiting' or 'always', got {poll_uart!r}")
+        self.poll_always = poll_uart == "always"   # the earlier method (3x slower s51), for the bench's baseline
         self.realtime = realtime
         self.duration = duration_s           # stop advancing here (a run of fixed length)
         self.on_trigger = on_trigger
@@ -250,6 +256,8 @@ class EmulatedMcu:
         self._vcd = _VcdReader()
         self._pending = []
         self._hb = 0
+        self._polling = False          # UART input polled (check_often): only while a host byte waits
+        self._byte_sent = False        # a host byte went into the FIFO at the end of the last quantum
         self._levels = {name: 1 for name in P1_BITS}
         self._s51 = _S51(self.workdir, self.firmware, self._tag)
 
@@ -315,6 +323,12 @@ class EmulatedMcu:
         t1 = t0 + q
         s = self._s51
         lines = []
+        waiting = self.poll_always or self._byte_sent or self._fifo_bytes() > 0
+        if waiting != self._polling:
+            # without polling s51 would take the byte ~10^6 instructions late; with it always on, it runs 3x slower
+            self._polling = waiting
+            lines.append(f"#{_ps(t0 - self._base)}\n{int(self._polling)}u\n")
+        self._byte_sent = False
         for te, pin, level in events:
             lines.append(f"#{_ps(te - self._base)}\n{level}{PIN_IDS[pin]}\n")
         self._hb ^= 1
@@ -341,6 +355,10 @@ class EmulatedMcu:
             lag = (self._wall0 + t1) - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
+
+    def _fifo_bytes(self) -> int:
+        """Host bytes s51 has not taken from its UART input FIFO yet (it is parked at the beat: exact)."""
+        return struct.unpack("i", fcntl.ioctl(self._s51.uart_in, termios.FIONREAD, b"\0\0\0\0"))[0]
 
     def _read_until_beat(self, target_ps: int):
         s = self._s51
@@ -443,3 +461,4 @@ class EmulatedMcu:
             self.trace.update(f">{_ps(t1)}:".encode() + b)
             self.bytes_moved["to_mcu"] += 1
             os.write(s.uart_in, self._noise(b, "to_mcu"))
+            self._byte_sent = True
