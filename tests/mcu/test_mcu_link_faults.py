@@ -263,7 +263,6 @@ def test_the_links_own_event_queue_overflow_is_counted_and_a_fault():
 # ---- a port that drops with reconnecting off ----
 
 def test_reconnect_off_ends_the_reader_with_a_fault_not_silently():
-    port = Mcu()
     got = []
 
     class Dropping(Mcu):
@@ -275,7 +274,26 @@ def test_reconnect_off_ends_the_reader_with_a_fault_not_silently():
             return super().read(size)
 
     port = Dropping()
-    with scripted(port, on_event=got.append, reconnect=False):
+    with scripted(port, on_event=got.append, reconnect=False) as link:
         port.dropped = True
         assert wait_for(lambda: any(isinstance(e, LinkFault) and e.key == "reader" for e in got))
-        assert not any(t.name == "mcu-reader" for t in threading.enumerate() if t.is_alive()) or True
+        reader = [t for t in link._threads if t.name == "mcu-reader"]
+        assert reader and wait_for(lambda: not reader[0].is_alive())   # it ended, and said so first
+    fault = [e for e in got if isinstance(e, LinkFault) and e.key == "reader"][0]
+    assert "device unplugged" in fault.text and "reconnecting is off" in fault.text
+
+
+def test_restore_after_a_reset_checks_the_banner_again():
+    port = Mcu()
+    got = []
+    with scripted(port, on_event=got.append) as link:
+        link.status()
+        port.banner = "blinky-1.0"              # another board on the port now, freshly booted
+        port.uptime = 5
+        port.telemetry()
+        assert wait_for(lambda: any(isinstance(e, LinkFault) and e.key == "firmware" for e in got))
+        fault = [e for e in got if isinstance(e, LinkFault) and e.key == "firmware"][0]
+        assert "'blinky-1.0'" in fault.text
+        sent = len(port.asked)
+        time.sleep(0.3)                         # no heartbeat goes to it any more
+        assert not [c for c, _ in port.asked[sent:] if c == P.CMD_HEARTBEAT]

@@ -244,8 +244,12 @@ class Soak:
                     self._sleep(max(0.0, self.t0 + at * self.duration - time.monotonic()))
                     self._inject(name, length)
                 self._sleep(max(0.0, self.t0 + self.duration - time.monotonic()))
-                # the end: stop taking frames, let what is pending go out
-                self._sleep(2.0)
+                # the end: the belt stopped (cmd/stop), what is on its way measured and sent
+                try:
+                    self.station.daemon.controls.stop({})
+                except Exception as exc:  # a stop the MCU refused is itself a finding, not the end of the run
+                    self.not_injected.append({"what": "final stop", "why": repr(exc)})
+                self._sleep(3.0)
                 snap = self.mcu.snapshot()
                 self._end_daemon(kill=False)
                 self._sleep(1.0)

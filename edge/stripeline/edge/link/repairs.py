@@ -8,7 +8,8 @@ import threading
 
 from stripeline.proto import uart as P
 from .commands import CommandChannel
-from .errors import CommandRefused, McuTimeout
+from .errors import CommandRefused, McuTimeout, WrongFirmwareError
+from .events import LinkFault
 from .jobs import Repair, RepairQueue
 from .sequencing import EventStream
 from .session import Session
@@ -39,6 +40,11 @@ class RepairService:
                 self._do(job)
             except (McuTimeout, CommandRefused) as exc:
                 log.warning("link service: %s", exc)
+            except WrongFirmwareError as exc:
+                # after a reconnect or reset another board answers: no heartbeat, no setting goes to it
+                self._session.up.clear()
+                log.error("link service: %s", exc)
+                self._stream.fault(LinkFault("firmware", f"{exc}; the link sends it nothing more"))
 
     def _do(self, job: Repair) -> None:
         if job.kind in ("event", "trigger"):

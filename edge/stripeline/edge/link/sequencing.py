@@ -146,6 +146,7 @@ class EventStream:
         self._trig_last_k = 0
         self._lock = threading.Lock()
         self._given_up: collections.deque[tuple[str, int]] = collections.deque()   # from the service thread
+        self._faults: collections.deque[LinkFault] = collections.deque(maxlen=64)   # (the same)
         self._history_wanted: set[int] = set()  # seqs from before the session, asked at the handshake
         self._history: dict[int, LinkEvent] = {}
 
@@ -228,8 +229,14 @@ class EventStream:
         self._after_push("event", None, ready, missing, skipped, False)
         self._after_push("trigger", None, pulses, t_missing, t_skipped, False)
 
+    def fault(self, item: LinkFault) -> None:
+        """A fault found on another thread, delivered by the reader at its next turn."""
+        self._faults.append(item)
+
     def flush(self) -> None:
-        """The reader thread's turn for the give-ups the service thread noted."""
+        """The reader thread's turn for the give-ups and faults the service thread noted."""
+        while self._faults:
+            self._sink(self._faults.popleft())
         while self._given_up:
             kind, seq = self._given_up.popleft()
             with self._lock:
