@@ -46,3 +46,32 @@ def test_what_is_held_is_bounded_and_the_overflow_counted():
     assert events.held_dropped == 3
     assert d.calls[0][0] == "fault" and "3 MCU events were dropped" in d.calls[0][1]   # said, not silent
     assert len(d.calls) == DaemonEvents.HELD_MAX + 1 and d.calls[1] == ("trigger", 4, 30)
+
+
+def test_events_arriving_while_attaching_come_after_the_held_ones():
+    import threading
+    import time
+
+    events = DaemonEvents()
+    for i in range(50):
+        events(TriggerPulse(i + 1, i + 1, i))
+
+    class Slow(RecordingDaemon):
+        def on_trigger(self, number, encoder):
+            time.sleep(0.002)                    # a daemon busy while the link goes on
+            super().on_trigger(number, encoder)
+
+    d = Slow()
+
+    def live():
+        for i in range(50, 100):
+            events(TriggerPulse(i + 1, i + 1, i))
+
+    t = threading.Thread(target=live)
+    attach = threading.Thread(target=events.attach, args=(d,))
+    attach.start()
+    time.sleep(0.01)
+    t.start()
+    t.join()
+    attach.join()
+    assert [c[1] for c in d.calls] == list(range(1, 101))

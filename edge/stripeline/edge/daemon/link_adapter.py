@@ -37,29 +37,38 @@ class DaemonEvents:
         self.link_faults: dict[str, str] = {}  # key -> text of the link faults now active
         self._held: collections.deque[LinkEvent] = collections.deque()
         self._lock = threading.Lock()
+        self._order = threading.Lock()         # one delivery at a time, held ones before live ones
 
     def __call__(self, item: LinkEvent) -> None:
         if isinstance(item, LinkFault):
             self._note_link_fault(item)
         with self._lock:
-            if self.daemon is None:
+            d = self.daemon
+            if d is None:
                 if len(self._held) >= self.HELD_MAX:
                     self._held.popleft()
                     self.held_dropped += 1
                 self._held.append(item)
                 return
-        self._deliver(item)
+        with self._order:
+            self._deliver(item, d)
 
     def attach(self, daemon: McuEvents, before: list[LinkEvent] = ()) -> None:
-        """Attach `daemon`; `before` (events from before the link opened, see McuAdapter) go first."""
-        with self._lock:
-            self.daemon = daemon
-            held, self._held = self._held, collections.deque()
-        if self.held_dropped:
-            daemon.on_fault(f"{self.held_dropped} MCU events were dropped before the daemon attached (it holds "
-                            f"{self.HELD_MAX}): parts and frames of that time may be missing")
-        for item in list(before) + list(held):
-            self._deliver(item)
+        """Attach `daemon`; `before` (events from before the link opened, see McuAdapter) go first, then what
+        was held, then the live events: in that order, one at a time (the link's thread waits meanwhile)."""
+        with self._order:
+            if self.held_dropped:
+                daemon.on_fault(f"{self.held_dropped} MCU events were dropped before the daemon attached (it "
+                                f"holds {self.HELD_MAX}): parts and frames of that time may be missing")
+            items = list(before)
+            while True:
+                for item in items:
+                    self._deliver(item, daemon)
+                with self._lock:
+                    if not self._held:
+                        self.daemon = daemon
+                        return
+                    items, self._held = list(self._held), collections.deque()
 
     def detach(self) -> None:
         with self._lock:
@@ -73,10 +82,7 @@ class DaemonEvents:
         else:
             self.link_faults.pop(item.key, None)
 
-    def _deliver(self, item: LinkEvent) -> None:
-        d = self.daemon
-        if d is None:
-            return
+    def _deliver(self, item: LinkEvent, d: McuEvents) -> None:
         if isinstance(item, TriggerPulse):
             d.on_trigger(item.index, item.count)
         elif isinstance(item, GateEdge):
