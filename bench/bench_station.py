@@ -28,7 +28,7 @@ from stripeline.edge.daemon.config import StationConfig  # noqa: E402
 from stripeline.edge.daemon.station import Station  # noqa: E402
 from stripeline.proto.session import close_session, open_session  # noqa: E402
 
-TOKEN = "bench-token-123"
+TOKEN = "bench-token-0123456789"
 TICK = os.sysconf("SC_CLK_TCK")
 
 

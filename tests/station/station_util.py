@@ -4,7 +4,7 @@ import time
 
 from stripeline.edge.publish import PartPublisher, StationServer
 
-TOKEN = "test-token-123"
+TOKEN = "test-token-0123456789"
 
 
 def wait_for(predicate, timeout=10.0, step=0.02):

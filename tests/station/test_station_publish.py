@@ -82,7 +82,7 @@ def test_queryables_and_commands_need_the_token(tmp_path):
         ok, body = get("stripeline/cmds/parts?since=2")
         assert ok and [p["seq"] for p in body] == [3, 4, 5]
         ok, body = get("stripeline/cmds/parts?since=x")
-        assert not ok and "whole numbers" in body["error"]
+        assert not ok and "whole number" in body["error"]
         ok, body = get("stripeline/cmds/calibration")
         assert ok and body["image_size"] == [752, 480]
 
@@ -175,3 +175,144 @@ def test_dashboard_back_after_outage_gets_backlog_and_history_once(tmp_path):
             close_session(host)
         close_session(edge)
         store.close()
+
+
+def _get(session, sel, payload=None):
+    replies = list(session.get(sel, payload=payload, timeout=3))
+    assert len(replies) == 1, sel
+    r = replies[0]
+    return (True, json.loads(r.ok.payload.to_string())) if r.ok is not None else (False, json.loads(r.err.payload.to_string()))
+
+
+def test_parts_query_limits_are_checked_not_bypassed(tmp_path):
+    """parts?since=0;limit=-1 once returned the whole store past the 5,000 cap; every limit outside
+    1..MAX_PARTS_REPLY, and any since or limit that is not a whole number, is refused with a clear error."""
+    ep = "tcp/127.0.0.1:17414"
+    store = PartStore(tmp_path / "p.sqlite", "lim")
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    try:
+        pub = edge_publisher(edge, "lim", store)
+        _add(store, pub, 6)
+        assert wait_for(lambda: list(host.get("stripeline/lim/config", timeout=1)))
+        for params in ("since=0;limit=-1", "since=0;limit=0", "since=0;limit=5001", "limit=1e3", "limit=abc",
+                       "since=-1", "since=1.5", "limit=99999999999999999999999", "since=0;limit= 3"):
+            ok, body = _get(host, f"stripeline/lim/parts?{params}")
+            assert not ok and "limit a whole number 1..5000" in body["error"], params
+        ok, body = _get(host, "stripeline/lim/parts?since=0;limit=2")
+        assert ok and [p["seq"] for p in body] == [1, 2]
+        ok, body = _get(host, "stripeline/lim/parts?since=4")
+        assert ok and [p["seq"] for p in body] == [5, 6]
+        pub.close()
+    finally:
+        close_session(host)
+        close_session(edge)
+        store.close()
+
+
+def test_cmd_recipe_takes_names_only_and_never_tells_what_is_on_disk(tmp_path):
+    """A path in cmd/recipe once told whether it existed; now a recipe is named from the station's recipe folder
+    and every failure reads the same, whether the file is missing, elsewhere, or not a recipe."""
+    from stripeline.edge.daemon.control import DaemonError
+    from stripeline.edge.publish import PartPublisher, StationServer
+
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    (recipes / "good.toml").write_text("ok")
+    (recipes / "broken.toml").write_text("not a recipe")
+    secret = tmp_path / "secret.toml"
+    secret.write_text("x")
+    loaded = []
+
+    def recipe(request):   # as Controls.recipe + Pipeline.reload: the path's own error for a bad file
+        path = Path(request["recipe"])
+        if not path.exists():
+            raise DaemonError(f"{path} does not exist")
+        if path.read_text() != "ok":
+            raise DaemonError(f"{path}: not a recipe (line 1)")
+        loaded.append(path)
+        return {"recipe": request["name"]}
+
+    ep = "tcp/127.0.0.1:17415"
+    store = PartStore(tmp_path / "p.sqlite", "rcp")
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    parts = PartPublisher(edge, "rcp", store).start()
+    server = StationServer(edge, "rcp", parts, token=TOKEN, config=lambda: {}, calibration=lambda: None,
+                           status=lambda: {}, commands={"recipe": recipe}, recipe_dir=recipes).start()
+    try:
+        assert wait_for(lambda: list(host.get("stripeline/rcp/config", timeout=1)))
+        errors = set()
+        for name in (str(secret), str(tmp_path / "missing.toml"), "../secret", "../secret.toml", "/etc/passwd",
+                     "missing", "broken", "", 5, None, "a" * 300, "good/../../secret"):
+            ok, body = _get(host, "stripeline/rcp/cmd/recipe", json.dumps({"token": TOKEN, "recipe": name}))
+            assert not ok, name
+            errors.add(body["error"].replace(repr(str(name)[:64]), "NAME"))
+        assert len(errors) == 1, errors          # one text for every failure: nothing learned about the disk
+        (error,) = errors
+        assert "recipe folder" in error and str(tmp_path) not in error
+        ok, body = _get(host, "stripeline/rcp/cmd/recipe", json.dumps({"token": TOKEN, "recipe": "good"}))
+        assert ok and body["recipe"] == "good" and loaded == [recipes / "good.toml"]
+        # non-UTF-8 or oversized payloads are a clean refusal, not an internal error
+        for payload in (b"\xff\xfe{", b"{" * 100_000):
+            ok, body = _get(host, "stripeline/rcp/cmd/recipe", payload)
+            assert not ok and "must be JSON" in body["error"]
+        ok, body = _get(host, "stripeline/rcp/cmd/recipe", json.dumps({"token": "wrong-wrong-wrong-wrong"}))
+        assert not ok and body["auth_failed"] is True
+    finally:
+        server.close()
+        parts.close()
+        close_session(host)
+        close_session(edge)
+        store.close()
+
+
+def test_dashboard_deduplicates_by_part_identity_not_seq(tmp_path):
+    """A station whose store starts again at seq 1 (a new store file) and a restarted daemon (a new boot id on the
+    same store) both have their new parts shown; the same part heard twice (live and history) is taken once."""
+    ep = "tcp/127.0.0.1:17416"
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    model = None
+    stores = []
+    try:
+        model = HostModel(host).start()
+        store = PartStore(tmp_path / "a.sqlite", "ident")
+        stores.append(store)
+        pub = edge_publisher(edge, "ident", store)
+        assert wait_for(lambda: pub.has_subscribers)
+        _add(store, pub, 3)
+        assert wait_for(lambda: "ident" in model.stations and len(model.stations["ident"].parts) == 3)
+        pub.close()
+        store.close()
+        # the daemon restarts on the same store: seq goes on, a new boot id
+        store = PartStore(tmp_path / "a.sqlite", "ident")
+        stores.append(store)
+        pub = edge_publisher(edge, "ident", store)
+        assert wait_for(lambda: pub.has_subscribers)
+        _add(store, pub, 2, "tall")
+        assert wait_for(lambda: len(model.stations["ident"].parts) == 5), [p["seq"] for p in model.stations["ident"].parts]
+        pub.close()
+        # the store is replaced (a new disk): seq starts again at 1
+        store = PartStore(tmp_path / "b.sqlite", "ident")
+        stores.append(store)
+        pub = edge_publisher(edge, "ident", store)
+        assert wait_for(lambda: pub.has_subscribers)
+        _add(store, pub, 3, "steep")
+        v = model.stations["ident"]
+        assert wait_for(lambda: len(v.parts) == 8), [p["seq"] for p in v.parts]
+        assert [p["seq"] for p in v.parts] == [1, 2, 3, 4, 5, 1, 2, 3]
+        assert v.counts == {"flat": 3, "tall": 2, "steep": 3}
+        assert len({p["uid"] for p in v.parts}) == 8
+        # history asked again: nothing taken twice
+        assert model.fetch_since("ident", 0) == 0
+        _add(store, pub, 1, "steep")             # and gap filling goes on in the new store's seq space
+        assert wait_for(lambda: len(v.parts) == 9) and v.resume_from() == 4
+        pub.close()
+    finally:
+        if model is not None:
+            model.close()
+        close_session(host)
+        close_session(edge)
+        for s in stores:
+            s.close()

@@ -40,6 +40,7 @@ token = "{TOKEN}"
 """
     path = tmp_path / "station.toml"
     path.write_text(text)
+    path.chmod(0o600)       # it holds the token (daemon/secrets.py refuses it readable by others)
     return path
 
 
@@ -94,7 +95,8 @@ def test_bad_station_config_names_the_key(tmp_path):
     bad.write_text('station = "ok"\n[zenoh]\ntoken = "short"\n')
     with pytest.raises(ConfigError, match="zenoh.token"):
         StationConfig.load(bad)
-    bad.write_text('station = "ok"\n[mcu]\nreject_offset = -5\n[zenoh]\ntoken = "0123456789"\n')
+    bad.write_text('station = "ok"\n[mcu]\nreject_offset = -5\n[zenoh]\ntoken = "0123456789abcdef"\n')
+    bad.chmod(0o600)
     with pytest.raises(ConfigError, match="mcu.reject_offset"):
         StationConfig.load(bad)
     assert main(["edge", "run", "--config", str(tmp_path / "missing.toml")]) == 1

@@ -96,7 +96,7 @@ def test_a_live_session_recorded_replays_to_the_same_parts(tmp_path):
     config = StationConfig.from_dict({
         "station": "again", "calibration": str(rec.calibration_path), "store": str(tmp_path / "again.sqlite"),
         "camera": {"source": "recording", "path": str(rec_dir), "pace": "fast"},
-        "zenoh": {"listen": ["tcp/127.0.0.1:17463"], "token": "0123456789"}})
+        "zenoh": {"listen": ["tcp/127.0.0.1:17463"], "token": "0123456789abcdef"}})
     with Station(config) as again:
         assert again.daemon.finished.wait(60)
         replayed = [r.record for r in again.daemon.results]

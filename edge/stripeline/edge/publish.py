@@ -5,15 +5,18 @@ from __future__ import annotations
 import hmac
 import json
 import logging
+import re
 import threading
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import zenoh
 
 from stripeline.proto.keys import StationKeys
-from stripeline.proto.payloads import MAX_PARTS_REPLY
+from stripeline.proto.payloads import MAX_MESSAGE_BYTES, MAX_PARTS_REPLY
+from stripeline.proto.signing import signed
 
 from .errors import StripelineError
 
@@ -23,6 +26,9 @@ log = logging.getLogger(__name__)
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 OCTETS = zenoh.Encoding.APPLICATION_OCTET_STREAM
+# cmd/recipe takes a recipe's name in the station's recipe folder, never a path: a path would let a caller
+# probe the station's disk (whether a file exists, whether it parses)
+RECIPE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}(\.toml)?")
 
 
 class _ZenohSide:
@@ -81,9 +87,10 @@ class PartPublisher(_ZenohSide):
 
     JOINED = ("flush",)
 
-    def __init__(self, session: zenoh.Session, station: str, store: PartStore) -> None:
+    def __init__(self, session: zenoh.Session, station: str, store: PartStore, *, key: bytes | None = None) -> None:
         super().__init__(session, station)
         self.store = store
+        self.key = key            # signs every part record and height map (proto.signing); None: unsigned
         self._wake = threading.Event()
         self.published = 0
         self.publish_errors = 0
@@ -148,27 +155,32 @@ class PartPublisher(_ZenohSide):
 
     def _send(self, part: StoredPart) -> None:
         if part.heightmap is not None:
-            self._hm_pub.put(part.heightmap.tobytes(), attachment=json.dumps(part.hm_meta))
-        self._part_pub.put(json.dumps(part.record))
+            cells = part.heightmap.tobytes()
+            self._hm_pub.put(cells, attachment=json.dumps(signed(part.hm_meta, self.key, cells)))
+        self._part_pub.put(json.dumps(self.signed(part.record)))
         self.store.mark_delivered(part.seq)
         self.published += 1
+
+    def signed(self, record: dict) -> dict:
+        return signed(record, self.key)
 
     def _q_last(self, query) -> None:
         part = self.store.last(with_heightmap=False)
         if part is None:
             query.reply_err(json.dumps({"ok": False, "error": "no part measured yet"}))
         else:
-            _reply(query, part.record)
+            _reply(query, self.signed(part.record))
 
     def _q_since(self, query) -> None:
         params = _params(query)
-        try:
-            since = int(params.get("since", "0"))
-            limit = min(int(params.get("limit", "1000")), MAX_PARTS_REPLY)
-        except ValueError:
-            query.reply_err(json.dumps({"ok": False, "error": "since and limit must be whole numbers, e.g. parts?since=12"}))
+        since = _whole(params.get("since", "0"), 0, 2 ** 63 - 1)
+        limit = _whole(params.get("limit", "1000"), 1, MAX_PARTS_REPLY)
+        if since is None or limit is None:
+            query.reply_err(json.dumps({"ok": False, "error": f"parts?since=SEQ;limit=N needs since a whole number "
+                                                              f">= 0 and limit a whole number 1..{MAX_PARTS_REPLY}, "
+                                                              f"e.g. parts?since=12;limit=100"}))
             return
-        _reply(query, [p.record for p in self.store.since(since, limit)])
+        _reply(query, [self.signed(p.record) for p in self.store.since(since, limit)])
 
 
 # ---- the station's status and commands ----------------------------------------------------------
@@ -186,10 +198,11 @@ class StationServer(_ZenohSide):
     def __init__(self, session: zenoh.Session, station: str, parts: PartPublisher, *, token: str,
                  config: Callable[[], dict], calibration: Callable[[], dict | None],
                  status: Callable[[], dict], commands: dict[str, Callable[[dict], dict]],
-                 status_period: float = 0.5) -> None:
+                 status_period: float = 0.5, recipe_dir: Path | None = None) -> None:
         super().__init__(session, station)
         self.parts = parts
         self._token = token
+        self._recipe_dir = None if recipe_dir is None else Path(recipe_dir)
         self._config = config
         self._calibration = calibration
         self._status = status
@@ -217,7 +230,7 @@ class StationServer(_ZenohSide):
             try:
                 status = dict(self._status())
                 status.update(station=self.station, t=time.time(), **self.parts.delivery())
-                self._status_pub.put(json.dumps(status))
+                self._status_pub.put(json.dumps(self.parts.signed(status)))
             except Exception as exc:  # one bad tick (a closing store, a status bug) must not end the telemetry
                 log.warning("status publish failed: %r", exc)
 
@@ -232,9 +245,12 @@ class StationServer(_ZenohSide):
         name = str(query.key_expr).rsplit("/", 1)[-1]
         request = {}
         if query.payload is not None:
+            raw = query.payload.to_bytes()
             try:
-                request = json.loads(query.payload.to_string() or "{}")
-            except json.JSONDecodeError:
+                if len(raw) > MAX_MESSAGE_BYTES:
+                    raise ValueError("too long")
+                request = json.loads(raw.decode("utf-8") or "{}")
+            except (ValueError, RecursionError):   # not UTF-8, not JSON, too long or too deep
                 query.reply_err(json.dumps({"ok": False, "error": "command payload must be JSON, e.g. {\"token\": \"...\"}"}))
                 return
         if not isinstance(request, dict):
@@ -244,15 +260,47 @@ class StationServer(_ZenohSide):
         # compare_digest: no timing side channel on the token
         if not self._token or not hmac.compare_digest(token.encode(), self._token.encode()):
             why = "no token given" if not token else "wrong token"
-            query.reply_err(json.dumps({"ok": False, "command": name,
+            query.reply_err(json.dumps({"ok": False, "command": name, "auth_failed": True,
                                         "error": f"refused: {why}; commands need the station's token (station config [zenoh] token)"}))
             return
+        if name == "recipe":
+            request, problem = self._recipe_request(request)
+            if problem is not None:
+                query.reply_err(json.dumps({"ok": False, "command": name, "error": problem}))
+                return
         try:
             result = self._commands[name](request)
         except StripelineError as exc:
+            if name == "recipe":
+                # the same words whatever went wrong: the reply must not tell what is on the station's disk
+                log.warning("cmd/recipe %s failed: %s", request.get("recipe"), exc)
+                exc = self._recipe_refusal(request.get("name"))
             query.reply_err(json.dumps({"ok": False, "command": name, "error": str(exc)}))
             return
         _reply(query, {"ok": True, "command": name, **(result or {})})
+
+
+    def _recipe_refusal(self, name) -> str:
+        return (f"cmd/recipe: no loadable recipe named {str(name)[:64]!r} in this station's recipe folder; "
+                f"give the name of a recipe file there (e.g. {{\"recipe\": \"default\"}}); the station's log says why")
+
+    def _recipe_request(self, request: dict) -> tuple[dict, str | None]:
+        """cmd/recipe's {"recipe": NAME} -> the request with the recipe's path in the recipe folder, or why not."""
+        name = request.get("recipe")
+        if not isinstance(name, str) or not RECIPE_NAME.fullmatch(name):
+            return request, self._recipe_refusal(name)
+        if self._recipe_dir is None:
+            return request, "cmd/recipe: this station has no recipe folder (station.toml 'recipe' names a recipe file)"
+        file = name if name.endswith(".toml") else name + ".toml"
+        return {**request, "recipe": str(self._recipe_dir / file), "name": name}, None
+
+
+def _whole(text: str, lo: int, hi: int) -> int | None:
+    """A selector parameter as a whole number in lo..hi, else None."""
+    if not isinstance(text, str) or not re.fullmatch(r"[0-9]{1,19}", text):
+        return None
+    value = int(text)
+    return value if lo <= value <= hi else None
 
 
 def _reply(query, obj) -> None:

@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 import asyncio
+import math
+import sys
 
+from stripeline.proto.errors import StripelineError
+from stripeline.proto.signing import load_keys
 from stripeline.proto.session import add_zenoh_args, close_session, endpoints_from_args, open_session, wait_until_stopped
 
+from .guard import WebOptions
 from .model import HostModel
 
 DEMO_EDGE = "tcp/127.0.0.1:7447"
@@ -18,11 +24,29 @@ def register(subparsers) -> None:
     web.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     web.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
     web.add_argument("--stations", default="*", help="station id or key pattern to show (default all)")
+    d = WebOptions()
+    web.add_argument("--expose", action="store_true",
+                     help="allow --host beyond loopback (then --tls-cert/--tls-key or --plaintext); see docs/security.md")
+    web.add_argument("--tls-cert", metavar="PEM", help="serve HTTPS with this certificate chain (with --tls-key)")
+    web.add_argument("--tls-key", metavar="PEM", help="the certificate's private key")
+    web.add_argument("--plaintext", action="store_true",
+                     help="with --expose and no TLS: accept that tokens cross the network unencrypted")
+    web.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                     help="a further name the browser may reach the dashboard by (Host header; repeatable)")
+    web.add_argument("--command-rate", type=_positive, default=d.command_rate, metavar="PER_S",
+                     help=f"commands per second per client (default {d.command_rate:g}; over it: 429)")
+    web.add_argument("--command-burst", type=_count, default=d.command_burst, metavar="N",
+                     help=f"commands a client may send at once (default {d.command_burst})")
+    web.add_argument("--auth-failures-per-min", type=_positive, default=d.auth_failure_rate * 60, metavar="N",
+                     help=f"refused tokens per minute per client before its commands get 429 "
+                          f"(default {d.auth_failure_rate * 60:g}, {d.auth_failure_burst} at once)")
+    add_keys_arg(web)
     add_zenoh_args(web, connect=[DEMO_EDGE])
     web.set_defaults(func=run_web)
     watch = sub.add_parser("watch", help="live terminal view")
     watch.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     watch.add_argument("--stations", default="*", help="station id or key pattern to show (default all)")
+    add_keys_arg(watch)
     add_zenoh_args(watch, connect=[DEMO_EDGE])
     watch.set_defaults(func=run_watch)
 
@@ -34,13 +58,54 @@ def register_router(subparsers) -> None:
     router.set_defaults(func=run_router)
 
 
+def add_keys_arg(parser) -> None:
+    parser.add_argument("--keys", metavar="TOML", default=None,
+                        help="stations' signing keys ([keys] station = \"hex\", a 0600 file): parts and status "
+                             "from those stations are refused unless signed with their key (docs/security.md)")
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 1 <= value <= 10_000:
+        raise argparse.ArgumentTypeError(f"{text!r} must be from 1 to 10000")
+    return value
+
+
+def _model(session, args) -> HostModel:
+    keys = load_keys(args.keys) if getattr(args, "keys", None) else {}
+    return HostModel(session, args.stations, keys=keys).start()
+
+
 def run_web(args) -> int:
+    from .guard import exposure
     from .web import serve
 
+    options = WebOptions(expose=args.expose, tls_cert=args.tls_cert, tls_key=args.tls_key, plaintext=args.plaintext,
+                         allow_hosts=tuple(args.allow_host), command_rate=args.command_rate,
+                         command_burst=args.command_burst, auth_failure_rate=args.auth_failures_per_min / 60.0)
+    exposure(args.host, args.port, options)     # refuse before opening anything
     session = open_session(*endpoints_from_args(args))
-    model = HostModel(session, args.stations).start()
     try:
-        asyncio.run(serve(model, args.host, args.port, ready=lambda url: print(f"dashboard: {url}", flush=True)))
+        model = _model(session, args)
+    except StripelineError:
+        close_session(session)
+        raise
+    try:
+        asyncio.run(serve(model, args.host, args.port, ready=lambda url: print(f"dashboard: {url}", flush=True),
+                          options=options, warn=lambda text: print(text, file=sys.stderr, flush=True)))
     except KeyboardInterrupt:
         pass
     finally:
@@ -53,7 +118,11 @@ def run_watch(args) -> int:
     from .watch import watch
 
     session = open_session(*endpoints_from_args(args))
-    model = HostModel(session, args.stations).start()
+    try:
+        model = _model(session, args)
+    except StripelineError:
+        close_session(session)
+        raise
     try:
         return watch(model, args.duration)
     except KeyboardInterrupt:

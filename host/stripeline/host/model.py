@@ -1,4 +1,5 @@
-"""The host's live picture of every station it hears on Zenoh: parts (gap-filled, de-duplicated), status, liveliness."""
+"""The host's live picture of every station it hears on Zenoh: parts (gap-filled, de-duplicated by part identity),
+status, liveliness; with a station's key, only what that station signed."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from stripeline.proto.errors import StripelineError
 from stripeline.proto.keys import COMMANDS, StationKeys, check_station_id, station_of
 from stripeline.proto.payloads import (PayloadError, decode_heightmap, parse_command_reply, parse_heightmap_attachment,
                                        parse_part, parse_parts_reply, parse_status)
+from stripeline.proto.signing import verify
 
 from .picture import finite_range
 
@@ -29,10 +31,30 @@ LOGGED_REFUSALS = 10   # refusals of one kind logged each; after that every REFU
 REFUSAL_LOG_EVERY = 1000
 MAX_CLASSES = 64       # class names counted per station; more are counted together as OTHER_CLASS
 OTHER_CLASS = "(other)"
+SEEN_PARTS = 20000     # part identities remembered per station for de-duplication (oldest forgotten first)
 
 
 class RefusedError(PayloadError):
     """A well-formed message this host will not take (e.g. from one station too many)."""
+
+
+class SignatureError(RefusedError):
+    """A message from a station whose key this host has, without that key's good signature; `kind` is what
+    it is counted as ("part unsigned", "status forged", ...)."""
+
+    def __init__(self, message: str, kind: str) -> None:
+        super().__init__(message, "sig")
+        self.kind = kind
+
+
+def part_identity(part: dict) -> tuple:
+    """What makes two part messages the same part: its uid; else its daemon run and seq; else its seq alone
+    (a station from before part identity). Seq alone is not enough: a store that restarts counts from 1."""
+    if isinstance(part.get("uid"), str):
+        return ("uid", part["uid"])
+    if isinstance(part.get("boot_id"), str):
+        return ("boot", part["boot_id"], part["seq"])
+    return ("seq", part["seq"])
 
 
 @dataclass(frozen=True)
@@ -57,8 +79,12 @@ class StationView:
     last_status: dict = field(default_factory=dict)
     last_status_t: float = 0.0
     parts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=RECENT))
-    seen: set = field(default_factory=set)
+    seen: collections.OrderedDict = field(default_factory=collections.OrderedDict)   # part identities taken
+    seqs: set = field(default_factory=set)       # seqs taken in the station's current store (for gap filling)
     last_seq: int = 0
+    last_t: float = 0.0                          # measuring time of the newest part taken
+    boot_id: str | None = None                   # the daemon run of the newest part taken
+    signing: bool = False                        # this host has the station's key: unsigned or forged are refused
     counts: collections.Counter = field(default_factory=collections.Counter)
     decisions: collections.Counter = field(default_factory=collections.Counter)
     speed: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SPEED_POINTS))
@@ -68,11 +94,11 @@ class StationView:
 
     def resume_from(self) -> int:
         """The seq after which parts may be missing here: the first hole in what was seen, else the newest."""
-        if not self.seen:
+        if not self.seqs:
             return 0
-        lo = min(self.seen)
+        lo = min(self.seqs)
         for seq in range(lo, self.last_seq + 1):
-            if seq not in self.seen:
+            if seq not in self.seqs:
                 return seq - 1
         return self.last_seq
 
@@ -84,7 +110,7 @@ class StationView:
         return {"station": self.station, "online": self.online, "alive": self.alive,
                 "status": self.last_status, "counts": dict(self.counts), "decisions": dict(self.decisions),
                 "parts": list(self.parts)[-20:], "speed": list(self.speed), "last_seq": self.last_seq,
-                "heightmap": self.hm_meta}
+                "heightmap": self.hm_meta, "signing": self.signing}
 
 
 class HostModel:
@@ -95,9 +121,10 @@ class HostModel:
     `listeners` get an event dict for every change (the web page's live feed hangs off this).
     """
 
-    def __init__(self, session: zenoh.Session, stations: str = "*") -> None:
+    def __init__(self, session: zenoh.Session, stations: str = "*", *, keys: dict[str, bytes] | None = None) -> None:
         self.session = session
         self.keys = StationKeys(stations)
+        self.signing_keys = dict(keys or {})    # station -> key (proto.signing); stations not named: unchecked
         self.stations: dict[str, StationView] = {}
         self.listeners: list = []
         self.refused: collections.Counter = collections.Counter()   # message kind -> refused, since start
@@ -132,6 +159,8 @@ class HostModel:
         for sample in sub:  # channel subscriber: ends when undeclared or the session closes
             try:
                 handler(sample)
+            except SignatureError as exc:
+                self._refuse(exc.kind, sample.key_expr, exc)
             except PayloadError as exc:
                 self._refuse(str(sample.key_expr).rsplit("/", 1)[-1], sample.key_expr, exc)
             except Exception:  # a bug in a handler must not stop the feed
@@ -156,8 +185,19 @@ class HostModel:
                 if len(self.stations) >= MAX_STATIONS:
                     raise RefusedError(f"station {station!r} is one more than the {MAX_STATIONS} stations this "
                                        f"dashboard shows; give it its own dashboard (--stations PATTERN)", "station")
-                self.stations[station] = StationView(check_station_id(station))
+                self.stations[station] = StationView(check_station_id(station),
+                                                     signing=station in self.signing_keys)
             return self.stations[station]
+
+    def _check_signed(self, station: str, obj: dict, kind: str, blob: bytes = b"") -> None:
+        """With the station's key: refuse what it did not sign (a forged part or status from another peer)."""
+        key = self.signing_keys.get(station)
+        if key is None:
+            return
+        problem = verify(obj, key, blob)
+        if problem is not None:
+            raise SignatureError(f"{kind} from station {station!r} is {problem}: this host has the station's key "
+                                 f"(--keys) and takes only what the station signed with it", f"{kind} {problem}")
 
     @staticmethod
     def _station_of(key) -> str:
@@ -171,9 +211,11 @@ class HostModel:
     def _on_part(self, sample) -> None:
         station = self._station_of(sample.key_expr)
         part = parse_part(sample.payload.to_bytes(), station)
+        self._check_signed(station, part, "part")
         v = self.view(station)
         gap_from = None
         with self._lock:
+            self._new_store(v, part)
             if v.last_seq and part["seq"] > v.last_seq + 1:
                 gap_from = v.last_seq
             first = not v.caught_up
@@ -184,15 +226,30 @@ class HostModel:
             # heard live before the history came in: fetch the recent past too (each seq is taken once)
             threading.Thread(target=self._catch_up, args=(v.station,), daemon=True).start()
 
+    @staticmethod
+    def _new_store(v: StationView, part: dict) -> None:
+        """A live part from a new daemon run, measured after everything here, with a seq at or below the newest:
+        the station's store started again from seq 1, so gap filling starts again too."""
+        boot = part.get("boot_id")
+        if (boot is not None and v.boot_id is not None and boot != v.boot_id and part["seq"] <= v.last_seq
+                and part["t"] > v.last_t):
+            v.seqs.clear()
+            v.last_seq = 0
+
     def _take(self, v: StationView, part: dict) -> bool:
         with self._lock:
-            seq = part["seq"]
-            if seq in v.seen:
+            seq, ident = part["seq"], part_identity(part)
+            if ident in v.seen:
                 return False
-            v.seen.add(seq)
+            v.seen[ident] = None
+            while len(v.seen) > SEEN_PARTS:    # bounded on a long-running dashboard: the oldest are forgotten
+                v.seen.popitem(last=False)
+            v.seqs.add(seq)
             v.last_seq = max(v.last_seq, seq)
-            if len(v.seen) > 20000:   # keep the de-duplication set bounded on a long-running dashboard
-                v.seen = {s for s in v.seen if s > v.last_seq - 10000}
+            if len(v.seqs) > SEEN_PARTS:
+                v.seqs = {s for s in v.seqs if s > v.last_seq - SEEN_PARTS // 2}
+            if part["t"] >= v.last_t:
+                v.last_t, v.boot_id = part["t"], part.get("boot_id", v.boot_id)
             v.parts.append(part)
             name = part["class"]
             v.counts[name if name in v.counts or len(v.counts) < MAX_CLASSES else OTHER_CLASS] += 1
@@ -210,7 +267,12 @@ class HostModel:
                     continue
                 try:
                     parts = parse_parts_reply(reply.ok.payload.to_bytes(), station)
+                    for part in parts:
+                        self._check_signed(station, part, "part")
                     v = self.view(station)
+                except SignatureError as exc:
+                    self._refuse(exc.kind, key, exc)
+                    continue
                 except PayloadError as exc:
                     self._refuse("parts", key, exc)
                     continue
@@ -226,7 +288,10 @@ class HostModel:
             raise PayloadError("height map sample has no attachment; it must carry {\"seq\", \"id\", \"shape\", \"dtype\"}",
                                "attachment")
         meta = parse_heightmap_attachment(sample.attachment.to_bytes())
-        cells = decode_heightmap(meta, sample.payload.to_bytes())
+        payload = sample.payload.to_bytes()
+        self._check_signed(station, meta, "heightmap", payload)
+        cells = decode_heightmap(meta, payload)
+        meta.pop("sig", None)
         v = self.view(station)
         # the colour scale's ends, so the page can label the image it is shown
         lo, hi = finite_range(cells)
@@ -239,6 +304,8 @@ class HostModel:
     def _on_status(self, sample) -> None:
         station = self._station_of(sample.key_expr)
         status = parse_status(sample.payload.to_bytes(), station)
+        self._check_signed(station, status, "status")
+        status.pop("sig", None)
         v = self.view(station)
         with self._lock:
             v.last_status, v.last_status_t = status, time.time()
@@ -246,7 +313,8 @@ class HostModel:
                 v.alive = True  # status is proof of life even if the token event is still on its way
             if "belt_speed_mm_s" in status:
                 v.speed.append([status["t"], status["belt_speed_mm_s"]])
-        self._emit({"type": "status", "station": v.station, "status": status, "online": v.online})
+        self._emit({"type": "status", "station": v.station, "status": status, "online": v.online,
+                    "signing": v.signing})
 
     def _on_alive(self, sample) -> None:
         v = self.view(self._station_of(sample.key_expr))
@@ -271,8 +339,13 @@ class HostModel:
             try:
                 for reply in self.session.get(key, timeout=5.0):
                     if reply.ok is not None:
-                        since = max(0, parse_part(reply.ok.payload.to_bytes(), station)["seq"] - RECENT)
+                        last = parse_part(reply.ok.payload.to_bytes(), station)
+                        self._check_signed(station, last, "part")
+                        since = max(0, last["seq"] - RECENT)
             except zenoh.ZError:
+                return
+            except SignatureError as exc:
+                self._refuse(exc.kind, key, exc)
                 return
             except PayloadError as exc:
                 self._refuse("part", key, exc)
@@ -281,11 +354,12 @@ class HostModel:
 
     # ---- commands ----
 
-    def command(self, station: str, name: str, token: str = "", **extra) -> dict:
-        """Send cmd/<name> with the token; returns the station's reply (ok or refusal) as a dict."""
+    def command(self, station: str, name: str, token: str = "", *, extra: dict | None = None) -> dict:
+        """Send cmd/<name> with the token (and the request's `extra` fields, e.g. recipe) to one station;
+        returns the station's reply (ok or refusal) as a dict."""
         if name not in COMMANDS:
             return {"ok": False, "error": f"unknown command {name!r}; use {', '.join(COMMANDS)}"}
-        body = json.dumps({"token": token, **extra})
+        body = json.dumps({**(extra or {}), "token": token})
         try:
             key = StationKeys(station).cmd(name)
         except StripelineError as exc:  # a station id from a web request: not necessarily a valid one

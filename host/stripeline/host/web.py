@@ -1,4 +1,7 @@
-"""`stripeline host web`: an aiohttp server with the live dashboard page, fed over server-sent events."""
+"""`stripeline host web`: an aiohttp server with the live dashboard page, fed over server-sent events.
+
+The web rules (bind, Host, Origin, CSRF, headers) are in guard.py, the rate limits in ratelimit.py;
+docs/security.md says why each is there."""
 
 from __future__ import annotations
 
@@ -10,23 +13,47 @@ from importlib import resources
 from aiohttp import web
 
 from stripeline.proto.errors import StripelineError
+from stripeline.proto.keys import COMMANDS, check_station_id
 
+from .guard import CSRF_HEADER, HEADERS, WebOptions, allowed_hosts, exposure, host_name, same_origin
 from .model import HostModel
 from .picture import colorscale_png, heightmap_png
+from .ratelimit import RateLimiter
 
 log = logging.getLogger(__name__)
+
+MAX_BODY = 16 * 1024          # one command's JSON body (a token and a recipe name)
+MAX_TOKEN = 1024
+# the fields a command's body may carry, per command (anything else is refused, never passed on)
+BODY_FIELDS = {"start": ("token",), "stop": ("token",), "recipe": ("token", "recipe")}
+STATIC = {"dashboard.js": "application/javascript", "dashboard.css": "text/css"}
+
+
+def _error(status: int, message: str, **headers) -> web.Response:
+    return web.json_response({"ok": False, "error": message}, status=status, headers=headers or None)
 
 
 class Dashboard:
     """The web app around a HostModel; each SSE client gets its own asyncio queue."""
 
-    def __init__(self, model: HostModel) -> None:
+    def __init__(self, model: HostModel, *, host: str = "127.0.0.1", options: WebOptions = WebOptions()) -> None:
         self.model = model
+        self.options = options
+        self.hosts = allowed_hosts(host, options)
+        self.commands = RateLimiter(options.command_rate, options.command_burst)
+        self.auth_failures = RateLimiter(options.auth_failure_rate, options.auth_failure_burst)
+        self.refused: dict[str, int] = {"host": 0, "origin": 0, "csrf": 0, "rate": 0, "request": 0}
         self._clients: set[asyncio.Queue] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
-        self.app = web.Application()
+        page = resources.files("stripeline.host")
+        self._static = {name: (page.joinpath(name).read_bytes(), kind) for name, kind in STATIC.items()}
+        self._index = page.joinpath("dashboard.html").read_text()
+        self.app = web.Application(middlewares=[self._check_host], client_max_size=MAX_BODY)
+        self.app.on_response_prepare.append(_security_headers)
         self.app.add_routes([
             web.get("/", self.index),
+            web.get("/dashboard.js", self.static),
+            web.get("/dashboard.css", self.static),
             web.get("/api/state", self.state),
             web.get("/api/colorscale.png", self.colorscale),
             web.get("/api/{station}/heightmap.png", self.heightmap),
@@ -54,9 +81,22 @@ class Dashboard:
         for q in list(self._clients):
             loop.call_soon_threadsafe(_offer, q, event)
 
+    @web.middleware
+    async def _check_host(self, request, handler):
+        # DNS rebinding: a foreign name resolved to this address reaches us with that name in Host
+        if host_name(request.headers.get("Host")) not in self.hosts:
+            self.refused["host"] += 1
+            return _error(421 if request.headers.get("Host") else 400,
+                          f"this dashboard answers only to {', '.join(sorted(self.hosts))} in the Host header; "
+                          f"add a name with --allow-host")
+        return await handler(request)
+
     async def index(self, request) -> web.Response:
-        html = resources.files("stripeline.host").joinpath("dashboard.html").read_text()
-        return web.Response(text=html, content_type="text/html")
+        return web.Response(text=self._index, content_type="text/html", headers={"Cache-Control": "no-store"})
+
+    async def static(self, request) -> web.Response:
+        body, kind = self._static[request.path.lstrip("/")]
+        return web.Response(body=body, content_type=kind, headers={"Cache-Control": "no-store"})
 
     async def state(self, request) -> web.Response:
         return web.json_response(self.model.snapshot())
@@ -73,16 +113,48 @@ class Dashboard:
         png = await asyncio.to_thread(heightmap_png, hm.cells, hm.rows, hm.cols, hm.lo, hm.hi)
         return web.Response(body=png, content_type="image/png", headers={"Cache-Control": "no-store"})
 
+    def _limited(self, what: str, limiter: RateLimiter, client: str) -> web.Response:
+        self.refused["rate"] += 1
+        return _error(429, f"too many {what} from {client}; wait and retry (limit {limiter.rate:g}/s, "
+                           f"{limiter.burst} at once; stripeline host web --help)",
+                      **{"Retry-After": str(limiter.retry_after(client))})
+
+    def _forbidden(self, kind: str, client: str, message: str) -> web.Response:
+        self.refused[kind] += 1
+        self.auth_failures.take(client)     # a refused check counts as a failed attempt
+        return _error(403, message)
+
     async def command(self, request) -> web.Response:
+        """POST /api/<station>/cmd/<name>: one station, one known command, from this page only, rate limited."""
+        client = request.remote or "?"
+        if not self.auth_failures.allowed(client):
+            return self._limited("refused attempts", self.auth_failures, client)
+        if not self.commands.take(client):
+            return self._limited("commands", self.commands, client)
+        origin = request.headers.get("Origin")
+        if origin is not None and not same_origin(origin, request.scheme, request.headers.get("Host", "")):
+            return self._forbidden("origin", client, f"commands are taken from this dashboard's own page only, "
+                                                     f"not from {origin[:100]!r}")
+        if request.content_type != "application/json" or not request.headers.get(CSRF_HEADER):
+            return self._forbidden("csrf", client, f"a command needs Content-Type: application/json and the "
+                                                   f"{CSRF_HEADER} header (the dashboard page sends both)")
         station, name = request.match_info["station"], request.match_info["name"]
         try:
-            body = await request.json()
-        except json.JSONDecodeError:
-            body = {}
-        if not isinstance(body, dict):
-            body = {}
-        token = str(body.pop("token", "") or "")
-        reply = await asyncio.to_thread(self.model.command, station, name, token, **body)
+            check_station_id(station)   # one station: no * or ** or $* reaching every station's cmd key
+        except StripelineError as exc:
+            self.refused["request"] += 1
+            return _error(400, f"{exc}; a command goes to one station")
+        if name not in COMMANDS:
+            self.refused["request"] += 1
+            return _error(404, f"unknown command {name[:40]!r}; use {', '.join(COMMANDS)}")
+        body, problem = _command_body(await request.read(), name)
+        if problem is not None:
+            self.refused["request"] += 1
+            return _error(400, problem)
+        token = body.pop("token", "")
+        reply = await asyncio.to_thread(self.model.command, station, name, token, extra=body)
+        if reply.get("auth_failed"):
+            self.auth_failures.take(client)
         return web.json_response(reply, status=200 if reply.get("ok") else 403)
 
     async def events(self, request) -> web.StreamResponse:
@@ -109,6 +181,33 @@ class Dashboard:
         return resp
 
 
+def _command_body(raw: bytes, name: str) -> tuple[dict, str | None]:
+    """A command's JSON body -> (its fields, None), or ({}, what is wrong with it)."""
+    if not raw.strip():
+        return {}, None
+    try:
+        body = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        return {}, "the command body is not UTF-8 text; send JSON such as {\"token\": \"...\"}"
+    except (ValueError, RecursionError):
+        return {}, "the command body is not JSON; send an object such as {\"token\": \"...\"}"
+    if not isinstance(body, dict):
+        return {}, "the command body must be a JSON object such as {\"token\": \"...\"}"
+    extra = sorted(set(body) - set(BODY_FIELDS[name]))
+    if extra:
+        return {}, (f"cmd/{name} takes only {', '.join(BODY_FIELDS[name])} in its body, not "
+                    f"{', '.join(repr(k[:40]) for k in extra[:5])}")
+    for key, value in body.items():
+        if not isinstance(value, str) or len(value) > MAX_TOKEN:
+            return {}, f"{key!r} must be text of at most {MAX_TOKEN} characters"
+    return body, None
+
+
+async def _security_headers(request, response) -> None:
+    for key, value in HEADERS.items():
+        response.headers.setdefault(key, value)
+
+
 def _offer(q: asyncio.Queue, event: dict) -> None:
     try:
         q.put_nowait(event)
@@ -117,19 +216,25 @@ def _offer(q: asyncio.Queue, event: dict) -> None:
 
 
 async def serve(model: HostModel, host: str, port: int, stop: asyncio.Event | None = None,
-                ready=None) -> None:
-    """Run the dashboard until `stop` is set (or forever)."""
-    dash = Dashboard(model)
+                ready=None, *, options: WebOptions = WebOptions(), warn=None) -> None:
+    """Run the dashboard until `stop` is set (or forever); beyond loopback only as `options` allow (guard.exposure)."""
+    tls, warning = exposure(host, port, options)
+    if warning is not None:
+        log.warning("%s", warning)
+        if warn is not None:
+            warn(warning)
+    dash = Dashboard(model, host=host, options=options)
     runner = web.AppRunner(dash.app, shutdown_timeout=2.0)
     await runner.setup()
-    site = web.TCPSite(runner, host, port)
+    site = web.TCPSite(runner, host, port, ssl_context=tls)
     try:
         await site.start()
     except OSError as exc:
         await runner.cleanup()
         raise StripelineError(f"cannot serve the dashboard on {host}:{port} ({exc.strerror}); pick another --port") from None
     if ready is not None:
-        ready(f"http://{host}:{port}/")
+        shown = f"[{host}]" if ":" in host else host
+        ready(f"{'https' if tls else 'http'}://{shown}:{port}/")
     try:
         await (stop.wait() if stop is not None else asyncio.Event().wait())
     finally:
@@ -139,7 +244,8 @@ async def serve(model: HostModel, host: str, port: int, stop: asyncio.Event | No
 class WebServerThread:
     """The dashboard on its own event loop in a background thread (the demo; tests): `.url`, `.close()`."""
 
-    def __init__(self, model: HostModel, host: str = "127.0.0.1", port: int = 8080, timeout: float = 10.0) -> None:
+    def __init__(self, model: HostModel, host: str = "127.0.0.1", port: int = 8080, timeout: float = 10.0, *,
+                 options: WebOptions = WebOptions()) -> None:
         import threading
 
         self.url: str | None = None
@@ -147,14 +253,15 @@ class WebServerThread:
         self._ready = threading.Event()
         self._loop = asyncio.new_event_loop()
         self._stop: asyncio.Event | None = None
-        self._thread = threading.Thread(target=self._run, args=(model, host, port), name="dashboard", daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(model, host, port, options), name="dashboard",
+                                        daemon=True)
         self._thread.start()
         if not self._ready.wait(timeout):
             raise RuntimeError("the dashboard did not start")
         if self._error is not None:
             raise self._error
 
-    def _run(self, model, host, port) -> None:
+    def _run(self, model, host, port, options) -> None:
         asyncio.set_event_loop(self._loop)
         self._stop = asyncio.Event()
 
@@ -162,7 +269,7 @@ class WebServerThread:
             self.url = url
             self._ready.set()
         try:
-            self._loop.run_until_complete(serve(model, host, port, self._stop, ready))
+            self._loop.run_until_complete(serve(model, host, port, self._stop, ready, options=options))
         except BaseException as exc:  # reported to the starting thread
             self._error = exc
             self._ready.set()

@@ -1,0 +1,170 @@
+// stripeline live dashboard: cards per station fed by server-sent events; every value from the network
+// goes into the page as text (textContent / DOM nodes), never as HTML.
+"use strict";
+const cards = {};       // station -> {el, state}
+const HEALTH = ["running", "belt_speed_mm_s", "encoder", "frames_captured", "dropped_capture",
+  "dropped_processing", "trigger_gaps", "serial_errors", "max_latency_ms", "parts", "pending", "published"];
+
+const SEEN_MAX = 5000;   // part identities remembered per card for de-duplication (bounded: runs for months)
+
+function fmt(v, d) { return (typeof v === "number") ? v.toFixed(d) : (v === undefined ? "" : String(v)); }
+
+// one table row of text cells: values are set with textContent, so markup in them is shown, never run
+function textRow(values) {
+  const tr = document.createElement("tr");
+  for (const v of values) { const td = document.createElement("td"); td.textContent = v; tr.appendChild(td); }
+  return tr;
+}
+
+// a part is the same part when its uid is (or its boot and seq are): a store that restarts at seq 1, or a
+// restarted daemon, brings new parts with old seq numbers, and they are shown
+function partKey(p) {
+  if (typeof p.uid === "string" && p.uid) return "u:" + p.uid;
+  if (typeof p.boot_id === "string" && p.boot_id) return "b:" + p.boot_id + ":" + p.seq;
+  return "s:" + p.seq;
+}
+
+function card(station) {
+  if (cards[station]) return cards[station];
+  document.getElementById("empty")?.remove();
+  const el = document.getElementById("station-tpl").content.firstElementChild.cloneNode(true);
+  el.dataset.station = station;
+  el.querySelector(".name").textContent = station;
+  el.querySelector(".cmd-start").onclick = () => command(station, "start");
+  el.querySelector(".cmd-stop").onclick = () => command(station, "stop");
+  const list = document.getElementById("stations");
+  const after = [...list.children].find(c => c.dataset.station > station);
+  list.insertBefore(el, after || null);
+  return cards[station] = {el, counts: {}, decisions: {}, speed: [], seen: new Set()};
+}
+
+function setOnline(c, on) {
+  c.el.classList.toggle("offline", !on);
+  const b = c.el.querySelector(".badge");
+  b.className = "badge " + (on ? "on" : "off");
+  b.textContent = on ? "online" : "offline";
+}
+
+function addPart(c, p) {
+  const key = partKey(p);
+  if (c.seen.has(key)) return;
+  c.seen.add(key);
+  if (c.seen.size > SEEN_MAX) c.seen.delete(c.seen.values().next().value);
+  c.counts[p.class] = (c.counts[p.class] || 0) + 1;
+  c.decisions[p.decision] = (c.decisions[p.decision] || 0) + 1;
+  const tb = c.el.querySelector(".parts tbody");
+  const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, fmt(p.max_height_mm, 2),
+    fmt(p.mean_height_mm, 2), fmt(p.top_range_mm, 2), fmt(p.slope_deg, 1), fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0)]);
+  tr.dataset.seq = p.seq;
+  tr.dataset.t = p.t;
+  tr.dataset.key = key;
+  tr.children[4].className = p.decision === "pass" ? "pass" : "fail";
+  // newest on top, by measuring time (then seq) even when history arrives late or a store restarted at seq 1
+  const newer = (r) => Number(r.dataset.t) > p.t || (Number(r.dataset.t) === p.t && Number(r.dataset.seq) > p.seq);
+  const later = [...tb.children].find(r => !newer(r));
+  tb.insertBefore(tr, later || null);
+  while (tb.children.length > 20) tb.lastElementChild.remove();
+  drawCounts(c);
+}
+
+function drawCounts(c) {
+  const tb = c.el.querySelector(".counts tbody");
+  const rows = Object.entries(c.counts).sort().concat(Object.entries(c.decisions).sort());
+  tb.replaceChildren(...rows.map(([k, v]) => textRow([k, v])));
+}
+
+function setStatus(c, s) {
+  const tb = c.el.querySelector(".health tbody");
+  const counters = Object.assign({}, s, s.counters || {});
+  tb.replaceChildren(...HEALTH.filter(k => k in counters).map(k =>
+    textRow([k.replaceAll("_", " "), fmt(counters[k], k.endsWith("_s") || k.endsWith("_ms") ? 1 : 0)])));
+  c.el.querySelector(".faults").textContent = (s.faults && s.faults.length) ? "Faults: " + s.faults.join(", ") : "";
+  if (typeof s.belt_speed_mm_s === "number") { c.speed.push([s.t, s.belt_speed_mm_s]); if (c.speed.length > 300) c.speed.shift(); drawSpeed(c); }
+}
+
+function drawSpeed(c) {
+  const cv = c.el.querySelector("canvas.speed"), g = cv.getContext("2d");
+  g.clearRect(0, 0, cv.width, cv.height);
+  if (c.speed.length < 2) return;
+  const t0 = c.speed[0][0], t1 = c.speed[c.speed.length - 1][0];
+  const vmax = Math.max(1, ...c.speed.map(p => p[1])) * 1.1;
+  g.strokeStyle = "#999"; g.fillStyle = "#555"; g.font = "10px sans-serif";
+  g.fillText(vmax.toFixed(0), 2, 10); g.fillText("0", 2, cv.height - 2);
+  g.fillText(`${(t1 - t0).toFixed(0)} s`, cv.width - 30, cv.height - 2);
+  g.strokeStyle = "#23324a"; g.beginPath();
+  c.speed.forEach(([t, v], i) => {
+    const x = 20 + (cv.width - 24) * (t - t0) / Math.max(t1 - t0, 1e-6), y = cv.height - 12 - (cv.height - 20) * v / vmax;
+    i ? g.lineTo(x, y) : g.moveTo(x, y);
+  });
+  g.stroke();
+}
+
+function setHeightmap(c, station, meta) {
+  c.el.querySelector("img.map").src = `/api/${encodeURIComponent(station)}/heightmap.png?seq=${meta.seq}`;
+  c.el.querySelector(".scale .hi").textContent = fmt(meta.max_mm, 2) + " mm";
+  c.el.querySelector(".scale .lo").textContent = fmt(meta.min_mm, 2) + " mm";
+  c.el.querySelector(".hm-caption").textContent = `part ${meta.id || ""} (seq ${meta.seq})`;
+}
+
+async function command(station, name) {
+  const c = card(station), out = c.el.querySelector(".cmd-result");
+  out.className = "cmd-result"; out.textContent = "…";
+  let reply;
+  try {
+    const r = await fetch(`/api/${encodeURIComponent(station)}/cmd/${name}`, {method: "POST",
+      // the custom header and JSON type are the dashboard's CSRF check: a cross-site form cannot send them
+      headers: {"Content-Type": "application/json", "X-Stripeline-Request": "dashboard"}, body: JSON.stringify({token: document.getElementById("token").value})});
+    reply = await r.json();
+  } catch (e) { reply = {ok: false, error: "dashboard unreachable: " + e}; }
+  out.className = "cmd-result " + (reply.ok ? "ok" : "refused");
+  out.textContent = reply.ok ? `${name}: done` : `${name} ${reply.error}`;
+}
+
+function setSigning(c, signing) {
+  // whether this host checks the station's signature (it has the station's key), shown on its card
+  const el = c.el.querySelector(".signing");
+  el.textContent = signing ? "signed parts checked" : "unsigned (no key for this station)";
+  el.className = "signing " + (signing ? "on" : "off");
+}
+
+function setRefused(refused, last) {
+  // messages that failed their schema (stripeline.proto.payloads): counted by the server, shown here
+  const n = Object.values(refused || {}).reduce((a, b) => a + b, 0), el = document.getElementById("refused");
+  el.textContent = n ? `${n} malformed message${n === 1 ? "" : "s"} refused` : "";
+  el.title = last || "";
+}
+
+function loadState(state) {
+  setRefused(state.refused, state.last_refusal);
+  for (const s of state.stations) {
+    const c = card(s.station);
+    for (const p of s.parts) addPart(c, p);
+    if (s.status && Object.keys(s.status).length) setStatus(c, s.status);
+    if (s.heightmap) setHeightmap(c, s.station, s.heightmap);
+    setOnline(c, s.online);
+    setSigning(c, s.signing);
+  }
+}
+
+function connect() {
+  const es = new EventSource("/events"), conn = document.getElementById("conn");
+  es.addEventListener("state", e => { conn.textContent = "live"; conn.className = ""; loadState(JSON.parse(e.data)); });
+  es.onmessage = e => {
+    const ev = JSON.parse(e.data);
+    if (ev.type === "tick") {
+      for (const [s, on] of Object.entries(ev.online)) setOnline(card(s), on);
+      setRefused(ev.refused, ev.last_refusal);
+      return;
+    }
+    const c = card(ev.station);
+    if (ev.type === "part") addPart(c, ev.part);
+    else if (ev.type === "status") { setStatus(c, ev.status); setOnline(c, ev.online); setSigning(c, ev.signing); }
+    else if (ev.type === "alive") setOnline(c, ev.online);
+    else if (ev.type === "heightmap") setHeightmap(c, ev.station, ev.meta);
+  };
+  es.onerror = () => {
+    conn.textContent = "dashboard server unreachable"; conn.className = "down";
+    for (const c of Object.values(cards)) setOnline(c, false);
+  };
+}
+connect();
