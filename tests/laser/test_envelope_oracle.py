@@ -244,8 +244,12 @@ def test_stripe_width_follows_the_sheet_thickness():
     sigma = math.sqrt((col * (rows - mean) ** 2).sum() / col.sum())
     px = scene.mm_per_px  # at the belt
     sheet_px = scene.sheet_sigma_mm / math.cos(math.radians(scene.sheet_deg)) / px
-    # the 9 sub-sheets sample the Gaussian to +-2 sigma: their spread is 0.88 sigma; bilinear rows add 1/12
-    expected = math.sqrt((0.88 * sheet_px) ** 2 + scene.psf_px ** 2)
+    # the sub-sheets sample the sheet's Gaussian to about +-2 sigma: their spread is a little under one sigma
+    from stripeline.sim.envelope.render import SUB_SHEETS
+    w = np.exp(-0.5 * SUB_SHEETS ** 2)
+    spread = math.sqrt((w * SUB_SHEETS ** 2).sum() / w.sum())
+    assert 0.8 < spread < 1.0
+    expected = math.sqrt((spread * sheet_px) ** 2 + scene.psf_px ** 2)
     assert sigma == pytest.approx(expected, rel=0.08)
 
 

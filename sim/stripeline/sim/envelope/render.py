@@ -29,11 +29,11 @@ import numpy as np
 
 from .scene import EnvelopeScene
 
-SUB_SHEETS = np.linspace(-2.0, 2.0, 9)  # sheet offsets in units of its sigma
+SUB_SHEETS = np.linspace(-2.1, 2.1, 7)  # sheet offsets in units of its sigma
 RAYS_PER_SHEET = 1100
 X_REACH_MM = 96.0  # the fan covers |x| <= this at the belt (the view is about +-79 mm)
 EPS = 1e-7
-NOISE_BANK, NOISE_PAD = 4, 97  # read noise: frames of noise drawn per scan, random window offsets into them
+NOISE_BANK, NOISE_PAD = 4, 97  # read noise and speckle: fields drawn per scan, random window offsets into them
 
 
 # ---- convex solids ---------------------------------------------------------------------------
@@ -454,22 +454,19 @@ def render_scan(scene: EnvelopeScene) -> EnvelopeScan:
     background = scene.ambient_dn * (1.0 - 0.25 * r2) + rng.normal(0.0, scene.fpn_dn, w).astype(np.float32)[None, :]
     background = background.astype(np.float32)
     k = 1.0 / max(scene.speckle, 1e-3) ** 2  # gamma shape for the speckle contrast
-    # Read noise: windows at random offsets into a few frames of fresh Gaussian noise (drawing 360k
-    # normals per frame would cost more than the rendering; a pixel's noise still differs frame to frame).
+    # Read noise and speckle: windows at random offsets into a few frames of fresh random fields (drawing
+    # 360k numbers per frame would cost more than the rendering; a pixel's values still change frame to frame).
     pad = NOISE_PAD
-    bank = rng.standard_normal((NOISE_BANK, h + pad, w + pad), dtype=np.float32) * np.float32(scene.noise_dn)
+    noise = rng.standard_normal((NOISE_BANK, h + pad, w + pad), dtype=np.float32) * np.float32(scene.noise_dn)
+    speckle = rng.gamma(k, 1.0 / k, (NOISE_BANK, h + pad, w + pad)).astype(np.float32)
     frames, records = [], []
     for ti, si in zip(t, travel):
         img = renderer.stripe(float(si))
-        lit = np.flatnonzero(img.ravel() > 0.02)
-        if len(lit):
-            img.ravel()[lit] *= rng.gamma(k, 1.0 / k, len(lit)).astype(np.float32)
-        img += background
         b, oy, ox = int(rng.integers(NOISE_BANK)), int(rng.integers(pad)), int(rng.integers(pad))
-        img += bank[b, oy:oy + h, ox:ox + w]
-        img += np.float32(0.5)  # round to nearest on the cast
-        np.clip(img, 0.0, 255.0, out=img)
-        frames.append(img.astype(np.uint8))
+        img *= speckle[b, oy:oy + h, ox:ox + w]
+        b, oy, ox = int(rng.integers(NOISE_BANK)), int(rng.integers(pad)), int(rng.integers(pad))
+        img += noise[b, oy:oy + h, ox:ox + w]
+        frames.append(cv2.add(img, background, dtype=cv2.CV_8U))  # rounds and saturates to 0..255
         records.append((int(round(ti * 1e6)), int(math.floor(si / scene.mm_per_count))))
     truth = scene.truth()
     truth.update({
