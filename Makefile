@@ -11,7 +11,7 @@ STAMP    := $(VENV)/.installed
 APT_PKGS := sdcc sdcc-ucsim socat chromium chromium-driver
 APT_BINS := sdcc s51 socat chromium chromedriver
 
-.PHONY: setup sysdeps venv lock test hil firmware bench demo soak clean
+.PHONY: setup sysdeps venv lock test hil firmware bench demo soak fuzz clean
 
 setup: sysdeps venv
 	@$(PY) -m stripeline.edge.laser.native  # the C peak kernel (falls back to numpy, saying so)
@@ -70,6 +70,18 @@ SOAK_S ?= 600
 soak: setup
 	$(MAKE) -s -C mcu all wrap
 	$(PY) -m stripeline.sim.soak --duration $(SOAK_S) --out out/soak.json
+
+# Every fuzz harness for FUZZ_SECONDS each (libFuzzer+ASan+UBSan on the firmware, Hypothesis on the Python
+# side); prints JSON (runs, crashes). clang is needed here only, so only this target installs it.
+FUZZ_SECONDS ?= 60
+FUZZ_APT := clang libclang-rt-14-dev
+fuzz: setup
+	@test -n "$$(ls /usr/lib/llvm-*/lib/clang/*/lib/linux/libclang_rt.fuzzer-x86_64.a 2>/dev/null)" && command -v clang >/dev/null || { \
+	  echo "installing Debian packages for the firmware fuzzers ($(FUZZ_APT))"; \
+	  if [ "$$(id -u)" != 0 ]; then SUDO=sudo; else SUDO=; fi; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $(FUZZ_APT) >/dev/null \
+	  || { echo "apt-get failed: install $(FUZZ_APT) by hand, then re-run make fuzz"; exit 1; }; }
+	$(PY) -W ignore fuzz/run.py --seconds $(FUZZ_SECONDS)
 
 clean:
 	rm -rf build out .pytest_cache

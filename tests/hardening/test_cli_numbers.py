@@ -54,15 +54,23 @@ def test_cli_refuses_a_bad_number_naming_the_option(argv, option, words, capsys)
     assert f"argument {option}" in err and words in err and "Traceback" not in err, err
 
 
-# Files outside this task's reach that still parse a bare float/int (their owners' to change).
-NOT_YET = {"host/stripeline/host/cli.py", "sim/stripeline/sim/demo.py"}
+# Options in files outside this task's reach that still parse a bare float/int (their owners' to change:
+# host/cli.py, sim/demo.py and sim/soak.py; the oneshot options are new and their author's to range).
+NOT_YET = {
+    ("host/stripeline/host/cli.py", "--port"), ("host/stripeline/host/cli.py", "--duration"),
+    ("sim/stripeline/sim/demo.py", "--duration"), ("sim/stripeline/sim/demo.py", "--port"),
+    ("sim/stripeline/sim/demo.py", "--seed"), ("sim/stripeline/sim/demo.py", "--speed"),
+    ("sim/stripeline/sim/soak.py", "--duration"), ("sim/stripeline/sim/soak.py", "--seed"),
+    ("edge/stripeline/edge/oneshot/cli.py", "--camera-gamma"), ("edge/stripeline/edge/oneshot/cli.py", "--depth-range"),
+    ("edge/stripeline/edge/oneshot/cli.py", "--min-confidence"),
+}
+BARE = re.compile(r"add_argument\(\s*\"([\w-]+)\"[^)]*?type=(?:float|int)\b", re.S)
 
 
 def test_no_cli_parses_a_bare_float_or_int():
     bare = set()
     for part in ("proto", "edge", "host", "sim"):
         for path in (REPO / part / "stripeline").rglob("*.py"):
-            text = path.read_text()
-            if "add_argument" in text and re.search(r"add_argument\([^)]*type=(float|int)\b", text, re.S):
-                bare.add(str(path.relative_to(REPO)))
+            for option in BARE.findall(path.read_text()):
+                bare.add((str(path.relative_to(REPO)), option))
     assert bare <= NOT_YET, f"number options without a range (use stripeline.proto.argtypes): {sorted(bare - NOT_YET)}"

@@ -28,6 +28,8 @@ def read_toml(path, error: type[Exception], what: str, hint: str = "", *, max_by
         raise error(f"{path}: not a readable {what} (not valid TOML: {exc})") from None
     except RecursionError:
         raise error(f"{path}: not a readable {what} (nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer literal of more digits than Python converts
+        raise error(f"{path}: not a readable {what} ({str(exc)[:120]})") from None
 
 
 def read_json(path, error: type[Exception], what: str, hint: str = "", *, max_bytes: int = MAX_FILE_BYTES):

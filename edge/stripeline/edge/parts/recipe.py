@@ -20,6 +20,9 @@ from ..files import read_toml
 from .classes import UNKNOWN
 from .segment import SegmentParams
 
+# Segmentation lengths and areas beyond this are no belt's (a typo, or nan/inf from TOML).
+MAX_SEGMENTATION_MM = 1e6
+
 MEASUREMENTS = ("max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2")
 
 
@@ -94,15 +97,20 @@ class Recipe:
         for k, v in seg_raw.items():
             if k not in fields:
                 raise RecipeError(f"{where}: [segmentation] has no setting '{k}' (known: {sorted(fields)})")
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-                raise RecipeError(f"{where}: [segmentation] {k} must be a non-negative number, got {v!r}")
+            if _as_float(v) is None or not 0 <= _as_float(v) <= MAX_SEGMENTATION_MM:
+                raise RecipeError(f"{where}: [segmentation] {k} must be a number 0..{MAX_SEGMENTATION_MM:g} "
+                                  f"(mm, mm2 for areas), got {v!r:.60}")
         segmentation = SegmentParams(**{k: float(v) for k, v in seg_raw.items()})
         if segmentation.edge_mm > segmentation.threshold_mm:
             raise RecipeError(f"{where}: [segmentation] edge_mm must not exceed threshold_mm")
         classifier = data.get("classifier", "rules")
-        if not isinstance(classifier, str) or not classifier:
-            raise RecipeError(f"{where}: classifier must be \"rules\" or a path to an .onnx file")
-        return cls(str(data.get("name", "unnamed")), tuple(classes), _bounds_table(data.get("limits", {}), f"{where}: limits"),
+        if not isinstance(classifier, str) or not (classifier == "rules" or classifier.endswith(".onnx")) \
+                or "\0" in classifier:
+            raise RecipeError(f"{where}: classifier must be \"rules\" or a path to an .onnx file, got {classifier!r:.80}")
+        name = data.get("name", "unnamed")
+        if not isinstance(name, str) or not 0 < len(name) <= 256:
+            raise RecipeError(f"{where}: name must be text of 1..256 characters, got {name!r:.80}")
+        return cls(name, tuple(classes), _bounds_table(data.get("limits", {}), f"{where}: limits"),
                    segmentation, classifier, source)
 
     def model_path(self) -> Path | None:
@@ -121,6 +129,16 @@ class Recipe:
         return [k for k, b in limits.items() if not b.holds(measurements[k])]
 
 
+def _as_float(value) -> float | None:
+    """A TOML number as a float (an integer too big for one is not a number here), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
 def _bound(value, where: str) -> Bound:
     name = where.rsplit(": ", 1)[-1]
     if name not in MEASUREMENTS:
@@ -128,9 +146,9 @@ def _bound(value, where: str) -> Bound:
     if not isinstance(value, dict) or not value or set(value) - {"min", "max"}:
         raise RecipeError(f"{where}: expected {{ min = .., max = .. }} (either or both)")
     for key, v in value.items():
-        if not isinstance(v, (int, float)) or isinstance(v, bool):
-            raise RecipeError(f"{where}: {key} must be a number, got {v!r}")
-    bound = Bound(float(value.get("min", -math.inf)), float(value.get("max", math.inf)))
+        if _as_float(v) is None or math.isnan(_as_float(v)):
+            raise RecipeError(f"{where}: {key} must be a number (inf for no bound), got {v!r:.60}")
+    bound = Bound(_as_float(value.get("min", -math.inf)), _as_float(value.get("max", math.inf)))
     if bound.minimum >= bound.maximum:
         raise RecipeError(f"{where}: min {bound.minimum} is not below max {bound.maximum}")
     return bound
