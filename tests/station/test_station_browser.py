@@ -121,3 +121,54 @@ def test_dashboard_in_headless_chromium(tmp_path):
         close_session(edge)
         store.close()
         store2.close()
+
+
+@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+def test_markup_published_by_anyone_is_shown_as_text_and_never_runs(tmp_path):
+    """Stored XSS (issue 12 item 1): anyone who can publish on stripeline/<station>/status or part put status values
+    into the page's HTML; now every value is text, and the page's CSP would refuse inline script anyway."""
+    import json
+    import time
+
+    from selenium.webdriver.common.by import By
+
+    ep = "tcp/127.0.0.1:17432"
+    forger = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    model = HostModel(host).start()
+    web = WebServerThread(model, "127.0.0.1", 18433)
+    driver = None
+    img = '<img src=x onerror="window.__xss=(window.__xss||0)+1">'
+    try:
+        status_pub = forger.declare_publisher("stripeline/xss1/status")
+        part_pub = forger.declare_publisher("stripeline/xss1/part")
+        assert wait_for(lambda: status_pub.matching_status.matching and part_pub.matching_status.matching)
+        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
+            driver = chrome(profile)
+            driver.get(web.url)
+            for i in range(5):
+                status_pub.put(json.dumps({"station": "xss1", "t": time.time(), "parts": img, "pending": 1,
+                                           "faults": [img, "<script>window.__xss=99</script>"],
+                                           "counters": {"frames_captured": 3}}))
+                part_pub.put(json.dumps({"id": "<b id=boldid>bold</b>", "station": "xss1", "seq": i + 1,
+                                         "t": time.time(), "class": img, "decision": "pass"}))
+                time.sleep(0.2)
+            card = 'section.station[data-station="xss1"]'
+            assert wait_for(lambda: img in driver.find_element(By.CSS_SELECTOR, f"{card} table.health").text, 15)
+            assert wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, f"{card} table.parts tbody tr")) == 5, 10)
+            assert img in driver.find_element(By.CSS_SELECTOR, f"{card} .faults").text
+            assert img in driver.find_element(By.CSS_SELECTOR, f"{card} table.parts").text
+            assert img in driver.find_element(By.CSS_SELECTOR, f"{card} table.counts").text
+            assert "<b id=boldid>bold</b>" in driver.find_element(By.CSS_SELECTOR, f"{card} table.parts").text
+            time.sleep(0.5)   # an onerror would have fired by now
+            assert driver.execute_script("return window.__xss === undefined")
+            assert driver.find_elements(By.CSS_SELECTOR, f"{card} table img, {card} .faults img, #boldid") == []
+            driver.quit()
+            driver = None
+    finally:
+        if driver is not None:
+            driver.quit()
+        web.close()
+        model.close()
+        close_session(host)
+        close_session(forger)
