@@ -360,6 +360,15 @@ def test_random_scenes_cover_the_envelope():
     assert max(s.noise_dn for s in scenes) > 2.7 and min(s.noise_dn for s in scenes) < 0.8
     assert max(s.ambient_dn for s in scenes) > 25 and max(s.wobble for s in scenes) > 0.27
     assert {len(s.parts) for s in scenes} == {1, 2}
+    for s in scenes:  # every part's highest corners are in view when the sheet crosses them
+        rig = Renderer(s).rig
+        for p in s.parts:
+            x0, x1, y0, y1 = p.bounds()
+            z = p.truth(classes)["max_height_mm"]
+            theta = math.radians(s.sheet_deg)
+            corners = np.array([[x, -z * math.tan(theta), z] for x in (x0, x1)] + [[x, 0.0, 0.0] for x in (x0, x1)])
+            pix = rig.project(corners)
+            assert np.all((pix[:, 0] > 2) & (pix[:, 0] < 749) & (pix[:, 1] > 2) & (pix[:, 1] < 477)), (s.seed, p.kind, pix)
     for s in scenes:  # parts never overlap
         if len(s.parts) == 2:
             a, b = s.parts

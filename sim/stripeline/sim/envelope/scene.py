@@ -244,7 +244,18 @@ class EnvelopeScene:
 
 # ---- the random generator ------------------------------------------------------------------
 
-X_FIELD_MM = 62.0  # parts keep within |x| <= this (the view is about +-79 mm at the belt, less higher up)
+TILT_MAX_DEG = 1.0  # the camera's tilt about its x and y axes (a slightly tilted camera)
+
+
+def x_field(z_mm: float, scene_defaults=None) -> float:
+    """How far from x = 0 a part reaching z_mm may extend and stay in view: the half-width of the view at that
+    height, less what the camera's tilt and principal point may shift it, less 3 mm."""
+    d = scene_defaults or EnvelopeScene(seed=0, parts=[])
+    half_at_belt = d.image_size[0] / 2 * d.mm_per_px - 4 * d.mm_per_px
+    shift = d.camera_height_mm * math.tan(math.radians(TILT_MAX_DEG))
+    return (half_at_belt - shift) * (d.camera_height_mm - z_mm) / d.camera_height_mm - 3.0
+
+
 BORDER_SHARE = 0.4  # share of parts whose top range is drawn within BORDER_BAND_MM of a class border
 BORDER_BAND_MM = 1.0
 
@@ -313,33 +324,33 @@ def _random_part(rng: np.random.Generator, kind: str, borders) -> EnvelopePart:
     return EnvelopePart(kind, tilt_deg=0.0, height_mm=10.0, azimuth_deg=0.0, **shape, **common)
 
 
-def _place(rng: np.random.Generator, parts: list[EnvelopePart], start_y: float) -> list[EnvelopePart]:
-    """Place 1 or 2 parts in P without overlap: side by side across the belt if they fit, else one after the other."""
+def _place(rng: np.random.Generator, parts: list[EnvelopePart], start_y: float, tallest: float) -> list[EnvelopePart]:
+    """Place 1 or 2 parts in P without overlap, in view: side by side across the belt if they fit, else one after
+    the other with the first one's laser shadow and a few mm of belt between them."""
+    limit = x_field(tallest)
+    widths = [p.bounds()[1] - p.bounds()[0] for p in parts]
+    lengths = [p.bounds()[3] - p.bounds()[2] for p in parts]
+
+    def across(part, width):
+        part.x_mm = float(rng.uniform(-limit + width / 2, limit - width / 2)) if width / 2 < limit else 0.0
+
+    gap = float(rng.uniform(6.0, 12.0))
     if len(parts) == 1:
-        p = parts[0]
-        x0, x1, y0, y1 = p.bounds()
-        half = (x1 - x0) / 2
-        p.x_mm = float(rng.uniform(-X_FIELD_MM + half, X_FIELD_MM - half)) if half < X_FIELD_MM else 0.0
-        p.y_mm = start_y + (y1 - y0) / 2
+        across(parts[0], widths[0])
+        parts[0].y_mm = start_y + lengths[0] / 2
         return parts
     a, b = parts
-    wa, wb = (p.bounds()[1] - p.bounds()[0] for p in (a, b))
-    gap = float(rng.uniform(6.0, 12.0))
-    if wa + wb + gap <= 2 * X_FIELD_MM:
-        slack = 2 * X_FIELD_MM - (wa + wb + gap)
-        left = -X_FIELD_MM + float(rng.uniform(0, slack))
-        a.x_mm, b.x_mm = left + wa / 2, left + wa + gap + wb / 2
-        la, lb = (p.bounds()[3] - p.bounds()[2] for p in (a, b))
-        a.y_mm = start_y + la / 2 + float(rng.uniform(0, 10))
-        b.y_mm = start_y + lb / 2 + float(rng.uniform(0, 10))
+    if sum(widths) + gap <= 2 * limit:
+        left = -limit + float(rng.uniform(0, 2 * limit - (sum(widths) + gap)))
+        a.x_mm, b.x_mm = left + widths[0] / 2, left + widths[0] + gap + widths[1] / 2
+        a.y_mm = start_y + lengths[0] / 2 + float(rng.uniform(0, 10))
+        b.y_mm = start_y + lengths[1] / 2 + float(rng.uniform(0, 10))
     else:
-        for p in (a, b):
-            half = (p.bounds()[1] - p.bounds()[0]) / 2
-            p.x_mm = float(rng.uniform(-X_FIELD_MM + half, X_FIELD_MM - half)) if half < X_FIELD_MM else 0.0
-        la = a.bounds()[3] - a.bounds()[2]
-        a.y_mm = start_y + la / 2
-        # the second starts after the first's laser shadow (a belt of some length between them)
-        b.y_mm = a.y_mm + la / 2 + gap + (b.bounds()[3] - b.bounds()[2]) / 2
+        across(a, widths[0])
+        across(b, widths[1])
+        a.y_mm = start_y + lengths[0] / 2
+        shadow = tallest * math.tan(math.radians(40.0))
+        b.y_mm = a.y_mm + lengths[0] / 2 + shadow + gap + lengths[1] / 2
     return parts
 
 
@@ -358,12 +369,12 @@ def random_scene(seed: int, *, parts: int | None = None, short: bool = True) -> 
     kinds = [str(rng.choice(KINDS, p=[0.3, 0.2, 0.2, 0.15, 0.15])) for _ in range(n)]
     chosen = [_random_part(rng, k, borders) for k in kinds]
     start_y = 20.0
-    chosen = _place(rng, chosen, start_y)
+    tallest = max(p.truth(class_borders()[1])["max_height_mm"] for p in chosen)
+    chosen = _place(rng, chosen, start_y, tallest)
 
     fps = float(rng.uniform(40.0, 120.0))
     lo_speed = max(10.0, 0.25 * fps) if short else 10.0
     speed = float(rng.uniform(lo_speed, 60.0))
-    tallest = max(p.truth(class_borders()[1])["max_height_mm"] for p in chosen)
     y_first = min(p.bounds()[2] for p in chosen)
     y_last = max(p.bounds()[3] for p in chosen)
     sheet_deg = 40.0
@@ -373,7 +384,8 @@ def random_scene(seed: int, *, parts: int | None = None, short: bool = True) -> 
     k1 = float(rng.uniform(-0.15, 0.08))
     scene = EnvelopeScene(
         seed=int(seed), parts=chosen,
-        camera_tilt_deg=(float(rng.uniform(-2.0, 2.0)), float(rng.uniform(-2.0, 2.0)), float(rng.uniform(-1.0, 1.0))),
+        camera_tilt_deg=(float(rng.uniform(-TILT_MAX_DEG, TILT_MAX_DEG)), float(rng.uniform(-TILT_MAX_DEG, TILT_MAX_DEG)),
+                         float(rng.uniform(-1.0, 1.0))),
         principal_offset_px=(float(rng.uniform(-4, 4)), float(rng.uniform(-4, 4))),
         dist_coeffs=(k1, float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-5e-4, 5e-4)), float(rng.uniform(-5e-4, 5e-4)), 0.0),
         sheet_deg=sheet_deg, source_mm=float(rng.uniform(300.0, 420.0)),
