@@ -1,7 +1,9 @@
 """Scan recordings on disk (docs/recording.md): frames, their encoder log and the calibration, read and written.
 
 Layout of a recording directory DIR:
-    DIR/frames/000000.png ...   one image per frame (8- or 16-bit grey, or colour: the laser's channel is used)
+    DIR/frames/000000.png ...   one image per frame (8- or 16-bit grey, or colour: the laser's channel is used),
+                                or 000000.npy (a raw 2-D uint8/uint16 array: ~20x faster to read than a PNG,
+                                ~10x bigger on disk); a frame's .npy is read when there, else its .png
     DIR/frames.csv              header `index,t_us,encoder`, one row per frame
     DIR/calibration.json        see stripeline.calibration
     DIR/recording.json          optional metadata: {"laser_channel": "red"|"green"|"blue", "source": ..., ...}
@@ -22,6 +24,15 @@ from .errors import RecordingError
 from .files import read_json
 
 CSV_HEADER = ["index", "t_us", "encoder"]
+FRAME_FORMATS = ("png", "npy")
+MAX_LOG_BYTES = 1 << 30          # frames.csv: ~25 bytes a row, so 40 million frames (~6 days at 81 fps)
+# Counts are used as float64 map coordinates: beyond 2**53 they are no longer exact (and 1e30 is no count).
+MAX_ENCODER = 2 ** 53
+# no step back is tolerated: a count that runs backwards is wiring or direction (tests/test_formats.py)
+BACKLASH_COUNTS = 0
+# A frame more than this many counts after the one before is a corrupted value, not a belt that moved:
+# the map between the two would be allocated for nothing (1e12 counts is terabytes of map rows)
+MAX_STEP_COUNTS = 100_000
 CHANNELS_BGR = {"blue": 0, "green": 1, "red": 2}
 
 
@@ -51,7 +62,9 @@ class Recording:
         return self.root / "calibration.json"
 
     def frame_path(self, index: int) -> Path:
-        return self.root / "frames" / f"{index:06d}.png"
+        """The frame's file: its .npy when there, else its .png (named in messages either way)."""
+        npy = self.root / "frames" / f"{index:06d}.npy"
+        return npy if npy.is_file() else self.root / "frames" / f"{index:06d}.png"
 
     def __len__(self) -> int:
         return len(self.records)
@@ -62,6 +75,8 @@ class Recording:
         path = self.frame_path(record.index)
         if not path.is_file():
             raise RecordingError(f"{path}: frame {record.index} (frames.csv row {position + 2}) is missing")
+        if path.suffix == ".npy":
+            return _load_npy(path, f"frame {record.index} (frames.csv row {position + 2})")
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise RecordingError(f"{path}: frame {record.index} (frames.csv row {position + 2}) is not a readable PNG")
@@ -98,35 +113,76 @@ class Recording:
         path = self.root / "frames.csv"
         if not path.is_file():
             raise RecordingError(f"{path}: frame log missing; a recording needs frames.csv with header {','.join(CSV_HEADER)}")
+        if path.stat().st_size > MAX_LOG_BYTES:
+            raise RecordingError(f"{path}: {path.stat().st_size} bytes is too big for a frame log (at most {MAX_LOG_BYTES})")
         records: list[FrameRecord] = []
-        with path.open(newline="") as handle:
-            reader = csv.reader(handle)
-            header = next(reader, None)
-            if [h.strip() for h in (header or [])] != CSV_HEADER:
-                raise RecordingError(f"{path}: row 1: header must be {','.join(CSV_HEADER)}, got {','.join(header or [])!r}")
-            for row_number, row in enumerate(reader, start=2):
-                if not row or all(not cell.strip() for cell in row):
-                    continue
-                if len(row) != 3:
-                    raise RecordingError(f"{path}: row {row_number}: expected 3 values (index,t_us,encoder), got {len(row)}")
-                try:
-                    index, t_us, encoder = (int(cell) for cell in row)
-                except ValueError:
-                    raise RecordingError(f"{path}: row {row_number}: values must be whole numbers, got {','.join(row)!r}") from None
-                if records:
-                    previous = records[-1]
-                    if index <= previous.index:
-                        raise RecordingError(f"{path}: row {row_number}: frame index {index} does not increase (previous {previous.index})")
-                    if t_us < previous.t_us:
-                        raise RecordingError(f"{path}: row {row_number}: time runs backwards ({t_us} us after {previous.t_us} us)")
-                    if encoder < previous.encoder:
-                        raise RecordingError(
-                            f"{path}: row {row_number}: encoder counts run backwards ({encoder} after {previous.encoder}); "
-                            f"check the encoder wiring or direction")
-                records.append(FrameRecord(index, t_us, encoder))
+        with path.open("rb") as handle:
+            lines = handle.read(MAX_LOG_BYTES + 1).splitlines()
+        for row_number, raw in enumerate(lines, start=1):
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise RecordingError(f"{path}: row {row_number}: not UTF-8 text (byte {exc.start} of the row); "
+                                     f"frames.csv is plain text: index,t_us,encoder") from None
+            row = next(csv.reader([line]), [])
+            if row_number == 1:
+                if [h.strip() for h in row] != CSV_HEADER:
+                    raise RecordingError(f"{path}: row 1: header must be {','.join(CSV_HEADER)}, got {line!r}")
+                continue
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            records.append(_check_row(path, row_number, row, records[-1] if records else None))
+        if not lines:
+            raise RecordingError(f"{path}: row 1: header must be {','.join(CSV_HEADER)}, got an empty file")
         if not records:
             raise RecordingError(f"{path}: no frames listed")
         return records
+
+
+def _check_row(path: Path, row_number: int, row: list[str], previous: FrameRecord | None) -> FrameRecord:
+    """One frames.csv row as a FrameRecord: three whole numbers in range, in order after `previous`."""
+    where = f"{path}: row {row_number}"
+    if len(row) != 3:
+        raise RecordingError(f"{where}: expected 3 values (index,t_us,encoder), got {len(row)}")
+    values = []
+    for name, cell in zip(CSV_HEADER, row):
+        text = cell.strip()
+        # int() also takes '1_000' and 200-digit numbers: only plain digits, and few enough of them
+        if not (text.isascii() and text.lstrip("-").isdigit() and len(text) <= 20):
+            raise RecordingError(f"{where}: values must be whole numbers; '{name}' is {cell!r}")
+        values.append(int(text))
+    index, t_us, encoder = values
+    if not 0 <= index < 10 ** 9:
+        raise RecordingError(f"{where}: frame index {index} out of range 0..999999999")
+    if not 0 <= t_us < 2 ** 63:
+        raise RecordingError(f"{where}: t_us {t_us} out of range (microseconds, 0 .. 2**63-1)")
+    if abs(encoder) > MAX_ENCODER:
+        raise RecordingError(f"{where}: encoder {encoder} out of range (|count| <= 2**53); a corrupted value?")
+    if previous is not None:
+        if index <= previous.index:
+            raise RecordingError(f"{where}: frame index {index} does not increase (previous {previous.index})")
+        if t_us < previous.t_us:
+            raise RecordingError(f"{where}: time runs backwards ({t_us} us after {previous.t_us} us)")
+        step = encoder - previous.encoder
+        if step < -BACKLASH_COUNTS:
+            raise RecordingError(
+                f"{where}: encoder counts run backwards ({encoder} after {previous.encoder}); "
+                f"check the encoder wiring or direction")
+        if step > MAX_STEP_COUNTS:
+            raise RecordingError(
+                f"{where}: encoder jumps {step} counts from one frame to the next (at most {MAX_STEP_COUNTS}): "
+                f"a corrupted value? split the recording where the belt really ran unseen")
+    return FrameRecord(index, t_us, encoder)
+
+
+def _load_npy(path: Path, what: str) -> np.ndarray:
+    try:
+        image = np.load(path, mmap_mode=None, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"{path}: {what} is not a readable .npy frame ({str(exc)[:120]})") from None
+    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+        raise RecordingError(f"{path}: {what} must be a 2-D uint8 or uint16 array, got {image.shape} {image.dtype}")
+    return image
 
 
 def to_laser_image(image: np.ndarray, laser_channel: str = "red") -> np.ndarray:
@@ -143,7 +199,11 @@ def to_laser_image(image: np.ndarray, laser_channel: str = "red") -> np.ndarray:
 class RecordingWriter:
     """Writes a recording frame by frame; the log is flushed per frame so a crash keeps what was written."""
 
-    def __init__(self, root, calibration: dict | None = None, meta: dict | None = None) -> None:
+    def __init__(self, root, calibration: dict | None = None, meta: dict | None = None, *,
+                 frame_format: str = "png") -> None:
+        if frame_format not in FRAME_FORMATS:
+            raise RecordingError(f"frame format must be one of {', '.join(FRAME_FORMATS)}, got {frame_format!r}")
+        self.frame_format = frame_format
         self.root = Path(root)
         (self.root / "frames").mkdir(parents=True, exist_ok=True)
         self._log = (self.root / "frames.csv").open("w", newline="")
@@ -157,8 +217,14 @@ class RecordingWriter:
 
     def write(self, image: np.ndarray, t_us: int, encoder: int) -> int:
         index = self._next_index
-        path = self.root / "frames" / f"{index:06d}.png"
-        if not cv2.imwrite(str(path), image):
+        path = self.root / "frames" / f"{index:06d}.{self.frame_format}"
+        if self.frame_format == "npy":
+            image = to_laser_image(np.asarray(image))      # the reader takes 2-D frames only
+            try:
+                np.save(path, np.ascontiguousarray(image), allow_pickle=False)
+            except OSError as exc:
+                raise RecordingError(f"{path}: could not write the frame ({exc.strerror}; disk full?)") from None
+        elif not cv2.imwrite(str(path), image):
             raise RecordingError(f"{path}: could not write the frame (disk full or not writable?)")
         self._csv.writerow([index, int(t_us), int(encoder)])
         self._log.flush()
