@@ -5,6 +5,7 @@ camera, lens coefficients that fold the image, and a motion per count that canno
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -187,11 +188,18 @@ def test_calibrate_camera_with_a_folder_as_an_image(tmp_path, capsys):
     assert code == 1 and str(tmp_path) in err and "Traceback" not in err, err
 
 
-@pytest.mark.parametrize("spec", ["chessboard:9x6:inf", "chessboard:9x6:nan", "chessboard:9x6:1e400",
-                                  "chessboard:100000x100000:1", "charuco:5x7:40:inf:DICT_6X6_250",
-                                  "chessboard:9x6:0x10", "chessboard:9x6:1e-9"])
-def test_board_spec_out_of_range(spec, tmp_path, capsys):
-    code = main(["calibrate", "camera", str(tmp_path / "a.png"), "--board", spec, "--out", str(tmp_path / "c.json"),
-                 "--quiet"])
+@pytest.mark.parametrize("spec, words", [
+    ("chessboard:9x6:inf", "the square must be 0.1..1000 mm"), ("chessboard:9x6:nan", "the square must be"),
+    ("chessboard:9x6:1e400", "the square must be"), ("chessboard:9x6:1e-9", "the square must be"),
+    ("charuco:5x7:40:inf:DICT_6X6_250", "a marker smaller"), ("chessboard:9x6:0x10", "lengths numbers in mm"),
+    ("chessboard:100000x100000:1", "at most 200 corners or squares a side")])
+def test_board_spec_out_of_range(spec, words, tmp_path, capsys):
+    from stripeline.edge.calib.board import Board, BoardError
+
+    with pytest.raises(BoardError, match=re.escape(words)):
+        Board.parse(spec)
+    image = tmp_path / "view.png"
+    image.write_bytes(b"")
+    code = main(["calibrate", "camera", str(image), "--board", spec, "--out", str(tmp_path / "c.json"), "--quiet"])
     err = capsys.readouterr().err
-    assert code == 1 and "board" in err and "Traceback" not in err, err
+    assert code == 1 and f"board {spec!r}" in err and words in err and "Traceback" not in err, err

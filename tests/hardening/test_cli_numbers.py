@@ -74,3 +74,16 @@ def test_no_cli_parses_a_bare_float_or_int():
             for option in BARE.findall(path.read_text()):
                 bare.add((str(path.relative_to(REPO)), option))
     assert bare <= NOT_YET, f"number options without a range (use stripeline.proto.argtypes): {sorted(bare - NOT_YET)}"
+
+
+def test_train_refuses_a_folder_as_out_and_a_file_as_recordings(tmp_path, capsys):
+    (tmp_path / "m.onnx").mkdir()
+    assert main(["train", "--synthetic", "60", "--out", str(tmp_path / "m.onnx"), "--quiet"]) == 1
+    assert "is a folder" in capsys.readouterr().err
+    (tmp_path / "rec").write_text("not a folder")
+    assert main(["train", "--recordings", str(tmp_path / "rec"), "--out", str(tmp_path / "x.onnx"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "is a file, not a recording folder" in err and "Traceback" not in err, err
+    assert main(["train", "--synthetic", "60", "--out", str(tmp_path / "y.onnx"), "--report", str(tmp_path),
+                 "--quiet"]) == 1
+    assert "is a folder" in capsys.readouterr().err

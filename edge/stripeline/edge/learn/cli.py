@@ -11,6 +11,7 @@ import numpy as np
 
 from stripeline.proto.argtypes import finite_float, int_range
 
+from ..files import writable_file
 from ..parts.classes import UNKNOWN
 from ..parts.recipe import Recipe
 from .dataset import TrainingError, check_labels, write_report
@@ -53,6 +54,15 @@ def run(args: argparse.Namespace) -> int:
         raise TrainingError(f"--held-out must lie between 0 and 1, got {args.held_out}")
     if args.out.suffix != ".onnx":
         raise TrainingError(f"--out {args.out}: name the model file *.onnx (the recipe's classifier key points at it)")
+    # Files to write and folders to read, checked before minutes of rendering and fitting, not after.
+    writable_file(args.out, TrainingError, "model file (--out)")
+    for option, path in (("--report", args.report), ("--parts-cache", args.parts_cache)):
+        if path is not None:
+            writable_file(path, TrainingError, f"{option} file")
+    for folder in args.recordings or ():
+        if not folder.is_dir():
+            raise TrainingError(f"--recordings {folder}: {'is a file, not' if folder.exists() else 'there is no'} "
+                                f"a recording folder (one made by `stripeline record`)")
     if args.synthetic is not None:
         source = training_parts("synthetic")
         rendered = list(source.CLASSES)
