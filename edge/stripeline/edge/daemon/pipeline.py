@@ -85,6 +85,7 @@ class LaserPipeline:
             return []
         y0, y1 = sorted((b.y_of_encoder(start), b.y_of_encoder(end)))
         hm = b.heightmap(y0, y1)
+        fill_frame_gaps(hm, *b.profile_spans())
         with self._lock:
             recipe, classifier = self.recipe, self.classifier
         parts = inspect_heightmap(hm, recipe, classifier, profiles=b.profile_spans())
@@ -109,3 +110,56 @@ class LaserPipeline:
     def forget_before(self, count: int) -> int:
         """Free profiles before `count`, keeping what a tall part's leaning stripe still needs."""
         return self.builder.drop_before(self.builder.y_of_encoder(count - self.ready_delay_counts))
+
+
+# A gap between two profiles wider than this many typical frame spacings is frames that never came (dropped).
+GAP_FRAMES = 2.0
+# Across the gap, two samples are one surface (filled linearly) when they rise no steeper than this: a top
+# (the steep-slope class is ~30 deg) is bridged, a side wall, an edge or a shadow's border is left unknown.
+MAX_SURFACE_SLOPE = float(np.tan(np.radians(50.0)))
+MAX_FILL_MM = 30.0     # a wider gap of missing frames stays unknown (NaN): too much of the part unseen
+
+
+def fill_frame_gaps(hm, encoders, rows_y, rows_z) -> int:
+    """Fill the height map's cells between two CONSECUTIVE profiles that dropped frames left far apart (in
+    place; returns the cells filled). A dropped frame is a gap in the map, not a part's edge: left NaN it would
+    cut one part in two. Only where no profile at all was taken in between (a shadow or an unseen side has
+    profiles there that saw nothing, and stays NaN), per map column, linearly, and only across a surface
+    (no steeper than MAX_SURFACE_SLOPE; a step stays NaN). Gaps wider than MAX_FILL_MM stay unknown."""
+    e = np.asarray(encoders, dtype=np.float64)
+    if len(e) < 3:
+        return 0
+    d = np.diff(e)
+    forward = d[d > 0]
+    if not forward.size:
+        return 0
+    typical = float(np.median(forward))
+    z = hm.z
+    n_y, n_x = z.shape
+    if n_x != len(rows_y[0]):
+        return 0                      # a map on another grid than the profiles: nothing to pair up
+    pitch_y = hm.pitch[1]
+    filled = 0
+    for i in np.flatnonzero(d > GAP_FRAMES * typical):
+        ya, yb, za, zb = rows_y[i], rows_y[i + 1], rows_z[i], rows_z[i + 1]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(ya) & np.isfinite(yb) & np.isfinite(za) & np.isfinite(zb) & (yb > ya) \
+                & (yb - ya <= MAX_FILL_MM) & (np.abs(zb - za) <= MAX_SURFACE_SLOPE * (yb - ya))
+        if not ok.any():
+            continue
+        cols = np.flatnonzero(ok)
+        r0 = max(0, int(np.floor((np.min(ya[cols]) - hm.y0) / pitch_y)))
+        r1 = min(n_y - 1, int(np.ceil((np.max(yb[cols]) - hm.y0) / pitch_y)))
+        if r1 < r0:
+            continue
+        y = hm.y0 + pitch_y * np.arange(r0, r1 + 1)[:, None]            # rows x 1
+        a, b, za_c, zb_c = ya[cols][None], yb[cols][None], za[cols][None], zb[cols][None]
+        inside = (y > a) & (y < b)
+        frac = (y - a) / (b - a)
+        value = za_c + frac * (zb_c - za_c)
+        block = z[r0:r1 + 1, cols]
+        fill = inside & np.isnan(block)
+        block[fill] = value[fill]
+        z[r0:r1 + 1, cols] = block
+        filled += int(fill.sum())
+    return filled
