@@ -389,7 +389,7 @@ class Calibration:
             res, radial, slope = residual(xy)
             size = np.hypot(res[:, 0], res[:, 1])
             for _ in range(steps):
-                if not np.any(size > 1e-13):
+                if not np.any(size > 1e-9):  # normalised units: 1e-9 * f is far below a micro-pixel
                     break
                 x, y = xy[:, 0], xy[:, 1]
                 a = radial + 2 * x * x * slope + 2 * p1 * y + 6 * p2 * x
