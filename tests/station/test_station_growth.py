@@ -18,6 +18,7 @@ from test_station_daemon_core import HeightPipeline, ScriptedMcu, config  # noqa
 from stripeline.edge.camera.rendered import RenderedSource  # noqa: E402
 from stripeline.edge.daemon.core import EdgeDaemon  # noqa: E402
 from stripeline.edge.daemon.finish import PartFinisher  # noqa: E402
+from stripeline.edge.daemon.processing import Processor  # noqa: E402
 from stripeline.edge.daemon.health import Belt, Counters  # noqa: E402
 from stripeline.edge.daemon.faults import Faults  # noqa: E402
 from stripeline.edge.daemon.tracker import PartWindow  # noqa: E402
@@ -263,3 +264,81 @@ def test_frames_waiting_for_their_count_are_bounded_and_counted(tmp_path):
         assert any("no encoder count" in f for f in daemon.faults)
     finally:
         daemon.stop()
+
+
+def test_a_gate_stuck_blocked_does_not_keep_profiles_for_ever(tmp_path):
+    """Debris in the entry gate's beam opens a window that never closes: the profiles it would need are
+    freed anyway beyond the longest part (processing.max_part_mm), and a fault says so."""
+
+    class Forgetting(HeightPipeline):
+        def __init__(self):
+            super().__init__()
+            self.forgot = []
+
+        def forget_before(self, count):
+            self.forgot.append(count)
+            return 0
+
+    store = PartStore(":memory:", "g1")
+    pipeline = Forgetting()
+    source = RenderedSource(lambda pos, _: np.zeros((4, 4), np.float32), queue_size=100_000)
+    cfg = config(queue_frames=100_000, max_part_mm=200.0)
+    daemon = EdgeDaemon(cfg, source, pipeline, store, mcu=ScriptedMcu(), mm_per_count=0.1).start()
+    try:
+        daemon.on_gate(True, 0)                 # blocked, never cleared
+        for n in range(2000):
+            daemon.on_trigger(n, 4 * n)
+            source.trigger(n, 0.0, [])
+        assert daemon.drain()
+    finally:
+        daemon.stop()
+    last = 4 * 1999
+    assert pipeline.forgot and pipeline.forgot[-1] >= last - 2000 - 4 * Processor.FORGET_EVERY
+    assert any("max_part_mm" in f for f in daemon.faults)
+
+
+def test_disk_full_station_publishes_every_part_diverts_every_failing_one_and_writes_them_later(
+        tmp_path, monkeypatch):
+    """Issue 12 item 9 end to end: the daemon, the publisher and a subscriber over Zenoh, the store's disk full."""
+    import json
+
+    from station_util import wait_for
+    from test_station_restart import run_parts
+
+    from stripeline.edge.publish import PartPublisher
+    from stripeline.proto.session import close_session, open_session
+
+    port = 17483
+    edge = open_session(listen=[f"tcp/127.0.0.1:{port}"])
+    host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    got = []
+    sub = host.declare_subscriber("stripeline/core1/part", lambda s: got.append(json.loads(s.payload.to_string())))
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    full = disk_full(store, monkeypatch)
+    publisher = PartPublisher(edge, "core1", store).start()
+    mcu = ScriptedMcu()
+    source = RenderedSource(lambda pos, _: np.full((4, 4), pos, np.float32), queue_size=10_000)
+    daemon = EdgeDaemon(config(queue_frames=10_000), source, HeightPipeline(), store, publisher, mcu=mcu).start()
+    try:
+        heights = [3.0, 9.0, 6.0, 9.5, 4.0, 8.5, 2.0, 9.75]        # > 8 mm fails (float32-exact)
+        assert wait_for(lambda: publisher.has_subscribers, 5)
+        run_parts(daemon, source, heights, 1000)
+        assert daemon.drain() and wait_for(lambda: len(got) >= 8, 10), got
+        status = daemon.status()
+        assert [p["seq"] for p in got] == list(range(1, 9))
+        assert [p["max_height_mm"] for p in got] == heights
+        assert len(mcu.rejects) == 4 and all(now < at for at, now in mcu.rejects)
+        assert status["counters"]["store_failures"] == 8 and status["counters"]["parts_lost"] == 0
+        assert status["counters"]["parts_held"] == 8
+        assert any("part store" in f and "disk is full" in f for f in status["faults"])
+        full["full"] = False                            # room again: the next tick writes them
+        assert wait_for(lambda: daemon.status()["counters"]["parts_held"] == 0, 10)
+    finally:
+        daemon.stop()
+        publisher.close()
+        sub.undeclare()
+        close_session(host)
+        close_session(edge)
+    rows = store.since(0)
+    assert [p.seq for p in rows] == list(range(1, 9)) and all(p.delivered is not None for p in rows)
+    store.close()

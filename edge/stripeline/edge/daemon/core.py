@@ -46,7 +46,8 @@ class EdgeDaemon:
                                      self.faults, self.belt, on_part)
         self.processor = Processor(self.capture.frames, self.counts, pipeline, self.windows, self.finisher,
                                    self.counters, self.faults, publisher, recorder,
-                                   source_dropped=lambda: source.dropped)
+                                   source_dropped=lambda: source.dropped,
+                                   max_window_counts=int(config.max_part_mm / mm_per_count) + 2 * self.windows.padding)
         self.controls = Controls(mcu, pipeline, self.faults)
         self._stop = threading.Event()
         self._threads: dict[str, threading.Thread] = {}

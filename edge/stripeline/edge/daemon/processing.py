@@ -36,7 +36,7 @@ class Processor:
     def __init__(self, frames: queue.Queue, counts: FrameCounts, pipeline: Pipeline, windows: PartWindows,
                  finisher: PartFinisher, counters: Counters, faults: Faults,
                  publisher: PartSink | None = None, recorder: Recorder | None = None,
-                 source_dropped: Callable[[], int] = lambda: 0) -> None:
+                 source_dropped: Callable[[], int] = lambda: 0, max_window_counts: int = 10**9) -> None:
         self.frames = frames
         self.counts = counts
         self.pipeline = pipeline
@@ -47,6 +47,7 @@ class Processor:
         self.publisher = publisher
         self.recorder = recorder
         self.source_dropped = source_dropped     # exposures the camera itself lost (its own queue was full)
+        self.max_window_counts = max_window_counts   # profiles kept for one window at most (the longest part)
         self._dropped_seen = 0
         self.beat = time.monotonic()
         self.unpaired_overflow = 0     # frames dropped because too many waited for their count
@@ -146,7 +147,13 @@ class Processor:
             self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # may drop
         self._finish(self.windows.advance(encoder, profile), frame.received_us)
         if c.frames_processed % self.FORGET_EVERY == 0:
-            self.pipeline.forget_before(self.windows.needed_from(encoder))
+            needed = self.windows.needed_from(encoder)
+            if needed < encoder - self.max_window_counts:
+                # a window longer than any part (the gate's beam blocked by debris): its profiles would pile up
+                needed = encoder - self.max_window_counts
+                self.faults.add("a part window is longer than processing.max_part_mm (is the entry gate's beam "
+                                "blocked?): profiles before it are freed; clean the gate")
+            self.pipeline.forget_before(needed)
 
     def _finish(self, windows, closed_t_us: int | None) -> None:
         for window in windows:
