@@ -232,6 +232,7 @@ EDGE_STEPS = {
 
 def _usage(steps: dict) -> str:
     return ("stripeline oneshot CAM1 CAM2 --calib RIG --pattern PATTERN --out cloud.ply [--json]\n"
+            "       stripeline oneshot CAM --procam CAL --pattern PATTERN.png --out cloud.ply [--json] (one camera)\n"
             f"       stripeline oneshot {{{','.join(_chain(steps))}}} ... ({STEPS_HELP})")
 
 
@@ -240,6 +241,7 @@ def _description(steps: dict) -> str:
              "The chain, each step its own command:"]
     lines += [f"  {name:15s} {steps[name][1]}" for name in _chain(steps)]
     lines.append(f"  {'CAM1 CAM2':15s} reconstruct: decode, match, triangulate, write a binary PLY")
+    lines.append(f"  {'CAM --procam':15s} one camera, procam calibration: decode, triangulate column planes, PLY")
     return "\n".join(lines)
 
 
@@ -268,11 +270,64 @@ def _reconstruct_parser(steps: dict) -> argparse.ArgumentParser:
 
 
 
+def cmd_single(args) -> int:
+    from .ply import write_ply
+    from .procam import ProcamCalibration
+    from .single import SingleReconstructor, load_pattern
+    from .colours import ColourTable
+
+    cal = ProcamCalibration.load(args.procam)
+    colours = ColourTable.from_dict(_load_json(args.colours), args.colours) if args.colours else None
+    pat = load_pattern(args.pattern, colours)
+    if not args.camera_gamma > 0 or args.camera_gamma > 5:
+        raise OneshotUsageError(f"--camera-gamma must be in (0, 5], got {args.camera_gamma}")
+    rec = SingleReconstructor(cal, pat, camera_gamma=args.camera_gamma, depth_range=tuple(args.depth_range),
+                              min_confidence=args.min_confidence)
+    white = _read_rgb(args.white) if args.white else None
+    off = _read_rgb(args.off) if args.off else None
+    if off is not None and white is None:
+        raise OneshotUsageError("--off needs --white too (albedo is white minus off)")
+    cloud = rec.run(_read_rgb(args.cam), white, off)
+    write_ply(args.out, cloud.points, cloud.colour, cloud.feature,
+              comment="stripeline one-camera point cloud, camera frame, units mm; stripe = projector edge/stripe")
+    r = dict(cloud.report, out=str(args.out))
+    lines = [f"{r['points']} points -> {args.out}",
+             f"{r['pattern']} pattern: {r['features_decoded']} of {r['features_found']} readable features decoded "
+             f"({100 * r['decoded_share']:.1f} %), albedo by {r['albedo']}",
+             f"time {r['time_s']['total'] * 1000:.1f} ms"]
+    _emit(args, r, lines)
+    return 0
+
+
+def _single_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="stripeline oneshot",
+                                usage="stripeline oneshot CAM --procam CAL --pattern PATTERN.png --out cloud.ply [--json]",
+                                description="One camera and a projector with a procam calibration (OpenCV YAML/JSON, "
+                                            "plain JSON or Bouguet .m): decode a colour- or transition-coded pattern "
+                                            "and triangulate projector column planes (docs/oneshot.md).")
+    p.add_argument("cam", help="the camera's image of the scene lit by the pattern")
+    p.add_argument("--procam", required=True, help="projector-camera calibration (.yml/.yaml/.xml/.json/.m)")
+    p.add_argument("--pattern", required=True, help="the image that was projected (or a pattern JSON)")
+    p.add_argument("--colours", help="colour table for a colour-stripe pattern (default: from the pattern image)")
+    p.add_argument("--out", required=True, help="binary PLY to write (camera frame, mm)")
+    p.add_argument("--white", help="the scene under full white from the projector (per-pixel albedo)")
+    p.add_argument("--off", help="the scene with the projector dark (ambient), with --white")
+    p.add_argument("--camera-gamma", type=float, default=1.0, help="camera encodes linear ** (1/gamma) (default 1)")
+    p.add_argument("--depth-range", type=float, nargs=2, default=(50.0, 5000.0), metavar=("ZMIN", "ZMAX"),
+                   help="keep points with camera depth in this range, mm")
+    p.add_argument("--min-confidence", type=float, default=0.0, help="drop decoded features below this confidence (0..1)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=cmd_single)
+    return p
+
+
 def dispatch(args) -> int:
     argv = list(args.rest)
     steps = args.oneshot_steps
     if argv and argv[0] in steps:
         sub = steps[argv[0]][2]().parse_args(argv[1:])
+    elif any(a == "--procam" or a.startswith("--procam=") for a in argv):  # one camera: its own arguments
+        sub = _single_parser().parse_args(argv)
     else:
         sub = _reconstruct_parser(steps).parse_args(argv)
     return sub.func(sub)
