@@ -240,7 +240,7 @@ def test_commands_drive_the_mcu_and_status_reports_them(tmp_path):
 
 
 def test_faults_are_listed_once_each_and_bounded():
-    from stripeline.edge.daemon.health import Faults
+    from stripeline.edge.daemon.faults import Faults
 
     faults = Faults(keep=3)
     assert faults.add("a") and not faults.add("a")

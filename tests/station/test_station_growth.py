@@ -342,3 +342,19 @@ def test_disk_full_station_publishes_every_part_diverts_every_failing_one_and_wr
     rows = store.since(0)
     assert [p.seq for p in rows] == list(range(1, 9)) and all(p.delivered is not None for p in rows)
     store.close()
+
+
+def test_the_processing_loop_runs_retention_and_retries_held_parts(tmp_path, monkeypatch):
+    store = PartStore(tmp_path / "p.sqlite", "g1", limits=StoreLimits(keep_hours=8, min_keep_hours=8))
+    old = store.add({"class": "a", "decision": "pass"}, t=time.time() - 9 * 3600)
+    store.mark_delivered(old.seq)
+    full = disk_full(store, monkeypatch)
+    finisher = PartFinisher(OnePart(), store, None, None, 0, Counters(), Faults(), Belt(1.0))
+    finisher.finish(PartWindow(0, 50, 0, 50), None)
+    assert store.stats()["parts_held"] == 1
+    full["full"] = False
+    finisher.tick(now=1e9)                      # both due: the held part is written, the old one pruned
+    s = store.stats()
+    assert s["parts_held"] == 0 and s["parts_pruned"] == 1
+    assert [p.seq for p in store.since(0)] == [2]
+    store.close()

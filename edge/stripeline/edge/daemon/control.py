@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Callable
 
 from ..errors import StripelineError
-from .health import Faults
+from .faults import Faults
 from .ports import Mcu, Pipeline
 
 
