@@ -36,8 +36,12 @@ def test_replay_writes_every_output(recording, tmp_path, capsys):
     assert 40 < scan["velocity"]["mean_mm_s"] < 50 and scan["velocity"]["consistent"] is False  # +-30 % wobble
     [part] = scan["parts"]
     assert set(part) == {"id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg",
-                         "volume_mm3", "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id"}
+                         "volume_mm3", "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id",
+                         "top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm"}
     t = truth["parts"][0]
+    # a tilted cylinder's top is a plane: measured on the fitted plane, with its uncertainties
+    assert part["top_model"] == "plane" and 0 < part["max_height_sd_mm"] < 0.1 and 0 < part["top_range_sd_mm"] < 0.1
+    assert abs(part["top_range_mm"] - t["top_range_mm"]) <= 0.3
     assert part["class"] == t["class"] == "low-slope" and part["decision"] == "pass"
     assert abs(part["max_height_mm"] - t["max_height_mm"]) <= 0.1
     assert abs(part["volume_mm3"] / t["volume_mm3"] - 1) <= 0.02
@@ -48,6 +52,9 @@ def test_replay_writes_every_output(recording, tmp_path, capsys):
     meta = json.loads((out / "heightmap.json").read_text())
     assert z.dtype == np.float32 and list(z.shape) == meta["shape"] and np.isnan(z).any()
     assert abs(np.nanmax(z) - t["max_height_mm"]) < 0.3
+    picture = cv2.imread(str(out / "heightmap.png"), cv2.IMREAD_COLOR)
+    assert picture is not None and picture.shape[0] > z.shape[0] and picture.shape[1] >= z.shape[1]
+    assert (picture == 255).all(axis=2).sum() > 100  # the part's outline and label are drawn in white
     points = read_ply(out / "cloud.ply")
     assert len(points) == scan["points"] and abs(points["z"].max() - t["max_height_mm"]) < 0.3
     triangles, normals = read_stl(out / f"part-{part['id']}.stl")

@@ -1,4 +1,4 @@
-"""`stripeline replay`: a scan recording in, scan.json + height map + point cloud + one STL per part out.
+"""`stripeline replay`: a scan recording in, scan.json + height map (+ heightmap.png) + point cloud + one STL per part out.
 
 Also takes a still pair (a folder with NAME.png laser-off and NAME_laser.png laser-on, like the ITI
 step-board data): without a calibration there is nothing to triangulate, so it writes the extracted
@@ -21,6 +21,7 @@ from .errors import RecordingError
 from .recording import Recording, to_laser_image
 from .laser.export import part_stl
 from .laser.peaks import PeakExtractor, PeakParams
+from .laser.picture import write_heightmap_png
 from .laser.scan import ScanParams
 from .learn.classifier import build_classifier
 from .oneshot.ply import write_ply
@@ -94,6 +95,8 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
     result = inspect_frames(frames, calibration, recipe, classifier, params=params, on_profiles=keep)
     builder, parts = result.builder, result.parts
     result.heightmap.save(out_dir)
+    write_heightmap_png(out_dir / "heightmap.png", result.heightmap.z, [
+        (_full_mask(part, result.heightmap.z.shape), part.record["id"], part.record["class"]) for part in parts])
     write_ply(out_dir / "cloud.ply", np.vstack(cloud) if cloud else np.zeros((0, 3), np.float32),
               comment="stripeline laser scan, map frame, mm")
     for part in parts:
@@ -104,10 +107,17 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
         "points": int(sum(len(c) for c in cloud)),
         "velocity": belt_velocity(recording.records, calibration.mm_per_count),
         "recipe": recipe.name,
-        "parts": [p.record for p in parts],
+        "parts": [{**p.record, **(p.fit or {})} for p in parts],
     }
     (out_dir / "scan.json").write_text(json.dumps(scan, indent=2) + "\n")
     return scan
+
+
+def _full_mask(part, shape) -> np.ndarray:
+    """A part's footprint as a mask over the whole height map."""
+    mask = np.zeros(shape, dtype=bool)
+    mask[part.region.rows, part.region.cols] = part.region.mask
+    return mask
 
 
 # ---- still pairs (laser off / on) ---------------------------------------------------------------

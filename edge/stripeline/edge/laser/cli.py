@@ -33,7 +33,8 @@ def bench_subparsers(subparsers):
 def register(subparsers) -> None:
     rp = subparsers.add_parser("replay", help="reconstruct a laser scan recording: parts, height map, cloud, STL",
                                description="Reconstruct a scan recording (docs/recording.md) and write scan.json, "
-                                           "heightmap.tiff/.json, cloud.ply and part-<id>.stl to --out.")
+                                           "heightmap.tiff/.json, heightmap.png (a picture with the parts drawn), cloud.ply and "
+                                           "part-<id>.stl to --out.")
     rp.add_argument("recording", type=Path, help="recording folder (frames/, frames.csv, calibration.json)")
     rp.add_argument("--out", "-o", type=Path, required=True, help="output folder (created)")
     rp.add_argument("--recipe", type=Path, default=None, help="recipe TOML (default: the packaged paper-001 recipe)")

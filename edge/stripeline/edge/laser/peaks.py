@@ -278,3 +278,33 @@ def extract_peaks(image: np.ndarray, params: PeakParams = PeakParams(), along: s
     elif along != "columns":
         raise ValueError(f"along must be 'columns' or 'rows', got {along!r}")
     return PeakExtractor(img.shape, img.dtype, params)(img)
+
+
+def continuity_filter(position: np.ndarray, quality: np.ndarray, *, min_run: int = 3, max_step_px: float = 3.0):
+    """Drop isolated detections: runs along a profile shorter than `min_run` columns.
+
+    A run is a stretch of accepted columns whose neighbours' centres differ by at most `max_step_px`
+    (a surface moves the stripe by a pixel or two per column even where it slopes steeply across the
+    profile; noise peaks land on random rows). A real stripe on a surface wider than a few columns is
+    one long run; the stray maxima of a noisy dark column (laser shadow) are runs of one or two.
+    position, quality: (N, W) as PeakExtractor.batch returns; returns new arrays (quality 0 where dropped).
+    """
+    position = np.array(position, dtype=np.float32, copy=True)
+    quality = np.array(quality, dtype=np.float32, copy=True)
+    if min_run <= 1:
+        return position, quality
+    valid = np.isfinite(position)
+    n, w = position.shape
+    with np.errstate(invalid="ignore"):
+        link = valid[:, 1:] & valid[:, :-1] & (np.abs(position[:, 1:] - position[:, :-1]) <= max_step_px)
+    starts = valid.copy()
+    starts[:, 1:] &= ~link
+    run_id = np.cumsum(starts.ravel()) - 1  # every valid cell belongs to the run begun at the last start
+    flat_valid = valid.ravel()
+    lengths = np.bincount(run_id[flat_valid], minlength=int(starts.sum()))
+    short = np.zeros(n * w, dtype=bool)
+    short[flat_valid] = lengths[run_id[flat_valid]] < min_run
+    short = short.reshape(n, w)
+    position[short] = np.nan
+    quality[short] = 0.0
+    return position, quality

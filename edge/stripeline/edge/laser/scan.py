@@ -2,8 +2,11 @@
 
 Each frame becomes a profile of map-frame points placed by its encoder count; each profile is resampled
 once onto a fixed x grid; a height map over any y range is then interpolated between the profiles.
-Interpolation never crosses a step: two neighbours whose heights differ by more than `jump_mm` give the
-nearer one's value instead of a blend, so a vertical side stays sharp (wrong in at most one column).
+Whether two neighbouring samples are one surface (blend) or a step (no blend) is the geometric rule of
+join.py: the chord between them must face the light sheet and the camera and meet both at an angle of at
+least `min_incidence_deg`. A surface is joined however far apart two frames' samples fall on it (a top
+tilted towards the light is swept faster than the belt moves), a vertical side, an occlusion or a laser
+shadow stays a step, sharp to one column across the profile.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import cv2
 import numpy as np
 
 from ..calibration import Calibration
-from .peaks import PeakExtractor, PeakParams
+from .join import chord_joins, interpolate_line, step_split
+from .peaks import PeakExtractor, PeakParams, continuity_filter
 from .triangulate import Triangulator
 
 
@@ -25,15 +29,23 @@ class ScanParams:
     """How profiles become a height map."""
 
     pitch_mm: float | None = None  # grid pitch in x and y; default: the camera's footprint of a pixel on the belt
-    jump_mm: float = 0.8  # neighbours further apart in height are a step: no blending across
-    max_gap_x: float = 4.0  # in pitches: wider holes along a profile stay NaN (laser shadow, dropouts)
-    max_gap_y: float = 4.0  # in pitches: wider gaps between profiles stay NaN
+    # The most grazing surface a stripe is taken from (degrees between surface and light ray, or camera
+    # ray): a chord between two samples meeting either more grazingly is a step (join.py).
+    min_incidence_deg: float = 10.0
+    # Frames in a row without a sample in a map column that still leave its two neighbours joinable
+    # (dropped peaks); more, and what lies between is unknown.
+    max_missing_frames: int = 2
+    # Along a profile, columns in a row without a stripe that still leave their neighbours joinable;
+    # a wider hole is light the camera did not see (hidden, or rejected): unknown, NaN.
+    max_missing_columns: int = 3
     min_quality: float = 0.05  # peaks below this quality are dropped
     along: str = "columns"  # stripe runs across the image ("columns": one peak per column) or down it ("rows")
     peaks: PeakParams = field(default_factory=PeakParams)
     # double stripes in a column: "auto" keeps the one on the taller surface (side read off the
     # calibration), or "reject" / "lower_row" / "higher_row" (see PeakParams.double)
     double: str = "auto"
+    # isolated detections: a run along the profile shorter than this many columns is noise (peaks.py)
+    min_run: int = 3
 
 
 @dataclass
@@ -90,56 +102,23 @@ class HeightMap:
         (out_dir / f"{stem}.json").write_text(json.dumps(self.meta(), indent=2) + "\n")
 
 
-def _resample(xq: np.ndarray, key: np.ndarray, group: np.ndarray, grid_group: np.ndarray, values, jump, max_gap,
-              reach: float = np.inf):
-    """Interpolate scattered samples onto query points, group by group, never across a step.
-
-    key/group: samples' coordinate and group (one group per grid line); samples must be sorted by
-    (group, key). xq/grid_group: query coordinates and their groups. values: list of arrays, the first
-    is the height that decides what a step is. Across a step a query takes its nearer sample's values,
-    if that sample is within `reach` (beyond, inside a gap at a step, nothing is known: NaN).
-    Returns interpolated arrays (NaN where not covered).
-    """
-    big = (np.nanmax(np.abs(key)) + np.nanmax(np.abs(xq)) + 10.0) * 4.0
-    sk = group * big + key
-    qk = grid_group * big + xq
-    right = np.searchsorted(sk, qk)
-    left = right - 1
-    n = len(sk)
-    ok = (left >= 0) & (right < n)
-    left_c = np.clip(left, 0, n - 1)
-    right_c = np.clip(right, 0, n - 1)
-    ok &= (group[left_c] == grid_group) & (group[right_c] == grid_group)
-    span = key[right_c] - key[left_c]
-    ok &= span <= max_gap
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.where(span > 0, (xq - key[left_c]) / span, 0.0)
-    z_left, z_right = values[0][left_c], values[0][right_c]
-    blend = np.abs(z_right - z_left) <= jump
-    near_right = frac >= 0.5
-    nearest = np.where(near_right, key[right_c] - xq, xq - key[left_c])
-    ok &= blend | (nearest <= reach)
-    out = []
-    for v in values:
-        vl, vr = v[left_c], v[right_c]
-        res = np.where(blend, vl + (vr - vl) * frac, np.where(near_right, vr, vl))
-        out.append(np.where(ok, res, np.nan))
-    return out
-
-
-def _under_envelope(group: np.ndarray, key: np.ndarray, z: np.ndarray, reach: float, jump: float, max_shift: int = 12):
-    """Mask of samples (sorted by group, key) not lying more than `jump` below a neighbour within `reach`."""
+def _under_envelope(group, key, z, joins, reach: float, max_shift: int = 12):
+    """Mask of samples (sorted by group, key) kept: a sample with a higher one within `reach` along the key
+    that no surface could join to it (a lit wall's points below the top) is dropped."""
     n = len(z)
-    higher = np.zeros(n, dtype=bool)
+    lower = np.zeros(n, dtype=bool)
     for shift in range(1, max_shift + 1):
         if shift >= n:
             break
         same = (group[shift:] == group[:-shift]) & (key[shift:] - key[:-shift] <= reach)
         if not same.any():
             break
-        higher[:-shift] |= same & (z[shift:] > z[:-shift] + jump)
-        higher[shift:] |= same & (z[:-shift] > z[shift:] + jump)
-    return ~higher
+        idx = np.flatnonzero(same)
+        step = ~joins(idx, idx + shift)
+        hi_right = z[idx + shift] > z[idx]
+        lower[idx[step & hi_right]] = True
+        lower[idx[step & ~hi_right] + shift] = True
+    return ~lower
 
 
 class ScanBuilder:
@@ -179,11 +158,66 @@ class ScanBuilder:
         else:
             double = params.double
         self.peak_params = replace(params.peaks, double=double)
+        if not 0.0 < params.min_incidence_deg < 90.0:
+            raise ValueError(f"ScanParams.min_incidence_deg must be between 0 and 90 degrees, got {params.min_incidence_deg}")
+        if int(params.max_missing_frames) < 0 or int(params.min_run) < 1:
+            raise ValueError("ScanParams.max_missing_frames must be >= 0 and min_run >= 1")
+        # What the join rule needs to know of the rig, in map coordinates (join.py):
+        belt_map = self.triangulator.belt_map
+        normal = belt_map.vector_to_map(calibration.laser_plane.normal[None])[0]
+        if abs(normal[1]) < 1e-9:
+            raise ValueError("the light sheet runs along the motion: no height map can be built")
+        # the sheet at a fixed x: y = Y + s z, Y where it meets the belt (moves with the encoder)
+        self.sheet_s = float(-normal[2] / normal[1])
+        some = lut_map[plausible][0]
+        self._sheet_k = float(normal @ some)  # map plane n.p = k at encoder 0
+        self._sheet_n = normal
+        self._camera0 = belt_map.to_map(np.zeros((1, 3)), 0.0)[0]  # camera centre in the map at encoder 0
+        # Measurement noise in height: half a pixel row of stripe position (the peaks' worst sub-pixel error
+        # on a noisy camera is well below it), a height change no step is made of.
+        dz_row = np.abs(np.diff(lut_map[..., 2], axis=0))
+        self.noise_z = 0.5 * float(np.nanmedian(np.where(np.isfinite(dz_row), dz_row, np.nan)))
         self._extractor: PeakExtractor | None = None
         self.encoders: list[int] = []
+        self._frames: list[int] = []  # per profile: its frame number (counts on across drop_before)
+        self._next_frame = 0
         self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float32, NaN none)
         self._rows_z: list[np.ndarray] = []
         self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
+
+    def _sheet_y0(self, x) -> np.ndarray:
+        """Y (sheet meets the belt) at encoder 0 for map x: the sheet's offset per column."""
+        n = self._sheet_n
+        return (self._sheet_k - n[0] * np.asarray(x, dtype=np.float64)) / n[1]
+
+    def _camera_view(self, x, y, z):
+        """Direction from map samples to the camera when their frame was taken: (vx, vy, vz)."""
+        x, y, z = (np.asarray(v, dtype=np.float64) for v in (x, y, z))
+        travel = (y - self.sheet_s * z) - self._sheet_y0(x)  # the sheet's (and the camera's) travel in y
+        c = self._camera0
+        return c[0] - x, c[1] + travel - y, c[2] - z
+
+    def _joins_y(self, x, y_a, z_a, y_b, z_b) -> np.ndarray:
+        """The join rule for two samples of one map column (y_b >= y_a): one surface, not a step."""
+        vx, vy, vz = self._camera_view(x, 0.5 * (y_a + y_b), 0.5 * (z_a + z_b))
+        return chord_joins(y_b - y_a, z_b - z_a, vy, vz, sheet_s=self.sheet_s,
+                           min_incidence_deg=self.params.min_incidence_deg, noise_z=self.noise_z)
+
+    def _joins_x(self, x_a, y_a, z_a, x_b, y_b, z_b) -> np.ndarray:
+        """The join rule along one profile (one sheet): the chord in 3-D against the sheet's ray and the camera's."""
+        dx, dy, dz = x_b - x_a, y_b - y_a, z_b - z_a
+        dz_eff = np.sign(dz) * np.maximum(np.abs(dz) - self.noise_z, 0.0)
+        dy_eff = dy * np.divide(dz_eff, dz, out=np.zeros_like(dz), where=dz != 0)
+        t = np.stack([dx, dy_eff, dz_eff], axis=-1)
+        norm_t = np.linalg.norm(t, axis=-1)
+        ray = np.array([0.0, self.sheet_s, 1.0]) / np.hypot(self.sheet_s, 1.0)
+        view = np.stack(self._camera_view(0.5 * (x_a + x_b), 0.5 * (y_a + y_b), 0.5 * (z_a + z_b)), axis=-1)
+        view /= np.linalg.norm(view, axis=-1, keepdims=True)
+        sin_min = np.sin(np.radians(self.params.min_incidence_deg))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            to_light = np.linalg.norm(np.cross(t, ray), axis=-1) / norm_t
+            to_camera = np.linalg.norm(np.cross(t, view), axis=-1) / norm_t
+        return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9)
 
     # ---- per frame ---------------------------------------------------------------------------
 
@@ -207,6 +241,8 @@ class ScanBuilder:
     def add_frames(self, frames: np.ndarray, encoders) -> list[Profile]:
         """A stack of frames (N, H, W) with their encoder counts (batched extraction, same result)."""
         positions, qualities = self._extract(np.asarray(frames))
+        # isolated detections along each profile are noise, not surface (peaks.continuity_filter)
+        positions, qualities = continuity_filter(positions, qualities, min_run=self.params.min_run)
         out = []
         for position, quality, encoder in zip(positions, qualities, encoders):
             position = np.where(quality >= self.params.min_quality, position, np.nan)
@@ -223,12 +259,18 @@ class ScanBuilder:
         x, y, z = x[order], y[order], z[order]
         n = len(self.grid_x)
         if len(x) >= 2:
+            joined = self._joins_x(x[:-1], y[:-1], z[:-1], x[1:], y[1:], z[1:])
+            split = 0.5 * (x[:-1] + x[1:])  # one sheet: a side is where the profile jumps
+            # a column's footprint shrinks a little on tall parts (nearer the camera): 10 % slack
+            joined &= np.diff(x) <= (int(self.params.max_missing_columns) + 1) * 1.1 * self.pitch
             # across a side, a cell more than ~half a pitch from the last sample is in the unseen gap
-            zi, yi = _resample(self.grid_x, x, np.zeros(len(x)), np.zeros(n), [z, y],
-                               self.params.jump_mm, self.params.max_gap_x * self.pitch, reach=0.6 * self.pitch)
+            zi, yi = interpolate_line(self.grid_x, x, np.zeros(len(x)), np.zeros(n), [z, y], joined, split,
+                                      reach=0.6 * self.pitch)
         else:
             zi = yi = np.full(n, np.nan)
         self.encoders.append(profile.encoder)
+        self._frames.append(self._next_frame)
+        self._next_frame += 1
         self._rows_z.append(zi.astype(np.float32))
         self._rows_y.append(yi.astype(np.float32))
         seen = np.isfinite(yi)
@@ -239,7 +281,7 @@ class ScanBuilder:
         keep = 0
         while keep < len(self._rows_y) and not np.any(self._rows_y[keep] >= y_mm):
             keep += 1
-        del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep], self._spans[:keep]
+        del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep], self._spans[:keep], self._frames[:keep]
         return keep
 
     # ---- height map --------------------------------------------------------------------------
@@ -253,15 +295,18 @@ class ScanBuilder:
         if not self._rows_y:
             raise ValueError("no profiles yet: add frames before asking for a height map")
         pitch = self.pitch
-        # only profiles reaching into the range (with a margin for interpolation at its ends)
-        margin = self.params.max_gap_y * pitch
-        lo_q = -np.inf if y_from is None else y_from - margin
-        hi_q = np.inf if y_to is None else y_to + margin
-        use = [i for i, (a, b) in enumerate(self._spans) if b >= lo_q and a <= hi_q]
-        if not use:
+        lo_q = -np.inf if y_from is None else y_from - pitch
+        hi_q = np.inf if y_to is None else y_to + pitch
+        inside = [i for i, (a, b) in enumerate(self._spans) if b >= lo_q and a <= hi_q]
+        if inside:
+            # a join spans consecutive frames, however far apart they land: take the frames round the range
+            extra = int(self.params.max_missing_frames) + 2
+            use = list(range(max(0, inside[0] - extra), min(len(self._spans), inside[-1] + extra + 1)))
+        else:
             use = list(range(len(self._spans)))
         Y = np.vstack([self._rows_y[i] for i in use]).astype(np.float64)
         Z = np.vstack([self._rows_z[i] for i in use]).astype(np.float64)
+        F = np.broadcast_to(np.asarray([self._frames[i] for i in use], dtype=np.float64)[:, None], Y.shape)
         if not np.isfinite(Y).any() and (y_from is None or y_to is None):
             raise ValueError("no stripe was found in any frame yet: nothing to build a height map from")
         lo = np.nanmin(Y) if y_from is None else y_from
@@ -272,18 +317,42 @@ class ScanBuilder:
         n_x = len(self.grid_x)
         col = np.broadcast_to(np.arange(n_x), Y.shape)
         valid = np.isfinite(Y) & np.isfinite(Z)
-        g, key, z = col[valid].astype(np.float64), Y[valid], Z[valid]
+        g, key, z, frame = col[valid].astype(np.float64), Y[valid], Z[valid], F[valid]
         if len(key) < 2:
             return HeightMap(np.full((n_y, n_x), np.nan, np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
-        order = np.lexsort((key, g))
-        g, key, z = g[order], key[order], z[order]
+        order = np.lexsort((frame, key, g))
+        g, key, z, frame = g[order], key[order], z[order], frame[order]
+        xg = self.grid_x[g.astype(np.intp)]
+
+        def joins(i, j):
+            return self._joins_y(xg[i], key[i], z[i], key[j], z[j])
+
         # A lit wall gives many points at one y, from the foot to the top; the surface there is the top.
-        # Drop points with a point more than jump_mm higher within half a pitch along y (same column).
-        keep = _under_envelope(g, key, z, 0.5 * pitch, self.params.jump_mm)
-        g, key, z = g[keep], key[keep], z[keep]
+        keep = _under_envelope(g, key, z, joins, 0.5 * pitch)
+        g, key, z, frame, xg = g[keep], key[keep], z[keep], frame[keep], xg[keep]
+        i = np.arange(len(key) - 1)
+        joined = joins(i, i + 1)
+        # neighbours more frames apart than dropouts explain: what lies between was not seen
+        seen_between = np.abs(frame[1:] - frame[:-1]) <= 1 + int(self.params.max_missing_frames)
+        joined &= seen_between & (g[1:] == g[:-1])
+        # At a step the higher side continues with its own slope (that of its joined neighbour pair) up
+        # to where the lower sample's sheet proves air; the lower side stays level (join.step_split).
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slope = np.where(joined, np.diff(z) / np.diff(key), np.nan)
+        slope = np.where(np.isfinite(slope), slope, np.nan)
+        slope_before = np.concatenate([[np.nan], slope[:-1]])  # the pair left of each pair
+        slope_after = np.concatenate([slope[1:], [np.nan]])
+        left_high = z[:-1] >= z[1:]
+        slope_high = np.nan_to_num(np.where(left_high, slope_before, slope_after))
+        split = step_split(key[:-1], z[:-1], key[1:], z[1:], sheet_s=self.sheet_s, slope_high=slope_high,
+                           frames_apart=np.abs(frame[1:] - frame[:-1]))
+        slope_left = np.append(np.where(left_high, slope_before, 0.0), 0.0)
+        slope_right = np.append(np.where(left_high, 0.0, slope_after), 0.0)
+        reach = np.where(seen_between, np.inf, pitch)
         q_col = np.broadcast_to(np.arange(n_x, dtype=np.float64), (n_y, n_x)).ravel()
         q_y = np.broadcast_to(grid_y[:, None], (n_y, n_x)).ravel()
-        (zi,) = _resample(q_y, key, g, q_col, [z], self.params.jump_mm, self.params.max_gap_y * pitch)
+        (zi,) = interpolate_line(q_y, key, g, q_col, [z], np.append(joined, False), np.append(split, np.inf),
+                                 reach=np.append(reach, pitch), slope_left=slope_left, slope_right=slope_right)
         return HeightMap(zi.reshape(n_y, n_x).astype(np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
 
     def profile_spans(self) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:

@@ -20,6 +20,8 @@ from .segment import Region, segment
 
 PART_FIELDS = ("id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3",
                "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id")
+# How the top was measured: in scan.json beside each part's published fields (not in the part message).
+FIT_FIELDS = ("top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm")
 BATCH = 16  # frames per extraction batch: spreads numpy's per-call cost, keeps a batch's memory small
 
 
@@ -32,6 +34,7 @@ class InspectedPart:
     pitch_mm: tuple[float, float]
     region: Region
     origin_mm: tuple[float, float]  # map (x, y) of the patch's cell [0, 0]
+    fit: dict | None = None  # FIT_FIELDS: the top's model ("plane" | "robust") and the uncertainties
 
 
 @dataclass
@@ -82,7 +85,8 @@ def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles
         }
         record = {k: record[k] for k in PART_FIELDS}
         origin = (float(heightmap.xs[region.cols.start]), float(heightmap.ys[region.rows.start]))
-        out.append(InspectedPart(record, patch, heightmap.pitch, region, origin))
+        fit = {k: m[k] for k in FIT_FIELDS if k in m}
+        out.append(InspectedPart(record, patch, heightmap.pitch, region, origin, fit))
     return out
 
 

@@ -1,11 +1,13 @@
-"""A part's measurements from its height-map footprint: heights, top surface range and slope, volume, area.
+"""A part's measurements on its fitted top: heights, top range and slope (with uncertainties), volume, area.
 
-The top surface is the footprint eroded by TOP_INSET_MM (edge cells mix wall, belt and top). Its spread
-is the 1st-99th percentile range and its slope the tilt of its least-squares plane. The maximum height of a
-planar top (plane residual below PLANAR_RMS_MM) is that plane's maximum over the footprint cells that lie
-on it, rim cells taken half a cell further out along the tilt, so neither noise nor the rim's mixed cells
-bias it; for a curved top it is the maximum of the top after a 3x3 mean (noise would bias a raw maximum
-upwards).
+The top surface is the footprint eroded by TOP_INSET_MM (edge cells mix wall, belt and top); a plane is
+fitted to it robustly (least squares, cells further than 3 robust sigmas from the plane dropped, refitted).
+A top whose robust residual stays below PLANAR_RMS_MM is planar ("top_model": "plane"): its maximum height
+and its range are the plane's over the footprint's outline, the true rim (the outermost footprint cells on
+the plane, a quarter cell further out along the tilt), each with a standard uncertainty from the
+fit's covariance and the outline's half-cell quantisation. Any other top ("top_model": "robust", domes)
+keeps robust statistics: the 1st-99th percentile range of the top, the maximum after a 3x3 mean (noise
+would bias a raw maximum upwards); their uncertainties are the top's noise.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ TOP_INSET_MM = 0.6
 #   fewer cells to fit.
 SHAPE_TOP_INSET_MM = 1.5
 PLANAR_RMS_MM = 0.12
+PLANAR_INLIERS = 0.9  # share of the top's cells the robust plane keeps
 
 
 def _filled(z: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -60,38 +63,102 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
     if top.sum() < 6:  # a tiny part: use what there is
         top = mask & np.isfinite(z)
     tz, tx, ty = z[top], xx[top], yy[top]
-    lo, hi = np.percentile(tz, [1, 99])
-    design = np.column_stack([tx - tx.mean(), ty - ty.mean(), np.ones(len(tx))])
-    coef, *_ = np.linalg.lstsq(design, tz, rcond=None)
-    residual = tz - design @ coef
-    rms = float(np.sqrt(np.mean(residual ** 2)))
-    slope = math.degrees(math.atan(math.hypot(coef[0], coef[1])))
+    coef, inliers, rms, cov = fit_plane(tx, ty, tz)
+    slope = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
+    plane_rows = np.column_stack([np.ones(mask.sum()), xx[mask] - tx.mean(), yy[mask] - ty.mean()])
 
-    if rms <= PLANAR_RMS_MM:
-        # the plane's maximum over footprint cells that sit on it (not wall, belt or blended rim cells)
-        plane = (xx - tx.mean()) * coef[0] + (yy - ty.mean()) * coef[1] + coef[2]
+    # planar: the plane explains the top to noise level, bar a few stray cells
+    if rms <= PLANAR_RMS_MM and inliers >= PLANAR_INLIERS:
+        model = "plane"
+        gx, gy = coef[1], coef[2]
+        # The outline: a footprint cell is one whose centre lies on the part, so the outermost cell centre
+        # along the tilt lies 0 to 1 cell inside the rim: half a cell for a straight edge across the tilt,
+        # next to nothing for a round rim (lattice points crowd along a curve's extreme). A quarter cell,
+        # the middle of the two, is within a quarter cell (times the slope) of either.
+        half = 0.25 * (abs(gx) * px + abs(gy) * py)
+        at = plane_rows @ coef
+        # the outline is that of the footprint cells on the plane (within 3 residual RMS): a cell beyond
+        # the rim that a step left with the rim sample's height (the one wrong column) sits below the
+        # plane by slope x cell, so it drops out where it would matter
         with np.errstate(invalid="ignore"):
-            on_plane = mask & np.isfinite(z) & (np.abs(z - plane) <= max(3.0 * rms, 0.15))
-        # A rim cell's centre lies 0 to 1 cell inside the true rim (cells past it are belt or mixed and
-        # were dropped): half a cell further along the tilt is, on average, the rim itself.
-        padded = np.pad(on_plane, 1)
-        inner = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
-        reach = 0.5 * (abs(coef[0]) * px + abs(coef[1]) * py)
-        lifted = plane + np.where(on_plane & ~inner, reach, 0.0)
-        max_height = float(lifted[on_plane].max()) if on_plane.any() else float(tz.max())
+            on_plane = np.isfinite(z[mask]) & (np.abs(z[mask] - at) <= max(3.0 * rms, 0.02))
+        pool = np.flatnonzero(on_plane) if on_plane.sum() >= 10 else np.arange(len(at))
+        hi_i, lo_i = int(pool[np.argmax(at[pool])]), int(pool[np.argmin(at[pool])])
+        max_height = float(at[hi_i] + half)
+        top_range = float(at[hi_i] - at[lo_i] + 2 * half)
+        # uncertainty: the fit's prediction at the rim point, and the outline's quantisation (uniform over
+        # one cell along the tilt: sd = cell / sqrt(12), times the slope)
+        quant = 2 * half / math.sqrt(12.0)
+        var_hi = float(plane_rows[hi_i] @ cov @ plane_rows[hi_i])
+        var_lo = float(plane_rows[lo_i] @ cov @ plane_rows[lo_i])
+        diff = plane_rows[hi_i] - plane_rows[lo_i]
+        max_sd = math.sqrt(var_hi + quant ** 2)
+        range_sd = math.sqrt(max(float(diff @ cov @ diff), 0.0) + 2 * quant ** 2)
     else:
+        model = "robust"
+        lo, hi = np.percentile(tz, [1, 99])
+        top_range = float(hi - lo)
         weight = top.astype(np.float64)
         num = ndimage.uniform_filter(np.where(top, z, 0.0), 3, mode="constant")
         den = ndimage.uniform_filter(weight, 3, mode="constant")
         smooth = np.where(top & (den > 0.5), num / np.maximum(den, 1e-9), -np.inf)
         max_height = float(smooth.max()) if np.isfinite(smooth.max()) else float(tz.max())
+        # the top's own noise: neighbouring cells' differences (curvature cancels to first order)
+        noise = _cell_noise(z, top)
+        max_sd = noise / 3.0  # a 3x3 mean
+        range_sd = math.sqrt(2.0) * noise
 
     return {
         "max_height_mm": max_height,
         "mean_height_mm": volume / footprint if footprint else 0.0,
-        "top_range_mm": float(hi - lo),
+        "top_range_mm": top_range,
         "slope_deg": slope,
         "volume_mm3": volume,
         "footprint_mm2": footprint,
         "centroid_mm": [float(xx[mask].mean()), float(yy[mask].mean())],
+        # how the top was measured (scan.json carries these beside the published fields)
+        "top_model": model,
+        "max_height_sd_mm": float(max_sd),
+        "top_range_sd_mm": float(range_sd),
+        "top_rms_mm": float(rms),
+        "top_inliers": float(inliers),
     }
+
+
+def fit_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
+    """Robust plane z = c0 + c1 (x - mean x) + c2 (y - mean y): least squares, outliers dropped, refitted.
+
+    Returns (coef, inlier share, residual RMS of the inliers, covariance of coef). Outliers: residuals beyond
+    3 robust sigmas (1.4826 MAD), at least 3 x 0.02 mm so a noise-free top keeps every cell.
+    """
+    design = np.column_stack([np.ones(len(x)), x - x.mean(), y - y.mean()])
+    keep = np.isfinite(z)
+    coef = np.zeros(3)
+    for _ in range(rounds + 1):
+        if keep.sum() < 3:
+            break
+        coef, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
+        residual = z - design @ coef
+        sigma = 1.4826 * float(np.median(np.abs(residual[keep])))
+        new = np.isfinite(z) & (np.abs(residual) <= 3.0 * max(sigma, 0.02))
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    residual = (z - design @ coef)[keep]
+    n = int(keep.sum())
+    rms = float(np.sqrt(np.mean(residual ** 2))) if n else float("inf")
+    dof = max(n - 3, 1)
+    try:
+        cov = np.linalg.inv(design[keep].T @ design[keep]) * float(residual @ residual) / dof
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.inf)
+    return coef, n / max(len(z), 1), rms, cov
+
+
+def _cell_noise(z: np.ndarray, top: np.ndarray) -> float:
+    """Height noise of a top from neighbouring cells' differences (robust: 1.4826 MAD / sqrt 2)."""
+    both = top[:, 1:] & top[:, :-1]
+    d = (z[:, 1:] - z[:, :-1])[both]
+    if len(d) < 4:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
