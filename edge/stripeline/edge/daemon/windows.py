@@ -1,41 +1,37 @@
-"""Part windows: opened by the entry gate (by the laser itself in a replay), ready once the sheet has left them."""
+"""Part windows: a part ends when the laser's map closes behind it (daemon/outlines.py); the gate cross-checks."""
 
 from __future__ import annotations
 
+import logging
 import threading
-from dataclasses import dataclass, field
-
+from .outlines import Outline, Outlines
 from .ports import Pipeline, Profile
 from .tracker import PartTracker, PartWindow
 
-
-@dataclass(eq=False)
-class _ClearRun:
-    """Profiles in a row that saw a stretch of belt clear (two in a row: the sheet has left it)."""
-    profiles: int = 0
-
-
-@dataclass(eq=False)
-class _Seen:
-    """Virtual gates: the belt stretch (counts) where the laser saw one part's high points so far."""
-    first: int
-    last: int
-    run: _ClearRun = field(default_factory=_ClearRun)
+log = logging.getLogger(__name__)
 
 
 class PartWindows:
-    """With an MCU the entry gate's edges open windows (`on_gate`, from the link's thread); without one
-    (`virtual`, a replay) the laser's own profiles do. `advance(encoder, profile)` after each processed frame
-    returns the windows the sheet has left, each once."""
+    """`advance(encoder, profile)` after each processed frame returns the part windows ready to cut, each once.
 
-    def __init__(self, pipeline: Pipeline, virtual: bool, gate_to_laser: int, padding: int) -> None:
+    A part's end is decided by the laser (Outlines): one clear profile past its last high point, whatever
+    the entry gate says. With an MCU, the gate's windows (`on_gate`, from the link's thread) are the
+    cross-check, not the clock: a laser part with no gate window over it (`laser_only`), or a gate window
+    the laser never closed an outline in by its hard bound (`gate_only`, then cut as before, so a part the
+    laser somehow missed is still measured) is a disagreement, counted in `disagreements` and reported to
+    `faults` when given. Where the sheet lights tops after their feet (`tops_lit_later`) a clear profile
+    proves nothing about a taller top still to come: there windows close at the hard bound (ready_delay)."""
+
+    def __init__(self, pipeline: Pipeline, virtual: bool, gate_to_laser: int, padding: int, *, faults=None) -> None:
         self.pipeline = pipeline
         self.virtual = virtual
         self.padding = max(padding, pipeline.min_padding_counts)
         self.ready_delay = pipeline.ready_delay_counts
         self.tracker = PartTracker(0 if virtual else gate_to_laser, self.padding)
-        self._seen: list[_Seen] = []                   # bounded by the parts under the sheet at once
-        self._runs: dict[PartWindow, _ClearRun] = {}   # one per waiting window
+        self.outlines = Outlines(pipeline, merge_counts=self.padding)
+        self.incremental = not pipeline.tops_lit_later
+        self.faults = faults
+        self.disagreements = {"laser_only": 0, "gate_only": 0}
         self._lock = threading.Lock()
 
     def on_gate(self, blocked: bool, count: int) -> None:
@@ -44,24 +40,28 @@ class PartWindows:
 
     def advance(self, encoder: int, profile: Profile | None) -> list[PartWindow]:
         """The laser is at `encoder` and saw `profile` (None: no profile from this frame)."""
-        if self.virtual and profile is not None:
-            self._virtual_gate(encoder, profile)
+        closed = self.outlines.add(encoder, profile) if profile is not None else []
         with self._lock:
-            ready = []
-            for w in self.tracker.waiting:
-                if self._sheet_clear(self._runs.setdefault(w, _ClearRun()), encoder, w.start, w.end, profile):
-                    ready.append(w)
-                    self.tracker.take(w)
-                    self._runs.pop(w, None)
+            if not self.incremental:
+                # laser parts become gate-like windows cut at the hard bound, as the gates' are
+                if self.virtual:
+                    for o in closed:
+                        self._laser_window(o)
+                return self._hard_bound(encoder)
+            ready = [self._window(o) for o in closed]
+            ready += self._gate_only(encoder)
         return ready
 
     def close_all(self) -> list[PartWindow]:
         """The source ran out (a recording's end): nothing more will come, so every part seen is ready."""
+        closed = self.outlines.close_all()
         with self._lock:
-            for s in self._seen:
-                self.tracker.on_gate(True, s.first)
-                self.tracker.on_gate(False, s.last)
-            self._seen = []
+            if self.incremental:
+                ready = [self._window(o) for o in closed]
+                return ready + self._gate_only(10**15 + self.ready_delay)
+            if self.virtual:
+                for o in closed:
+                    self._laser_window(o)
         return self.advance(10**15 + self.ready_delay, None)
 
     def needed_from(self, encoder: int) -> int:
@@ -70,38 +70,66 @@ class PartWindows:
             starts = [w.start for w in self.tracker.waiting]
             if self.tracker.open_since is not None:
                 starts.append(self.tracker.open_since + self.tracker.gate_to_laser - self.padding)
-            starts += [s.first - self.padding for s in self._seen]
+            starts += [o.first - self.padding for o in self.outlines.open]
         return min(starts + [encoder - self.padding - self.tracker.gate_to_laser])
 
-    def _virtual_gate(self, encoder: int, profile: Profile) -> None:
-        """A replay has no IR gate: profiles that see something above the threshold make the parts; a part's
-        window is where its high points lie on the belt (in counts; belt-fixed, so two parts never blur). A
-        window closes once the sheet no longer sees anything on it (a shadowed stretch does not split it)."""
-        for lo, hi in self.pipeline.part_spans(profile, self.padding):
-            for s in self._seen:
-                if lo <= s.last + self.padding and hi >= s.first - self.padding:
-                    s.first, s.last = min(s.first, lo), max(s.last, hi)
-                    s.run.profiles = 0
-                    break
-            else:
-                self._seen.append(_Seen(lo, hi))
-        for s in list(self._seen):
-            if self._sheet_clear(s.run, encoder, s.first - self.padding, s.last + self.padding, profile):
-                self._seen.remove(s)
-                with self._lock:
-                    self.tracker.on_gate(True, s.first)
-                    self.tracker.on_gate(False, s.last)
+    # ---- under self._lock ----
 
-    def _sheet_clear(self, run: _ClearRun, encoder: int, start: int, end: int, profile: Profile | None) -> bool:
-        """Has the laser sheet left this stretch of belt? Where the sheet lights tops ahead of their feet, once
-        its foot is past `end` and two profiles in a row see nothing above the threshold there. Where tops are
-        lit later, only after `ready_delay` counts more (the tallest part the station takes, leaning sheet)."""
-        if encoder - self.ready_delay >= end:
-            return True
-        if self.pipeline.tops_lit_later:
-            return False     # a top may still be lit after its foot: only the hard bound is safe
-        if encoder <= end or profile is None or not self.pipeline.clear_of(profile, start, end):
-            run.profiles = 0
-            return False
-        run.profiles += 1
-        return run.profiles >= 2
+    def _window(self, o: Outline) -> PartWindow:
+        """The window to cut for a closed outline: its span plus the patch padding each side (the rows past
+        the foot are not seen yet: NaN in the cut, which keeps the part whole inside the map)."""
+        start, end = o.first - self.padding, o.last + self.padding
+        if self.virtual:
+            return PartWindow(start, end, o.first, o.last)
+        gate = self._match(o, take=True)
+        if gate is None:
+            self._disagree("laser_only", f"the laser saw a part at counts {o.first}..{o.last} that the entry gate "
+                                         f"did not (check the gate's alignment and mcu.gate_to_laser)")
+            return PartWindow(start, end, -1, -1)
+        return PartWindow(start, end, gate.gate_in, gate.gate_out)
+
+    def _match(self, o: Outline, take: bool) -> PartWindow | None:
+        for w in self.tracker.waiting:
+            if w.start <= o.last and w.end >= o.first:
+                if take:
+                    self.tracker.take(w)
+                return w
+        return None
+
+    def _gate_only(self, encoder: int) -> list[PartWindow]:
+        """Gate windows past their hard bound with no laser outline over them: cut anyway (a part the laser's
+        outline missed is still measured; the cut finds nothing if the gate saw a speck), and counted."""
+        out = []
+        if self.virtual:
+            return out
+        for w in self.tracker.waiting:
+            if encoder - self.ready_delay < w.end:
+                continue
+            if any(o.first <= w.end and o.last >= w.start for o in self.outlines.open):
+                continue
+            self.tracker.take(w)
+            self._disagree("gate_only", f"the entry gate saw a part (gate counts {w.gate_in}..{w.gate_out}) whose "
+                                        f"outline the laser did not close; cut at the hard bound")
+            out.append(w)
+        return out
+
+    def _laser_window(self, o: Outline) -> None:
+        """A replay's laser part as a window of its own (no gate), cut at the hard bound like a gate's."""
+        self.tracker.on_gate(True, o.first)
+        self.tracker.on_gate(False, o.last)
+
+    def _disagree(self, kind: str, text: str) -> None:
+        self.disagreements[kind] += 1
+        if self.faults is not None:
+            self.faults.add(f"gate/laser disagreement: {text}")
+        elif self.disagreements[kind] == 1:
+            log.warning("gate/laser disagreement: %s", text)
+
+    def _hard_bound(self, encoder: int) -> list[PartWindow]:
+        """Tops lit after their feet: a window is ready only `ready_delay` counts after its end."""
+        ready = []
+        for w in self.tracker.waiting:
+            if encoder - self.ready_delay >= w.end:
+                ready.append(w)
+                self.tracker.take(w)
+        return ready

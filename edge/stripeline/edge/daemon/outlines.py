@@ -1,0 +1,121 @@
+"""Incremental part ends: each part's outline grows with the profiles, and it ends when the map closes behind it.
+
+The laser sees a part as high points in consecutive profiles. A part is over when the sheet's foot has moved at
+least one map row past its last high point and a profile that saw the belt there saw nothing high: the
+outline is then closed (a connected footprint cannot grow across a clear row, and the sheet, which lights
+tops ahead of their feet on this side, has already lit everything behind its foot). That is one profile
+after the tail, not window padding plus two clear profiles plus the gate's report over the MCU's UART.
+
+A profile at a count the belt already showed (a stopped belt) adds nothing: it is skipped. A frame gap
+(frames that never came) is unseen belt, not clear belt: it neither closes a part nor starts a new one for
+what follows it, so a part seen on both sides of the gap stays one part.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+from .ports import Pipeline, Profile
+
+MIN_SEEN = 0.25        # a profile that saw less of the belt than this (a dropout, a flash) proves nothing clear
+MIN_PROFILES = 3       # high in fewer distinct profiles is a speck or a stopped belt's one stretch, not a part
+GAP_STEPS = 2.5        # a step this many typical frame steps long is frames that never came
+
+
+def row_counts(pipeline: Pipeline) -> int:
+    """Counts of belt travel per height-map row: how far the foot must pass a part's last high point before
+    the row behind it is decided. From the laser pipeline's geometry; 0 for a stand-in (it has no map)."""
+    from .pipeline import LaserPipeline       # the laser pipeline knows its map; stand-ins in tests do not
+    if isinstance(pipeline, LaserPipeline):
+        return max(1, math.ceil(pipeline.builder.pitch / pipeline.calibration.mm_per_count))
+    return 0
+
+
+@dataclass(eq=False)
+class Outline:
+    """One part as the laser has seen it so far, in counts at which its points cross the laser line."""
+    first: int
+    last: int
+    profiles: int = 1
+    unseen: int = 0          # counts of frame gaps since its last high profile (belt nobody saw)
+    closed_at: int | None = None
+
+
+class Outlines:
+    """`add(encoder, profile)` -> the outlines that closed with this profile; `close_all()` at a source's end.
+    `skipped_standstill`, `too_short` count what was not taken as a part."""
+
+    def __init__(self, pipeline: Pipeline, *, merge_counts: int, row: int | None = None) -> None:
+        self.pipeline = pipeline
+        self.merge_counts = int(merge_counts)   # high points this close (counts) are one part
+        self.row = row_counts(pipeline) if row is None else int(row)
+        self.open: list[Outline] = []          # bounded by the parts under the sheet at once
+        self._steps: collections.deque[int] = collections.deque(maxlen=16)
+        self._last: int | None = None
+        self.skipped_standstill = 0
+        self.too_short = 0
+
+    def add(self, encoder: int, profile: Profile) -> list[Outline]:
+        if self._last is not None and encoder <= self._last:
+            self.skipped_standstill += 1         # the belt did not move: the same stretch again
+            return []
+        step = None if self._last is None else encoder - self._last
+        self._last = encoder
+        gap = False
+        if step is not None:
+            gap = bool(self._steps) and step > GAP_STEPS * min(self._steps)
+            if not gap:
+                self._steps.append(step)
+        touched = set()
+        for lo, hi in self.pipeline.part_spans(profile, self.merge_counts):
+            near = [o for o in self.open
+                    if lo <= o.last + self.merge_counts + o.unseen and hi >= o.first - self.merge_counts]
+            if near:
+                o = near[0]
+                for other in near[1:]:           # a span that bridges two outlines joins them
+                    o.first, o.last = min(o.first, other.first), max(o.last, other.last)
+                    o.profiles = max(o.profiles, other.profiles)
+                    self.open.remove(other)
+                o.first, o.last = min(o.first, lo), max(o.last, hi)
+                if id(o) not in touched:
+                    o.profiles += 1
+                o.unseen = 0
+            else:
+                o = Outline(lo, hi)
+                self.open.append(o)
+            touched.add(id(o))
+        closed = []
+        seen = self._seen_fraction(profile)
+        for o in list(self.open):
+            if id(o) in touched:
+                continue
+            if gap:
+                o.unseen += step                  # unseen belt after it: not evidence either way
+                continue
+            if encoder < o.last + self.row or seen < MIN_SEEN:
+                continue
+            if self.pipeline.clear_of(profile, o.first - self.merge_counts, o.last + self.merge_counts):
+                o.closed_at = encoder
+                closed.append(o)
+                self.open.remove(o)
+        return self._keep(closed)
+
+    def close_all(self) -> list[Outline]:
+        closed, self.open = self.open, []
+        return self._keep(closed)
+
+    def _keep(self, closed: list[Outline]) -> list[Outline]:
+        out = []
+        for o in closed:
+            if o.profiles < MIN_PROFILES:
+                self.too_short += 1
+            else:
+                out.append(o)
+        return out
+
+    def _seen_fraction(self, profile: Profile) -> float:
+        import numpy as np
+        z = np.asarray(self.pipeline.live(profile), dtype=np.float64)
+        return float(np.isfinite(z).mean()) if z.size else 0.0
