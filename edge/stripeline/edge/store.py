@@ -72,7 +72,7 @@ class StoreLimits:
 
 # what a row costs beyond its record and height map (SQLite page and index overhead, generous)
 ROW_OVERHEAD_BYTES = 512
-PRUNE_BATCH = 200      # rows deleted per transaction: a prune never holds the store for long
+PRUNE_BATCH = 50       # rows deleted per transaction (~15 ms here): a prune never holds the store for long
 
 
 class PartStore:
@@ -244,39 +244,43 @@ class PartStore:
 
     # ---- retention -----------------------------------------------------------------------------
 
-    def prune(self, now: float | None = None) -> int:
-        """Delete delivered parts past retention (docs/station.md), a batch at a time; returns how many went.
+    def prune(self, now: float | None = None, max_rows: int | None = None) -> int:
+        """Delete delivered parts past retention (docs/station.md), oldest first, at most `max_rows` (None: all
+        due) in transactions of PRUNE_BATCH rows, the store free between them; returns how many went.
         Undelivered parts are never deleted, nor any part younger than `limits.min_keep_hours`."""
         now = time.time() if now is None else now
-        try:
-            return self._prune(now)
-        except sqlite3.Error as exc:        # a full disk can refuse even a delete: retried at the next prune
-            self.problem = f"cannot prune {self.path} ({exc})"
-            log.warning("%s", self.problem)
-            return 0
-
-    def _prune(self, now: float) -> int:
-        lim = self.limits
         deleted = 0
-        with self._lock:
-            while True:
-                cur = self._db.execute(
-                    "DELETE FROM parts WHERE seq IN (SELECT seq FROM parts WHERE delivered IS NOT NULL AND t < ? "
-                    "ORDER BY t LIMIT ?)", (now - lim.keep_hours * 3600, PRUNE_BATCH))
-                deleted += cur.rowcount
-                if cur.rowcount < PRUNE_BATCH:
-                    break
-            while self._used_bytes() > lim.max_mb * 1e6 * 0.9:      # some room below the budget, not a row
-                cur = self._db.execute(
-                    "DELETE FROM parts WHERE seq IN (SELECT seq FROM parts WHERE delivered IS NOT NULL AND t < ? "
-                    "ORDER BY t LIMIT ?)", (now - lim.min_keep_hours * 3600, PRUNE_BATCH // 10))
-                deleted += cur.rowcount
-                if cur.rowcount == 0:
-                    break
-            if deleted:
+        while max_rows is None or deleted < max_rows:
+            batch = PRUNE_BATCH if max_rows is None else min(PRUNE_BATCH, max_rows - deleted)
+            try:
+                n = self._prune_batch(now, batch)
+            except sqlite3.Error as exc:    # a full disk can refuse even a delete: retried at the next prune
+                self.problem = f"cannot prune {self.path} ({exc})"
+                log.warning("%s", self.problem)
+                break
+            deleted += n
+            if n < batch:
+                break
+        if deleted:
+            with self._lock:
                 self._db.execute("PRAGMA wal_checkpoint(PASSIVE)")
-            self.counts["parts_pruned"] += deleted
         return deleted
+
+    def _prune_batch(self, now: float, batch: int) -> int:
+        """One transaction: past `keep_hours` first; then, over the budget, the oldest past `min_keep_hours`."""
+        lim = self.limits
+        with self._lock:
+            cur = self._db.execute(
+                "DELETE FROM parts WHERE seq IN (SELECT seq FROM parts WHERE delivered IS NOT NULL AND t < ? "
+                "ORDER BY t LIMIT ?)", (now - lim.keep_hours * 3600, batch))
+            n = cur.rowcount
+            if n < batch and self._used_bytes() > lim.max_mb * 1e6 * 0.9:   # some room below the budget
+                cur = self._db.execute(
+                    "DELETE FROM parts WHERE seq IN (SELECT seq FROM parts WHERE delivered IS NOT NULL AND t < ? "
+                    "ORDER BY t LIMIT ?)", (now - lim.min_keep_hours * 3600, batch - n))
+                n += cur.rowcount
+            self.counts["parts_pruned"] += n
+        return n
 
     def _used_bytes(self) -> int:
         """Bytes the store's rows take (pages in use; freed pages are reused, so the file need not shrink)."""

@@ -36,7 +36,9 @@ class PartFinisher:
     replay); `results` keeps the newest `keep` results."""
 
     RETRY_EVERY_S = 1.0     # a refused part is written again this often
-    PRUNE_EVERY_S = 60.0    # the store's retention runs this often (a batch at a time)
+    PRUNE_EVERY_S = 60.0    # the store's retention runs this often
+    PRUNE_ROWS = 50         # rows it deletes at most per tick
+    PRUNE_BACKLOG_S = 0.5   # the next tick, while there is more to delete
 
     def __init__(self, pipeline: Pipeline, store: Store, publisher: PartSink | None, mcu: Mcu | None,
                  reject_offset: int, counters: Counters, faults: Faults, belt: Belt,
@@ -68,8 +70,10 @@ class PartFinisher:
             if self.store.stats()["parts_held"]:
                 self.store.retry_held()
         if now >= self._next_prune:
-            self._next_prune = now + self.PRUNE_EVERY_S
-            self.store.prune()
+            # a few rows a tick, on this thread: a backlog (a first run, a big budget cut) drains within
+            # minutes and never stalls a part for more than one small transaction
+            more = self.store.prune(max_rows=self.PRUNE_ROWS) == self.PRUNE_ROWS
+            self._next_prune = now + (self.PRUNE_BACKLOG_S if more else self.PRUNE_EVERY_S)
 
     def finish(self, window: PartWindow, closed_t_us: int | None) -> None:
         cuts = self.pipeline.cut(window.start, window.end)

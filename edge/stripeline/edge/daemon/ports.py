@@ -81,8 +81,8 @@ class Store(Protocol):
     def retry_held(self) -> int:
         """Write held parts while the disk takes them; returns how many are still held."""
 
-    def prune(self) -> int:
-        """Apply retention; returns how many parts were deleted."""
+    def prune(self, now: float | None = None, max_rows: int | None = None) -> int:
+        """Apply retention (at most `max_rows` deletions); returns how many parts were deleted."""
 
     def stats(self) -> dict:
         """Counts for status: store_bytes, parts_held, store_failures, parts_lost, parts_pruned."""
