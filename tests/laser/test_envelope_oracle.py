@@ -374,3 +374,39 @@ def test_random_scenes_cover_the_envelope():
             a, b = s.parts
             xx, yy = np.meshgrid(np.linspace(-80, 80, 400), np.linspace(0, 200, 500))
             assert not np.any(a.inside(xx, yy) & b.inside(xx, yy)), s.seed
+
+
+def test_specular_tilted_top_mirrors_the_sheet_where_its_normal_says():
+    """A shiny top facing away from the light (35 deg) mirrors the sheet down behind it: the second line lies where
+    the primary line's points, mirrored in the top's analytic normal, meet the belt."""
+    part = dict(kind="cylinder", x_mm=0.0, y_mm=30.0, radius_mm=12.0, height_mm=10.0, tilt_deg=35.0, azimuth_deg=270.0,
+                albedo=0.1)
+    travel = 30.0 + 10.0 * math.tan(math.radians(40.0))  # the sheet crosses the top's centre
+    dull_renderer = Renderer(scene_with(EnvelopePart(**part)))
+    dull = dull_renderer.stripe(travel)
+    shiny = Renderer(scene_with(EnvelopePart(**part, specular=0.5))).stripe(travel)
+    calibration = dull_renderer.rig.calibration(dull_renderer.scene)
+    rig = dull_renderer.rig
+    cols, rows = column_peaks(dull)
+    world = triangulate(calibration, cols, rows) @ rig.rotation + rig.centre
+    on_top = world[:, 2] > 3.0
+    assert on_top.sum() > 50
+    a = math.radians(35.0)
+    normal = np.array([0.0, math.sin(a), math.cos(a)])  # rises towards -y: faces +y, away from the source
+    incoming = world[on_top] - rig.source
+    incoming /= np.linalg.norm(incoming, axis=1, keepdims=True)
+    mirrored = incoming - 2 * (incoming @ normal)[:, None] * normal
+    assert np.all(mirrored[:, 2] < 0)
+    land = world[on_top] + (-world[on_top, 2] / mirrored[:, 2])[:, None] * mirrored
+    pix = rig.project(land)
+    inside = (pix[:, 0] > 5) & (pix[:, 0] < 745) & (pix[:, 1] > 15) & (pix[:, 1] < 465)
+    assert inside.sum() > 30, "the mirrored line should land in view"
+    diff = np.where(dull < 0.2, shiny - dull, 0.0).astype(np.float64)
+    u = np.rint(pix[inside, 0]).astype(int)
+    expected = pix[inside, 1]
+    win = np.rint(expected).astype(int)[None, :] + np.arange(-12, 13)[:, None]
+    vals = diff[win, u[None, :]]
+    lit = vals.sum(axis=0) > 1.0
+    assert lit.mean() > 0.9, "the second line is missing where the mirror sends it"
+    centre = (vals[:, lit] * win[:, lit]).sum(axis=0) / vals[:, lit].sum(axis=0)
+    assert np.median(np.abs(centre - expected[lit])) < 0.5

@@ -51,7 +51,11 @@ class Solid:
     radius: float = 0.0  # bounding sphere, to skip rays that miss
 
     def interval(self, o: np.ndarray, d: np.ndarray, normals: bool = False):
-        """(t_in, t_out[, normal at t_in]) of rays o + t d (N, 3) through the solid (t_in > t_out: missed)."""
+        """(t_in, t_out[, outward normal at t_in]) of rays o + t d (o, d: (N, 3)) through the solid (t_in > t_out: missed).
+
+        A convex solid is the intersection of its constraints, so a ray is inside it over the intersection of
+        the t intervals each constraint allows; it enters where the last constraint starts to hold.
+        """
         n = len(d)
         t_in = np.full(n, -np.inf)
         t_out = np.full(n, np.inf)
@@ -71,7 +75,7 @@ class Solid:
             t_out = np.where(leaving & (t < t_out), t, t_out)
             t_out = np.where(parallel_out, -np.inf, t_out)
         for cx, cy, r in self.cylinders:
-            ox, oy = o[..., 0] - cx, o[..., 1] - cy
+            ox, oy = o[:, 0] - cx, o[:, 1] - cy
             dx, dy = d[:, 0], d[:, 1]
             a = dx * dx + dy * dy
             b = ox * dx + oy * dy
@@ -87,14 +91,12 @@ class Solid:
         for centre, r in self.balls:
             oc = o - centre
             a = np.einsum("ij,ij->i", d, d)
-            b = oc @ np.eye(3) if oc.ndim == 1 else oc
-            b = np.einsum("ij,ij->i", np.broadcast_to(b, d.shape), d)
-            cc = np.einsum("ij,ij->i", np.broadcast_to(oc, d.shape), np.broadcast_to(oc, d.shape)) - r * r
+            b = np.einsum("ij,ij->i", oc, d)
+            cc = np.einsum("ij,ij->i", oc, oc) - r * r
             t1, t2 = _roots(a, b, cc)
             upd = t1 > t_in
             if normals:
-                p = np.broadcast_to(oc, d.shape) + t1[:, None] * d
-                nrm[upd] = p[upd] / r
+                nrm[upd] = (oc + t1[:, None] * d)[upd] / r
             t_in = np.where(upd, t1, t_in)
             t_out = np.minimum(t_out, t2)
         return (t_in, t_out, nrm) if normals else (t_in, t_out)
@@ -120,7 +122,9 @@ def part_solid(part) -> Solid:
     s.planes.append((np.array([0.0, 0.0, -1.0]), 0.0))  # z >= 0
     if part.kind in ("cylinder", "box", "wedge"):
         g = part.gradient()
-        s.planes.append((np.array([-g[0], -g[1], 1.0]), part.height_mm - g[0] * part.x_mm - g[1] * part.y_mm))
+        normal = np.array([-g[0], -g[1], 1.0])
+        length = float(np.linalg.norm(normal))  # unit normals: the mirror ray needs them
+        s.planes.append((normal / length, (part.height_mm - g[0] * part.x_mm - g[1] * part.y_mm) / length))
     if part.kind == "cylinder" or part.kind == "dome" or part.kind == "cap":
         s.cylinders.append((part.x_mm, part.y_mm, part.radius_mm))
     if part.kind in ("box", "wedge"):
