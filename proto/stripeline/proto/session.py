@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -13,6 +14,10 @@ import zenoh
 from .errors import StripelineError
 
 log = logging.getLogger(__name__)
+
+# A Zenoh JSON5 config file every stripeline program starts from when this is set: access control, TLS, user/
+# password auth for a plant network (docs/security.md). Mode and endpoints still come from the flags.
+CONFIG_ENV = "STRIPELINE_ZENOH_CONFIG"
 
 
 class ZenohError(StripelineError):
@@ -42,7 +47,7 @@ def zenoh_config(mode: str = "peer", connect=(), listen=()) -> zenoh.Config:
     for ep in list(connect) + list(listen):
         if "/" not in ep:
             raise ZenohError(f"endpoint {ep!r} needs a protocol, e.g. tcp/127.0.0.1:7447")
-    conf = zenoh.Config()
+    conf = _base_config()
     try:
         conf.insert_json5("mode", json.dumps(mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
@@ -54,6 +59,17 @@ def zenoh_config(mode: str = "peer", connect=(), listen=()) -> zenoh.Config:
     except zenoh.ZError as exc:
         raise ZenohError(f"bad Zenoh setting: {exc}") from None
     return conf
+
+
+def _base_config() -> zenoh.Config:
+    path = os.environ.get(CONFIG_ENV)
+    if not path:
+        return zenoh.Config()
+    try:
+        return zenoh.Config.from_file(path)
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        raise ZenohError(f"{CONFIG_ENV}={path}: not a readable Zenoh JSON5 config ({exc}); fix it or unset "
+                         f"{CONFIG_ENV}") from None
 
 
 def open_session(mode: str = "peer", connect=(), listen=()) -> zenoh.Session:
