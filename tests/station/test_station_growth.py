@@ -308,7 +308,7 @@ def test_disk_full_station_publishes_every_part_diverts_every_failing_one_and_wr
     from stripeline.edge.publish import PartPublisher
     from stripeline.proto.session import close_session, open_session
 
-    port = 17483
+    port = 17573
     edge = open_session(listen=[f"tcp/127.0.0.1:{port}"])
     host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
     got = []

@@ -44,7 +44,7 @@ def run_parts(daemon, source, heights, start_count):
 
 
 def test_restart_delivers_pending_parts_and_continues_seq(tmp_path):
-    port = 17481
+    port = 17571
     path = tmp_path / "s.sqlite"
     edge = open_session(listen=[f"tcp/127.0.0.1:{port}"])
     # first run: nobody listens, so its parts stay pending in the store
