@@ -79,11 +79,15 @@ def test_a_host_with_the_key_refuses_forged_and_unsigned_parts_and_status(tmp_pa
         assert wait_for(lambda: fake.matching_status.matching)
         for p in forged:
             fake.put(json.dumps(p))
+        cells = np.zeros((2, 2), "<f4").tobytes()
+        forger.put("stripeline/sig1/heightmap", cells,
+                   attachment=json.dumps({"seq": 60, "id": "x", "shape": [2, 2], "dtype": "<f4"}))
         forger.put("stripeline/sig1/status", json.dumps({"station": "sig1", "t": time.time(), "running": False,
                                                          "belt_speed_mm_s": 0.0}))
-        assert wait_for(lambda: sum(model.refused.values()) >= 5, 5), dict(model.refused)
+        assert wait_for(lambda: sum(model.refused.values()) >= 6, 5), dict(model.refused)
         assert model.refused["part unsigned"] == 1 and model.refused["part forged"] == 3
         assert model.refused["status unsigned"] == 1
+        assert model.refused["heightmap unsigned"] == 1 and v.hm_meta["seq"] == 2
         assert "sig1" in model.last_refusal or "signed" in model.last_refusal
         time.sleep(0.3)
         assert [p["seq"] for p in v.parts] == [1, 2]           # none of them taken
