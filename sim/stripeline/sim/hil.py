@@ -220,6 +220,7 @@ class EmulatedMcu:
             fcntl.fcntl(self.master, fcntl.F_SETFL, fl | os.O_NONBLOCK)
         self._s51 = None
         self._tag = 0
+        self._kill = False                 # kill_mcu asked: s51 goes at the next quantum
 
     # ---- life cycle ----
     def start(self):
@@ -297,6 +298,24 @@ class EmulatedMcu:
         with self._lock:
             self._resets.insert(0, self.t)
 
+    def kill_mcu(self):
+        """SIGKILL s51 at the next quantum (as `kill -9` would). The plant runs on with the motor undriven
+        (the belt coasts to a stop), nothing answers on the UART (host bytes are dropped), and the lock-step
+        goes on without an error until `revive_mcu`."""
+        with self._lock:
+            self._kill = True
+
+    def revive_mcu(self):
+        """Power the MCU on again at the next quantum: a fresh s51 (uptime 0, counts 0), counted in
+        `resets_done` like a reset."""
+        with self._lock:
+            self._kill = False
+            self._resets.insert(0, self.t)
+
+    @property
+    def mcu_alive(self) -> bool:
+        return self._s51 is not None
+
     # ---- lock-step ----
     def _run(self):
         try:
@@ -312,6 +331,15 @@ class EmulatedMcu:
         # while host bytes wait, advance in byte slots: one byte per BYTE_SLOT_S, as a
         # paced line delivers them (SBUF holds one byte; see protocol.md, flow control)
         q = BYTE_SLOT_S if self._to_mcu else self.quantum
+        if self._kill and self._s51 is not None:
+            self._s51.proc.kill()
+            self._s51.close()
+            self._s51 = None
+            self._levels = {name: 1 for name in P1_BITS}
+            self._drive = 0.0
+        if self._s51 is None and not (self._resets and self._resets[0] <= self.t):
+            self._dead_quantum(self.quantum)
+            return
         if self._resets and self._resets[0] <= self.t:
             with self._lock:
                 self._resets.pop(0)
@@ -349,16 +377,34 @@ class EmulatedMcu:
         self._uart_exchange(t1)
         with self._lock:
             self.t = t1
+        self._pace(t1)
+
+    def _fifo_bytes(self) -> int:
+        """Host bytes s51 has not taken from its UART input FIFO yet (it is parked at the beat: exact)."""
+        return struct.unpack("i", fcntl.ioctl(self._s51.uart_in, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+    def _dead_quantum(self, q: float):
+        """No MCU: the plant alone, motor undriven; what the host sends is lost, as on a dead line."""
+        with self._lock:
+            self.plant.step(q, 0.0)
+            self.t += q
+        self.drive_log.append((self.t, 0.0, False))
+        self._to_mcu.clear()
+        if self.master is not None:
+            try:
+                os.read(self.master, 4096)
+            except OSError as exc:
+                if exc.errno not in (errno.EAGAIN, errno.EIO):
+                    raise
+        self._pace(self.t)
+
+    def _pace(self, t1: float):
         if self.realtime:
             if not hasattr(self, "_wall0"):
                 self._wall0 = time.monotonic() - t1
             lag = (self._wall0 + t1) - time.monotonic()
             if lag > 0:
                 time.sleep(lag)
-
-    def _fifo_bytes(self) -> int:
-        """Host bytes s51 has not taken from its UART input FIFO yet (it is parked at the beat: exact)."""
-        return struct.unpack("i", fcntl.ioctl(self._s51.uart_in, termios.FIONREAD, b"\0\0\0\0"))[0]
 
     def _read_until_beat(self, target_ps: int):
         s = self._s51
