@@ -70,9 +70,41 @@ def diff(after: dict, before: dict) -> dict:
     return {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
 
 
+CAMERA_FPS = 81.0            # the camera the issue names (752x480 at 81 fps)
+CAPACITY_BUDGET = 10.0       # frames/s on one core end to end, in camera rates
+
+
+def _run_station(cfg, port: int, source=None) -> dict:
+    """One replay through the whole edge (pipeline, store, Zenoh with a subscriber): its figures."""
+    host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    got = []
+    sub = host.declare_subscriber(f"stripeline/{cfg.station}/part", lambda s: got.append(time.monotonic()))
+    try:
+        time.sleep(1.0)
+        before = thread_cpu()
+        t0 = time.monotonic()
+        with Station(cfg, source=source) as st:
+            st.daemon.finished.wait(3600)
+            end = time.monotonic()
+            while len(got) < st.daemon.counters.parts and time.monotonic() < end + 10:
+                time.sleep(0.01)
+            cpu = group_cpu(diff(thread_cpu(), before))
+            c = st.daemon.counters
+            results = list(st.daemon.results)
+        wall = end - t0
+        return {"wall": wall, "c": c, "cpu": cpu, "results": results, "published": len(got)}
+    finally:
+        sub.undeclare()
+        close_session(host)
+
+
 def capacity(n_parts: int, port: int) -> None:
+    """Frames/s through the whole edge on one core, from a recording in PNG (the previous format), in .npy
+    (raw arrays) and from memory (no decoding at all), in the same run."""
+    from stripeline.edge.camera.memory import MemorySource
+    from stripeline.edge.recording import Recording, RecordingWriter
     from stripeline.sim.laser_parts import PartSpec
-    from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
+    from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
 
     rng = np.random.default_rng(3)
     parts, y = [], 30.0
@@ -81,52 +113,53 @@ def capacity(n_parts: int, port: int) -> None:
         parts.append(PartSpec("cylinder", x_mm=float(rng.uniform(-8, 8)), y_mm=y + 18, radius_mm=18.0,
                               height_mm=22.0, slope_deg=slope, slope_dir_deg=float(rng.uniform(0, 360))))
         y += 36 + 25
+    calib = paper_calibration()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t = time.perf_counter()
-        truth = write_scan(tmp / "scan", paper_calibration(), parts, BeltMotion(speed_mm_s=20.0, wobble=0.3))
-        frames = len(list((tmp / "scan" / "frames").iterdir()))
-        print(f"capacity: rendered {frames} frames 752x480 of {n_parts} parts in {time.perf_counter() - t:.0f} s")
-        cfg = StationConfig.from_dict({
-            "station": "bench1", "calibration": str(tmp / "scan" / "calibration.json"), "store": str(tmp / "p.sqlite"),
-            "camera": {"source": "recording", "path": str(tmp / "scan"), "pace": "fast"},
-            "processing": {"queue_frames": 100000},
-            "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "token": TOKEN}})
-        host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
-        got = []
-        sub = host.declare_subscriber("stripeline/bench1/part", lambda s: got.append(time.monotonic()))
-        try:
-            time.sleep(1.0)
-            before = thread_cpu()
-            t0 = time.monotonic()
-            with Station(cfg) as st:
-                st.daemon.finished.wait(3600)
-                end = time.monotonic()
-                while len(got) < st.daemon.counters.parts and time.monotonic() < end + 10:
-                    time.sleep(0.01)
-                cpu = group_cpu(diff(thread_cpu(), before))
-                c = st.daemon.counters
-            wall = end - t0
-            classes_ok = sum(1 for r, p in zip(st.daemon.results, truth["parts"]) if r.record["class"] == p["class"])
-            print(f"capacity: {c.parts} parts ({classes_ok} right class) from {c.frames_processed} frames in {wall:.1f} s "
-                  f"= {c.frames_processed / wall:.0f} frames/s, {c.parts / wall * 60:.0f} parts/min on one processing core")
-            print(f"capacity: processing-thread CPU bound: {c.frames_processed / max(c.cpu_processing_s, 1e-9):.0f} frames/s, "
-                  f"{c.parts / max(c.cpu_processing_s, 1e-9) * 60:.0f} parts/min of one core at this part spacing "
-                  f"({c.frames_processed / max(c.parts, 1):.0f} frames per part); max latency frame->stored "
-                  f"{c.max_latency_ms:.0f} ms")
-            print(f"capacity: daemon processing thread CPU {c.cpu_processing_s:.1f} s "
-                  f"({c.cpu_processing_s / max(c.frames_processed, 1) * 1e3:.2f} ms/frame, {c.cpu_processing_s / wall * 100:.0f} % "
-                  f"of the wall time), frame reading (PNG decode) {c.cpu_capture_s:.1f} s, "
-                  f"publisher threads {cpu['publisher/zenoh-python']:.2f} s")
-        finally:
-            sub.undeclare()
-            close_session(host)
+        with RecordingWriter(tmp / "png", calibration=calib, meta={"laser_channel": "red"}) as png, \
+                RecordingWriter(tmp / "npy", calibration=calib, meta={"laser_channel": "red"}, frame_format="npy") as npy:
+            for t_us, encoder, frame, _ in scan_frames(calib, parts, BeltMotion(speed_mm_s=40.0, wobble=0.3)):
+                png.write(frame, t_us, encoder)
+                npy.write(frame, t_us, encoder)
+        frames = len(Recording(tmp / "npy"))
+        print(f"capacity: rendered {frames} frames 752x480 of {n_parts} parts in {time.perf_counter() - t:.0f} s "
+              f"(camera: {CAMERA_FPS:.0f} fps; budget >= {CAPACITY_BUDGET:.0f}x = {CAMERA_FPS * CAPACITY_BUDGET:.0f} frames/s)")
+        rec = Recording(tmp / "npy")
+        memory = [(image, r.t_us, r.encoder) for r, image in rec.iter_frames()]
+        for name, source in (("PNG recording (previous format)", "png"), (".npy recording", "npy"),
+                             ("frames in memory", memory)):
+            path = tmp / (source if isinstance(source, str) else "npy")
+            cfg = StationConfig.from_dict({
+                "station": "bench1", "calibration": str(path / "calibration.json"),
+                "store": str(tmp / f"{name[:3]}.sqlite"),
+                "camera": {"source": "recording", "path": str(path), "pace": "fast"},
+                "processing": {"queue_frames": 100000},
+                "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "token": TOKEN}})
+            r = _run_station(cfg, port, None if isinstance(source, str) else MemorySource(source))
+            c, wall = r["c"], r["wall"]
+            fps = c.frames_processed / wall
+            bound = c.frames_processed / max(c.cpu_processing_s + c.cpu_capture_s, 1e-9)
+            print(f"capacity, {name}: {c.parts} parts, {c.frames_processed} frames in {wall:.1f} s = {fps:.0f} frames/s "
+                  f"wall ({fps / CAMERA_FPS:.1f}x the camera); one core for reading + processing: {bound:.0f} frames/s "
+                  f"({bound / CAMERA_FPS:.1f}x) [budget {CAPACITY_BUDGET:.0f}x: {'met' if bound / CAMERA_FPS >= CAPACITY_BUDGET else 'MISSED'}]; "
+                  f"processing {c.cpu_processing_s / max(c.frames_processed, 1) * 1e3:.2f} ms/frame, reading "
+                  f"{c.cpu_capture_s / max(c.frames_processed, 1) * 1e3:.2f} ms/frame")
+            del r
 
 
-def live(seconds: float, port: int) -> None:
-    from stripeline.sim.demo import DemoRun, DemoScene
+LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
 
-    scene = DemoScene(seed=5)
+
+def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
+    import tomllib
+
+    from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
+
+    scene = DemoScene(seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s))
+    example = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "station.toml").read_text())
+    diverters = {"demo": scene.reject_offset / scene.counts_per_mm,
+                 "examples/station.toml": example["mcu"]["reject_offset"] / scene.counts_per_mm}
     got: dict[int, tuple[float, dict]] = {}
     belt_log: list[tuple[float, float]] = []
     host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
@@ -147,7 +180,7 @@ def live(seconds: float, port: int) -> None:
             snap = demo.mcu.snapshot()
         t_log = np.array([t for t, _ in belt_log])
         x_log = np.array([x for _, x in belt_log])
-        latencies, right = [], 0
+        latencies, right, slack = [], 0, []
         for t_recv, rec in got.values():
             # which plant part: the one whose centre crossed the laser at the record's centre count
             travel = rec["centre_count"] / scene.counts_per_mm
@@ -157,6 +190,10 @@ def live(seconds: float, port: int) -> None:
             if x_log.size and x_log[0] <= tail_travel <= x_log[-1]:
                 t_tail = float(np.interp(tail_travel, x_log, t_log))
                 latencies.append((t_recv - t_tail) * 1e3)
+            if x_log.size and t_log[0] <= t_recv <= t_log[-1]:
+                # belt still to run, when the result arrived, before this part's centre is at the diverter
+                past_laser = float(np.interp(t_recv, t_log, x_log)) - scene.specs[i].y_mm
+                slack.append(past_laser)
         lat = np.array(latencies)
         load = os.getloadavg()[0]
         print(f"live: machine load average {load:.1f} on {os.cpu_count()} cores during the run")
@@ -164,10 +201,18 @@ def live(seconds: float, port: int) -> None:
               f"{snap['speed_mm_s']:.0f} mm/s ({right} right class); frames {c.frames_captured}, dropped "
               f"{c.dropped_capture}/{c.dropped_processing}, rejects {c.rejects_scheduled}, late {c.rejects_late}")
         if lat.size:
-            print(f"live: latency part tail leaves the laser line -> part on Zenoh: median {np.median(lat):.0f} ms, "
-                  f"p95 {np.percentile(lat, 95):.0f} ms, max {lat.max():.0f} ms (window padding, two clear profiles, "
-                  f"trigger reports over the emulated UART, cut, store, Zenoh); daemon frame->stored max "
-                  f"{c.max_latency_ms:.0f} ms")
+            p95 = np.percentile(lat, 95)
+            print(f"live: latency part tail leaves the laser line -> part on Zenoh at {speed_mm_s:.0f} mm/s: median "
+                  f"{np.median(lat):.0f} ms, p95 {p95:.0f} ms, max {lat.max():.0f} ms [budget p95 <= "
+                  f"{LATENCY_P95_BUDGET_MS:.0f} ms: {'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}] (the next "
+                  f"profile a map row past the tail, its trigger report over the emulated UART, cut, store, Zenoh); "
+                  f"daemon frame->stored max {c.max_latency_ms:.0f} ms")
+        if slack:
+            worst = max(slack)
+            for name, distance in diverters.items():
+                print(f"live: reject slack at the {name} diverter ({distance:.0f} mm past the laser): at least "
+                      f"{distance - worst:.0f} mm = {(distance - worst) / speed_mm_s:.2f} s of belt between the "
+                      f"result and the part's centre reaching it (worst part)")
         print(f"live: daemon processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core; "
               f"MCU link {cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "
               f"simulation: renderer {c.cpu_capture_s / wall * 100:.1f} %, "
@@ -180,15 +225,16 @@ def live(seconds: float, port: int) -> None:
 def main() -> int:
     cv2.setNumThreads(1)
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--parts", type=int, default=9, help="parts in the capacity recording")
+    ap.add_argument("--parts", type=int, default=5, help="parts in the capacity recording (its frames are held in memory once)")
     ap.add_argument("--live-s", type=float, default=60.0, help="seconds of the live demo run")
+    ap.add_argument("--speed", type=float, default=45.0, help="belt speed of the live run, mm/s")
     ap.add_argument("--skip-live", action="store_true")
     ap.add_argument("--skip-capacity", action="store_true")
     args = ap.parse_args()
     if not args.skip_capacity:
         capacity(args.parts, 17490)
     if not args.skip_live:
-        live(args.live_s, 17491)
+        live(args.live_s, 17491, args.speed)
     return 0
 
 
