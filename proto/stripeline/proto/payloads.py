@@ -274,6 +274,7 @@ STATUS = Schema("status message", (
     Field("encoder", COUNT),
     Field("queue", TALLY),
     Field("faults", ListOf(Text(1000))),
+    Field("fault_log", ListOf(AnyObject())),     # [{text, count, first, last}], sent when the faults change
     Field("counters", MappingOf(Number(0.0, float(MAX_COUNT)))),
     Field("pending", TALLY),
     Field("published", TALLY),
