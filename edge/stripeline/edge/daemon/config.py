@@ -14,6 +14,9 @@ from ..errors import StripelineError
 from ..files import read_toml
 from ..store import StoreLimits
 from stripeline.proto.keys import check_station_id
+from stripeline.proto.signing import SecretError
+
+from .secrets import station_secrets
 
 
 class ConfigError(StripelineError):
@@ -90,9 +93,10 @@ class StationConfig:
                 raise ConfigError(f"{where}: 'camera.path' is missing (the recording to replay)")
             camera["path"] = str(rel(camera["path"]))
         zen = data.get("zenoh", {})
-        token, signing_key = zen.get("token", ""), None
-        if not isinstance(token, str) or len(token) < 8:
-            raise ConfigError(f"{where}: 'zenoh.token' must be a string of at least 8 characters (commands need it)")
+        try:   # the token and signing key policy's one home: daemon/secrets.py ("web")
+            token, signing_key = station_secrets(zen, path, where)
+        except SecretError as exc:
+            raise ConfigError(str(exc)) from None
         store = data.get("store", {})
         if isinstance(store, str):
             store = {"path": store}

@@ -79,7 +79,7 @@ class Station:
             recorder = RecordingWriter(self.record_to, self.calibration_dict,
                                        {"source": self.source.info, "station": cfg.station})
             self._closers.append(recorder.close)
-        self.publisher = PartPublisher(self.session, cfg.station, self.store)
+        self.publisher = PartPublisher(self.session, cfg.station, self.store, key=cfg.key)
         self._closers.append(self.publisher.close)
         self.publisher.start()
         self.daemon = EdgeDaemon(cfg, self.source, self.pipeline, self.store, self.publisher, self.mcu,
@@ -87,7 +87,7 @@ class Station:
         self.server = StationServer(
             self.session, cfg.station, self.publisher, token=cfg.token, config=cfg.public,
             calibration=lambda: self.calibration_dict, status=self.daemon.status,
-            commands=self.daemon.controls.commands())
+            commands=self.daemon.controls.commands(), recipe_dir=cfg.recipe.parent if cfg.recipe else None)
         self._closers.append(self.server.close)
         self.server.start()
         self.daemon.start()
