@@ -223,3 +223,41 @@ def test_tls_with_a_self_signed_certificate(tmp_path):
             call(port, "GET", "/", scheme="https", context=ssl.create_default_context())
     finally:
         web.close()
+
+
+def test_the_web_commands_settings_are_checked(tmp_path, capsys):
+    for flag, value in (("--command-rate", "nan"), ("--command-rate", "0"), ("--command-burst", "0"),
+                        ("--auth-failures-per-min", "-1"), ("--command-burst", "1e3")):
+        with pytest.raises(SystemExit):
+            main(["host", "web", flag, value])
+        assert flag in capsys.readouterr().err
+    keys = tmp_path / "keys.toml"
+    keys.write_text('[keys]\nline1 = "00"\n')
+    keys.chmod(0o600)
+    assert main(["host", "watch", "--keys", str(keys), "--duration", "0", "-e", "tcp/127.0.0.1:1"]) == 1
+    assert "16 needed" in capsys.readouterr().err
+    keys.chmod(0o644)
+    assert main(["host", "web", "--keys", str(keys), "--port", "18506", "-e", "tcp/127.0.0.1:1"]) == 1
+    assert "chmod 600" in capsys.readouterr().err
+
+
+def test_too_many_open_pages_get_503(monkeypatch):
+    import stripeline.host.web as web_module
+
+    monkeypatch.setattr(web_module, "MAX_EVENT_CLIENTS", 2)
+    model, port = FakeModel(), 18507
+    web = WebServerThread(model, HOST, port)
+    conns = []
+    try:
+        for _ in range(2):
+            conn = http.client.HTTPConnection(HOST, port, timeout=10)
+            conn.request("GET", "/events", headers={"Host": f"{HOST}:{port}"})
+            r = conn.getresponse()
+            assert r.status == 200 and r.readline().startswith(b"event: state")
+            conns.append(conn)
+        status, headers, _ = call(port, "GET", "/events")
+        assert status == 503 and headers["Retry-After"]
+    finally:
+        for conn in conns:
+            conn.close()
+        web.close()

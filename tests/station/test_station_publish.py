@@ -316,3 +316,43 @@ def test_dashboard_deduplicates_by_part_identity_not_seq(tmp_path):
         close_session(edge)
         for s in stores:
             s.close()
+
+
+def test_the_station_rate_limits_commands_and_wrong_tokens(tmp_path):
+    """3,000 unauthenticated commands in 8 s were all answered: now wrong tokens past a burst hold every caller off
+    (a query does not say who sent it), and commands past their own burst are refused, each saying when to retry."""
+    from stripeline.edge.publish import PartPublisher, StationServer
+
+    ep = "tcp/127.0.0.1:17417"
+    store = PartStore(tmp_path / "p.sqlite", "rate")
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    calls = []
+    parts = PartPublisher(edge, "rate", store).start()
+    server = StationServer(edge, "rate", parts, token=TOKEN, config=lambda: {}, calibration=lambda: None,
+                           status=lambda: {}, commands={"stop": lambda r: calls.append(r) or {}},
+                           command_rate=0.01, command_burst=8, failure_rate=0.01, failure_burst=3).start()
+    try:
+        assert wait_for(lambda: list(host.get("stripeline/rate/config", timeout=1)))
+        stop = "stripeline/rate/cmd/stop"
+        errors = [_get(host, stop, json.dumps({"token": f"guess-{i:016d}"}))[1]["error"] for i in range(5)]
+        assert [e.split(":")[0] for e in errors] == ["refused"] * 3 + ["busy"] * 2
+        assert "too many wrong tokens" in errors[-1] and "retry in" in errors[-1]
+        ok, body = _get(host, stop, json.dumps({"token": TOKEN}))     # held off too, until the bucket refills
+        assert not ok and body["error"].startswith("busy") and calls == []
+    finally:
+        server.close()
+        parts.close()
+    server = StationServer(edge, "rate", parts, token=TOKEN, config=lambda: {}, calibration=lambda: None,
+                           status=lambda: {}, commands={"stop": lambda r: calls.append(r) or {}},
+                           command_rate=0.01, command_burst=4).start()
+    try:
+        assert wait_for(lambda: list(host.get("stripeline/rate/cmd/stop", payload=json.dumps({"token": TOKEN}),
+                                              timeout=1)))
+        oks = [_get(host, stop, json.dumps({"token": TOKEN}))[0] for _ in range(5)]
+        assert oks == [True] * 3 + [False] * 2 and len(calls) == 4
+    finally:
+        server.close()
+        close_session(host)
+        close_session(edge)
+        store.close()

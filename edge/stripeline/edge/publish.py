@@ -16,6 +16,7 @@ import zenoh
 
 from stripeline.proto.keys import StationKeys
 from stripeline.proto.payloads import MAX_MESSAGE_BYTES, MAX_PARTS_REPLY
+from stripeline.proto.ratelimit import RateLimiter
 from stripeline.proto.signing import signed
 
 from .errors import StripelineError
@@ -28,6 +29,10 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 OCTETS = zenoh.Encoding.APPLICATION_OCTET_STREAM
 # cmd/recipe takes a recipe's name in the station's recipe folder, never a path: a path would let a caller
 # probe the station's disk (whether a file exists, whether it parses)
+# Commands the station answers, all callers together (a Zenoh query does not say who sent it): a token guessed
+# at this pace takes forever, and a flood cannot keep the command thread busy. Refusals say when to retry.
+COMMAND_RATE, COMMAND_BURST = 5.0, 20          # commands a second, and at once
+FAILURE_RATE, FAILURE_BURST = 0.2, 10          # wrong or missing tokens a second (12 a minute), and at once
 RECIPE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}(\.toml)?")
 
 
@@ -198,8 +203,12 @@ class StationServer(_ZenohSide):
     def __init__(self, session: zenoh.Session, station: str, parts: PartPublisher, *, token: str,
                  config: Callable[[], dict], calibration: Callable[[], dict | None],
                  status: Callable[[], dict], commands: dict[str, Callable[[dict], dict]],
-                 status_period: float = 0.5, recipe_dir: Path | None = None) -> None:
+                 status_period: float = 0.5, recipe_dir: Path | None = None,
+                 command_rate: float = COMMAND_RATE, command_burst: int = COMMAND_BURST,
+                 failure_rate: float = FAILURE_RATE, failure_burst: int = FAILURE_BURST) -> None:
         super().__init__(session, station)
+        self._limit = RateLimiter(command_rate, command_burst)
+        self._failures = RateLimiter(failure_rate, failure_burst)
         self.parts = parts
         self._token = token
         self._recipe_dir = None if recipe_dir is None else Path(recipe_dir)
@@ -243,6 +252,12 @@ class StationServer(_ZenohSide):
 
     def _q_cmd(self, query) -> None:
         name = str(query.key_expr).rsplit("/", 1)[-1]
+        for limiter, what in ((self._failures, "wrong tokens"), (self._limit, "commands")):
+            if not (limiter.allowed("all") if limiter is self._failures else limiter.take("all")):
+                query.reply_err(json.dumps({"ok": False, "command": name, "error":
+                                            f"busy: too many {what} at this station; retry in "
+                                            f"{limiter.retry_after('all')} s"}))
+                return
         request = {}
         if query.payload is not None:
             raw = query.payload.to_bytes()
@@ -259,6 +274,7 @@ class StationServer(_ZenohSide):
         token = str(request.get("token") or _params(query).get("token") or "")
         # compare_digest: no timing side channel on the token
         if not self._token or not hmac.compare_digest(token.encode(), self._token.encode()):
+            self._failures.take("all")
             why = "no token given" if not token else "wrong token"
             query.reply_err(json.dumps({"ok": False, "command": name, "auth_failed": True,
                                         "error": f"refused: {why}; commands need the station's token (station config [zenoh] token)"}))

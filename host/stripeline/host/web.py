@@ -1,6 +1,6 @@
 """`stripeline host web`: an aiohttp server with the live dashboard page, fed over server-sent events.
 
-The web rules (bind, Host, Origin, CSRF, headers) are in guard.py, the rate limits in ratelimit.py;
+The web rules (bind, Host, Origin, CSRF, headers) are in guard.py, the rate limits in proto/ratelimit.py;
 docs/security.md says why each is there."""
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from aiohttp import web
 
 from stripeline.proto.errors import StripelineError
 from stripeline.proto.keys import COMMANDS, check_station_id
+from stripeline.proto.ratelimit import RateLimiter
 
 from .guard import CSRF_HEADER, HEADERS, WebOptions, allowed_hosts, exposure, host_name, same_origin
 from .model import HostModel
 from .picture import colorscale_png, heightmap_png
-from .ratelimit import RateLimiter
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +27,7 @@ MAX_TOKEN = 1024
 # the fields a command's body may carry, per command (anything else is refused, never passed on)
 BODY_FIELDS = {"start": ("token",), "stop": ("token",), "recipe": ("token", "recipe")}
 STATIC = {"dashboard.js": "application/javascript", "dashboard.css": "text/css"}
+MAX_EVENT_CLIENTS = 64        # open /events streams (browser tabs); more get 503 until one closes
 
 
 def _error(status: int, message: str, **headers) -> web.Response:
@@ -158,6 +159,10 @@ class Dashboard:
         return web.json_response(reply, status=200 if reply.get("ok") else 403)
 
     async def events(self, request) -> web.StreamResponse:
+        if len(self._clients) >= MAX_EVENT_CLIENTS:
+            self.refused["rate"] += 1
+            return _error(503, f"{MAX_EVENT_CLIENTS} dashboard pages are already open; close one and reload",
+                          **{"Retry-After": "5"})
         resp = web.StreamResponse(headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache"})
         await resp.prepare(request)
         q: asyncio.Queue = asyncio.Queue(maxsize=1000)

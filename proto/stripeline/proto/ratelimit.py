@@ -1,4 +1,4 @@
-"""Token buckets per client (the dashboard's command and auth-failure rate limits), in a bounded table."""
+"""Token buckets per client in a bounded table: the dashboard's and the station's command and auth-failure rate limits."""
 
 from __future__ import annotations
 
