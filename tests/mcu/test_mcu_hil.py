@@ -145,7 +145,9 @@ def test_line_noise_loses_no_gate_event_and_no_command():
         link.motor(True, 255)
         st.wait_until(st.t + 1.2)
         now = link.status().count
-        targets = [now + 2500 + 150 * i for i in range(4)]
+        # far enough ahead that retries under noise (wall-clock timeouts, while the sim runs faster than real
+        # time) still land before the belt gets there
+        targets = [now + 6000 + 150 * i for i in range(4)]
         for i, c in enumerate(targets):
             link.schedule_reject(c)
             assert link.status().rejects_pending == i + 1, "a reject command was lost or doubled"

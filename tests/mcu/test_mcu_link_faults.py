@@ -226,7 +226,20 @@ def test_a_reset_is_still_a_reset():
         port.uptime, port.count = 20, 3
         link.status()
         assert wait_for(lambda: any(isinstance(e, McuReset) for e in got))
-        assert link.edge_count(3) == 9_003
+        assert link.edge_count(3) == 9_000          # the new life continues from the old one's last count
+        assert link.edge_count(10) == 9_007
+
+
+def test_a_reset_of_a_firmware_that_starts_near_the_wrap_continues_the_counts():
+    port = Mcu()
+    port.uptime, port.count = (1 << 32) - 4000, (1 << 32) - 4096 + 3000
+    got = []
+    with scripted(port, on_event=got.append) as link:
+        before = link.edge_count(link.status().count)
+        port.uptime, port.count = (1 << 32) - 4096 + 40, (1 << 32) - 4096 + 2     # power-on again
+        after = link.edge_count(link.status().count)
+        assert wait_for(lambda: any(isinstance(e, McuReset) for e in got))
+    assert after == before                         # no jump of 2^32 - 4096
 
 
 # ---- item 7: events from one thread, bounded ----

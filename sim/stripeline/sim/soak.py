@@ -287,6 +287,7 @@ class Soak:
             "mcu_resets": snap["resets"], "daemon_lives": len(self.lives),
             "peak_rss_mib": round(max((v for _, v in self.rss), default=0.0), 1),
             "rss_slope_mib_per_h": round(_slope(steady), 1),
+            "rss_mib_trace": [[round(t), round(v, 1)] for t, v in self.rss[::max(1, len(self.rss) // 12)]],
             "peak_rss_s51_mib": round(max(self.rss_s51, default=0.0), 1),
             "store_bytes": size,
             "injected": self.injected, "not_injected": self.not_injected,

@@ -22,7 +22,7 @@ def _signed32(x: int) -> int:
 
 class CountClock:
     """Edge counts are 64-bit and never go back: the MCU's u32 count unwrapped (its 2^32 wrap is a wrap, not a
-    jump back) plus `offset`, the counts of its earlier lives. A reset shows as the status uptime going back
+    jump back) plus `offset`, which makes each new life's first status count continue the old life's last. A reset shows as the status uptime going back
     (not as the BOOT event: copies and replays of that one can arrive at any time); the u32 uptime's own wrap
     (49.7 days) is told apart by the uptime moving forward modulo 2^32 with the count moving on too."""
 
@@ -58,8 +58,9 @@ class CountClock:
             # the uptime went back: a new life; or it went over 2^32 (forward mod 2^32): the same life running
             # on, unless the count went back with it (a restart just then)
             if forward >= HALF or (st.uptime_ms < self._uptime32 and count_step < 0):
-                # back (or far on): a new life. Its counts continue from this life's last one
-                self.offset += self._count64
+                # back: a new life. Its counts continue from this life's last one: its first count is taken as
+                # the last one of the old life (a firmware need not start at 0: the soak's starts near the wrap)
+                self.offset += self._count64 - st.count
                 self.resets += 1
                 reset = McuReset(self.offset, self._uptime64)
                 self._uptime64 = self._uptime32 = st.uptime_ms
