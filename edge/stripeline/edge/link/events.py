@@ -97,7 +97,7 @@ class EventQueue(queue.Queue):
                 return
             except queue.Full:
                 try:
-                    self.get_nowait()
+                    super().get(False)
                     with self.mutex:
                         self.dropped += 1
                         self._unreported += 1
@@ -113,7 +113,7 @@ class EventQueue(queue.Queue):
         return super().get(block, timeout)
 
     def get_nowait(self):
-        return super().get(False)
+        return self.get(False)
 
 
 def guarded(sink: EventSink) -> EventSink:
