@@ -178,6 +178,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
             wall = time.monotonic() - t0
             c = demo.station.daemon.counters
             snap = demo.mcu.snapshot()
+            in_daemon = [r.latency_ms for r in demo.station.daemon.results if r.latency_ms > 0]
         t_log = np.array([t for t, _ in belt_log])
         x_log = np.array([x for _, x in belt_log])
         latencies, right, slack = [], 0, []
@@ -195,6 +196,8 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
                 past_laser = float(np.interp(t_recv, t_log, x_log)) - scene.specs[i].y_mm
                 slack.append(past_laser)
         lat = np.array(latencies)
+        # the belt's real mean speed (the demo's duty is open loop: the firmware's PWM makes it faster than asked)
+        speed = float((x_log[-1] - x_log[0]) / (t_log[-1] - t_log[0])) if x_log.size > 1 else speed_mm_s
         load = os.getloadavg()[0]
         print(f"live: machine load average {load:.1f} on {os.cpu_count()} cores during the run")
         print(f"live: {len(got)} parts in {wall:.0f} s = {len(got) / wall * 60:.1f} parts/min at "
@@ -202,16 +205,21 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
               f"{c.dropped_capture}/{c.dropped_processing}, rejects {c.rejects_scheduled}, late {c.rejects_late}")
         if lat.size:
             p95 = np.percentile(lat, 95)
-            print(f"live: latency part tail leaves the laser line -> part on Zenoh at {speed_mm_s:.0f} mm/s: median "
+            print(f"live: latency part tail leaves the laser line -> part on Zenoh at {speed:.0f} mm/s (asked "
+                  f"{speed_mm_s:.0f}): median "
                   f"{np.median(lat):.0f} ms, p95 {p95:.0f} ms, max {lat.max():.0f} ms [budget p95 <= "
                   f"{LATENCY_P95_BUDGET_MS:.0f} ms: {'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}] (the next "
                   f"profile a map row past the tail, its trigger report over the emulated UART, cut, store, Zenoh); "
                   f"daemon frame->stored max {c.max_latency_ms:.0f} ms")
+            if in_daemon:
+                print(f"live: of which in the daemon (the closing frame taken -> part cut, measured, stored): median "
+                      f"{np.median(in_daemon):.0f} ms, p95 {np.percentile(in_daemon, 95):.0f} ms; the rest is the belt "
+                      f"to the next profile, rendering it, and its trigger report over the emulated UART")
         if slack:
             worst = max(slack)
             for name, distance in diverters.items():
                 print(f"live: reject slack at the {name} diverter ({distance:.0f} mm past the laser): at least "
-                      f"{distance - worst:.0f} mm = {(distance - worst) / speed_mm_s:.2f} s of belt between the "
+                      f"{distance - worst:.0f} mm = {(distance - worst) / speed:.2f} s of belt between the "
                       f"result and the part's centre reaching it (worst part)")
         print(f"live: daemon processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core; "
               f"MCU link {cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "

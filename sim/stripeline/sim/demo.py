@@ -13,6 +13,7 @@ from pathlib import Path
 
 DEMO_ENDPOINT = "tcp/127.0.0.1:7447"
 DEMO_TOKEN = "demo-token-change-me"
+PWM_STEPS, PWM_STEP_DUTY = 9, 28     # the firmware's software PWM (mcu/conveyor.c, conveyor_tick)
 
 
 @dataclass(frozen=True)
@@ -21,7 +22,7 @@ class DemoGeometry:
 
     laser_mm: float = 110.0          # the laser line, between IR gate A (60 mm) and gate B (160 mm)
     diverter_mm: float = 310.0       # the reject diverter, downstream of the laser
-    speed_mm_s: float = 30.0
+    speed_mm_s: float = 45.0         # the belt the firmware's PWM steps give nearest this (see DemoScene.duty)
     trigger_interval: int = 6        # counts between camera triggers (1.13 mm at 5.3 counts/mm)
     image_size: tuple = (376, 240)   # half of paper 001's 752x480 at twice the pixel footprint: renders in ~15 ms
     mm_per_px: float = 0.42
@@ -91,7 +92,17 @@ class DemoScene:
 
     @property
     def duty(self) -> int:
-        return max(1, min(255, round(255 * self.geometry.speed_mm_s / self.scenario.speed_max_mm_s)))
+        """The motor duty for the asked speed. The firmware's software PWM has PWM_STEPS steps (mcu/conveyor.c:
+        on while duty > step * PWM_STEP_DUTY), so a duty drives k/PWM_STEPS of full speed; pick the k nearest the
+        asked speed and a duty in the middle of its band (255 * v / v_max gave 64 mm/s for 45 asked)."""
+        k = max(1, min(PWM_STEPS, round(PWM_STEPS * self.geometry.speed_mm_s / self.scenario.speed_max_mm_s)))
+        return min(255, (k - 1) * PWM_STEP_DUTY + PWM_STEP_DUTY // 2)
+
+    @property
+    def belt_speed_mm_s(self) -> float:
+        """The steady belt speed that duty gives (before the roller's ripple)."""
+        k = sum(self.duty > step * PWM_STEP_DUTY for step in range(PWM_STEPS))
+        return self.scenario.speed_max_mm_s * k / PWM_STEPS
 
     def parts_near(self, belt_mm: float, reach_mm: float = 60.0):
         lo = bisect.bisect_left(self._ys, belt_mm - reach_mm)
@@ -181,7 +192,7 @@ def register(subparsers) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--port", type=int, default=8080, help="dashboard port on 127.0.0.1 (default 8080)")
     p.add_argument("--seed", type=int, default=1, help="random order of the parts")
-    p.add_argument("--speed", type=float, default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 30)")
+    p.add_argument("--speed", type=float, default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 45; the firmware's PWM gives steps of 22 mm/s)")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="also save the session as a scan recording (replay it with `edge run`, camera source recording)")
     add_zenoh_args(p, listen=[DEMO_ENDPOINT])
