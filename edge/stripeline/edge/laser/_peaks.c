@@ -35,7 +35,16 @@ typedef struct {
     float gauss_max_sigma;
     int double_mode;        /* 0 reject, 1 keep lower row, 2 keep higher row */
     float saturation;
+    float min_sigma;        /* narrower than this: a lone noisy pixel */
+    int guard;              /* rows beyond the window that are still the stripe (no rival there) */
 } sl_params;
+
+/* a lone pixel or a log-parabola sigma under min_sigma (background-free samples, as peaks.py) */
+static inline int too_narrow(float sa, float sc, float denom, float min_sigma) {
+    int lone = sa <= 0.f && sc <= 0.f;
+    int narrow = sa > 0.f && sc > 0.f && denom < 0.f && -1.f / denom < min_sigma * min_sigma;
+    return lone || narrow;
+}
 
 /* Fit the window round row p of column c; returns 1 if the stripe is clean (contrast, width). */
 #define DEFINE_FIT(NAME, T)                                                                           \
@@ -74,7 +83,8 @@ static int NAME(const T *img, int h, int stride, int c, int p, const sl_params *
     int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && win[k] < q->saturation && sa > 0.f &&         \
                     sc > 0.f && sigma2 <= q->gauss_max_sigma * q->gauss_max_sigma;                      \
     *pos = (float)p + (use_gauss ? gauss : cog);                                                        \
-    return contrast >= q->min_level && width2 <= q->max_sigma * q->max_sigma;                           \
+    return contrast >= q->min_level && width2 <= q->max_sigma * q->max_sigma &&                         \
+           !too_narrow(sa, sc, denom, q->min_sigma);                                                     \
 }
 
 #define DEFINE_PEAKS(NAME, FIT, T)                                                                    \
@@ -115,8 +125,9 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
         int p = f < 0 ? r0 : (f + l) / 2;                                                               \
         if (p < k) p = k;                                                                               \
         if (p > h - 1 - k) p = h - 1 - k;                                                               \
-        lo[c] = (uint16_t)((p - k) / BLOCK);                                                            \
-        hi[c] = (uint16_t)((p + k) / BLOCK);                                                            \
+        int g0 = p - k - q->guard;                                                                      \
+        lo[c] = (uint16_t)((g0 > 0 ? g0 : 0) / BLOCK);                                                  \
+        hi[c] = (uint16_t)((p + k + q->guard) / BLOCK);                                                 \
         rival[c] = 0; rival_block[c] = 0;                                                               \
         pos[c] = (float)p;                                                                              \
     }                                                                                                   \
@@ -172,7 +183,8 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
         int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[c] < q->saturation && sa > 0.f &&     \
                         sc > 0.f && sigma2 <= gmax2;                                                    \
         float contrast = top[c] - bg;                                                                   \
-        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2;                         \
+        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2 &&                       \
+                    !too_narrow(sa, sc, denom, q->min_sigma);                                           \
         float ratio = contrast > 0.f ? ((float)rival[c] - bg) / contrast : 1.f;                         \
         ratio = ratio < 0.f ? 0.f : ratio;                                                              \
         float strength = contrast / (4.f * q->min_level);                                               \
@@ -211,13 +223,17 @@ DEFINE_FIT(fit_u16, uint16_t)
 DEFINE_PEAKS(sl_peaks_u8, fit_u8, uint8_t)
 DEFINE_PEAKS(sl_peaks_u16, fit_u16, uint16_t)
 
-/* n frames of one stack in one call (frame_stride elements apart): pos and quality are (n, w) */
+/* n frames of one stack in one call (frame_stride elements apart): pos and quality are (n, w); levels[i]
+   is frame i's least accepted contrast (peaks.py: snr x the frame's noise, floored) */
 #define DEFINE_BATCH(NAME, ONE, T)                                                                    \
 int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
-         float *pos, float *quality, uint16_t *colmax, uint16_t *best, uint16_t *lo, uint16_t *hi,    \
-         uint16_t *blocks, uint16_t *rival, uint16_t *rival_block, float *fwork) {                    \
+         const float *levels, float *pos, float *quality, uint16_t *colmax, uint16_t *best,            \
+         uint16_t *lo, uint16_t *hi, uint16_t *blocks, uint16_t *rival, uint16_t *rival_block,         \
+         float *fwork) {                                                                              \
+    sl_params frame_q = *q;                                                                           \
     for (int i = 0; i < n; i++) {                                                                     \
-        int status = ONE(img + (size_t)i * frame_stride, h, w, stride, q, pos + (size_t)i * w,        \
+        frame_q.min_level = levels[i];                                                                \
+        int status = ONE(img + (size_t)i * frame_stride, h, w, stride, &frame_q, pos + (size_t)i * w, \
                          quality + (size_t)i * w, colmax, best, lo, hi, blocks, rival, rival_block,   \
                          fwork);                                                                      \
         if (status != 0) return status;                                                               \

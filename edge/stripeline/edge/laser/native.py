@@ -28,7 +28,7 @@ FLAGS = ["-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno", "-std=c9
 class _Params(ctypes.Structure):
     _fields_ = [("k", ctypes.c_int), ("min_level", ctypes.c_float), ("max_sigma", ctypes.c_float),
                 ("reflection_ratio", ctypes.c_float), ("gauss_max_sigma", ctypes.c_float),
-                ("double_mode", ctypes.c_int), ("saturation", ctypes.c_float)]
+                ("double_mode", ctypes.c_int), ("saturation", ctypes.c_float), ("min_sigma", ctypes.c_float), ("guard", ctypes.c_int)]
 
 
 def cache_dir() -> Path:
@@ -87,7 +87,7 @@ def load():
             for name in ("sl_peaks_batch_u8", "sl_peaks_batch_u16"):
                 func = getattr(lib, name)
                 func.restype = ci
-                func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp] + [vp] * 8
+                func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp] + [vp] * 8
         except OSError as exc:
             lib, why = None, str(exc)
     _LOADED["lib"], _LOADED["why"] = lib, why
@@ -104,7 +104,8 @@ class NativePeaks:
         self.func = lib.sl_peaks_batch_u8 if self.dtype == np.uint8 else lib.sl_peaks_batch_u16
         mode = {"reject": 0, "lower_row": 1, "higher_row": 2}[params.double]
         self.params = _Params(int(params.half_window), float(params.min_level * scale), float(params.max_sigma_px),
-                              float(params.reflection_ratio), float(params.gauss_max_sigma_px), mode, float(saturation))
+                              float(params.reflection_ratio), float(params.gauss_max_sigma_px), mode, float(saturation),
+                              float(params.min_sigma_px), int(params.rival_guard_px))
         n_blocks = (height + 3) // 4
         # work buffers: column max, best block, window's first/last block, block maxima, rival, its block
         self._buffers = [np.empty(width, np.uint16) for _ in range(4)] + [np.empty((n_blocks, width), np.uint16)] \
@@ -113,15 +114,19 @@ class NativePeaks:
         self._work = [a.ctypes.data for a in self._buffers]
         self._params_ptr = ctypes.addressof(self.params)
 
-    def batch(self, frames: np.ndarray):
-        """Frames (N, H, W), C-contiguous rows -> (position (N, W), quality (N, W)) float32, one call."""
+    def batch(self, frames: np.ndarray, levels: np.ndarray):
+        """Frames (N, H, W), C-contiguous rows, and each frame's least accepted contrast (N,) ->
+        (position (N, W), quality (N, W)) float32, one call."""
         n = len(frames)
         height, width = self.shape
         position = np.empty((n, width), np.float32)
         quality = np.empty((n, width), np.float32)
+        levels = np.ascontiguousarray(levels, dtype=np.float32)
+        if levels.shape != (n,):
+            raise ValueError(f"one acceptance level per frame: {levels.shape} for {n} frames")
         item = frames.itemsize
         status = self.func(frames.ctypes.data, n, height, width, frames.strides[1] // item, frames.strides[0] // item,
-                           self._params_ptr, position.ctypes.data, quality.ctypes.data, *self._work)
+                           self._params_ptr, levels.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._work)
         if status != 0:
             raise ValueError("peak kernel refused the frames (window larger than the image)")
         return position, quality

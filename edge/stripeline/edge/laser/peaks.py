@@ -7,9 +7,17 @@ gravity reads and multiplies every pixel in float and runs about 3x slower. The 
 (_peaks.c, one streaming pass) when it builds: numpy's per-call cost caps this file's path below the
 10,000 profiles/s a 752x480 profiler needs on one core.
 
+Acceptance adapts to the camera: each frame's noise is measured on the frame itself (`frame_noise`: the
+robust spread of differences between neighbouring rows, sampled across the frame, which cancels ambient
+light, its gradient and column fixed-pattern offsets), and a column's peak is accepted when its contrast
+reaches `snr` times that noise (never below the `min_level` floor) and its width is a laser's: wider than
+`min_sigma_px` (a lone noisy pixel is narrower) and narrower than `max_sigma_px` (a smeared reflection).
+`continuity_filter` then drops detections isolated along the profile.
+
 Result per column: the stripe centre in pixel coordinates (pixel centres at integers, OpenCV's
-convention) or NaN, and a quality score in [0, 1] (0 = rejected: too dark, too wide, or a second stripe
-nearly as bright, i.e. a reflection).
+convention) or NaN, and a quality score in [0, 1] (0 = rejected: below the frame's noise, too narrow or
+too wide, or a second stripe nearly as bright, i.e. a reflection); it grows with the contrast over the
+frame's acceptance level (full at 4x) and falls with a rival stripe's share.
 """
 
 from __future__ import annotations
@@ -27,9 +35,16 @@ BLOCK = 4  # rows per coarse block (the stripe peaks inside one); small blocks k
 class PeakParams:
     """Extraction settings. Grey levels are in 8-bit units; 16-bit frames scale them by 257."""
 
-    min_level: float = 12.0  # least peak height above the local background to accept a column
+    # Least peak height above the local background: `snr` times the frame's own noise (frame_noise), and
+    # never below the floor `min_level` (a noise-free frame has noise 0, quantisation still counts).
+    snr: float = 6.0
+    min_level: float = 6.0
+    min_sigma_px: float = 0.5  # stripe narrower than this (log-parabola sigma): one noisy pixel, not a laser
     half_window: int = 3  # CoG window: peak row +- half_window
     max_sigma_px: float = 3.0  # stripe wider than this (log-parabola sigma) is rejected: a smeared reflection
+    # rows beyond the window still counted as the stripe itself when looking for a rival (a wide stripe's
+    # tails and speckle are not a second stripe)
+    rival_guard_px: int = 4
     reflection_ratio: float = 0.6  # a second stripe brighter than this share of the first: a double stripe
     # What a double stripe gives: "reject" (the column is dropped, e.g. shiny parts with reflections), or
     # the stripe at the lower or higher row when both are clean stripes: on a rig where the stripe moves
@@ -80,7 +95,12 @@ class PeakExtractor:
         self.n_full = height // BLOCK
         self.n_blocks = self.n_full + (1 if height % BLOCK else 0)
         # cv2.remap addresses rows with 16-bit fixed point internally: keep a stacked batch below 32k rows.
-        self.span_blocks = (2 * k) // BLOCK + 2 if (2 * k) % BLOCK else (2 * k) // BLOCK + 1
+        g = int(params.rival_guard_px)
+        if not 0 <= g <= 4 * BLOCK:
+            raise ValueError(f"rival_guard_px must be 0..{4 * BLOCK}, got {g}")
+        self.guard = g
+        reach = 2 * (k + g)  # rows round the peak where a rival is the stripe itself
+        self.span_blocks = reach // BLOCK + 2 if reach % BLOCK else reach // BLOCK + 1
         self.max_batch = max(1, min(32000 // height, 32000 // width))
         self._prepared = {}
         if params.double not in ("reject", "lower_row", "higher_row"):
@@ -136,11 +156,16 @@ class PeakExtractor:
         if not frames.flags.c_contiguous:
             frames = np.ascontiguousarray(frames)
         if self.native is not None:
-            return self.native.batch(frames)
+            return self.native.batch(frames, self.levels(frames))
         if len(frames) > self.max_batch:
             parts = [self.batch(frames[i:i + self.max_batch]) for i in range(0, len(frames), self.max_batch)]
             return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
         return self._extract(frames)
+
+    def levels(self, frames: np.ndarray) -> np.ndarray:
+        """Per frame: the least contrast accepted, in the frames' grey units (snr x noise, floor min_level)."""
+        p = self.params
+        return np.maximum(p.min_level * self.scale, p.snr * frame_noise(frames)).astype(np.float32)
 
     def _extract(self, frames: np.ndarray):
         n = len(frames)
@@ -201,19 +226,19 @@ class PeakExtractor:
             flat = rivals.reshape(-1)
             base = a["flat_base"]
             # The window spans at most span_blocks blocks: blank them all, leaving the other stripes.
-            first_block = (peak_row - k) // BLOCK
-            last_block = np.minimum((peak_row + k) // BLOCK, self.n_blocks - 1)
+            first_block = np.maximum(peak_row - k - self.guard, 0) // BLOCK
+            last_block = np.minimum((peak_row + k + self.guard) // BLOCK, self.n_blocks - 1)
             for j in range(self.span_blocks):
                 flat[base + np.minimum(first_block + j, last_block) * width] = 0
             ratio = (rivals.max(axis=1).reshape(-1) - background) / contrast
-            min_level = p.min_level * self.scale
+            min_level = np.repeat(self.levels(frames), width)
             # Width: a log-parabola's own sigma (-1/denom) sees a stripe wider than the window; where
             # the three samples do not make a parabola (flat top), the window's second moment.
             # (on the raw grey levels: subtracting a background taken inside a wide stripe would narrow it)
             raw = np.log(np.maximum(window[k - 1:k + 2], 1.0))
             raw_denom = raw[0] - 2.0 * raw[1] + raw[2]
             width2 = np.where(raw_denom < 0, -1.0 / raw_denom, sigma2)
-            clean = (contrast >= min_level) & (width2 <= p.max_sigma_px ** 2)
+            clean = (contrast >= min_level) & (width2 <= p.max_sigma_px ** 2) & ~_too_narrow(signal[k - 1:k + 2], p)
             valid = clean & (ratio <= p.reflection_ratio)
             quality = (1.0 - np.maximum(ratio, 0.0)) * np.minimum(contrast / (4.0 * min_level), 1.0)
         position = peak_row.reshape(-1) + offset
@@ -229,7 +254,7 @@ class PeakExtractor:
                 position[double] = np.where(take_other, other, position[double])
                 contrast_kept = np.where(take_other, other_contrast, contrast[double])
                 # a double stripe is never as trustworthy as a single one
-                quality[double] = 0.5 * np.minimum(contrast_kept / (4.0 * min_level), 1.0)
+                quality[double] = 0.5 * np.minimum(contrast_kept / (4.0 * min_level[double]), 1.0)
                 valid[double] = True
         quality = np.where(valid, quality, 0.0).astype(np.float32).reshape(n, width)
         position = np.where(valid, position, np.nan).astype(np.float32).reshape(n, width)
@@ -260,8 +285,47 @@ class PeakExtractor:
             raw = np.log(np.maximum(win[:, k - 1:k + 2], 1.0))
             raw_denom = raw[:, 0] - 2.0 * raw[:, 1] + raw[:, 2]
             width2 = np.where(raw_denom < 0, -1.0 / raw_denom, sigma2)
-        clean = (contrast >= p.min_level * self.scale) & (width2 <= p.max_sigma_px ** 2)
+        level = self.levels(frames)[f_idx]
+        clean = (contrast >= level) & (width2 <= p.max_sigma_px ** 2) & ~_too_narrow(signal[:, k - 1:k + 2].T, p)
         return peak + np.where(use_gauss, gauss, cog), clean, contrast
+
+
+NOISE_ROW_PAIRS = 8  # pairs of neighbouring rows, spread down the frame, whose differences measure its noise
+
+
+def frame_noise(frames: np.ndarray) -> np.ndarray:
+    """Per frame (N, H, W): the camera noise sigma in grey units, robustly, from the frame itself.
+
+    Differences of neighbouring rows cancel ambient light, its gradient and each column's fixed offset;
+    the stripe crosses a given row in a few columns only, so a median ignores it. sigma is the RMS of the
+    differences within 5 robust sigmas (and 3 grey levels, so quantisation on a quiet camera still
+    counts), over sqrt(2).
+    """
+    frames = np.asarray(frames)
+    n, h, w = frames.shape
+    rows = np.linspace(1, h - 3, NOISE_ROW_PAIRS).astype(np.intp)
+    upper = frames[:, rows, :].astype(np.float32)
+    lower = frames[:, rows + 1, :].astype(np.float32)
+    d = (lower - upper).reshape(n, -1)
+    a = np.abs(d)
+    scale = 257.0 if frames.dtype == np.uint16 else 1.0
+    cut = np.maximum(5.0 * 1.4826 * np.median(a, axis=1), 3.0 * scale)[:, None]
+    inside = a <= cut
+    return np.sqrt(0.5 * (np.where(inside, d * d, 0.0).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)))
+
+
+def _too_narrow(three: np.ndarray, p: PeakParams) -> np.ndarray:
+    """From the background-free samples (3, ...) at peak-1, peak, peak+1: narrower than a laser stripe.
+
+    A lone pixel (both neighbours at the background) or a log-parabola sigma under min_sigma_px.
+    """
+    a, b, c = three[0], three[1], three[2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        la, lb, lc = (np.log(np.maximum(v, 1e-3)) for v in (a, b, c))
+        denom = la - 2.0 * lb + lc
+        lone = (a <= 0) & (c <= 0)
+        narrow = (a > 0) & (c > 0) & (denom < 0) & (-1.0 / denom < p.min_sigma_px ** 2)
+    return lone | narrow
 
 
 def extract_peaks(image: np.ndarray, params: PeakParams = PeakParams(), along: str = "columns"):
