@@ -372,8 +372,8 @@ class PrintedPanel:
     cols: int = 8  # inner corners
     rows: int = 6
     square: float = 25.0  # mm
-    width: float = 520.0
-    height: float = 380.0
+    x_range: tuple = (-40.0, 450.0)  # the panel's extent in the board frame, mm
+    y_range: tuple = (-160.0, 300.0)
     black: float = 0.06
     white: float = 0.85
 
@@ -387,7 +387,8 @@ class PrintedPanel:
         t = np.where((np.abs(den) > EPS) & (t > 1e-6), t, np.inf)
         p = o + np.where(np.isfinite(t), t, 0)[:, None] * d
         pb = (p - t0) @ Rb
-        inside = (pb[:, 0] >= -40) & (pb[:, 0] <= self.width - 40) & (pb[:, 1] >= -40) & (pb[:, 1] <= self.height - 40)
+        inside = ((pb[:, 0] >= self.x_range[0]) & (pb[:, 0] <= self.x_range[1]) & (pb[:, 1] >= self.y_range[0])
+                  & (pb[:, 1] <= self.y_range[1]))
         return np.where(inside, t, np.inf), np.broadcast_to(-n, d.shape)
 
     def albedo_at(self, p):
@@ -404,37 +405,84 @@ class PrintedPanel:
         return np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)]) * [self.square, self.square, 1]
 
 
-def render_panel(rig: dict, panel: PrintedPanel, proj_image: np.ndarray, *, ambient: float, projector: float,
-                 noise: float = 1.0, seed: int = 0, supersample: int = 3) -> np.ndarray:
-    """Grey-ish RGB image of the panel under ambient light plus the projector showing `proj_image` (scaled)."""
+def render_panels(rig: dict, panels: list, proj_images: list, *, room: float = 0.8, dim: float = 0.06,
+                  projector: float = 0.9, noise: float = 1.0, seed: int = 0, supersample: int = 2) -> list:
+    """Calibration poses: for each panel, (printed, projected) RGB images.
+
+    printed: room light `room`, projector dark; projected: room light `dim`, projector showing that panel's
+    image of `proj_images`.  The camera's rays are traced through its lens once for all panels.
+    """
     w, h = rig["cam_size"]
-    lin = cv2.GaussianBlur((proj_image.astype(np.float32) / 255.0) ** 2.2, (0, 0), 0.6)
     gx, gy = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     offs = (np.arange(supersample) + 0.5) / supersample - 0.5
-    acc = np.zeros((h * w, 3))
+    rays = [camera_rays(rig, np.column_stack([(gx + ox).ravel(), (gy + oy).ravel()])) for oy in offs for ox in offs]
     R, T = np.asarray(rig["R"], float), np.asarray(rig["T"], float)
-    for oy in offs:
-        for ox in offs:
-            xy = np.column_stack([(gx + ox).ravel(), (gy + oy).ravel()])
-            d = camera_rays(rig, xy)
+    cp = -R.T @ T
+    rng = np.random.default_rng(seed)
+    out = []
+    for panel, proj_image in zip(panels, proj_images):
+        lin = cv2.GaussianBlur((proj_image.astype(np.float32) / 255.0) ** 2.2, (0, 0), 0.6)
+        acc_a, acc_b = np.zeros(h * w), np.zeros((h * w, 3))
+        for d in rays:
             t, n = panel.hit(np.zeros(3), d)
-            hit = np.isfinite(t)
+            hit = np.flatnonzero(np.isfinite(t))
             p = t[hit, None] * d[hit]
             alb = panel.albedo_at(p)
-            light = np.zeros((hit.sum(), 3), np.float32)
             pp = (R @ p.T).T + T
+            uv = np.full((len(hit), 2), -10.0)
             front = pp[:, 2] > 1
-            uv = np.full((hit.sum(), 2), -10.0)
             uv[front] = project(rig, p[front])
-            m = uv.astype(np.float32)
-            light[:] = sample(lin, m)
-            cos = np.abs(np.einsum("ij,j->i", d[hit], n[0] if n.ndim == 2 else n))
-            vals = alb[:, None] * (ambient + projector * light * cos[:, None])
-            acc[hit] += vals
-    acc /= supersample ** 2
-    img = cv2.GaussianBlur(acc.reshape(h, w, 3).astype(np.float32), (0, 0), 0.5) * 255.0
-    img += np.random.default_rng(seed).normal(0, noise, img.shape)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+            light = sample(lin, uv.astype(np.float32))
+            to_p = cp - p
+            cos = np.abs(to_p @ np.asarray(n[0])) / np.linalg.norm(to_p, axis=1)
+            acc_a[hit] += alb * room
+            acc_b[hit] += alb[:, None] * (dim + projector * light * cos[:, None])
+        pair = []
+        for acc in (np.repeat(acc_a[:, None], 3, axis=1), acc_b):
+            img = cv2.GaussianBlur((acc / len(rays)).reshape(h, w, 3).astype(np.float32), (0, 0), 0.5) * 255.0
+            img += rng.normal(0, noise, img.shape)
+            pair.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        out.append(tuple(pair))
+    return out
+
+
+PROJECTED_BOARD = {"cols": 6, "rows": 4, "square": 40}  # inner corners, px; placed per pose
+BLANK = (290.0, 70.0)  # board-frame middle of the panel's blank part (the print covers 0..180 x 0..140 mm)
+
+
+def calibration_poses(rig: dict, count: int = 8, seed: int = 0, board=PROJECTED_BOARD) -> list:
+    """[(panel, projected board origin)]: the projected board moves over the projector image from pose to pose
+    (so the projector's whole lens is seen); each panel at 520..780 mm, tilted up to ~25 degrees, is placed
+    so that the middle of its blank part meets the projector ray through that board's centre, and turned
+    half round where needed so that its print lies towards the middle of the camera's view."""
+    rng = np.random.default_rng(seed)
+    w, h = rig["proj_size"]
+    bw, bh = (board["cols"] + 1) * board["square"], (board["rows"] + 1) * board["square"]
+    # Spots over the middle ~70 % of the projector image (the print must stay in the camera's view too).
+    xs = np.linspace(0.15 * (w - bw), 0.85 * (w - bw), 3).astype(int)
+    ys = np.linspace(0.2 * (h - bh), 0.8 * (h - bh), 3).astype(int)
+    spots = [(int(x), int(y)) for y in ys for x in xs]
+    order = [4, 0, 8, 2, 6, 1, 7, 3, 5]
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-12)
+    R, T = np.asarray(rig["R"], float), np.asarray(rig["T"], float)
+    cp = -R.T @ T
+    poses = []
+    for i in range(count):
+        origin = spots[order[i % len(order)]]
+        cu, cv_ = origin[0] + bw / 2 - 0.5, origin[1] + bh / 2 - 0.5
+        und = cv2.undistortPointsIter(np.array([[[cu, cv_]]]), np.asarray(rig["proj_K"], float),
+                                      np.asarray(rig["proj_dist"], float), None, None, crit).ravel()
+        ray = R.T @ np.array([und[0], und[1], 1.0])
+        tilt = np.array([rng.uniform(-0.35, 0.35), rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3)])
+        depth = rng.uniform(560, 760)
+        p = cp + (depth - cp[2]) / ray[2] * ray
+        Rb = cv2.Rodrigues(tilt.reshape(3, 1))[0]
+        if p[0] < 20:  # the board is left of the view's middle: the print goes to its right
+            Rb = Rb @ np.diag([-1.0, -1.0, 1.0])
+        rv = cv2.Rodrigues(Rb)[0].ravel()
+        blank = np.array([BLANK[0], BLANK[1], 0.0])
+        poses.append((PrintedPanel(tuple(rv), tuple(p - Rb @ blank), cols=8, rows=6, square=20.0), origin))
+    return poses
 
 
 # ---- scoring against the ground truth -------------------------------------------------------------------------

@@ -89,6 +89,10 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="accepted for symmetry; check prints no progress")
     p.set_defaults(func=_check)
 
+    from .procam_cli import add_parser as add_procam  # one camera + projector (oneshot's procam format)
+
+    add_procam(steps)
+
 
 # ---- helpers ---------------------------------------------------------------------------------
 
