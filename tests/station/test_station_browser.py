@@ -172,3 +172,63 @@ def test_markup_published_by_anyone_is_shown_as_text_and_never_runs(tmp_path):
         model.close()
         close_session(host)
         close_session(forger)
+
+
+@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+def test_the_page_shows_parts_of_a_store_that_restarted_at_seq_1(tmp_path):
+    """The page de-duplicated by seq: a station whose store starts again at seq 1 had its new parts hidden. Now by
+    part identity (uid): all shown, newest first; and a forged part from a host with the station's key is refused
+    and the header says so."""
+    import json
+    import time
+
+    from selenium.webdriver.common.by import By
+
+    from stripeline.edge.publish import PartPublisher
+
+    key = bytes.fromhex("11" * 32)
+    ep = "tcp/127.0.0.1:17434"
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    model = HostModel(host, keys={"re1": key}).start()
+    web = WebServerThread(model, "127.0.0.1", 18435)
+    driver = None
+    stores = []
+    try:
+        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
+            driver = chrome(profile)
+            driver.get(web.url)
+            rows = 'section.station[data-station="re1"] table.parts tbody tr'
+            for name, cls in (("a", "flat"), ("b", "steep")):
+                store = PartStore(tmp_path / f"{name}.sqlite", "re1")
+                stores.append(store)
+                parts = PartPublisher(edge, "re1", store, key=key).start()
+                assert wait_for(lambda: parts.has_subscribers)
+                for _ in range(2):
+                    store.add({"class": cls, "decision": "pass", "max_height_mm": 3.0})
+                    parts.notify()
+                    time.sleep(0.05)
+                n = 2 * len(stores)
+                assert wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, rows)) == n, 15), name
+                parts.close()
+            cells = [[td.text for td in r.find_elements(By.CSS_SELECTOR, "td")][:3]
+                     for r in driver.find_elements(By.CSS_SELECTOR, rows)]
+            assert [(c[0], c[2]) for c in cells] == [("2", "steep"), ("1", "steep"), ("2", "flat"), ("1", "flat")]
+            forger = edge.declare_publisher("stripeline/re1/part")
+            forger.put(json.dumps({"id": "f", "station": "re1", "seq": 9, "t": time.time(), "class": "flat",
+                                   "decision": "fail"}))
+            assert wait_for(lambda: "1 unsigned or forged" in driver.find_element(By.ID, "refused").text, 10)
+            assert len(driver.find_elements(By.CSS_SELECTOR, rows)) == 4
+            assert "signed parts checked" in driver.find_element(
+                By.CSS_SELECTOR, 'section.station[data-station="re1"] .signing').text
+            driver.quit()
+            driver = None
+    finally:
+        if driver is not None:
+            driver.quit()
+        web.close()
+        model.close()
+        close_session(host)
+        close_session(edge)
+        for s in stores:
+            s.close()

@@ -128,10 +128,14 @@ function setSigning(c, signing) {
 }
 
 function setRefused(refused, last) {
-  // messages that failed their schema (stripeline.proto.payloads): counted by the server, shown here
-  const n = Object.values(refused || {}).reduce((a, b) => a + b, 0), el = document.getElementById("refused");
-  el.textContent = n ? `${n} malformed message${n === 1 ? "" : "s"} refused` : "";
-  el.title = last || "";
+  // messages that failed their schema (stripeline.proto.payloads) or their station's signature
+  // (proto.signing): counted by the server per kind, shown here
+  const entries = Object.entries(refused || {}), el = document.getElementById("refused");
+  const n = entries.reduce((a, [, b]) => a + b, 0);
+  const forged = entries.filter(([k]) => / (unsigned|forged)$/.test(k)).reduce((a, [, b]) => a + b, 0);
+  el.textContent = !n ? "" : `${n} malformed message${n === 1 ? "" : "s"} refused` +
+    (forged ? ` (${forged} unsigned or forged)` : "");
+  el.title = entries.map(([k, v]) => `${k}: ${v}`).join(", ") + (last ? "\nlast: " + last : "");
 }
 
 function loadState(state) {
@@ -157,8 +161,9 @@ function connect() {
       return;
     }
     const c = card(ev.station);
+    if (typeof ev.signing === "boolean") setSigning(c, ev.signing);
     if (ev.type === "part") addPart(c, ev.part);
-    else if (ev.type === "status") { setStatus(c, ev.status); setOnline(c, ev.online); setSigning(c, ev.signing); }
+    else if (ev.type === "status") { setStatus(c, ev.status); setOnline(c, ev.online); }
     else if (ev.type === "alive") setOnline(c, ev.online);
     else if (ev.type === "heightmap") setHeightmap(c, ev.station, ev.meta);
   };

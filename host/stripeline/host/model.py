@@ -254,7 +254,7 @@ class HostModel:
             name = part["class"]
             v.counts[name if name in v.counts or len(v.counts) < MAX_CLASSES else OTHER_CLASS] += 1
             v.decisions[part["decision"]] += 1
-        self._emit({"type": "part", "station": v.station, "part": part})
+        self._emit({"type": "part", "station": v.station, "part": part, "signing": v.signing})
         return True
 
     def fetch_since(self, station: str, since: int, limit: int = 1000) -> int:
