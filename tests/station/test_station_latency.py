@@ -106,3 +106,31 @@ def test_a_stopped_belt_makes_no_part(scan):
     _, windows, ready = run(calibration, still, virtual=True)
     assert ready == []
     assert windows.outlines.skipped_standstill == 59 and windows.outlines.too_short == 1
+
+
+@pytest.mark.hil
+@pytest.mark.skipif(__import__("shutil").which("s51") is None, reason="s51 not installed (make setup)")
+def test_polling_the_uart_only_while_a_byte_waits_changes_nothing_the_firmware_does():
+    """The HIL speed-up (s51's UART input polled only while a host byte waits) against the previous method
+    (polled every serial tick): the same bytes from the MCU, the same trigger pulses at the same times, the
+    same motor drive, the same encoder count."""
+    from stripeline.proto import uart as P
+    from stripeline.sim.hil import EmulatedMcu
+    from stripeline.sim.plant import Part, Scenario
+
+    seconds = 1.2
+    script = [(0.01, P.encode_command(P.CMD_SET_TRIGGER, 1, 20)), (0.02, P.encode_command(P.CMD_MOTOR, 2, True, 255))]
+    script += [(0.05 + 0.1 * i, P.encode_command(P.CMD_HEARTBEAT, 0)) for i in range(12)]
+    script += [(0.6, P.encode_command(P.CMD_STATUS, 3))]
+    sc = Scenario(parts=[Part(30.0, 20.0, i) for i in range(3)], start_mm=10.0)
+    runs = {}
+    for mode in ("always", "waiting"):
+        with EmulatedMcu(sc, host_script=script, duration_s=seconds, poll_uart=mode) as st:
+            st.wait_until(seconds)
+            runs[mode] = (bytes(st.uart_to_host), [(r.t, r.count) for r in st.plant.triggers],
+                          list(st.drive_log), st.plant.count, st.bytes_moved["to_mcu"])
+    always, waiting = runs["always"], runs["waiting"]
+    assert len(always[0]) > 100 and len(always[1]) > 20 and always[3] > 500   # it did talk, trigger and run
+    assert waiting == always
+    with pytest.raises(ValueError, match="poll_uart"):
+        EmulatedMcu(sc, host_script=script, poll_uart="sometimes")
