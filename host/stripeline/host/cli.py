@@ -7,7 +7,6 @@ import asyncio
 import math
 import sys
 
-from stripeline.proto.errors import StripelineError
 from stripeline.proto.signing import load_keys
 from stripeline.proto.session import add_zenoh_args, close_session, endpoints_from_args, open_session, wait_until_stopped
 
@@ -84,9 +83,8 @@ def _count(text: str) -> int:
     return value
 
 
-def _model(session, args) -> HostModel:
-    keys = load_keys(args.keys) if getattr(args, "keys", None) else {}
-    return HostModel(session, args.stations, keys=keys).start()
+def _keys(args) -> dict:
+    return load_keys(args.keys) if getattr(args, "keys", None) else {}
 
 
 def run_web(args) -> int:
@@ -97,12 +95,9 @@ def run_web(args) -> int:
                          allow_hosts=tuple(args.allow_host), command_rate=args.command_rate,
                          command_burst=args.command_burst, auth_failure_rate=args.auth_failures_per_min / 60.0)
     exposure(args.host, args.port, options)     # refuse before opening anything
+    keys = _keys(args)
     session = open_session(*endpoints_from_args(args))
-    try:
-        model = _model(session, args)
-    except StripelineError:
-        close_session(session)
-        raise
+    model = HostModel(session, args.stations, keys=keys).start()
     try:
         asyncio.run(serve(model, args.host, args.port, ready=lambda url: print(f"dashboard: {url}", flush=True),
                           options=options, warn=lambda text: print(text, file=sys.stderr, flush=True)))
@@ -117,12 +112,9 @@ def run_web(args) -> int:
 def run_watch(args) -> int:
     from .watch import watch
 
+    keys = _keys(args)
     session = open_session(*endpoints_from_args(args))
-    try:
-        model = _model(session, args)
-    except StripelineError:
-        close_session(session)
-        raise
+    model = HostModel(session, args.stations, keys=keys).start()
     try:
         return watch(model, args.duration)
     except KeyboardInterrupt:
