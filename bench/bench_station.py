@@ -181,7 +181,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
             in_daemon = [r.latency_ms for r in demo.station.daemon.results if r.latency_ms > 0]
         t_log = np.array([t for t, _ in belt_log])
         x_log = np.array([x for _, x in belt_log])
-        latencies, right, slack = [], 0, []
+        latencies, right, slack, past_tail = [], 0, [], []
         for t_recv, rec in got.values():
             # which plant part: the one whose centre crossed the laser at the record's centre count
             travel = rec["centre_count"] / scene.counts_per_mm
@@ -195,6 +195,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
                 # belt still to run, when the result arrived, before this part's centre is at the diverter
                 past_laser = float(np.interp(t_recv, t_log, x_log)) - scene.specs[i].y_mm
                 slack.append(past_laser)
+                past_tail.append(past_laser + scene.specs[i].y_mm - tail_travel)
         lat = np.array(latencies)
         # the belt's real mean speed (the demo's duty is open loop: the firmware's PWM makes it faster than asked)
         speed = float((x_log[-1] - x_log[0]) / (t_log[-1] - t_log[0])) if x_log.size > 1 else speed_mm_s
@@ -215,6 +216,10 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
                 print(f"live: of which in the daemon (the closing frame taken -> part cut, measured, stored): median "
                       f"{np.median(in_daemon):.0f} ms, p95 {np.percentile(in_daemon, 95):.0f} ms; the rest is the belt "
                       f"to the next profile, rendering it, and its trigger report over the emulated UART")
+        if past_tail:
+            print(f"live: the same in belt travel (what the reject needs; free of the sim's lag behind real time): "
+                  f"the result arrives a median {np.median(past_tail):.1f} mm, p95 {np.percentile(past_tail, 95):.1f} mm "
+                  f"past the part's tail (budget: 50 ms at 45 mm/s = 2.2 mm)")
         if slack:
             worst = max(slack)
             for name, distance in diverters.items():
