@@ -19,10 +19,17 @@ from stripeline.sim.envelope.compare import (cells_above_truth, compare_parts, d
 
 SEEDS = list(range(30))
 
-# Today's pipeline fails these (issue 10: fast sweeps on tops facing the light, noise cells in laser shadow,
-# percentile top ranges, the rim halo); "laser" removes the marks as the fixes land.
+# The seeds today's pipeline fails (issue 10: fast sweeps on tops facing the light, noise cells in laser shadow,
+# percentile top ranges, the rim halo, mirror stripes); "laser" removes them as the fixes land. The others are
+# plain tests: a pipeline change that breaks one of them is a regression.
+PARTS_FAIL_TODAY = {0, 1, 2, 3, 6, 7, 8, 10, 11, 12, 13, 14, 16, 17, 18, 19, 21, 22, 23, 24, 25, 26, 27}
+CELLS_FAIL_TODAY = set(SEEDS) - {9, 16, 21, 22, 26}
 PENDING_PARTS = pytest.mark.xfail(strict=False, reason="issue 10: pipeline measurements outside the envelope (laser's fixes pending)")
 PENDING_CELLS = pytest.mark.xfail(strict=False, reason="issue 10: noise cells and unjoined profiles in the height map (laser's fixes pending)")
+
+
+def seeds(failing: set, mark) -> list:
+    return [pytest.param(s, marks=mark) if s in failing else s for s in SEEDS]
 
 
 @functools.lru_cache(maxsize=None)
@@ -34,8 +41,7 @@ def scene_result(seed: int):
     return scan, result
 
 
-@PENDING_PARTS
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", seeds(PARTS_FAIL_TODAY, PENDING_PARTS))
 def test_envelope_parts_measured_within_targets(seed):
     scan, result = scene_result(seed)
     rows = compare_parts(scan.truth, result)
@@ -50,8 +56,7 @@ def test_envelope_parts_measured_within_targets(seed):
                                             f"{[p['centroid_mm'] for p in result.parts]}")
 
 
-@PENDING_CELLS
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", seeds(CELLS_FAIL_TODAY, PENDING_CELLS))
 def test_envelope_map_never_above_the_true_surface(seed):
     scan, result = scene_result(seed)
     cells = cells_above_truth(scan, result, tolerance_mm=1.0)

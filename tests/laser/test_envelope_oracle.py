@@ -299,7 +299,10 @@ def test_same_seed_same_scan_and_json_scene():
     a, b = random_scene(12), random_scene(12)
     assert a.to_dict() == b.to_dict()
     json.dumps(a.to_dict())
+    for scene in (a, b):  # a short stretch of the scan is enough
+        scene.end_mm = scene.start_mm + 12.0
     sa, sb = render_scan(a), render_scan(b)
+    assert len(sa.frames) > 5
     assert sa.records == sb.records
     assert all(np.array_equal(x, y) for x, y in zip(sa.frames[::10], sb.frames[::10]))
     assert random_scene(13).to_dict() != a.to_dict()
