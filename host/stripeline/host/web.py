@@ -225,9 +225,7 @@ async def serve(model: HostModel, host: str, port: int, stop: asyncio.Event | No
     """Run the dashboard until `stop` is set (or forever); beyond loopback only as `options` allow (guard.exposure)."""
     tls, warning = exposure(host, port, options)
     if warning is not None:
-        log.warning("%s", warning)
-        if warn is not None:
-            warn(warning)
+        (warn or log.warning)(warning)
     dash = Dashboard(model, host=host, options=options)
     runner = web.AppRunner(dash.app, shutdown_timeout=2.0)
     await runner.setup()

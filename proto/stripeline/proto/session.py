@@ -31,7 +31,8 @@ def add_zenoh_args(parser, listen=(), connect=(), mode: str = "peer") -> None:
     parser.add_argument("-l", "--listen", action="append", default=None, metavar="ENDPOINT",
                         help=f"endpoint to listen on (repeatable; default {list(listen) or 'none'})")
     parser.add_argument("-m", "--mode", choices=("peer", "client", "router"), default=mode,
-                        help=f"Zenoh mode (default {mode})")
+                        help=f"Zenoh mode (default {mode}); ${CONFIG_ENV} may name a Zenoh JSON5 config to "
+                             f"start from: access control, TLS, user/password (docs/security.md)")
     parser.set_defaults(_zenoh_defaults={"listen": list(listen), "connect": list(connect)})
 
 
