@@ -40,7 +40,7 @@ class EdgeDaemon:
         self.belt = Belt(mm_per_count)
         self.counts = FrameCounts(source.hardware_triggered)
         self.windows = PartWindows(pipeline, virtual=mcu is None, gate_to_laser=config.gate_to_laser,
-                                   padding=config.padding)
+                                   padding=config.padding, faults=self.faults)
         self.capture = Capture(source, config.queue_frames, self.counters, self.faults)
         self.finisher = PartFinisher(pipeline, store, publisher, mcu, config.reject_offset, self.counters,
                                      self.faults, self.belt, on_part)
