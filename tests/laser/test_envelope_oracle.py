@@ -163,13 +163,15 @@ def _front_face(travel: float, y0: float = 20.0, theta_deg: float = 40.0):
     return np.column_stack([x, np.full_like(x, y_face), np.full_like(x, z)]), y_face
 
 
-def test_camera_occlusion_where_geometry_says():
+def test_camera_occlusion_and_lambert_view_factor_where_geometry_says():
     """The sheet lights the box's front face (facing the light) all the way up; the camera sees that face only while
-    the face lies on its side of it (face y > camera y), else the lit line is hidden behind the box."""
+    the face lies on its side of it (face y > camera y), else the lit line is hidden behind the box. Seen, the face
+    is nearly edge-on: its line's brightness follows the cosine of the view angle (Lambert)."""
     box = EnvelopePart("box", x_mm=10.0, y_mm=30.0, width_mm=30.0, length_mm=20.0, height_mm=40.0, albedo=0.1)
     scene = scene_with(box, camera_tilt_deg=(0.0, 0.0, 0.0), dist_coeffs=(0, 0, 0, 0, 0))
     renderer = Renderer(scene)
     belt_peak = float(np.median(renderer.stripe(0.0)[:, 300:450].max(axis=0)))
+    seen, hidden = [], 0
     for travel in (30.0, 36.0, 42.0, 48.0, 52.0):
         pts, y_face = _front_face(travel)
         assert 0 < pts[0, 2] < 40
@@ -177,10 +179,17 @@ def test_camera_occlusion_where_geometry_says():
         img = renderer.stripe(travel)
         u, v = np.rint(pix[:, 0]).astype(int), np.rint(pix[:, 1]).astype(int)
         level = img[v, u]
+        to_camera = renderer.rig.centre - pts[len(pts) // 2]
+        cos_view = -to_camera[1] / np.linalg.norm(to_camera)  # the face's normal is -y
         if y_face > scene.camera_y_mm + 1.0:
-            assert np.median(level) > 0.1 * belt_peak, f"travel {travel}: the face is in view but dark"
+            assert np.median(level) > 0.005 * belt_peak, f"travel {travel}: the face is in view but dark"
+            seen.append((float(np.median(level)), cos_view))
         elif y_face < scene.camera_y_mm - 1.0:
-            assert np.all(level < 0.01 * belt_peak), f"travel {travel}: the face is turned away but lit"
+            assert np.all(level < 1e-3 * belt_peak), f"travel {travel}: the face is turned away but lit"
+            hidden += 1
+    assert len(seen) >= 2 and hidden >= 2
+    ratios = [lv / c for lv, c in seen]
+    assert max(ratios) / min(ratios) < 1.1, f"brightness / cos(view) should be constant: {ratios}"
 
 
 @pytest.mark.parametrize("alpha_deg, azimuth_deg, towards", [(30.0, 270.0, True), (20.0, 270.0, True), (30.0, 90.0, False)])

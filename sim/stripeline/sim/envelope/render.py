@@ -8,14 +8,14 @@ modelled here. Per frame, at the belt's true travel at exposure:
   part sends a share of it on as a mirror ray, lighting a second spot where that lands;
 - a lit point counts only if the segment from it to the camera centre is free (camera occlusion, and a
   surface facing away is not seen);
-- each ray's power times the albedo is splatted at its sub-pixel image position with the lens blur
-  (for a Lambertian surface the radiance per imaged area cancels the view angle and distance, so the
-  ray density alone makes the brightness: grazing light is dim, the stripe's width and the speed at
-  which it sweeps each surface follow from the geometry);
+- each ray's power times the albedo, times the share a Lambertian spot sends into the lens (cos of the
+  view angle over the distance squared), is splatted at its sub-pixel image position with the lens blur;
+  the ray density does the rest: light at grazing incidence is dim, and the stripe's width and the speed
+  at which it sweeps each surface follow from the geometry;
 - then speckle (multiplicative, gamma-distributed) on the stripe, ambient light with vignetting, column
   fixed-pattern offsets and read noise; clipped to 8 bits.
 Not modelled: motion blur in the exposure, ambient images of the parts (the ambient is a smooth field),
-inter-reflections other than the specular one.
+inter-reflections other than the specular one, the mirror's own glint seen by the camera.
 """
 
 from __future__ import annotations
@@ -289,7 +289,8 @@ class Renderer:
         t_belt = -self.origins[:, None, 2] / self.dirs[None, :, 2]
         self.belt_hits = self.origins[:, None, :] + t_belt[..., None] * self.dirs[None]  # (K, N, 3)
         pixels = self.rig.project(self.belt_hits.reshape(-1, 3))
-        unit = np.repeat(self.sheet_weights, n)
+        up = np.tile([0.0, 0.0, 1.0], (len(pixels), 1))
+        unit = np.repeat(self.sheet_weights, n) * self.view_factor(self.belt_hits.reshape(-1, 3), up, self.rig.centre)
         idx, wts = self._entries(pixels, unit)
         self.belt_idx = idx.reshape(len(offsets), n, -1)
         self.belt_wts = wts.reshape(len(offsets), n, -1)
@@ -299,6 +300,14 @@ class Renderer:
         self.belt_image = (unit_image * (self.power * scene.belt_albedo)).astype(np.float32)
         self.centre_hits = self.belt_hits[len(offsets) // 2]
         self.margin = 3.0 * scene.sheet_sigma_mm / math.cos(math.radians(scene.sheet_deg)) + 1.0
+
+    def view_factor(self, points: np.ndarray, normals: np.ndarray, camera: np.ndarray) -> np.ndarray:
+        """Share of a lit spot's diffuse light that reaches the lens: cos(view angle) / distance^2 (Lambert),
+        relative to a belt spot straight under the camera."""
+        to_camera = camera - points
+        dist2 = np.einsum("ij,ij->i", to_camera, to_camera)
+        cos_view = np.einsum("ij,ij->i", normals, to_camera) / np.sqrt(dist2)
+        return np.clip(cos_view, 0.0, None) * (self.scene.camera_height_mm ** 2 / dist2)
 
     def trace(self, o: np.ndarray, d: np.ndarray):
         """First hit of rays (origins (N, 3), directions (N, 3)) in the part frame: t, surface (-1 belt, -2 none), normal."""
@@ -370,18 +379,19 @@ class Renderer:
         ok = surf > -2
         hit = o[ok] + t[ok, None] * d[ok]
         s_ok = surf[ok]
-        pts, power = [hit], [weight[ok] * albedo[s_ok]]
+        pts, power, normals = [hit], [weight[ok] * albedo[s_ok]], [normal[ok]]
         mirror = specular[s_ok] > 0
         if mirror.any():
             d_in, n_in = d[ok][mirror], normal[ok][mirror]
             refl = d_in - 2 * np.einsum("ij,ij->i", d_in, n_in)[:, None] * n_in
             start = hit[mirror] + 1e-6 * n_in
-            t2, surf2, _ = self.trace(start, refl)
+            t2, surf2, normal2 = self.trace(start, refl)
             ok2 = surf2 > -2
             pts.append(start[ok2] + t2[ok2, None] * refl[ok2])
             power.append(weight[ok][mirror][ok2] * specular[s_ok][mirror][ok2] * albedo[surf2[ok2]])
+            normals.append(normal2[ok2])
         pts = np.vstack(pts)
-        power = np.concatenate(power)
+        power = np.concatenate(power) * self.view_factor(pts, np.vstack(normals), self.rig.centre + shift)
         seen = self.visible(pts, self.rig.centre + shift)
         idx, wts = self._entries(self.rig.project(pts[seen] - shift), power[seen])
         # take out these rays' light on the empty belt, put in what they light now
