@@ -74,7 +74,8 @@ def test_a_part_is_ready_one_clear_profile_after_its_tail_and_before_the_diverte
         centre = START + part.y_mm * CPM
         assert at < centre + reject_offset            # ready before its centre reaches the diverter
         cuts = pipeline.cut(window.start, window.end)
-        assert len(cuts) == 1 and abs(cuts[0][0]["centre_count"] - centre) <= 4
+        # the window holds that part, whole (its centroid within 1.5 mm: the measuring is the laser's tests')
+        assert len(cuts) == 1 and abs(cuts[0][0]["centre_count"] - centre) <= 1.5 * CPM
         assert window.gate_in > 0                     # the gate's window was matched (the cross-check)
     assert windows.disagreements == {"laser_only": 0, "gate_only": 0}
 
