@@ -91,7 +91,7 @@ def main():
     load = os.getloadavg()[0]
     before, after, linked = hil_speed()
     print(f"machine: load average {load:.1f} on {os.cpu_count()} cores; plain baseline {calib:.1f} M pure-Python "
-          f"loop steps/s (a quiet desk machine: ~25-30)")
+          f"loop steps/s (measured now: higher is a faster or less loaded machine)")
     print(f"HIL speed, scripted host, 1 ms lock-step quantum: previous method (UART polled every serial tick) "
           f"{before[0]:.2f} sim-s/wall-s ({before[1]:.2f} per CPU-s); now (polled only while a host byte waits) "
           f"{after[0]:.2f} sim-s/wall-s ({after[1]:.2f} per CPU-s) [budget >= 1.0 on the issue's slow machine, "
