@@ -51,6 +51,12 @@ def test_store_file_and_its_wal_are_owner_only(tmp_path):
     finally:
         os.umask(old)
     assert modes["p.sqlite"] == 0o600 and modes.get("p.sqlite-wal", 0o600) == 0o600, modes
+    # a store file left world-readable by an older version is closed to others when opened
+    old_file = tmp_path / "old.sqlite"
+    sqlite3.connect(old_file).close()
+    old_file.chmod(0o644)
+    PartStore(old_file, "g1").close()
+    assert stat.S_IMODE(old_file.stat().st_mode) == 0o600
 
 
 def test_retention_deletes_old_delivered_parts_and_never_undelivered_ones(tmp_path):

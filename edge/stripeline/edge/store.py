@@ -103,6 +103,9 @@ class PartStore:
                 # the store holds the plant's production record: owner-only (SQLite gives its WAL and
                 # shared-memory files the database file's mode)
                 os.close(os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600))
+                for f in (self.path, Path(f"{self.path}-wal"), Path(f"{self.path}-shm")):
+                    if f.exists() and f.stat().st_mode & 0o077:
+                        f.chmod(0o600)          # a store made before this rule (0644): closed to others now
             self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
             # synchronous=FULL: a part acknowledged as stored survives a power cut, which is the point.
