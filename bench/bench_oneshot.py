@@ -102,13 +102,77 @@ def calibration(rig):
           f"focal lengths within {dev[foc].max() * 1000:.1f} um; worst {worst[0]:.1f} sigma ({worst[1]})")
 
 
+def procam_one_camera():
+    """One camera + projector with an OpenCV-style calibration: transition- and colour-coded patterns."""
+    from stripeline.edge.oneshot.procam import from_fields
+    from stripeline.edge.oneshot.single import SingleReconstructor, table_from_colours
+    from stripeline.edge.oneshot.transitions import transition_pattern
+    from stripeline.sim.procam_render import (Box, HandField, Plane as PPlane, ProcamScene, Sphere, default_rig,
+                                              flat, render as prender, score, visible_crossings)
+
+    rig = default_rig()
+    cal = from_fields(rig, "truth")
+    scenes = {
+        "plane": [PPlane((0, 0, 650), (0.1, -0.15, -1), (0.8, 0.8, 0.8))],
+        "sphere": [PPlane((0, 0, 720), (0, 0, -1), (0.8, 0.8, 0.8)), Sphere((0, 0, 600), 70, (0.8, 0.8, 0.78))],
+        "demo": [PPlane((0, 0, 720), (0.05, -0.1, -1), (0.8, 0.8, 0.8)), Sphere((-100, 40, 610), 60, (0.8, 0.8, 0.78)),
+                 Box((115, 60, 620), (80, 70, 60), (0.2, -0.5, 0.1), (0.75, 0.78, 0.8)),
+                 HandField(z0=660, centre=(10, -95), scale=0.7)],
+    }
+    six = [(255, 255, 255), (255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 0, 255), (255, 255, 0)]
+    tp = transition_pattern()
+    cp = debruijn_pattern(table_from_colours(six), n=3)
+    print(f"one camera + procam calibration, camera {rig['cam_size'][0]}x{rig['cam_size'][1]}, projector 1024x768, "
+          f"baseline {np.linalg.norm(rig['T']):.0f} mm, scene at 540-800 mm:")
+    for label, pat, feats, tol in (("transition-coded B(5,3)", tp, tp.edges - 0.5, 2.0),
+                                   ("colour De Bruijn B(6,3)", cp, cp.centres - 0.5, 4.0)):
+        rec = SingleReconstructor(cal, pat)
+        for name, objs in scenes.items():
+            cap = prender(rig, ProcamScene(objs), pat.to_image())
+            times = []
+            for _ in range(5):
+                c0 = time.process_time()
+                cloud = rec.run(cap.image)
+                times.append(time.process_time() - c0)
+            col = (pat.edges if hasattr(pat, "edges") else pat.centres)[cloud.feature] - 0.5
+            sc = score(cap, cloud.pixel, col, cloud.points, tol_px=tol)
+            vis = visible_crossings(cap, feats)
+            c0 = time.process_time()
+            for _ in range(5):
+                cv2.GaussianBlur(cap.image, (5, 5), 0)
+            base = (time.process_time() - c0) / 5
+            print(f"  {label:24s} {name:6s}: decoded right {sc['right_mask'].sum()}/{vis} visible "
+                  f"({100 * sc['right_mask'].sum() / max(vis, 1):.1f} %), wrong {sc['wrong']}; point RMS "
+                  f"{sc['rms_mm']:.3f} mm (p99 {sc['p99_mm']:.2f}); CPU {1000 * np.median(times):.0f} ms/frame "
+                  f"(best {1000 * min(times):.0f}; baseline 5x5 blur of the frame {1000 * base:.1f} ms)")
+    # Dark and coloured surfaces, ambient 0.12, camera gamma 2.2, projector gamma 2.6.
+    objs = scenes["demo"][:3]
+    for ob, alb in zip(objs, ((0.22, 0.2, 0.2), (0.9, 0.3, 0.25), (0.15, 0.35, 0.8))):
+        ob.albedo = alb
+    sc_ = ProcamScene(objs, ambient=(0.12, 0.12, 0.12), camera_gamma=2.2, projector_gamma=2.6, seed=5)
+    cap = prender(rig, sc_, tp.to_image())
+    white = prender(rig, sc_, flat(rig, 255), with_truth=False, supersample=1).image
+    off = prender(rig, sc_, flat(rig, 0), with_truth=False, supersample=1).image
+    vis = visible_crossings(cap, tp.edges - 0.5)
+    rec = SingleReconstructor(cal, tp, camera_gamma=2.2)
+    for how, args in (("white+off frames", (white, off)), ("local normalisation", ())):
+        cloud = rec.run(cap.image, *args)
+        sc = score(cap, cloud.pixel, tp.edges[cloud.feature] - 0.5, cloud.points)
+        print(f"  transitions, dark/coloured + ambient + gammas, {how:19s}: decoded right "
+              f"{100 * sc['right_mask'].sum() / vis:.1f} %, wrong {sc['wrong']}, RMS {sc['rms_mm']:.3f} mm")
+
+
 def main():
+    if os.environ.get("ONESHOT_BENCH_ONLY") == "procam":
+        procam_one_camera()
+        return
     rig = nominal_rig()
     table = colour_table(rig)
     speed_and_accuracy(rig, "paper pattern (66 stripes, 6 colours)", paper_pattern(table))
     db = debruijn_pattern(table, n=3)
     c1, _, scene = speed_and_accuracy(rig, f"De Bruijn B(6,3) pattern ({len(db)} stripes)", db)
     one_camera(rig, db, c1, scene)
+    procam_one_camera()
     if os.environ.get("ONESHOT_BENCH_CALIB", "1") != "0":
         calibration(rig)
 

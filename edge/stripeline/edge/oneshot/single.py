@@ -185,20 +185,37 @@ def decode_edges(edges: Edges, pattern: TransitionPattern, shape, *, min_rows: i
     accept &= codes[best] == seg_code
     e_ok = in_seg & accept[np.maximum(seg, 0)]
     idx[e_ok] = best[seg[e_ok]]
-    # A chain must fit its row neighbours: most of its edges have a decoded neighbour one edge away on
-    # the right side.  A false edge (a silhouette, a shadow's border) whose symbol happened to win a vote
-    # has neighbours of other surfaces, far off in the pattern.
-    nb_l = np.concatenate([[False], link]) & (np.concatenate([[-9], idx[:-1]]) == idx - 1)
-    nb_r = np.concatenate([link, [False]]) & (np.concatenate([idx[1:], [-9]]) == idx + 1)
-    fits = e_ok & (nb_l | nb_r)
-    fit_share = np.bincount(seg[e_ok], weights=fits[e_ok], minlength=S) / np.maximum(
-        np.bincount(seg[e_ok], minlength=S), 1)
-    e_ok &= fit_share[np.maximum(seg, 0)] >= 0.5
+    e_ok &= fits_neighbours(idx, seg, link, S)
     idx[:] = -1
     idx[e_ok] = best[seg[e_ok]]
     edges.index = idx
     edges.confidence = np.where(e_ok, share[np.maximum(seg, 0)] * edges.conf, 0.0)
     return edges
+
+
+def fits_neighbours(idx: np.ndarray, seg: np.ndarray, link: np.ndarray, S: int, min_share: float = 0.5) -> np.ndarray:
+    """Per feature (in row order): whether its chain fits its row neighbours.
+
+    Most of a chain's features must have a decoded neighbour in the row one pattern position away on
+    the right side.  A false feature (a silhouette, a shadow's border, a misread colour) that happened
+    to win its chain's vote has neighbours of other surfaces or positions, far off in the pattern.
+    `link[i]` says features i and i+1 are neighbours (same row, regular spacing).
+    """
+    ok = idx >= 0
+    nb_l = np.concatenate([[False], link]) & (np.concatenate([[-9], idx[:-1]]) == idx - 1)
+    nb_r = np.concatenate([link, [False]]) & (np.concatenate([idx[1:], [-9]]) == idx + 1)
+    fits = ok & (nb_l | nb_r)
+    s = np.where(ok, seg, 0)
+    share = np.bincount(s[ok], weights=fits[ok], minlength=S) / np.maximum(np.bincount(s[ok], minlength=S), 1)
+    return ok & (share[s] >= min_share)
+
+
+def row_links(row: np.ndarray, x: np.ndarray, max_gap_factor: float = 1.8) -> np.ndarray:
+    """link[i]: features i and i+1 (row-major order) are neighbours: same row, no wider than usual apart."""
+    gaps = np.diff(x)
+    same = np.diff(row) == 0
+    typical = np.median(gaps[same]) if same.any() else 1.0
+    return same & (gaps > 0) & (gaps < max_gap_factor * typical)
 
 
 # ---- triangulation: camera rays met with projector column surfaces -----------------------------------------------
@@ -363,6 +380,9 @@ class SingleReconstructor:
         accept = (best >= 0) & (share >= 0.6) & (votes >= 3)
         run_ok = (st.segment >= 0)
         run_ok[run_ok] = accept[st.segment[run_ok]]
+        # As for edges: a decoded stripe must fit the stripes beside it in its rows.
+        run_idx = np.where(run_ok, best[np.maximum(st.segment, 0)], -1)
+        run_ok &= fits_neighbours(run_idx, st.segment, row_links(st.row, st.x), len(st.seg_len))
         seg = st.segment[run_ok]
         j = best[seg]
         xy = np.column_stack([st.x[run_ok] - 0.5, st.row[run_ok].astype(float)])  # decode's pixels span [i, i+1)
