@@ -1,9 +1,7 @@
 """Issue 12's link items on the emulated MCU (real firmware in s51): a killed MCU is a fault and stops the
 station taking parts, a paused one clears again, and a restarted daemon learns what it missed."""
 
-import os
 import re
-import signal
 import sys
 import time
 from pathlib import Path
@@ -57,11 +55,7 @@ def config(url, **kw):
                          store=Path("/nonexistent"), token="t" * 32, **kw)
 
 
-def s51_pid(st):
-    return st._s51.proc.pid                   # (the emulator's s51 process: what `kill -9` would hit)
-
-
-def test_a_killed_mcu_is_a_fault_and_the_station_takes_no_parts():
+def test_a_killed_mcu_is_a_fault_the_station_takes_no_parts_and_it_clears_when_the_mcu_returns():
     with EmulatedMcu(Scenario(seed=31)) as st:
         ad = McuAdapter.open(st.url, config(st.url, duty=255))
         try:
@@ -70,34 +64,16 @@ def test_a_killed_mcu_is_a_fault_and_the_station_takes_no_parts():
             st.wait_until(1.0)
             info = ad.info()
             assert info["taking_parts"] and info["motor_on"] and not info["silent"]
-            os.kill(s51_pid(st), signal.SIGKILL)
+            st.kill_mcu()                              # kill -9 of s51
             assert wait_for(lambda: not ad.info()["taking_parts"], 5.0)
             info = ad.info()
             assert info["silent"] and info["motor_on"] is None and info["quiet_s"] >= 1.0
             assert SILENT_FAULT in list(d.faults)
-        finally:
-            ad.link._commands._timeout = 0.05    # (closing: its motor-off goes unanswered)
-            ad.close()
-
-
-def test_a_paused_mcu_is_a_fault_while_silent_and_cleared_when_it_answers_again():
-    with EmulatedMcu(Scenario(seed=32)) as st:
-        ad = McuAdapter.open(st.url, config(st.url, duty=255))
-        try:
-            d = Daemon()
-            ad.attach(d)
-            st.wait_until(0.8)
-            os.kill(s51_pid(st), signal.SIGSTOP)   # frozen: nothing on the line
-            try:
-                assert wait_for(lambda: ad.info()["silent"], 5.0)
-                assert SILENT_FAULT in list(d.faults) and not ad.taking_parts
-            finally:
-                os.kill(s51_pid(st), signal.SIGCONT)
-            assert wait_for(lambda: not ad.info()["silent"], 5.0)
-            assert ad.taking_parts and SILENT_FAULT not in list(d.faults)
-            assert d.faults.raised >= 1 and d.faults.cleared == 1
-            t = st.t
-            st.wait_until(t + 0.5)                 # and it runs on
+            st.revive_mcu()                            # powered on again: a fresh MCU
+            assert wait_for(lambda: ad.info()["taking_parts"], 5.0)
+            assert SILENT_FAULT not in list(d.faults) and d.faults.cleared == 1
+            assert any("MCU reset detected" in f for f in d.faults)
+            assert wait_for(lambda: (ad.link.last_status or info).motor_on, 5.0)   # the belt runs again
         finally:
             ad.close()
 

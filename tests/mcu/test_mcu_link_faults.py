@@ -310,3 +310,25 @@ def test_restore_after_a_reset_checks_the_banner_again():
         sent = len(port.asked)
         time.sleep(0.3)                         # no heartbeat goes to it any more
         assert not [c for c, _ in port.asked[sent:] if c == P.CMD_HEARTBEAT]
+
+
+def test_a_restarted_mcus_boot_event_before_its_status_makes_no_phantom_losses():
+    port = Mcu(event_head=1)
+    got = []
+    with scripted(port, on_event=got.append) as link:
+        for s in range(1, 245):                  # the old life got to seq 244: a BOOT seq 0 is 12 "ahead"
+            port.event(s, P.EVK_GATE | (P.EVK_BLOCKED if s % 2 else 0), 100 * s)
+            port.event_head = s + 1
+            if s % 8 == 0:
+                link.status()
+        link.status()
+        assert wait_for(lambda: len([e for e in got if isinstance(e, GateEdge)]) == 244, 5.0)
+        port.held.clear()                        # power-on: the new MCU holds only its BOOT event
+        port.event(0, P.EVK_BOOT, 0)             # its BOOT, before any status of the new life
+        time.sleep(0.2)
+        port.uptime, port.event_head = 30, 1
+        link.status()
+        assert wait_for(lambda: any(isinstance(e, McuReset) for e in got))
+        port.event(1, P.EVK_GATE | P.EVK_BLOCKED, 5)
+        assert wait_for(lambda: len([e for e in got if isinstance(e, GateEdge)]) == 245)
+    assert not [e for e in got if isinstance(e, LostEvent)], [e for e in got if isinstance(e, LostEvent)]

@@ -8,7 +8,7 @@ delivered. The firmware is the `make -C mcu wrap` build, whose encoder count and
 their u32 wraps, so every MCU life crosses both. Over the run, at fixed fractions of it:
 
   line noise      1 % of the UART bytes corrupted, each way, for a tenth of the run
-  mcu silent      s51 stopped (SIGSTOP) for 2.5 s, then power-cycled (a fresh s51) as it resumes
+  mcu silent      s51 killed (SIGKILL) for 2.5 s, then a fresh one powered on
   subscriber      the subscriber's callback stalls for 5 s (Zenoh back-pressure reaches the publisher)
   daemon restart  the daemon cut off (heartbeat and link closed without stopping the belt, as a kill would
                   leave it), then a new one started on the same store and MCU
@@ -22,9 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import shutil
-import signal
 import socket
 import sys
 import tempfile
@@ -125,6 +123,7 @@ class Soak:
         self.not_injected: list[dict] = []
         self.rss: list[tuple[float, float]] = []
         self.rss_s51: list[float] = []
+        self.drive_log_trimmed = 0
         self._lock = threading.Lock()
 
     # ---- the station ----
@@ -179,13 +178,10 @@ class Soak:
             self.mcu.scenario.line_noise = 0.0
             extra = {"corrupted": dict(self.mcu.corrupted)}
         elif name == "mcu_silent":
-            pid = self.mcu._s51.proc.pid
-            os.kill(pid, signal.SIGSTOP)
+            self.mcu.kill_mcu()                  # s51 SIGKILLed; the plant coasts, the UART is dead
             self._sleep(span)
-            self.mcu.inject_reset()              # the next quantum boots a fresh s51 (the old one is ended)
-            os.kill(pid, signal.SIGCONT)
-            extra = {"s51_pid": pid, "note": "SIGSTOP then power-cycle: kill -9 would end hil.py's lock-step "
-                                             "(no revive hook in sim/hil.py yet)"}
+            self.mcu.revive_mcu()                # a fresh s51 (power-on)
+            extra = {"note": "s51 killed (SIGKILL) and a fresh one booted"}
         elif name == "subscriber_stall":
             self.subscriber.stall_until = time.monotonic() + span
             self._sleep(span)
@@ -216,6 +212,12 @@ class Soak:
             time.sleep(min(0.25, max(0.0, end - time.monotonic())))
 
     def _sample(self) -> None:
+        # the emulator logs the motor drive of every quantum (sim/hil.py, for its tests): ~1 M entries per 10
+        # simulated minutes, which is the test rig's memory, not the station's. Kept short here, and counted.
+        log = self.mcu.drive_log
+        if len(log) > 20_000:
+            self.drive_log_trimmed += len(log) - 10_000
+            del log[:-10_000]
         now = time.monotonic()
         if not self.rss or now - self.t0 - self.rss[-1][0] >= RSS_EVERY_S:
             self.rss.append((now - self.t0, _rss_mib()))
@@ -289,7 +291,7 @@ class Soak:
             "rss_slope_mib_per_h": round(_slope(steady), 1),
             "rss_mib_trace": [[round(t), round(v, 1)] for t, v in self.rss[::max(1, len(self.rss) // 12)]],
             "peak_rss_s51_mib": round(max(self.rss_s51, default=0.0), 1),
-            "store_bytes": size,
+            "store_bytes": size, "emulator_drive_log_trimmed": self.drive_log_trimmed,
             "injected": self.injected, "not_injected": self.not_injected,
             "lives": self.lives,
         }

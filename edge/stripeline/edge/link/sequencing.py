@@ -200,6 +200,10 @@ class EventStream:
 
     def event(self, msg: P.Event) -> None:
         with self._lock:
+            if msg.is_boot and self._events.expected != 0:
+                # a restarted MCU's first event, ahead of the status that shows the reset: taken as the old
+                # life's seq 0 it would make a phantom gap (the old life's last seqs "lost"); it carries nothing
+                return
             if msg.seq in self._history_wanted:
                 item = self._convert(msg)
                 if item is not None:
