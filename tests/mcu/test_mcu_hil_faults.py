@@ -72,7 +72,7 @@ def test_a_killed_mcu_is_a_fault_the_station_takes_no_parts_and_it_clears_when_t
             st.revive_mcu()                            # powered on again: a fresh MCU
             assert wait_for(lambda: ad.info()["taking_parts"], 5.0)
             assert SILENT_FAULT not in list(d.faults) and d.faults.cleared == 1
-            assert any("MCU reset detected" in f for f in d.faults)
+            assert wait_for(lambda: any("MCU reset detected" in f for f in d.faults), 5.0)   # its first status
             assert wait_for(lambda: (ad.link.last_status or info).motor_on, 5.0)   # the belt runs again
         finally:
             ad.close()
