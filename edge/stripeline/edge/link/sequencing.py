@@ -268,11 +268,11 @@ class EventStream:
         return self._events if kind == "event" else self._triggers
 
     def _after_push(self, kind, seq, ready, missing, skipped, refused) -> None:
+        # (stable texts: a repeat is counted on the listed fault, never a new entry per frame)
         if refused:
             self.refused += 1
-            self._sink(LinkFault("stale", f"an MCU {kind} frame with seq {seq} was refused: too far from the "
-                                          f"stream's position (a stale replay or a corrupted frame); "
-                                          f"{self.refused} refused so far"))
+            self._sink(LinkFault("stale", f"MCU {kind} frames refused: too far from the stream's position (stale "
+                                          f"replays or corrupted frames); counted in the link's 'refused'"))
             self._repairs.put(Repair("check"))          # a status tells where the stream really is
         if skipped:
             self.lost += len(skipped)
@@ -280,9 +280,9 @@ class EventStream:
                 for s in skipped:
                     self._sink(LostEvent(kind, s))
             else:
-                self._sink(LinkFault("repairs", f"{len(skipped)} trigger reports (k {skipped[0]}..{skipped[-1]}) "
-                                                f"are beyond the MCU's reach ({TRIGGER_REACH} back) and lost: "
-                                                f"frames of those pulses cannot be paired"))
+                self._sink(LinkFault("repairs", f"trigger reports beyond the MCU's reach ({TRIGGER_REACH} back) were "
+                                                f"lost: frames of those pulses cannot be paired; counted in the "
+                                                f"link's 'lost'"))
         for s in missing:
             self._repairs.put(Repair(kind, s))
         self._deliver(kind, ready)
