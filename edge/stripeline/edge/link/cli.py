@@ -11,7 +11,7 @@ from stripeline.proto.cli import command_group
 from stripeline.proto.uart.constants import TRIGGER_MAX
 
 from .driver import McuLink
-from .events import FaultEvent, GateEdge, McuReset, TriggerPulse
+from .events import FaultEvent, GateEdge, LinkFault, McuReset, TriggerPulse
 
 
 def mcu_actions(subparsers):
@@ -97,6 +97,8 @@ def run(args) -> int:
                     print(f"FAULT {ev.code} ({ev.name}) at count {ev.count}")
                 elif isinstance(ev, McuReset):
                     print("MCU reset detected; settings restored")
+                elif isinstance(ev, LinkFault):
+                    print(f"LINK {ev.key}{'' if ev.active else ' cleared'}: {ev.text}")
                 else:
                     print(ev)
     return 0
