@@ -19,18 +19,11 @@ from harnesses import HARNESSES  # noqa: E402
 SECONDS = 2.0
 
 
-# Findings in code this task does not own, reported to its owner (issue 12, items 11-12: the recording loader).
-KNOWN = {"recording": ("UnicodeDecodeError", "MemoryError", "OverflowError")}
-
-
 @pytest.mark.parametrize("name", sorted(HARNESSES))
 def test_python_harness_finds_nothing(name):
     result = run.run_python(name, SECONDS, min_runs=10)
     assert result["runs"] >= 10
-    detail = result.get("detail", "")
-    if result["crashes"] and detail.startswith(KNOWN.get(name, ())):
-        pytest.xfail(f"known, not yet fixed by its owner: {detail[:200]}")
-    assert result["crashes"] == 0, (detail, result.get("example"))
+    assert result["crashes"] == 0, (result.get("detail"), result.get("example"))
 
 
 @pytest.mark.parametrize("name", sorted(run.C_HARNESSES))
