@@ -55,14 +55,12 @@ def test_cli_refuses_a_bad_number_naming_the_option(argv, option, words, capsys)
 
 
 # Options in files outside this task's reach that still parse a bare float/int (their owners' to change:
-# host/cli.py, sim/demo.py and sim/soak.py; the oneshot options are new and their author's to range).
+# host/cli.py, sim/demo.py and sim/soak.py).
 NOT_YET = {
     ("host/stripeline/host/cli.py", "--port"), ("host/stripeline/host/cli.py", "--duration"),
     ("sim/stripeline/sim/demo.py", "--duration"), ("sim/stripeline/sim/demo.py", "--port"),
     ("sim/stripeline/sim/demo.py", "--seed"), ("sim/stripeline/sim/demo.py", "--speed"),
     ("sim/stripeline/sim/soak.py", "--duration"), ("sim/stripeline/sim/soak.py", "--seed"),
-    ("edge/stripeline/edge/oneshot/cli.py", "--camera-gamma"), ("edge/stripeline/edge/oneshot/cli.py", "--depth-range"),
-    ("edge/stripeline/edge/oneshot/cli.py", "--min-confidence"),
 }
 BARE = re.compile(r"add_argument\(\s*\"([\w-]+)\"[^)]*?type=(?:float|int)\b", re.S)
 

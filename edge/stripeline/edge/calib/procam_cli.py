@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from stripeline.proto.argtypes import finite_float
+
 from ..errors import CalibrationError
 from .board import SPEC_HELP, Board
 
@@ -23,7 +25,7 @@ def add_parser(steps) -> None:
     p.add_argument("--out", required=True, metavar="FILE", help="procam calibration to write (.yml, .yaml, .xml, .json)")
     p.add_argument("--projector-k2", action="store_true",
                    help="fit the projector's k2 and tangential terms too (only with boards spread over its image)")
-    p.add_argument("--max-view-rms", type=float, default=1.0, metavar="PX",
+    p.add_argument("--max-view-rms", type=finite_float(0, 100, "px", lo_open=True), default=1.0, metavar="PX",
                    help="drop views whose camera reprojection RMS exceeds this and 3x the median (default 1 px)")
     p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
     p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")

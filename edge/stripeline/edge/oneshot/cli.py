@@ -312,10 +312,10 @@ def _single_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="binary PLY to write (camera frame, mm)")
     p.add_argument("--white", help="the scene under full white from the projector (per-pixel albedo)")
     p.add_argument("--off", help="the scene with the projector dark (ambient), with --white")
-    p.add_argument("--camera-gamma", type=float, default=1.0, help="camera encodes linear ** (1/gamma) (default 1)")
-    p.add_argument("--depth-range", type=float, nargs=2, default=(50.0, 5000.0), metavar=("ZMIN", "ZMAX"),
+    p.add_argument("--camera-gamma", type=finite_float(0.1, 10), default=1.0, help="camera encodes linear ** (1/gamma) (default 1)")
+    p.add_argument("--depth-range", type=finite_float(0, 1e5, "mm"), nargs=2, default=(50.0, 5000.0), metavar=("ZMIN", "ZMAX"),
                    help="keep points with camera depth in this range, mm")
-    p.add_argument("--min-confidence", type=float, default=0.0, help="drop decoded features below this confidence (0..1)")
+    p.add_argument("--min-confidence", type=finite_float(0, 1), default=0.0, help="drop decoded features below this confidence (0..1)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_single)
     return p
