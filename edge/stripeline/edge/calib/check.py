@@ -90,7 +90,9 @@ def check_calibration(calib: Calibration) -> list[dict]:
     if motion is not None:
         mm = float(np.linalg.norm(motion))
         along_axis = math.degrees(math.acos(min(1.0, abs(motion[2]) / mm)))
-        out.append(_item("ok", "motion_per_count", f"{mm * 1000:.3f} um per count"))
+        footprint = calib.pixel_footprint_mm()
+        per_pixel = f", {footprint / mm:.3g} counts per {footprint:.3g} mm pixel on the belt" if footprint else ""
+        out.append(_item("ok", "motion_per_count", f"{mm * 1000:.3f} um per count{per_pixel}"))
         if along_axis < 30:
             out.append(_item("error", "motion_per_count", f"the motion is within {along_axis:.0f} deg of the optical "
                                                           f"axis: the belt would carry parts towards the camera"))
