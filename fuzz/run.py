@@ -73,7 +73,10 @@ def run_python(name: str, seconds: float, *, min_runs: int = 1) -> dict:
     import warnings
 
     from hypothesis import HealthCheck, Phase, given, settings
+    from hypothesis.configuration import set_hypothesis_home_dir
     from hypothesis.errors import HypothesisWarning
+
+    set_hypothesis_home_dir(str(BUILD / "hypothesis"))   # its caches in build/, not the checkout's root
 
     warnings.filterwarnings("ignore", category=HypothesisWarning)   # long reprs of big examples
 
