@@ -40,13 +40,13 @@ def calibration_loop() -> float:
     return n / (time.perf_counter() - t0) / 1e6
 
 
-def scripted_speed(seconds: float, poll_uart: str) -> tuple[float, float, str]:
+def scripted_speed(seconds: float, poll_uart: str, quantum_s: float) -> tuple[float, float, str]:
     """A scripted host (no edge attached, deterministic): (sim-s per wall-s, sim-s per CPU-s of s51 + this
     process, trace hash). CPU-s is load-independent: on a shared machine wall figures swing with the others."""
     script = [(0.01, P.encode_command(P.CMD_SET_TRIGGER, 1, 20)), (0.02, P.encode_command(P.CMD_MOTOR, 2, True, 255))]
     script += [(0.05 + 0.1 * i, P.encode_command(P.CMD_HEARTBEAT, 0)) for i in range(int(seconds * 10))]
     sc = Scenario(parts=[Part(30.0, 60.0, i) for i in range(4)], start_mm=10.0)
-    with EmulatedMcu(sc, host_script=script, duration_s=seconds, poll_uart=poll_uart) as st:
+    with EmulatedMcu(sc, host_script=script, duration_s=seconds, poll_uart=poll_uart, quantum_s=quantum_s) as st:
         t0, c0 = time.monotonic(), time.process_time()
         st.wait_until(seconds)
         wall = time.monotonic() - t0
@@ -56,9 +56,11 @@ def scripted_speed(seconds: float, poll_uart: str) -> tuple[float, float, str]:
 
 def hil_speed(seconds=4.0):
     """The previous method (UART input polled every serial tick) and the new one (polled only while a host
-    byte waits) in the same run, then the new one with McuLink heartbeating and the belt moving."""
-    before = scripted_speed(seconds, "always")
-    after = scripted_speed(seconds, "waiting")
+    byte waits), both at the default 1 ms quantum, and the new one at 2 ms, in the same run; then the new one
+    with McuLink heartbeating and the belt moving."""
+    before = scripted_speed(seconds, "always", 0.001)
+    same_quantum = scripted_speed(seconds, "waiting", EmulatedMcu.QUANTUM_S)
+    after = scripted_speed(seconds, "waiting", 0.002)
     sc = Scenario(parts=[Part(30.0, 60.0, i) for i in range(4)], start_mm=10.0)
     with EmulatedMcu(sc) as st, McuLink(st.url) as link:
         link.set_trigger(20)
@@ -66,7 +68,7 @@ def hil_speed(seconds=4.0):
         t0, s0 = time.monotonic(), st.t
         st.wait_until(s0 + seconds)
         linked = (st.t - s0) / (time.monotonic() - t0)
-    return before, after, linked
+    return before, same_quantum, after, linked
 
 
 def encoder_rate(rate_hz):
@@ -89,13 +91,15 @@ def main():
     print("firmware:", firmware_sizes())
     calib = calibration_loop()
     load = os.getloadavg()[0]
-    before, after, linked = hil_speed()
+    before, same_quantum, after, linked = hil_speed()
     print(f"machine: load average {load:.1f} on {os.cpu_count()} cores; plain baseline {calib:.1f} M pure-Python "
           f"loop steps/s (measured now: higher is a faster or less loaded machine)")
-    print(f"HIL speed, scripted host, 1 ms lock-step quantum: previous method (UART polled every serial tick) "
-          f"{before[0]:.2f} sim-s/wall-s ({before[1]:.2f} per CPU-s); now (polled only while a host byte waits) "
-          f"{after[0]:.2f} sim-s/wall-s ({after[1]:.2f} per CPU-s) [budget >= 1.0 on the issue's slow machine, "
-          f">= 4 here]; encoder counts equal: {before[2].split()[-1] == after[2].split()[-1]}")
+    print(f"HIL speed, scripted host, {EmulatedMcu.QUANTUM_S * 1e3:.0f} ms quantum: previous method (UART polled "
+          f"every serial tick) {before[0]:.2f} sim-s/wall-s ({before[1]:.2f} per CPU-s); now (polled only while a "
+          f"host byte waits) {same_quantum[0]:.2f} sim-s/wall-s ({same_quantum[1]:.2f} per CPU-s) [budget >= 1.0 "
+          f"on the issue's slow machine, >= 4 here; per CPU-s is what two free cores give]; encoder count "
+          f"{same_quantum[2].split()[-1]}, previous {before[2].split()[-1]}; at a 2 ms quantum (not the default) "
+          f"{after[0]:.2f} ({after[1]:.2f} per CPU-s)")
     print(f"HIL speed with McuLink attached (heartbeats, status): {linked:.2f} sim-s/wall-s")
     best = 0
     for rate in (10_000, 50_000, 100_000, 150_000):

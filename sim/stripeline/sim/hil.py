@@ -169,7 +169,11 @@ class EmulatedMcu:
     as fast as s51 allows.
     """
 
-    def __init__(self, scenario: Scenario | None = None, *, firmware=None, quantum_s: float = 0.001,
+    # plant time per lock-step round trip: 2 ms halves the context switches but measured within the noise of
+    # this shared machine (bench_hil prints both), and the host would see the MCU's bytes up to 2 ms later
+    QUANTUM_S = 0.001
+
+    def __init__(self, scenario: Scenario | None = None, *, firmware=None, quantum_s: float = QUANTUM_S,
                  realtime: bool = False, on_trigger=None, workdir=None, host_script=None,
                  duration_s: float | None = None, poll_uart: str = "waiting"):
         if shutil.which("s51") is None:
