@@ -207,7 +207,11 @@ def fits_neighbours(idx: np.ndarray, seg: np.ndarray, link: np.ndarray, S: int, 
     fits = ok & (nb_l | nb_r)
     s = np.where(ok, seg, 0)
     share = np.bincount(s[ok], weights=fits[ok], minlength=S) / np.maximum(np.bincount(s[ok], minlength=S), 1)
-    return ok & (share[s] >= min_share)
+    # And each feature on its own: one whose decoded neighbours all disagree is where a chain ran on into
+    # another stripe (two of one colour or symbol meeting); with no decoded neighbour it cannot be judged.
+    has_l = np.concatenate([[False], link]) & (np.concatenate([[-9], idx[:-1]]) >= 0)
+    has_r = np.concatenate([link, [False]]) & (np.concatenate([idx[1:], [-9]]) >= 0)
+    return ok & (share[s] >= min_share) & (fits | ~(has_l | has_r))
 
 
 def row_links(row: np.ndarray, x: np.ndarray, max_gap_factor: float = 1.8) -> np.ndarray:
@@ -235,9 +239,23 @@ class ColumnPlanes:
         return np.column_stack([und, np.ones(len(und))])  # z = 1: t is the depth
 
     def project(self, pts: np.ndarray) -> np.ndarray:
+        """Projector pixels of camera-frame points: OpenCV's model (radial k1..k6, tangential p1, p2) in numpy,
+        several times faster than cv2.projectPoints for many points; 12 or 14 terms go to OpenCV."""
         p = self.cal.projector
-        uv, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), self.rvec, self.cal.T, p.K, p.dist)
-        return uv.reshape(-1, 2)
+        if len(p.dist) > 8:
+            uv, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), self.rvec, self.cal.T, p.K, p.dist)
+            return uv.reshape(-1, 2)
+        k = np.zeros(8)
+        k[:len(p.dist)] = p.dist
+        k1, k2, p1, p2, k3, k4, k5, k6 = k
+        q = pts @ self.cal.R.T + self.cal.T
+        x, y = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+        r2 = x * x + y * y
+        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        K = p.K
+        return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
 
     def _proj_rays(self, uv):
         p = self.cal.projector
