@@ -119,7 +119,7 @@ def describe(scene, row: dict) -> str:
     shape = (f"r={spec['radius_mm']:.1f}" if t["kind"] in ("cylinder", "dome", "cap")
              else f"{spec['width_mm']:.1f}x{spec['length_mm']:.1f}@{spec['angle_deg']:.0f}deg")
     top = (f"tilt {spec['tilt_deg']:.1f}deg az {spec['azimuth_deg']:.0f}deg" if t["planar_top"]
-           else f"cap {spec['cap_mm']:.1f}")
+           else f"+ spherical cap {spec['cap_mm']:.1f}" if t["kind"] == "dome" else "sphere cap")
     return (f"seed {scene.seed} part {row['id']} {t['kind']} {shape} h={spec['height_mm']:.1f} {top} "
             f"albedo {spec['albedo']:.2f}{' specular' if spec['specular'] else ''}; belt {scene.speed_mm_s:.0f} mm/s "
             f"+-{scene.wobble * 100:.0f}%, {scene.fps:.0f} fps, noise {scene.noise_dn:.1f} DN, ambient {scene.ambient_dn:.0f} DN")
