@@ -15,6 +15,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from stripeline.edge.learn import DEFAULT_MODEL
+from stripeline.edge.learn import contract
 from stripeline.edge.learn.contract import FEATURE_NAMES
 from stripeline.edge.learn.model_check import check_model_bytes
 from stripeline.edge.learn.onnx_classifier import ModelError, OnnxClassifier
@@ -28,8 +29,11 @@ def shipped() -> onnx.ModelProto:
 
 
 def save(tmp_path, proto: onnx.ModelProto, name="m.onnx", meta=None):
+    """The model with the shipped metadata, its format and features those of the contract as it stands (so a
+    contract change does not hide what each case checks behind a format refusal)."""
     del proto.metadata_props[:]
-    helper.set_model_props(proto, META | (meta or {}))
+    current = {"stripeline.format": contract.FORMAT, "features": json.dumps(list(FEATURE_NAMES))}
+    helper.set_model_props(proto, META | current | (meta or {}))
     path = tmp_path / name
     path.write_bytes(proto.SerializeToString())
     return path
@@ -142,6 +146,7 @@ def test_shapes_other_than_the_contract_are_refused(tmp_path):
     with pytest.raises(ModelError, match="graph input"):
         OnnxClassifier(save(tmp_path, proto))
     proto = shipped()
+    proto.graph.input[0].type.tensor_type.shape.dim[1].dim_value = F   # the contract's input, as it stands
     proto.graph.output[2].type.tensor_type.shape.dim[1].dim_value = 3000
     with pytest.raises(ModelError, match="graph outputs"):
         OnnxClassifier(save(tmp_path, proto))
