@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+SPLIT_FRACTION = 0.5  # the middle of the interval the rim is known to lie in
+
 
 def chord_joins(dy, dz, view_y, view_z, *, sheet_s: float, min_incidence_deg: float, noise_z: float,
                 faces: bool = True) -> np.ndarray:
@@ -72,7 +74,7 @@ def step_split(y_a, z_a, y_b, z_b, *, sheet_s: float, slope_high=0.0, frames_apa
     flat = sweep + sheet_s * z_hi
     limit = np.where(np.isfinite(limit) & (den > 0.05), limit, flat)
     limit = np.clip(limit, y_a, y_b)
-    return 0.5 * (y_hi + limit)
+    return y_hi + SPLIT_FRACTION * (limit - y_hi)
 
 
 def interpolate_line(q, key, group, q_group, values, joined, split, *, reach: float, slope_left=None, slope_right=None):

@@ -121,6 +121,33 @@ def _under_envelope(group, key, z, joins, reach: float, max_shift: int = 12):
     return ~lower
 
 
+def _not_seen_through(group, key, z, sight, reach: float, above: float, max_shift: int = 8):
+    """Mask of samples kept: a sample on the camera's line of sight to a lower sample of its column is air.
+
+    sight: each sample's place along its column once moved down the camera's line of sight to the belt
+    (y - dy/dz_view * z): samples on one line of sight share it. If the camera saw a lower surface through
+    a point (in any frame), nothing stood there: that point is a reflection's or noise's, not a surface's.
+    """
+    n = len(z)
+    order = np.lexsort((sight, group))
+    gs, ss, zs, ks = group[order], sight[order], z[order], key[order]
+    through = np.zeros(n, dtype=bool)
+    for shift in range(1, max_shift + 1):
+        if shift >= n:
+            break
+        same = (gs[shift:] == gs[:-shift]) & (ss[shift:] - ss[:-shift] <= reach)
+        if not same.any():
+            break
+        # points straight above one another are a wall the camera sees grazingly, not a line of sight
+        same &= np.abs(ks[shift:] - ks[:-shift]) >= 0.5 * reach
+        dz = zs[shift:] - zs[:-shift]
+        through[:-shift] |= same & (dz < -above)  # the earlier one stands above a seen lower one
+        through[shift:] |= same & (dz > above)
+    keep = np.ones(n, dtype=bool)
+    keep[order[through]] = False
+    return keep
+
+
 class ScanBuilder:
     """Incremental reconstruction: add frames with their encoder counts, ask for height maps and parts.
 
@@ -196,6 +223,11 @@ class ScanBuilder:
         travel = (y - self.sheet_s * z) - self._sheet_y0(x)  # the sheet's (and the camera's) travel in y
         c = self._camera0
         return c[0] - x, c[1] + travel - y, c[2] - z
+
+    def _view_slope(self, x) -> np.ndarray:
+        """dy/dz of the camera's line of sight from the belt at map x (the same at every count)."""
+        c = self._camera0
+        return (c[1] - self._sheet_y0(x)) / c[2]
 
     def _joins_y(self, x, y_a, z_a, y_b, z_b) -> np.ndarray:
         """The join rule for two samples of one map column (y_b >= y_a): one surface, not a step."""
@@ -320,6 +352,9 @@ class ScanBuilder:
         g, key, z, frame = col[valid].astype(np.float64), Y[valid], Z[valid], F[valid]
         if len(key) < 2:
             return HeightMap(np.full((n_y, n_x), np.nan, np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
+        seen = _not_seen_through(g, key, z, key - self._view_slope(self.grid_x[g.astype(np.intp)]) * z,
+                                 pitch, 3.0 * self.noise_z)
+        g, key, z, frame = g[seen], key[seen], z[seen], frame[seen]
         order = np.lexsort((frame, key, g))
         g, key, z, frame = g[order], key[order], z[order], frame[order]
         xg = self.grid_x[g.astype(np.intp)]
@@ -329,11 +364,18 @@ class ScanBuilder:
 
         # A lit wall gives many points at one y, from the foot to the top; the surface there is the top.
         keep = _under_envelope(g, key, z, joins, 0.5 * pitch)
+        # every frame that saw something in a column (a lit wall's points too, though dropped): what
+        # lies between two kept neighbours was seen unless frames between saw nothing there
+        span = float(frame.max() + 2)
+        seen_frames = np.unique(g * span + frame)
         g, key, z, frame, xg = g[keep], key[keep], z[keep], frame[keep], xg[keep]
         i = np.arange(len(key) - 1)
         joined = joins(i, i + 1)
         # neighbours more frames apart than dropouts explain: what lies between was not seen
-        seen_between = np.abs(frame[1:] - frame[:-1]) <= 1 + int(self.params.max_missing_frames)
+        f_lo, f_hi = np.minimum(frame[1:], frame[:-1]), np.maximum(frame[1:], frame[:-1])
+        between = (np.searchsorted(seen_frames, g[1:] * span + f_hi)
+                   - np.searchsorted(seen_frames, g[1:] * span + f_lo, side="right"))
+        seen_between = (f_hi - f_lo - 1 - between) <= int(self.params.max_missing_frames)
         joined &= seen_between & (g[1:] == g[:-1])
         # At a step the higher side continues with its own slope (that of its joined neighbour pair) up
         # to where the lower sample's sheet proves air; the lower side stays level (join.step_split).
