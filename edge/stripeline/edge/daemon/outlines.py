@@ -17,6 +17,8 @@ import collections
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .ports import Pipeline, Profile
 
 MIN_SEEN = 0.25        # a profile that saw less of the belt than this (a dropout, a flash) proves nothing clear
@@ -27,7 +29,8 @@ GAP_STEPS = 2.5        # a step this many typical frame steps long is frames tha
 def row_counts(pipeline: Pipeline) -> int:
     """Counts of belt travel per height-map row: how far the foot must pass a part's last high point before
     the row behind it is decided. From the laser pipeline's geometry; 0 for a stand-in (it has no map)."""
-    from .pipeline import LaserPipeline       # the laser pipeline knows its map; stand-ins in tests do not
+    # imported here: the laser pipeline pulls in the whole laser and classifier stack, the windows need not
+    from .pipeline import LaserPipeline
     if isinstance(pipeline, LaserPipeline):
         return max(1, math.ceil(pipeline.builder.pitch / pipeline.calibration.mm_per_count))
     return 0
@@ -116,6 +119,5 @@ class Outlines:
         return out
 
     def _seen_fraction(self, profile: Profile) -> float:
-        import numpy as np
         z = np.asarray(self.pipeline.live(profile), dtype=np.float64)
         return float(np.isfinite(z).mean()) if z.size else 0.0
