@@ -106,6 +106,9 @@ def test_bench_laser_json(recording, capsys):
     assert main(["bench", "laser", "--frames", str(root), "--json", "--seconds", "0.2", "--max-frames", "16"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["frame_shape"] == [480, 752] and result["profiles_per_s"] > 0
+    # the plain numpy CoG baseline, timed in the same run, and the ratio to it (a figure, not asserted)
+    assert result["numpy_cog_profiles_per_s"] > 0
+    assert result["ratio_to_numpy_cog"] == pytest.approx(result["profiles_per_s"] / result["numpy_cog_profiles_per_s"])
 
 
 @pytest.mark.parametrize("layout", ["16-bit", "colour"])

@@ -107,15 +107,43 @@ def time_extraction(frames: np.ndarray, seconds: float = 2.0, batch: int = 8) ->
             "backend": extractor.backend}
 
 
+def numpy_cog(frame: np.ndarray) -> np.ndarray:
+    """The plain whole-column centre of gravity the issues quote for scale (a baseline, not used)."""
+    f = frame.astype(np.float32)
+    f -= np.float32(20)
+    np.maximum(f, 0, out=f)
+    rows = np.arange(frame.shape[0], dtype=np.float32)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (f * rows).sum(axis=0) / f.sum(axis=0)
+
+
+def time_numpy_cog(frames: np.ndarray, seconds: float) -> float:
+    """Profiles per second of numpy_cog over the same frames (one core, wall clock)."""
+    done, start = 0, time.perf_counter()
+    while True:
+        numpy_cog(frames[done % len(frames)])
+        done += 1
+        if time.perf_counter() - start >= seconds:
+            return done / (time.perf_counter() - start)
+
+
 def _bench(args) -> int:
     frames = load_bench_frames(args.frames, args.max_frames)
-    if args.seconds <= 0:
-        raise StripelineError("--seconds must be positive")
+    if not (args.seconds > 0 and np.isfinite(args.seconds)):
+        raise StripelineError("--seconds must be a positive number of seconds")
+    if args.max_frames < 1:
+        raise StripelineError("--max-frames must be at least 1")
+    # the baseline is timed in the same run, before and after, so a loaded machine shows in both
+    cog_before = time_numpy_cog(frames, args.seconds / 4)
     result = time_extraction(frames, args.seconds)
+    cog = 0.5 * (cog_before + time_numpy_cog(frames, args.seconds / 4))
+    result["numpy_cog_profiles_per_s"] = cog
+    result["ratio_to_numpy_cog"] = result["profiles_per_s"] / cog
     if args.json:
         print(json.dumps(result))
     else:
         print(f"{result['profiles_per_s']:.0f} profiles/s on {result['frame_shape'][1]}x{result['frame_shape'][0]} frames "
               f"(one core, {result['backend']}, batches of {result['batch']}; per CPU second "
-              f"{result['cpu_profiles_per_s']:.0f}, best pass {result['best_profiles_per_s']:.0f})")
+              f"{result['cpu_profiles_per_s']:.0f}, best pass {result['best_profiles_per_s']:.0f}); plain numpy CoG "
+              f"{cog:.0f} profiles/s in the same run: {result['ratio_to_numpy_cog']:.1f}x (budget >= 5x)")
     return 0
