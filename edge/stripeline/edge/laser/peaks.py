@@ -290,28 +290,31 @@ class PeakExtractor:
         return peak + np.where(use_gauss, gauss, cog), clean, contrast
 
 
-NOISE_ROW_PAIRS = 8  # pairs of neighbouring rows, spread down the frame, whose differences measure its noise
+NOISE_ROW_PAIRS = 4  # pairs of neighbouring rows, spread down the frame, whose differences measure its noise
 
 
 def frame_noise(frames: np.ndarray) -> np.ndarray:
     """Per frame (N, H, W): the camera noise sigma in grey units, robustly, from the frame itself.
 
-    Differences of neighbouring rows cancel ambient light, its gradient and each column's fixed offset;
-    the stripe crosses a given row in a few columns only, so a median ignores it. sigma is the RMS of the
-    differences within 5 robust sigmas (and 3 grey levels, so quantisation on a quiet camera still
-    counts), over sqrt(2).
+    Differences of neighbouring rows (NOISE_ROW_PAIRS pairs spread down the frame) cancel ambient light,
+    its gradient and each column's fixed offset; the stripe crosses a given row in a few columns only, so a
+    median ignores it. sigma is the RMS of the differences within 5 robust sigmas (and 3 grey levels, so
+    quantisation on a quiet camera still counts), over sqrt(2). Integer arithmetic and a partial sort
+    keep it to a few tens of microseconds a frame.
     """
     frames = np.asarray(frames)
     n, h, w = frames.shape
     rows = np.linspace(1, h - 3, NOISE_ROW_PAIRS).astype(np.intp)
-    upper = frames[:, rows, :].astype(np.float32)
-    lower = frames[:, rows + 1, :].astype(np.float32)
-    d = (lower - upper).reshape(n, -1)
+    wide = np.int32 if frames.dtype == np.uint16 else np.int16
+    d = (frames[:, rows + 1, :].astype(wide) - frames[:, rows, :]).reshape(n, -1)
     a = np.abs(d)
+    m = a.shape[1]
+    median = np.partition(a, m // 2, axis=1)[:, m // 2].astype(np.float64)
     scale = 257.0 if frames.dtype == np.uint16 else 1.0
-    cut = np.maximum(5.0 * 1.4826 * np.median(a, axis=1), 3.0 * scale)[:, None]
+    cut = np.maximum(5.0 * 1.4826 * median, 3.0 * scale)[:, None]
     inside = a <= cut
-    return np.sqrt(0.5 * (np.where(inside, d * d, 0.0).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)))
+    a = a.astype(np.float64)
+    return np.sqrt(0.5 * (np.where(inside, a * a, 0.0).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)))
 
 
 def _too_narrow(three: np.ndarray, p: PeakParams) -> np.ndarray:
