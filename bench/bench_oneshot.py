@@ -162,9 +162,39 @@ def procam_one_camera():
               f"{100 * sc['right_mask'].sum() / vis:.1f} %, wrong {sc['wrong']}, RMS {sc['rms_mm']:.3f} mm")
 
 
+def procam_calibration():
+    """`calibrate procam` on 9 rendered poses at 480x360 against the renderer's rig."""
+    from stripeline.edge.calib.board import Board
+    from stripeline.edge.oneshot.procam_calibrate import ProjectedBoard, calibrate_procam
+    from stripeline.sim.procam_render import (PROJECTED_BOARD as PB, calibration_poses, chessboard_image,
+                                              default_rig, render_panels)
+
+    rig = default_rig((480, 360))
+    poses = calibration_poses(rig, count=9)
+    imgs = [chessboard_image(PB["cols"], PB["rows"], PB["square"], o, rig["proj_size"]) for _, o in poses]
+    views = [(f"pose{i}", cv2.cvtColor(a, cv2.COLOR_RGB2BGR), cv2.cvtColor(b, cv2.COLOR_RGB2BGR), poses[i][1])
+             for i, (a, b) in enumerate(render_panels(rig, [p for p, _ in poses], imgs))]
+    c0 = time.process_time()
+    cal, rep = calibrate_procam(views, Board.parse("chessboard:8x6:20"),
+                                ProjectedBoard(PB["cols"], PB["rows"], PB["square"], (0, 0)), rig["proj_size"])
+    cpu = time.process_time() - c0
+    Kc, Kp = np.asarray(rig["cam_K"]), np.asarray(rig["proj_K"])
+    dR = np.degrees(np.linalg.norm(cv2.Rodrigues(cal.R @ np.asarray(rig["R"]).T)[0]))
+    print(f"calibrate procam, 480x360, {rep['views_used']} of 9 poses used ({rep['views_rejected']} rejected: "
+          f"{'; '.join(r['reason'][:40] for r in rep['rejected'])}), CPU {cpu:.1f} s:")
+    print(f"  RMS camera {rep['camera_rms_px']:.3f} px, projector {rep['projector_rms_px']:.3f} px, stereo "
+          f"{rep['stereo_rms_px']:.3f} px")
+    print(f"  vs truth: camera f {100 * np.abs(np.diag(cal.camera.K)[:2] / np.diag(Kc)[:2] - 1).max():.2f} %, "
+          f"c {np.abs(cal.camera.K[:2, 2] - Kc[:2, 2]).max():.1f} px; projector f "
+          f"{100 * np.abs(np.diag(cal.projector.K)[:2] / np.diag(Kp)[:2] - 1).max():.2f} %, c "
+          f"{np.abs(cal.projector.K[:2, 2] - Kp[:2, 2]).max():.1f} px; R {dR:.3f} deg; T "
+          f"{np.linalg.norm(cal.T - rig['T']):.2f} mm of {np.linalg.norm(rig['T']):.0f} mm")
+
+
 def main():
     if os.environ.get("ONESHOT_BENCH_ONLY") == "procam":
         procam_one_camera()
+        procam_calibration()
         return
     rig = nominal_rig()
     table = colour_table(rig)
@@ -173,6 +203,7 @@ def main():
     c1, _, scene = speed_and_accuracy(rig, f"De Bruijn B(6,3) pattern ({len(db)} stripes)", db)
     one_camera(rig, db, c1, scene)
     procam_one_camera()
+    procam_calibration()
     if os.environ.get("ONESHOT_BENCH_CALIB", "1") != "0":
         calibration(rig)
 

@@ -95,18 +95,18 @@ def test_transition_edges_decoded_in_order_with_no_wrong_ones(trans_run, tpat):
 
 def test_transition_geometry_plane_sphere_hand(trans_run):
     cap, cloud, s = trans_run
-    assert s["rms_mm"] < 0.5 and s["p99_mm"] < 1.5
+    assert s["rms_mm"] < 0.25 and s["p99_mm"] < 1.0
     ok = s["right_mask"]
     floor = cloud.points[ok & (s["object"] == FLOOR)]
-    assert len(floor) > 10000 and _fit_plane(floor) < 0.35
+    assert len(floor) > 10000 and _fit_plane(floor) < 0.2
     ball = cloud.points[ok & (s["object"] == SPHERE)]
     centre, radius = _fit_sphere(ball)
-    assert len(ball) > 2000 and abs(radius - 60) < 0.3 and np.linalg.norm(centre - [-100, 40, 610]) < 0.5
+    assert len(ball) > 2000 and abs(radius - 60) < 0.2 and np.linalg.norm(centre - [-100, 40, 610]) < 0.4
     hand = ok & (s["object"] == HAND)
     assert hand.sum() > 2000
     # The hand's points against the rendered surface at the same pixels (the score's truth).
     err = np.linalg.norm(cloud.points[hand] - _truth_points(cap, cloud.pixel[hand]), axis=1)
-    assert np.sqrt(np.mean(err ** 2)) < 0.6
+    assert np.sqrt(np.mean(err ** 2)) < 0.3
 
 
 def _truth_points(cap, xy):
@@ -148,7 +148,7 @@ def test_transitions_on_coloured_dark_surfaces_under_ambient(hard_scene, cal, tp
     visible = visible_crossings(cap, tpat.edges - 0.5)
     assert s["right_mask"].sum() >= (0.9 if frames == "white+off" else 0.8) * visible
     assert s["wrong"] <= 3e-3 * s["decoded"]
-    assert s["rms_mm"] < 0.6
+    assert s["rms_mm"] < 0.35
     for obj in (FLOOR, SPHERE, BOX):  # every surface, dark or coloured, gives points
         assert np.count_nonzero(s["right_mask"] & (s["object"] == obj)) > 1000
 

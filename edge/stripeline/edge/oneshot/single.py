@@ -109,8 +109,11 @@ def find_edges(norm: np.ndarray, valid: np.ndarray, *, local: bool, window: int 
     peak &= ok
     rows, cols = np.nonzero(peak)
     sl, sc, sr = s[rows, cols - 1], s[rows, cols], s[rows, cols + 1]
-    den = sl - 2 * sc + sr
-    off = np.where(den < 0, 0.5 * (sl - sr) / np.where(den < 0, den, -1), 0.0)
+    # Sub-pixel: a Gaussian through the three samples (the blurred edge's change profile is close to one;
+    # a parabola locks onto pixel positions by up to 0.2 px).
+    ll, lc, lr = (np.log(np.maximum(v, 1e-6)) for v in (sl, sc, sr))
+    den = ll - 2 * lc + lr
+    off = np.where(den < 0, 0.5 * (ll - lr) / np.where(den < 0, den, -1), 0.0)
     x = cols + 0.5 + np.clip(off, -0.5, 0.5)
     d = g2[rows, cols]  # (N, 3)
     ratio = np.abs(d)
