@@ -332,3 +332,19 @@ def test_a_restarted_mcus_boot_event_before_its_status_makes_no_phantom_losses()
         port.event(1, P.EVK_GATE | P.EVK_BLOCKED, 5)
         assert wait_for(lambda: len([e for e in got if isinstance(e, GateEdge)]) == 245)
     assert not [e for e in got if isinstance(e, LostEvent)], [e for e in got if isinstance(e, LostEvent)]
+
+
+def test_a_restore_that_times_out_is_tried_again_not_dropped():
+    port = Mcu()
+    with scripted(port, timeout=0.05, retries=2) as link:
+        link.set_trigger(7)
+        port.silent = True                      # the MCU reset, and does not answer at first
+        port.uptime = 5
+        port.trigger_n = 0
+        port.silent = False
+        port.telemetry()                        # its first status shows the reset: a restore is queued
+        port.silent = True
+        time.sleep(0.4)                         # the restore times out (more than once)
+        port.silent = False
+        asked = len(port.asked)
+        assert wait_for(lambda: (P.CMD_SET_TRIGGER, None) in port.asked[asked:], 3.0), port.asked[asked:]

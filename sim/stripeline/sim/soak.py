@@ -3,7 +3,7 @@
     .venv/bin/python -m stripeline.sim.soak --duration 600 [--seed 1] [--out out/soak.json]
 
 The station is the demo's (the firmware in s51 under the plant, the renderer as the camera, the edge daemon
-with its store and Zenoh publisher) run off the wall clock, plus a Zenoh subscriber that counts what is
+with its store and Zenoh publisher) at its full belt speed, paced to the wall clock, plus a Zenoh subscriber that counts what is
 delivered. The firmware is the `make -C mcu wrap` build, whose encoder count and uptime start 4096 before
 their u32 wraps, so every MCU life crosses both. Over the run, at fixed fractions of it:
 
@@ -234,7 +234,10 @@ class Soak:
         if firmware != WRAP_FIRMWARE:
             self.not_injected.append({"what": "wraps", "why": "mcu/build/wrap/conveyor.ihx missing: run "
                                                               "`make -C mcu wrap`"})
-        self.mcu = EmulatedMcu(self.scene.scenario, firmware=firmware, realtime=False,
+        # paced to the wall clock: the station's own speed (the renderer keeps up at the demo's belt speed).
+        # Off the wall clock the plant races ahead whenever no frame is rendered (a stopped belt, a dead MCU),
+        # and the MCU's 400 ms heartbeat failsafe, in simulated time, trips between two wall-clock heartbeats
+        self.mcu = EmulatedMcu(self.scene.scenario, firmware=firmware, realtime=True,
                                on_trigger=self._on_trigger)
         self.mcu.start()
         self.t0 = time.monotonic()

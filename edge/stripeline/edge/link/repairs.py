@@ -40,6 +40,9 @@ class RepairService:
                 self._do(job)
             except (McuTimeout, CommandRefused) as exc:
                 log.warning("link service: %s", exc)
+                if job.kind == "restore" and isinstance(exc, McuTimeout):
+                    # the MCU is back but slow (or gone again): its settings are not given up on
+                    self._jobs.put(Repair("restore", tries=job.tries + 1))
             except WrongFirmwareError as exc:
                 # after a reconnect or reset another board answers: no heartbeat, no setting goes to it
                 self._session.up.clear()
