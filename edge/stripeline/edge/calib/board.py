@@ -19,6 +19,10 @@ class BoardError(StripelineError):
 MIN_SQUARE_MM, MAX_SQUARE_MM = 0.1, 1000.0
 MAX_BOARD_SIDE = 200
 
+# A board shown by the projector (`calibrate procam`), in projector pixels.
+PROJECTED_HELP = ("COLSxROWS:SQUARE_PX[:X0,Y0] (inner corners, square side in projector pixels, top-left pixel of "
+                  "the board's first square; a view may give its own X0:Y0), e.g. 6x4:40:372,284")
+
 SPEC_HELP = ("'chessboard:COLSxROWS:SQUARE_MM' (inner corners, as OpenCV's pattern size, e.g. chessboard:9x6:25) or "
              "'charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT' (squares, e.g. charuco:5x7:40:20:DICT_6X6_250)")
 

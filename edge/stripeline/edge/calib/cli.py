@@ -4,8 +4,6 @@ The simulators add `calibrate render` (a rendered session with ground truth) to 
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +15,8 @@ from ..calibration import Calibration
 from ..errors import CalibrationError
 from ..files import writable_file
 from .board import SPEC_HELP, Board
+# emit_report and step_progress are also the simulators' steps' (sim/cli.py imports them from here).
+from .report import emit_report, jsonable, step_progress
 
 
 def calibrate_steps(subparsers):
@@ -96,33 +96,6 @@ def register(subparsers) -> None:
 
 # ---- helpers ---------------------------------------------------------------------------------
 
-def step_progress(args):
-    if args.quiet:
-        return None
-    return lambda msg: print(f"calibrate {args.step}: {msg}", file=sys.stderr, flush=True)
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        return float(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    return value
-
-
-def emit_report(args, report: dict, text: str) -> None:
-    if args.json:
-        print(json.dumps(_jsonable(report), indent=2))
-    else:
-        print(text)
-
-
 def _save(calib: Calibration, path) -> None:
     """Validate the combined result as the loader will, then write it."""
     Calibration.from_dict(calib.to_dict(), require=(), source=str(path))
@@ -130,7 +103,7 @@ def _save(calib: Calibration, path) -> None:
 
 
 def _summary(report: dict, keys) -> dict:
-    return {k: _jsonable(report[k]) for k in keys if k in report}
+    return {k: jsonable(report[k]) for k in keys if k in report}
 
 
 def _check_out(path) -> None:

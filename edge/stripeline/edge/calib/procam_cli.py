@@ -8,10 +8,7 @@ from pathlib import Path
 from stripeline.proto.argtypes import finite_float
 
 from ..errors import CalibrationError
-from .board import SPEC_HELP, Board
-
-PROJECTED_HELP = ("COLSxROWS:SQUARE_PX[:X0,Y0] (inner corners, square side in projector pixels, top-left pixel of "
-                  "the board's first square; a view may give its own X0:Y0), e.g. 6x4:40:372,284")
+from .board import PROJECTED_HELP, SPEC_HELP, Board
 
 def add_parser(steps) -> None:
     p = steps.add_parser("procam", help="a projector and one camera: printed board + projected board per pose "
@@ -59,7 +56,7 @@ def _views(items):
 
 def _procam(args) -> int:
     from ..oneshot.procam_calibrate import ProjectedBoard, calibrate_procam
-    from .cli import emit_report, step_progress
+    from .report import emit_report, step_progress
 
     if not (args.max_view_rms > 0):
         raise CalibrationError(f"--max-view-rms must be > 0 px, got {args.max_view_rms}")

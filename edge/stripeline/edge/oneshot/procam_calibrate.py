@@ -18,7 +18,7 @@ import numpy as np
 
 from ..calib.board import Board
 from ..calib.detect import detect
-from ..calib.procam_cli import PROJECTED_HELP
+from ..calib.board import PROJECTED_HELP
 from ..errors import StripelineError
 from .procam import Device, ProcamCalibration
 
