@@ -111,6 +111,7 @@ def test_a_foreign_host_header_is_refused(server):
     assert model.calls == []
     for host in (f"{HOST}:{port}", f"localhost:{port}", "localhost"):
         assert call(port, "GET", "/api/state", host=host)[0] == 200, host
+    assert json.loads(call(port, "GET", "/api/state")[2])["web_refused"]["host"] == 5
 
 
 @pytest.mark.parametrize("raw", [b"\xff\xfe\x00{", b'{"station": "x", "token": "t"}', b'{"self": 1, "token": "t"}',

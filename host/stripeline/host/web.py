@@ -100,7 +100,8 @@ class Dashboard:
         return web.Response(body=body, content_type=kind, headers={"Cache-Control": "no-store"})
 
     async def state(self, request) -> web.Response:
-        return web.json_response(self.model.snapshot())
+        # what the web rules refused since start (Host, Origin, CSRF, rate, bad requests), beside the model's
+        return web.json_response({**self.model.snapshot(), "web_refused": dict(self.refused)})
 
     async def colorscale(self, request) -> web.Response:
         return web.Response(body=colorscale_png(), content_type="image/png")
