@@ -77,13 +77,15 @@ def step_split(y_a, z_a, y_b, z_b, *, sheet_s: float, slope_high=0.0, frames_apa
     return y_hi + SPLIT_FRACTION * (limit - y_hi)
 
 
-def interpolate_line(q, key, group, q_group, values, joined, split, *, reach: float, slope_left=None, slope_right=None):
+def interpolate_line(q, key, group, q_group, values, joined, split, *, reach: float, slope_left=None, slope_right=None,
+                     base_left=None, base_right=None):
     """Sorted samples (by group, key) -> values at queries q (in q_group), joined pairs blended, steps split.
 
     joined[i], split[i]: for the pair (sample i, sample i+1) of one group. Across a step a query takes the
     side of `split` it lies on, if the sample on that side is within `reach` along the key (beyond,
     nothing is known: NaN); reach is one number or one per pair. slope_left/right (per pair, d value[0] /
-    d key): a step's side continues with its own slope up to the split (NaN or None: level). Returns arrays like `values` (NaN where no pair of the group brackets q).
+    d key): a step's side continues with its own slope up to the split (NaN or None: level). base_left/right
+    (per pair): the height a step's side starts from instead of its sample's (values[0] only). Returns arrays like `values` (NaN where no pair of the group brackets q).
     """
     n = len(key)
     if n < 2:
@@ -107,6 +109,10 @@ def interpolate_line(q, key, group, q_group, values, joined, split, *, reach: fl
     out = []
     for index, v in enumerate(values):
         vl, vr = v[left_c], v[right_c]
+        if index == 0 and base_left is not None:
+            vl = np.asarray(base_left)[left_c]
+        if index == 0 and base_right is not None:
+            vr = np.asarray(base_right)[left_c]
         if index == 0 and slope_left is not None:
             vl = vl + np.nan_to_num(np.asarray(slope_left)[left_c]) * (q - k_l)
         if index == 0 and slope_right is not None:

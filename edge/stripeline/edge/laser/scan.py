@@ -390,11 +390,18 @@ class ScanBuilder:
                            frames_apart=np.abs(frame[1:] - frame[:-1]))
         slope_left = np.append(np.where(left_high, slope_before, 0.0), 0.0)
         slope_right = np.append(np.where(left_high, 0.0, slope_after), 0.0)
+        # The lower side fills a step's gap (a laser shadow) from the lower of its sample and that
+        # sample's joined neighbour beyond: one noisy or mixed sample does not lift a whole shadow.
+        z_prev = np.concatenate([[np.nan], np.where(joined[:-1], z[:-2], np.nan)])  # left sample's left neighbour
+        z_next = np.concatenate([np.where(joined[1:], z[2:], np.nan), [np.nan]])  # right sample's right neighbour
+        base_left = np.where(left_high, z[:-1], np.fmin(z[:-1], z_prev))
+        base_right = np.where(left_high, np.fmin(z[1:], z_next), z[1:])
         reach = np.where(seen_between, np.inf, pitch)
         q_col = np.broadcast_to(np.arange(n_x, dtype=np.float64), (n_y, n_x)).ravel()
         q_y = np.broadcast_to(grid_y[:, None], (n_y, n_x)).ravel()
         (zi,) = interpolate_line(q_y, key, g, q_col, [z], np.append(joined, False), np.append(split, np.inf),
-                                 reach=np.append(reach, pitch), slope_left=slope_left, slope_right=slope_right)
+                                 reach=np.append(reach, pitch), slope_left=slope_left, slope_right=slope_right,
+                                 base_left=np.append(base_left, 0.0), base_right=np.append(base_right, 0.0))
         return HeightMap(zi.reshape(n_y, n_x).astype(np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
 
     def profile_spans(self) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
