@@ -187,3 +187,20 @@ def test_cli_one_camera(tmp_path, capsys, rig, cal, tpat, trans_run):
                  str(tmp_path / "pattern.png"), "--out", str(tmp_path / "c2.ply")])
     err = capsys.readouterr().err
     assert code != 0 and "none.yml" in err and "Traceback" not in err
+
+
+def test_render_procam_command_then_colour_decode(tmp_path, capsys):
+    d = tmp_path / "r"
+    assert main(["oneshot", "render-procam", "--out", str(d), "--kind", "colour", "--scene", "plane",
+                 "--size", "480x360"]) == 0
+    capsys.readouterr()
+    code = main(["oneshot", str(d / "cam.png"), "--procam", str(d / "procam.yml"), "--pattern", str(d / "pattern.png"),
+                 "--out", str(d / "cloud.ply"), "--white", str(d / "white.png"), "--off", str(d / "off.png"), "--json"])
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 0 and rep["pattern"] == "image" and rep["albedo"] == "white/off frames"
+    ply = read_ply(d / "cloud.ply")
+    truth = np.load(d / "truth.npz")
+    z = truth["points"][..., 2]
+    assert len(ply) > 10000 and np.nanmin(z) - 1 < np.median(ply["z"]) < np.nanmax(z) + 1
+    pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(float)
+    assert _fit_plane(pts) < 0.3  # one tilted plane: flat, no outliers

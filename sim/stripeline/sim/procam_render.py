@@ -529,3 +529,67 @@ def score(cap: Capture, xy, u_decoded, points, *, tol_px: float = 2.0) -> dict:
             "p99_mm": float(np.percentile(e, 99)) if len(e) else float("nan"),
             "max_mm": float(e.max()) if len(e) else float("nan"),
             "right_mask": right, "wrong_mask": wrong, "object": oid}
+
+
+# ---- `stripeline oneshot render-procam` -------------------------------------------------------------------------
+
+SCENES = {
+    "demo": lambda: [Plane((0, 0, 720), (0.05, -0.1, -1), (0.8, 0.8, 0.8)), Sphere((-100, 40, 610), 60, (0.8, 0.8, 0.78)),
+                     Box((115, 60, 620), (80, 70, 60), (0.2, -0.5, 0.1), (0.75, 0.78, 0.8)),
+                     HandField(z0=660, centre=(10, -95), scale=0.7)],
+    "plane": lambda: [Plane((0, 0, 650), (0.1, -0.15, -1), (0.8, 0.8, 0.8))],
+    "sphere": lambda: [Plane((0, 0, 720), (0, 0, -1), (0.8, 0.8, 0.8)), Sphere((0, 0, 600), 70, (0.8, 0.8, 0.78))],
+    "hand": lambda: [Plane((0, 0, 720), (0, 0, -1), (0.8, 0.8, 0.8)), HandField(z0=650, centre=(0, 0), scale=1.0)],
+}
+
+
+def step_parser():
+    from stripeline.edge.oneshot.cli import size_arg, step_parser as make
+
+    p = make("render-procam", "Render one camera and a projector from an OpenCV-style calibration: the "
+                              "calibration (procam.yml), the projected pattern, the camera's captures and truth.")
+    p.add_argument("--out", required=True, help="directory to write into")
+    p.add_argument("--kind", choices=("transitions", "colour"), default="transitions",
+                   help="transition-coded B(5,3) or colour De Bruijn B(6,3) stripes")
+    p.add_argument("--scene", choices=sorted(SCENES), default="demo")
+    p.add_argument("--size", type=size_arg, default=(640, 480), help="camera pixels (default 640x480)")
+    p.add_argument("--ambient", type=float, default=0.02, help="ambient light, share of the projector's white")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_render_procam)
+    return p
+
+
+def cmd_render_procam(args) -> int:
+    from pathlib import Path
+
+    from stripeline.edge.oneshot.cli import OneshotUsageError, write_rgb
+    from stripeline.edge.oneshot.pattern import debruijn_pattern
+    from stripeline.edge.oneshot.procam import from_fields
+    from stripeline.edge.oneshot.single import table_from_colours
+    from stripeline.edge.oneshot.transitions import transition_pattern
+
+    if not (0 <= args.ambient <= 1):
+        raise OneshotUsageError(f"--ambient must be 0..1, got {args.ambient}")
+    if not (64 <= args.size[0] <= 4096 and 48 <= args.size[1] <= 4096):
+        raise OneshotUsageError(f"--size must be 64x48 .. 4096x4096, got {args.size[0]}x{args.size[1]}")
+    rig = default_rig(tuple(args.size))
+    if args.kind == "transitions":
+        pat = transition_pattern()
+    else:
+        six = [(255, 255, 255), (255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 0, 255), (255, 255, 0)]
+        pat = debruijn_pattern(table_from_colours(six), n=3)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from_fields(rig, "truth").save(out / "procam.yml")
+    scene = ProcamScene(SCENES[args.scene](), ambient=(args.ambient,) * 3, seed=args.seed)
+    write_rgb(out / "pattern.png", pat.to_image())
+    cap = render(rig, scene, pat.to_image())
+    write_rgb(out / "cam.png", cap.image)
+    write_rgb(out / "white.png", render(rig, scene, flat(rig, 255), with_truth=False, supersample=1).image)
+    write_rgb(out / "off.png", render(rig, scene, flat(rig, 0), with_truth=False, supersample=1).image)
+    np.savez_compressed(out / "truth.npz", points=cap.points.astype(np.float32), proj_uv=cap.proj_uv.astype(np.float32),
+                        object_id=cap.object_id.astype(np.int16))
+    print(f"wrote {out}/procam.yml, pattern.png, cam.png, white.png, off.png and truth.npz; try:\n"
+          f"  stripeline oneshot {out}/cam.png --procam {out}/procam.yml --pattern {out}/pattern.png "
+          f"--out {out}/cloud.ply --white {out}/white.png --off {out}/off.png")
+    return 0
