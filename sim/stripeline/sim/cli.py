@@ -72,7 +72,7 @@ def register_oneshot(subparsers) -> None:
         "render-colours": (40, "render the colour trials (R, G, B in 11 levels: 1,331 colours per camera)",
                            _render_colours_parser),
         "render": (70, "render a scene lit by the pattern, both cameras, with ground truth", _render_parser),
-        "render-procam": (75, "render one camera + projector: procam calibration, pattern, captures, truth",
+        "render-procam": (110, "render one camera + projector: procam calibration, pattern, captures, truth",
                           _render_procam_parser),
     })
 

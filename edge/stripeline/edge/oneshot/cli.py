@@ -237,12 +237,17 @@ def _usage(steps: dict) -> str:
 
 
 def _description(steps: dict) -> str:
-    lines = ["One-shot colour-stripe reconstruction with a projector and two cameras (paper 000).", "",
-             "The chain, each step its own command:"]
-    lines += [f"  {name:15s} {steps[name][1]}" for name in _chain(steps)]
+    lines = ["One-shot colour-stripe reconstruction with a projector and two cameras (paper 000), or one camera",
+             "and a procam calibration.", "", "The chain, each step its own command:"]
+    # Ranks under 100 are the two-camera chain; from 100 the one-camera path's steps, listed after it.
+    lines += [f"  {name:15s} {steps[name][1]}" for name in _chain(steps) if steps[name][0] < ONE_CAMERA_RANK]
     lines.append(f"  {'CAM1 CAM2':15s} reconstruct: decode, match, triangulate, write a binary PLY")
+    lines += [f"  {name:15s} {steps[name][1]}" for name in _chain(steps) if steps[name][0] >= ONE_CAMERA_RANK]
     lines.append(f"  {'CAM --procam':15s} one camera, procam calibration: decode, triangulate column planes, PLY")
     return "\n".join(lines)
+
+
+ONE_CAMERA_RANK = 100
 
 
 def _chain(steps: dict) -> list[str]:
