@@ -369,6 +369,8 @@ class SingleReconstructor:
         colour = image[yi, xi] if len(xy) else np.zeros((0, 3), np.uint8)
         report = {"pattern": self.pattern.kind, "points": int(ok.sum()), "features_found": int(found),
                   "features_decoded": int(len(u)), "decoded_share": round(len(u) / found, 4) if found else 0.0,
+                  # Of every edge or stripe run seen, readable or not: the share of the visible pattern decoded.
+                  "decoded_of_detected": round(len(u) / max(extra.get("edges_found", extra.get("runs_found", found)), 1), 4),
                   "dropped_by_triangulation": int(len(u) - ok.sum()),
                   "albedo": "white/off frames" if white is not None else "local normalisation",
                   "time_s": {"decode": round(t1 - t0, 4), "triangulate": round(t2 - t1, 4),
