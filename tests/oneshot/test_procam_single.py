@@ -12,7 +12,7 @@ import pytest
 
 from stripeline.edge.oneshot.pattern import debruijn_pattern
 from stripeline.edge.oneshot.ply import read_ply
-from stripeline.edge.oneshot.procam import ProcamCalibration, from_fields
+from stripeline.edge.oneshot.procam import from_fields
 from stripeline.edge.oneshot.single import ColumnPlanes, SingleError, SingleReconstructor, load_pattern, table_from_colours
 from stripeline.edge.oneshot.transitions import read_transition_image, transition_pattern
 from stripeline.proto.cli import main
