@@ -422,3 +422,32 @@ def test_specular_tilted_top_mirrors_the_sheet_where_its_normal_says():
     assert lit.mean() > 0.9, "the second line is missing where the mirror sends it"
     centre = (vals[:, lit] * win[:, lit]).sum(axis=0) / vals[:, lit].sum(axis=0)
     assert np.median(np.abs(centre - expected[lit])) < 0.5
+
+
+def test_cells_above_truth_counts_only_cells_above_the_band():
+    """The map check: the true surface itself passes; a cell lifted 1.5 mm on a flat top fails; a cell given the top's
+    height one column past a wall is inside the step band and passes."""
+    from stripeline.sim.envelope.compare import PipelineResult, cells_above_truth, step_band
+    from stripeline.sim.envelope.render import EnvelopeScan
+
+    box = EnvelopePart("box", x_mm=0.0, y_mm=30.0, width_mm=30.0, length_mm=20.0, height_mm=12.0, albedo=0.1)
+    scene = scene_with(box)
+    scan = EnvelopeScan(scene, [], [], np.arange(0.0, 40.0, 0.4), {}, {}, Renderer(scene).rig)
+    pitch = 0.21
+    xs = -30.0 + pitch * np.arange(300)
+    ys = 5.0 + pitch * np.arange(240)
+    z = scene.height(xs[None, :], ys[:, None]).astype(np.float32)
+    result = PipelineResult([], z, xs, ys, pitch)
+    assert cells_above_truth(scan, result)["above"] == 0
+    bx, by = step_band(scan, pitch)
+    assert bx == pytest.approx(pitch + MM_PER_COUNT) and by > bx
+    lifted = z.copy()
+    r, c = np.argmin(np.abs(ys - 30.0)), np.argmin(np.abs(xs - 0.0))
+    lifted[r, c] += 1.5
+    c_out = np.argmin(np.abs(xs - (15.0 + pitch)))  # one column outside the wall at x = 15
+    lifted[r, c_out] = 12.0
+    r_far = np.argmin(np.abs(ys - (40.0 + by + 0.5)))  # beyond the band past the far wall (y = 40)
+    lifted[r_far, c] = 12.0
+    cells = cells_above_truth(scan, PipelineResult([], lifted, xs, ys, pitch))
+    assert cells["above"] == 2, cells
+    assert sorted(round(e[1], 1) for e in cells["examples"]) == sorted([round(ys[r], 1), round(ys[r_far], 1)])

@@ -4,8 +4,8 @@
 calibration read as the file it is, the default recipe and its classifier) on the frames in memory;
 `replay_recording` writes the recording and runs replay itself. `compare_parts` pairs each true part with
 the measured part nearest to its centroid; `cells_above_truth` finds height-map cells standing more than
-a tolerance above the true surface anywhere near them (the step band: within one map column plus one
-encoder count, the encoder's rounding of each profile's place).
+a tolerance above the true surface anywhere near them (the step band, `step_band`: one map column plus one
+encoder count across the belt; along it, half the sheet's sweep between two frames as well).
 """
 
 from __future__ import annotations
@@ -125,28 +125,53 @@ def describe(scene, row: dict) -> str:
             f"+-{scene.wobble * 100:.0f}%, {scene.fps:.0f} fps, noise {scene.noise_dn:.1f} DN, ambient {scene.ambient_dn:.0f} DN")
 
 
+def step_band(scan: EnvelopeScan, pitch: float) -> tuple[float, float]:
+    """Half-widths (x, y) in mm of the band round a cell where the true surface may stand higher than the cell.
+
+    Across the belt (x) a step is sharp to one map column; the encoder's rounding (one count) moves each profile
+    along y. Along y a scanner sees the belt only where the sheet falls in each frame: a step between two
+    frames' profiles can be placed no better than half the sheet's sweep between them, which is the belt's
+    travel between the frames times the sweep factor 1 / (1 - tan(sheet) tan(tilt)) of the steepest top facing
+    the light (35 deg: 2.4x).
+    """
+    travel = np.diff(scan.travel_mm) if len(scan.travel_mm) > 1 else np.zeros(1)
+    theta = math.radians(scan.scene.sheet_deg)
+    sweep = 1.0 / (1.0 - math.tan(theta) * math.tan(math.radians(35.0)))
+    base = pitch + scan.scene.mm_per_count
+    return base, base + 0.5 * sweep * float(travel.max())
+
+
 def cells_above_truth(scan: EnvelopeScan, result: PipelineResult, tolerance_mm: float = 1.0) -> dict:
-    """Height-map cells more than `tolerance_mm` above the highest true surface within the step band round them."""
+    """Height-map cells more than `tolerance_mm` above the highest true surface within the step band round them
+    (step_band: one column across, half a frame's sweep along the belt)."""
+    from scipy import ndimage
+
     z = result.z
     rows, cols = np.nonzero(np.isfinite(z))
     x, y, zz = result.xs[cols], result.ys[rows], z[rows, cols].astype(float)
-    band = result.pitch + scan.scene.mm_per_count
-    # the highest true surface within the band: a disc of stencil points (spacing below 0.1 mm)
-    n = max(3, int(math.ceil(band / 0.08)))
-    g = np.linspace(-band, band, 2 * n + 1)
-    ox, oy = np.meshgrid(g, g)
-    disc = ox ** 2 + oy ** 2 <= band * band + 1e-12
-    ox, oy = ox[disc], oy[disc]
+    bx, by = step_band(scan, result.pitch)
     highest = np.zeros(len(x))
-    chunk = 20000
-    for i in range(0, len(x), chunk):
-        xi, yi = x[i:i + chunk, None] + ox[None], y[i:i + chunk, None] + oy[None]
-        highest[i:i + chunk] = scan.height_at(xi, yi).max(axis=1)
+    h = 0.07  # raster of the true surface round each part; its max filter is the band's highest point
+    for part in scan.scene.parts:
+        x0, x1, y0, y1 = part.bounds()
+        x0, x1, y0, y1 = x0 - bx - 2 * h, x1 + bx + 2 * h, y0 - by - 2 * h, y1 + by + 2 * h
+        near = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        if not near.any():
+            continue
+        gx = x0 + h * np.arange(int(math.ceil((x1 - x0) / h)) + 1)
+        gy = y0 + h * np.arange(int(math.ceil((y1 - y0) / h)) + 1)
+        raster = scan.height_at(gx[None, :], gy[:, None])
+        band = ndimage.maximum_filter(raster, size=(2 * int(math.ceil(by / h)) + 1, 2 * int(math.ceil(bx / h)) + 1),
+                                      mode="nearest")
+        i = np.clip(np.rint((y[near] - y0) / h).astype(int), 0, len(gy) - 1)
+        j = np.clip(np.rint((x[near] - x0) / h).astype(int), 0, len(gx) - 1)
+        highest[near] = np.maximum(highest[near], band[i, j])
     bad = zz > highest + tolerance_mm
     worst = int(np.argmax(zz - highest)) if len(zz) else 0
     return {
         "cells": int(len(zz)),
         "above": int(bad.sum()),
+        "band_mm": [float(bx), float(by)],
         "worst_mm": float((zz - highest)[worst]) if len(zz) else 0.0,
         "worst_at_mm": [float(x[worst]), float(y[worst])] if len(zz) else [0.0, 0.0],
         "examples": [[float(a), float(b), float(c), float(d)] for a, b, c, d in
