@@ -24,7 +24,8 @@ def _toy_features(rng, n_per_class=30):
             tr = top_range * d / 37 + rng.normal(0, 0.1)
             area = np.pi * d * d / 4
             rows.append([h + tr / 2, h, tr, slope + rng.normal(0, 0.5), area * h, area, tr * 1.15,
-                         h / (h + tr / 2), rng.uniform(0.03, 0.08), rng.uniform(0.77, 0.80), rng.uniform(1.0, 1.05)])
+                         h / (h + tr / 2), rng.uniform(0.03, 0.08), rng.uniform(0.77, 0.80), rng.uniform(1.0, 1.05),
+                         rng.uniform(0.0, 0.05), rng.uniform(0.96, 0.99)])
             labels.append(label)
     return np.asarray(rows), np.asarray(labels)
 
@@ -58,21 +59,26 @@ def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
     _, x, y = toy_model
     runner = OnnxClassifier(model_file)
     odd = x[0].copy()
-    odd[FEATURE_NAMES.index("top_plane_rms_mm")] = 3.0  # a curved top, unlike any planar one seen
+    odd[FEATURE_NAMES.index("curvature_mm")] = 3.0  # a curved top, unlike any planar one seen
     prediction = runner.predict(odd)[0]
     assert prediction.class_name == "unknown"
     assert prediction.nearest_class == "flat"
-    assert "top_plane_rms_mm" in prediction.reason
+    assert "curvature_mm" in prediction.reason
     # From the flattest low-slope part down to the steepest flat one: the answer goes from one class to
-    # the other through a band where the model is not sure enough, never straight across.
+    # the other (a class is a range: a part near a border is one or the other, never unknown), and the
+    # probability drops towards one half at the border.
     walk = np.repeat(x[y == 1][np.argmin(x[y == 1, 2])][None], 200, axis=0)
     top = np.linspace(x[y == 1, 2].min(), x[y == 0, 2].max(), 200)
     walk[:, FEATURE_NAMES.index("top_range_mm")] = top
     walk[:, FEATURE_NAMES.index("plane_range_mm")] = top * 1.15
     walk[:, FEATURE_NAMES.index("fill_ratio")] = walk[:, 1] / (walk[:, 1] + top / 2)
-    said = [p.class_name for p in runner.predict(walk)]
+    predictions = runner.predict(walk)
+    said = [p.class_name for p in predictions]
     changes = [said[0]] + [b for a, b in zip(said, said[1:]) if b != a]
-    assert changes == ["low-slope", "unknown", "flat"]
+    assert changes == ["low-slope", "flat"]
+    at_border = said.index("flat")
+    assert predictions[at_border].probability < 0.8
+    assert predictions[0].probability > 0.95 and predictions[-1].probability > 0.95
 
 
 def test_model_id_follows_file_content(toy_model, tmp_path):
@@ -109,7 +115,7 @@ def _rewrite(model_file, **props):
 
 def test_model_for_other_features_is_refused(model_file):
     _rewrite(model_file, features=json.dumps(list(FEATURE_NAMES[:-1]) + ["hue"]))
-    with pytest.raises(ModelError, match=r"other features.*missing \['aspect_ratio'\].*unknown \['hue'\]"):
+    with pytest.raises(ModelError, match=r"other features.*missing \['convexity'\].*unknown \['hue'\]"):
         OnnxClassifier(model_file)
 
 
@@ -135,3 +141,13 @@ def test_class_count_mismatch_is_refused(model_file):
 def test_confusion_matrix_counts_unknown_column():
     m = confusion_matrix(np.array([0, 0, 1, 2]), np.array([0, -1, 2, 2]), 3)
     assert m.tolist() == [[1, 0, 0, 1], [0, 0, 1, 0], [0, 0, 1, 0]]
+
+
+def test_size_never_makes_a_part_unknown(model_file, toy_model):
+    """The class definition ignores size and height: ten times taller, larger parts are named as before."""
+    _, x, y = toy_model
+    runner = OnnxClassifier(model_file)
+    big = x.copy()
+    for name in ("max_height_mm", "mean_height_mm", "volume_mm3", "footprint_mm2"):
+        big[:, FEATURE_NAMES.index(name)] *= 10
+    assert [p.class_name for p in runner.predict(big)] == [CLASSES[i] for i in y]

@@ -1,8 +1,10 @@
-"""The shipped model on rendered scans it never saw: unseen sizes, noise and belt wobble; domes are unknown.
+"""The shipped model on envelope scenes it never saw (issue 17): sizes and heights across the station's range,
+planar tops named like the class definition, domes and spheres unknown, the daemon's records; bad model
+files refused at start-up.
 
-One scan is rendered for the module and fed to the daemon's LaserPipeline (recipe with the learned
-classifier, so build_classifier runs the ONNX model); the same height map is then inspected with the
-learned recipe's classifier (the replay path) and with the rules, so both are scored on exactly the same parts.
+Parts come from the independent envelope generator (stripeline.sim.envelope), scanned by the pipeline as
+replay does: held-out scenes of set A (never trained on) and two scenes built here for what the issue
+names (a 46 mm tall flat cylinder, a dome, a hemisphere, a short low-slope box).
 """
 
 import json
@@ -15,92 +17,100 @@ from stripeline.edge.calibration import Calibration
 from stripeline.proto.cli import main
 from stripeline.edge.daemon.pipeline import LaserPipeline
 from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
-from stripeline.edge.learn.classifier import build_classifier
+from stripeline.edge.learn.classifier import ModelClassifier, build_classifier
 from stripeline.edge.learn.onnx_classifier import ModelError
-from stripeline.edge.parts.classifier import RulesClassifier
-from stripeline.edge.parts.inspect import inspect_heightmap
 from stripeline.edge.parts.recipe import Recipe
-from stripeline.sim.laser_parts import PartSpec
-from stripeline.sim.laser_render import RenderOptions
-from stripeline.sim.laser_scene import START_COUNT, BeltMotion, paper_calibration, scan_frames
-from stripeline.sim.training_parts import UNSEEN_SIZES, lay_out, random_part
+from stripeline.sim.envelope import EnvelopePart, render_scan
+from stripeline.sim.laser_scene import paper_calibration
+from stripeline.sim.training_parts import custom_scene, held_out_seed, scan_custom, scene_rows
 
-CLASSES = ("flat", "low-slope", "steep-slope")
-# Noisier than the renderer's defaults, with the full +-30 % wobble the issue asks for.
-NOISY = RenderOptions(noise_dn=2.2, speckle=0.3, ambient_dn=12.0)
-WOBBLE = BeltMotion(speed_mm_s=38.0, wobble=0.3, period_s=1.3, seed=11)
-
-
-def _truth_at(truths, offset_mm, centroid):
-    distance = [np.hypot(t["centroid_mm"][0] - centroid[0], t["centroid_mm"][1] + offset_mm - centroid[1]) for t in truths]
-    assert min(distance) < 10, f"part at {centroid} matches no rendered part"
-    return truths[int(np.argmin(distance))]
+HELD_OUT_SCENES = 12  # about two dozen parts of set A (cached after the first run, keyed on the pipeline source)
 
 
 @pytest.fixture(scope="module")
-def scanned():
+def model():
     cv2.setNumThreads(1)
-    rng = np.random.default_rng(2024)
-    parts = [random_part(rng, CLASSES[i % 3], UNSEEN_SIZES) for i in range(9)]
-    parts.insert(4, PartSpec("dome", 0.0, 0.0, 10.0, radius_mm=16.5))  # a shape the model never saw
-    parts = lay_out(parts, rng)
-    calibration = paper_calibration()
-    pipeline = LaserPipeline(Calibration.from_dict(calibration), LEARNED_RECIPE)
-    first = last = None
-    for _, encoder, frame, _ in scan_frames(calibration, parts, WOBBLE, options=NOISY, seed=5):
+    return ModelClassifier(DEFAULT_MODEL)
+
+
+@pytest.fixture(scope="module")
+def held_out(model):
+    return [row for i in range(HELD_OUT_SCENES) for row in scene_rows(held_out_seed("A", i), model)]
+
+
+def _chosen_scene():
+    parts = [
+        EnvelopePart("cylinder", x_mm=-24.0, y_mm=36.0, radius_mm=15.0, height_mm=46.0),  # taller than most training parts
+        EnvelopePart("dome", x_mm=24.0, y_mm=36.0, radius_mm=16.0, height_mm=12.0, cap_mm=5.0),
+        EnvelopePart("cap", x_mm=-20.0, y_mm=110.0, radius_mm=14.0, height_mm=14.0),  # a hemisphere: a sphere's top
+        EnvelopePart("box", x_mm=22.0, y_mm=110.0, width_mm=30.0, length_mm=20.0, angle_deg=20.0, height_mm=9.0,
+                     tilt_deg=12.0, azimuth_deg=0.0),  # top range ~7 mm: low-slope
+    ]
+    return custom_scene(held_out_seed("B", 999), parts, speed_mm_s=40.0)
+
+
+@pytest.fixture(scope="module")
+def chosen_scan():
+    return render_scan(_chosen_scene())
+
+
+@pytest.fixture(scope="module")
+def chosen(model, chosen_scan):
+    found = scan_custom(chosen_scan.scene, chosen_scan)
+    return {(p.truth["kind"] if p.truth else None): (p, model.predict_part(p.record, p.patch, p.pitch_mm)) for p in found}
+
+
+def test_tall_flat_cylinder_is_flat_not_unknown(chosen):
+    part, prediction = chosen["cylinder"]
+    assert part.truth["class"] == "flat"
+    assert prediction.class_name == "flat", prediction
+    assert prediction.probability > 0.9
+
+
+def test_dome_and_hemisphere_are_unknown_and_the_box_is_named(chosen):
+    for kind in ("dome", "cap"):
+        _, prediction = chosen[kind]
+        assert prediction.class_name == "unknown", (kind, prediction)
+        assert "curvature_mm" in prediction.reason
+    part, prediction = chosen["box"]
+    assert prediction.class_name == part.truth["class"] == "low-slope"
+
+
+def test_held_out_parts_far_from_a_border_are_named_right(held_out):
+    """Set A's first scenes: every matte planar part >= 0.5 mm from a border right, no such part unknown,
+    every dome and cap unknown. (Shiny parts whose mirror ghost lies over the top are a known limit: the
+    bench reports them.)"""
+    found = [r for r in held_out if r.found]
+    assert len(found) >= 20
+    planar = [r for r in found if r.planar and not r.shiny]
+    assert planar
+    wrong = [(r.source, r.truth_class, r.model_class) for r in planar if r.border_mm >= 0.5 and not r.model_right]
+    assert not wrong
+    assert not [r.source for r in planar if r.model_class == "unknown"]
+    curved = [r for r in found if not r.planar]
+    assert all(r.model_class == "unknown" for r in curved), [(r.source, r.model_class) for r in curved]
+
+
+def test_near_a_border_the_model_is_unsure_and_far_from_it_sure(held_out):
+    planar = [r for r in held_out if r.found and r.planar and not r.shiny]
+    far = [r.probability for r in planar if r.border_mm >= 2.0]
+    assert far and min(far) > 0.9
+    near = [r.probability for r in planar if r.border_mm < 0.5]
+    if near:  # the truth itself is a coin toss within the station's resolution
+        assert min(near) < max(far)
+
+
+def test_daemon_says_model_and_probability_per_part(chosen_scan):
+    scan = chosen_scan
+    calibration = Calibration.from_dict(json.loads(json.dumps(scan.calibration)))
+    pipeline = LaserPipeline(calibration, LEARNED_RECIPE)
+    for frame, (_, encoder) in zip(scan.frames, scan.records):
         pipeline.add_frame(frame, encoder)
-        first = encoder if first is None else first
-        last = encoder
-    heightmap = pipeline.builder.heightmap()
-    spans = pipeline.builder.profile_spans()
-    learned_recipe = Recipe.load(LEARNED_RECIPE)
-    learned = inspect_heightmap(heightmap, learned_recipe, build_classifier(learned_recipe), profiles=spans)
-    rules = inspect_heightmap(heightmap, Recipe.default(), RulesClassifier(Recipe.default()), profiles=spans)
-    daemon = pipeline.cut(first, last)
-    offset = START_COUNT * Calibration.from_dict(calibration).mm_per_count  # the map's y includes the counts before the scan
-    truths = [p.truth() for p in parts]
-    return {"truth": [_truth_at(truths, offset, p.record["centroid_mm"]) for p in learned],
-            "learned": [p.record for p in learned], "rules": [p.record for p in rules],
-            "daemon": [r for r, _, _ in daemon]}
-
-
-def test_every_rendered_part_is_found(scanned):
-    assert len(scanned["learned"]) == 10
-    assert len(scanned["rules"]) == 10
-    assert sorted(t["spec"]["radius_mm"] for t in scanned["truth"] if t["spec"]["kind"] == "dome") == [16.5]
-
-
-def test_model_beats_98_percent_and_the_rules_on_unseen_sizes(scanned):
-    known = [i for i, t in enumerate(scanned["truth"]) if t["spec"]["kind"] != "dome"]
-    truth = [scanned["truth"][i]["class"] for i in known]
-    model = [scanned["learned"][i]["class"] for i in known]
-    rules = [scanned["rules"][i]["class"] for i in known]
-    model_acc = np.mean([a == b for a, b in zip(model, truth)])
-    rules_acc = np.mean([a == b for a, b in zip(rules, truth)])
-    assert model_acc >= 0.98, list(zip(truth, model))
-    assert model_acc >= rules_acc
-    for i in known:
-        record = scanned["learned"][i]
-        assert record["model_id"].startswith("default_model-")
-        assert 0.8 <= record["probability"] <= 1.0
-        assert record["decision"] == "pass"
-
-
-def test_dome_is_unknown_and_fails(scanned):
-    (i,) = [i for i, t in enumerate(scanned["truth"]) if t["spec"]["kind"] == "dome"]
-    assert scanned["learned"][i]["class"] == "unknown"
-    assert scanned["learned"][i]["decision"] == "fail"
-    # The rules cannot tell: the dome's spread of heights puts it in a class.
-    assert scanned["rules"][i]["class"] != "unknown"
-
-
-def test_daemon_classifies_with_the_model(scanned):
-    by_place = {tuple(np.round(r["centroid_mm"], 3)): r for r in scanned["learned"]}
-    assert len(scanned["daemon"]) == 10
-    for record in scanned["daemon"]:
-        same = by_place[tuple(np.round(record["centroid_mm"], 3))]
-        assert record["class"] == same["class"]
-        assert record["model_id"] == same["model_id"]
+    records = [r for r, _, _ in pipeline.cut(scan.records[0][1], scan.records[-1][1])]
+    assert len(records) == 4
+    assert {r["model_id"] for r in records} == {ModelClassifier(DEFAULT_MODEL).model_id}
+    assert all(0 <= r["probability"] <= 1 for r in records)
+    assert sorted(r["class"] for r in records).count("unknown") == 2
 
 
 def _recipe_with_model(tmp_path, model_bytes: bytes):

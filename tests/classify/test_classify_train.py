@@ -3,6 +3,7 @@ same recording replayed with the learned recipe."""
 
 import json
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -11,8 +12,8 @@ import pytest
 from stripeline.proto.cli import main
 from stripeline.edge.learn import DEFAULT_MODEL, LEARNED_RECIPE
 from stripeline.edge.learn.onnx_classifier import OnnxClassifier
+from stripeline.sim.laser_parts import PartSpec
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, write_scan
-from stripeline.sim.training_parts import UNSEEN_SIZES, lay_out, random_part
 
 CLASSES = ("flat", "low-slope", "steep-slope")
 
@@ -20,8 +21,18 @@ CLASSES = ("flat", "low-slope", "steep-slope")
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     cv2.setNumThreads(1)
-    rng = np.random.default_rng(77)
-    parts = lay_out([random_part(rng, CLASSES[i % 3], UNSEEN_SIZES) for i in range(6)], rng)
+    # Two parts of each class, their true top ranges well inside it (flat 0 and 1.4 mm, low-slope ~8 and
+    # ~9 mm, steep ~20 and ~22 mm), one after another along the belt.
+    parts, y = [], 30.0
+    for spec in (PartSpec("cylinder", -4.0, 0.0, 17.0, radius_mm=16.0),
+                 PartSpec("cylinder", 5.0, 0.0, 23.5, radius_mm=12.5, slope_deg=17.7, slope_dir_deg=40.0),
+                 PartSpec("box", 0.0, 0.0, 23.5, width_mm=32.0, length_mm=24.0, slope_deg=34.5),
+                 PartSpec("box", 3.0, 0.0, 17.0, width_mm=40.0, length_mm=24.0, slope_deg=2.0),
+                 PartSpec("box", -3.0, 0.0, 23.5, width_mm=24.0, length_mm=40.0, slope_deg=12.7, slope_dir_deg=90.0),
+                 PartSpec("cylinder", 0.0, 0.0, 23.5, radius_mm=20.5, slope_deg=26.0, slope_dir_deg=200.0)):
+        _, _, y0, y1 = spec.bounds()
+        parts.append(replace(spec, y_mm=y + (y1 - y0) / 2))
+        y += (y1 - y0) + 20.0
     root = tmp_path_factory.mktemp("train") / "rec"
     truth = write_scan(root, paper_calibration(), parts, BeltMotion(speed_mm_s=45.0, wobble=0.2, seed=8), seed=8)
     return root, truth
@@ -98,3 +109,24 @@ def test_replay_runs_the_learned_recipe(recording, tmp_path):
     assert {p["decision"] for p in scan["parts"]} == {"pass"}
     assert {p["model_id"] for p in scan["parts"]} == {OnnxClassifier(DEFAULT_MODEL).model_id}
     assert all(0.8 <= p["probability"] <= 1 for p in scan["parts"])
+
+
+def test_shipped_model_is_what_its_training_command_writes(tmp_path):
+    """The shipped file, refitted from the parts cache its training command wrote beside it (no rendering:
+    the cache holds the reconstructed parts' features), comes out byte for byte; the cache is the one the
+    provenance names."""
+    import hashlib
+
+    import onnxruntime as ort
+
+    from stripeline.edge.learn import DEFAULT_PARTS, export
+    from stripeline.edge.learn.training import fit, read_cache
+
+    meta = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"]).get_modelmeta().custom_metadata_map
+    provenance = json.loads(meta["provenance"])
+    key, parts = read_cache(DEFAULT_PARTS)
+    assert key["seed"] == provenance["seed"] and key["synthetic"] == provenance["synthetic"] == len(parts)
+    assert key["pipeline"] == provenance["pipeline"] and key["generator"] == "stripeline.sim.envelope.random_scene"
+    model, _ = fit(parts, list(CLASSES), seed=provenance["seed"], held_out=provenance["held_out"], provenance=provenance)
+    export.save(model, tmp_path / "again.onnx")
+    assert hashlib.sha256((tmp_path / "again.onnx").read_bytes()).hexdigest() == hashlib.sha256(DEFAULT_MODEL.read_bytes()).hexdigest()

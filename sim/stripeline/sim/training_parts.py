@@ -1,21 +1,36 @@
-"""Rendered training parts: random cylinders and boxes of the default classes, scanned by the real pipeline.
+"""Training and evaluation parts from the independent envelope generator (sim.envelope), scanned by the real pipeline.
 
-Parts are drawn per class from a range of true top spreads (class by top_range_mm, as the renderer's
-ground truth defines it) on a fixed set of sizes. The sizes used for training and the sizes kept for
-testing are disjoint on purpose, so a test shows the model works on sizes it never saw. Each scan is
-rendered frame by frame (laser_render), reconstructed and inspected with the recipe exactly as
-`stripeline replay` does (stripeline.edge.parts.inspect.inspect_frames), so the model learns from what the
-station really measures.
+Each scene is `stripeline.sim.envelope.random_scene(seed, parts=2)` (every shape, sizes 15-60 mm, heights
+5-60 mm, tops tilted 0-35 degrees in every direction, belt speed and wobble, camera pose, lens, noise and
+speckle drawn per scene), rendered by the envelope's own renderer (which shares no geometry with the
+pipeline) and reconstructed and inspected exactly as `stripeline replay` does
+(stripeline.edge.parts.inspect.inspect_frames, the recording's calibration, the default recipe and rules).
 
 `stripeline train --synthetic N` finds this module through the entry point "synthetic" of the group
 `stripeline.training_parts` (sim/pyproject.toml): CLASSES, SETTINGS and rendered_parts() are what it uses.
+Training takes the planar-topped parts (cylinders, boxes, wedges) labelled with their true class; domes
+and sphere caps are never trained on: they are what `unknown` is for, and the evaluation checks them.
+
+The scene seeds are disjoint per use (SEED_BASE): training `--seed S` takes scenes S * 10**6 + i; the
+held-out evaluation sets (bench/bench_classify.py, tests/classify) take HELD_OUT_SEEDS, never used in a
+training run or in any choice.
+
+Rendering and reconstruction are the slow steps (several seconds a scene), so each scene's inspected
+parts (record, patch, truth) are cached on disk, keyed on the scene seed and a hash of the pipeline's and
+the renderer's source files: a change to either re-renders, and a cached scene gives exactly what a fresh
+render gives (everything is fixed by the seed).
 """
 
 from __future__ import annotations
 
-import math
+import functools
+import hashlib
+import json
+import os
 import sys
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -27,149 +42,234 @@ from stripeline.edge.parts.classifier import RulesClassifier
 from stripeline.edge.parts.inspect import inspect_frames
 from stripeline.edge.parts.recipe import Recipe
 
-from .laser_parts import FLAT_BELOW_MM, STEEP_FROM_MM, PartSpec
-from .laser_render import RenderOptions
-from .laser_scene import START_COUNT, BeltMotion, paper_calibration, scan_frames
+from .envelope import random_scene, render_scan
+from .envelope.scene import PLANAR, class_borders
 
-# True top spread drawn per class for the test and bench parts: a margin round the class borders (3 and
-# 15 mm), where the truth itself is a coin toss at the station's resolution.
-CLASS_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.6), "low-slope": (FLAT_BELOW_MM + 0.6, STEEP_FROM_MM - 1.0),
-                      "steep-slope": (STEEP_FROM_MM + 1.0, 28.0)}
-CLASSES = tuple(CLASS_TOP_RANGE_MM)  # the classes rendered, in the default recipe's order
-# Training parts go right up to the borders (0.1 mm short), and half of them lie within BORDER_BAND_MM
-# of a border of their class: with a gap in the training spreads the learned border could sit anywhere in
-# it (a steep part just above 15 mm, whose inset top_range_mm reads low, came out between two classes),
-# and with few parts near a border its place is a guess from two or three of them.
-TRAINING_TOP_RANGE_MM = {"flat": (0.0, FLAT_BELOW_MM - 0.1), "low-slope": (FLAT_BELOW_MM + 0.1, STEEP_FROM_MM - 0.1),
-                         "steep-slope": (STEEP_FROM_MM + 0.1, 28.0)}
-BORDER_BAND_MM = 1.5
-BORDER_SHARE = 0.5
-MAX_SLOPE_DEG = 40.0  # steeper tops turn away from a 30-degree light sheet
+CLASSES = tuple(name for name, _, _ in class_borders()[1])  # the default recipe's classes, in its order
+PARTS_PER_SCENE = 2
+# Scene seeds: training run `--seed S` uses S * TRAINING_STRIDE + i (i = 0, 1, ...).
+TRAINING_STRIDE = 10 ** 6
+# Held-out sets, picked on 2026-12-16 before any result was seen (the date, and the date written the other
+# way round): bench/bench_classify.py and tests/classify score on them; no training run may use them.
+HELD_OUT_SEEDS = {"A": 20261216, "B": 16122026}
+HELD_OUT_STRIDE = 10 ** 4  # set base b, index i: scene seed b * HELD_OUT_STRIDE + i (far above any training seed)
+# A measured region whose footprint is off the true one by more than this share is not a measurement of
+# that part (a shiny part's mirror ghost merged into it: +55 to +90 % seen): it teaches nothing about the class.
+TRAINING_FOOTPRINT_TOLERANCE = 0.3
+CACHE_ENV = "STRIPELINE_SCENE_CACHE"  # folder of the per-scene cache (default ~/.cache/stripeline/envelope-scenes)
 
 
-@dataclass(frozen=True)
-class SizeSet:
-    """The dimensions parts are drawn from (mm)."""
+@dataclass
+class ScenePart:
+    """One part the pipeline found in an envelope scene, with the true part it shows (None: no true part near)."""
 
-    radii: tuple[float, ...]
-    heights: tuple[float, ...]
-    box_sides: tuple[float, ...]
+    record: dict
+    patch: np.ndarray
+    pitch_mm: tuple[float, float]
+    truth: dict | None
+    scene_seed: int
+
+    def features(self) -> np.ndarray:
+        return part_features(self.record, self.patch, self.pitch_mm)
 
 
-TRAINING_SIZES = SizeSet(radii=(11.0, 14.0, 18.0, 23.0), heights=(14.0, 20.0, 27.0), box_sides=(20.0, 28.0, 36.0, 44.0))
-# Between the training sizes, never equal to one: what the tests check generalisation on.
-UNSEEN_SIZES = SizeSet(radii=(12.5, 16.0, 20.5), heights=(17.0, 23.5), box_sides=(24.0, 32.0, 40.0))
+@functools.lru_cache(maxsize=1)
+def pipeline_hash() -> str:
+    """Once per process (the code it has imported, not edits made since): SHA-256 (16 hex digits) of the
+    source the cached scenes depend on: the edge's laser and parts code, the calibration loader, the default
+    recipe, and the envelope generator and renderer (not its comparison code, which makes no part)."""
+    digest = hashlib.sha256()
+    edge = Path(str(resources.files("stripeline.edge")))
+    envelope = Path(str(resources.files("stripeline.sim.envelope")))
+    files = [edge / "calibration.py", envelope / "__init__.py", envelope / "scene.py", envelope / "render.py"]
+    for folder in (edge / "laser", edge / "parts"):
+        files += sorted(p for p in folder.iterdir() if p.suffix in (".py", ".c", ".toml"))
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
 # What fixes the training parts besides their number and the seed: `stripeline train` keys its parts
-# cache on it and writes it into the model's provenance.
-SETTINGS = {"sizes": asdict(TRAINING_SIZES), "top_range_mm": TRAINING_TOP_RANGE_MM, "border_share": BORDER_SHARE}
+# cache on it and writes it into the model's provenance (with the pipeline's hash: the model learns what
+# the station measures, so a changed pipeline is a different training set).
+SETTINGS = {"generator": "stripeline.sim.envelope.random_scene", "parts_per_scene": PARTS_PER_SCENE,
+            "short": True, "kinds": list(PLANAR), "training_stride": TRAINING_STRIDE,
+            "footprint_tolerance": TRAINING_FOOTPRINT_TOLERANCE, "pipeline": pipeline_hash()}
 
 
-def random_part(rng: np.random.Generator, class_name: str, sizes: SizeSet, box_share: float = 0.3,
-                top_ranges: dict | None = None, border_share: float = 0.0) -> PartSpec:
-    """A cylinder or box whose true top spread lies in the class's range (CLASS_TOP_RANGE_MM), centred at the origin.
-
-    border_share: the share of parts drawn within BORDER_BAND_MM of one of the class's borders with
-    another class (chosen at random), the rest across the whole range.
-    """
-    lo, hi = (top_ranges or CLASS_TOP_RANGE_MM)[class_name]
-    if border_share > 0 and rng.random() < border_share:
-        # A border is an end of the range shared with another class (28 mm and 0 mm are not).
-        borders = [b for b in (FLAT_BELOW_MM, STEEP_FROM_MM) if lo - 0.5 < b < hi + 0.5]
-        border = float(rng.choice(borders))
-        lo, hi = (max(lo, border - BORDER_BAND_MM), hi) if border > hi else (lo, min(hi, border + BORDER_BAND_MM))
-    for _ in range(200):
-        box = rng.random() < box_share
-        slope_dir = float(rng.uniform(0, 360))
-        if box:
-            width, length = (float(v) for v in rng.choice(sizes.box_sides, 2))
-            angle = float(rng.uniform(0, 180))
-            # spread of a plane tilted towards slope_dir over a box turned by angle
-            rel = math.radians(slope_dir - angle)
-            reach = abs(math.cos(rel)) * width + abs(math.sin(rel)) * length
-        else:
-            radius = float(rng.choice(sizes.radii))
-            reach = 2 * radius
-        top_max = min(hi, reach * math.tan(math.radians(MAX_SLOPE_DEG)))
-        if top_max < lo:
-            continue
-        # Flat tops: half of them truly level, the rest tilted a little (near a border: all tilted).
-        level = class_name == "flat" and lo == 0.0 and rng.random() < 0.5
-        top = 0.0 if level else float(rng.uniform(lo, top_max))
-        heights = [h for h in sizes.heights if h - top / 2 > 3.0]
-        if not heights:
-            continue
-        height = float(rng.choice(heights))
-        slope = math.degrees(math.atan(top / reach))
-        if box:
-            return PartSpec("box", 0.0, 0.0, height, width_mm=width, length_mm=length, slope_deg=slope,
-                            slope_dir_deg=slope_dir, angle_deg=angle)
-        return PartSpec("cylinder", 0.0, 0.0, height, radius_mm=radius, slope_deg=slope, slope_dir_deg=slope_dir)
-    raise ValueError(f"no {class_name} part fits the sizes {sizes}")
+def cache_dir() -> Path:
+    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "stripeline" / "envelope-scenes") / pipeline_hash()
 
 
-def lay_out(parts, rng: np.random.Generator, start_mm: float = 30.0, gap_mm: float = 20.0, spread_x_mm: float = 8.0):
-    """The parts one after another along the belt, each shifted a little across it."""
-    placed, y = [], start_mm
-    for part in parts:
-        _, _, y0, y1 = part.bounds()
-        half = (y1 - y0) / 2
-        placed.append(replace(part, x_mm=float(rng.uniform(-spread_x_mm, spread_x_mm)), y_mm=y + half))
-        y += 2 * half + gap_mm
-    return placed
-
-
-def random_conditions(rng: np.random.Generator) -> tuple[BeltMotion, RenderOptions]:
-    """Belt wobble, speed and sensor conditions varied from scan to scan."""
-    motion = BeltMotion(speed_mm_s=float(rng.uniform(30, 45)), wobble=float(rng.uniform(0.0, 0.3)),
-                        period_s=float(rng.uniform(1.0, 2.5)), seed=int(rng.integers(1 << 30)))
-    options = RenderOptions(laser_dn=float(rng.uniform(150, 190)), noise_dn=float(rng.uniform(1.0, 2.2)),
-                            speckle=float(rng.uniform(0.18, 0.3)), ambient_dn=float(rng.uniform(5, 12)))
-    return motion, options
-
-
-def scan_parts(parts, recipe: Recipe, classifier, motion: BeltMotion, options: RenderOptions, seed: int,
-               calibration: dict | None = None):
-    """Render a scan of `parts`, reconstruct and inspect it: [(InspectedPart, truth dict or None)].
-
-    Every detected part is paired with the true part nearest its centroid (None if none is near: learn.dataset.nearest_within).
-    """
-    calibration = calibration or paper_calibration()
-    calib = Calibration.from_dict(calibration)
-    frames = ((frame, encoder) for _, encoder, frame, _ in scan_frames(calibration, parts, motion, options=options, seed=seed))
-    inspected = inspect_frames(frames, calib, recipe, classifier).parts
-    # Parts are placed by belt travel; the encoder started at START_COUNT, which the map's y includes.
-    offset = START_COUNT * calib.mm_per_count
-    truths = [p.truth() for p in parts]
-    centres = np.array([[t["centroid_mm"][0], t["centroid_mm"][1] + offset] for t in truths])
-    out = []
-    for part in inspected:
-        nearest = nearest_within(part.record["centroid_mm"], centres)
-        out.append((part, None if nearest is None else truths[nearest]))
+def scan_scene(seed: int, *, cache: bool = True) -> list[ScenePart]:
+    """The parts the pipeline finds in envelope scene `seed` (random_scene(seed, parts=PARTS_PER_SCENE)), cached."""
+    path = cache_dir() / f"{int(seed)}.npz"
+    if cache and path.is_file():
+        try:
+            return _load_scene(path)
+        except (OSError, ValueError, KeyError):
+            pass  # an unreadable cache entry is rebuilt, never trusted
+    out = _scan(random_scene(int(seed), parts=PARTS_PER_SCENE, short=True), int(seed))
+    if cache:
+        _save_scene(path, out)
     return out
 
 
-def rendered_parts(n_parts: int, seed: int, recipe: Recipe, sizes: SizeSet = TRAINING_SIZES,
-                   classes=CLASSES, parts_per_scan: int = 6, progress: bool = True) -> list[LabelledPart]:
-    """`n_parts` labelled parts, classes in turn, rendered in scans of `parts_per_scan`; fixed by the seed."""
-    rng = np.random.default_rng(seed)
-    rules = RulesClassifier(recipe)  # inspected with the rules, so the report can compare them
+def _scan(scene, seed: int, scan=None) -> list[ScenePart]:
+    scan = scan if scan is not None else render_scan(scene)
+    calibration = Calibration.from_dict(json.loads(json.dumps(scan.calibration)), source="envelope calibration")
+    recipe = Recipe.default()
+    frames = ((frame, encoder) for frame, (_, encoder) in zip(scan.frames, scan.records))
+    inspected = inspect_frames(frames, calibration, recipe, RulesClassifier(recipe)).parts
+    truths = scan.truth["parts"]
+    centres = np.array([t["centroid_mm"] for t in truths])
+    out = []
+    for part in inspected:
+        nearest = nearest_within(part.record["centroid_mm"], centres)
+        out.append(ScenePart(part.record, np.asarray(part.patch, np.float32), tuple(float(p) for p in part.pitch_mm),
+                             None if nearest is None else truths[nearest], int(seed)))
+    return out
+
+
+def _save_scene(path: Path, parts: list[ScenePart]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = json.dumps([{"record": p.record, "pitch_mm": list(p.pitch_mm), "truth": p.truth, "seed": p.scene_seed}
+                       for p in parts])
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with tmp.open("wb") as handle:
+        np.savez_compressed(handle, meta=meta, **{f"patch{i}": p.patch for i, p in enumerate(parts)})
+    tmp.replace(path)  # whole files only: a parallel run never reads half a scene
+
+
+def _load_scene(path: Path) -> list[ScenePart]:
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+        return [ScenePart(m["record"], data[f"patch{i}"], tuple(m["pitch_mm"]), m["truth"], int(m["seed"]))
+                for i, m in enumerate(meta)]
+
+
+def custom_scene(seed: int, parts: list, *, speed_mm_s: float | None = None):
+    """Scene `seed`'s rig, camera and belt (random_scene) with `parts` (EnvelopePart, placed by the caller) instead of its own.
+
+    For shapes the generator does not draw (two parts touching, a hemisphere) and for chosen sizes; the
+    scan runs from 4 mm before the first part to past the last one's laser shadow, as random_scene's does.
+    """
+    import dataclasses
+    import math
+
+    scene = random_scene(int(seed), parts=1, short=True)
+    tallest = max(p.truth(class_borders()[1])["max_height_mm"] for p in parts)
+    start = min(p.bounds()[2] for p in parts) - 4.0
+    end = max(p.bounds()[3] for p in parts) + tallest * math.tan(math.radians(scene.sheet_deg)) + 4.0
+    changes = dict(parts=list(parts), start_mm=start, end_mm=end)
+    if speed_mm_s is not None:
+        changes["speed_mm_s"] = float(speed_mm_s)
+    return dataclasses.replace(scene, **changes)
+
+
+def scan_custom(scene, scan=None) -> list[ScenePart]:
+    """The parts the pipeline finds in a custom_scene (not cached: the scene is the caller's); `scan`: its
+    render_scan, if the caller has it already."""
+    return _scan(scene, int(scene.seed), scan)
+
+
+def training_seed(seed: int, index: int) -> int:
+    return int(seed) * TRAINING_STRIDE + int(index)
+
+
+def held_out_seed(name: str, index: int) -> int:
+    return HELD_OUT_SEEDS[name] * HELD_OUT_STRIDE + int(index)
+
+
+def trainable(part: ScenePart) -> bool:
+    """A part with a class to learn: paired with a true planar-topped part (domes and caps are left for
+    unknown) whose footprint the pipeline measured within TRAINING_FOOTPRINT_TOLERANCE."""
+    if part.truth is None or part.truth["kind"] not in PLANAR:
+        return False
+    return abs(part.record["footprint_mm2"] / part.truth["footprint_mm2"] - 1) <= TRAINING_FOOTPRINT_TOLERANCE
+
+
+def rendered_parts(n_parts: int, seed: int, recipe: Recipe, progress: bool = True) -> list[LabelledPart]:
+    """`n_parts` labelled planar-topped parts from training scenes seed * TRAINING_STRIDE + 0, 1, ...; fixed by the seed."""
+    # About 1.3 planar parts a scene: render the scenes that will surely be needed two at a time first
+    # (the result is the same as one by one: each scene is fixed by its own seed).
+    fill_cache([training_seed(seed, i) for i in range(int(n_parts / 1.6) + 1)], workers=2)
     out: list[LabelledPart] = []
-    scan = 0
+    index = 0
     while len(out) < n_parts:
-        if scan > 3 * (n_parts // parts_per_scan + 1):
-            raise RuntimeError(f"only {len(out)} of {n_parts} rendered parts were found by the pipeline after "
-                               f"{scan} scans: check the recipe's segmentation settings")
-        count = min(parts_per_scan, n_parts - len(out))
-        wanted = [classes[(len(out) + i) % len(classes)] for i in range(count)]
-        parts = lay_out([random_part(rng, c, sizes, top_ranges=TRAINING_TOP_RANGE_MM, border_share=BORDER_SHARE) for c in wanted], rng)
-        motion, options = random_conditions(rng)
-        for part, truth in scan_parts(parts, recipe, rules, motion, options, seed=int(rng.integers(1 << 30))):
-            if truth is None:
-                continue
-            out.append(LabelledPart(part_features(part.record, part.patch, part.pitch_mm), truth["class"],
-                                    f"synthetic seed {seed} scan {scan} part {part.record['id']}",
-                                    part.record["class"]))
-        scan += 1
+        if index > 4 * n_parts + 20:
+            raise RuntimeError(f"only {len(out)} of {n_parts} planar parts were found by the pipeline after "
+                               f"{index} scenes: check the recipe's segmentation settings")
+        scene_seed = training_seed(seed, index)
+        for part in scan_scene(scene_seed):
+            if trainable(part) and len(out) < n_parts:
+                out.append(LabelledPart(part.features(), part.truth["class"],
+                                        f"envelope scene {scene_seed} part {part.record['id']}", part.record["class"]))
+        index += 1
         if progress:
-            print(f"train: rendered {len(out)}/{n_parts} parts", file=sys.stderr, flush=True)
-    return out[:n_parts]
+            print(f"train: {len(out)}/{n_parts} parts from {index} envelope scenes", file=sys.stderr, flush=True)
+    return out
+
+
+def scene_rows(seed: int, classifier) -> list:
+    """One evaluation Row per true part of scene `seed` (learn.evaluation), with what `classifier` (a
+    learn.classifier.ModelClassifier) and the rules said of the measured part paired with it (nearest centroid)."""
+    from stripeline.edge.learn.evaluation import Row
+
+    truths = random_scene(int(seed), parts=PARTS_PER_SCENE, short=True).truth()["parts"]  # no render needed
+    measured = scan_scene(seed)
+    rows = []
+    for truth in truths:
+        spec = truth["spec"]
+        size = 2 * spec["radius_mm"] if truth["kind"] in ("cylinder", "dome", "cap") else max(spec["width_mm"], spec["length_mm"])
+        row = Row(truth["kind"], truth["class"], float(truth["border_mm"]), float(size), float(truth["max_height_mm"]),
+                  found=False, source=f"envelope scene {seed} part {truth['id']}", shiny=spec["specular"] > 0)
+        centres = [p.record["centroid_mm"] for p in measured]
+        nearest = nearest_within(truth["centroid_mm"], centres) if centres else None
+        if nearest is not None:
+            part = measured[nearest]
+            prediction = classifier.predict_part(part.record, part.patch, part.pitch_mm)
+            row.found, row.model_class, row.probability = True, prediction.class_name, prediction.probability
+            row.rules_class = part.record["class"]
+        rows.append(row)
+    return rows
+
+
+def fill_cache(seeds, workers: int = 2) -> None:
+    """Render and reconstruct the scenes `seeds` into the cache, `workers` processes at a time."""
+    seeds = [int(s) for s in seeds if not (cache_dir() / f"{int(s)}.npz").is_file()]
+    if workers <= 1 or len(seeds) <= 1:
+        for s in seeds:
+            scan_scene(s)
+        return
+    from multiprocessing import get_context
+
+    # Forked from this process: every worker runs the pipeline code this process imported (and hashed),
+    # even while the files change on disk.
+    with get_context("fork").Pool(workers, initializer=_worker_start) as pool:
+        for done, _ in enumerate(pool.imap_unordered(_scan_count, seeds), 1):
+            if done % 10 == 0:
+                print(f"cache: {done}/{len(seeds)} scenes", file=sys.stderr, flush=True)
+
+
+def _worker_start() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one core per worker
+
+
+def _scan_count(seed: int) -> int:
+    return len(scan_scene(seed))
+
+
+if __name__ == "__main__":  # python -m stripeline.sim.training_parts WORKERS SET:COUNT... (SET: train-S, A, B)
+    import itertools
+
+    lists = []
+    for spec in sys.argv[2:]:
+        which, count = spec.split(":")
+        lists.append([training_seed(int(which[6:]), i) if which.startswith("train-") else held_out_seed(which, i)
+                      for i in range(int(count))])
+    # interleaved, so a partial fill holds some of every set
+    order = [s for group in itertools.zip_longest(*lists) for s in group if s is not None]
+    fill_cache(order, int(sys.argv[1]))

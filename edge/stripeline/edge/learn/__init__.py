@@ -7,3 +7,6 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 # default recipe with `classifier` pointing at it.
 DEFAULT_MODEL = PACKAGE_DIR / "default_model.onnx"
 LEARNED_RECIPE = PACKAGE_DIR / "learned_recipe.toml"
+# The reconstructed training parts (features, labels) the shipped model was fitted on: its training
+# command's --parts-cache, so the model can be refitted (and checked byte for byte) without rendering.
+DEFAULT_PARTS = PACKAGE_DIR / "default_model_parts.npz"

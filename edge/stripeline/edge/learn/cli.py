@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
     command = "stripeline train " + (f"--synthetic {args.synthetic}" if args.synthetic is not None else
                                      "--recordings " + " ".join(str(d) for d in args.recordings))
     provenance = {"command": f"{command} --seed {args.seed} --held-out {args.held_out}", "seed": args.seed,
+                  "held_out": args.held_out,
                   "parts": len(parts), "recipe": recipe.name, **data}
     try:
         model, report = fit(parts, classes, seed=args.seed, held_out=args.held_out, provenance=provenance)

@@ -9,7 +9,8 @@ import numpy as np
 
 # The runner refuses files whose `stripeline.format` differs: bump it when the contract changes.
 # 2: the graph also outputs each feature's excursion, so the runner needs nothing but onnxruntime.
-FORMAT = "stripeline-part-classifier/2"
+# 3: two shape features (curvature_mm, convexity) added; the envelope is on shape only (docs/classifier.md).
+FORMAT = "stripeline-part-classifier/3"
 OPSET = 17
 INPUT = "features"                      # float32 [N, F], F = len(FEATURE_NAMES)
 OUTPUT_PROBABILITIES = "probabilities"  # float32 [N, C]: softmax over the classes
@@ -34,6 +35,9 @@ SHAPE_FEATURES = (
     "top_plane_rms_mm",  # robust RMS distance of the top from its best-fit plane: ~noise for planar tops
     "rect_fill",         # footprint / its minimum-area rectangle: pi/4 for a disc, 1 for a box
     "aspect_ratio",      # long side / short side of that rectangle
+    "curvature_mm",      # range over the top of the quadratic part of a robust quadratic fit: ~0 for a plane,
+                         # about the cap's height for a dome or a sphere, whatever the part's size or height
+    "convexity",         # footprint / its convex hull: ~1 for every convex part, lower for two parts touching
 )
 FEATURE_NAMES = MEASUREMENT_FEATURES + SHAPE_FEATURES
 

@@ -36,8 +36,8 @@ def part_features(measurements: dict, patch: np.ndarray, pitch_mm) -> np.ndarray
 
 
 def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_mm3: float,
-                   footprint_mm2: float) -> tuple[float, float, float, float, float]:
-    """(plane_range_mm, fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio) of the part in `patch`."""
+                   footprint_mm2: float) -> tuple[float, ...]:
+    """(plane_range_mm, fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio, curvature_mm, convexity) of the part in `patch`."""
     patch = np.asarray(patch, dtype=np.float32)
     if patch.ndim != 2 or patch.size == 0:
         raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
@@ -79,7 +79,36 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     rect_area = w * h
     rect_fill = float(np.count_nonzero(mask) * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
     aspect = float(max(w, h) / min(w, h)) if min(w, h) > 0 else 1.0
-    return plane_range, float(fill), plane_rms, rect_fill, aspect
+    curvature = _curvature(x - x.mean(), y - y.mean(), z)
+    # The hull of the outline's cell centres misses half a cell all round, as the rectangle above does.
+    hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    hull_area = cv2.contourArea(hull.astype(np.float32)) + 0.5 * (pitch_x + pitch_y) / 2 * cv2.arcLength(hull.astype(np.float32), True)
+    convexity = float(np.count_nonzero(mask) * pitch_x * pitch_y / hull_area) if hull_area > 0 else 1.0
+    return plane_range, float(fill), plane_rms, rect_fill, aspect, curvature, convexity
+
+
+def _curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
+    """Range over the top's inlier cells of the quadratic terms of a robust fit z ~ plane + a x^2 + b xy + c y^2.
+
+    A planar top (tilted any way, any height) leaves only noise in them (hundredths of a millimetre); a
+    spherical top puts its sag there (a dome's cap height, over the inset top). Cells off the fitted
+    surface (a reflection's ghost, a spike) are refitted out and do not count, and the range is the 1st to
+    99th percentile, so a few cells at the top's edge cannot make it. Coordinates are scaled to the top's
+    own extent so the normal equations stay well conditioned at every size.
+    """
+    if len(z) < 12:
+        return 0.0
+    s = max(float(np.abs(x).max()), float(np.abs(y).max()), 1e-6)
+    u, v = x / s, y / s
+    quad = np.column_stack([u * u, u * v, v * v])
+    design = np.column_stack([u, v, np.ones_like(u), quad])
+    coef, sigma = _robust_plane(design, z, rounds=8)
+    inliers = np.abs(z - design @ coef) <= max(4 * sigma, 1e-6)
+    if inliers.sum() < 12:
+        inliers = np.ones(len(z), dtype=bool)
+    sag = quad[inliers] @ coef[3:]
+    low, high = np.percentile(sag, [1, 99])
+    return float(high - low)
 
 
 def _robust_plane(design: np.ndarray, z: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, float]:

@@ -1,4 +1,4 @@
-"""The part model: multinomial logistic regression plus a per-class feature envelope, trained with numpy/scipy."""
+"""The part model: multinomial logistic regression on the top's spread plus a feature envelope on the top's shape, trained with numpy/scipy."""
 
 from __future__ import annotations
 
@@ -9,27 +9,40 @@ from scipy.optimize import minimize
 
 from .contract import FEATURE_NAMES, accepted_classes
 
-# The softmax sees only features that say what a class is, not how big the part is, so a size it
-# was not trained on does not move the decision; the envelope below checks every feature.
-CLASS_FEATURES = ("top_range_mm", "plane_range_mm")
-# Below this probability a part is `unknown` (between two classes, or unlike both).
-MIN_PROBABILITY = 0.8
+# The softmax sees only what the class is defined on, the top's measured spread (the pipeline's
+# top_range_mm, a robust statistic of its top), not how big or tall the part is, so a size it was not
+# trained on cannot move the decision. plane_range_mm (the patch's plane fit) is left out: on a shiny part
+# a mirror ghost over the top takes it to tens of millimetres, and on matte parts it added nothing.
+CLASS_FEATURES = ("top_range_mm",)
+# The probability below which a part is `unknown` is 1 / (number of classes) (train() sets it), which the
+# most likely class always reaches: the model always names its most likely class. A class is a range of a
+# measured spread, so a part near a border is one class or the other, never neither (its probability says
+# how sure the model is); `unknown` is kept for shapes unlike every class, which the envelope finds.
 # Beyond this many tolerances outside its class's envelope a part is `unknown` (see the envelope below).
 MAX_NOVELTY = 1.0
-# The envelope: per feature, the training min..max widened by a tolerance. Shape features that say what
-# kind of solid a part is get a range per class (a dome's curved top is unlike every planar-topped class);
-# the others (sizes, tilt, the spread the classes are cut along) get one range over all training parts,
-# so "outside what the model saw" means a size or tilt beyond the training set, not another class's range.
-PER_CLASS_ENVELOPE = ("fill_ratio", "top_plane_rms_mm")
+# The envelope: per feature, the training min..max widened by a tolerance, on what kind of top a part has
+# only, never its size, height, volume or tilt, which the class definition ignores (a 40 mm tall flat
+# cylinder is flat, however tall the training parts were). Every class is a planar top, so the feature is
+# the top's curvature (features.py: a plane's is hundredths of a millimetre at any size and tilt, a dome's or
+# a sphere's is its sag, millimetres) and the range is one over all training parts (a range per class would
+# only add each class's sampling luck; PER_CLASS_ENVELOPE may name features that want one).
+# Not in it: top_plane_rms_mm (a shiny part's mirror ghost on its top raises it to millimetres on a planar
+# top) and convexity (real footprints measure 0.86-0.99 with shadows and unseen strips, two discs touching
+# 0.88: it does not separate them).
+PER_CLASS_ENVELOPE: tuple[str, ...] = ()
+ENVELOPE_FEATURES = ("curvature_mm",)
 ENVELOPE_MARGIN = 0.25          # of the range's own width
-ENVELOPE_STD_MARGIN = 0.5       # of the feature's standard deviation over all training parts
-# Smallest tolerance per shape feature: below these the renderer's clean noise would make the envelope
-# tighter than a real sensor's noise (0.1 mm RMS is far below a dome's millimetres of curvature).
-ENVELOPE_FLOOR = {"top_plane_rms_mm": 0.1, "fill_ratio": 0.03, "rect_fill": 0.03, "aspect_ratio": 0.05}
-# Left out of the envelope: the pipeline's max_height_mm takes the odd spike (a reflection read as the
-# stripe) up to tens of millimetres; the part's height is checked robustly through mean_height_mm
-# and fill_ratio (against the 99th-percentile height) instead.
-ENVELOPE_SKIP = ("max_height_mm",)
+ENVELOPE_STD_MARGIN = 0.5       # of the feature's robust standard deviation (1.4826 MAD) over all training parts
+# The range runs from this quantile of the training parts to its complement, not min..max: a few training
+# parts are measured wrong by the pipeline (a shiny part's mirror ghost over its top: curvature of tens of
+# mm on a flat cylinder: 5-10 % of the shiny-inclusive set), and they must not stretch the envelope over
+# every dome; the tolerance floor, not the quantile, sets how far beyond a plane a top may bend.
+ENVELOPE_QUANTILE = 0.1
+# Smallest tolerance: below it the renderer's noise would make the envelope tighter than a real sensor's
+# (0.3 mm is a tenth of the smallest dome's sag seen).
+ENVELOPE_FLOOR = {"curvature_mm": 0.3}
+# Everything else is outside the envelope's reach (bounds -inf..inf).
+ENVELOPE_SKIP = tuple(name for name in FEATURE_NAMES if name not in ENVELOPE_FEATURES)
 
 
 @dataclass
@@ -46,7 +59,7 @@ class PartModel:
     lower: np.ndarray         # (C, F) envelope per class over all features
     upper: np.ndarray         # (C, F)
     tolerance: np.ndarray     # (C, F) how far outside [lower, upper] still counts as inside
-    min_probability: float = MIN_PROBABILITY
+    min_probability: float = 0.5
     max_novelty: float = MAX_NOVELTY
     provenance: dict = field(default_factory=dict)
 
@@ -116,25 +129,27 @@ def train(features: np.ndarray, labels: np.ndarray, classes: list[str], *,
     weights = result.x[: k * n_classes].reshape(k, n_classes)
     bias = result.x[k * n_classes:]
 
-    lower = np.tile(features.min(axis=0), (n_classes, 1))
-    upper = np.tile(features.max(axis=0), (n_classes, 1))
+    lower = np.tile(np.quantile(features, ENVELOPE_QUANTILE, axis=0), (n_classes, 1))
+    upper = np.tile(np.quantile(features, 1 - ENVELOPE_QUANTILE, axis=0), (n_classes, 1))
     for name in PER_CLASS_ENVELOPE:
         j = FEATURE_NAMES.index(name)
         for c in range(n_classes):
-            lower[c, j] = features[labels == c, j].min()
-            upper[c, j] = features[labels == c, j].max()
+            lower[c, j] = np.quantile(features[labels == c, j], ENVELOPE_QUANTILE)
+            upper[c, j] = np.quantile(features[labels == c, j], 1 - ENVELOPE_QUANTILE)
     for name in ENVELOPE_SKIP:
         j = FEATURE_NAMES.index(name)
         lower[:, j], upper[:, j] = -np.inf, np.inf
     floor = np.array([ENVELOPE_FLOOR.get(name, 0.0) for name in FEATURE_NAMES])
+    robust_std = 1.4826 * np.median(np.abs(features - np.median(features, axis=0)), axis=0)
     with np.errstate(invalid="ignore"):  # inf - inf on the skipped features: their tolerance is moot
-        tolerance = np.nan_to_num(ENVELOPE_MARGIN * (upper - lower), posinf=1.0) + ENVELOPE_STD_MARGIN * features.std(axis=0)
+        tolerance = np.nan_to_num(ENVELOPE_MARGIN * (upper - lower), nan=1.0, posinf=1.0) + ENVELOPE_STD_MARGIN * robust_std
     # A feature constant over the whole training set still needs a non-zero tolerance.
     tolerance = np.maximum(np.maximum(tolerance, floor), 1e-3 * np.abs(features).max(axis=0) + 1e-6)
 
     return PartModel(classes=list(classes), feature_names=list(FEATURE_NAMES), class_features=list(class_features),
                      mean=mean, scale=scale, weights=weights, bias=bias,
-                     lower=lower, upper=upper, tolerance=tolerance, provenance=dict(provenance or {}))
+                     lower=lower, upper=upper, tolerance=tolerance, min_probability=1.0 / n_classes,
+                     provenance=dict(provenance or {}))
 
 
 def confusion_matrix(truth: np.ndarray, predicted: np.ndarray, n_classes: int) -> np.ndarray:

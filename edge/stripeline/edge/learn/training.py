@@ -115,10 +115,16 @@ def load_cache(path, key: dict) -> list[LabelledPart] | None:
     if path is None or not Path(path).is_file():
         return None
     try:
-        with np.load(path, allow_pickle=False) as data:
-            if str(data["key"]) != json.dumps({**key, "features": list(FEATURE_NAMES)}, sort_keys=True):
-                return None
-            return [LabelledPart(f.astype(np.float32), str(label), str(source), str(rules))
-                    for f, label, source, rules in zip(data["features"], data["labels"], data["sources"], data["rules"])]
+        stored, parts = read_cache(path)
     except (OSError, ValueError, KeyError):
         return None  # an unreadable cache is rebuilt, never trusted
+    return parts if stored == {**key, "features": list(FEATURE_NAMES)} else None
+
+
+def read_cache(path) -> tuple[dict, list[LabelledPart]]:
+    """(key, parts) of a parts cache written by save_cache, whatever its key."""
+    with np.load(path, allow_pickle=False) as data:
+        key = json.loads(str(data["key"]))
+        parts = [LabelledPart(f.astype(np.float32), str(label), str(source), str(rules))
+                 for f, label, source, rules in zip(data["features"], data["labels"], data["sources"], data["rules"])]
+    return key, parts
