@@ -1,13 +1,17 @@
 """Learned part classifier on held-out envelope parts: a table by shape, size, height and border distance against the rules, ECE, the issue's targets, time per part.
 
 The parts come from the independent envelope generator (stripeline.sim.envelope) on the held-out scene
-seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS (set A: 2026-12-16, the date the model card was
-written; set B: a second generator seed, reported separately), scanned by the pipeline as replay does.
-No training run and no choice of features, model or thresholds used them. Scenes are cached
+seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set C
+(picked after the model was frozen, used in no choice: the figure to quote), set A (the date; its first
+scenes were looked at during development) and set B (a second generator seed, reported separately).
+No training run used any of them. Scenes are cached
 (~/.cache/stripeline/envelope-scenes, keyed on the pipeline's source), so a rerun only refits the table;
 the first run renders (tens of seconds a scene on a loaded 2-core machine).
 
-BENCH_CLASSIFY_SCENES (default 160: about 320 parts) and BENCH_CLASSIFY_SCENES_B (default 30) set the sizes;
+Then shapes the generator does not draw (BENCH_CLASSIFY_CHOSEN scenes each, default 4, rendered every run):
+two cylinders touching and hemispheres.
+
+BENCH_CLASSIFY_SCENES (default 155: about 310 parts, sets C and A) and BENCH_CLASSIFY_SCENES_B (default 25) set the sizes;
 BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
 """
 
@@ -22,13 +26,16 @@ from stripeline.edge.learn.classifier import ModelClassifier
 from stripeline.edge.learn.evaluation import done_when, format_table
 from stripeline.edge.parts.classifier import RulesClassifier
 from stripeline.edge.parts.recipe import Recipe
-from stripeline.sim.training_parts import fill_cache, held_out_seed, pipeline_hash, scan_scene, scene_rows
+from stripeline.sim.envelope import EnvelopePart
+from stripeline.sim.training_parts import (custom_scene, fill_cache, held_out_seed, pipeline_hash, scan_custom, scan_scene,
+                                           scene_rows)
 
 
 def main() -> None:
     cv2.setNumThreads(1)
     model = ModelClassifier(os.environ.get("BENCH_CLASSIFY_MODEL") or DEFAULT_MODEL)
-    sizes = {"A": int(os.environ.get("BENCH_CLASSIFY_SCENES", "160")), "B": int(os.environ.get("BENCH_CLASSIFY_SCENES_B", "30"))}
+    n = int(os.environ.get("BENCH_CLASSIFY_SCENES", "155"))
+    sizes = {"C": n, "A": n, "B": int(os.environ.get("BENCH_CLASSIFY_SCENES_B", "25"))}
     workers = int(os.environ.get("BENCH_CLASSIFY_WORKERS", "2"))
     print(f"model {model.model_id}; pipeline source {pipeline_hash()}")
     for name, count in sizes.items():
@@ -38,6 +45,8 @@ def main() -> None:
         print(format_table(rows, f"held-out set {name} (scenes {seeds[0]}..{seeds[-1]})"))
         for check, (met, figures) in done_when(rows).items():
             print(f"  {'MET ' if met else 'NOT MET'} {check}: {figures}")
+
+    touching_and_spheres(model, int(os.environ.get("BENCH_CLASSIFY_CHOSEN", "4")))
 
     # Time per part, one core: features + onnxruntime against the rules (the plain baseline).
     parts = [p for i in range(min(10, sizes["A"])) for p in scan_scene(held_out_seed("A", i))]
@@ -49,6 +58,29 @@ def main() -> None:
             classify(part.record, part.patch, part.pitch_mm)
             times.append(time.perf_counter() - t0)
         print(f"time per part, {label}: median {1e3 * np.median(times):.3f} ms over {len(times)} parts")
+
+
+def touching_and_spheres(model, count: int) -> None:
+    """Shapes the generator does not draw: two cylinders touching (heights and tilts drawn), and hemispheres
+    (a sphere's top as the camera sees it). The right answer for both is unknown."""
+    rng = np.random.default_rng(20261216)
+    said = {"two touching": [], "hemisphere": []}
+    for i in range(count):
+        r1, r2 = float(rng.uniform(10, 18)), float(rng.uniform(10, 18))
+        h1, h2 = float(rng.uniform(6, 35)), float(rng.uniform(6, 35))
+        pair = [EnvelopePart("cylinder", x_mm=-r1, y_mm=20 + max(r1, r2), radius_mm=r1, height_mm=h1,
+                             tilt_deg=float(rng.uniform(0, 10)), azimuth_deg=float(rng.uniform(0, 360))),
+                EnvelopePart("cylinder", x_mm=r2 - 0.01, y_mm=20 + max(r1, r2), radius_mm=r2, height_mm=h2,
+                             tilt_deg=float(rng.uniform(0, 10)), azimuth_deg=float(rng.uniform(0, 360)))]
+        found = scan_custom(custom_scene(held_out_seed("B", 900 + i), pair))
+        said["two touching"] += [model.predict_part(p.record, p.patch, p.pitch_mm).class_name for p in found]
+        r = float(rng.uniform(8, 25))
+        found = scan_custom(custom_scene(held_out_seed("B", 950 + i), [EnvelopePart("cap", x_mm=0.0, y_mm=20 + r, radius_mm=r, height_mm=r)]))
+        said["hemisphere"] += [model.predict_part(p.record, p.patch, p.pitch_mm).class_name for p in found]
+    for label, classes in said.items():
+        unknown = sum(c == "unknown" for c in classes)
+        print(f"{label} ({count} scenes): {len(classes)} regions found, model unknown on {unknown} "
+              f"({', '.join(classes)})")
 
 
 if __name__ == "__main__":
