@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 EPS = 1e-9
 
 
@@ -553,8 +555,8 @@ def step_parser():
                    help="transition-coded B(5,3) or colour De Bruijn B(6,3) stripes")
     p.add_argument("--scene", choices=sorted(SCENES), default="demo")
     p.add_argument("--size", type=size_arg, default=(640, 480), help="camera pixels (default 640x480)")
-    p.add_argument("--ambient", type=float, default=0.02, help="ambient light, share of the projector's white")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ambient", type=finite_float(0.0, 1.0), default=0.02, help="ambient light, share of the projector's white")
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0)
     p.set_defaults(func=cmd_render_procam)
     return p
 
