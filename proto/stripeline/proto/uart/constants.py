@@ -32,6 +32,14 @@ FAULT_HEARTBEAT = 1
 FAULT_JAM = 2
 FAULT_NAMES = {FAULT_HEARTBEAT: "heartbeat lost", FAULT_JAM: "jam"}
 
+
+def fault_names(latched: int) -> list[str]:
+    """STATUS.faults (latched bit 1 << (code - 1) per fault code) -> the faults' names, lowest code first;
+    a bit no code names is shown as "unknown fault code N" (a newer firmware), never dropped."""
+    if isinstance(latched, bool) or not isinstance(latched, int) or not 0 <= latched <= 0xFF:
+        raise ValueError(f"latched faults must be the STATUS byte 0..255, got {latched!r:.40}")
+    return [FAULT_NAMES.get(code, f"unknown fault code {code}") for code in range(1, 9) if latched >> (code - 1) & 1]
+
 E_BAD_LEN = 1
 E_UNKNOWN_CMD = 2
 E_BAD_ARG = 3
