@@ -151,9 +151,14 @@ def test_line_noise_loses_no_gate_event_and_no_command():
         for i, c in enumerate(targets):
             link.schedule_reject(c)
             assert link.status().rejects_pending == i + 1, "a reject command was lost or doubled"
-        deadline = st.t + 8.0
-        while st.t < deadline and len(st.plant.gate_edges) < 20 or link.status().count < targets[-1] + 20:
+        deadline = st.t + 20.0                        # (simulated s: bounded, whatever the belt does)
+        while st.t < deadline and (len(st.plant.gate_edges) < 20 or link.status().count < targets[-1] + 20):
             st.wait_until(st.t + 0.3)
+            if link.faults:
+                # a heartbeat lost to the noise (the sim runs faster than the wall clock the heartbeat
+                # keeps) stopped the belt: restarted, as the daemon's auto-recover does
+                link.clear_faults()
+                link.motor(True, 255)
         settle(st, link, 0.6)
         events = drain(link)
         gates = [e for e in events if isinstance(e, GateEdge)]
