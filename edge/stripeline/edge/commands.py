@@ -11,5 +11,6 @@ COMMANDS = {
                   ("stripeline.edge.calib.cli",)),
     "oneshot": ("one-shot colour-stripe reconstruction (paper 000) and its steps", ("stripeline.edge.oneshot.cli",)),
     "train": ("train the ONNX part classifier", ("stripeline.edge.learn.cli",)),
+    "store": ("the station's part store: list and export its history (read-only)", ("stripeline.edge.store_cli",)),
     "mcu": ("talk to the conveyor MCU over its serial link", ("stripeline.edge.link.cli",)),
 }

@@ -1,0 +1,250 @@
+"""`stripeline store list|export`: the part store's history, filtered by time, class and decision, read-only."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import json
+import math
+import os
+import sqlite3
+import sys
+import tempfile
+import urllib.parse
+from pathlib import Path
+
+from stripeline.proto.argtypes import int_range
+
+from .errors import StripelineError
+
+# The columns every CSV export starts with; the part's other scalar measurements follow in the order first seen.
+BASE_COLUMNS = ("seq", "uid", "boot_id", "id", "station", "t", "time_utc", "delivered", "class", "decision")
+FAILED_COLUMN = "failed_limits"
+REQUIRED_COLUMNS = {"seq", "part_id", "station", "t", "record", "delivered", "uid", "boot_id"}
+MAX_LAST = 10_000_000
+# A spreadsheet runs a cell that starts with one of these as a formula: such text is exported with a leading '
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+class StoreReadError(StripelineError):
+    """The store file cannot be read as a part store; the message names the file and what to do."""
+
+
+def iso_time(text: str) -> float:
+    """An argparse `type`: an ISO 8601 time (a time without a zone is UTC) -> seconds since the epoch."""
+    try:
+        when = dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an ISO 8601 time; give e.g. 2026-12-16T08:00 "
+                                         f"(UTC unless it names a zone, e.g. +01:00)") from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=dt.timezone.utc)
+    return when.timestamp()
+
+
+def add_filters(parser) -> None:
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--since", type=iso_time, metavar="ISO", help="parts measured at or after this time (UTC unless zoned)")
+    which.add_argument("--last", type=int_range(1, MAX_LAST), metavar="N", help="only the newest N matching parts")
+    parser.add_argument("--class", dest="part_class", metavar="C", help="only parts of this class")
+    parser.add_argument("--decision", choices=("pass", "fail"), help="only passed or failed parts")
+
+
+def register(subparsers) -> None:
+    store = subparsers.add_parser("store", help="history of the station's part store: list and export (read-only)")
+    sub = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
+    ls = sub.add_parser("list", help="list stored parts, oldest first")
+    ls.add_argument("store", metavar="STORE.db", help="the station's part store (station.toml [store] path)")
+    add_filters(ls)
+    ls.add_argument("--json", action="store_true", help="one JSON object per line instead of a table")
+    ls.set_defaults(func=run_list)
+    ex = sub.add_parser("export", help="export stored parts as CSV or JSON lines (no height maps)")
+    ex.add_argument("store", metavar="STORE.db", help="the station's part store")
+    ex.add_argument("--format", choices=("csv", "jsonl"), required=True, help="csv: one row per part; jsonl: one record per line")
+    ex.add_argument("--out", required=True, metavar="FILE", help="file to write (replaced whole, never left half written)")
+    add_filters(ex)
+    ex.set_defaults(func=run_export)
+
+
+def open_read_only(path) -> sqlite3.Connection:
+    """The store's SQLite file opened read-only (mode=ro): nothing this command does can change it."""
+    path = Path(path)
+    if not path.is_file():
+        raise StoreReadError(f"{path}: no such store file; give the [store] path of the station's station.toml")
+    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=ro"
+    try:
+        db = sqlite3.connect(uri, uri=True)
+        cols = {row[1] for row in db.execute("PRAGMA table_info(parts)")}
+    except sqlite3.Error as exc:
+        raise StoreReadError(f"{path}: not a readable part store ({exc}); is it the station's SQLite store?") from None
+    if not REQUIRED_COLUMNS <= cols:
+        db.close()
+        missing = ", ".join(sorted(REQUIRED_COLUMNS - cols))
+        raise StoreReadError(f"{path}: not a stripeline part store (no parts table with {missing}); "
+                             f"give the [store] path of station.toml")
+    return db
+
+
+def query(db: sqlite3.Connection, *, since: float | None = None, last: int | None = None,
+          part_class: str | None = None, decision: str | None = None):
+    """The matching parts' rows (dicts: the published record plus seq, uid, boot_id, delivered), oldest first.
+    With `last`, the newest `last` of them (at most `last` held in memory)."""
+    sql = "SELECT seq, part_id, station, t, record, delivered, uid, boot_id FROM parts"
+    params: tuple = ()
+    if since is not None:
+        sql += " WHERE t >= ?"
+        params = (since,)
+    sql += " ORDER BY seq DESC" if last else " ORDER BY seq"
+
+    def matching():
+        try:
+            for seq, part_id, station, t, record, delivered, uid, boot_id in db.execute(sql, params):
+                try:
+                    rec = json.loads(record)
+                except ValueError:
+                    rec = {}
+                if not isinstance(rec, dict):
+                    rec = {}
+                if part_class is not None and rec.get("class") != part_class:
+                    continue
+                if decision is not None and rec.get("decision") != decision:
+                    continue
+                # the columns are the store's own truth; the record is what was published
+                rec.update(seq=seq, id=part_id, station=station, t=t, uid=uid, boot_id=boot_id, delivered=delivered)
+                yield rec
+        except sqlite3.Error as exc:
+            raise StoreReadError(f"reading the part store failed ({exc})") from None
+
+    if not last:
+        yield from matching()
+        return
+    newest = []
+    for rec in matching():
+        newest.append(rec)
+        if len(newest) >= last:
+            break
+    yield from reversed(newest)
+
+
+def _filters(args) -> dict:
+    return {"since": args.since, "last": args.last, "part_class": args.part_class, "decision": args.decision}
+
+
+def _utc(t) -> str:
+    if not isinstance(t, (int, float)) or not math.isfinite(t):
+        return ""
+    return dt.datetime.fromtimestamp(t, dt.timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _failed(rec: dict) -> str:
+    failed = rec.get("failed_limits", rec.get("failed"))
+    if isinstance(failed, (list, tuple)):
+        return ";".join(str(f) for f in failed)
+    return "" if failed is None else str(failed)
+
+
+def _scalar(value):
+    """A CSV cell: numbers and text as they are, a list of scalars joined by ';', anything else left out (None)."""
+    if isinstance(value, bool) or value is None:
+        return "" if value is None else str(value).lower()
+    if isinstance(value, (int, float, str)):
+        return value
+    if isinstance(value, (list, tuple)) and all(isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in value):
+        return ";".join(str(v) for v in value)
+    return None
+
+
+def _cell(value):
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
+def csv_columns(rows) -> list[str]:
+    extra: dict[str, None] = {}
+    for rec in rows:
+        for key, value in rec.items():
+            if key not in BASE_COLUMNS and key not in ("failed", FAILED_COLUMN) and _scalar(value) is not None:
+                extra.setdefault(key)
+    return [*BASE_COLUMNS, *extra, FAILED_COLUMN]
+
+
+def csv_row(rec: dict, columns: list[str]) -> list:
+    row = []
+    for col in columns:
+        if col == "time_utc":
+            value = _utc(rec.get("t"))
+        elif col == FAILED_COLUMN:
+            value = _failed(rec)
+        else:
+            value = _scalar(rec.get(col))
+        row.append(_cell("" if value is None else value))
+    return row
+
+
+def _json_line(rec: dict) -> str:
+    """Strict JSON (no NaN): a non-finite number, e.g. an unseen height, becomes null."""
+    return json.dumps(_finite(rec), separators=(",", ":"), allow_nan=False, default=str)
+
+
+def _finite(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def run_list(args) -> int:
+    db = open_read_only(args.store)
+    try:
+        n = 0
+        for rec in query(db, **_filters(args)):
+            n += 1
+            if args.json:
+                print(_json_line(rec))
+            else:
+                print(f"{rec['seq']:>7} {_utc(rec.get('t')):<24} {str(rec.get('class', '?')):<14} "
+                      f"{str(rec.get('decision', '?')):<4} {_failed(rec) or '-':<20} {rec.get('uid') or ''}")
+        if not args.json:
+            print(f"{n} parts", file=sys.stderr)
+    finally:
+        db.close()
+    return 0
+
+
+def run_export(args) -> int:
+    out = Path(args.out)
+    store = Path(args.store)
+    if store.exists() and out.exists() and any(out.resolve() == Path(f"{store.resolve()}{tail}") for tail in ("", "-wal", "-shm")):
+        raise StoreReadError(f"--out {out} is the store itself; give another file")
+    if not out.parent.is_dir():
+        raise StoreReadError(f"--out {out}: directory {out.parent} does not exist; create it first")
+    db = open_read_only(store)
+    filters = _filters(args)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
+    n = 0
+    try:
+        with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
+            if args.format == "csv":
+                columns = csv_columns(query(db, **filters))     # a first pass for the header: records vary
+                writer = csv.writer(f)
+                writer.writerow(columns)
+                for rec in query(db, **filters):
+                    writer.writerow(csv_row(rec, columns))
+                    n += 1
+            else:
+                for rec in query(db, **filters):
+                    f.write(_json_line(rec) + "\n")
+                    n += 1
+        os.replace(tmp, out)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    finally:
+        db.close()
+    print(f"exported {n} parts to {out} ({args.format})")
+    return 0
