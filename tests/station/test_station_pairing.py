@@ -19,6 +19,49 @@ def test_trigger_pairer_uses_the_mcu_count_and_counts_gaps():
     assert p.encoder_for(8) == 1072
 
 
+def test_trigger_pairer_resyncs_after_an_mcu_reset_that_lost_its_last_pulses():
+    # the old MCU fires 10 pulses; the camera exposes all 10 (frames 0..9 at t = 0..9 ms) but the reports of
+    # the last 3 die with it: the link numbers triggers 1..7. After the reset (told at t = 50 ms) the new MCU's
+    # pulses are link triggers 8.. while the camera goes on at frame 10..
+    p = TriggerPairer()
+    for n in range(1, 8):
+        p.add_trigger(n, 100 * n)
+    assert p.encoder_for(0, 0) == 100 and p.encoder_for(6, 6_000) == 700
+    p.resync(50_000)
+    assert p.encoder_for(8, 8_000) is None              # an old-life frame whose report died: unpaired
+    assert p.encoder_for(10, 60_000) is None            # the new life has reported nothing yet: wait
+    for n in range(8, 13):
+        p.add_trigger(n, 5000 + 100 * n)
+    # frame 10 is the new life's first pulse, trigger 8 (the old offset would say trigger 11)
+    assert [p.encoder_for(f, 60_000 + f) for f in range(10, 15)] == [5800, 5900, 6000, 6100, 6200]
+    assert p.encoder_for(5, 5_000) == 600               # an old-life frame still waiting keeps its pairing
+    assert p.encoder_for(7, 7_000) is None
+    assert p.trigger_gaps == 0 and p.resyncs == 1
+    # a second reset, this time losing nothing: pairing goes on with the same numbers
+    p.resync(100_000)
+    p.add_trigger(13, 9000)
+    assert p.encoder_for(15, 110_000) == 9000
+
+
+def test_mcu_reset_reaches_the_pairer_through_the_link_adapter():
+    from stripeline.edge.daemon.link_adapter import DaemonEvents
+    from stripeline.edge.link import McuReset
+
+    class Daemon:
+        def __init__(self):
+            self.faults, self.resets = [], 0
+
+        def on_fault(self, text):
+            self.faults.append(text)
+
+        def on_mcu_reset(self):
+            self.resets += 1
+
+    d = Daemon()
+    DaemonEvents()._deliver(McuReset(count_offset=123, uptime_before_ms=9000), d)
+    assert d.resets == 1 and "reset" in d.faults[0]
+
+
 def test_count_interpolator_follows_a_speed_change():
     ci = CountInterpolator(max_extrapolate_us=20_000)
     # 1 count/ms for 100 ms, then 3 counts/ms

@@ -109,6 +109,10 @@ class EdgeDaemon:
         self.counters.trigger_gaps = self.counts.triggers.trigger_gaps
         self.belt.note(time.monotonic(), encoder)
 
+    def on_mcu_reset(self) -> None:
+        """The MCU restarted: frames from now on pair with its new life's triggers (see TriggerPairer.resync)."""
+        self.counts.triggers.resync()
+
     def on_gate(self, blocked: bool, count: int) -> None:
         self.windows.on_gate(blocked, count)
 

@@ -95,6 +95,9 @@ class DaemonEvents:
             d.on_fault(f"MCU fault: {item.name} (code {item.code}) at count {item.count}")
         elif isinstance(item, McuReset):
             d.on_fault(f"MCU reset detected; counts continue from {item.count_offset}")
+            on_reset = getattr(d, "on_mcu_reset", None)   # (optional: a daemon with no hardware trigger to re-pair)
+            if on_reset is not None:
+                on_reset()
         elif isinstance(item, LostEvent):
             self.lost[item.kind] = self.lost.get(item.kind, 0) + 1
             if item.kind == "event":

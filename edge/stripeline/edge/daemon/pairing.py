@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 
 import numpy as np
 
@@ -16,6 +17,12 @@ class TriggerPairer:
     The MCU reports (trigger number, encoder count); the camera numbers its frames. The first frame fixes the
     offset between the two counters (a camera started before the MCU, or vice versa). A trigger number that
     jumps by more than one is a trigger gap (counted); a frame whose trigger never arrives is unpaired.
+
+    After an MCU reset (`resync`) the offset is fixed again: the camera went on counting every pulse, but the
+    link never heard of the last pulses the old MCU fired before it died (their reports died with it), so the
+    old offset would pair every later frame with a trigger too far on. A reset MCU fires nothing until the link
+    sets its trigger interval again, after the reset is told: the first frame taken after `resync` is the new
+    life's first trigger. Frames before that one keep the old offset.
     """
 
     def __init__(self, keep: int = 4096) -> None:
@@ -25,9 +32,26 @@ class TriggerPairer:
         self._offset: int | None = None
         self._lock = threading.Lock()
         self.trigger_gaps = 0
+        self.resyncs = 0
+        # after a reset: the old life's (offset, last trigger number, time the reset was told, first frame of the
+        # new life once known); frames before the new life's first keep the old offset, up to its last trigger
+        self._old: list | None = None
+        self._resync_trigger: int | None = None  # the new life's first trigger number, once reported
+
+    def resync(self, t_us: int | None = None) -> None:
+        """The MCU restarted (told at `t_us`, the station's monotonic clock, default now): the next frame taken
+        after it is paired with the next trigger reported, whatever the camera's numbering did meanwhile."""
+        with self._lock:
+            now = time.monotonic_ns() // 1000 if t_us is None else int(t_us)
+            self._old = [self._offset, self._last_trigger, now, None]
+            self._resync_trigger = None
+            self.resyncs += 1
 
     def add_trigger(self, number: int, encoder: int) -> None:
         with self._lock:
+            if self._old is not None and self._old[3] is None and self._resync_trigger is None:
+                self._resync_trigger = number
+                self._last_trigger = None       # (the pulses the old life lost are no gap of the new one)
             if self._last_trigger is not None and number > self._last_trigger + 1:
                 self.trigger_gaps += number - self._last_trigger - 1
             self._last_trigger = number if self._last_trigger is None else max(number, self._last_trigger)
@@ -35,9 +59,22 @@ class TriggerPairer:
             while len(self._counts) > self._keep:
                 self._counts.popitem(last=False)
 
-    def encoder_for(self, frame_index: int) -> int | None:
-        """The count of the trigger that exposed this frame, or None if that trigger has not been reported."""
+    def encoder_for(self, frame_index: int, t_us: int | None = None) -> int | None:
+        """The count of the trigger that exposed this frame (taken at `t_us`), or None if that trigger has not
+        been reported."""
         with self._lock:
+            if self._old is not None:
+                old_offset, old_last, told_us, first_new = self._old
+                if first_new is None and t_us is not None and t_us >= told_us:
+                    if self._resync_trigger is None:
+                        return None             # the new life has not reported its first pulse yet
+                    self._old[3] = first_new = frame_index
+                    self._offset = self._resync_trigger - frame_index
+                before = frame_index < first_new if first_new is not None else t_us is not None and t_us < told_us
+                if before:
+                    if old_offset is None or old_last is None or frame_index + old_offset > old_last:
+                        return None             # an old-life pulse whose report died with it
+                    return self._counts.get(frame_index + old_offset)
             if self._offset is None:
                 if not self._counts:
                     return None
@@ -94,6 +131,6 @@ class FrameCounts:
         if frame.encoder is not None:
             return frame.encoder
         if self.hardware_triggered:
-            return self.triggers.encoder_for(frame.index)
+            return self.triggers.encoder_for(frame.index, frame.t_us)
         value = self.times.count_at(frame.t_us)
         return None if value is None else int(value)
