@@ -2,10 +2,12 @@
 // goes into the page as text (textContent / DOM nodes), never as HTML.
 "use strict";
 const cards = {};       // station -> {el, state}
+let scaleMm = null;     // the height legend's fixed [low, high] mm, from the server's state
 const HEALTH = ["running", "belt_speed_mm_s", "encoder", "frames_captured", "dropped_capture",
   "dropped_processing", "trigger_gaps", "serial_errors", "max_latency_ms", "parts", "pending", "published"];
 
-const SEEN_MAX = 5000;   // part identities remembered per card for de-duplication (bounded: runs for months)
+const SEEN_MAX = 5000;
+const SCALE_TICKS = 5;   // labels on the height legend, belt to top (the scale is fixed: HostModel.scale_mm)   // part identities remembered per card for de-duplication (bounded: runs for months)
 
 function fmt(v, d) { return (typeof v === "number") ? v.toFixed(d) : (v === undefined ? "" : String(v)); }
 
@@ -35,7 +37,9 @@ function card(station) {
   const list = document.getElementById("stations");
   const after = [...list.children].find(c => c.dataset.station > station);
   list.insertBefore(el, after || null);
-  return cards[station] = {el, counts: {}, decisions: {}, speed: [], seen: new Set()};
+  cards[station] = {el, counts: {}, decisions: {}, speed: [], seen: new Set()};
+  setScale(cards[station], scaleMm);
+  return cards[station];
 }
 
 function setOnline(c, on) {
@@ -53,8 +57,9 @@ function addPart(c, p) {
   c.counts[p.class] = (c.counts[p.class] || 0) + 1;
   c.decisions[p.decision] = (c.decisions[p.decision] || 0) + 1;
   const tb = c.el.querySelector(".parts tbody");
-  const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, fmt(p.max_height_mm, 2),
+  const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, reasons(p), fmt(p.max_height_mm, 2),
     fmt(p.mean_height_mm, 2), fmt(p.top_range_mm, 2), fmt(p.slope_deg, 1), fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0)]);
+  tr.children[5].className = "why";
   tr.dataset.seq = p.seq;
   tr.dataset.t = p.t;
   tr.dataset.key = key;
@@ -65,6 +70,50 @@ function addPart(c, p) {
   tb.insertBefore(tr, later || null);
   while (tb.children.length > 20) tb.lastElementChild.remove();
   drawCounts(c);
+  drawRejects(c);
+}
+
+// why a part failed, as text: each broken limit with the measured value and the bound it broke
+// (failed_limits: [{limit, value, min, max}], a bound null when the recipe sets none; bare names accepted)
+function reasons(p) {
+  if (p.decision === "pass") return "";
+  const out = [];
+  if (p.class === "unknown") out.push("no class of the recipe matches");
+  for (const f of Array.isArray(p.failed_limits) ? p.failed_limits : []) {
+    if (typeof f === "string") { out.push(f); continue; }
+    if (!f || typeof f !== "object") continue;
+    const v = f.value, name = String(f.limit);
+    if (typeof f.min === "number" && typeof v === "number" && v < f.min) out.push(`${name} ${fmt(v, 2)} < min ${fmt(f.min, 2)}`);
+    else if (typeof f.max === "number" && typeof v === "number" && v >= f.max) out.push(`${name} ${fmt(v, 2)} ≥ max ${fmt(f.max, 2)}`);
+    else out.push(`${name} ${fmt(v, 2)} outside ${fmt(f.min ?? "", 2)}..${fmt(f.max ?? "", 2)}`);
+  }
+  return out.length ? out.join("; ") : "(no reason sent by the station)";
+}
+
+// failed parts seen here beside the station's own reject counters (status counters, proto/zenoh.md)
+function drawRejects(c) {
+  const k = c.counters || {}, el = c.el.querySelector(".rejects");
+  const failed = c.decisions.fail || 0;
+  el.querySelector(".failed").textContent = String(failed);
+  el.querySelector(".scheduled").textContent = fmt(k.rejects_scheduled, 0) || "–";
+  el.querySelector(".late").textContent = fmt(k.rejects_late, 0) || "–";
+  el.querySelector(".fired").textContent = fmt(k.rejects_fired, 0) || "–";
+}
+
+// the height legend: fixed ticks from the model's scale (never the part's own range)
+function setScale(c, scale) {
+  if (!Array.isArray(scale) || scale.length !== 2 || c.scale === scale.join()) return;
+  c.scale = scale.join();
+  const [lo, hi] = scale.map(Number), box = c.el.querySelector(".scale");
+  const ticks = [];
+  for (let i = SCALE_TICKS - 1; i >= 0; i--) {
+    const s = document.createElement("span");
+    s.textContent = fmt(lo + (hi - lo) * i / (SCALE_TICKS - 1), 0) + " mm";
+    if (i === SCALE_TICKS - 1) s.className = "hi"; else if (i === 0) s.className = "lo";
+    ticks.push(s);
+  }
+  box.replaceChildren(...ticks);
+  box.dataset.lo = lo; box.dataset.hi = hi;
 }
 
 function drawCounts(c) {
@@ -79,6 +128,12 @@ function setStatus(c, s) {
   tb.replaceChildren(...HEALTH.filter(k => k in counters).map(k =>
     textRow([k.replaceAll("_", " "), fmt(counters[k], k.endsWith("_s") || k.endsWith("_ms") ? 1 : 0)])));
   c.el.querySelector(".faults").textContent = (s.faults && s.faults.length) ? "Faults: " + s.faults.join(", ") : "";
+  // the MCU's latched faults by name (decoded by the host from the status byte)
+  const mf = Array.isArray(s.mcu_faults) ? s.mcu_faults : [];
+  c.el.querySelector(".mcu-faults").textContent = mf.length ? "MCU faults: " + mf.join(", ") : "";
+  const mcu = (s.mcu && typeof s.mcu === "object") ? s.mcu : {};
+  c.counters = Object.assign({}, counters, {rejects_fired: mcu.rejects_fired});
+  drawRejects(c);
   if (typeof s.belt_speed_mm_s === "number") { c.speed.push([s.t, s.belt_speed_mm_s]); if (c.speed.length > 300) c.speed.shift(); drawSpeed(c); }
 }
 
@@ -101,9 +156,9 @@ function drawSpeed(c) {
 
 function setHeightmap(c, station, meta) {
   c.el.querySelector("img.map").src = `/api/${encodeURIComponent(station)}/heightmap.png?seq=${meta.seq}`;
-  c.el.querySelector(".scale .hi").textContent = fmt(meta.max_mm, 2) + " mm";
-  c.el.querySelector(".scale .lo").textContent = fmt(meta.min_mm, 2) + " mm";
-  c.el.querySelector(".hm-caption").textContent = `part ${meta.id || ""} (seq ${meta.seq})`;
+  setScale(c, meta.scale_mm);
+  c.el.querySelector(".hm-caption").textContent =
+    `part ${meta.id || ""} (seq ${meta.seq}): ${fmt(meta.min_mm, 2)} to ${fmt(meta.max_mm, 2)} mm`;
 }
 
 async function command(station, name) {
@@ -139,9 +194,11 @@ function setRefused(refused, last) {
 }
 
 function loadState(state) {
+  scaleMm = state.scale_mm;
   setRefused(state.refused, state.last_refusal);
   for (const s of state.stations) {
     const c = card(s.station);
+    setScale(c, state.scale_mm);
     for (const p of s.parts) addPart(c, p);
     if (s.status && Object.keys(s.status).length) setStatus(c, s.status);
     if (s.heightmap) setHeightmap(c, s.station, s.heightmap);

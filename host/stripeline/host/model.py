@@ -6,6 +6,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import math
 import threading
 import time
 from array import array
@@ -18,8 +19,9 @@ from stripeline.proto.keys import COMMANDS, StationKeys, check_station_id, stati
 from stripeline.proto.payloads import (PayloadError, decode_heightmap, parse_command_reply, parse_heightmap_attachment,
                                        parse_part, parse_parts_reply, parse_status)
 from stripeline.proto.signing import verify
+from stripeline.proto.uart.constants import fault_names
 
-from .picture import finite_range
+from .picture import SCALE_MM, finite_range
 
 log = logging.getLogger(__name__)
 
@@ -121,8 +123,14 @@ class HostModel:
     `listeners` get an event dict for every change (the web page's live feed hangs off this).
     """
 
-    def __init__(self, session: zenoh.Session, stations: str = "*", *, keys: dict[str, bytes] | None = None) -> None:
+    def __init__(self, session: zenoh.Session, stations: str = "*", *, keys: dict[str, bytes] | None = None,
+                 scale_mm: tuple[float, float] = SCALE_MM) -> None:
+        lo, hi = scale_mm
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise StripelineError(f"the height colour scale must be two finite mm with low < high, got {scale_mm!r}")
         self.session = session
+        # one colour scale for every part (picture.SCALE_MM says why): a low part looks low
+        self.scale_mm = (float(lo), float(hi))
         self.keys = StationKeys(stations)
         self.signing_keys = dict(keys or {})    # station -> key (proto.signing); stations not named: unchecked
         self.stations: dict[str, StationView] = {}
@@ -293,9 +301,10 @@ class HostModel:
         cells = decode_heightmap(meta, payload)
         meta.pop("sig", None)
         v = self.view(station)
-        # the colour scale's ends, so the page can label the image it is shown
+        # the part's seen range (for its caption) and the fixed colour scale the picture is drawn with
         lo, hi = finite_range(cells)
         meta["min_mm"], meta["max_mm"] = lo, hi
+        meta["scale_mm"] = list(self.scale_mm)
         hm = HeightMap(meta["shape"][0], meta["shape"][1], cells, lo, hi)
         with self._lock:
             v.heightmap, v.hm_meta = hm, meta
@@ -306,6 +315,9 @@ class HostModel:
         status = parse_status(sample.payload.to_bytes(), station)
         self._check_signed(station, status, "status")
         status.pop("sig", None)
+        mcu_faults = _mcu_faults(status.get("mcu"))
+        if mcu_faults is not None:
+            status["mcu_faults"] = mcu_faults    # the latched byte by name (proto.uart.constants), not raw hex
         v = self.view(station)
         with self._lock:
             v.last_status, v.last_status_t = status, time.time()
@@ -379,4 +391,14 @@ class HostModel:
     def snapshot(self) -> dict:
         with self._lock:
             return {"stations": [v.summary() for v in sorted(self.stations.values(), key=lambda v: v.station)],
-                    "refused": dict(self.refused), "last_refusal": self.last_refusal}
+                    "refused": dict(self.refused), "last_refusal": self.last_refusal, "scale_mm": list(self.scale_mm)}
+
+
+def _mcu_faults(mcu) -> list[str] | None:
+    """The names of the MCU's latched faults from a status sample's `mcu` object; None when it has none."""
+    if not isinstance(mcu, dict) or mcu.get("faults_latched") is None:
+        return None
+    try:
+        return fault_names(mcu["faults_latched"])
+    except ValueError as exc:
+        return [f"unreadable: {exc}"]

@@ -39,6 +39,12 @@ def png(width: int, height: int, rows) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
 
 
+# The height map's colour scale, one for every part: belt (0 mm) to the default recipe's max_height_mm limit
+# (edge/parts/default_recipe.toml, 60 mm; its classes bound no height). Neither the part message nor status
+# carries the station's recipe, so this is a fixed default (`host web` builds HostModel(scale_mm=...) with it).
+SCALE_MM = (0.0, 60.0)
+
+
 def finite_range(cells: array) -> tuple[float, float]:
     """The lowest and highest seen (finite) height, the colour scale's ends; (0, 0) when none is seen."""
     seen = [v for v in cells if math.isfinite(v)]

@@ -112,7 +112,8 @@ class Dashboard:
         if v is None or v.heightmap is None:
             raise web.HTTPNotFound(text=f"no height map from station {station} yet")
         hm = v.heightmap
-        png = await asyncio.to_thread(heightmap_png, hm.cells, hm.rows, hm.cols, hm.lo, hm.hi)
+        lo, hi = self.model.scale_mm    # fixed, never the part's own range: a 2.5 mm part is drawn low
+        png = await asyncio.to_thread(heightmap_png, hm.cells, hm.rows, hm.cols, lo, hi)
         return web.Response(body=png, content_type="image/png", headers={"Cache-Control": "no-store"})
 
     def _limited(self, what: str, limiter: RateLimiter, client: str) -> web.Response:

@@ -251,6 +251,7 @@ PART = Schema("part message", (
     Field("gate_out", COUNT),
     Field("centre_count", COUNT),
     Field("reject_at", COUNT),
+    Field("failed_limits", ListOf(AnyObject())),   # [{limit, value, min, max}] (edge parts.recipe.limit_failures)
 ))
 
 HEIGHTMAP_DTYPE = "<f4"                 # numpy's name for it: little-endian IEEE-754 float32

@@ -19,7 +19,7 @@ from .recipe import Recipe
 from .segment import Region, segment
 
 PART_FIELDS = ("id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3",
-               "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id")
+               "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id", "failed_limits")
 # How the top was measured: in scan.json beside each part's published fields (not in the part message).
 FIT_FIELDS = ("top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm")
 BATCH = 16  # frames per extraction batch: spreads numpy's per-call cost, keeps a batch's memory small
@@ -82,6 +82,7 @@ def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles
             "encoder_span": span,
             "probability": float(result.probability),
             "model_id": result.model_id,
+            "failed_limits": recipe.limit_failures(m, result.class_name),   # why it fails, for the dashboard
         }
         record = {k: record[k] for k in PART_FIELDS}
         origin = (float(heightmap.xs[region.cols.start]), float(heightmap.ys[region.rows.start]))

@@ -122,11 +122,19 @@ class Recipe:
 
     def failed_limits(self, measurements: dict, class_name: str) -> list[str]:
         """Names of the limits (global, then the class's) that the measurements break."""
+        return [f["limit"] for f in self.limit_failures(measurements, class_name)]
+
+    def limit_failures(self, measurements: dict, class_name: str) -> list[dict]:
+        """Each broken limit as the part record's `failed_limits` entry: {limit, value, min, max} (a bound the
+        recipe does not set is None: JSON has no infinity)."""
         limits = dict(self.limits)
         for rule in self.classes:
             if rule.name == class_name:
                 limits.update({f"{k}": v for k, v in rule.limits.items()})
-        return [k for k, b in limits.items() if not b.holds(measurements[k])]
+        return [{"limit": k, "value": float(measurements[k]),
+                 "min": b.minimum if math.isfinite(b.minimum) else None,
+                 "max": b.maximum if math.isfinite(b.maximum) else None}
+                for k, b in limits.items() if not b.holds(measurements[k])]
 
 
 def _as_float(value) -> float | None:
