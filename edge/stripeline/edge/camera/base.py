@@ -30,6 +30,7 @@ class CameraSource:
     ignored. The defaults are a source with no queue of its own and nothing to release."""
 
     hardware_triggered = False
+    live = True          # a live source cannot wait: a full queue drops; a recording read flat out can
     dropped = 0          # exposures the source lost itself (a queue of its own that overflowed)
     info: dict
     warnings: list[str]

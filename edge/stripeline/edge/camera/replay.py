@@ -15,6 +15,7 @@ class RecordingSource(CameraSource):
             raise CameraError(f"recording pace must be 'realtime' or 'fast', got {pace!r}")
         self.recording = Recording(path)
         self.pace = pace
+        self.live = pace == "realtime"   # read flat out, the recording waits for processing: nothing is lost
         self.info = {"source": "recording", "path": str(path), "frames": len(self.recording), "pace": pace}
         self.warnings = []
 

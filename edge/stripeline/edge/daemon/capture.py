@@ -24,6 +24,19 @@ class Capture:
         self.frames: queue.Queue[Frame | None] = queue.Queue(maxsize=queue_frames)
         self.counters = counters
         self.faults = faults
+        # a source that is not live (a recording read flat out) waits for room instead of dropping
+        self.live = bool(getattr(source, "live", True))
+
+    def _put_waiting(self, frame: Frame, stop: threading.Event) -> None:
+        """Wait for room in the queue, but not past `stop` (a frame given up then is counted as dropped)."""
+        while True:
+            try:
+                self.frames.put(frame, timeout=0.1)
+                return
+            except queue.Full:
+                if stop.is_set():
+                    self.counters.dropped_capture += 1
+                    return
 
     def run(self, stop: threading.Event) -> None:
         try:
@@ -31,6 +44,9 @@ class Capture:
                 frame.received_us = time.monotonic_ns() // 1000
                 self.counters.frames_captured += 1
                 self.counters.cpu_capture_s = time.thread_time()
+                if not self.live:
+                    self._put_waiting(frame, stop)
+                    continue
                 try:
                     self.frames.put_nowait(frame)
                 except queue.Full:

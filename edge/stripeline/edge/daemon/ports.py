@@ -25,6 +25,7 @@ class Camera(Protocol):
     """Frames in (stripeline.edge.camera: device, recording, renderer; their base CameraSource has the defaults)."""
 
     hardware_triggered: bool    # frame k is the exposure of MCU trigger k (else paired by its timestamp)
+    live: bool                  # frames come at the world's pace (else, a recording flat out, they can wait)
     info: dict                  # what the source is and what it really applied (for status)
     warnings: list[str]         # settings the driver ignored (for status)
     dropped: int                # exposures the source itself lost (its own queue was full)
