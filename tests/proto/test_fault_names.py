@@ -32,3 +32,18 @@ def test_every_fault_code_of_the_firmware_header_has_a_name():
 def test_anything_but_the_status_byte_is_refused(bad):
     with pytest.raises(ValueError, match="0..255"):
         fault_names(bad)
+
+
+def test_mcu_status_prints_the_faults_by_name(capsys):
+    from types import SimpleNamespace
+
+    from stripeline.edge.link.cli import _print_status
+
+    st = SimpleNamespace(uptime_ms=1, count=2, speed_cps=3.0, motor_on=False, duty_now=0, duty_target=0,
+                         gate_a_clear=True, gate_b_clear=True, faults=0x02, trigger_n=4, trigger_k=0,
+                         rejects_pending=0, rejects_fired=0, crc_errors=0, framing_errors=0, overruns=0,
+                         dropped_events=0)
+    _print_status(st)
+    assert "faults jam (0x02)" in capsys.readouterr().out
+    _print_status(SimpleNamespace(**{**vars(st), "faults": 0}))
+    assert "faults none (0x00)" in capsys.readouterr().out

@@ -37,6 +37,18 @@ def part(recipe, height, *, cls="flat"):
     return {"class": cls, "decision": "fail" if failed else "pass", "failed_limits": failed, **m}
 
 
+def test_limit_failures_carry_value_and_bound_as_plain_json():
+    import json
+
+    recipe = Recipe.default()
+    m = part(recipe, 20.0) | {"footprint_mm2": 50.0}
+    failed = recipe.limit_failures(m, "flat")
+    assert failed == [{"limit": "footprint_mm2", "value": 50.0, "min": 100.0, "max": None}]
+    assert json.loads(json.dumps(failed, allow_nan=False)) == failed      # no Infinity on the wire
+    assert recipe.failed_limits(m, "flat") == ["footprint_mm2"]
+    assert recipe.limit_failures(part(recipe, 20.0), "flat") == []
+
+
 @pytest.mark.browser
 @pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
 def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp_path):
@@ -93,6 +105,8 @@ def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp
             assert why == f"max_height_mm 2.50 < min {low:.2f}", why
             assert wait_for(lambda: map_pixel() is not None and "seq=1" in map_pixel(), 15)
             legend_low, pixel_low = legend(), map_pixel().split("@")[0]
+            caption = driver.find_element(By.CSS_SELECTOR, f"{card} .hm-caption").text
+            assert caption.endswith("heights 2.50 to 2.50 mm, 6.0 × 4.0 mm (x × y)"), caption
             assert legend_low[1] == f"{recipe.limits['max_height_mm'].maximum:g}" and legend_low[0].split("\n")[0] == "60 mm", legend_low
             # the reject counter: failed parts seen, the station's scheduled rejects
             assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, f"{card} .rejects .scheduled").text == "1", 10)

@@ -157,8 +157,11 @@ function drawSpeed(c) {
 function setHeightmap(c, station, meta) {
   c.el.querySelector("img.map").src = `/api/${encodeURIComponent(station)}/heightmap.png?seq=${meta.seq}`;
   setScale(c, meta.scale_mm);
+  // the map's extent in mm (pitch_mm is [x, y], shape [rows, cols]: x runs along a row)
+  const pitch = Array.isArray(meta.pitch_mm) ? meta.pitch_mm : null, shape = meta.shape || [];
+  const size = pitch ? `, ${fmt(shape[1] * pitch[0], 1)} × ${fmt(shape[0] * pitch[1], 1)} mm (x × y)` : "";
   c.el.querySelector(".hm-caption").textContent =
-    `part ${meta.id || ""} (seq ${meta.seq}): ${fmt(meta.min_mm, 2)} to ${fmt(meta.max_mm, 2)} mm`;
+    `part ${meta.id || ""} (seq ${meta.seq}): heights ${fmt(meta.min_mm, 2)} to ${fmt(meta.max_mm, 2)} mm${size}`;
 }
 
 async function command(station, name) {

@@ -8,7 +8,7 @@ import time
 
 from stripeline.proto.argtypes import finite_float, int_range
 from stripeline.proto.cli import command_group
-from stripeline.proto.uart.constants import TRIGGER_MAX
+from stripeline.proto.uart.constants import TRIGGER_MAX, fault_names
 
 from .driver import McuLink
 from .events import FaultEvent, GateEdge, LinkFault, McuReset, TriggerPulse
@@ -52,7 +52,7 @@ def _print_status(st):
     print(f"uptime {st.uptime_ms} ms  count {st.count}  speed {st.speed_cps:.1f} counts/s  "
           f"motor {'on' if st.motor_on else 'off'} duty {st.duty_now}/{st.duty_target}  "
           f"gates A {'clear' if st.gate_a_clear else 'BLOCKED'} B {'clear' if st.gate_b_clear else 'BLOCKED'}")
-    print(f"faults 0x{st.faults:02x}  trigger every {st.trigger_n} (fired {st.trigger_k})  rejects pending "
+    print(f"faults {', '.join(fault_names(st.faults)) or 'none'} (0x{st.faults:02x})  trigger every {st.trigger_n} (fired {st.trigger_k})  rejects pending "
           f"{st.rejects_pending} fired {st.rejects_fired}  errors: crc {st.crc_errors} framing "
           f"{st.framing_errors} overrun {st.overruns} dropped events {st.dropped_events}")
 
