@@ -6,9 +6,12 @@ import argparse
 import asyncio
 import math
 import sys
+import time
 
 from stripeline.proto.signing import load_keys
-from stripeline.proto.session import add_zenoh_args, close_session, endpoints_from_args, open_session, wait_until_stopped
+from stripeline.proto.argtypes import finite_float
+from stripeline.proto.session import (add_zenoh_args, close_session, endpoints_from_args, open_session, open_session_within,
+                                      session_options, wait_until_stopped)
 
 from .guard import WebOptions
 from .model import HostModel
@@ -43,7 +46,8 @@ def register(subparsers) -> None:
     add_zenoh_args(web, connect=[DEMO_EDGE])
     web.set_defaults(func=run_web)
     watch = sub.add_parser("watch", help="live terminal view")
-    watch.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    watch.add_argument("--duration", type=finite_float(0, 1e9, "s", lo_open=True), default=None,
+                       help="stop after this many seconds (exit 1 if no station answered)")
     watch.add_argument("--stations", default="*", help="station id or key pattern to show (default all)")
     add_keys_arg(watch)
     add_zenoh_args(watch, connect=[DEMO_EDGE])
@@ -96,7 +100,7 @@ def run_web(args) -> int:
                          command_burst=args.command_burst, auth_failure_rate=args.auth_failures_per_min / 60.0)
     exposure(args.host, args.port, options)     # refuse before opening anything
     keys = _keys(args)
-    session = open_session(*endpoints_from_args(args))
+    session = open_session(*endpoints_from_args(args), **session_options(args))
     model = HostModel(session, args.stations, keys=keys).start()
     try:
         asyncio.run(serve(model, args.host, args.port, ready=lambda url: print(f"dashboard: {url}", flush=True),
@@ -113,10 +117,19 @@ def run_watch(args) -> int:
     from .watch import watch
 
     keys = _keys(args)
-    session = open_session(*endpoints_from_args(args))
+    mode, connect, listen = endpoints_from_args(args)
+    start = time.monotonic()
+    # a client's open waits for its router: bounded by --duration, and said after 5 s rather than hanging mute
+    session = open_session_within(args.duration, mode, connect, listen, **session_options(args), on_slow=lambda: print(
+        f"host watch: no answer from {connect} after 5 s (mode {mode}); still trying, Ctrl-C stops", file=sys.stderr, flush=True))
+    if session is None:
+        print(f"host watch: nothing answered at {connect} within {args.duration:g} s (mode {mode}: is the router "
+              f"or edge running?)", file=sys.stderr)
+        return 1
     model = HostModel(session, args.stations, keys=keys).start()
     try:
-        return watch(model, args.duration)
+        left = None if args.duration is None else max(0.0, args.duration - (time.monotonic() - start))
+        return watch(model, left)
     except KeyboardInterrupt:
         return 0
     finally:
@@ -126,7 +139,7 @@ def run_watch(args) -> int:
 
 def run_router(args) -> int:
     mode, connect, listen = endpoints_from_args(args)
-    session = open_session(mode, connect, listen)
+    session = open_session(mode, connect, listen, **session_options(args))
     try:
         print(f"router: listening on {listen}, connected to {connect}; Ctrl-C stops", flush=True)
         wait_until_stopped(args.duration)

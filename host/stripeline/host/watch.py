@@ -28,8 +28,13 @@ def format_status(v) -> str:
             f"pass {v.decisions.get('pass', 0)} fail {v.decisions.get('fail', 0)}")
 
 
-def watch(model: HostModel, duration: float | None = None, out=sys.stdout, status_every: float = 2.0) -> int:
+def watch(model: HostModel, duration: float | None = None, out=sys.stdout, status_every: float = 2.0, *,
+          quiet_after: float = 5.0, err=None) -> int:
+    """Print parts and station health until `duration` ends (None: until Ctrl-C). Says on `err` (stderr) once
+    no station has been heard for `quiet_after` s; returns 1 if the time ran out with no station heard."""
+    err = sys.stderr if err is None else err
     events: queue.Queue = queue.Queue()
+    quiet_at = time.monotonic() + quiet_after
     model.listeners.append(events.put)
     end = None if duration is None else time.monotonic() + duration
     next_status = time.monotonic() + status_every
@@ -44,6 +49,11 @@ def watch(model: HostModel, duration: float | None = None, out=sys.stdout, statu
                 print(format_part(ev["station"], ev["part"]), file=out, flush=True)
             elif ev is not None and ev["type"] == "alive":
                 print(f"{ev['station']:>10} {'came online' if ev['online'] else 'went OFFLINE'}", file=out, flush=True)
+            if quiet_at is not None and time.monotonic() >= quiet_at:
+                quiet_at = None
+                if not model.stations:
+                    print(f"host watch: no station has answered in {quiet_after:g} s (is the edge running, and "
+                          f"the -e endpoint right?)", file=err, flush=True)
             if time.monotonic() >= next_status:
                 next_status += status_every
                 for v in list(model.stations.values()):
@@ -54,4 +64,4 @@ def watch(model: HostModel, duration: float | None = None, out=sys.stdout, statu
                     print(f"{'':>10} refused {refused} malformed messages; last: {model.last_refusal}", file=out, flush=True)
     finally:
         model.listeners.remove(events.put)
-    return 0
+    return 0 if model.stations else 1

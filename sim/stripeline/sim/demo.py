@@ -151,13 +151,15 @@ class DemoRun:
     asks for that waiting in real-time runs too."""
 
     def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
-                 connect=(), mode="peer", on_part=None, record_to=None, wait_for_camera: bool | None = None) -> None:
+                 connect=(), mode="peer", on_part=None, record_to=None, wait_for_camera: bool | None = None,
+                 zenoh_options: dict | None = None) -> None:
         self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
         # the plant waits for the camera (simulated time slows) instead of losing exposures: always off the
         # wall clock, and in tests on a loaded machine, where drops would test the machine, not the station
         self.wait_for_camera = (not realtime) if wait_for_camera is None else wait_for_camera
         self.listen, self.connect, self.mode, self.on_part = listen, connect, mode, on_part
         self.record_to = record_to
+        self.zenoh_options = dict(zenoh_options or {})   # open_session's config_file/settings (-c, --cfg)
 
     def __enter__(self) -> "DemoRun":
         from stripeline.edge.camera.rendered import RenderedSource
@@ -170,6 +172,7 @@ class DemoRun:
         self.mcu.start()
         try:
             config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode)
+            config.zenoh_options = self.zenoh_options
             self.station = Station(config, source=self.source, on_part=self.on_part,
                                    record_to=self.record_to).__enter__()
         except BaseException:
@@ -200,7 +203,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from stripeline.proto.session import close_session, endpoints_from_args, open_session, wait_until_stopped
+    from stripeline.proto.session import close_session, endpoints_from_args, open_session, session_options, wait_until_stopped
     from stripeline.host.model import HostModel
 
     mode, connect, listen = endpoints_from_args(args)
@@ -217,14 +220,15 @@ def run(args) -> int:
     t0 = time.monotonic()
     try:
         with DemoRun(scene, workdir, realtime=True, listen=listen, connect=connect, mode=mode, on_part=on_part,
-                     record_to=args.record) as demo:
+                     record_to=args.record, zenoh_options=session_options(args)) as demo:
             print(f"demo: firmware in s51 ({demo.mcu.url}), edge 'demo1' on {listen}, token {DEMO_TOKEN!r}", flush=True)
             if args.headless:
                 wait_until_stopped(args.duration)
             else:
                 from stripeline.host.web import WebServerThread
                 # the dashboard is an ordinary Zenoh peer of the edge, as it would be on another machine
-                session = open_session("peer", [ep for ep in listen if not ep.endswith(":0")] or connect, [])
+                session = open_session("peer", [ep for ep in listen if not ep.endswith(":0")] or connect, [],
+                                       **session_options(args))
                 model = HostModel(session).start()
                 try:
                     web = WebServerThread(model, "127.0.0.1", args.port)

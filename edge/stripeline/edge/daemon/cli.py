@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from stripeline.proto.argtypes import finite_float
-from stripeline.proto.session import add_zenoh_args, endpoints_from_args, wait_until_stopped
+from stripeline.proto.session import add_zenoh_args, endpoints_from_args, session_options, wait_until_stopped
 
 
 def register(subparsers) -> None:
@@ -34,6 +34,7 @@ def _overrides(args, config):
         config.listen = listen
     if args.mode != "peer":
         config.zenoh_mode = mode
+    config.zenoh_options = session_options(args)     # --zenoh-config FILE, --cfg KEY:VALUE
     return config
 
 

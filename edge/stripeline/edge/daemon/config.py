@@ -38,6 +38,7 @@ class StationConfig:
     zenoh_mode: str = "peer"
     listen: list = field(default_factory=list)
     connect: list = field(default_factory=list)
+    zenoh_options: dict = field(default_factory=dict)   # open_session's config_file/settings (the CLI flags)
     trigger_interval: int = 4          # encoder counts between camera triggers
     reject_offset: int = 0             # encoder counts from the laser line to the diverter
     gate_to_laser: int = 0             # encoder counts from the entry gate's beam to the laser line

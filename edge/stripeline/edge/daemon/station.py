@@ -71,7 +71,7 @@ class Station:
             self._closers.append(self.mcu.close)
         self.store = PartStore(cfg.store, cfg.station, limits=cfg.store_limits)
         self._closers.append(self.store.close)
-        self.session = open_session(cfg.zenoh_mode, cfg.connect, cfg.listen)
+        self.session = open_session(cfg.zenoh_mode, cfg.connect, cfg.listen, **cfg.zenoh_options)
         self._closers.append(lambda: close_session(self.session))
         recorder = None
         if self.record_to is not None:
