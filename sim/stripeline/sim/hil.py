@@ -16,6 +16,7 @@ import termios
 import threading
 import time
 import tty
+from collections import deque
 from pathlib import Path
 
 from stripeline.proto.errors import StripelineError
@@ -164,7 +165,8 @@ class EmulatedMcu:
 
     A background thread advances plant and firmware together, one quantum at a time. The
     plant's state is read with `snapshot()`; `on_trigger(index, count, belt_mm)` is called
-    on each camera trigger pulse; `plant.triggers` / `plant.rejects` record every pulse.
+    on each camera trigger pulse; `plant.triggers` / `plant.rejects` record the newest `keep` pulses
+    (`plant.pulses` counts them all), `drive_log` the newest `keep` quanta.
     `realtime=True` paces simulated time to the wall clock (the demo); otherwise it runs
     as fast as s51 allows.
     """
@@ -175,7 +177,7 @@ class EmulatedMcu:
 
     def __init__(self, scenario: Scenario | None = None, *, firmware=None, quantum_s: float = QUANTUM_S,
                  realtime: bool = False, on_trigger=None, workdir=None, host_script=None,
-                 duration_s: float | None = None, poll_uart: str = "waiting"):
+                 duration_s: float | None = None, poll_uart: str = "waiting", keep: int = 20_000):
         if shutil.which("s51") is None:
             raise HilError("s51 is not installed: run `make setup` (Debian package sdcc-ucsim)")
         self.scenario = scenario or Scenario()
@@ -187,7 +189,7 @@ class EmulatedMcu:
         self.realtime = realtime
         self.duration = duration_s           # stop advancing here (a run of fixed length)
         self.on_trigger = on_trigger
-        self.plant = Plant(self.scenario)
+        self.plant = Plant(self.scenario, keep=keep)
         self._own_dir = workdir is None
         self.workdir = Path(workdir or tempfile.mkdtemp(prefix="stripeline-hil-"))
         self._lock = threading.Lock()
@@ -209,7 +211,7 @@ class EmulatedMcu:
         self._script = sorted(host_script or [], key=lambda e: e[0])   # [(t, bytes)] instead of the pty
         self.corrupted = {"to_mcu": 0, "to_host": 0}
         self.bytes_moved = {"to_mcu": 0, "to_host": 0}
-        self.drive_log = []                # (t, drive, motor enabled)
+        self.drive_log = deque(maxlen=keep)   # (t, drive, motor enabled), the newest `keep` quanta
         self._to_mcu = bytearray()         # host bytes not yet on the MCU's line
         self.master = self.url = None
         if host_script is None:
@@ -278,7 +280,7 @@ class EmulatedMcu:
                 "motor_on": self._levels["en"] == 0, "drive": self._drive,
                 "parts": [{"index": i, "front_mm": f, "length_mm": length, "payload": pl}
                           for i, f, length, pl in p.parts_now()],
-                "triggers": len(p.triggers), "rejects": len(p.rejects), "resets": self.resets_done,
+                "triggers": p.pulses["trigger"], "rejects": p.pulses["reject"], "resets": self.resets_done,
             }
 
     def wait_until(self, t_sim: float, timeout: float = 120.0):
@@ -459,7 +461,7 @@ class EmulatedMcu:
                 with self._lock:
                     rec = self.plant.observe("trigger" if pin == "trig" else "reject", t)
                 if pin == "trig" and self.on_trigger:
-                    self.on_trigger(len(self.plant.triggers), rec.count, rec.belt_mm)
+                    self.on_trigger(self.plant.pulses["trigger"], rec.count, rec.belt_mm)
         if on_now:
             driven += t1 - t_prev
         self._drive = driven / (t1 - t0)

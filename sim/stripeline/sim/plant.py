@@ -63,7 +63,7 @@ class GateEdge:
 class Plant:
     """Advances in quanta; given the motor drive over a quantum, yields the pin events in it."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, *, keep: int = 20_000):
         self.sc = scenario
         self.rng = random.Random(scenario.seed)
         self.t = 0.0
@@ -81,9 +81,11 @@ class Plant:
             fronts.append(f)
         self.fronts0 = fronts
         self.gate_blocked = {"A": False, "B": False}
-        self.gate_edges: list[GateEdge] = []
-        self.triggers: list[PulseRecord] = []
-        self.rejects: list[PulseRecord] = []
+        # the newest `keep` of each record (a soak runs for hours); `pulses` counts every pulse ever observed
+        self.gate_edges: deque[GateEdge] = deque(maxlen=keep)
+        self.triggers: deque[PulseRecord] = deque(maxlen=keep)
+        self.rejects: deque[PulseRecord] = deque(maxlen=keep)
+        self.pulses = {"trigger": 0, "reject": 0}
         self.history = deque(maxlen=20000)  # (t, x) at the end of each step: the last ~20 s
         # belt-coordinate intervals over which each gate is blocked, sorted
         self._gate_events = {g: self._gate_schedule(pos) for g, pos in
@@ -172,6 +174,7 @@ class Plant:
         x = self.x_at(t)
         rec = PulseRecord(t, self.truth_count(x), x)
         (self.triggers if kind == "trigger" else self.rejects).append(rec)
+        self.pulses["trigger" if kind == "trigger" else "reject"] += 1
         return rec
 
     def parts_now(self):

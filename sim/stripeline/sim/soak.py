@@ -20,6 +20,7 @@ What cannot be injected is listed, with why, in the JSON's "not_injected".
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import shutil
@@ -118,12 +119,12 @@ class Soak:
         self.source = None
         self.trigger_base = 0            # plant pulses before the current daemon's camera opened
         self.lives: list[dict] = []      # per daemon life: its counters and faults when it ended
-        self.results: dict[str, dict] = {}   # uid -> record of every part measured
+        self.results: dict[str, bool] = {}   # uid -> a reject was due, for every part measured (not the record)
         self.injected: list[dict] = []
         self.not_injected: list[dict] = []
-        self.rss: list[tuple[float, float]] = []
-        self.rss_s51: list[float] = []
-        self.drive_log_trimmed = 0
+        # one sample per RSS_EVERY_S: bounded too (~55 h of them), a soak may run for days
+        self.rss: collections.deque[tuple[float, float]] = collections.deque(maxlen=100_000)
+        self.rss_s51: collections.deque[float] = collections.deque(maxlen=100_000)
         self._lock = threading.Lock()
 
     # ---- the station ----
@@ -136,13 +137,13 @@ class Soak:
     def _on_part(self, result) -> None:
         r = result.record
         with self._lock:
-            self.results[r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}"] = r
+            self.results[r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}"] = r.get("reject_at") is not None
 
     def _start_daemon(self) -> None:
         from stripeline.edge.camera.rendered import RenderedSource
         from stripeline.edge.daemon.station import Station
 
-        self.trigger_base = len(self.mcu.plant.triggers)   # a new camera counts its frames from 1
+        self.trigger_base = self.mcu.plant.pulses["trigger"]   # a new camera counts its frames from 1
         source = RenderedSource(self.scene.render, queue_size=32, block=True)
         config = self.scene.station_config(self.workdir, self.mcu.url, [self.endpoint], (), "peer",
                                            store=self.workdir / "soak.sqlite")
@@ -212,12 +213,6 @@ class Soak:
             time.sleep(min(0.25, max(0.0, end - time.monotonic())))
 
     def _sample(self) -> None:
-        # the emulator logs the motor drive of every quantum (sim/hil.py, for its tests): ~1 M entries per 10
-        # simulated minutes, which is the test rig's memory, not the station's. Kept short here, and counted.
-        log = self.mcu.drive_log
-        if len(log) > 20_000:
-            self.drive_log_trimmed += len(log) - 10_000
-            del log[:-10_000]
         now = time.monotonic()
         if not self.rss or now - self.t0 - self.rss[-1][0] >= RSS_EVERY_S:
             self.rss.append((now - self.t0, _rss_mib()))
@@ -274,7 +269,7 @@ class Soak:
         # the demo's defective parts: pressed far too thin (random_parts), failing the recipe's minimum height
         defective = [i for i in past_diverter if self.scene.scenario.parts[i].payload["height_mm"] < 3.0]
         results = list(self.results.values())
-        due = [r for r in results if r.get("reject_at") is not None]
+        due = [r for r in results if r]
         store = self.workdir / "soak.sqlite"
         size = sum(p.stat().st_size for p in store.parent.glob(store.name + "*") if p.is_file())
         steady = [s for s in self.rss if s[0] >= 0.2 * self.duration]
@@ -292,9 +287,9 @@ class Soak:
             "mcu_resets": snap["resets"], "daemon_lives": len(self.lives),
             "peak_rss_mib": round(max((v for _, v in self.rss), default=0.0), 1),
             "rss_slope_mib_per_h": round(_slope(steady), 1),
-            "rss_mib_trace": [[round(t), round(v, 1)] for t, v in self.rss[::max(1, len(self.rss) // 12)]],
+            "rss_mib_trace": [[round(t), round(v, 1)] for t, v in list(self.rss)[::max(1, len(self.rss) // 12)]],
             "peak_rss_s51_mib": round(max(self.rss_s51, default=0.0), 1),
-            "store_bytes": size, "emulator_drive_log_trimmed": self.drive_log_trimmed,
+            "store_bytes": size,
             "injected": self.injected, "not_injected": self.not_injected,
             "lives": self.lives,
         }
