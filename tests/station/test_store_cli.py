@@ -17,15 +17,18 @@ T0 = dt.datetime(2026, 12, 16, 8, 0, tzinfo=dt.timezone.utc).timestamp()
 # (class, decision, hours after T0, max height): the ground truth the commands must give back
 PARTS = [("round", "pass", 0.0, 10.5), ("square", "fail", 1.0, 7.25), ("round", "fail", 2.0, float("nan")),
          ("square", "pass", 3.0, 3.0), ("round", "pass", 4.0, 12.0)]
+# the part record's failed_limits as parts.recipe.limit_failures gives them (a bound not set is None)
+FAILURES = {2: [{"limit": "max_height_mm", "value": 7.25, "min": None, "max": 6.0},
+                {"limit": "slope_deg", "value": 31.5, "min": 0.0, "max": 30.0}]}
 
 
 @pytest.fixture()
 def store(tmp_path):
     path = tmp_path / "parts.db"
     with PartStore(path, "st1") as s:
-        for cls, decision, hours, height in PARTS:
+        for n, (cls, decision, hours, height) in enumerate(PARTS, 1):
             s.add({"class": cls, "decision": decision, "max_height_mm": height, "centroid_mm": [1.5, -2.0],
-                   "model_id": "=cmd()"}, heightmap=np.ones((4, 4), np.float32), hm_meta={"pitch_mm": 0.5},
+                   "model_id": "=cmd()", "failed_limits": FAILURES.get(n, [])}, heightmap=np.ones((4, 4), np.float32), hm_meta={"pitch_mm": 0.5},
                   t=T0 + hours * 3600)
         s.mark_delivered(1)
     return path
@@ -50,6 +53,7 @@ def test_list_filters_by_class_decision_time_and_last(store, capsys):
     assert all(len(p["uid"]) == 32 and p["boot_id"] == everything[0]["boot_id"] for p in everything)
     assert [p["seq"] for p in listed(capsys, [str(store), "--class", "round"])] == [1, 3, 5]
     assert [p["seq"] for p in listed(capsys, [str(store), "--decision", "fail"])] == [2, 3]
+    assert everything[1]["failed_limits"] == FAILURES[2]
     assert [p["seq"] for p in listed(capsys, [str(store), "--class", "round", "--decision", "pass"])] == [1, 5]
     assert [p["seq"] for p in listed(capsys, [str(store), "--since", "2026-12-16T10:00"])] == [3, 4, 5]
     # the same instant in another zone
@@ -59,6 +63,7 @@ def test_list_filters_by_class_decision_time_and_last(store, capsys):
     assert main(["store", "list", str(store), "--class", "square"]) == 0
     out, err = capsys.readouterr()
     assert len(out.splitlines()) == 2 and "2 parts" in err
+    assert "max_height_mm=7.25 (max 6);slope_deg=31.5 (min 0, max 30)" in out.splitlines()[0]
 
 
 def test_export_csv_and_jsonl_match_the_store_and_change_nothing(store, tmp_path, capsys):
@@ -73,6 +78,10 @@ def test_export_csv_and_jsonl_match_the_store_and_change_nothing(store, tmp_path
     assert rows[0]["centroid_mm"] == "1.5;-2.0" and rows[0]["failed_limits"] == ""
     assert rows[0]["model_id"] == "'=cmd()"                 # never a spreadsheet formula
     assert not any("heightmap" in k or "pitch" in k for k in rows[0])
+    fails = tmp_path / "fails.csv"
+    assert main(["store", "export", str(store), "--format", "csv", "--out", str(fails), "--decision", "fail"]) == 0
+    rows = list(csv.DictReader(fails.open(newline="")))
+    assert [r["failed_limits"] for r in rows] == ["max_height_mm=7.25 (max 6);slope_deg=31.5 (min 0, max 30)", ""]
     jl = tmp_path / "out.jsonl"
     assert main(["store", "export", str(store), "--format", "jsonl", "--out", str(jl)]) == 0
     records = [json.loads(line) for line in jl.read_text().splitlines()]

@@ -138,10 +138,25 @@ def _utc(t) -> str:
 
 
 def _failed(rec: dict) -> str:
+    """The record's failed limits as text: 'max_height_mm=9.2 (max 8)' each (parts.recipe.limit_failures), ';'-joined."""
     failed = rec.get("failed_limits", rec.get("failed"))
-    if isinstance(failed, (list, tuple)):
-        return ";".join(str(f) for f in failed)
-    return "" if failed is None else str(failed)
+    if failed is None:
+        return ""
+    if not isinstance(failed, (list, tuple)):
+        return str(failed)
+    return ";".join(_limit_text(f) for f in failed)
+
+
+def _limit_text(failure) -> str:
+    if not isinstance(failure, dict):
+        return str(failure)
+    text = str(failure.get("limit", "?"))
+    value = failure.get("value")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        text += f"={value:g}"
+    bounds = [f"{side} {failure[side]:g}" for side in ("min", "max")
+              if isinstance(failure.get(side), (int, float)) and not isinstance(failure.get(side), bool)]
+    return text + (f" ({', '.join(bounds)})" if bounds else "")
 
 
 def _scalar(value):
