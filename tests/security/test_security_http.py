@@ -235,7 +235,7 @@ def test_the_web_commands_settings_are_checked(tmp_path, capsys):
     keys = tmp_path / "keys.toml"
     keys.write_text('[keys]\nline1 = "00"\n')
     keys.chmod(0o600)
-    assert main(["host", "watch", "--keys", str(keys), "--duration", "0", "-e", "tcp/127.0.0.1:1"]) == 1
+    assert main(["host", "watch", "--keys", str(keys), "--duration", "1", "-e", "tcp/127.0.0.1:1"]) == 1
     assert "16 needed" in capsys.readouterr().err
     keys.chmod(0o644)
     assert main(["host", "web", "--keys", str(keys), "--port", "18506", "-e", "tcp/127.0.0.1:1"]) == 1

@@ -29,12 +29,14 @@ def test_the_fixed_scale_is_the_default_recipes_height_limit():
     assert SCALE_MM == (0.0, Recipe.default().limits["max_height_mm"].maximum)
 
 
-def part(recipe, height, *, cls="flat"):
-    """A part record as the edge makes it: measurements, the recipe's decision and its failed limits."""
+def part(recipe, height, *, cls="flat", model_id="rules:default:0123abcd", probability=1.0):
+    """A part record as the edge makes it: measurements, the recipe's decision and its failed limits, and
+    which classifier named it (the rules, or a learned model) with what probability."""
     m = {"max_height_mm": height, "mean_height_mm": height * 0.9, "top_range_mm": 0.1, "slope_deg": 1.0,
          "volume_mm3": 100.0, "footprint_mm2": 500.0}
     failed = recipe.limit_failures(m, cls)
-    return {"class": cls, "decision": "fail" if failed else "pass", "failed_limits": failed, **m}
+    return {"class": cls, "decision": "fail" if failed else "pass", "failed_limits": failed,
+            "model_id": model_id, "probability": probability, **m}
 
 
 def test_limit_failures_carry_value_and_bound_as_plain_json():
@@ -71,8 +73,8 @@ def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp
     card = 'section.station[data-station="why1"]'
     driver = None
 
-    def send(height):
-        rec = part(recipe, height)
+    def send(height, **who):
+        rec = part(recipe, height, **who)
         if rec["decision"] == "fail":
             status["counters"]["rejects_scheduled"] += 1
         store.add(rec, np.full((20, 30), height, np.float32), {"pitch_mm": [0.2, 0.2]})
@@ -112,10 +114,15 @@ def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp
             assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, f"{card} .rejects .scheduled").text == "1", 10)
             assert driver.find_element(By.CSS_SELECTOR, f"{card} .rejects .failed").text == "1"
             # a 20 mm part passes (no reason), and the legend does not move; its picture is brighter
-            good = send(20.0)
+            good = send(20.0, model_id="default_model-484524afc5dd", probability=0.93)
             assert good["decision"] == "pass"
             assert wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, rows)) == 2, 15)
             assert driver.find_elements(By.CSS_SELECTOR, f"{rows} td.why")[0].text == ""
+            # which classifier named each part, with its probability: the model for the newest, the rules before
+            by = driver.find_elements(By.CSS_SELECTOR, f"{rows} td.by")
+            assert [b.text for b in by] == ["model", "rules"], [b.text for b in by]
+            assert by[0].get_attribute("title") == "default_model-484524afc5dd"
+            assert driver.find_elements(By.CSS_SELECTOR, rows)[0].find_elements(By.TAG_NAME, "td")[3].text == "0.93"
             assert wait_for(lambda: (map_pixel() or "").endswith("seq=2"), 15)
             assert legend() == legend_low
             assert map_pixel().split("@")[0] != pixel_low

@@ -57,9 +57,12 @@ function addPart(c, p) {
   c.counts[p.class] = (c.counts[p.class] || 0) + 1;
   c.decisions[p.decision] = (c.decisions[p.decision] || 0) + 1;
   const tb = c.el.querySelector(".parts tbody");
-  const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, reasons(p), fmt(p.max_height_mm, 2),
-    fmt(p.mean_height_mm, 2), fmt(p.top_range_mm, 2), fmt(p.slope_deg, 1), fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0)]);
+  const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, reasons(p), classifiedBy(p),
+    fmt(p.max_height_mm, 2), fmt(p.mean_height_mm, 2), fmt(p.top_range_mm, 2), fmt(p.slope_deg, 1),
+    fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0)]);
   tr.children[5].className = "why";
+  tr.children[6].className = "by";
+  if (typeof p.model_id === "string") tr.children[6].title = p.model_id;
   tr.dataset.seq = p.seq;
   tr.dataset.t = p.t;
   tr.dataset.key = key;
@@ -71,6 +74,12 @@ function addPart(c, p) {
   while (tb.children.length > 20) tb.lastElementChild.remove();
   drawCounts(c);
   drawRejects(c);
+}
+
+// which classifier named the part: the recipe's rules ("rules:<recipe>") or a learned model ("<file>-<sha>")
+function classifiedBy(p) {
+  if (typeof p.model_id !== "string" || p.model_id === "") return "";
+  return p.model_id.startsWith("rules") ? "rules" : "model";
 }
 
 // why a part failed, as text: each broken limit with the measured value and the bound it broke
