@@ -45,6 +45,10 @@ def test_int_range_refuses_fractions_and_out_of_range():
     (["train", "--synthetic", "10", "--out", "m.onnx", "--held-out", "1"], "--held-out", "1 is out of range"),
     (["edge", "run", "--config", "s.toml", "--duration", "-1"], "--duration", "out of range"),
     (["bench", "laser", "--frames", "x", "--seconds", "nan"], "--seconds", "not a finite number"),
+    (["router", "--duration", "nan"], "--duration", "not a finite number"),
+    (["host", "web", "--port", "70000"], "--port", "give 1..65535"),
+    (["demo", "--speed", "1e9"], "--speed", "out of range"),
+    (["demo", "--duration", "-5"], "--duration", "out of range"),
 ])
 def test_cli_refuses_a_bad_number_naming_the_option(argv, option, words, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -54,12 +58,8 @@ def test_cli_refuses_a_bad_number_naming_the_option(argv, option, words, capsys)
     assert f"argument {option}" in err and words in err and "Traceback" not in err, err
 
 
-# Options in files outside this task's reach that still parse a bare float/int (their owners' to change:
-# host/cli.py, sim/demo.py and sim/soak.py).
+# Options that still parse a bare float/int (sim/soak.py: being changed elsewhere; to be given ranges).
 NOT_YET = {
-    ("host/stripeline/host/cli.py", "--port"), ("host/stripeline/host/cli.py", "--duration"),
-    ("sim/stripeline/sim/demo.py", "--duration"), ("sim/stripeline/sim/demo.py", "--port"),
-    ("sim/stripeline/sim/demo.py", "--seed"), ("sim/stripeline/sim/demo.py", "--speed"),
     ("sim/stripeline/sim/soak.py", "--duration"), ("sim/stripeline/sim/soak.py", "--seed"),
 }
 BARE = re.compile(r"add_argument\(\s*\"([\w-]+)\"[^)]*?type=(?:float|int)\b", re.S)

@@ -9,7 +9,7 @@ import sys
 import time
 
 from stripeline.proto.signing import load_keys
-from stripeline.proto.argtypes import finite_float
+from stripeline.proto.argtypes import finite_float, int_range
 from stripeline.proto.session import (add_zenoh_args, close_session, endpoints_from_args, open_session, open_session_within,
                                       session_options, wait_until_stopped)
 
@@ -24,7 +24,7 @@ def register(subparsers) -> None:
     sub = host.add_subparsers(dest="host_command", metavar="VIEW", required=True)
     web = sub.add_parser("web", help="live web dashboard (default http://127.0.0.1:8080/)")
     web.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
-    web.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080)")
+    web.add_argument("--port", type=int_range(1, 65535), default=8080, help="port to serve on (default 8080)")
     web.add_argument("--stations", default="*", help="station id or key pattern to show (default all)")
     d = WebOptions()
     web.add_argument("--expose", action="store_true",
@@ -56,7 +56,7 @@ def register(subparsers) -> None:
 
 def register_router(subparsers) -> None:
     router = subparsers.add_parser("router", help="a Zenoh router (Python, mode=router) relaying between stations and hosts")
-    router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    router.add_argument("--duration", type=finite_float(0, None, "s", lo_open=True), default=None, help="stop after this many seconds")
     add_zenoh_args(router, listen=["tcp/127.0.0.1:7446"], mode="router")
     router.set_defaults(func=run_router)
 

@@ -11,6 +11,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 DEMO_ENDPOINT = "tcp/127.0.0.1:7447"
 DEMO_TOKEN = "demo-token-change-me"
 PWM_STEPS, PWM_STEP_DUTY = 9, 28     # the firmware's software PWM (mcu/conveyor.c, conveyor_tick)
@@ -192,10 +194,10 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("demo", help="run the whole simulated station and its web dashboard")
     p.add_argument("--headless", action="store_true", help="no web dashboard (for tests and CI)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
-    p.add_argument("--port", type=int, default=8080, help="dashboard port on 127.0.0.1 (default 8080)")
-    p.add_argument("--seed", type=int, default=1, help="random order of the parts")
-    p.add_argument("--speed", type=float, default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 45; the firmware's PWM gives steps of 22 mm/s)")
+    p.add_argument("--duration", type=finite_float(0, None, "s", lo_open=True), default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--port", type=int_range(1, 65535), default=8080, help="dashboard port on 127.0.0.1 (default 8080)")
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=1, help="random order of the parts")
+    p.add_argument("--speed", type=finite_float(1.0, 200.0, "mm/s"), default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 45; the firmware's PWM gives steps of 22 mm/s)")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="also save the session as a scan recording (replay it with `edge run`, camera source recording)")
     add_zenoh_args(p, listen=[DEMO_ENDPOINT])
