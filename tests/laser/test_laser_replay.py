@@ -37,7 +37,10 @@ def test_replay_writes_every_output(recording, tmp_path, capsys):
     [part] = scan["parts"]
     assert set(part) == {"id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg",
                          "volume_mm3", "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id",
-                         "top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm"}
+                         "top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm", "failed_limits"}
+    # the reasons of the decision: each broken limit with its value and bounds (none for a passing part)
+    assert isinstance(part["failed_limits"], list) and all("limit" in f for f in part["failed_limits"])
+    assert part["decision"] != "pass" or part["failed_limits"] == []
     t = truth["parts"][0]
     # a tilted cylinder's top is a plane: measured on the fitted plane, with its uncertainties
     assert part["top_model"] == "plane" and 0 < part["max_height_sd_mm"] < 0.1 and 0 < part["top_range_sd_mm"] < 0.1
