@@ -107,7 +107,6 @@ class EdgeDaemon:
     def on_trigger(self, number: int, encoder: int) -> None:
         self.counts.triggers.add_trigger(number, encoder)
         self.counters.trigger_gaps = self.counts.triggers.trigger_gaps
-        self.counters.triggers_inferred = self.counts.triggers.triggers_inferred
         self.belt.note(time.monotonic(), encoder)
 
     def on_mcu_reset(self) -> None:

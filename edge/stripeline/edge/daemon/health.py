@@ -15,7 +15,6 @@ class Counters:
     dropped_capture: int = 0       # frames the camera or capture stage lost (processing queue full, trigger overrun)
     dropped_processing: int = 0    # frames processing discarded (no encoder count for them, pipeline error)
     trigger_gaps: int = 0
-    triggers_inferred: int = 0   # lost trigger reports whose counts were inferred from their neighbours
     serial_errors: int = 0         # the MCU link's line errors, both ends (set from the MCU's status)
     frames_processed: int = 0
     parts: int = 0
