@@ -63,18 +63,21 @@ def test_run_against_plant_truth():
             st.wait_until(st.t + 0.3)
             s = link.status()
             boundary = (s.uptime_ms // P.SPEED_WINDOW_MS) * P.SPEED_WINDOW_MS / 1000.0
-            truth = (st.plant.x_back_at(boundary) - st.plant.x_back_at(boundary - P.SPEED_WINDOW_MS / 1000.0)) \
-                * st.plant.cpm / (P.SPEED_WINDOW_MS / 1000.0)
-            speeds.append((s.speed_cps, truth))
+            w = P.SPEED_WINDOW_MS / 1000.0
+            window = lambda end: (st.plant.x_back_at(end) - st.plant.x_back_at(end - w)) * st.plant.cpm / w
+            # the MCU's main loop takes up a window's speed just after the window closes: a status built in
+            # between still reports the window before (both are the belt's true travel over a fixed window)
+            speeds.append((s.speed_cps, window(boundary), window(boundary - w)))
         st.wait_until(5.4)
         settle(st, link)
         events = drain(link)
         plant = st.plant
 
     # speed over the fixed window, against the belt's true travel: within 2 %
-    for measured, truth in speeds:
+    for measured, truth, truth_before in speeds:
         assert truth > 500
-        assert measured == pytest.approx(truth, rel=0.02)
+        assert measured == pytest.approx(truth, rel=0.02) or measured == pytest.approx(truth_before, rel=0.02), \
+            (measured, truth, truth_before)
 
     # every gate edge once, in order, with its count within +-1
     gates = [e for e in events if isinstance(e, GateEdge)]
