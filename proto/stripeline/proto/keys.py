@@ -57,6 +57,26 @@ class StationKeys:
         return self.key("alive")
 
     @property
+    def alarm(self) -> str:
+        """Alarms raised and cleared by the edge's health rules (one JSON object per change)."""
+        return self.key("alarm")
+
+    @property
+    def frame(self) -> str:
+        """The live sensor view: a downscaled, throttled camera frame with the extracted stripe."""
+        return self.key("frame")
+
+    @property
+    def colour_heightmap(self) -> str:
+        """The colour (one-shot) head's height map of a part, on the laser map's grid."""
+        return self.key("colour/heightmap")
+
+    @property
+    def colour_cloud(self) -> str:
+        """The colour head's decimated point cloud of a part (belt frame, mm)."""
+        return self.key("colour/cloud")
+
+    @property
     def part_last(self) -> str:
         return self.key("part/last")
 
