@@ -187,3 +187,68 @@ def test_zenoh_md_names_the_schema_home_and_every_field():
     for schema in (payloads.PART, payloads.HEIGHTMAP_ATTACHMENT, payloads.STATUS, payloads.COMMAND_REPLY):
         undocumented = [name for name in schema.names if f"`{name}`" not in doc and f'"{name}"' not in doc]
         assert not undocumented, f"{schema.what}: fields not in proto/zenoh.md: {undocumented}"
+
+
+# ---- issue 14: the part message of a station with two heads, and the colour head's cloud ----------------------
+
+def head(**over):
+    h = {"max_height_mm": 20.1, "mean_height_mm": 19.8, "top_range_mm": 0.4, "slope_deg": 1.0, "volume_mm3": 21000.0,
+         "footprint_mm2": 1050.0, "class": "flat", "decision": "pass"}
+    h.update(over)
+    return h
+
+
+def two_heads(**over):
+    p = part(heads={"laser": head(), "colour": head(max_height_mm=20.3, capture_count=1210, points=5400,
+                                                    process_ms=61.5)},
+             class_head="both", agreement={"max_height_mm": 0.2, "volume_pct": -1.1}, disagree=False)
+    p.update(over)
+    return p
+
+
+def test_a_two_head_part_and_a_one_head_part_pass():
+    assert payloads.parse_part(json.dumps(two_heads()), "st1")["heads"]["colour"]["capture_count"] == 1210
+    one = part(heads={"laser": head()}, class_head="laser", missing_head="colour",
+               missing_reason="colour head: 12 points reconstructed: lens covered or projector off?")
+    assert payloads.parse_part(json.dumps(one))["missing_head"] == "colour"
+
+
+@pytest.mark.parametrize("over, says", [
+    ({"heads": []}, "'heads' must be a JSON object"),
+    ({"heads": {"laser": {"class": "flat"}}}, "'heads.laser' is missing 'max_height_mm'"),
+    ({"heads": {"colour": head(max_height_mm="20")}}, "'heads.colour.max_height_mm' must be a number"),
+    ({"heads": {"colour": head(slope_deg=91.0)}}, "'heads.colour.slope_deg' must be from 0 to 90"),
+    ({"heads": {"colour": head(points=-1)}}, "'heads.colour.points' must be from 0"),
+    ({"heads": {"colour": head(decision="maybe")}}, "'heads.colour.decision' must be one of pass, fail"),
+    ({"class_head": "sonar"}, "'class_head' must be one of laser, colour, both"),
+    ({"missing_head": "both"}, "'missing_head' must be one of laser, colour"),
+    ({"disagree": "no"}, "'disagree' must be true or false"),
+    ({"agreement": {"max_height_mm": "0.2"}}, "'agreement.max_height_mm' must be a number"),
+    ({"missing_reason": 5}, "'missing_reason' must be text"),
+])
+def test_a_bad_head_field_is_named(over, says):
+    with pytest.raises(PayloadError, match=re.escape(says)):
+        payloads.parse_part(json.dumps(two_heads(**over)))
+
+
+def test_nan_in_a_head_is_refused():
+    with pytest.raises(PayloadError, match="'heads.colour.volume_mm3' must be a finite number"):
+        payloads.parse_part(json.dumps(two_heads()).replace('"volume_mm3": 21000.0, "footprint_mm2": 1050.0, '
+                                                             '"class": "flat", "decision": "pass", "capture',
+                                                             '"volume_mm3": NaN, "footprint_mm2": 1050.0, '
+                                                             '"class": "flat", "decision": "pass", "capture'))
+
+
+def test_colour_cloud_attachment_and_payload_are_checked():
+    meta = {"seq": 3, "id": "st1-0123456789ab", "shape": [2, 3], "dtype": "<f4", "frame": "belt", "decimated_from": 9}
+    checked = payloads.parse_cloud_attachment(json.dumps(meta))
+    blob = struct.pack("<6f", 1.0, 2.0, 3.0, -4.0, 5.5, 0.25)
+    assert list(payloads.decode_cloud(checked, blob)) == [1.0, 2.0, 3.0, -4.0, 5.5, 0.25]
+    with pytest.raises(PayloadError, match="is 20 bytes but field 'shape' 2 x 3 of <f4 needs 24"):
+        payloads.decode_cloud(checked, blob[:20])
+    with pytest.raises(PayloadError, match=r"must be \[points, 3\]"):
+        payloads.parse_cloud_attachment(json.dumps({**meta, "shape": [2, 4]}))
+    with pytest.raises(PayloadError, match=r"'shape\[0\]' must be from 0 to 20000"):
+        payloads.parse_cloud_attachment(json.dumps({**meta, "shape": [50_000, 3]}))
+    with pytest.raises(PayloadError, match="'seq' is missing"):
+        payloads.parse_cloud_attachment(json.dumps({k: v for k, v in meta.items() if k != "seq"}))

@@ -181,6 +181,22 @@ class MappingOf(Kind):
 
 
 @dataclass(frozen=True)
+class Nested(Kind):
+    """A JSON object whose named fields have kinds of their own (others pass through, as in a Schema)."""
+
+    fields: tuple  # of Field
+
+    def problem(self, value):
+        if not isinstance(value, dict):
+            return "must be a JSON object"
+        missing = [f.name for f in self.fields if f.required and f.name not in value]
+        return f"is missing {missing[0]!r}" if missing else None
+
+    def items(self, value):
+        return ((f".{f.name}", value[f.name], f.kind) for f in self.fields if f.name in value)
+
+
+@dataclass(frozen=True)
 class Field:
     name: str
     kind: Kind
@@ -225,6 +241,23 @@ SEQ = Integer(1)
 UNIX_T = Number(0.0, MAX_UNIX_T)
 TALLY = Integer(0)
 
+HEADS = ("laser", "colour")
+MEASUREMENTS = ("max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2")
+# one head's own result for a part (the part message's heads.laser / heads.colour)
+HEAD_RESULT = Nested((
+    Field("max_height_mm", HEIGHT, required=True),
+    Field("mean_height_mm", HEIGHT),
+    Field("top_range_mm", Number(0.0, MAX_MM)),
+    Field("slope_deg", Number(0.0, 90.0)),
+    Field("volume_mm3", Number(0.0, MAX_MM ** 3)),
+    Field("footprint_mm2", Number(0.0, MAX_MM ** 2)),
+    Field("class", Text()),
+    Field("decision", Text(choices=("pass", "fail"))),
+    Field("capture_count", COUNT),       # colour: the CAPTURE event's count the shot fired at
+    Field("points", TALLY),              # colour: points reconstructed in the shot
+    Field("process_ms", Number(0.0, 1e7)),
+))
+
 PART = Schema("part message", (
     Field("id", Text(), required=True),
     Field("station", StationId(), required=True),
@@ -252,6 +285,13 @@ PART = Schema("part message", (
     Field("centre_count", COUNT),
     Field("reject_at", COUNT),
     Field("failed_limits", ListOf(AnyObject())),   # [{limit, value, min, max}] (edge parts.recipe.limit_failures)
+    # issue 14: a station with two heads (laser, colour) measures each part twice
+    Field("heads", Nested((Field("laser", HEAD_RESULT), Field("colour", HEAD_RESULT)))),
+    Field("class_head", Text(choices=HEADS + ("both",))),
+    Field("agreement", MappingOf(HEIGHT, max_len=len(MEASUREMENTS) + 1)),   # colour minus laser, per measurement
+    Field("disagree", Flag()),
+    Field("missing_head", Text(choices=HEADS)),
+    Field("missing_reason", Text(1000)),
 ))
 
 HEIGHTMAP_DTYPE = "<f4"                 # numpy's name for it: little-endian IEEE-754 float32
@@ -265,6 +305,16 @@ HEIGHTMAP_ATTACHMENT = Schema("height map attachment", (
     Field("origin_mm", Pair(HEIGHT)),
     Field("units", Text()),
     Field("frame", Text()),
+))
+
+MAX_CLOUD_POINTS = 20_000               # one part's decimated colour-head cloud (the edge sends at most 5000)
+CLOUD_ATTACHMENT = Schema("colour cloud attachment", (
+    Field("seq", SEQ, required=True),
+    Field("id", Text(), required=True),
+    Field("shape", Pair(Integer(0, MAX_CLOUD_POINTS)), required=True),   # [points, 3]
+    Field("dtype", Text(choices=(HEIGHTMAP_DTYPE,)), required=True),
+    Field("frame", Text()),
+    Field("decimated_from", TALLY),
 ))
 
 STATUS = Schema("status message", (
@@ -354,6 +404,29 @@ def decode_heightmap(meta: dict, payload: bytes) -> array:
 
 def parse_status(data: bytes | str, station: str | None = None) -> dict:
     """One `status` sample -> its dict, checked; `station`: the station whose key it came on."""
+def parse_cloud_attachment(data: bytes | str) -> dict:
+    """The JSON attachment of a `colour/cloud` sample -> its dict, checked (N x 3 points, N bounded)."""
+    meta = CLOUD_ATTACHMENT.check(_json(data, CLOUD_ATTACHMENT.what, MAX_MESSAGE_BYTES))
+    if meta["shape"][1] != 3:
+        raise PayloadError(f"{CLOUD_ATTACHMENT.what}: field 'shape' must be [points, 3] (x, y, z), got "
+                           f"{_shown(meta['shape'])}; {ADVICE}", "shape")
+    return meta
+
+
+def decode_cloud(meta: dict, payload: bytes) -> array:
+    """A `colour/cloud` payload -> its floats (x, y, z per point, mm), after its checked attachment `meta`."""
+    points = meta["shape"][0]
+    want = points * 3 * CELL_BYTES
+    if len(payload) != want:
+        raise PayloadError(f"colour cloud payload is {len(payload)} bytes but field 'shape' {points} x 3 of "
+                           f"{HEIGHTMAP_DTYPE} needs {want}; {ADVICE}", "shape")
+    values = array("f")
+    values.frombytes(payload)
+    if sys.byteorder != "little":
+        values.byteswap()
+    return values
+
+
     status = STATUS.check(_json(data, STATUS.what, MAX_MESSAGE_BYTES))
     _same_station(STATUS, status, station)
     return status
