@@ -222,7 +222,9 @@ class StationServer(_ZenohSide):
         s, k = self.session, self.keys
         self._status_pub = s.declare_publisher(k.status, congestion_control=zenoh.CongestionControl.BLOCK,
                                                encoding=JSON)
-        self._declared.append(self._status_pub)
+        self._alarm_pub = s.declare_publisher(k.alarm, congestion_control=zenoh.CongestionControl.BLOCK,
+                                              encoding=JSON)
+        self._declared += [self._status_pub, self._alarm_pub]
         self._queryable("config", k.config, lambda query: _reply(query, self._config()))
         self._queryable("calibration", k.calibration, self._q_calibration)
         for name in self._commands:
@@ -242,6 +244,10 @@ class StationServer(_ZenohSide):
                 self._status_pub.put(json.dumps(self.parts.signed(status)))
             except Exception as exc:  # one bad tick (a closing store, a status bug) must not end the telemetry
                 log.warning("status publish failed: %r", exc)
+
+    def publish_alarm(self, change: dict) -> None:
+        """One alarm raised or cleared (daemon/alarms.py) on `alarm`, signed like status."""
+        self._alarm_pub.put(json.dumps(self.parts.signed({"station": self.station, **change})))
 
     def _q_calibration(self, query) -> None:
         calib = self._calibration()

@@ -333,6 +333,8 @@ STATUS = Schema("status message", (
     Field("camera", AnyObject(nullable=True)),
     Field("camera_warnings", ListOf(Text(1000))),
     Field("mcu", AnyObject(nullable=True)),
+    Field("alarms", ListOf(AnyObject())),        # the alarms active now, each as in ALARM (no t, seq)
+    Field("alarm_log", ListOf(AnyObject())),     # the newest alarm changes, oldest first
 ))
 
 COMMAND_REPLY = Schema("command reply", (
@@ -402,8 +404,6 @@ def decode_heightmap(meta: dict, payload: bytes) -> array:
     return cells
 
 
-def parse_status(data: bytes | str, station: str | None = None) -> dict:
-    """One `status` sample -> its dict, checked; `station`: the station whose key it came on."""
 def parse_cloud_attachment(data: bytes | str) -> dict:
     """The JSON attachment of a `colour/cloud` sample -> its dict, checked (N x 3 points, N bounded)."""
     meta = CLOUD_ATTACHMENT.check(_json(data, CLOUD_ATTACHMENT.what, MAX_MESSAGE_BYTES))
@@ -427,6 +427,8 @@ def decode_cloud(meta: dict, payload: bytes) -> array:
     return values
 
 
+def parse_status(data: bytes | str, station: str | None = None) -> dict:
+    """One `status` sample -> its dict, checked; `station`: the station whose key it came on."""
     status = STATUS.check(_json(data, STATUS.what, MAX_MESSAGE_BYTES))
     _same_station(STATUS, status, station)
     return status
@@ -441,3 +443,44 @@ def _same_station(schema: Schema, obj: dict, station: str | None) -> None:
     if station is not None and obj["station"] != station:
         raise PayloadError(f"{schema.what}: field 'station' is {_shown(obj['station'])} but it came from station "
                            f"{station!r}; a station publishes under its own id only", "station")
+
+
+# ---- alarms (issue 13): `alarm`, one message per change; the active ones are also in status' `alarms` --------
+
+@dataclass(frozen=True)
+class OrNull(Kind):
+    of: Kind
+
+    def problem(self, value):
+        if value is None:
+            return None
+        problem = self.of.problem(value)
+        return None if problem is None else f"{problem} or null"
+
+
+ALARM_STATES = ("raised", "cleared")
+ALARM_SEVERITIES = ("fault", "warning")
+ALARM_FIELDS = (
+    Field("id", Text(), required=True),            # the rule, e.g. belt_speed, mcu_fault:jam (docs/station.md)
+    Field("state", Text(choices=ALARM_STATES), required=True),
+    Field("severity", Text(choices=ALARM_SEVERITIES), required=True),
+    Field("text", Text(1000), required=True),      # a plain sentence: what is wrong and what to do
+    Field("raised", UNIX_T, required=True),
+)
+ALARM = Schema("alarm message", (
+    Field("station", StationId(), required=True),
+    Field("t", UNIX_T, required=True),             # when this change happened
+    Field("seq", SEQ, required=True),              # per daemon run, one more per change
+    *ALARM_FIELDS,
+    Field("cleared", OrNull(UNIX_T)),              # null while raised
+))
+
+
+def parse_alarm(data: bytes | str, station: str | None = None) -> dict:
+    """One `alarm` sample -> its dict, checked; `station`: the station whose key it came on."""
+    alarm = ALARM.check(_json(data, ALARM.what, MAX_MESSAGE_BYTES))
+    if (alarm["state"] == "cleared") != isinstance(alarm.get("cleared"), (int, float)):
+        raise PayloadError(f"{ALARM.what}: field 'cleared' must be a time when state is 'cleared' and null "
+                           f"while 'raised'; {ADVICE}", "cleared")
+    _same_station(ALARM, alarm, station)
+    return alarm

@@ -141,6 +141,7 @@ class DemoScene:
                     "padding": 10, "duty": self.duty},
             "camera": {"source": "renderer"},
             "processing": {"queue_frames": 64},
+            "alarms": {"belt_speed_mm_s": round(self.belt_speed_mm_s, 1)},   # arms the speed rule (alarms.py)
             "zenoh": {"mode": mode, "listen": list(listen), "connect": list(connect), "token": DEMO_TOKEN},
         })
 

@@ -16,6 +16,7 @@ from ..store import StoreLimits
 from stripeline.proto.keys import check_station_id
 from stripeline.proto.signing import SecretError
 
+from .alarms import AlarmLimits
 from .secrets import station_secrets
 
 
@@ -51,6 +52,7 @@ class StationConfig:
     height_threshold_mm: float = 0.5
     max_part_mm: float = 500.0         # the longest part along the belt: a longer window is a blocked gate
     store_limits: StoreLimits = StoreLimits()   # [store] retention and budget (docs/station.md)
+    alarms: AlarmLimits = AlarmLimits()         # [alarms] the health rules' thresholds (docs/station.md)
     key: bytes | None = field(default=None, repr=False)   # signs parts and status (daemon/secrets.py)
     source: Path | None = None         # the file it came from (relative paths resolve against its folder)
     raw: dict = field(default_factory=dict)
@@ -60,6 +62,7 @@ class StationConfig:
         out = {k: (str(v) if isinstance(v, Path) else v) for k, v in self.__dict__.items()
                if k not in ("token", "key", "raw", "source")}
         out["store_limits"] = dataclasses.asdict(self.store_limits)
+        out["alarms"] = dataclasses.asdict(self.alarms)
         return out
 
     @classmethod
@@ -107,6 +110,7 @@ class StationConfig:
                               f"be at least 'store.min_keep_hours' ({limits.min_keep_hours:g}): parts younger than "
                               f"that are always kept")
         proc = data.get("processing", {})
+        alarms = AlarmLimits(**data.get("alarms", {}))
         return cls(
             station=station, mcu_url=mcu.get("url", ""), camera=camera,
             calibration=rel(data.get("calibration")), recipe=rel(data.get("recipe")),
@@ -117,7 +121,7 @@ class StationConfig:
             heartbeat_s=float(mcu.get("heartbeat_s", 0.1)), auto_recover=mcu.get("auto_recover", True),
             duty=mcu.get("duty", 128), autostart=mcu.get("autostart", True),
             queue_frames=proc.get("queue_frames", 64), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
-            max_part_mm=float(proc.get("max_part_mm", 500.0)), store_limits=limits, source=path, raw=data)
+            max_part_mm=float(proc.get("max_part_mm", 500.0)), store_limits=limits, alarms=alarms, source=path, raw=data)
 
 
 # ---- the schema: every key station.toml may hold, with its type and range ---------------------------------
@@ -237,6 +241,16 @@ SCHEMA = {
         "queue_frames": Int(1, 100_000, " frames"),
         "height_threshold_mm": Num(0.01, 100.0, " mm"),
         "max_part_mm": Num(1.0, 100_000.0, " mm (the longest part along the belt)"),
+    },
+    "alarms": {
+        "belt_speed_mm_s": Num(0.0, 10_000.0, " mm/s (the belt's set-point; 0: not checked)"),
+        "speed_tolerance": Num(0.01, 10.0, " (a fraction of the set-point, e.g. 0.2)"),
+        "speed_hold_s": Num(0.0, 3600.0, " s"),
+        "serial_errors": Int(1, 1_000_000, " errors (within serial_window_s)"),
+        "serial_window_s": Num(1.0, 86_400.0, " s"),
+        "dropped_frames": Int(1, 1_000_000, " frames (within dropped_window_s)"),
+        "dropped_window_s": Num(1.0, 86_400.0, " s"),
+        "latency_budget_ms": Num(1.0, 600_000.0, " ms"),
     },
     # the token and key values are daemon/secrets.py's to check; their names are known here
     "zenoh": {

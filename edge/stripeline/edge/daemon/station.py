@@ -11,6 +11,7 @@ from ..calibration import Calibration
 from ..errors import CalibrationError
 from ..publish import PartPublisher, StationServer
 from ..store import PartStore
+from .alarms import StationAlarms
 from .config import ConfigError, StationConfig
 from .core import EdgeDaemon
 from .finish import OnPart
@@ -84,9 +85,11 @@ class Station:
         self.publisher.start()
         self.daemon = EdgeDaemon(cfg, self.source, self.pipeline, self.store, self.publisher, self.mcu,
                                  self.calibration.mm_per_count, recorder, self.on_part)
+        # the health rules judge each status sample; their changes go out on `alarm` once the server is up
+        self.alarms = StationAlarms(cfg.alarms, publish=lambda change: self.server.publish_alarm(change))
         self.server = StationServer(
             self.session, cfg.station, self.publisher, token=cfg.token, config=cfg.public,
-            calibration=lambda: self.calibration_dict, status=self.daemon.status,
+            calibration=lambda: self.calibration_dict, status=lambda: self.alarms.watch(self.daemon.status()),
             commands=self.daemon.controls.commands(), recipe_dir=cfg.recipe.parent if cfg.recipe else None)
         self._closers.append(self.server.close)
         self.server.start()
