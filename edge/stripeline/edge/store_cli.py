@@ -17,6 +17,7 @@ from pathlib import Path
 from stripeline.proto.argtypes import int_range
 
 from .errors import StripelineError
+from stripeline.proto.errors import UsageError
 
 # The columns every CSV export starts with; the part's other scalar measurements follow in the order first seen.
 BASE_COLUMNS = ("seq", "uid", "boot_id", "id", "station", "t", "time_utc", "delivered", "class", "decision")
@@ -47,6 +48,7 @@ def add_filters(parser) -> None:
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--since", type=iso_time, metavar="ISO", help="parts measured at or after this time (UTC unless zoned)")
     which.add_argument("--last", type=int_range(1, MAX_LAST), metavar="N", help="only the newest N matching parts")
+    parser.add_argument("--until", type=iso_time, metavar="ISO", help="parts measured before this time (UTC unless zoned)")
     parser.add_argument("--class", dest="part_class", metavar="C", help="only parts of this class")
     parser.add_argument("--decision", choices=("pass", "fail"), help="only passed or failed parts")
 
@@ -59,6 +61,11 @@ def register(subparsers) -> None:
     add_filters(ls)
     ls.add_argument("--json", action="store_true", help="one JSON object per line instead of a table")
     ls.set_defaults(func=run_list)
+    su = sub.add_parser("summary", help="counts by class and decision, and each measurement's statistics")
+    su.add_argument("store", metavar="STORE.db", help="the station's part store")
+    add_filters(su)
+    su.add_argument("--json", action="store_true", help="the summary as one JSON object")
+    su.set_defaults(func=run_summary)
     ex = sub.add_parser("export", help="export stored parts as CSV or JSON lines (no height maps)")
     ex.add_argument("store", metavar="STORE.db", help="the station's part store")
     ex.add_argument("--format", choices=("csv", "jsonl"), required=True, help="csv: one row per part; jsonl: one record per line")
@@ -86,20 +93,25 @@ def open_read_only(path) -> sqlite3.Connection:
     return db
 
 
-def query(db: sqlite3.Connection, *, since: float | None = None, last: int | None = None,
-          part_class: str | None = None, decision: str | None = None):
-    """The matching parts' rows (dicts: the published record plus seq, uid, boot_id, delivered), oldest first.
-    With `last`, the newest `last` of them (at most `last` held in memory)."""
+def query(db: sqlite3.Connection, *, since: float | None = None, until: float | None = None,
+          last: int | None = None, part_class: str | None = None, decision: str | None = None):
+    """The matching parts' rows (dicts: the published record plus seq, uid, boot_id, delivered), oldest first:
+    measured in [since, until). With `last`, the newest `last` of them (at most `last` held in memory)."""
     sql = "SELECT seq, part_id, station, t, record, delivered, uid, boot_id FROM parts"
-    params: tuple = ()
+    where, params = [], []
     if since is not None:
-        sql += " WHERE t >= ?"
-        params = (since,)
+        where.append("t >= ?")
+        params.append(since)
+    if until is not None:
+        where.append("t < ?")
+        params.append(until)
+    if where:
+        sql += " WHERE " + " AND ".join(where)
     sql += " ORDER BY seq DESC" if last else " ORDER BY seq"
 
     def matching():
         try:
-            for seq, part_id, station, t, record, delivered, uid, boot_id in db.execute(sql, params):
+            for seq, part_id, station, t, record, delivered, uid, boot_id in db.execute(sql, tuple(params)):
                 try:
                     rec = json.loads(record)
                 except ValueError:
@@ -128,7 +140,10 @@ def query(db: sqlite3.Connection, *, since: float | None = None, last: int | Non
 
 
 def _filters(args) -> dict:
-    return {"since": args.since, "last": args.last, "part_class": args.part_class, "decision": args.decision}
+    if args.until is not None and args.since is not None and args.until <= args.since:
+        raise UsageError(f"--until ({_utc(args.until)}) must be after --since ({_utc(args.since)})")
+    return {"since": args.since, "until": args.until, "last": args.last, "part_class": args.part_class,
+            "decision": args.decision}
 
 
 def _utc(t) -> str:
@@ -262,4 +277,66 @@ def run_export(args) -> int:
     finally:
         db.close()
     print(f"exported {n} parts to {out} ({args.format})")
+    return 0
+
+
+# the measurements summarised (the part record's; proto/zenoh.md)
+MEASUREMENTS = ("max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2")
+
+
+def summary(rows) -> dict:
+    """Counts by class and decision, the limits broken, and each measurement's n, mean, sd, min, max (finite
+    values only; `unseen` counts the others), over `rows` (query's records), in one pass."""
+    out = {"parts": 0, "first_t": None, "last_t": None, "by_class": {}, "by_decision": {}, "failed_limits": {}}
+    acc = {m: [0, 0.0, 0.0, math.inf, -math.inf, 0] for m in MEASUREMENTS}   # n, sum, sum sq, min, max, unseen
+    for rec in rows:
+        out["parts"] += 1
+        t = rec.get("t")
+        if isinstance(t, (int, float)):
+            out["first_t"] = t if out["first_t"] is None else min(out["first_t"], t)
+            out["last_t"] = t if out["last_t"] is None else max(out["last_t"], t)
+        for key, field in (("by_class", "class"), ("by_decision", "decision")):
+            name = str(rec.get(field, "?"))
+            out[key][name] = out[key].get(name, 0) + 1
+        for failure in rec.get("failed_limits") or ():
+            if isinstance(failure, dict):
+                name = str(failure.get("limit", "?"))
+                out["failed_limits"][name] = out["failed_limits"].get(name, 0) + 1
+        for m, a in acc.items():
+            v = rec.get(m)
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+                a[0] += 1
+                a[1] += v
+                a[2] += v * v
+                a[3], a[4] = min(a[3], v), max(a[4], v)
+            elif m in rec:
+                a[5] += 1
+    out["measurements"] = {}
+    for m, (n, total, squares, lo, hi, unseen) in acc.items():
+        if n or unseen:
+            mean = total / n if n else None
+            sd = math.sqrt(max(0.0, squares / n - mean * mean)) if n > 1 else None
+            out["measurements"][m] = {"n": n, "mean": mean, "sd": sd, "min": lo if n else None,
+                                      "max": hi if n else None, "unseen": unseen}
+    return out
+
+
+def run_summary(args) -> int:
+    db = open_read_only(args.store)
+    try:
+        result = summary(query(db, **_filters(args)))
+    finally:
+        db.close()
+    if args.json:
+        print(_json_line(result))
+        return 0
+    n = result["parts"]
+    print(f"{n} parts" + (f", {_utc(result['first_t'])} .. {_utc(result['last_t'])}" if n else ""))
+    for key, what in (("by_decision", "decision"), ("by_class", "class"), ("failed_limits", "limit broken")):
+        for name, count in sorted(result[key].items()):
+            print(f"  {what:<12} {name:<16} {count:>7}  {100 * count / max(n, 1):5.1f}%")
+    for m, st in result["measurements"].items():
+        fmt = lambda v: "-" if v is None else f"{v:.3f}"
+        print(f"  {m:<16} n {st['n']:>6}  mean {fmt(st['mean'])}  sd {fmt(st['sd'])}  min {fmt(st['min'])}  "
+              f"max {fmt(st['max'])}" + (f"  unseen {st['unseen']}" if st["unseen"] else ""))
     return 0

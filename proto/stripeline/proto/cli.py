@@ -17,7 +17,7 @@ import sys
 from importlib.metadata import entry_points
 
 from . import __version__
-from .errors import StripelineError
+from .errors import StripelineError, UsageError
 
 ENTRY_POINT_GROUP = "stripeline.commands"
 # Parts in the order their manifests are read: the first part to name a word gives its summary.
@@ -91,6 +91,10 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
+    except UsageError as exc:
+        parser.print_usage(sys.stderr)
+        print(f"stripeline: error: {exc}", file=sys.stderr)
+        return 2
     except StripelineError as exc:
         print(f"stripeline: error: {exc}", file=sys.stderr)
         return 1
