@@ -105,6 +105,11 @@ class PartPublisher(_ZenohSide):
         block = zenoh.CongestionControl.BLOCK
         self._part_pub = s.declare_publisher(k.part, congestion_control=block, encoding=JSON)
         self._hm_pub = s.declare_publisher(k.heightmap, congestion_control=block, encoding=OCTETS)
+        # the colour head's view of each part (issue 14): live views, not stored, so they may drop
+        drop = zenoh.CongestionControl.DROP
+        self._colour_hm_pub = s.declare_publisher(k.colour_heightmap, congestion_control=drop, encoding=OCTETS)
+        self._colour_cloud_pub = s.declare_publisher(k.colour_cloud, congestion_control=drop, encoding=OCTETS)
+        self._declared += [self._colour_hm_pub, self._colour_cloud_pub]
         # live profiles may drop: the dashboard wants the newest, never a backlog
         self._profile_pub = s.declare_publisher(k.profile, congestion_control=zenoh.CongestionControl.DROP,
                                                 encoding=OCTETS, express=True)
@@ -139,6 +144,24 @@ class PartPublisher(_ZenohSide):
         profile = np.ascontiguousarray(profile, dtype="<f4")
         self._profile_pub.put(profile.tobytes(), attachment=json.dumps(
             {"encoder": int(encoder), "shape": list(profile.shape), "dtype": profile.dtype.str}))
+
+    def publish_colour(self, record: dict, shot) -> None:
+        """The colour head's height map and decimated cloud of the stored part `record` (its seq and id), signed
+        like the laser's height map (proto/zenoh.md colour/heightmap, colour/cloud); may drop."""
+        ids = {"seq": record["seq"], "id": record["id"]}
+        try:
+            if shot.heightmap is not None:
+                cells = np.ascontiguousarray(shot.heightmap, dtype="<f4")
+                meta = {**(shot.hm_meta or {}), **ids, "shape": list(cells.shape), "dtype": cells.dtype.str}
+                self._colour_hm_pub.put(cells.tobytes(), attachment=json.dumps(signed(meta, self.key, cells.tobytes())))
+            if shot.cloud is not None:
+                cloud = np.ascontiguousarray(shot.cloud, dtype="<f4").reshape(-1, 3)
+                meta = {**ids, "shape": list(cloud.shape), "dtype": cloud.dtype.str,
+                        "frame": "belt-fixed map frame (docs/laser.md)", "decimated_from": int(shot.points)}
+                self._colour_cloud_pub.put(cloud.tobytes(), attachment=json.dumps(signed(meta, self.key, cloud.tobytes())))
+        except zenoh.ZError as exc:
+            self.publish_errors += 1
+            log.warning("publishing the colour head's view failed: %s", exc)
 
     def _flush_loop(self) -> None:
         while not self._stop.is_set():

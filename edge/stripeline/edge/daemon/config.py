@@ -53,6 +53,7 @@ class StationConfig:
     max_part_mm: float = 500.0         # the longest part along the belt: a longer window is a blocked gate
     store_limits: StoreLimits = StoreLimits()   # [store] retention and budget (docs/station.md)
     alarms: AlarmLimits = AlarmLimits()         # [alarms] the health rules' thresholds (docs/station.md)
+    colour: dict | None = None         # [colour] the colour head (issue 14; docs/station.md), None: none fitted
     key: bytes | None = field(default=None, repr=False)   # signs parts and status (daemon/secrets.py)
     source: Path | None = None         # the file it came from (relative paths resolve against its folder)
     raw: dict = field(default_factory=dict)
@@ -110,6 +111,7 @@ class StationConfig:
                               f"be at least 'store.min_keep_hours' ({limits.min_keep_hours:g}): parts younger than "
                               f"that are always kept")
         proc = data.get("processing", {})
+        colour = _colour_table(data.get("colour"), camera, rel, where)
         alarms = AlarmLimits(**data.get("alarms", {}))
         return cls(
             station=station, mcu_url=mcu.get("url", ""), camera=camera,
@@ -121,7 +123,26 @@ class StationConfig:
             heartbeat_s=float(mcu.get("heartbeat_s", 0.1)), auto_recover=mcu.get("auto_recover", True),
             duty=mcu.get("duty", 128), autostart=mcu.get("autostart", True),
             queue_frames=proc.get("queue_frames", 64), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
-            max_part_mm=float(proc.get("max_part_mm", 500.0)), store_limits=limits, alarms=alarms, source=path, raw=data)
+            max_part_mm=float(proc.get("max_part_mm", 500.0)), store_limits=limits, alarms=alarms, source=path, raw=data, colour=colour)
+
+
+def _colour_table(table: dict | None, camera: dict, rel, where: str) -> dict | None:
+    """[colour] with its defaults filled in; its source defaults to the laser camera's recording, whose colour
+    frames (docs/recording.md) then replay through the colour head."""
+    if table is None:
+        return None
+    colour = {**COLOUR_DEFAULTS, **table}
+    colour.setdefault("source", "recording" if camera["source"] == "recording" else "renderer")
+    if colour["source"] == "recording":
+        colour["path"] = str(rel(colour["path"])) if "path" in table else camera.get("path")
+        if not colour["path"]:
+            raise ConfigError(f"{where}: 'colour.path' is missing (the recording whose colour frames to replay)")
+    if colour.get("calibration"):
+        colour["calibration"] = str(rel(colour["calibration"]))
+    return colour
+
+
+COLOUR_DEFAULTS = {"gate_to_head": 0, "match_mm": 10.0, "wait_s": 2.0, "max_wait_s": 30.0, "queue_shots": 1}
 
 
 # ---- the schema: every key station.toml may hold, with its type and range ---------------------------------
@@ -236,6 +257,22 @@ SCHEMA = {
         "fps": Num(0.1, 10_000.0, " frames/s"),
         "laser_channel": Text(("red", "green", "blue")),
         "hardware_triggered": Flag(),
+    },
+    "colour": {   # the colour head (issue 14): its camera, calibration, where it fires, how long a part waits
+        "source": Text(CAMERA_SOURCES),
+        "path": Text(what=" (a recording folder with colour frames)"),
+        "calibration": Text(what=" (the colour head's calibration file, `stripeline calibrate`)"),
+        "device": Device(),
+        "exposure": Num(0.0, 1e7, " (driver units)"),
+        "gain": Num(0.0, 1e4, " (driver units)"),
+        "width": Int(1, 65_535, " px"),
+        "height": Int(1, 65_535, " px"),
+        "hardware_triggered": Flag(),
+        "gate_to_head": Int(0, 32_767, " encoder counts (entry gate -> the colour head's axis; the MCU fires there)"),
+        "match_mm": Num(0.1, 1000.0, " mm (a shot this near a laser part's centre is that part's)"),
+        "wait_s": Num(0.05, 60.0, " s (a part waits this long past the colour head for its shot)"),
+        "max_wait_s": Num(0.1, 3600.0, " s (a part waits at most this long for the colour head)"),
+        "queue_shots": Int(1, 64, " shots (waiting for processing; more are dropped, counted)"),
     },
     "processing": {
         "queue_frames": Int(1, 100_000, " frames"),

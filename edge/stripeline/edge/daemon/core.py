@@ -5,17 +5,22 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from typing import TYPE_CHECKING
 
 from .capture import Capture
 from .config import StationConfig
 from .control import Controls
 from .faults import Faults
 from .finish import OnPart, PartFinisher, PartResult
+from .heads import HeadJoiner
 from .health import Belt, Counters
 from .pairing import FrameCounts
 from .ports import Camera, Mcu, PartSink, Pipeline, Recorder, Store
 from .processing import Processor
 from .windows import PartWindows
+
+if TYPE_CHECKING:
+    from .colour_head import ColourHead
 
 
 class EdgeDaemon:
@@ -32,8 +37,10 @@ class EdgeDaemon:
 
     def __init__(self, config: StationConfig, source: Camera, pipeline: Pipeline, store: Store,
                  publisher: PartSink | None = None, mcu: Mcu | None = None, mm_per_count: float = 1.0,
-                 recorder: Recorder | None = None, on_part: OnPart | None = None) -> None:
+                 recorder: Recorder | None = None, on_part: OnPart | None = None,
+                 colour: "ColourHead | None" = None) -> None:
         self.source = source
+        self.colour = colour        # the colour head (issue 14), None: a laser-only station
         self.mcu = mcu
         self.counters = Counters()
         self.faults = Faults()
@@ -42,8 +49,11 @@ class EdgeDaemon:
         self.windows = PartWindows(pipeline, virtual=mcu is None, gate_to_laser=config.gate_to_laser,
                                    padding=config.padding, faults=self.faults)
         self.capture = Capture(source, config.queue_frames, self.counters, self.faults)
+        self.joiner = None
+        if colour is not None:
+            self.joiner = self._joiner(config, pipeline, mcu, mm_per_count)
         self.finisher = PartFinisher(pipeline, store, publisher, mcu, config.reject_offset, self.counters,
-                                     self.faults, self.belt, on_part)
+                                     self.faults, self.belt, on_part, colour=colour, joiner=self.joiner)
         self.processor = Processor(self.capture.frames, self.counts, pipeline, self.windows, self.finisher,
                                    self.counters, self.faults, publisher, recorder,
                                    source_dropped=lambda: source.dropped,
@@ -55,11 +65,25 @@ class EdgeDaemon:
         self.store = store
         self._fault_log_sent = (-1, 0.0)       # (faults.version, monotonic time) of the last details sent
 
+    def _joiner(self, config: StationConfig, pipeline: Pipeline, mcu: Mcu | None, mm_per_count: float) -> HeadJoiner:
+        """The join of the two heads' results: the colour head fires `gate_to_head` counts after the entry gate,
+        so `gate_to_head - gate_to_laser` counts after the laser line."""
+        c = config.colour
+        return HeadJoiner(
+            lambda: pipeline.recipe.heads, c["gate_to_head"] - config.gate_to_laser,
+            match_counts=max(1, int(round(c["match_mm"] / mm_per_count))),
+            settle_counts=int(config.max_part_mm / mm_per_count) + pipeline.ready_delay_counts,
+            progress=lambda: (self.belt.encoder if mcu is not None else None, self.processor.last_encoder,
+                              self.colour.last_count, self.colour.exhausted.is_set()),
+            wait_s=c["wait_s"], max_wait_s=c["max_wait_s"])
+
     # ---- lifecycle ----
 
     def start(self) -> "EdgeDaemon":
         self._spawn("capture", self.capture.run)
         self._spawn("process", self._process)
+        if self.colour is not None:
+            self.colour.start(self._stop)
         if self.mcu is not None:
             self.mcu.attach(self)
         self.controls.running = True
@@ -83,6 +107,11 @@ class EdgeDaemon:
         for t in self._threads.values():
             t.join(timeout)
         self.source.close()
+        if self.colour is not None:
+            self.colour.join(timeout)
+            self.colour.source.close()
+            if "process" in self._threads and not self._threads["process"].is_alive():
+                self.finisher.join(final=True)      # parts still waiting for a shot go out, colour missing
 
     def _spawn(self, name: str, target) -> None:
         t = threading.Thread(target=target, args=(self._stop,), name=f"edge-{name}", daemon=True)
@@ -108,6 +137,12 @@ class EdgeDaemon:
         self.counts.triggers.add_trigger(number, encoder)
         self.counters.trigger_gaps = self.counts.triggers.trigger_gaps
         self.belt.note(time.monotonic(), encoder)
+
+    def on_capture(self, number: int, count: int) -> None:
+        """The MCU fired the colour head's trigger `number` at encoder `count` (its CAPTURE event)."""
+        if self.colour is not None:
+            self.colour.on_capture(number, count)
+        self.belt.note(time.monotonic(), count)
 
     def on_mcu_reset(self) -> None:
         """The MCU restarted: frames from now on pair with its new life's triggers (see TriggerPairer.resync)."""
@@ -145,6 +180,8 @@ class EdgeDaemon:
         counters = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in c.items()}
         counters |= {"dropped_capture": dropped, **self.finisher.tallies(), **self.processor.tallies(),
                      **self.store.stats(), "faults_dropped": self.faults.dropped}
+        if self.colour is not None:
+            counters |= {**self.colour.tallies(), **self.joiner.tallies()}
         out = {"running": self.running, "belt_speed_mm_s": round(self.belt.speed_mm_s, 2),
                "encoder": self.belt.encoder, "queue": self.capture.frames.qsize(), "counters": counters,
                "faults": list(self.faults), "camera": self.source.info, "camera_warnings": list(self.source.warnings),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import collections
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -14,6 +14,10 @@ from .health import Belt, Counters
 from .ports import Mcu, PartSink, Pipeline, Store
 from .tracker import PartWindow
 
+if TYPE_CHECKING:
+    from .colour_head import ColourHead, ColourShot
+    from .heads import HeadJoiner, Joined
+
 
 @dataclass
 class PartResult:
@@ -21,6 +25,7 @@ class PartResult:
     record: dict          # as stored and published
     latency_ms: float     # the frame that closed the window -> stored (0 for windows cut at a recording's end)
     reject_at: int | None
+    colour: "ColourShot | None" = None   # the colour head's shot of the part (a station with one)
 
 
 OnPart = Callable[[PartResult], None]
@@ -42,7 +47,11 @@ class PartFinisher:
 
     def __init__(self, pipeline: Pipeline, store: Store, publisher: PartSink | None, mcu: Mcu | None,
                  reject_offset: int, counters: Counters, faults: Faults, belt: Belt,
-                 on_part: OnPart | None = None, keep: int = 1000) -> None:
+                 on_part: OnPart | None = None, keep: int = 1000, colour: "ColourHead | None" = None,
+                 joiner: "HeadJoiner | None" = None) -> None:
+        # a station with a colour head: each laser part waits (bounded: heads.HeadJoiner) for its colour shot
+        self.colour = colour
+        self.joiner = joiner
         self.pipeline = pipeline
         self.store = store
         self.publisher = publisher
@@ -65,6 +74,8 @@ class PartFinisher:
     def tick(self, now: float | None = None) -> None:
         """From the processing loop: write held parts again, and run retention now and then."""
         now = time.monotonic() if now is None else now
+        if self.joiner is not None:
+            self.join(now)
         if now >= self._next_retry:
             self._next_retry = now + self.RETRY_EVERY_S
             if self.store.stats()["parts_held"]:
@@ -84,11 +95,53 @@ class PartFinisher:
         for measurements, patch, hm_meta in cuts:
             self._finish_one(window, measurements, patch, hm_meta, closed_t_us)
 
+    def join(self, now: float | None = None, final: bool = False) -> None:
+        """Take the colour head's new shots and publish every part whose join is decided (heads.HeadJoiner)."""
+        for text in self.colour.take_faults():
+            self.faults.add(text)
+        progress = self.joiner.progress()     # before taking: a shot that comes meanwhile waits for the next tick
+        self.joiner.add_shots(self.colour.take())
+        for joined in self.joiner.ready(now, final, progress):
+            self._publish_joined(joined)
+
+    def end(self, timeout: float = 30.0) -> None:
+        """The source ran out: wait (bounded) for the colour head to finish its shots, then decide every join."""
+        if self.joiner is None:
+            return
+        self.colour.exhausted.wait(timeout)
+        self.join(final=True)
+
     def _finish_one(self, window: PartWindow, measurements: dict, patch: np.ndarray, hm_meta: dict,
                     closed_t_us: int | None) -> None:
         measurements = dict(measurements)
         measurements.update(encoder_start=window.start, encoder_end=window.end,
                             gate_in=window.gate_in, gate_out=window.gate_out)
+        if self.joiner is None:
+            self._store_publish(window, measurements, patch, hm_meta, closed_t_us, self._reject(window, measurements))
+            return
+        # the laser head's decision is not held up by the colour head: with class_head laser the reject is
+        # scheduled now; the part record waits for its colour shot (bounded) before it is stored and published
+        reject_at = self._reject(window, measurements) if self.joiner.settings().class_head == "laser" else None
+        self._note_latency(closed_t_us)
+        self.joiner.add_laser(measurements, (window, patch, hm_meta, reject_at))
+
+    def _publish_joined(self, joined: "Joined") -> None:
+        record, shot = joined.record, joined.shot
+        if joined.laser is None:        # a colour-only part: no laser map
+            count = int(record["centre_count"])
+            window, patch, hm_meta, reject_at = PartWindow(count, count, count, count), None, None, None
+        else:
+            window, patch, hm_meta, reject_at = joined.laser.payload
+        if reject_at is None and record.get("decision") != "pass":
+            reject_at = self._reject(window, record)
+        elif reject_at is not None:
+            record["reject_at"] = reject_at
+        if patch is None and shot is not None and shot.heightmap is not None:
+            patch, hm_meta = shot.heightmap, dict(shot.hm_meta or {})
+        self._store_publish(window, record, patch, hm_meta, None, reject_at, shot, latency=False)
+
+    def _reject(self, window: PartWindow, measurements: dict) -> int | None:
+        """A failing part's reject count, scheduled on the MCU unless it has passed (then counted and told)."""
         c = self.counters
         reject_at = None
         if measurements.get("decision") != "pass":
@@ -104,6 +157,21 @@ class PartFinisher:
                 else:
                     self.mcu.schedule_reject(reject_at)
                     c.rejects_scheduled += 1
+        return reject_at
+
+    def _note_latency(self, closed_t_us: int | None) -> float:
+        """The laser head's latency: the frame that closed the window -> the part decided."""
+        c = self.counters
+        latency_ms = 0.0
+        if closed_t_us is not None:
+            latency_ms = (time.monotonic_ns() // 1000 - closed_t_us) / 1000.0
+        c.last_latency_ms = latency_ms
+        c.max_latency_ms = max(c.max_latency_ms, latency_ms)
+        return latency_ms
+
+    def _store_publish(self, window: PartWindow, measurements: dict, patch, hm_meta, closed_t_us: int | None,
+                       reject_at: int | None, shot: "ColourShot | None" = None, latency: bool = True) -> None:
+        c = self.counters
         stored = self.store.add(measurements, patch, hm_meta)      # stored (or held) before it is published
         if not stored.durable:
             self.store_failures += 1
@@ -117,14 +185,12 @@ class PartFinisher:
                 self.faults.add("part store: parts lost: the disk refused them and the memory hold "
                                 "(store.hold_parts) was full (counter parts_lost); free disk space now")
         if self.publisher is not None:
+            if shot is not None and shot.measurements is not None:
+                self.publisher.publish_colour(stored.record, shot)    # its live view, before the part goes out
             self.publisher.notify()
-        latency_ms = 0.0
-        if closed_t_us is not None:
-            latency_ms = (time.monotonic_ns() // 1000 - closed_t_us) / 1000.0
+        latency_ms = self._note_latency(closed_t_us) if latency else 0.0
         c.parts += 1
-        c.last_latency_ms = latency_ms
-        c.max_latency_ms = max(c.max_latency_ms, latency_ms)
-        result = PartResult(window, stored.record, latency_ms, reject_at)
+        result = PartResult(window, stored.record, latency_ms, reject_at, shot)
         self.results.append(result)
         if self.on_part is not None:
             self.on_part(result)

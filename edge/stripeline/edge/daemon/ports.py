@@ -99,6 +99,9 @@ class PartSink(Protocol):
     def publish_profile(self, encoder: int, profile: np.ndarray) -> None:
         """A live profile (heights in mm); may be dropped."""
 
+    def publish_colour(self, record: dict, shot) -> None:
+        """The colour head's height map and cloud of the stored part `record` (daemon.colour_head.ColourShot)."""
+
 
 @runtime_checkable
 class McuEvents(Protocol):

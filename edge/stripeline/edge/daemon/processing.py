@@ -93,6 +93,7 @@ class Processor:
         if not stop.is_set():
             # the source ran out (a recording's end): nothing more will come, so cut what was seen whole
             self._finish(self._whole(self.windows.close_all()), None)
+            self.finisher.end()      # and the colour head's last shots joined (a station with one)
 
     def _whole(self, windows):
         """Windows the laser has passed the (padded) end of. One it never got past (the belt stopped with

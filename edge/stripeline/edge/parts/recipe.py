@@ -4,6 +4,8 @@
     [segmentation] threshold_mm, edge_mm, min_area_mm2, gap_mm, padding_mm
     [[class]] name = "flat"; <measurement> = { min = .., max = .. } ...; optional [class.limits]
     [limits] <measurement> = { min = .., max = .. }   (every part)
+    [heads] class_head = "laser" | "colour" | "both"; max_height_tol_mm, volume_tol_pct, top_range_tol_mm
+            (a station with both heads: which names the class, and when the two disagree)
 
 Bounds: min inclusive, max exclusive. The default recipe ships in the package (default_recipe.toml).
 """
@@ -45,6 +47,36 @@ class ClassRule:
         return all(b.holds(measurements[m]) for m, b in self.bounds.items())
 
 
+CLASS_HEADS = ("laser", "colour", "both")
+
+
+@dataclass(frozen=True)
+class HeadSettings:
+    """[heads]: which head's measurements name the class (both: the two must name the same class, else the
+    part fails), and how far the colour head may differ from the laser before the part is flagged `disagree`."""
+
+    class_head: str = "laser"
+    max_height_tol_mm: float = 0.5      # the colour head's target is 0.3 mm (issue 14): a margin over it
+    volume_tol_pct: float = 5.0         # ... and 3 % of volume
+    top_range_tol_mm: float = 1.5
+
+    @classmethod
+    def from_dict(cls, table, where: str) -> "HeadSettings":
+        if not isinstance(table, dict):
+            raise RecipeError(f"{where}: [heads] must be a table")
+        known = {f for f in cls.__dataclass_fields__}
+        for k, v in table.items():
+            if k not in known:
+                raise RecipeError(f"{where}: [heads] has no setting '{k}' (known: {', '.join(sorted(known))})")
+            if k == "class_head":
+                if v not in CLASS_HEADS:
+                    raise RecipeError(f"{where}: [heads] class_head must be one of {', '.join(CLASS_HEADS)}, "
+                                      f"got {v!r:.60}")
+            elif _as_float(v) is None or not 0 <= _as_float(v) <= MAX_SEGMENTATION_MM:
+                raise RecipeError(f"{where}: [heads] {k} must be a number 0..{MAX_SEGMENTATION_MM:g}, got {v!r:.60}")
+        return cls(**{k: (v if k == "class_head" else float(v)) for k, v in table.items()})
+
+
 @dataclass(frozen=True)
 class Recipe:
     name: str
@@ -53,6 +85,7 @@ class Recipe:
     segmentation: SegmentParams
     classifier: str = "rules"
     source: Path | None = None
+    heads: HeadSettings = HeadSettings()
 
     @classmethod
     def default_path(cls) -> Path:
@@ -70,7 +103,7 @@ class Recipe:
     @classmethod
     def from_dict(cls, data: dict, source: Path | None = None) -> "Recipe":
         where = str(source) if source else "recipe"
-        known = {"name", "classifier", "segmentation", "class", "limits"}
+        known = {"name", "classifier", "segmentation", "class", "limits", "heads"}
         unknown = set(data) - known
         if unknown:
             raise RecipeError(f"{where}: unknown top-level key(s) {sorted(unknown)}; expected {sorted(known)}")
@@ -111,7 +144,7 @@ class Recipe:
         if not isinstance(name, str) or not 0 < len(name) <= 256:
             raise RecipeError(f"{where}: name must be text of 1..256 characters, got {name!r:.80}")
         return cls(name, tuple(classes), _bounds_table(data.get("limits", {}), f"{where}: limits"),
-                   segmentation, classifier, source)
+                   segmentation, classifier, source, HeadSettings.from_dict(data.get("heads", {}), where))
 
     def model_path(self) -> Path | None:
         """The ONNX model file for classifier = "<path>", resolved against the recipe's folder."""
