@@ -23,12 +23,14 @@ CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def chrome(profile_dir):
+def chrome(profile_dir, *, webgl=False):
+    """Headless Chromium; `webgl`: with WebGL on the software rasteriser (SwiftShader) for the 3-D view."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     opts = webdriver.ChromeOptions()
-    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    gl = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader") if webgl else ("--disable-gpu",)
+    for flag in ("--headless", "--no-sandbox", *gl, "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--disable-dev-shm-usage", f"--user-data-dir={profile_dir}"):
         opts.add_argument(flag)

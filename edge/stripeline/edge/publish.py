@@ -19,6 +19,7 @@ from stripeline.proto.payloads import MAX_MESSAGE_BYTES, MAX_PARTS_REPLY
 from stripeline.proto.ratelimit import RateLimiter
 from stripeline.proto.signing import signed
 
+from .daemon.sensor_view import SensorView
 from .errors import StripelineError
 
 from .store import PartStore, StoredPart
@@ -115,7 +116,11 @@ class PartPublisher(_ZenohSide):
                                                 encoding=OCTETS, express=True)
         # a matching listener wakes the flusher when a subscriber or router appears
         self._matching = self._part_pub.declare_matching_listener(lambda status: self._wake.set())
-        self._declared += [self._part_pub, self._hm_pub, self._profile_pub, self._matching]
+        # the live sensor view (daemon/sensor_view.py): the newest frame only, so it may drop too
+        self._frame_pub = s.declare_publisher(k.frame, congestion_control=zenoh.CongestionControl.DROP,
+                                              encoding=OCTETS, express=True)
+        self._declared += [self._part_pub, self._hm_pub, self._profile_pub, self._matching, self._frame_pub]
+        self.sensor_view = SensorView(lambda png, att: self._frame_pub.put(png, attachment=att), key=self.key).start()
         self._queryable("part/last", k.part_last, self._q_last)
         self._queryable("parts", k.parts(), self._q_since)
         self._spawn("flush", self._flush_loop)
@@ -125,6 +130,8 @@ class PartPublisher(_ZenohSide):
     def close(self) -> None:
         self._stop.set()
         self._wake.set()      # the flusher sees the stop now, not at its next timeout
+        if hasattr(self, "sensor_view"):
+            self.sensor_view.close()
         self._close()
 
     def notify(self) -> None:
@@ -144,6 +151,13 @@ class PartPublisher(_ZenohSide):
         profile = np.ascontiguousarray(profile, dtype="<f4")
         self._profile_pub.put(profile.tobytes(), attachment=json.dumps(
             {"encoder": int(encoder), "shape": list(profile.shape), "dtype": profile.dtype.str}))
+
+    def offer_frame(self, image: np.ndarray, encoder: int, profile=None) -> bool:
+        """A processed camera frame for the live sensor view: taken at most every 0.5 s, and only while someone
+        listens on `frame` (the PNG costs a few ms); True when taken."""
+        if not self._frame_pub.matching_status.matching:
+            return False
+        return self.sensor_view.offer(image, encoder, profile)
 
     def publish_colour(self, record: dict, shot) -> None:
         """The colour head's height map and decimated cloud of the stored part `record` (its seq and id), signed

@@ -6,8 +6,12 @@ let scaleMm = null;     // the height legend's fixed [low, high] mm, from the se
 const HEALTH = ["running", "belt_speed_mm_s", "encoder", "frames_captured", "dropped_capture",
   "dropped_processing", "trigger_gaps", "serial_errors", "max_latency_ms", "parts", "pending", "published"];
 
-const SEEN_MAX = 5000;
-const SCALE_TICKS = 5;   // labels on the height legend, belt to top (the scale is fixed: HostModel.scale_mm)   // part identities remembered per card for de-duplication (bounded: runs for months)
+const SEEN_MAX = 5000;    // part identities remembered per card for de-duplication (bounded: runs for months)
+const SCALE_TICKS = 5;   // labels on the height legend, belt to top (the scale is fixed: HostModel.scale_mm)
+const TREND_MAX = 200;   // parts kept per card for the trend charts (the host keeps as many: model.RECENT)
+const CLEARED_SHOWN = 5; // cleared alarms still shown under the active ones, newest first
+const THROUGHPUT_S = 60; // parts/min over this window
+const MEASUREMENTS = ["max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2"];
 
 function fmt(v, d) { return (typeof v === "number") ? v.toFixed(d) : (v === undefined ? "" : String(v)); }
 
@@ -34,10 +38,12 @@ function card(station) {
   el.querySelector(".name").textContent = station;
   el.querySelector(".cmd-start").onclick = () => command(station, "start");
   el.querySelector(".cmd-stop").onclick = () => command(station, "stop");
+  el.querySelector("a.csv").href = `/api/${encodeURIComponent(station)}/parts.csv`;
   const list = document.getElementById("stations");
   const after = [...list.children].find(c => c.dataset.station > station);
   list.insertBefore(el, after || null);
-  cards[station] = {el, counts: {}, decisions: {}, speed: [], seen: new Set()};
+  cards[station] = {el, station, counts: {}, decisions: {}, speed: [], seen: new Set(), trend: [], limits: null,
+    learned: {}, alarms: new Map(), cleared: [], counters: {}};
   setScale(cards[station], scaleMm);
   return cards[station];
 }
@@ -59,7 +65,7 @@ function addPart(c, p) {
   const tb = c.el.querySelector(".parts tbody");
   const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, reasons(p), classifiedBy(p),
     fmt(p.max_height_mm, 2), fmt(p.mean_height_mm, 2), fmt(p.top_range_mm, 2), fmt(p.slope_deg, 1),
-    fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0)]);
+    fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0), headsText(p)]);
   tr.children[5].className = "why";
   tr.children[6].className = "by";
   if (typeof p.model_id === "string") tr.children[6].title = p.model_id;
@@ -72,8 +78,183 @@ function addPart(c, p) {
   const later = [...tb.children].find(r => !newer(r));
   tb.insertBefore(tr, later || null);
   while (tb.children.length > 20) tb.lastElementChild.remove();
+  learnLimits(c, p);
+  c.trend.push(p);
+  c.trend.sort((a, b) => a.t - b.t || a.seq - b.seq);
+  while (c.trend.length > TREND_MAX) c.trend.shift();
+  if (c.trend[c.trend.length - 1] === p) drawHeads(c, p);
   drawCounts(c);
   drawRejects(c);
+  soon(c, "trends", drawTrends);
+}
+
+// redraws that many events may ask for at once are done once, a moment later
+function soon(c, what, fn) {
+  c.pending = c.pending || {};
+  if (c.pending[what]) return;
+  c.pending[what] = setTimeout(() => { c.pending[what] = null; fn(c); }, 300);
+}
+
+// ---- issue 14: both heads ----
+
+// the parts table's heads cell: which heads measured the part, and whether they agree
+function headsText(p) {
+  if (typeof p.missing_head === "string") return `${p.missing_head} missing`;
+  if (!p.heads || typeof p.heads !== "object") return "";
+  const both = p.heads.laser && p.heads.colour;
+  if (!both) return Object.keys(p.heads).join(", ");
+  return p.disagree === true ? "both · DISAGREE" : "both · agree";
+}
+
+function drawHeads(c, p) {
+  const tb = c.el.querySelector("table.agreement tbody"), badge = c.el.querySelector(".agree-badge");
+  const heads = (p.heads && typeof p.heads === "object") ? p.heads : {};
+  const L = heads.laser || {}, C = heads.colour || {};
+  const rows = MEASUREMENTS.filter(m => typeof L[m] === "number" || typeof C[m] === "number").map(m => {
+    const d = (typeof L[m] === "number" && typeof C[m] === "number") ? C[m] - L[m] : null;
+    const digits = m.startsWith("volume") || m.startsWith("footprint") ? 0 : 2;
+    return textRow([m.replaceAll("_", " "), fmt(L[m], digits), fmt(C[m], digits), d === null ? "–" : (d >= 0 ? "+" : "") + fmt(d, digits)]);
+  });
+  tb.replaceChildren(...rows);
+  const ag = (p.agreement && typeof p.agreement === "object") ? p.agreement : {};
+  const bits = Object.entries(ag).filter(([, v]) => typeof v === "number")
+    .map(([k, v]) => `${k.replaceAll("_", " ")} ${v >= 0 ? "+" : ""}${fmt(v, 2)}`);
+  if (typeof p.missing_head === "string") {
+    badge.textContent = `part ${p.seq}: ${p.missing_head} head missing — ${p.missing_reason || "no reason sent"}`;
+    badge.className = "agree-badge missing";
+  } else if (typeof p.disagree === "boolean") {
+    badge.textContent = `part ${p.seq}: heads ${p.disagree ? "DISAGREE" : "agree"}` + (bits.length ? ` (${bits.join(", ")})` : "");
+    badge.className = "agree-badge " + (p.disagree ? "disagree" : "agree");
+  } else {
+    badge.textContent = ""; badge.className = "agree-badge";
+  }
+  drawHitRate(c);
+}
+
+// the colour head's hit rate: the station's own counter when it sends one, else from the parts seen here
+function drawHitRate(c) {
+  const el = c.el.querySelector(".hit-rate"), k = c.counters || {};
+  const judged = c.trend.filter(p => (p.heads && typeof p.heads === "object") || typeof p.missing_head === "string");
+  const hits = judged.filter(p => p.heads && p.heads.colour).length;
+  if (typeof k.colour_hit_rate === "number") {
+    el.textContent = `colour head hit rate ${fmt(100 * k.colour_hit_rate, 1)} % (station: ${fmt(k.colour_parts, 0)} measured, ` +
+      `${fmt(k.colour_missing, 0)} missing); ${hits} of the last ${judged.length} parts here`;
+  } else {
+    el.textContent = judged.length ? `colour head hit rate ${fmt(100 * hits / judged.length, 1)} % (${hits} of the last ${judged.length} parts)` : "";
+  }
+  el.dataset.hits = String(hits); el.dataset.parts = String(judged.length);
+}
+
+function setColourHeightmap(c, station, meta) {
+  c.el.querySelector("img.map-colour").src = `/api/${encodeURIComponent(station)}/heightmap.png?head=colour&seq=${meta.seq}`;
+  c.el.querySelector(".colour-caption").textContent =
+    `colour head, part ${meta.id || ""} (seq ${meta.seq}): ${fmt(meta.min_mm, 2)} to ${fmt(meta.max_mm, 2)} mm`;
+}
+
+// ---- trends ----
+
+// limits the station did not send are learned from the bounds its failing parts name (failed_limits)
+function learnLimits(c, p) {
+  for (const f of Array.isArray(p.failed_limits) ? p.failed_limits : []) {
+    if (f && typeof f === "object" && typeof f.limit === "string" && !(f.limit in c.learned))
+      c.learned[f.limit] = [typeof f.min === "number" ? f.min : null, typeof f.max === "number" ? f.max : null];
+  }
+}
+
+function drawTrends(c) {
+  const charts = window.stripelineCharts;
+  if (!charts) return;
+  for (const el of c.el.querySelectorAll(".trend")) {
+    const m = el.dataset.m;
+    const pts = c.trend.filter(p => typeof p[m] === "number").map(p => [p.seq, p[m]]).sort((a, b) => a[0] - b[0]);
+    const limits = (c.limits && c.limits[m]) || c.learned[m] || null;
+    charts.run(el, m, pts, limits);
+  }
+  // parts per minute: the parts measured in the THROUGHPUT_S before each part (the first minute: so far)
+  const ts = c.trend.map(p => p.t), t0 = ts[0];
+  const xs = [], ys = [];
+  ts.forEach((t, i) => {
+    const span = Math.min(THROUGHPUT_S, t - t0);
+    if (span < 5) return;
+    let n = 0;
+    for (let j = i; j >= 0 && ts[j] > t - span; j--) n++;
+    xs.push(t); ys.push(60 * n / span);
+  });
+  charts.line(c.el.querySelector(".throughput-chart"), "throughput (parts/min)", xs, ys, {xlabel: "time", ylabel: "parts/min", time: true});
+  const total = Object.values(c.counts).reduce((a, b) => a + b, 0);
+  const tb = c.el.querySelector("table.shares tbody");
+  tb.replaceChildren(...Object.entries(c.counts).sort((a, b) => b[1] - a[1]).map(([name, n]) => {
+    const tr = textRow([name, n, fmt(100 * n / Math.max(total, 1), 1) + " %", ""]);
+    const bar = document.createElement("div");
+    bar.className = "bar";
+    bar.style.width = `${Math.round(100 * n / Math.max(total, 1))}px`;   // CSSOM, not markup: allowed by the CSP
+    tr.lastElementChild.appendChild(bar);
+    return tr;
+  }));
+}
+
+// ---- live sensor view ----
+
+function setFrame(c, station, meta) {
+  const cv = c.el.querySelector("canvas.frame"), img = new Image();
+  img.onload = () => {
+    const [h, w] = meta.shape;
+    if (cv.width !== w || cv.height !== h) { cv.width = w; cv.height = h; }
+    const g = cv.getContext("2d");
+    g.drawImage(img, 0, 0);
+    const xs = Array.isArray(meta.stripe_x) ? meta.stripe_x : [], ys = Array.isArray(meta.stripe_y) ? meta.stripe_y : [];
+    g.fillStyle = "#ff2020";
+    for (let i = 0; i < xs.length; i++) g.fillRect(xs[i] - 0.5, ys[i] - 0.5, 1.6, 1.6);
+    cv.dataset.stripe = String(xs.length);
+    cv.dataset.encoder = String(meta.encoder);
+    c.el.querySelector(".frame-caption").textContent =
+      `frame at count ${meta.encoder}, ${new Date(1000 * meta.t).toLocaleTimeString()}; stripe found in ${xs.length} of ${w} columns` +
+      (Array.isArray(meta.source_shape) ? ` (camera ${meta.source_shape[1]} × ${meta.source_shape[0]} px)` : "");
+  };
+  img.src = `/api/${encodeURIComponent(station)}/frame.png?t=${encodeURIComponent(meta.t)}`;
+  const px = Array.isArray(meta.profile_x_mm) ? meta.profile_x_mm : [], pz = Array.isArray(meta.profile_z_mm) ? meta.profile_z_mm : [];
+  const order = px.map((_, i) => i).sort((a, b) => px[a] - px[b]);
+  if (window.stripelineCharts) window.stripelineCharts.line(c.el.querySelector(".profile-chart"), "profile (mm)",
+    order.map(i => px[i]), order.map(i => pz[i]), {xlabel: "x across the belt (mm)", ylabel: "height (mm)", points: true});
+}
+
+// ---- alarms ----
+
+function clock(t) { return typeof t === "number" ? new Date(1000 * t).toLocaleTimeString() : "?"; }
+
+function setAlarm(c, a) {
+  if (!a || typeof a.id !== "string") return;
+  if (a.state === "cleared") {
+    c.alarms.delete(a.id);
+    c.cleared = [a, ...c.cleared.filter(x => x.id !== a.id)].slice(0, CLEARED_SHOWN);
+  } else {
+    c.alarms.set(a.id, a);
+  }
+  drawAlarms(c);
+}
+
+// one plain sentence per alarm, with its raise (and clear) time; the station's words are text, never markup
+function drawAlarms(c) {
+  const box = c.el.querySelector(".alarms");
+  const line = (a, cleared) => {
+    const p = document.createElement("p");
+    p.className = `alarm ${cleared ? "cleared" : (a.severity === "warning" ? "warning" : "fault")}`;
+    p.dataset.id = a.id; p.dataset.state = cleared ? "cleared" : "raised";
+    p.textContent = cleared ? `Cleared at ${clock(a.cleared)} (raised ${clock(a.raised)}): ${a.text}`
+      : `${a.severity === "warning" ? "Warning" : "Fault"} since ${clock(a.raised)}: ${a.text}`;
+    return p;
+  };
+  box.replaceChildren(...[...c.alarms.values()].map(a => line(a, false)), ...c.cleared.map(a => line(a, true)));
+  c.el.classList.toggle("alarmed", c.alarms.size > 0);
+  const n = Object.values(cards).reduce((k, x) => k + x.alarms.size, 0);
+  document.getElementById("alarm-count").textContent = n ? `${n} alarm${n === 1 ? "" : "s"} active` : "";
+}
+
+function loadAlarms(c, summary) {
+  if (!summary || typeof summary !== "object") return;
+  c.alarms = new Map((summary.active || []).map(a => [a.id, a]));
+  c.cleared = (summary.cleared || []).slice(0, CLEARED_SHOWN);
+  drawAlarms(c);
 }
 
 // which classifier named the part: the recipe's rules ("rules:<recipe>") or a learned model ("<file>-<sha>")
@@ -143,24 +324,14 @@ function setStatus(c, s) {
   const mcu = (s.mcu && typeof s.mcu === "object") ? s.mcu : {};
   c.counters = Object.assign({}, counters, {rejects_fired: mcu.rejects_fired});
   drawRejects(c);
-  if (typeof s.belt_speed_mm_s === "number") { c.speed.push([s.t, s.belt_speed_mm_s]); if (c.speed.length > 300) c.speed.shift(); drawSpeed(c); }
+  if (typeof counters.colour_hit_rate === "number") drawHitRate(c);
+  if (typeof s.belt_speed_mm_s === "number") { c.speed.push([s.t, s.belt_speed_mm_s]); if (c.speed.length > 300) c.speed.shift(); soon(c, "speed", drawSpeed); }
 }
 
 function drawSpeed(c) {
-  const cv = c.el.querySelector("canvas.speed"), g = cv.getContext("2d");
-  g.clearRect(0, 0, cv.width, cv.height);
-  if (c.speed.length < 2) return;
-  const t0 = c.speed[0][0], t1 = c.speed[c.speed.length - 1][0];
-  const vmax = Math.max(1, ...c.speed.map(p => p[1])) * 1.1;
-  g.strokeStyle = "#999"; g.fillStyle = "#555"; g.font = "10px sans-serif";
-  g.fillText(vmax.toFixed(0), 2, 10); g.fillText("0", 2, cv.height - 2);
-  g.fillText(`${(t1 - t0).toFixed(0)} s`, cv.width - 30, cv.height - 2);
-  g.strokeStyle = "#23324a"; g.beginPath();
-  c.speed.forEach(([t, v], i) => {
-    const x = 20 + (cv.width - 24) * (t - t0) / Math.max(t1 - t0, 1e-6), y = cv.height - 12 - (cv.height - 20) * v / vmax;
-    i ? g.lineTo(x, y) : g.moveTo(x, y);
-  });
-  g.stroke();
+  if (!window.stripelineCharts) return;
+  window.stripelineCharts.line(c.el.querySelector(".speed-chart"), "belt speed (mm/s)", c.speed.map(p => p[0]),
+    c.speed.map(p => p[1]), {xlabel: "time", ylabel: "mm/s", time: true});
 }
 
 function setHeightmap(c, station, meta) {
@@ -170,7 +341,10 @@ function setHeightmap(c, station, meta) {
   const pitch = Array.isArray(meta.pitch_mm) ? meta.pitch_mm : null, shape = meta.shape || [];
   const size = pitch ? `, ${fmt(shape[1] * pitch[0], 1)} × ${fmt(shape[0] * pitch[1], 1)} mm (x × y)` : "";
   c.el.querySelector(".hm-caption").textContent =
-    `part ${meta.id || ""} (seq ${meta.seq}): heights ${fmt(meta.min_mm, 2)} to ${fmt(meta.max_mm, 2)} mm${size}`;
+    `laser head, part ${meta.id || ""} (seq ${meta.seq}): heights ${fmt(meta.min_mm, 2)} to ${fmt(meta.max_mm, 2)} mm${size}`;
+  const v3 = c.el.querySelector("canvas.view3d");
+  if (window.stripelineView3d) window.stripelineView3d.show(v3, station, meta.seq);
+  else v3.dataset.wanted = String(meta.seq);     // the module is still loading: it shows this part when ready
 }
 
 async function command(station, name) {
@@ -214,6 +388,11 @@ function loadState(state) {
     for (const p of s.parts) addPart(c, p);
     if (s.status && Object.keys(s.status).length) setStatus(c, s.status);
     if (s.heightmap) setHeightmap(c, s.station, s.heightmap);
+    if (s.colour_heightmap) setColourHeightmap(c, s.station, s.colour_heightmap);
+    if (s.frame) setFrame(c, s.station, s.frame);
+    if (s.limits) c.limits = s.limits;
+    loadAlarms(c, s.alarms);
+    drawTrends(c);
     setOnline(c, s.online);
     setSigning(c, s.signing);
   }
@@ -235,10 +414,21 @@ function connect() {
     else if (ev.type === "status") { setStatus(c, ev.status); setOnline(c, ev.online); }
     else if (ev.type === "alive") setOnline(c, ev.online);
     else if (ev.type === "heightmap") setHeightmap(c, ev.station, ev.meta);
+    else if (ev.type === "colour_heightmap") setColourHeightmap(c, ev.station, ev.meta);
+    else if (ev.type === "frame") setFrame(c, ev.station, ev.meta);
+    else if (ev.type === "alarm") setAlarm(c, ev.alarm);
+    else if (ev.type === "limits") { c.limits = ev.limits; soon(c, "trends", drawTrends); }
   };
   es.onerror = () => {
     conn.textContent = "dashboard server unreachable"; conn.className = "down";
     for (const c of Object.values(cards)) setOnline(c, false);
   };
 }
+// the 3-D module loads after this script: show the part each card waited with
+document.addEventListener("stripeline-view3d", () => {
+  for (const c of Object.values(cards)) {
+    const v3 = c.el.querySelector("canvas.view3d");
+    if (v3.dataset.wanted) window.stripelineView3d.show(v3, c.station, v3.dataset.wanted);
+  }
+});
 connect();

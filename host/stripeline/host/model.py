@@ -14,19 +14,23 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from stripeline.proto import payloads
 from stripeline.proto.errors import StripelineError
+from stripeline.proto.frame import check_frame_png, parse_frame_attachment
 from stripeline.proto.keys import COMMANDS, StationKeys, check_station_id, station_of
 from stripeline.proto.payloads import (PayloadError, decode_heightmap, parse_command_reply, parse_heightmap_attachment,
                                        parse_part, parse_parts_reply, parse_status)
 from stripeline.proto.signing import verify
 from stripeline.proto.uart.constants import fault_names
 
+from .alarms import AlarmBook
 from .picture import SCALE_MM, finite_range
 
 log = logging.getLogger(__name__)
 
 STALE_S = 3.0          # no status for this long: the station is shown offline even if its token lingers
-RECENT = 50            # parts kept per station for the table
+RECENT = 200           # parts kept per station: the table shows the newest 20, the trend charts all of them
+SILENT_S = 5.0         # no status for this long: the host raises "station gone silent" (alarms.AlarmBook)
 SPEED_POINTS = 300     # belt-speed samples kept per station for the chart
 MAX_STATIONS = 256     # stations one dashboard keeps; samples from more are refused (counted)
 LOGGED_REFUSALS = 10   # refusals of one kind logged each; after that every REFUSAL_LOG_EVERY-th
@@ -34,6 +38,10 @@ REFUSAL_LOG_EVERY = 1000
 MAX_CLASSES = 64       # class names counted per station; more are counted together as OTHER_CLASS
 OTHER_CLASS = "(other)"
 SEEN_PARTS = 20000     # part identities remembered per station for de-duplication (oldest forgotten first)
+
+
+# an active alarm as the status sample lists it: the alarm message's own fields (no station, t or seq)
+STATUS_ALARM = payloads.Schema("status sample's alarm", payloads.ALARM_FIELDS)
 
 
 class RefusedError(PayloadError):
@@ -80,6 +88,7 @@ class StationView:
     alive: bool = False
     last_status: dict = field(default_factory=dict)
     last_status_t: float = 0.0
+    heard_t: float = 0.0                         # the last status's arrival, kept when the token goes (silent rule)
     parts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=RECENT))
     seen: collections.OrderedDict = field(default_factory=collections.OrderedDict)   # part identities taken
     seqs: set = field(default_factory=set)       # seqs taken in the station's current store (for gap filling)
@@ -92,6 +101,12 @@ class StationView:
     speed: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SPEED_POINTS))
     heightmap: HeightMap | None = None
     hm_meta: dict | None = None
+    colour_heightmap: HeightMap | None = None      # issue 14: the colour head's map of a part, on the laser grid
+    colour_meta: dict | None = None
+    frame_png: bytes | None = None                 # the live sensor view's newest frame (proto.frame)
+    frame_meta: dict | None = None
+    limits: dict | None = None                     # the recipe's limits from the station's `config` ({name: [lo, hi]})
+    alarms: AlarmBook | None = None
     caught_up: bool = False       # the recent history has been fetched once
 
     def resume_from(self) -> int:
@@ -111,8 +126,10 @@ class StationView:
     def summary(self) -> dict:
         return {"station": self.station, "online": self.online, "alive": self.alive,
                 "status": self.last_status, "counts": dict(self.counts), "decisions": dict(self.decisions),
-                "parts": list(self.parts)[-20:], "speed": list(self.speed), "last_seq": self.last_seq,
-                "heightmap": self.hm_meta, "signing": self.signing}
+                "parts": list(self.parts), "speed": list(self.speed), "last_seq": self.last_seq,
+                "heightmap": self.hm_meta, "colour_heightmap": self.colour_meta, "frame": self.frame_meta,
+                "limits": self.limits, "alarms": self.alarms.summary() if self.alarms else None,
+                "signing": self.signing}
 
 
 class HostModel:
@@ -124,11 +141,14 @@ class HostModel:
     """
 
     def __init__(self, session: zenoh.Session, stations: str = "*", *, keys: dict[str, bytes] | None = None,
-                 scale_mm: tuple[float, float] = SCALE_MM) -> None:
+                 scale_mm: tuple[float, float] = SCALE_MM, silent_s: float = SILENT_S) -> None:
         lo, hi = scale_mm
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise StripelineError(f"the height colour scale must be two finite mm with low < high, got {scale_mm!r}")
+        if not (math.isfinite(silent_s) and silent_s > 0):
+            raise StripelineError(f"the silent-station alarm's delay must be a finite number of seconds > 0, got {silent_s!r}")
         self.session = session
+        self.silent_s = float(silent_s)
         # one colour scale for every part (picture.SCALE_MM says why): a low part looks low
         self.scale_mm = (float(lo), float(hi))
         self.keys = StationKeys(stations)
@@ -146,15 +166,24 @@ class HostModel:
             (s.declare_subscriber(self.keys.part), self._on_part),
             (s.declare_subscriber(self.keys.heightmap), self._on_heightmap),
             (s.declare_subscriber(self.keys.status), self._on_status),
+            (s.declare_subscriber(self.keys.alarm), self._on_alarm),
+            (s.declare_subscriber(self.keys.frame), self._on_frame),
+            (s.declare_subscriber(self.keys.colour_heightmap), self._on_colour_heightmap),
             (s.liveliness().declare_subscriber(self.keys.alive, history=True), self._on_alive),
         ]
         for sub, handler in self._subs:
             t = threading.Thread(target=self._pump, args=(sub, handler), daemon=True, name="host-sub")
             t.start()
             self._threads.append(t)
+        self._ticking = threading.Event()
+        t = threading.Thread(target=self._tick_loop, daemon=True, name="host-silent")
+        t.start()
+        self._threads.append(t)
         return self
 
     def close(self) -> None:
+        if hasattr(self, "_ticking"):
+            self._ticking.set()
         for sub, _ in getattr(self, "_subs", []):
             try:
                 sub.undeclare()
@@ -194,7 +223,8 @@ class HostModel:
                     raise RefusedError(f"station {station!r} is one more than the {MAX_STATIONS} stations this "
                                        f"dashboard shows; give it its own dashboard (--stations PATTERN)", "station")
                 self.stations[station] = StationView(check_station_id(station),
-                                                     signing=station in self.signing_keys)
+                                                     signing=station in self.signing_keys,
+                                                     alarms=AlarmBook(station, silent_s=self.silent_s))
             return self.stations[station]
 
     def _check_signed(self, station: str, obj: dict, kind: str, blob: bytes = b"") -> None:
@@ -290,25 +320,122 @@ class HostModel:
             log.warning("history query to %s failed: %s", station, exc)
         return taken
 
-    def _on_heightmap(self, sample) -> None:
+    def _decode_heightmap(self, sample, kind: str) -> tuple[str, HeightMap, dict]:
         station = self._station_of(sample.key_expr)
         if sample.attachment is None:
             raise PayloadError("height map sample has no attachment; it must carry {\"seq\", \"id\", \"shape\", \"dtype\"}",
                                "attachment")
         meta = parse_heightmap_attachment(sample.attachment.to_bytes())
         payload = sample.payload.to_bytes()
-        self._check_signed(station, meta, "heightmap", payload)
+        self._check_signed(station, meta, kind, payload)
         cells = decode_heightmap(meta, payload)
         meta.pop("sig", None)
-        v = self.view(station)
         # the part's seen range (for its caption) and the fixed colour scale the picture is drawn with
         lo, hi = finite_range(cells)
         meta["min_mm"], meta["max_mm"] = lo, hi
         meta["scale_mm"] = list(self.scale_mm)
-        hm = HeightMap(meta["shape"][0], meta["shape"][1], cells, lo, hi)
+        return station, HeightMap(meta["shape"][0], meta["shape"][1], cells, lo, hi), meta
+
+    def fetch_limits(self, station: str) -> dict | None:
+        """The recipe's limits from the station's `config` reply (`limits`: {measurement: [min, max]}, a bound
+        null when the recipe sets none), for the trend charts; None when the station sends none."""
+        try:
+            for reply in self.session.get(StationKeys(station).config, timeout=5.0):
+                if reply.ok is None:
+                    continue
+                try:
+                    limits = parse_limits(reply.ok.payload.to_bytes())
+                except PayloadError as exc:
+                    self._refuse("config", station, exc)
+                    return None
+                if limits is None:
+                    return None
+                v = self.view(station)
+                with self._lock:
+                    v.limits = limits
+                self._emit({"type": "limits", "station": station, "limits": limits})
+                return limits
+        except zenoh.ZError as exc:
+            log.warning("config query to %s failed: %s", station, exc)
+        return None
+
+    def history(self, station: str, *, max_parts: int = 100_000, page: int = 5000) -> list[dict]:
+        """Every stored part the station's `parts` queryable gives (oldest first), at most `max_parts`, in pages
+        of `page`; each checked as live parts are (and signed, with the station's key)."""
+        out: list[dict] = []
+        since = 0
+        while len(out) < max_parts:
+            got: list[dict] = []
+            key = StationKeys(station).parts(since=since, limit=min(page, max_parts - len(out)))
+            for reply in self.session.get(key, timeout=10.0):
+                if reply.ok is None:
+                    continue
+                parts = parse_parts_reply(reply.ok.payload.to_bytes(), station)
+                for part in parts:
+                    self._check_signed(station, part, "part")
+                got = sorted(parts, key=lambda p: p["seq"])
+                break
+            out += got
+            if len(got) < page:
+                break
+            since = got[-1]["seq"]
+        return out
+
+    def _on_heightmap(self, sample) -> None:
+        station, hm, meta = self._decode_heightmap(sample, "heightmap")
+        v = self.view(station)
         with self._lock:
             v.heightmap, v.hm_meta = hm, meta
         self._emit({"type": "heightmap", "station": v.station, "meta": meta})
+
+    def _on_colour_heightmap(self, sample) -> None:
+        station, hm, meta = self._decode_heightmap(sample, "colour heightmap")
+        v = self.view(station)
+        with self._lock:
+            v.colour_heightmap, v.colour_meta = hm, meta
+        self._emit({"type": "colour_heightmap", "station": v.station, "meta": meta})
+
+    def _on_frame(self, sample) -> None:
+        station = self._station_of(sample.key_expr)
+        if sample.attachment is None:
+            raise PayloadError("frame sample has no attachment; it must carry {\"t\", \"encoder\", \"shape\", "
+                               "\"format\"} (proto/stripeline/proto/frame.py)", "attachment")
+        meta = parse_frame_attachment(sample.attachment.to_bytes())
+        png = check_frame_png(meta, sample.payload.to_bytes())
+        self._check_signed(station, meta, "frame", png)
+        meta.pop("sig", None)
+        v = self.view(station)
+        with self._lock:
+            v.frame_png, v.frame_meta = png, meta
+        self._emit({"type": "frame", "station": v.station, "meta": meta})
+
+    def _on_alarm(self, sample) -> None:
+        station = self._station_of(sample.key_expr)
+        change = payloads.parse_alarm(sample.payload.to_bytes(), station)
+        self._check_signed(station, change, "alarm")
+        self._take_alarm(self.view(station), change)
+
+    def _take_alarm(self, v: StationView, change: dict) -> None:
+        with self._lock:
+            alarm = v.alarms.take(change)
+            overflow = v.alarms.overflow
+        if alarm is None:
+            self._refuse("alarm", v.station, RefusedError(f"station {v.station} has more than {overflow} alarms "
+                                                          f"active; this one is counted, not shown", "id"))
+            return
+        self._emit({"type": "alarm", "station": v.station, "alarm": alarm})
+
+    def _tick_loop(self) -> None:
+        # the host's own rule: a station heard before that sends no status for silent_s has gone silent
+        while not self._ticking.wait(0.5):
+            now = time.time()
+            with self._lock:
+                views = list(self.stations.values())
+            for v in views:
+                with self._lock:
+                    change = v.alarms.silent(now, v.heard_t)
+                if change is not None:
+                    self._emit({"type": "alarm", "station": v.station, "alarm": change})
 
     def _on_status(self, sample) -> None:
         station = self._station_of(sample.key_expr)
@@ -320,13 +447,30 @@ class HostModel:
             status["mcu_faults"] = mcu_faults    # the latched byte by name (proto.uart.constants), not raw hex
         v = self.view(station)
         with self._lock:
+            first = not v.last_status
             v.last_status, v.last_status_t = status, time.time()
+            v.heard_t = v.last_status_t
             if not v.alive:
                 v.alive = True  # status is proof of life even if the token event is still on its way
             if "belt_speed_mm_s" in status:
                 v.speed.append([status["t"], status["belt_speed_mm_s"]])
+            back = v.alarms.silent(v.heard_t, v.heard_t)    # it speaks again: silent cleared
+            # alarms raised before this host listened come with the status (`alarms`: the active ones)
+            known = set(v.alarms.active)
         self._emit({"type": "status", "station": v.station, "status": status, "online": v.online,
                     "signing": v.signing})
+        if back is not None:
+            self._emit({"type": "alarm", "station": v.station, "alarm": back})
+        for alarm in status.get("alarms") or []:
+            try:
+                STATUS_ALARM.check(alarm)       # each as in proto.payloads.ALARM (the status schema passes them on)
+            except PayloadError as exc:
+                self._refuse("status", sample.key_expr, exc)
+                continue
+            if alarm["id"] not in known and alarm["state"] == "raised":
+                self._take_alarm(v, alarm)
+        if first:
+            threading.Thread(target=self.fetch_limits, args=(v.station,), daemon=True).start()
 
     def _on_alive(self, sample) -> None:
         v = self.view(self._station_of(sample.key_expr))
@@ -392,6 +536,33 @@ class HostModel:
         with self._lock:
             return {"stations": [v.summary() for v in sorted(self.stations.values(), key=lambda v: v.station)],
                     "refused": dict(self.refused), "last_refusal": self.last_refusal, "scale_mm": list(self.scale_mm)}
+
+
+MAX_LIMITS = 64
+
+
+def parse_limits(data: bytes) -> dict | None:
+    """A `config` reply -> its recipe `limits` ({name: [min, max]}, finite numbers or null), checked; None when the
+    station sends no limits (an older station)."""
+    try:
+        config = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        raise PayloadError("config reply is not JSON text; check that the station runs the same stripeline version") from None
+    limits = config.get("limits") if isinstance(config, dict) else None
+    if limits is None:
+        return None
+    if not isinstance(limits, dict) or len(limits) > MAX_LIMITS:
+        raise PayloadError(f"config reply: 'limits' must be an object of at most {MAX_LIMITS} measurements", "limits")
+    out = {}
+    for name, bounds in limits.items():
+        ok = (isinstance(name, str) and len(name) <= 64 and isinstance(bounds, list) and len(bounds) == 2
+              and all(b is None or (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b))
+                      for b in bounds))
+        if not ok:
+            raise PayloadError(f"config reply: limits[{str(name)[:64]!r}] must be [min, max], each a finite number or "
+                               f"null, got {str(bounds)[:60]}", "limits")
+        out[name] = [None if b is None else float(b) for b in bounds]
+    return out
 
 
 def _mcu_faults(mcu) -> list[str] | None:

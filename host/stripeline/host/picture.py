@@ -83,3 +83,16 @@ def colorscale_png(height: int = 256, width: int = 24) -> bytes:
     """The colour scale beside the map: highest at the top."""
     step = 255.0 / max(height - 1, 1)
     return png(width, height, [PIXELS[int(255.0 - i * step)] * width for i in range(height)])
+
+
+def surface(cells: array, rows: int, cols: int, pitch_mm=None, max_side: int = 96) -> dict:
+    """A height map as the 3-D view draws it: at most `max_side` cells a side (every k-th cell: the work and the
+    page's mesh are bounded whatever a station sends), heights in mm with None unseen, and the cell pitch (mm)."""
+    step = max(1, math.ceil(max(rows, cols) / max_side))
+    px, py = (pitch_mm if pitch_mm else (1.0, 1.0))
+    z = []
+    for r in range(0, rows, step):
+        line = cells[r * cols:(r + 1) * cols:step]
+        z.extend(round(v, 3) if math.isfinite(v) else None for v in line)
+    out_rows, out_cols = len(range(0, rows, step)), len(range(0, cols, step))
+    return {"rows": out_rows, "cols": out_cols, "pitch_mm": [px * step, py * step], "z": z}

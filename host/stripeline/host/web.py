@@ -17,8 +17,9 @@ from stripeline.proto.keys import COMMANDS, check_station_id
 from stripeline.proto.ratelimit import RateLimiter
 
 from .guard import CSRF_HEADER, HEADERS, WebOptions, allowed_hosts, exposure, host_name, same_origin
+from .export import parts_csv
 from .model import HostModel
-from .picture import colorscale_png, heightmap_png
+from .picture import colorscale_png, heightmap_png, surface
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +27,12 @@ MAX_BODY = 16 * 1024          # one command's JSON body (a token and a recipe na
 MAX_TOKEN = 1024
 # the fields a command's body may carry, per command (anything else is refused, never passed on)
 BODY_FIELDS = {"start": ("token",), "stop": ("token",), "recipe": ("token", "recipe")}
-STATIC = {"dashboard.js": "application/javascript", "dashboard.css": "text/css"}
+JS, CSS = "application/javascript", "text/css"
+# the page's own files and the bundled libraries (vendor/README.md: versions, sources, licences); nothing else
+STATIC = {"dashboard.js": JS, "dashboard.css": CSS, "charts.js": JS, "view3d.js": JS,
+          "vendor/three.module.min.js": JS, "vendor/OrbitControls.js": JS, "vendor/uPlot.iife.min.js": JS,
+          "vendor/uPlot.min.css": CSS, "vendor/LICENSE-three.txt": "text/plain", "vendor/LICENSE-uplot.txt": "text/plain"}
+HEADS = ("laser", "colour")   # issue 14: the part's height map from either head
 MAX_EVENT_CLIENTS = 64        # open /events streams (browser tabs); more get 503 until one closes
 
 
@@ -47,17 +53,19 @@ class Dashboard:
         self._clients: set[asyncio.Queue] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         page = resources.files("stripeline.host")
-        self._static = {name: (page.joinpath(name).read_bytes(), kind) for name, kind in STATIC.items()}
+        self._static = {name: (page.joinpath(*name.split("/")).read_bytes(), kind) for name, kind in STATIC.items()}
         self._index = page.joinpath("dashboard.html").read_text()
         self.app = web.Application(middlewares=[self._check_host], client_max_size=MAX_BODY)
         self.app.on_response_prepare.append(_security_headers)
         self.app.add_routes([
             web.get("/", self.index),
-            web.get("/dashboard.js", self.static),
-            web.get("/dashboard.css", self.static),
+            *(web.get("/" + name, self.static) for name in STATIC),
             web.get("/api/state", self.state),
             web.get("/api/colorscale.png", self.colorscale),
             web.get("/api/{station}/heightmap.png", self.heightmap),
+            web.get("/api/{station}/surface.json", self.surface),
+            web.get("/api/{station}/frame.png", self.frame),
+            web.get("/api/{station}/parts.csv", self.csv),
             web.post("/api/{station}/cmd/{name}", self.command),
             web.get("/events", self.events),
         ])
@@ -106,15 +114,56 @@ class Dashboard:
     async def colorscale(self, request) -> web.Response:
         return web.Response(body=colorscale_png(), content_type="image/png")
 
-    async def heightmap(self, request) -> web.Response:
-        station = request.match_info["station"]
+    def _map(self, request):
+        """(height map, its attachment) of the station's last part from the `head` the query names (laser by default)."""
+        station, head = request.match_info["station"], request.query.get("head", "laser")
+        if head not in HEADS:
+            self.refused["request"] += 1
+            raise web.HTTPBadRequest(text=f"head must be one of {', '.join(HEADS)}")
         v = self.model.stations.get(station)
-        if v is None or v.heightmap is None:
-            raise web.HTTPNotFound(text=f"no height map from station {station} yet")
-        hm = v.heightmap
+        hm, meta = (None, None) if v is None else \
+            (v.heightmap, v.hm_meta) if head == "laser" else (v.colour_heightmap, v.colour_meta)
+        if hm is None:
+            raise web.HTTPNotFound(text=f"no {head} height map from station {station[:64]} yet")
+        return hm, meta
+
+    async def heightmap(self, request) -> web.Response:
+        hm, _ = self._map(request)
         lo, hi = self.model.scale_mm    # fixed, never the part's own range: a 2.5 mm part is drawn low
         png = await asyncio.to_thread(heightmap_png, hm.cells, hm.rows, hm.cols, lo, hi)
         return web.Response(body=png, content_type="image/png", headers={"Cache-Control": "no-store"})
+
+    async def surface(self, request) -> web.Response:
+        hm, meta = self._map(request)
+        body = await asyncio.to_thread(surface, hm.cells, hm.rows, hm.cols, meta.get("pitch_mm"))
+        body.update(seq=meta.get("seq"), scale_mm=list(self.model.scale_mm))
+        return web.json_response(body, headers={"Cache-Control": "no-store"})
+
+    async def frame(self, request) -> web.Response:
+        station = request.match_info["station"]
+        v = self.model.stations.get(station)
+        if v is None or v.frame_png is None:
+            raise web.HTTPNotFound(text=f"no camera frame from station {station[:64]} yet")
+        # checked as a PNG of the attachment's size on arrival (proto.frame.check_frame_png)
+        return web.Response(body=v.frame_png, content_type="image/png", headers={"Cache-Control": "no-store"})
+
+    async def csv(self, request) -> web.Response:
+        """The station's stored parts as CSV (the store export's columns), fetched from its `parts` queryable."""
+        station = request.match_info["station"]
+        try:
+            check_station_id(station)
+        except StripelineError as exc:
+            self.refused["request"] += 1
+            return _error(400, str(exc))
+        try:
+            parts = await asyncio.to_thread(self.model.history, station)
+        except StripelineError as exc:      # a reply that fails its schema or its signature
+            return _error(502, f"the station's history was not understood: {exc}")
+        if not parts and station not in self.model.stations:
+            return _error(404, f"station {station[:64]} is not heard here and has no history")
+        body = await asyncio.to_thread(parts_csv, parts)
+        return web.Response(text=body, content_type="text/csv", headers={
+            "Cache-Control": "no-store", "Content-Disposition": f'attachment; filename="{station}-parts.csv"'})
 
     def _limited(self, what: str, limiter: RateLimiter, client: str) -> web.Response:
         self.refused["rate"] += 1
@@ -176,7 +225,7 @@ class Dashboard:
                     event = await asyncio.wait_for(q.get(), timeout=1.0)
                 except asyncio.TimeoutError:
                     # a tick each second lets the page notice a station going stale (offline)
-                    event = {"type": "tick", "online": {s: v.online for s, v in self.model.stations.items()},
+                    event = {"type": "tick", "online": {s: v.online for s, v in list(self.model.stations.items())},
                              "refused": dict(self.model.refused), "last_refusal": self.model.last_refusal}
                 if event is None:
                     break

@@ -146,6 +146,9 @@ class Processor:
         c.cpu_processing_s = time.thread_time()
         if profile is not None and self.publisher is not None and c.frames_processed % self.PROFILE_EVERY == 0:
             self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # may drop
+        offer = getattr(self.publisher, "offer_frame", None)
+        if profile is not None and offer is not None:
+            offer(frame.image, encoder, profile)     # the live sensor view (publish.py: throttled, may drop)
         self._finish(self.windows.advance(encoder, profile), frame.received_us)
         if c.frames_processed % self.FORGET_EVERY == 0:
             needed = self.windows.needed_from(encoder)

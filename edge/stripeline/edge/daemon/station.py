@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 
 from stripeline.proto.session import close_session, open_session
 
@@ -88,13 +89,20 @@ class Station:
         # the health rules judge each status sample; their changes go out on `alarm` once the server is up
         self.alarms = StationAlarms(cfg.alarms, publish=lambda change: self.server.publish_alarm(change))
         self.server = StationServer(
-            self.session, cfg.station, self.publisher, token=cfg.token, config=cfg.public,
+            self.session, cfg.station, self.publisher, token=cfg.token, config=self._public_config,
             calibration=lambda: self.calibration_dict, status=lambda: self.alarms.watch(self.daemon.status()),
             commands=self.daemon.controls.commands(), recipe_dir=cfg.recipe.parent if cfg.recipe else None)
         self._closers.append(self.server.close)
         self.server.start()
         self.daemon.start()
         self._closers.append(self.daemon.stop)
+
+    def _public_config(self) -> dict:
+        """The `config` reply: the station config and the recipe's limits now (the dashboard draws them)."""
+        limits = self.pipeline.recipe.limits
+        return {**self.config.public(), "limits": {
+            k: [b.minimum if math.isfinite(b.minimum) else None, b.maximum if math.isfinite(b.maximum) else None]
+            for k, b in limits.items()}}
 
     def close(self) -> None:
         # reverse order: daemon first (no new parts), then server, publisher, recorder, session, store, MCU, camera
