@@ -18,7 +18,7 @@
 #include "link.h"
 #include "stripeline_proto.h"
 
-uint8_t host_out[5];
+uint8_t host_out[6];
 uint8_t host_gate[2] = {1, 1};
 uint16_t host_encoder;
 static size_t tx_bytes;

@@ -24,7 +24,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 BUILD = REPO / "build" / "fuzz"
-C_SOURCES = [REPO / "mcu" / name for name in ("conveyor.c", "link.c", "crc16.c")]
+C_SOURCES = [REPO / "mcu" / name for name in ("conveyor.c", "sched.c", "link.c", "crc16.c")]
 C_HARNESSES = {"mcu_frames": [], "mcu_commands": ["-DFUZZ_COMMANDS"]}
 ROUND = 20   # Hypothesis examples per round of a Python harness
 CFLAGS = ["-g", "-O1", "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",

@@ -9,14 +9,15 @@ PROTO    := ../proto
 CODE_MAX := 4096
 IRAM_MAX := 128
 # Worst case from the listings: the tick interrupt's frame, 11 B (9 pushes + return), on
-# top of the deepest main-loop chain, 8 B (main -> link_poll, 1-2 saved registers,
-# -> tx_u8). Both interrupts have one priority, so their frames never stack.
-STACK_MIN := 19
+# top of the deepest main-loop chain, 9 B (main -> conv_poll, 2 saved registers, -> fault,
+# 1, -> motor_stop; main -> link_poll, 4, -> tx_u8 is 8 B). Both interrupts have one
+# priority, so their frames never stack.
+STACK_MIN := 20
 SDCCFLAGS := -mmcs51 --model-small --iram-size $(IRAM_MAX) --xram-size 0 --code-size $(CODE_MAX) \
              --Werror -I$(PROTO)
 HOSTFLAGS := -std=c99 -Wall -Wextra -Werror -O1 -I$(PROTO)
 
-SRCS := main_8051.c conveyor.c link.c crc16.c
+SRCS := main_8051.c conveyor.c sched.c link.c crc16.c
 RELS := $(SRCS:%.c=$(BUILD)/%.rel)
 HDRS := $(wildcard *.h) $(PROTO)/stripeline_proto.h
 
@@ -61,8 +62,8 @@ $(BUILD)/wrap/conveyor.ihx: $(SRCS:%.c=$(BUILD)/wrap/%.rel)
 	$(SDCC) $(SDCCFLAGS) $(WRAP_DEFS) $^ -o $@
 
 # Host unit tests: the portable modules compiled with gcc, against proto/vectors.txt.
-$(BUILD)/test_host: test_host.c conveyor.c link.c crc16.c $(HDRS) $(PROTO)/vectors.txt | $(BUILD)
-	$(CC_HOST) $(HOSTFLAGS) test_host.c conveyor.c link.c crc16.c -o $@
+$(BUILD)/test_host: test_host.c conveyor.c sched.c link.c crc16.c $(HDRS) $(PROTO)/vectors.txt | $(BUILD)
+	$(CC_HOST) $(HOSTFLAGS) test_host.c conveyor.c sched.c link.c crc16.c -o $@
 
 test: $(BUILD)/test_host
 	$(BUILD)/test_host $(PROTO)/vectors.txt

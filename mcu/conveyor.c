@@ -1,25 +1,34 @@
 /* Conveyor logic: a lean 1800 Hz tick interrupt and a 1 ms main-loop step (soft start, debounce, events, safety). */
 #include "conveyor.h"
 #include "hal.h"
+#include "sched.h"
 
 volatile union conv_count_u conv_cnt;
 volatile uint32_t conv_ms;
-volatile uint8_t conv_faults;
+FLAG conv_fault_hb, conv_fault_jam;
 volatile uint8_t conv_duty_target, conv_duty_now;
 volatile uint16_t conv_speed_window;
 volatile uint16_t trig_n, trig_k;
 volatile uint16_t trig_left;
-volatile uint8_t rej_n, rej_fired;
+volatile uint8_t rej_fired;
+uint16_t cap_dist;
 volatile uint8_t ev_head;
 volatile uint8_t conv_hb;
 volatile uint8_t conv_flags;
 struct conv_event ev_ring[EVENT_SLOTS];
+uint16_t sch_at[SCHED_SLOTS];   /* the schedule table (sched.h; here for the linker, see sched.c) */
+volatile uint8_t sch_n;
+volatile uint8_t sch_cap;
 
-/* RAM is the scarce resource (128 B with the stack), hence the narrow fields:
- * reject targets keep their low 16 bits, sorted, compared as signed 16-bit
- * differences (the link refuses schedules more than REJECT_MAX_AHEAD ahead). */
-static uint16_t rej_at[REJECT_SLOTS];
-static volatile uint8_t rej_pulse_ms;
+/* RAM is the scarce resource (128 B with the stack), hence the narrow fields. */
+/* ms left of the reject pulse (low 5 bits) and of the capture pulse (high 3 bits): one byte */
+static volatile uint8_t pulse_ms;
+#define PULSE_REJECT 0x1F
+#define PULSE_CAPTURE 0xE0
+#define PULSE_CAPTURE_1MS 0x20
+static uint16_t cap_blocked;    /* low 16 bits of the count at gate A's last blocked edge */
+static uint8_t cap_fired8;      /* low byte of the count at the capture pulse, for its event (the tick pushes none) */
+static FLAG cap_done;           /* set by the tick with cap_fired, cleared when the event is stored */
 static uint16_t spd_start;      /* low 16 bits of the count at the window start */
 static uint8_t ms_acc;          /* 5/9 ms per tick, accumulated */
 static uint8_t ms_seen;         /* low byte of the last ms conv_poll handled */
@@ -57,7 +66,10 @@ static void fault(uint8_t code)
 {
     uint16_t lo;
     motor_stop();
-    conv_faults |= (uint8_t)(1u << (code - 1));
+    if (code == FAULT_HEARTBEAT)
+        conv_fault_hb = 1;
+    else
+        conv_fault_jam = 1;
     CRITICAL_BEGIN();
     lo = conv_cnt.w[0];
     CRITICAL_END();
@@ -66,27 +78,29 @@ static void fault(uint8_t code)
 
 void conv_init(void)
 {
-    uint8_t i;
     conv_count = CONV_START_COUNT;
     conv_ms = CONV_START_MS;
-    conv_faults = 0;
+    CONV_CLEAR_FAULTS();
     conv_duty_target = 0;
     conv_speed_window = 0;
     trig_n = trig_k = 0;
     trig_left = 0;
-    rej_n = rej_fired = 0;
-    rej_pulse_ms = 0;
+    rej_fired = 0;
+    pulse_ms = 0;
+    cap_dist = 0;
+    cap_done = 0;
+    sched_init();
     ev_head = 0;
     conv_hb = 0;
     spd_start = 0;
     ms_acc = 0;
     ms_seen = 0;
-    for (i = 0; i < 2; i++)
-        gate_n[i] = 255;
+    gate_n[0] = gate_n[1] = 255;
     conv_flags = CF_GATE_A | CF_GATE_B | CF_RAW_A | CF_RAW_B;
     motor_stop();
     HAL_TRIG(0);
     HAL_REJECT(0);
+    HAL_CAPTURE(0);
     HAL_LED(0);
     ev_push(EVK_BOOT, 0);
 }
@@ -135,15 +149,21 @@ void conv_tick(void)
         trig_left += trig_n;
     }
 
-    /* reject: the earliest schedule, compared on the low 16 bits; conv_poll ends the pulse */
-    if (rej_n && !rej_pulse_ms && (int16_t)(now - rej_at[0]) >= 0) {
-        HAL_REJECT(1);
-        rej_pulse_ms = REJECT_PULSE_MS;
-        rej_fired++;
-        rej_n--;
-        rej_at[0] = rej_at[1];
-        rej_at[1] = rej_at[2];
-        rej_at[2] = rej_at[3];
+    /* reject or colour capture: the earliest entry of the schedule table, when due; conv_poll
+     * ends the pulses. A reject due while the solenoid is still out keeps it out for another
+     * full pulse from its own count (so the table's head never waits on a pulse). */
+    if (SCHED_DUE(now)) {
+        if (SCHED_HEAD_IS_CAPTURE()) {
+            HAL_CAPTURE(1);
+            pulse_ms = (pulse_ms & PULSE_REJECT) | (CAPTURE_PULSE_MS * PULSE_CAPTURE_1MS);
+            cap_fired8 = (uint8_t)now;
+            cap_done = 1;
+        } else {
+            HAL_REJECT(1);
+            pulse_ms = (pulse_ms & PULSE_CAPTURE) | REJECT_PULSE_MS;
+            rej_fired++;
+        }
+        SCHED_POP();
     }
 
     GATE_SAMPLE(0, HAL_GATE_A(), CF_RAW_A);
@@ -167,6 +187,14 @@ void conv_tick(void)
         HAL_PWM(conv_duty_now > (uint8_t)(ms_acc * 28));
 }
 
+/* The low 16 bits of the count whose low byte was c8 (at most 255 counts ago), with the tick
+ * held off. A function of its own: inline, it left conv_poll short of registers (4 B of spills). */
+static uint16_t count_at(uint8_t c8)
+{
+    uint16_t now = conv_cnt.w[0];
+    return now - (uint8_t)((uint8_t)now - c8);
+}
+
 /* Debounce (a macro, in conv_poll: a function here would cost RAM for its arguments):
  * a level that has held DEBOUNCE_TICKS ticks and differs from the debounced one is an
  * edge, reported with the count of its first tick. */
@@ -176,8 +204,7 @@ void conv_tick(void)
         /* raw and stable levels differ (raw bit = stable bit << 4) */ \
         if ((((conv_flags >> 4) ^ conv_flags) & (stable_bit_)) && gate_n[i_] >= DEBOUNCE_TICKS) { \
             conv_flags ^= (stable_bit_); \
-            /* the count at the change: now, less the low byte's advance since then */ \
-            lo = conv_cnt.w[0] - (uint8_t)((uint8_t)conv_cnt.w[0] - gate_c8[i_]); \
+            lo = count_at(gate_c8[i_]); \
             edge = 1; \
         } \
         CRITICAL_END(); \
@@ -192,6 +219,18 @@ void conv_poll(void)
     while (ms_seen != (uint8_t)conv_ms) {
         ms_seen++;
         GATE_POLL(0, CF_RAW_A, CF_GATE_A);
+        /* colour head: a part's centre passed gate A at the midpoint of its blocked and cleared
+         * counts and reaches the head cap_dist counts later */
+        if (edge) {
+            if (!(conv_flags & CF_GATE_A))
+                cap_blocked = lo;
+            else if (cap_dist) {
+                lo = cap_blocked + ((uint16_t)(lo - cap_blocked) >> 1) + cap_dist;
+                edge = sched_add(lo, SCHED_CAPTURE);
+                if (edge)
+                    ev_push(EVK_CAPTURE | (edge == E_LATE ? EVK_CAPTURE_LATE : EVK_CAPTURE_FULL), lo);
+            }
+        }
         GATE_POLL(1, CF_RAW_B, CF_GATE_B);
 
         if (conv_flags & CF_MOTOR_ON) {
@@ -207,8 +246,25 @@ void conv_poll(void)
         if ((ms_seen & 1) == 0 && conv_hb != 0xFF)
             conv_hb++;
 
-        if (rej_pulse_ms && --rej_pulse_ms == 0)
-            HAL_REJECT(0);
+        /* the pulses' ms, with the tick held off: it may restart either meanwhile */
+        CRITICAL_BEGIN();
+        edge = pulse_ms;
+        if (edge & PULSE_REJECT) {
+            if ((--edge & PULSE_REJECT) == 0)
+                HAL_REJECT(0);
+        }
+        if (edge & PULSE_CAPTURE) {
+            edge -= PULSE_CAPTURE_1MS;
+            if (!(edge & PULSE_CAPTURE))
+                HAL_CAPTURE(0);
+        }
+        pulse_ms = edge;
+        edge = cap_done;
+        cap_done = 0;
+        lo = count_at(cap_fired8);
+        CRITICAL_END();
+        if (edge)
+            ev_push(EVK_CAPTURE, lo);
 
         if ((ms_seen & (TELEMETRY_MS - 1)) == 0)
             conv_flags |= CF_TELEMETRY;
@@ -229,16 +285,17 @@ void conv_poll(void)
         }
     }
     /* LED: steady with a fault latched, else blinking at ~1 Hz */
-    HAL_LED(conv_faults || (ms_seen & 0x80));
+    HAL_LED(CONV_FAULTED() || (ms_seen & 0x80));
 }
 
-uint8_t conv_motor(uint8_t on, uint8_t duty)
+uint8_t conv_motor(uint16_t on_duty)
 {
-    if (!on) {
+    uint8_t duty = (uint8_t)(on_duty >> 8);
+    if (!(uint8_t)on_duty) {
         motor_stop();
         return 0;
     }
-    if (conv_faults)
+    if (CONV_FAULTED())
         return E_FAULT_LATCHED;
     CRITICAL_BEGIN();
     conv_duty_target = duty;
@@ -260,23 +317,3 @@ void conv_set_trigger(uint16_t n)
     CRITICAL_END();
 }
 
-/* c: the low 16 bits of the target (the link checked it is ahead and in range). */
-uint8_t conv_schedule_reject(uint16_t c)
-{
-    uint8_t i, err = 0;
-    CRITICAL_BEGIN();
-    if (rej_n >= REJECT_SLOTS)
-        err = E_QUEUE_FULL;
-    else {
-        /* insertion keeps the earliest first (ordered by distance ahead of now) */
-        i = rej_n;
-        while (i && (uint16_t)(rej_at[i - 1] - conv_cnt.w[0]) > (uint16_t)(c - conv_cnt.w[0])) {
-            rej_at[i] = rej_at[i - 1];
-            i--;
-        }
-        rej_at[i] = c;
-        rej_n++;
-    }
-    CRITICAL_END();
-    return err;
-}

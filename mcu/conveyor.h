@@ -1,9 +1,11 @@
-/* Conveyor logic: the tick interrupt (counts, PWM, trigger, reject, gate sampling) and the 1 ms main-loop step. */
+/* Conveyor logic: the tick interrupt (counts, PWM, trigger, scheduled pulses, gate sampling) and the 1 ms main-loop step. */
 #ifndef CONVEYOR_H
 #define CONVEYOR_H
 
 #include <stdint.h>
 #include "stripeline_proto.h"
+#include "sched.h"
+#include "hal.h"
 
 /* Where the encoder count and the uptime start at power-on: 0, except in the soak's build (`make -C mcu
  * wrap`), which starts them a few seconds before their u32 wraps so that a run crosses both. The uptime's
@@ -33,12 +35,18 @@ union conv_count_u {
 extern volatile union conv_count_u conv_cnt;
 #define conv_count (conv_cnt.l)
 extern volatile uint32_t conv_ms;      /* uptime in ms */
-extern volatile uint8_t conv_faults;   /* latched fault bits */
+/* latched faults, one bit each (RAM: no byte of their own); STATUS.faults = bit (code - 1) */
+extern FLAG conv_fault_hb, conv_fault_jam;
+#define CONV_FAULTS() ((uint8_t)((conv_fault_hb ? 1u << (FAULT_HEARTBEAT - 1) : 0) | \
+                                 (conv_fault_jam ? 1u << (FAULT_JAM - 1) : 0)))
+#define CONV_FAULTED() (conv_fault_hb || conv_fault_jam)
+#define CONV_CLEAR_FAULTS() do { conv_fault_hb = 0; conv_fault_jam = 0; } while (0)
 extern volatile uint8_t conv_duty_target, conv_duty_now;
 extern volatile uint16_t conv_speed_window; /* encoder counts in the last SPEED_WINDOW_MS */
 extern volatile uint16_t trig_n, trig_k;
 extern volatile uint16_t trig_left;  /* counts until the next trigger */
-extern volatile uint8_t rej_n, rej_fired;
+extern volatile uint8_t rej_fired;  /* reject pulses fired (wraps) */
+extern uint16_t cap_dist;            /* gate A to colour head, counts; 0 = off (main loop only) */
 extern volatile uint8_t ev_head;       /* seq of the next event to be stored */
 extern volatile uint8_t conv_hb;       /* 2-ms units since the last valid frame (saturates) */
 extern struct conv_event ev_ring[EVENT_SLOTS];
@@ -64,8 +72,11 @@ void conv_tick(void);
 void conv_poll(void);                       /* main loop: runs the 1 ms steps that are due */
 
 /* main-loop API; return 0 or a NAK error code */
-uint8_t conv_motor(uint8_t on, uint8_t duty);
+/* on_duty: MOTOR's payload as a u16, on | duty << 8 (one argument: no RAM for a second) */
+uint8_t conv_motor(uint16_t on_duty);
+#define CONV_MOTOR_ARG(on, duty) ((uint16_t)((on) | ((uint16_t)(duty) << 8)))
 void conv_set_trigger(uint16_t n);
-uint8_t conv_schedule_reject(uint16_t c_low16);
+/* c: the low 16 bits of the target (the link checked it is ahead and in range); see sched.h */
+#define conv_schedule_reject(c_low16) sched_add((c_low16), SCHED_REJECT)
 
 #endif

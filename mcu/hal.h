@@ -10,12 +10,14 @@
 #define CRITICAL_BEGIN() do { EA = 0; } while (0)
 #define CRITICAL_END() do { EA = 1; } while (0)
 #define CODE __code
+#define FLAG volatile __bit     /* a one-bit flag in the bit area (no RAM byte of its own) */
 /* Outputs: argument 1 = active (the pins are active low, see pins.h). */
 #define HAL_MOTOR_EN(on) (PIN_MOTOR_EN_N = !(on))
 #define HAL_PWM(on) (PIN_MOTOR_PWM_N = !(on))
 #define HAL_TRIG(on) (PIN_TRIG_N = !(on))
 #define HAL_REJECT(on) (PIN_REJECT_N = !(on))
 #define HAL_LED(on) (PIN_LED_N = !(on))
+#define HAL_CAPTURE(on) (PIN_CAPTURE_N = !(on))
 /* Inputs: 1 = beam received (clear), 0 = blocked. */
 #define HAL_GATE_A() (PIN_GATE_A)
 #define HAL_GATE_B() (PIN_GATE_B)
@@ -29,14 +31,16 @@
 #define CRITICAL_BEGIN() do { } while (0)
 #define CRITICAL_END() do { } while (0)
 #define CODE
+#define FLAG volatile uint8_t
 /* Host build: the unit tests own these variables and functions. */
-extern uint8_t host_out[5];
+extern uint8_t host_out[6];
 extern uint8_t host_gate[2];
 #define HAL_MOTOR_EN(on) (host_out[PIN_BIT_MOTOR_EN] = (on))
 #define HAL_PWM(on) (host_out[PIN_BIT_PWM] = (on))
 #define HAL_TRIG(on) (host_out[PIN_BIT_TRIG] = (on))
 #define HAL_REJECT(on) (host_out[PIN_BIT_REJECT] = (on))
 #define HAL_LED(on) (host_out[PIN_BIT_LED] = (on))
+#define HAL_CAPTURE(on) (host_out[PIN_BIT_CAPTURE] = (on))
 #define HAL_GATE_A() (host_gate[0])
 #define HAL_GATE_B() (host_gate[1])
 extern uint16_t host_encoder;

@@ -225,7 +225,7 @@ void link_poll(void)
         err = 0;
         seq = rx.f.seq;
         /* Duplicate filter for the commands that change state (MOTOR, SET_TRIGGER,
-         * SCHEDULE_REJECT, CLEAR_FAULTS): the edge numbers its commands upwards, so a seq
+         * SCHEDULE_REJECT, CLEAR_FAULTS, SET_CAPTURE): the edge numbers its commands upwards, so a seq
          * not newer than the last one (mod 256) is a retransmission, or a late copy of a
          * command the edge gave up on: answered again, never executed again. */
         i = last_seq && (int8_t)(seq - last_seq) <= 0;
@@ -242,7 +242,7 @@ void link_poll(void)
             if (rx_len != 4 + 2)
                 err = E_BAD_LEN;
             else if (!i)
-                err = conv_motor(rx.f.p.u8[0], rx.f.p.u8[1]);
+                err = conv_motor(rx.f.p.u16);
             break;
         case CMD_SET_TRIGGER:
             if (rx_len != 4 + 2)
@@ -271,7 +271,15 @@ void link_poll(void)
             break;
         case CMD_CLEAR_FAULTS:
             if (!i)
-                conv_faults = 0;
+                CONV_CLEAR_FAULTS();
+            break;
+        case CMD_SET_CAPTURE:
+            if (rx_len != 4 + 2)
+                err = E_BAD_LEN;
+            else if (rx.f.p.u16 > CAPTURE_MAX)
+                err = E_RANGE;
+            else if (!i)
+                cap_dist = rx.f.p.u16;  /* parts clearing gate A from now on */
             break;
         case CMD_REPLAY:
             if (rx_len != 4 + 1)
@@ -304,7 +312,8 @@ void link_poll(void)
                 last_seq = seq;
                 last_err = err;
             } else if (rx.f.type == CMD_MOTOR || rx.f.type == CMD_SET_TRIGGER ||
-                       rx.f.type == CMD_SCHEDULE_REJECT || rx.f.type == CMD_CLEAR_FAULTS) {
+                       rx.f.type == CMD_SCHEDULE_REJECT || rx.f.type == CMD_CLEAR_FAULTS ||
+                       rx.f.type == CMD_SET_CAPTURE) {
                 err = (seq == last_seq) ? last_err : 0;
             }
         }
@@ -355,10 +364,10 @@ void link_poll(void)
         tx_u8(conv_flags & (CF_MOTOR_ON | CF_GATE_A | CF_GATE_B));
         tx_u8(conv_duty_target);
         tx_u8(conv_duty_now);
-        tx_u8(conv_faults);
+        tx_u8(CONV_FAULTS());
         TX_ATOMIC(trig_n, 2);
         TX_ATOMIC(trig_k, 2);
-        tx_u8(rej_n);
+        tx_u8(sch_n);               /* pulses pending: rejects and captures */
         tx_u8(rej_fired);
         tx_u8(ev_head);
         tx_u8(link_crc_errors);

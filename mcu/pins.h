@@ -4,7 +4,7 @@
 
 /*
  * Outputs are active LOW: after reset the 8051 drives every port latch high, so an
- * active-low driver keeps the motor, reject solenoid and camera trigger off while the
+ * active-low driver keeps the motor, reject solenoid and camera triggers off while the
  * chip resets (an active-high Darlington would run the belt during reset).
  *
  *   P1.0  MOTOR_EN_N   motor driver enable (Darlington), low = on
@@ -12,6 +12,7 @@
  *   P1.2  TRIG_N       camera trigger pulse, low = pulse
  *   P1.3  REJECT_N     reject solenoid pulse, low = pulse
  *   P1.4  LED_N        status LED, low = lit (steady = fault latched, blink = running)
+ *   P1.5  CAPTURE_N    colour head: projector flash + camera exposure, low = pulse (CAPTURE_PULSE_MS)
  *   P3.0/P3.1          UART RXD/TXD (RS232 level shifter)
  *   P3.2  GATE_A       IR gate A (entry) on INT0, high = beam received, low = blocked
  *   P3.3  GATE_B       IR gate B (exit) on INT1, same polarity
@@ -23,6 +24,7 @@
 #define PIN_BIT_TRIG 2
 #define PIN_BIT_REJECT 3
 #define PIN_BIT_LED 4
+#define PIN_BIT_CAPTURE 5
 
 #ifdef __SDCC_mcs51
 #include <8051.h>
@@ -31,6 +33,7 @@
 #define PIN_TRIG_N P1_2
 #define PIN_REJECT_N P1_3
 #define PIN_LED_N P1_4
+#define PIN_CAPTURE_N P1_5
 #define PIN_GATE_A P3_2
 #define PIN_GATE_B P3_3
 #endif

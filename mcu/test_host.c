@@ -8,7 +8,7 @@
 #include "hal.h"
 #include "link.h"
 
-uint8_t host_out[5];
+uint8_t host_out[6];
 uint8_t host_gate[2] = {1, 1};
 uint16_t host_encoder;
 static uint8_t tx[4096];
@@ -110,13 +110,13 @@ static void test_vectors(const char *path)
 }
 
 /* Advance the conveyor by `ticks` ticks with `per_tick` encoder counts each. */
-static int trig_edges, rej_edges;
-static uint32_t trig_at[512], rej_at_count[16];
+static int trig_edges, rej_edges, cap_edges, cap_ticks_high;
+static uint32_t trig_at[512], rej_at_count[16], cap_at_count[16];
 static void run(int ticks, int per_tick)
 {
     int t;
     for (t = 0; t < ticks; t++) {
-        uint8_t trig0 = host_out[PIN_BIT_TRIG], rej0 = host_out[PIN_BIT_REJECT];
+        uint8_t trig0 = host_out[PIN_BIT_TRIG], rej0 = host_out[PIN_BIT_REJECT], cap0 = host_out[PIN_BIT_CAPTURE];
         host_encoder = (uint16_t)(host_encoder + per_tick);
         conv_tick();
         conv_poll();
@@ -124,6 +124,10 @@ static void run(int ticks, int per_tick)
             trig_at[trig_edges++] = conv_count;
         if (!rej0 && host_out[PIN_BIT_REJECT] && rej_edges < 16)
             rej_at_count[rej_edges++] = conv_count;
+        if (!cap0 && host_out[PIN_BIT_CAPTURE] && cap_edges < 16)
+            cap_at_count[cap_edges++] = conv_count;
+        if (host_out[PIN_BIT_CAPTURE])
+            cap_ticks_high++;
     }
 }
 
@@ -151,19 +155,119 @@ static void test_triggers(void)
 static void test_rejects(void)
 {
     uint16_t targets[4] = {400, 150, 300, 151};
-    int i;
+    int i, high = 0;
     reset_all();
     rej_edges = 0;
     for (i = 0; i < 4; i++)
         CHECK(conv_schedule_reject(targets[i]) == 0, "schedule %u refused", targets[i]);
     CHECK(conv_schedule_reject(500) == E_QUEUE_FULL, "a fifth pending reject must be refused");
-    run(600, 1);
-    CHECK(rej_edges == 4, "%d reject pulses, want 4", rej_edges);
-    /* 150 and 151 are one count apart: the second waits for the first pulse to end (20 ms) */
+    CHECK(conv_schedule_reject(0) == E_LATE, "a reject at the current count must be refused as late");
+    for (i = 0; i < 600; i++) {
+        run(1, 1);
+        if (conv_count >= 150 && conv_count < 160)
+            high += host_out[PIN_BIT_REJECT];
+    }
+    /* 150 and 151 are one count apart: the solenoid, out for 150, stays out a full pulse from 151 */
+    CHECK(rej_edges == 3, "%d reject pulses, want 3 (150 and 151 in one)", rej_edges);
     CHECK(rej_edges > 0 && rej_at_count[0] == 150, "first reject at %lu, want 150", (unsigned long)rej_at_count[0]);
-    CHECK(rej_edges > 2 && rej_at_count[2] == 300, "third reject at %lu, want 300", (unsigned long)rej_at_count[2]);
-    CHECK(rej_edges > 3 && rej_at_count[3] == 400, "fourth reject at %lu, want 400", (unsigned long)rej_at_count[3]);
-    CHECK(rej_fired == 4, "rej_fired %u", rej_fired);
+    CHECK(high == 10, "reject out for %d of the counts 150..159", high);
+    CHECK(rej_edges > 1 && rej_at_count[1] == 300, "second pulse at %lu, want 300", (unsigned long)rej_at_count[1]);
+    CHECK(rej_edges > 2 && rej_at_count[2] == 400, "third pulse at %lu, want 400", (unsigned long)rej_at_count[2]);
+    CHECK(rej_fired == 4, "rej_fired %u, want 4", rej_fired);
+    CHECK(sch_n == 0, "%u entries left in the schedule table", sch_n);
+}
+
+/* Gate A blocked for `len` ticks at 1 count per tick; returns the count of the blocked edge. */
+static uint32_t pass_gate_a(int len)
+{
+    uint32_t blocked;
+    host_gate[0] = 0;
+    run(1, 1);
+    blocked = conv_count;
+    run(len - 1, 1);
+    host_gate[0] = 1;
+    return blocked;
+}
+
+/* the newest event of `kind`, or -1 */
+static int newest_event(uint8_t kind)
+{
+    int k;
+    for (k = 1; k <= EVENT_SLOTS; k++) {
+        struct conv_event *e = &ev_ring[(uint8_t)(ev_head - k) & (EVENT_SLOTS - 1)];
+        if (e->kind == kind)
+            return (int)e->count;
+    }
+    return -1;
+}
+
+static void test_capture(void)
+{
+    uint32_t b, want;
+    int ev;
+    /* off by default: a part passes, no capture */
+    reset_all();
+    cap_edges = 0;
+    run(20, 1);
+    pass_gate_a(41);
+    run(300, 1);
+    CHECK(cap_edges == 0, "%d captures with the colour head off", cap_edges);
+
+    /* one part, 41 counts long, head 100 counts past gate A: fires at its centre + 100 */
+    reset_all();
+    cap_edges = cap_ticks_high = 0;
+    cap_dist = 100;
+    run(20, 1);
+    b = pass_gate_a(41);            /* blocked b .. b+40, cleared at b+41: centre b+20 */
+    want = b + 20 + 100;
+    run(300, 1);
+    CHECK(cap_edges == 1, "%d capture pulses for one part", cap_edges);
+    CHECK(cap_edges > 0 && cap_at_count[0] == want, "capture at %lu, want %lu", (unsigned long)cap_at_count[0],
+          (unsigned long)want);
+    ev = newest_event(EVK_CAPTURE);
+    CHECK(ev == (int)(uint16_t)want, "CAPTURE event count %d, want %lu", ev, (unsigned long)want);
+    /* 1800 ticks per s: a pulse of 2..3 ms is 4..6 ticks */
+    CHECK(cap_ticks_high >= 3 && cap_ticks_high <= 6, "capture pulse %d ticks, want 2..3 ms", cap_ticks_high);
+    CHECK(newest_event(EVK_GATE) == (int)(uint16_t)(b + 41), "gate A cleared at %d", newest_event(EVK_GATE));
+
+    /* a reject due at the same count: both fire, one tick apart at most */
+    reset_all();
+    cap_edges = rej_edges = 0;
+    cap_dist = 100;
+    run(20, 1);
+    b = pass_gate_a(30);            /* centre b+15 */
+    want = b + 15 + 100;
+    CHECK(conv_schedule_reject((uint16_t)want) == 0, "reject refused");
+    run(300, 1);
+    CHECK(cap_edges == 1 && rej_edges == 1, "%d captures, %d rejects", cap_edges, rej_edges);
+    CHECK(cap_at_count[0] - want <= 1 && rej_at_count[0] - want <= 1, "capture at %lu, reject at %lu, want %lu",
+          (unsigned long)cap_at_count[0], (unsigned long)rej_at_count[0], (unsigned long)want);
+
+    /* the table full of rejects: the capture is missed, said by an event with the count it was due at */
+    reset_all();
+    cap_edges = 0;
+    cap_dist = 100;
+    run(20, 1);
+    for (ev = 0; ev < SCHED_SLOTS; ev++)
+        CHECK(conv_schedule_reject((uint16_t)(1000 + ev)) == 0, "reject %d refused", ev);
+    b = pass_gate_a(41);
+    run(10, 1);
+    ev = newest_event(EVK_CAPTURE | EVK_CAPTURE_FULL);
+    CHECK(ev == (int)(uint16_t)(b + 120), "CAPTURE_FULL event at %d, want %lu", ev, (unsigned long)(b + 120));
+    run(300, 1);
+    CHECK(cap_edges == 0, "%d captures from a full table", cap_edges);
+
+    /* a part longer than twice the distance: its centre passed the head before it cleared the gate */
+    reset_all();
+    cap_edges = 0;
+    cap_dist = 10;
+    run(20, 1);
+    b = pass_gate_a(41);
+    run(10, 1);
+    ev = newest_event(EVK_CAPTURE | EVK_CAPTURE_LATE);
+    CHECK(ev == (int)(uint16_t)(b + 30), "CAPTURE_LATE event at %d, want %lu", ev, (unsigned long)(b + 30));
+    run(100, 1);
+    CHECK(cap_edges == 0, "%d captures for a late part", cap_edges);
 }
 
 static void test_gates(void)
@@ -194,28 +298,28 @@ static void test_safety(void)
     int ms;
     /* heartbeat: motor on, no frame -> off with FAULT_HEARTBEAT within HB_TIMEOUT_MS */
     reset_all();
-    CHECK(conv_motor(1, 255) == 0, "motor on refused");
+    CHECK(conv_motor(CONV_MOTOR_ARG(1, 255)) == 0, "motor on refused");
     while (conv_ms < 600 && (conv_flags & CF_MOTOR_ON))
         run(1, 1);
     ms = (int)conv_ms;
     CHECK(!(conv_flags & CF_MOTOR_ON), "motor still on after 600 ms without a frame");
     CHECK(ms <= 450, "motor stopped after %d ms, want <= 450", ms);
-    CHECK(conv_faults & (1 << (FAULT_HEARTBEAT - 1)), "heartbeat fault not latched (0x%02x)", conv_faults);
-    CHECK(conv_motor(1, 255) == E_FAULT_LATCHED, "motor on must be refused with a fault latched");
+    CHECK(CONV_FAULTS() & (1 << (FAULT_HEARTBEAT - 1)), "heartbeat fault not latched (0x%02x)", CONV_FAULTS());
+    CHECK(conv_motor(CONV_MOTOR_ARG(1, 255)) == E_FAULT_LATCHED, "motor on must be refused with a fault latched");
 
     /* jam: motor driven, encoder still -> off with FAULT_JAM */
     reset_all();
-    CHECK(conv_motor(1, 40) == 0, "motor on refused");
+    CHECK(conv_motor(CONV_MOTOR_ARG(1, 40)) == 0, "motor on refused");
     for (ms = 0; ms < 2000 && (conv_flags & CF_MOTOR_ON); ms++) {
         conv_hb = 0;                /* heartbeat present */
         run(2, ms < 500 ? 1 : 0);   /* moving, then jammed at 500 ms */
     }
     CHECK(!(conv_flags & CF_MOTOR_ON), "jammed motor still on");
-    CHECK(conv_faults == (1 << (FAULT_JAM - 1)), "faults 0x%02x, want the jam bit", conv_faults);
+    CHECK(CONV_FAULTS() == (1 << (FAULT_JAM - 1)), "faults 0x%02x, want the jam bit", CONV_FAULTS());
 
     /* soft start: duty rises one step per RAMP_MS_PER_STEP ms */
     reset_all();
-    conv_motor(1, 100);
+    conv_motor(CONV_MOTOR_ARG(1, 100));
     for (ms = 0; ms < 200; ms++) {
         conv_hb = 0;
         run(2, 1);
@@ -230,6 +334,7 @@ int main(int argc, char **argv)
     test_count_extension();
     test_triggers();
     test_rejects();
+    test_capture();
     test_gates();
     test_safety();
     if (failures) {

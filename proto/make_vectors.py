@@ -46,12 +46,22 @@ def main():
          "EVENT seq 3: gate B blocked at count 123456, ms 4321"),
         ("trigger", P.MSG_TRIGGER, 2, (2).to_bytes(2, "little") + (100).to_bytes(4, "little"),
          "TRIGGER k=2 at count 100"),
+        ("set_capture", P.CMD_SET_CAPTURE, 0x12, (796).to_bytes(2, "little"),
+         "SET_CAPTURE: the colour head 796 counts past gate A"),
+        ("event_capture", P.MSG_EVENT, 4, bytes([P.EVK_CAPTURE]) + (70000).to_bytes(4, "little") +
+         (1234).to_bytes(2, "little"), "EVENT seq 4: colour capture fired at count 70000, ms 1234"),
+        ("event_capture_full", P.MSG_EVENT, 5, bytes([P.EVK_CAPTURE | P.EVK_CAPTURE_FULL]) +
+         (70500).to_bytes(4, "little") + (1300).to_bytes(2, "little"),
+         "EVENT seq 5: colour capture due at count 70500 missed, the schedule table was full"),
+        ("event_capture_late", P.MSG_EVENT, 6, bytes([P.EVK_CAPTURE | P.EVK_CAPTURE_LATE]) +
+         (71000).to_bytes(4, "little") + (1400).to_bytes(2, "little"),
+         "EVENT seq 6: colour capture due at count 71000 missed, the part's centre had passed the head"),
     ]
     for name, t, s, p, meaning in frames:
         lines.append(f"frame {name} {t:02x} {s:02x} {hx(p)} {P.encode_frame(t, s, p).hex()}  # {meaning}")
     lines.append("")
 
-    hello_payload = bytes([1, 0, P.PROTO_VERSION]) + (11059).to_bytes(2, "little") + \
+    hello_payload = bytes([P.FW_VERSION_MAJOR, P.FW_VERSION_MINOR, P.PROTO_VERSION]) + (11059).to_bytes(2, "little") + \
         P.TICK_HZ.to_bytes(2, "little") + bytes([P.DEBOUNCE_TICKS]) + P.HB_TIMEOUT_MS.to_bytes(2, "little") + \
         P.SPEED_WINDOW_MS.to_bytes(2, "little") + bytes([P.EVENT_SLOTS, P.REJECT_SLOTS, 1]) + b"stripeline-c51"
     status0 = (0).to_bytes(4, "little") * 2 + (0).to_bytes(2, "little") + bytes([0x0C, 0, 0, 0]) + \
@@ -94,6 +104,16 @@ def main():
          "REPLAY of an event that has not happened -> NAK E_GONE"),
         ("get_trigger_none", f(P.CMD_GET_TRIGGER, 17, 1), nak(17, P.CMD_GET_TRIGGER, P.E_GONE), 0, 0,
          "GET_TRIGGER 1 before any fired -> NAK E_GONE"),
+        ("set_capture", f(P.CMD_SET_CAPTURE, 18, 796), ack(18, P.CMD_SET_CAPTURE), 0, 0,
+         "SET_CAPTURE 796 counts -> ACK"),
+        ("set_capture_far", f(P.CMD_SET_CAPTURE, 19, P.CAPTURE_MAX + 1), nak(19, P.CMD_SET_CAPTURE, P.E_RANGE), 0, 0,
+         "SET_CAPTURE 32768 counts (beyond the 16-bit schedule's reach) -> NAK E_RANGE"),
+        ("set_capture_bad_len", P.encode_frame(P.CMD_SET_CAPTURE, 20, b"\x01"), nak(20, P.CMD_SET_CAPTURE, P.E_BAD_LEN),
+         0, 0, "SET_CAPTURE with one payload byte -> NAK E_BAD_LEN"),
+        ("set_capture_retry", f(P.CMD_SET_CAPTURE, 20, 796), nak(20, P.CMD_SET_CAPTURE, P.E_BAD_LEN), 0, 0,
+         "a well-formed SET_CAPTURE with the seq just NAKed is a retransmission: its first answer again, not run"),
+        ("set_capture_off", f(P.CMD_SET_CAPTURE, 21, 0), ack(21, P.CMD_SET_CAPTURE), 0, 0,
+         "SET_CAPTURE 0: the colour head off -> ACK"),
     ]
     for name, tx, rx, ce, fe, meaning in ex:
         lines.append(f"exchange {name} {hx(tx)} {hx(rx)} {ce} {fe}  # {meaning}")

@@ -7,7 +7,7 @@
 
 #define PROTO_VERSION 1
 #define FW_VERSION_MAJOR 1
-#define FW_VERSION_MINOR 0
+#define FW_VERSION_MINOR 1  /* 1.1: colour-head capture (CMD_SET_CAPTURE, EVK_CAPTURE) */
 
 /* SLIP framing (RFC 1055) */
 #define SLIP_END 0xC0
@@ -28,6 +28,7 @@
 #define CMD_HEARTBEAT 0x07
 #define CMD_REPLAY 0x08         /* u8 event seq -> EVENT, ACK (NAK E_GONE if overwritten) */
 #define CMD_GET_TRIGGER 0x09    /* u16 k -> TRIGGER, ACK (NAK E_GONE if not in this trigger run) */
+#define CMD_SET_CAPTURE 0x0A    /* u16 D: colour head D counts past gate A (0 = off, <= CAPTURE_MAX, else E_RANGE) */
 
 /* MCU -> edge */
 #define MSG_ACK 0x80      /* seq = command seq; u8 command type */
@@ -41,8 +42,11 @@
 #define EVK_GATE 0x10     /* | gate (0 = A entry, 1 = B exit) | 2 if blocked */
 #define EVK_FAULT 0x20    /* | fault code */
 #define EVK_BOOT 0x30     /* first event after reset, seq 0 */
+#define EVK_CAPTURE 0x40  /* colour-head trigger fired at count; | FULL or | LATE: missed, count = when it was due */
 #define EVK_GATE_B 0x01
 #define EVK_BLOCKED 0x02
+#define EVK_CAPTURE_FULL 0x01  /* the schedule table was full when the part cleared gate A */
+#define EVK_CAPTURE_LATE 0x02  /* the part's centre had passed the head when it cleared gate A */
 
 /* Fault codes; latched bit (1 << (code - 1)) in STATUS.faults until CMD_CLEAR_FAULTS */
 #define FAULT_HEARTBEAT 1 /* no valid frame for HB_TIMEOUT_MS while the motor ran */
@@ -67,11 +71,13 @@
 #define SPEED_WINDOW_MS 256
 #define TELEMETRY_MS 128
 #define REJECT_PULSE_MS 20
+#define CAPTURE_PULSE_MS 3    /* colour head: flash + exposure, 2..3 ms (ended on the 1 ms steps) */
 #define RAMP_MS_PER_STEP 4    /* soft start: duty +1/255 every 4 ms, 0 -> full in 1.02 s */
 #define EVENT_SLOTS 4
 #define EVENT_COPIES 3        /* each EVENT frame is sent this many times */
-#define REJECT_SLOTS 4
+#define REJECT_SLOTS 4       /* the schedule table, shared by rejects and colour captures */
 #define REJECT_MAX_AHEAD 32767  /* counts; also the age limit of a stored event */
 #define TRIGGER_MAX 32767       /* largest N */
+#define CAPTURE_MAX 32767       /* largest gate-to-colour-head distance, counts */
 
 #endif

@@ -5,8 +5,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from .constants import (CMD_GET_TRIGGER, CMD_MOTOR, CMD_REPLAY, CMD_SCHEDULE_REJECT, CMD_SET_TRIGGER, ERROR_NAMES,
-                        EVK_BLOCKED, EVK_BOOT, EVK_FAULT, EVK_GATE, EVK_GATE_B, MSG_ACK, MSG_EVENT, MSG_HELLO_R,
+from .constants import (CAPTURE_MISSED, CMD_GET_TRIGGER, CMD_MOTOR, CMD_REPLAY, CMD_SCHEDULE_REJECT, CMD_SET_CAPTURE,
+                        CMD_SET_TRIGGER, ERROR_NAMES, EVK_BLOCKED, EVK_BOOT, EVK_CAPTURE, EVK_FAULT, EVK_GATE, EVK_GATE_B, MSG_ACK, MSG_EVENT, MSG_HELLO_R,
                         MSG_NAK, MSG_STATUS, MSG_TRIGGER, SPEED_WINDOW_MS)
 from .framing import Frame, encode_frame
 
@@ -58,7 +58,7 @@ class Status:
     faults: int
     trigger_n: int
     trigger_k: int
-    rejects_pending: int
+    rejects_pending: int       # the schedule table's entries: rejects and colour captures pending
     rejects_fired: int
     event_head: int
     crc_errors: int
@@ -102,6 +102,18 @@ class Event:
     @property
     def is_boot(self) -> bool:
         return self.kind & 0xF0 == EVK_BOOT
+
+    @property
+    def is_capture(self) -> bool:
+        """The colour head's trigger fired (count: the count it fired at) or was missed (see capture_missed)."""
+        return self.kind & 0xF0 == EVK_CAPTURE
+
+    @property
+    def capture_missed(self) -> str | None:
+        """For a capture event: None if it fired, else why it was missed ("queue full", "late", or
+        "reason N" for a code this codec does not know); count is then the count it was due at."""
+        detail = self.kind & 0x0F
+        return CAPTURE_MISSED.get(detail, f"reason {detail}") if detail else None
 
 
 @dataclass(frozen=True)
@@ -148,7 +160,7 @@ def encode_command(cmd: int, seq: int, *args) -> bytes:
     if cmd == CMD_MOTOR:
         on, duty = args
         payload = bytes([1 if on else 0, int(duty) & 0xFF])
-    elif cmd in (CMD_SET_TRIGGER, CMD_GET_TRIGGER):
+    elif cmd in (CMD_SET_TRIGGER, CMD_GET_TRIGGER, CMD_SET_CAPTURE):
         payload = struct.pack("<H", int(args[0]))
     elif cmd == CMD_SCHEDULE_REJECT:
         payload = struct.pack("<I", int(args[0]) & 0xFFFFFFFF)
