@@ -16,7 +16,7 @@ BASE = '[[class]]\nname = "a"\nmax_height_mm = { max = 50 }\n'
     ('[[class]]\nname = "a"\nmax_height_mm = { max = nan }\n', "max must be a number"),
     ("[limits]\nvolume_mm3 = { max = nan }\n" + BASE, "max must be a number"),
     ('classifier = "model.exe"\n' + BASE, "classifier must be"),
-    ("name = 5\n" + BASE, "name must be text"),
+    ("name = 5\n" + BASE, "'name' must be text"),
     ("[limits]\nvolume_mm3 = { max = 1" + "0" * 400 + " }\n" + BASE, "max must be a number"),
     ("[limits]\nvolume_mm3 = { max = " + "1" * 5000 + " }\n" + BASE, "not a readable recipe file"),
 ])

@@ -151,7 +151,8 @@ class Calibration:
     @classmethod
     def load(cls, path, require=ALL_REQUIRED) -> "Calibration":
         path = Path(path)
-        data = read_json(path, CalibrationError, "calibration file", "run 'stripeline calibrate' or give --calib")
+        data = read_json(path, CalibrationError, "calibration file", "run 'stripeline calibrate' or give --calib",
+                         schema="calibration")
         return cls.from_dict(data, require=require, source=str(path))
 
     def _check_consistency(self, source: str) -> None:

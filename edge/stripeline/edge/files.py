@@ -18,26 +18,32 @@ from pathlib import Path
 MAX_FILE_BYTES = 64 * 1024 * 1024
 
 
-def read_toml(path, error: type[Exception], what: str, hint: str = "", *, max_bytes: int = MAX_FILE_BYTES) -> dict:
-    """The TOML table in `path`; `error` (a StripelineError type) for a missing, unreadable or invalid file."""
+def read_toml(path, error: type[Exception], what: str, hint: str = "", *, max_bytes: int = MAX_FILE_BYTES,
+              schema: str | None = None) -> dict:
+    """The TOML table in `path`; `error` (a StripelineError type) for a missing, unreadable or invalid file,
+    or (with `schema`, a name in edge/schema.py) one that does not fit the schema: key, file and line named."""
     path = Path(path)
     text = _read_text(path, error, what, hint, max_bytes)
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not a readable {what} (not valid TOML: {exc})") from None
     except RecursionError:
         raise error(f"{path}: not a readable {what} (nested too deeply)") from None
     except ValueError as exc:  # e.g. an integer literal of more digits than Python converts
         raise error(f"{path}: not a readable {what} ({str(exc)[:120]})") from None
+    _check(data, schema, path, text, error, "toml")
+    return data
 
 
-def read_json(path, error: type[Exception], what: str, hint: str = "", *, max_bytes: int = MAX_FILE_BYTES):
-    """The JSON value in `path`; `error` (a StripelineError type) for a missing, unreadable or invalid file."""
+def read_json(path, error: type[Exception], what: str, hint: str = "", *, max_bytes: int = MAX_FILE_BYTES,
+              schema: str | None = None):
+    """The JSON value in `path`; `error` (a StripelineError type) for a missing, unreadable or invalid file,
+    or (with `schema`, a name in edge/schema.py) one that does not fit the schema: key, file and line named."""
     path = Path(path)
     text = _read_text(path, error, what, hint, max_bytes)
     try:
-        return json.loads(text)
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise error(f"{path}: not a readable {what} (not valid JSON: line {exc.lineno}, column {exc.colno}: "
                     f"{exc.msg})") from None
@@ -45,6 +51,14 @@ def read_json(path, error: type[Exception], what: str, hint: str = "", *, max_by
         raise error(f"{path}: not a readable {what} (nested too deeply)") from None
     except ValueError as exc:  # e.g. an integer literal of more digits than Python converts
         raise error(f"{path}: not a readable {what} ({str(exc)[:120]})") from None
+    _check(data, schema, path, text, error, "json")
+    return data
+
+
+def _check(data, schema: str | None, path: Path, text: str, error: type[Exception], fmt: str) -> None:
+    if schema is not None:
+        from .schema import check     # (jsonschema is imported only by what reads a checked file)
+        check(data, schema, where=str(path), text=text, error=error, fmt=fmt)
 
 
 def writable_file(path, error: type[Exception], what: str) -> Path:

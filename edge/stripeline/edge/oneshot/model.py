@@ -243,7 +243,8 @@ class Rig:
     @classmethod
     def load(cls, path) -> "Rig":
         p = Path(path)
-        return cls.from_dict(read_json(p, RigError, "JSON rig file", "make one with `stripeline oneshot calibrate`"), str(p))
+        return cls.from_dict(read_json(p, RigError, "JSON rig file", "make one with `stripeline oneshot calibrate`",
+                                       schema="rig"), str(p))
 
 
 def nominal_rig() -> Rig:

@@ -98,7 +98,7 @@ class Recipe:
     @classmethod
     def load(cls, path) -> "Recipe":
         path = Path(path)
-        return cls.from_dict(read_toml(path, RecipeError, "recipe file"), path)
+        return cls.from_dict(read_toml(path, RecipeError, "recipe file", schema="recipe"), path)
 
     @classmethod
     def from_dict(cls, data: dict, source: Path | None = None) -> "Recipe":
