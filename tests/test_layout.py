@@ -17,7 +17,7 @@ ALLOWED = {"proto": set(), "edge": {"proto"}, "host": {"proto"}, "sim": {"edge",
 # Import name -> the distribution that provides it.
 DISTRIBUTION_OF = {"numpy": "numpy", "cv2": "opencv-python-headless", "scipy": "scipy", "serial": "pyserial",
                    "usb": "pyusb", "onnxruntime": "onnxruntime", "onnx": "onnx", "zenoh": "eclipse-zenoh",
-                   "aiohttp": "aiohttp"}
+                   "aiohttp": "aiohttp", "jsonschema": "jsonschema", "tqdm": "tqdm"}
 STDLIB = set(sys.stdlib_module_names)
 
 
