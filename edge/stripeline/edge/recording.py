@@ -8,12 +8,15 @@ Layout of a recording directory DIR:
     DIR/calibration.json        see stripeline.calibration
     DIR/recording.json          optional metadata: {"laser_channel": "red"|"green"|"blue", "source": ..., ...}
     DIR/truth.json              optional ground truth written by the renderers (never read by the pipeline)
+    DIR/colour/000000.png ...   optional: the colour head's shots (8-bit colour PNG, one per CAPTURE)
+    DIR/colour.csv              header `index,t_us,count`: each shot's time and the CAPTURE event's count
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from .errors import RecordingError
 from .files import read_json
 
 CSV_HEADER = ["index", "t_us", "encoder"]
+COLOUR_HEADER = ["index", "t_us", "count"]
 FRAME_FORMATS = ("png", "npy")
 MAX_LOG_BYTES = 1 << 30          # frames.csv: ~25 bytes a row, so 40 million frames (~6 days at 81 fps)
 # Counts are used as float64 map coordinates: beyond 2**53 they are no longer exact (and 1e30 is no count).
@@ -56,6 +60,9 @@ class Recording:
             raise RecordingError(f"{self.root / 'recording.json'}: 'laser_channel' must be red, green or blue, got {laser!r}")
         self.laser_channel = laser
         self.records = self._read_log()
+        # the colour head's shots, when the session had one (docs/recording.md)
+        colour_log = self.root / "colour.csv"
+        self.colour_records = self._read_log(colour_log, COLOUR_HEADER) if colour_log.is_file() else []
 
     @property
     def calibration_path(self) -> Path:
@@ -81,6 +88,21 @@ class Recording:
         if image is None:
             raise RecordingError(f"{path}: frame {record.index} (frames.csv row {position + 2}) is not a readable PNG")
         return to_laser_image(image, self.laser_channel)
+
+    def colour_path(self, index: int) -> Path:
+        return self.root / "colour" / f"{index:06d}.png"
+
+    def load_colour(self, position: int) -> np.ndarray:
+        """The colour shot at `position` in colour.csv as an H x W x 3 uint8 RGB array."""
+        record = self.colour_records[position]
+        path = self.colour_path(record.index)
+        where = f"colour shot {record.index} (colour.csv row {position + 2})"
+        if not path.is_file():
+            raise RecordingError(f"{path}: {where} is missing")
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)      # 8-bit BGR whatever the PNG held
+        if image is None:
+            raise RecordingError(f"{path}: {where} is not a readable PNG")
+        return np.ascontiguousarray(image[:, :, ::-1])
 
     def iter_frames(self):
         """(FrameRecord, image) for every frame, in log order; every frame must have the first one's size and depth."""
@@ -109,8 +131,8 @@ class Recording:
             raise RecordingError(f"{path}: expected a JSON object")
         return meta
 
-    def _read_log(self) -> list[FrameRecord]:
-        path = self.root / "frames.csv"
+    def _read_log(self, path: Path | None = None, header: list[str] = CSV_HEADER) -> list[FrameRecord]:
+        path = self.root / "frames.csv" if path is None else path
         if not path.is_file():
             raise RecordingError(f"{path}: frame log missing; a recording needs frames.csv with header {','.join(CSV_HEADER)}")
         if path.stat().st_size > MAX_LOG_BYTES:
@@ -123,29 +145,30 @@ class Recording:
                 line = raw.decode("utf-8")
             except UnicodeDecodeError as exc:
                 raise RecordingError(f"{path}: row {row_number}: not UTF-8 text (byte {exc.start} of the row); "
-                                     f"frames.csv is plain text: index,t_us,encoder") from None
+                                     f"{path.name} is plain text: {','.join(header)}") from None
             row = next(csv.reader([line]), [])
             if row_number == 1:
-                if [h.strip() for h in row] != CSV_HEADER:
-                    raise RecordingError(f"{path}: row 1: header must be {','.join(CSV_HEADER)}, got {line!r}")
+                if [h.strip() for h in row] != header:
+                    raise RecordingError(f"{path}: row 1: header must be {','.join(header)}, got {line!r}")
                 continue
             if not row or all(not cell.strip() for cell in row):
                 continue
-            records.append(_check_row(path, row_number, row, records[-1] if records else None))
+            records.append(_check_row(path, row_number, row, records[-1] if records else None, header))
         if not lines:
-            raise RecordingError(f"{path}: row 1: header must be {','.join(CSV_HEADER)}, got an empty file")
+            raise RecordingError(f"{path}: row 1: header must be {','.join(header)}, got an empty file")
         if not records:
             raise RecordingError(f"{path}: no frames listed")
         return records
 
 
-def _check_row(path: Path, row_number: int, row: list[str], previous: FrameRecord | None) -> FrameRecord:
-    """One frames.csv row as a FrameRecord: three whole numbers in range, in order after `previous`."""
+def _check_row(path: Path, row_number: int, row: list[str], previous: FrameRecord | None,
+               header: list[str] = CSV_HEADER) -> FrameRecord:
+    """One frames.csv (or colour.csv) row as a FrameRecord: three whole numbers in range, in order after `previous`."""
     where = f"{path}: row {row_number}"
     if len(row) != 3:
-        raise RecordingError(f"{where}: expected 3 values (index,t_us,encoder), got {len(row)}")
+        raise RecordingError(f"{where}: expected 3 values ({','.join(header)}), got {len(row)}")
     values = []
-    for name, cell in zip(CSV_HEADER, row):
+    for name, cell in zip(header, row):
         text = cell.strip()
         # int() also takes '1_000' and 200-digit numbers: only plain digits, and few enough of them
         if not (text.isascii() and text.lstrip("-").isdigit() and len(text) <= 20):
@@ -210,6 +233,9 @@ class RecordingWriter:
         self._csv = csv.writer(self._log)
         self._csv.writerow(CSV_HEADER)
         self._next_index = 0
+        self._colour_log = None          # colour.csv, opened with the first colour shot
+        self._next_colour = 0
+        self._colour_lock = threading.Lock()
         if calibration is not None:
             (self.root / "calibration.json").write_text(json.dumps(calibration, indent=2) + "\n")
         if meta is not None:
@@ -231,11 +257,34 @@ class RecordingWriter:
         self._next_index += 1
         return index
 
+    def write_colour(self, image: np.ndarray, t_us: int, count: int) -> int:
+        """One colour shot (H x W x 3 uint8 RGB) with the CAPTURE count it fired at; thread-safe beside write()."""
+        with self._colour_lock:
+            if self._colour_log is None:
+                (self.root / "colour").mkdir(exist_ok=True)
+                self._colour_log = (self.root / "colour.csv").open("w", newline="")
+                self._colour_csv = csv.writer(self._colour_log)
+                self._colour_csv.writerow(COLOUR_HEADER)
+            index = self._next_colour
+            image = np.asarray(image)
+            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+                raise RecordingError(f"a colour shot must be an H x W x 3 uint8 image, got {image.shape} {image.dtype}")
+            path = self.root / "colour" / f"{index:06d}.png"
+            if not cv2.imwrite(str(path), np.ascontiguousarray(image[:, :, ::-1])):
+                raise RecordingError(f"{path}: could not write the colour shot (disk full or not writable?)")
+            self._colour_csv.writerow([index, int(t_us), int(count)])
+            self._colour_log.flush()
+            self._next_colour += 1
+            return index
+
     def write_truth(self, truth: dict) -> None:
         (self.root / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
 
     def close(self) -> None:
         self._log.close()
+        with self._colour_lock:
+            if self._colour_log is not None:
+                self._colour_log.close()
 
     def __enter__(self) -> "RecordingWriter":
         return self

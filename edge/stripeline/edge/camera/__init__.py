@@ -2,7 +2,7 @@
 
 from .base import CameraError, CameraSource, Frame
 
-__all__ = ["CameraError", "CameraSource", "Frame", "open_source"]
+__all__ = ["CameraError", "CameraSource", "Frame", "open_colour_source", "open_source"]
 
 
 def open_source(camera: dict) -> CameraSource:
@@ -19,3 +19,20 @@ def open_source(camera: dict) -> CameraSource:
         raise CameraError("camera source 'renderer' draws the simulated plant's parts: it runs inside "
                           "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
     raise CameraError(f"unknown camera source {kind!r}; use device, recording or renderer")
+
+
+def open_colour_source(colour: dict) -> CameraSource:
+    """The colour head's camera from a station config's [colour] table: the same sources, frames in colour
+    (H x W x 3 uint8 RGB). The renderer is the demo's own (it hands it to the station)."""
+    kind = colour.get("source", "renderer")
+    if kind == "device":
+        from .device import DeviceSource
+        return DeviceSource.from_config({**colour, "hardware_triggered": colour.get("hardware_triggered", True)},
+                                        colour=True)
+    if kind == "recording":
+        from .replay import ColourRecordingSource
+        return ColourRecordingSource(colour["path"], pace=colour.get("pace", "realtime"))
+    if kind == "renderer":
+        raise CameraError("colour source 'renderer' draws the simulated plant's parts: it runs inside "
+                          "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
+    raise CameraError(f"unknown colour camera source {kind!r}; use device, recording or renderer")

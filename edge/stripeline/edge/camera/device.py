@@ -7,6 +7,7 @@ import threading
 import time
 
 import cv2
+import numpy as np
 
 from ..recording import to_laser_image
 from .base import CameraError, CameraSource, Frame
@@ -17,7 +18,8 @@ log = logging.getLogger(__name__)
 class DeviceSource(CameraSource):
     def __init__(self, device, exposure: float | None = None, gain: float | None = None,
                  width: int | None = None, height: int | None = None, fps: float | None = None,
-                 laser_channel: str = "red", hardware_triggered: bool = False) -> None:
+                 laser_channel: str = "red", hardware_triggered: bool = False, colour: bool = False) -> None:
+        self.colour = colour        # the colour head's camera: whole RGB frames, not the laser's channel
         self.device = int(device) if str(device).isdigit() else str(device)
         self.cap = cv2.VideoCapture(self.device, cv2.CAP_V4L2)
         if not self.cap.isOpened():
@@ -54,10 +56,10 @@ class DeviceSource(CameraSource):
                      "backend": self.cap.getBackendName(), "hardware_triggered": hardware_triggered}
 
     @classmethod
-    def from_config(cls, camera: dict) -> "DeviceSource":
+    def from_config(cls, camera: dict, colour: bool = False) -> "DeviceSource":
         return cls(camera.get("device", 0), camera.get("exposure"), camera.get("gain"), camera.get("width"),
                    camera.get("height"), camera.get("fps"), camera.get("laser_channel", "red"),
-                   bool(camera.get("hardware_triggered", False)))
+                   bool(camera.get("hardware_triggered", False)), colour=colour)
 
     def frames(self, stop: threading.Event):
         index = 0
@@ -72,7 +74,14 @@ class DeviceSource(CameraSource):
                 time.sleep(0.01)
                 continue
             failures = 0
-            yield Frame(to_laser_image(image, self.laser_channel), t_us, index)
+            if self.colour:
+                if image.ndim != 3 or image.shape[2] < 3:
+                    raise CameraError(f"camera {self.device!r} gives {image.shape} frames: the colour head needs a "
+                                      f"colour camera (3 channels)")
+                image = np.ascontiguousarray(image[:, :, 2::-1])        # OpenCV's BGR -> RGB
+            else:
+                image = to_laser_image(image, self.laser_channel)
+            yield Frame(image, t_us, index)
             index += 1
 
     def close(self) -> None:

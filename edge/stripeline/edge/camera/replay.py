@@ -22,6 +22,8 @@ class RecordingSource(CameraSource):
     def frames(self, stop: threading.Event):
         start_wall = time.monotonic()
         t0 = self.recording.records[0].t_us
+        if self.recording.colour_records:    # the colour shots' clock too: both heads replay in step
+            t0 = min(t0, self.recording.colour_records[0].t_us)
         for position, record in enumerate(self.recording.records):
             if stop.is_set():
                 return
@@ -31,3 +33,34 @@ class RecordingSource(CameraSource):
                 if delay > 0 and stop.wait(delay):
                     return
             yield Frame(self.recording.load_frame(position), record.t_us, record.index, record.encoder)
+
+
+class ColourRecordingSource(CameraSource):
+    """A recording's colour shots (colour.csv) as the colour head's camera: each frame carries its CAPTURE count,
+    paced on the same clock as the recording's laser frames (realtime) or flat out."""
+
+    def __init__(self, path, pace: str = "realtime") -> None:
+        if pace not in ("realtime", "fast"):
+            raise CameraError(f"recording pace must be 'realtime' or 'fast', got {pace!r}")
+        self.recording = Recording(path)
+        if not self.recording.colour_records:
+            raise CameraError(f"{path}: the recording has no colour shots (colour.csv); record with a colour head "
+                              f"fitted, or remove [colour] from the station config")
+        self.pace = pace
+        self.live = pace == "realtime"
+        self.info = {"source": "recording", "path": str(path), "shots": len(self.recording.colour_records),
+                     "pace": pace}
+        self.warnings = []
+
+    def frames(self, stop: threading.Event):
+        start_wall = time.monotonic()
+        # the laser frames' clock: both heads replay in step
+        t0 = min(self.recording.records[0].t_us, self.recording.colour_records[0].t_us)
+        for position, record in enumerate(self.recording.colour_records):
+            if stop.is_set():
+                return
+            if self.pace == "realtime":
+                delay = (record.t_us - t0) / 1e6 - (time.monotonic() - start_wall)
+                if delay > 0 and stop.wait(delay):
+                    return
+            yield Frame(self.recording.load_colour(position), record.t_us, record.index, record.encoder)

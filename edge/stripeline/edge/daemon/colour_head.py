@@ -61,9 +61,11 @@ class ColourHead:
 
     PAIRING_WAIT_S = 2.0
 
-    def __init__(self, source: Camera, reconstruct: Reconstruct, *, queue_shots: int = 1, keep: int = 64) -> None:
+    def __init__(self, source: Camera, reconstruct: Reconstruct, *, queue_shots: int = 1, keep: int = 64,
+                 record: Callable[[np.ndarray, int, int], int] | None = None) -> None:
         self.source = source
         self.reconstruct = reconstruct
+        self.record = record     # RecordingWriter.write_colour(image, t_us, count) when recording, else None
         self.captures = TriggerPairer()
         self._frames: queue.Queue[Frame | None] = queue.Queue(maxsize=queue_shots)
         self._results: collections.deque[ColourShot] = collections.deque()
@@ -78,6 +80,7 @@ class ColourHead:
         self.failed = 0          # shots the reconstruction raised on
         self.overflow = 0        # results nobody took (the joiner is not running)
         self.captures_seen = 0
+        self.missed = 0          # parts the MCU reported it could not fire for (CAPTURE missed)
         self.last_count: int | None = None   # the newest capture count processed (the joiner's progress mark)
         self.exhausted = threading.Event()   # the source ran out (a recording's end) and every frame is done
         self.cpu_s = 0.0
@@ -91,6 +94,11 @@ class ColourHead:
         """The MCU fired the colour head's trigger `number` at encoder `count` (the CAPTURE event)."""
         self.captures.add_trigger(number, count)
         self.captures_seen += 1
+
+    def on_capture_missed(self, count: int, reason: str) -> None:
+        """The MCU did not fire for the part due at `count`: that part's shot is a result with no measurement."""
+        self.missed += 1
+        self._add(ColourShot(int(count), None, f"colour head: the MCU did not fire its trigger ({reason})"))
 
     # ---- threads ----
 
@@ -152,6 +160,11 @@ class ColourHead:
                     self._fault("colour head: frames dropped, no CAPTURE count came for them (counter "
                                 "colour_unpaired); check the MCU link and the colour trigger wiring")
                     continue
+                if self.record is not None:
+                    try:
+                        self.record(frame.image, frame.t_us, count)
+                    except StripelineError as exc:
+                        self._fault(f"recording the colour head: {exc}")
                 self._reconstruct(frame, count)
         finally:
             self.exhausted.set()
@@ -188,6 +201,10 @@ class ColourHead:
         self.max_process_ms = max(self.max_process_ms, shot.process_ms)
         self.shots += 1
         self.measured += shot.measurements is not None
+        self._add(shot)
+
+    def _add(self, shot: ColourShot) -> None:
+        count = shot.capture_count
         with self._lock:
             if len(self._results) >= self._keep:
                 self._results.popleft()
@@ -224,5 +241,5 @@ class ColourHead:
         return {"colour_frames": self.frames, "colour_shots": self.shots, "colour_measured": self.measured,
                 "colour_dropped": self.dropped + self.source.dropped, "colour_unpaired": self.unpaired,
                 "colour_failed": self.failed, "colour_overflow": self.overflow,
-                "colour_captures": self.captures_seen, "colour_cpu_s": round(self.cpu_s, 2),
+                "colour_captures": self.captures_seen, "colour_captures_missed": self.missed, "colour_cpu_s": round(self.cpu_s, 2),
                 "colour_last_ms": round(self.last_process_ms, 1), "colour_max_ms": round(self.max_process_ms, 1)}

@@ -134,11 +134,12 @@ def _colour_table(table: dict | None, camera: dict, rel, where: str) -> dict | N
     colour = {**COLOUR_DEFAULTS, **table}
     colour.setdefault("source", "recording" if camera["source"] == "recording" else "renderer")
     if colour["source"] == "recording":
+        colour.setdefault("pace", camera.get("pace", "realtime"))
         colour["path"] = str(rel(colour["path"])) if "path" in table else camera.get("path")
         if not colour["path"]:
             raise ConfigError(f"{where}: 'colour.path' is missing (the recording whose colour frames to replay)")
-    if colour.get("calibration"):
-        colour["calibration"] = str(rel(colour["calibration"]))
+    if colour.get("pattern"):
+        colour["pattern"] = str(rel(colour["pattern"]))
     return colour
 
 
@@ -261,7 +262,8 @@ SCHEMA = {
     "colour": {   # the colour head (issue 14): its camera, calibration, where it fires, how long a part waits
         "source": Text(CAMERA_SOURCES),
         "path": Text(what=" (a recording folder with colour frames)"),
-        "calibration": Text(what=" (the colour head's calibration file, `stripeline calibrate`)"),
+        "pace": Text(("realtime", "fast")),
+        "pattern": Text(what=" (the projected pattern's PNG; default: the built-in transition pattern)"),
         "device": Device(),
         "exposure": Num(0.0, 1e7, " (driver units)"),
         "gain": Num(0.0, 1e4, " (driver units)"),

@@ -75,7 +75,7 @@ class EdgeDaemon:
             settle_counts=int(config.max_part_mm / mm_per_count) + pipeline.ready_delay_counts,
             progress=lambda: (self.belt.encoder if mcu is not None else None, self.processor.last_encoder,
                               self.colour.last_count, self.colour.exhausted.is_set()),
-            wait_s=c["wait_s"], max_wait_s=c["max_wait_s"])
+            wait_s=c["wait_s"], max_wait_s=c["max_wait_s"], timed=bool(getattr(self.colour.source, "live", True)))
 
     # ---- lifecycle ----
 
@@ -143,6 +143,11 @@ class EdgeDaemon:
         if self.colour is not None:
             self.colour.on_capture(number, count)
         self.belt.note(time.monotonic(), count)
+
+    def on_capture_missed(self, count: int, reason: str) -> None:
+        """The MCU could not fire the colour head for the part due at `count` (schedule full, or too late)."""
+        if self.colour is not None:
+            self.colour.on_capture_missed(count, reason)
 
     def on_mcu_reset(self) -> None:
         """The MCU restarted: frames from now on pair with its new life's triggers (see TriggerPairer.resync)."""

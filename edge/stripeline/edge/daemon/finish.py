@@ -108,7 +108,10 @@ class PartFinisher:
         """The source ran out: wait (bounded) for the colour head to finish its shots, then decide every join."""
         if self.joiner is None:
             return
-        self.colour.exhausted.wait(timeout)
+        # a long colour backlog (a recording read flat out) is waited for while it still makes progress
+        done = -1
+        while not self.colour.exhausted.wait(timeout) and self.colour.shots > done:
+            done = self.colour.shots
         self.join(final=True)
 
     def _finish_one(self, window: PartWindow, measurements: dict, patch: np.ndarray, hm_meta: dict,

@@ -96,13 +96,16 @@ class HeadJoiner:
     Nothing waits without bound: a laser part with no shot yet is published with the colour head missing
     `wait_s` after the belt passed the colour head for it (processing time), or `max_wait_s` after it was
     finished whatever the belt did (a stopped belt); a shot nobody claims goes out as a colour-only part once
-    the laser has gone `settle_counts` past it, or after `max_wait_s`. `progress()` -> (belt count, laser's
+    the laser has gone `settle_counts` past it, or after `max_wait_s`. Untimed (`timed` False: a recording
+    read flat out) only the counts decide, and the end of the colour head's source. `progress()` -> (belt count, laser's
     newest count, colour head's newest capture count, colour head finished) (None when not known)."""
 
     def __init__(self, settings: Callable[[], HeadSettings], laser_to_head: int, *, match_counts: int,
                  settle_counts: int, progress: Callable[[], tuple], wait_s: float = 2.0, max_wait_s: float = 30.0,
-                 keep: int = 256) -> None:
+                 keep: int = 256, timed: bool = True) -> None:
         self.settings = settings
+        # a recording read flat out has no belt time: parts then wait on the heads' progress in counts only
+        self.timed = timed
         self.laser_to_head = int(laser_to_head)
         self.match_counts = int(match_counts)
         self.settle_counts = int(settle_counts)
@@ -170,7 +173,9 @@ class HeadJoiner:
                 here = max((c for c in (belt, colour_at) if c is not None), default=None)
                 if part.passed is None and here is not None and here > part.expected + m:
                     part.passed = now
-                if part.passed is not None and now - part.passed >= self.wait_s:
+                if not self.timed:
+                    pass
+                elif part.passed is not None and now - part.passed >= self.wait_s:
                     reason = (f"no colour result within {self.wait_s:g} s of the part passing the colour head "
                               f"(processing behind, or the shot was lost)")
                 elif now - part.added >= self.max_wait_s:
@@ -182,7 +187,8 @@ class HeadJoiner:
         while self.shots:
             shot = self.shots[0]
             settled = laser_at is not None and laser_at >= shot.capture_count - self.laser_to_head + self.settle_counts
-            if not (final or settled or len(self.shots) > self.keep or now - shot.arrived >= self.max_wait_s):
+            stale = self.timed and now - shot.arrived >= self.max_wait_s
+            if not (final or settled or len(self.shots) > self.keep or stale):
                 break
             self._shot_alone(self.shots.popleft(), out, "the laser head saw no part at this count")
         return out

@@ -47,6 +47,11 @@ class LaserPipeline:
         with self._lock:
             self.recipe, self.classifier = recipe, classifier
 
+    def current(self):
+        """(recipe, classifier) now, as one pair (reload swaps them from a command thread)."""
+        with self._lock:
+            return self.recipe, self.classifier
+
     def add_frame(self, image: np.ndarray, encoder: int):
         return self.builder.add_frame(image, encoder)
 

@@ -30,9 +30,11 @@ class Station:
     hands it parts, then the server whose status and commands are the daemon's."""
 
     def __init__(self, config: StationConfig, source: Camera | None = None, record_to=None,
-                 on_part: OnPart | None = None) -> None:
+                 on_part: OnPart | None = None, colour_source: Camera | None = None) -> None:
         self.config = config
         self.source = source
+        self.colour_source = colour_source     # the colour head's camera ([colour]; the demo passes its renderer)
+        self.colour = None
         self.mcu = None
         self.record_to = record_to
         self.on_part = on_part
@@ -67,6 +69,8 @@ class Station:
         if self.source is None:
             self.source = open_source(cfg.camera)
         self._closers.append(self.source.close)
+        if cfg.colour is not None:
+            self._open_colour_measurer()
         if not replay:
             from .link_adapter import McuAdapter
             self.mcu = McuAdapter.open(cfg.mcu_url, cfg)
@@ -84,8 +88,10 @@ class Station:
         self.publisher = PartPublisher(self.session, cfg.station, self.store, key=cfg.key)
         self._closers.append(self.publisher.close)
         self.publisher.start()
+        if cfg.colour is not None:
+            self._open_colour(recorder)
         self.daemon = EdgeDaemon(cfg, self.source, self.pipeline, self.store, self.publisher, self.mcu,
-                                 self.calibration.mm_per_count, recorder, self.on_part)
+                                 self.calibration.mm_per_count, recorder, self.on_part, colour=self.colour)
         # the health rules judge each status sample; their changes go out on `alarm` once the server is up
         self.alarms = StationAlarms(cfg.alarms, publish=lambda change: self.server.publish_alarm(change))
         self.server = StationServer(
@@ -103,6 +109,29 @@ class Station:
         return {**self.config.public(), "limits": {
             k: [b.minimum if math.isfinite(b.minimum) else None, b.maximum if math.isfinite(b.maximum) else None]
             for k, b in limits.items()}}
+
+    def _open_colour_measurer(self) -> None:
+        """The colour head's reconstruction from the calibration's rig; the distance the MCU fires it at (entry
+        gate -> head) follows from the rig's calibrated offset unless [colour] gate_to_head says otherwise."""
+        from .colour_measure import ColourMeasurer
+
+        cfg = self.config
+        self.colour_measurer = ColourMeasurer.for_station(self.calibration, self.pipeline,
+                                                          pattern=cfg.colour.get("pattern"),
+                                                          where=str(cfg.source or "station config"))
+        if not cfg.colour.get("gate_to_head"):
+            cfg.colour["gate_to_head"] = cfg.gate_to_laser + self.colour_measurer.offset_counts
+
+    def _open_colour(self, recorder) -> None:
+        from ..camera import open_colour_source
+        from .colour_head import ColourHead
+
+        cfg = self.config
+        if self.colour_source is None:
+            self.colour_source = open_colour_source(cfg.colour)
+        self._closers.append(self.colour_source.close)
+        self.colour = ColourHead(self.colour_source, self.colour_measurer, queue_shots=cfg.colour["queue_shots"],
+                                 record=recorder.write_colour if recorder is not None else None)
 
     def close(self) -> None:
         # reverse order: daemon first (no new parts), then server, publisher, recorder, session, store, MCU, camera
