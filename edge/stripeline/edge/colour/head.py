@@ -1,0 +1,303 @@
+"""The colour head's one shot per part: image -> decoded edges -> belt-frame points -> height map -> measurements.
+
+The image is decoded by the one-camera transition decoder (stripeline.edge.oneshot.single), triangulated with
+tabled column planes (triangulate.py), moved into the laser head's map frame by the rig-to-belt transform
+(rig.py), rasterised onto the laser map's grid (raster.py) and measured by the laser head's own code
+(stripeline.edge.parts.segment and .measure), so both heads' figures mean the same.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import StripelineError
+from ..laser.scan import HeightMap
+from ..oneshot.single import find_edges, decode_edges, normalise
+from ..oneshot.transitions import NO_CHANGE, TransitionPattern
+from ..parts.measure import measure
+from ..parts.segment import Region, SegmentParams, segment
+from .raster import MapLookup, fill_rows, grid, rasterise
+from .rig import ColourRig
+from .triangulate import TablePlanes
+
+REASONS = ("covered", "no_pattern", "no_part")
+
+
+class ColourError(StripelineError):
+    """Bad input to the colour head (image, count, settings); the message says what is wrong and what to do."""
+
+
+@dataclass(frozen=True)
+class ColourParams:
+    """How one shot is turned into a measured part."""
+
+    window_mm: float = 90.0  # the height map's extent along the belt, centred on the part
+    max_height_mm: float = 60.0  # the tallest part: the image region decoded covers it
+    margin_px: int = 24  # around that region (the decoder reads windows of neighbouring edges)
+    dark_level: float = 14.0  # brightest 1 % of the image below this (counts): nothing lit, the lens covered
+    min_points: int = 300  # fewer decoded edges: the pattern was not seen (flash failed, projector off)
+    max_residual_px: float = 0.05  # triangulated point off its projector column by more: dropped
+    max_slope: float = 3.0  # dz/dx between neighbouring edges beyond this: a step, not one surface
+    cloud_points: int = 4000  # the decimated cloud's size (published)
+
+    def check(self) -> "ColourParams":
+        for name, lo, hi in (("window_mm", 5.0, 2000.0), ("max_height_mm", 1.0, 1000.0), ("dark_level", 0.0, 255.0),
+                             ("max_residual_px", 1e-4, 10.0), ("max_slope", 0.1, 100.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ColourError(f"ColourParams.{name} must be a number {lo:g}..{hi:g}, got {v!r}")
+        for name, lo, hi in (("margin_px", 0, 512), ("min_points", 1, 10**7), ("cloud_points", 1, 10**6)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi):
+                raise ColourError(f"ColourParams.{name} must be a whole number {lo}..{hi}, got {v!r}")
+        return self
+
+
+@dataclass
+class ColourResult:
+    """One shot's outcome: a measured part, or the reason nothing usable was seen."""
+
+    ok: bool
+    reason: str | None  # None when ok; else one of REASONS
+    message: str  # one line for people: what was seen, what to check
+    fire_count: int
+    part_y_mm: float
+    measurements: dict | None = None  # stripeline.edge.parts.measure.measure()'s dict
+    heightmap: HeightMap | None = None
+    region: Region | None = None
+    cloud: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # map frame, decimated
+    points: int = 0  # decoded, triangulated edge points
+    hit_rate: float = 0.0  # decoded share of the edges expected over the part's footprint
+    decoded_share: float = 0.0  # decoded share of the edges the image showed
+    times_s: dict = field(default_factory=dict)
+
+
+class ColourHead:
+    """Turns the colour head's images into measured parts on the laser map's grid."""
+
+    def __init__(self, rig: ColourRig, pattern: TransitionPattern, *, pitch_mm: float, x_range: tuple | None = None,
+                 params: ColourParams = ColourParams(), segmentation: SegmentParams = SegmentParams()):
+        if not isinstance(rig, ColourRig):
+            raise ColourError("rig must be a ColourRig (stripeline.edge.colour.rig; from the calibration's 'colour_head')")
+        if not isinstance(pattern, TransitionPattern):
+            raise ColourError("the colour head decodes transition-coded stripes: give a TransitionPattern "
+                              "(stripeline.edge.oneshot.transitions.transition_pattern() or load_pattern(png))")
+        pw, ph = rig.procam.projector.size
+        if (pattern.width, pattern.height) != (pw, ph):
+            raise ColourError(f"the pattern is {pattern.width}x{pattern.height} px, the head's projector {pw}x{ph}: "
+                              f"give the image the projector shows")
+        if not (isinstance(pitch_mm, (int, float)) and math.isfinite(pitch_mm) and 0.01 <= pitch_mm <= 10):
+            raise ColourError(f"pitch_mm must be a number 0.01..10 mm (the laser map's pitch), got {pitch_mm!r}")
+        if x_range is not None:
+            try:
+                lo, hi = (float(v) for v in x_range)
+            except (TypeError, ValueError):
+                raise ColourError(f"x_range must be (x_min, x_max) mm, got {x_range!r}") from None
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ColourError(f"x_range must be two finite numbers, x_min < x_max, got {x_range!r}")
+            x_range = (lo, hi)
+        self.rig, self.pattern, self.pitch = rig, pattern, float(pitch_mm)
+        self.params, self.segmentation = params.check(), segmentation
+        self.planes = TablePlanes(rig.procam, pattern.edges - 0.5)  # continuous columns -> OpenCV pixels
+        self.size = rig.procam.camera.size
+        self.x_limits = self._view_x(x_range)
+
+    # ---- geometry of the view ------------------------------------------------------------------------------
+
+    def _lookup(self, fire_count: float) -> MapLookup:
+        R, t = self.rig.map_pose(fire_count)
+        cam = self.rig.procam.camera
+        return MapLookup(cam.K, cam.dist, R, t)
+
+    def _view_x(self, x_range):
+        """The map x the camera sees on the belt (within the laser's grid when given)."""
+        w, h = self.size
+        edge = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1], [0, h / 2], [w - 1, h / 2]], float)
+        rays = self.planes.rays(edge) @ self.rig.rotation.T
+        t = self.rig.translation
+        s = -t[2] / np.where(np.abs(rays[:, 2]) > 1e-9, rays[:, 2], -1e-9)
+        xs = t[0] + s * rays[:, 0]
+        lo, hi = float(np.min(xs)), float(np.max(xs))
+        if x_range is not None:
+            lo, hi = max(lo, x_range[0]), min(hi, x_range[1])
+            if lo >= hi:
+                raise ColourError(f"the colour head sees map x {np.min(xs):.0f}..{np.max(xs):.0f} mm, none of the laser "
+                                  f"map's {x_range[0]:.0f}..{x_range[1]:.0f}: check the rig-to-belt calibration")
+        return lo, hi
+
+    def axis_y(self, fire_count: float) -> float:
+        """Map y under the head's optical axis at this count: a part centred there is what the shot is for."""
+        return self.rig.axis_y0() + float(fire_count) * self.rig.mm_per_count_y
+
+    def _roi(self, lookup: MapLookup, xs, ys):
+        w, h = self.size
+        X, Y = np.meshgrid([xs[0], xs[-1]], [ys[0], ys[-1]])
+        us, vs = [], []
+        for z in (0.0, self.params.max_height_mm):
+            u, v = lookup.pixels(X.astype(float), Y.astype(float), np.full(X.shape, z))
+            us.append(u.ravel())
+            vs.append(v.ravel())
+        u, v = np.concatenate(us), np.concatenate(vs)
+        m = self.params.margin_px
+        c0, c1 = int(max(0, np.floor(u.min()) - m)), int(min(w, np.ceil(u.max()) + m + 1))
+        r0, r1 = int(max(0, np.floor(v.min()) - m)), int(min(h, np.ceil(v.max()) + m + 1))
+        return r0, r1, c0, c1
+
+    # ---- one shot ------------------------------------------------------------------------------------------
+
+    def _check_image(self, image) -> np.ndarray:
+        w, h = self.size
+        if not isinstance(image, np.ndarray):
+            raise ColourError(f"the colour image must be a numpy array (H, W, 3) uint8, got {type(image).__name__}")
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ColourError(f"the colour image must be 8-bit RGB (H, W, 3) uint8, got shape {image.shape} {image.dtype}")
+        if image.shape[:2] != (h, w):
+            raise ColourError(f"the colour image is {image.shape[1]}x{image.shape[0]} px, the head's calibrated camera "
+                              f"{w}x{h}: check the camera's mode or the calibration")
+        return image
+
+    def process(self, image: np.ndarray, fire_count: int, *, part_y_mm: float | None = None,
+                segmentation: SegmentParams | None = None) -> ColourResult:
+        """Measure the part in one shot taken at `fire_count` (the CAPTURE event's count)."""
+        t0 = time.perf_counter()
+        image = self._check_image(image)
+        if isinstance(fire_count, bool) or not isinstance(fire_count, (int, np.integer)):
+            raise ColourError(f"fire_count must be a whole encoder count, got {fire_count!r}")
+        if abs(int(fire_count)) > 2**62:
+            raise ColourError(f"fire_count {fire_count} is out of range (a 64-bit encoder count)")
+        fire_count = int(fire_count)
+        y_c = self.axis_y(fire_count) if part_y_mm is None else part_y_mm
+        if not (isinstance(y_c, (int, float)) and math.isfinite(y_c)):
+            raise ColourError(f"part_y_mm must be a finite number (map y of the part's centre), got {part_y_mm!r}")
+        p, seg = self.params, segmentation or self.segmentation
+        half = 0.5 * p.window_mm
+        xs = grid(self.x_limits[0], self.x_limits[1], self.pitch)
+        ys = grid(y_c - half, y_c + half, self.pitch)
+        lookup = self._lookup(fire_count)
+        r0, r1, c0, c1 = self._roi(lookup, xs, ys)
+        result = ColourResult(False, None, "", fire_count, float(y_c))
+        if r1 - r0 < 8 or c1 - c0 < 16:
+            result.reason, result.message = "no_part", "the part's place on the belt is outside the colour head's view"
+            return result
+        crop = image[r0:r1, c0:c1]
+        bright = float(np.percentile(crop[::4, ::4].max(axis=2), 99))
+        if bright < p.dark_level:
+            result.reason = "covered"
+            result.message = (f"colour head: image dark (brightest 1 % at {bright:.0f} counts < {p.dark_level:g}): lens "
+                              f"covered, or neither the projector nor the room lit the belt")
+            result.times_s = {"total": time.perf_counter() - t0}
+            return result
+        # decode
+        norm, valid = normalise(crop)
+        edges = find_edges(norm, valid, local=True)
+        edges = decode_edges(edges, self.pattern, crop.shape[:2])
+        t1 = time.perf_counter()
+        found_row = edges.row + r0
+        found_x = edges.x + c0
+        dec = edges.index >= 0
+        readable = int(np.count_nonzero(edges.code != NO_CHANGE))
+        result.decoded_share = float(dec.sum() / max(readable, 1))
+        row, x, k = found_row[dec], found_x[dec], edges.index[dec]
+        pts, res = self.planes.triangulate_edges(row, x, k)
+        good = res <= p.max_residual_px
+        row, x, k, pts = row[good], x[good], k[good], pts[good]
+        mp = self.rig.to_map(pts, fire_count)
+        result.points = int(len(mp))
+        t2 = time.perf_counter()
+        if len(mp) < p.min_points:
+            result.reason = "no_pattern"
+            result.message = (f"colour head: only {len(mp)} stripe edges decoded (< {p.min_points}; image lit, brightest "
+                              f"1 % at {bright:.0f} counts): the projector did not flash, or the pattern is out of view")
+            result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "total": time.perf_counter() - t0}
+            return result
+        step = max(1, int(math.ceil(len(mp) / p.cloud_points)))
+        result.cloud = mp[::step].astype(np.float32)
+        # rasterise: coarse (4 x the pitch) over the window to find what stands above the belt, then at the
+        # pitch over that only (the cells stay the laser map's: multiples of the pitch)
+        zimg = fill_rows((self.size[1], self.size[0]), row, x, mp[:, 2], k, found_row, found_x,
+                         max_slope=p.max_slope, x_mm=mp[:, 0])
+        coarse = 4 * self.pitch
+        xs_c, ys_c = grid(xs[0], xs[-1], coarse), grid(ys[0], ys[-1], coarse)
+        zc, _ = rasterise(zimg, lookup, xs_c, ys_c)
+        with np.errstate(invalid="ignore"):
+            above = np.nan_to_num(zc, nan=0.0) > 0.5 * seg.threshold_mm
+        rr, cc = np.nonzero(above)
+        if len(rr) == 0:
+            result.reason = "no_part"
+            result.message = (f"colour head: {len(mp)} edges decoded, nothing stands {seg.threshold_mm:g} mm above the "
+                              f"belt near y = {y_c:.1f} mm")
+            result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "raster": time.perf_counter() - t2,
+                              "total": time.perf_counter() - t0}
+            return result
+        pad = seg.padding_mm + 2 * coarse + 1.0
+        xs = grid(xs_c[cc.min()] - pad, xs_c[cc.max()] + pad, self.pitch, (xs[0], xs[-1]))
+        ys = grid(ys_c[rr.min()] - pad, ys_c[rr.max()] + pad, self.pitch, (ys[0], ys[-1]))
+        z, pix = rasterise(zimg, lookup, xs, ys)
+        hm = HeightMap(z, float(xs[0]), float(ys[0]), (self.pitch, self.pitch))
+        result.heightmap = hm
+        t3 = time.perf_counter()
+        regions = segment(hm, seg)
+        if not regions:
+            result.reason = "no_part"
+            result.message = (f"colour head: {len(mp)} edges decoded, nothing stands {seg.threshold_mm:g} mm above the "
+                              f"belt near y = {y_c:.1f} mm")
+            result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "raster": t3 - t2,
+                              "total": time.perf_counter() - t0}
+            return result
+        region = min(regions, key=lambda r: _distance(r, hm, y_c))
+        m = measure(hm, region)
+        result.ok, result.measurements, result.region = True, m, region
+        result.hit_rate = self._hit_rate(hm, region, lookup, pix, row, x)
+        result.message = (f"colour head: {m['max_height_mm']:.2f} mm high, {m['volume_mm3']:.0f} mm3, hit rate "
+                          f"{result.hit_rate:.0%}")
+        t4 = time.perf_counter()
+        result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "raster": t3 - t2, "measure": t4 - t3,
+                          "total": t4 - t0}
+        return result
+
+    def _hit_rate(self, hm: HeightMap, region: Region, lookup: MapLookup, pix, row, x) -> float:
+        """Decoded edges over the footprint / the pattern's edges that fall on it, camera row by camera row."""
+        zz = region.patch(hm)
+        mask = region.mask
+        yy, xx = np.meshgrid(hm.ys[region.rows], hm.xs[region.cols], indexing="ij")
+        X, Y = xx[mask], yy[mask]
+        Z = np.nan_to_num(zz[mask].astype(np.float64), nan=0.0)
+        u, v = pix[0][region.rows, region.cols][mask], pix[1][region.rows, region.cols][mask]
+        # the footprint cells' projector columns (through the rig: camera frame, then the projector's model)
+        R, t = lookup.Rt.T, lookup.t
+        cam = (np.column_stack([X, Y, Z]) - t) @ R
+        pu = self.planes.project(cam)[:, 0]
+        r = np.rint(v).astype(np.int64)
+        ok = np.isfinite(pu) & (r >= 0) & (r < self.size[1])
+        r, u, pu = r[ok], u[ok].astype(np.float64), pu[ok]
+        if len(r) == 0:
+            return 0.0
+        rows = np.unique(r)
+        idx = np.searchsorted(rows, r)
+        umin = np.full(len(rows), np.inf)
+        umax = np.full(len(rows), -np.inf)
+        np.minimum.at(umin, idx, pu)
+        np.maximum.at(umax, idx, pu)
+        xmin = np.full(len(rows), np.inf)
+        xmax = np.full(len(rows), -np.inf)
+        np.minimum.at(xmin, idx, u)
+        np.maximum.at(xmax, idx, u)
+        cols = self.planes.columns
+        expected = int((np.searchsorted(cols, umax, side="right") - np.searchsorted(cols, umin)).sum())
+        # decoded edges on those rows within the footprint's span
+        pos = np.searchsorted(rows, row)
+        on = (pos < len(rows)) & (rows[np.minimum(pos, len(rows) - 1)] == row)
+        pi = np.minimum(pos[on], len(rows) - 1)
+        got = int(np.count_nonzero((x[on] >= xmin[pi] - 0.5) & (x[on] <= xmax[pi] + 0.5)))
+        return float(min(1.0, got / expected)) if expected else 0.0
+
+
+def _distance(region: Region, hm: HeightMap, y: float) -> float:
+    rows, cols = np.nonzero(region.mask)
+    cy = float(hm.ys[region.rows][rows].mean())
+    cx = float(hm.xs[region.cols][cols].mean())
+    return abs(cy - y) + 0.25 * abs(cx)
