@@ -192,3 +192,14 @@ def test_the_pages_csv_is_the_store_exports_csv():
     assert parts_csv(parts) == out.getvalue()
     table = list(csv.reader(io.StringIO(parts_csv(parts))))
     assert table[2][table[0].index("class")] == "'=cmd()"    # a formula is never run by a spreadsheet
+
+
+def test_a_status_in_flight_does_not_raise_again_what_was_cleared():
+    book = AlarmBook("s1")
+    a = {"id": "belt_speed", "state": "raised", "severity": "warning", "text": "slow", "raised": 10.0, "cleared": None,
+         "t": 10.0}
+    book.take(a)
+    book.take({**a, "state": "cleared", "cleared": 20.0, "t": 20.0})
+    assert book.stale("belt_speed", 19.5)        # a status sent before the clear still lists it: ignored
+    assert not book.stale("belt_speed", 20.5)    # one sent after the clear that lists it: raised again
+    assert not book.stale("latency", 1.0)

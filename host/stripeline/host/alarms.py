@@ -20,10 +20,22 @@ class AlarmBook:
         self.active: dict[str, dict] = {}
         self.cleared: collections.deque = collections.deque(maxlen=LOG)
         self.overflow = 0
+        self._changed: dict[str, float] = {}    # id -> station time of the newest change taken (bounded with active)
+
+    def stale(self, alarm_id: str, t: float) -> bool:
+        """Whether a report from station time `t` (a status sample listing the active alarms) is older than the
+        newest change this book took for that alarm: a status in flight must not raise again what was cleared."""
+        return t <= self._changed.get(alarm_id, float("-inf"))
 
     def take(self, change: dict) -> dict | None:
         alarm = {k: change.get(k) for k in ("id", "state", "severity", "text", "raised", "cleared")}
         alarm["source"] = change.get("source", "station")
+        when = change.get("t", alarm["cleared"] if alarm["state"] == "cleared" else alarm["raised"])
+        if isinstance(when, (int, float)):
+            self._changed[alarm["id"]] = float(when)
+            if len(self._changed) > 4 * MAX_ACTIVE:     # forget the oldest ids (runs for months)
+                for key in sorted(self._changed, key=self._changed.get)[:MAX_ACTIVE]:
+                    self._changed.pop(key)
         if alarm["state"] == "cleared":
             self.active.pop(alarm["id"], None)
             # one entry per id in the log: a flapping rule does not push every other alarm out

@@ -467,8 +467,8 @@ class HostModel:
             except PayloadError as exc:
                 self._refuse("status", sample.key_expr, exc)
                 continue
-            if alarm["id"] not in known and alarm["state"] == "raised":
-                self._take_alarm(v, alarm)
+            if alarm["id"] not in known and alarm["state"] == "raised" and not v.alarms.stale(alarm["id"], status["t"]):
+                self._take_alarm(v, {**alarm, "t": status["t"]})
         if first:
             threading.Thread(target=self.fetch_limits, args=(v.station,), daemon=True).start()
 

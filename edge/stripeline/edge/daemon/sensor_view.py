@@ -55,9 +55,9 @@ def frame_message(image: np.ndarray, encoder: int, t: float, *, stripe: np.ndarr
     if stripe is not None:
         pos = np.asarray(stripe, dtype=np.float64)
         idx = np.arange(len(pos), dtype=np.float64)
-        # columns (rows) to keep: one per output pixel, the stripe's sample nearest its centre
-        step = max(1, int(round(1.0 / scale)))
-        keep = np.arange(0, len(pos), step)
+        # columns (rows) to keep: one per output pixel, the source sample under that pixel's centre
+        n_out = max(1, round(len(pos) * scale))
+        keep = np.unique(np.clip(((np.arange(n_out) + 0.5) / scale).astype(int), 0, len(pos) - 1))
         keep = keep[np.isfinite(pos[keep])]
         # pixel centres map as (i + 0.5) * scale - 0.5
         a = np.clip((idx[keep] + 0.5) * scale - 0.5, 0, None)
