@@ -11,6 +11,7 @@ shadow stays a step, sharp to one column across the profile.
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -22,6 +23,10 @@ from ..calibration import Calibration
 from .join import chord_joins, interpolate_line, step_split
 from .peaks import PeakExtractor, PeakParams, continuity_filter
 from .triangulate import Triangulator
+
+# The line generator stands at least this share of the camera's height above the belt (the pipeline knows the
+# sheet's plane, not its fan's origin; _not_under_light allows for rays that far from parallel).
+SOURCE_HEIGHT_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -148,6 +153,55 @@ def _not_seen_through(group, key, z, sight, reach: float, above: float, max_shif
     return keep
 
 
+def _not_under_light(group, y, z, *, sheet_s: float, above: float, beyond: float, spread=None):
+    """Mask of samples kept: a sample the light passed beneath is air (a mirror's or noise's point).
+
+    Parts stand on the belt (a height map has material from the belt up to its surface), so a sheet that
+    reached a sample A further along the light's travel than P passed P's y below P; had P been a surface,
+    the material under it would have stopped that light. Every sample lies on its frame's sheet y = Y + s z,
+    which crosses P's y at height (Y_A - y_P) / -s (light travelling towards +y for s < 0; mirrored for
+    s > 0). P is air when a sample A has y_A beyond y_P by more than `beyond` and its sheet passes under P
+    by more than `above`. On lit terrain the sheets' first hits are ordered as their feet, so this drops no
+    surface point; a reflected stripe lands where the sheet could not have reached (in front of the wall
+    that mirrors it).
+
+    The pipeline knows the sheet's plane, not where along it the fan's rays run: the ray that reached A
+    crossed P's y in a neighbouring column, towards the line generator, by up to `spread` (per sample, in
+    columns: |x| z / the generator's height). So P is air only if such an A exists in its own column and in
+    the columns `spread` / 2 and `spread` outwards, each with its two neighbours: one of those rays ran under
+    P itself (a ray that slipped past the side of a part to the belt behind it proves nothing about the top
+    beside it).
+    group: the map column (integer-valued floats), y, z: the samples; spread: signed column offsets (outwards).
+    """
+    n = len(z)
+    if n < 2:
+        return np.ones(n, dtype=bool)
+    sign = 1.0 if sheet_s < 0 else -1.0  # u: position along the light's horizontal travel
+    a = abs(sheet_s)
+    group = np.asarray(group, dtype=np.float64)
+    u = sign * np.asarray(y, dtype=np.float64)
+    foot = u + a * np.asarray(z, dtype=np.float64)  # where each sample's sheet meets the belt, along u
+    span = float(np.nanmax(np.abs(foot)) + np.nanmax(np.abs(u)) + 10.0) * 4.0
+    order = np.lexsort((foot, group))
+    key = group[order] * span + foot[order]
+    # per column, the furthest u reached by any sheet whose foot is at or before each sample's
+    reach = np.maximum.accumulate(group[order] * span + u[order]) - group[order] * span
+    limit = foot - a * above  # sheets with their foot before this pass under P by more than `above`
+    spread = np.zeros(n) if spread is None else np.asarray(spread, dtype=np.float64)
+    air = np.ones(n, dtype=bool)
+    # the columns beside each checked one too: a cell next to a side carries the side's sample (the one
+    # wrong column of a step), while the light there reached the belt beyond it
+    for fraction, side in itertools.product((0.0, 0.5, 1.0), (-1.0, 0.0, 1.0)):
+        g = group + np.rint(fraction * spread) + side
+        last = np.searchsorted(key, g * span + limit, side="left") - 1
+        first = np.searchsorted(key, g * span - 0.5 * span, side="left")
+        has = last >= first
+        here = np.zeros(n, dtype=bool)
+        here[has] = reach[last[has]] > u[has] + beyond
+        air &= here
+    return ~air
+
+
 class ScanBuilder:
     """Incremental reconstruction: add frames with their encoder counts, ask for height maps and parts.
 
@@ -208,7 +262,7 @@ class ScanBuilder:
         self.encoders: list[int] = []
         self._frames: list[int] = []  # per profile: its frame number (counts on across drop_before)
         self._next_frame = 0
-        self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float32, NaN none)
+        self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float64, NaN none)
         self._rows_z: list[np.ndarray] = []
         self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
 
@@ -304,7 +358,9 @@ class ScanBuilder:
         self._frames.append(self._next_frame)
         self._next_frame += 1
         self._rows_z.append(zi.astype(np.float32))
-        self._rows_y.append(yi.astype(np.float32))
+        # float64: y is belt travel in mm, 8e8 past an encoder's u32 wrap, where float32 steps by 64 mm and the
+        # cut of a part found an empty map (issue 12 soak)
+        self._rows_y.append(yi.astype(np.float64))
         seen = np.isfinite(yi)
         self._spans.append((float(yi[seen].min()), float(yi[seen].max())) if seen.any() else (np.inf, -np.inf))
 
@@ -355,6 +411,12 @@ class ScanBuilder:
         seen = _not_seen_through(g, key, z, key - self._view_slope(self.grid_x[g.astype(np.intp)]) * z,
                                  pitch, 3.0 * self.noise_z)
         g, key, z, frame = g[seen], key[seen], z[seen], frame[seen]
+        # the fan's rays spread from the line generator, at least SOURCE_HEIGHT_SHARE of the camera's height up
+        off_axis = self.grid_x[g.astype(np.intp)] - self._camera0[0]
+        spread = off_axis * np.maximum(z, 0.0) / (SOURCE_HEIGHT_SHARE * self._camera0[2] * pitch)
+        lit = _not_under_light(g, key, z, sheet_s=self.sheet_s, above=3.0 * self.noise_z, beyond=pitch,
+                               spread=np.clip(spread, -60, 60))
+        g, key, z, frame = g[lit], key[lit], z[lit], frame[lit]
         order = np.lexsort((frame, key, g))
         g, key, z, frame = g[order], key[order], z[order], frame[order]
         xg = self.grid_x[g.astype(np.intp)]
