@@ -94,6 +94,9 @@ def test_a_part_waits_for_its_shot_only_within_the_bounds():
     assert j.ready(t + 0.2) == []                   # passed: the processing bound starts now
     (out,) = j.ready(t + 0.75)
     assert out.record["missing_head"] == "colour" and "within 0.5 s" in out.record["missing_reason"]
+    # its shot, coming after all, is not published as a part of its own: counted late
+    j.add_shots([shot(604)])
+    assert j.ready(t + 0.8) == [] and j.tallies()["colour_late"] == 1 and not j.shots
     # a belt that stops before the head: the hard bound
     j.add_laser(laser(5000))
     t = time.monotonic()

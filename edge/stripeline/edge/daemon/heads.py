@@ -121,6 +121,9 @@ class HeadJoiner:
         self.empty_shots = 0       # shots of nothing no laser part claimed (neither head measured anything)
         self.overflow = 0          # waiting items pushed out by the bound (published as missing at once)
         self.disagreements = 0
+        self.late = 0              # shots that came after their part had gone out without them (dropped)
+        # where the parts that went out without their shot expected it: a shot that comes later is theirs
+        self._gone: collections.deque[int] = collections.deque(maxlen=64)
 
     def add_laser(self, record: dict, payload=None) -> LaserPart:
         part = LaserPart(record, int(record["centre_count"]) + self.laser_to_head, payload)
@@ -137,7 +140,7 @@ class HeadJoiner:
                 "colour_only": self.laser_missing, "colour_empty_shots": self.empty_shots,
                 "colour_join_overflow": self.overflow, "colour_disagree": self.disagreements,
                 "colour_hit_rate": round(self.joined / done, 4) if done else 0.0,
-                "colour_waiting": len(self.laser)}
+                "colour_waiting": len(self.laser), "colour_late": self.late}
 
     def ready(self, now: float | None = None, final: bool = False, progress: tuple | None = None) -> list[Joined]:
         """Every part whose join is decided, in belt order; `final`: the session ended, decide them all.
@@ -186,6 +189,9 @@ class HeadJoiner:
             out.append(self._emit(self.laser.popleft(), None, reason))
         while self.shots:
             shot = self.shots[0]
+            if self._late(shot):
+                self.shots.popleft()
+                continue
             settled = laser_at is not None and laser_at >= shot.capture_count - self.laser_to_head + self.settle_counts
             stale = self.timed and now - shot.arrived >= self.max_wait_s
             if not (final or settled or len(self.shots) > self.keep or stale):
@@ -193,7 +199,16 @@ class HeadJoiner:
             self._shot_alone(self.shots.popleft(), out, "the laser head saw no part at this count")
         return out
 
+    def _late(self, shot: ColourShot) -> bool:
+        """The shot's part went out already (colour missing): it is no part of its own (counted late)."""
+        if any(abs(shot.capture_count - e) <= self.match_counts for e in self._gone):
+            self.late += 1
+            return True
+        return False
+
     def _shot_alone(self, shot: ColourShot, out: list, reason: str) -> None:
+        if self._late(shot):
+            return
         if shot.measurements is None:
             self.empty_shots += 1          # the gate saw something neither head measured
             return
@@ -205,6 +220,8 @@ class HeadJoiner:
         record = join_record(part.record, shot, self.settings(), reason, laser_to_head=self.laser_to_head)
         if "missing_head" in record:
             self.colour_missing += 1
+            if shot is None:
+                self._gone.append(part.expected)
         else:
             self.joined += 1
             self.disagreements += record["disagree"]
