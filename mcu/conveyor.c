@@ -192,7 +192,10 @@ void conv_tick(void)
 static uint16_t count_at(uint8_t c8)
 {
     uint16_t now = conv_cnt.w[0];
-    return now - (uint8_t)((uint8_t)now - c8);
+    /* (a byte of its own: SDCC 4.2 kept the borrow of `(uint8_t)(x - y)` written inline here) */
+    uint8_t back = (uint8_t)now;
+    back -= c8;
+    return now - back;
 }
 
 /* Debounce (a macro, in conv_poll: a function here would cost RAM for its arguments):

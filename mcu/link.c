@@ -141,12 +141,14 @@ static void tx_u8(uint8_t b)
 #define TX_ATOMIC(expr, n) do { CRITICAL_BEGIN(); txv = (expr); CRITICAL_END(); TX_V(n); } while (0)
 
 /* Events and triggers keep 16 bits of their count; the rest comes from the current
- * count, which is less than REJECT_MAX_AHEAD counts later when they are sent. */
+ * count: the nearest count with those low bits (events and triggers are less than
+ * REJECT_MAX_AHEAD counts old when sent, a missed capture's due count less than
+ * CAPTURE_MAX ahead). */
 #define TX_COUNT16(lo_) do { \
         CRITICAL_BEGIN(); \
         txv = conv_count; \
         CRITICAL_END(); \
-        txv -= (uint16_t)((uint16_t)txv - (lo_)); \
+        txv += (int32_t)(int16_t)((uint16_t)(lo_) - (uint16_t)txv); \
         TX_V(4); \
     } while (0)
 

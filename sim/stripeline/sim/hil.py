@@ -29,7 +29,7 @@ FIRMWARE_ENV = "STRIPELINE_FIRMWARE"
 XTAL_HZ = 11_059_200
 
 # output pins (P1, active low) and the VCD ids the plant writes on (P3 inputs, P2.7 beat)
-P1_BITS = {"en": 0, "pwm": 1, "trig": 2, "reject": 3, "led": 4}
+P1_BITS = {"en": 0, "pwm": 1, "trig": 2, "reject": 3, "led": 4, "capture": 5}
 # u: s51's serconf_check_often bit of UART 0. Polling the UART's input file every serial tick costs s51 two
 # thirds of its time (a select() each), so the plant turns it on, in the VCD timeline, only for the quanta
 # in which a host byte waits in the FIFO: exact and deterministic, and s51 runs ~3x faster the rest of the time
@@ -165,7 +165,9 @@ class EmulatedMcu:
 
     A background thread advances plant and firmware together, one quantum at a time. The
     plant's state is read with `snapshot()`; `on_trigger(index, count, belt_mm)` is called
-    on each camera trigger pulse; `plant.triggers` / `plant.rejects` record the newest `keep` pulses
+    on each camera trigger pulse, `on_capture(record)` on each colour-head pulse (a plant.CaptureRecord: the
+    part it caught and where its true centre was), both on the lock-step thread (keep them short);
+    `plant.triggers` / `plant.rejects` / `plant.captures` record the newest `keep` pulses
     (`plant.pulses` counts them all), `drive_log` the newest `keep` quanta.
     `realtime=True` paces simulated time to the wall clock (the demo); otherwise it runs
     as fast as s51 allows.
@@ -176,7 +178,7 @@ class EmulatedMcu:
     QUANTUM_S = 0.001
 
     def __init__(self, scenario: Scenario | None = None, *, firmware=None, quantum_s: float = QUANTUM_S,
-                 realtime: bool = False, on_trigger=None, workdir=None, host_script=None,
+                 realtime: bool = False, on_trigger=None, on_capture=None, workdir=None, host_script=None,
                  duration_s: float | None = None, poll_uart: str = "waiting", keep: int = 20_000):
         if shutil.which("s51") is None:
             raise HilError("s51 is not installed: run `make setup` (Debian package sdcc-ucsim)")
@@ -189,6 +191,7 @@ class EmulatedMcu:
         self.realtime = realtime
         self.duration = duration_s           # stop advancing here (a run of fixed length)
         self.on_trigger = on_trigger
+        self.on_capture = on_capture
         self.plant = Plant(self.scenario, keep=keep)
         self._own_dir = workdir is None
         self.workdir = Path(workdir or tempfile.mkdtemp(prefix="stripeline-hil-"))
@@ -276,11 +279,13 @@ class EmulatedMcu:
             return {
                 "t": self.t, "belt_mm": p.x, "speed_mm_s": getattr(p, "_v_now", 0.0), "count": p.count,
                 "counts_per_mm": p.cpm, "gate_a_mm": self.scenario.gate_a_mm,
-                "gate_b_mm": self.scenario.gate_b_mm, "gates_blocked": dict(p.gate_blocked),
+                "gate_b_mm": self.scenario.gate_b_mm, "colour_head_mm": self.scenario.colour_head_mm,
+                "gates_blocked": dict(p.gate_blocked),
                 "motor_on": self._levels["en"] == 0, "drive": self._drive,
                 "parts": [{"index": i, "front_mm": f, "length_mm": length, "payload": pl}
                           for i, f, length, pl in p.parts_now()],
-                "triggers": p.pulses["trigger"], "rejects": p.pulses["reject"], "resets": self.resets_done,
+                "triggers": p.pulses["trigger"], "rejects": p.pulses["reject"], "captures": p.pulses["capture"],
+                "resets": self.resets_done,
             }
 
     def wait_until(self, t_sim: float, timeout: float = 120.0):
@@ -437,7 +442,7 @@ class EmulatedMcu:
                 raise HilError("s51 did not reach the next lock-step beat within 10 s")
 
     def _apply_outputs(self, changes, t0: float, t1: float):
-        """Pin writes -> PWM-averaged drive, trigger and reject pulses (falling edges: active low)."""
+        """Pin writes -> PWM-averaged drive, trigger, reject and colour-head pulses (falling edges: active low)."""
         lv = self._levels
         driven = 0.0
         t_prev = t0
@@ -457,11 +462,13 @@ class EmulatedMcu:
             lv[pin] = val
             on_now = lv["en"] == 0 and lv["pwm"] == 0
             self.trace.update(f"{t_ps}:{pin}:{val};".encode())
-            if val == 0 and pin in ("trig", "reject"):
+            if val == 0 and pin in ("trig", "reject", "capture"):
                 with self._lock:
-                    rec = self.plant.observe("trigger" if pin == "trig" else "reject", t)
+                    rec = self.plant.observe({"trig": "trigger"}.get(pin, pin), t)
                 if pin == "trig" and self.on_trigger:
                     self.on_trigger(self.plant.pulses["trigger"], rec.count, rec.belt_mm)
+                elif pin == "capture" and self.on_capture:
+                    self.on_capture(rec)
         if on_now:
             driven += t1 - t_prev
         self._drive = driven / (t1 - t0)

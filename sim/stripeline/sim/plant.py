@@ -1,4 +1,5 @@
-"""Conveyor plant model with ground truth: belt dynamics, encoder edges, parts breaking IR gates, observed pulses."""
+"""Conveyor plant model with ground truth: belt dynamics, encoder edges, parts breaking IR gates, observed pulses
+(camera trigger, reject, colour head with the part it caught)."""
 
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ class Scenario:
     start_mm: float = 0.0               # leading edge of the first part at t = 0 (belt coordinates)
     gate_a_mm: float = 60.0             # IR gate A (entry)
     gate_b_mm: float = 160.0            # IR gate B (exit)
+    colour_head_mm: float | None = None  # the colour head's line on the belt (None: no colour head)
     roller_diameter_mm: float = 30.0
     counts_per_rev: int = 500
     speed_max_mm_s: float = 200.0       # belt speed at full duty, steady state
@@ -43,12 +45,33 @@ class Scenario:
     def counts_per_mm(self) -> float:
         return self.counts_per_rev / (math.pi * self.roller_diameter_mm)
 
+    @property
+    def colour_head_counts(self) -> int:
+        """The gate-to-colour-head distance to give the MCU (McuLink.set_capture_distance), in encoder counts."""
+        if self.colour_head_mm is None:
+            raise ValueError("this scenario has no colour head (Scenario.colour_head_mm is None)")
+        return int(round((self.colour_head_mm - self.gate_a_mm) * self.counts_per_mm))
+
 
 @dataclass
 class PulseRecord:
     t: float          # plant time, s
     count: int        # plant's encoder count (edges delivered) at that moment
     belt_mm: float
+
+
+@dataclass
+class CaptureRecord:
+    """A colour-head pulse with its truth: `part` is the index of the part whose true centre was nearest the head
+    at the pulse (None if no part's centre was within half its length of it), `centre_mm` that centre (belt
+    coordinates, like the gates), `offset_mm` = centre_mm - the head's position (+ = already past it)."""
+
+    t: float
+    count: int
+    belt_mm: float
+    part: int | None
+    centre_mm: float | None
+    offset_mm: float | None
 
 
 @dataclass
@@ -85,7 +108,8 @@ class Plant:
         self.gate_edges: deque[GateEdge] = deque(maxlen=keep)
         self.triggers: deque[PulseRecord] = deque(maxlen=keep)
         self.rejects: deque[PulseRecord] = deque(maxlen=keep)
-        self.pulses = {"trigger": 0, "reject": 0}
+        self.captures: deque[CaptureRecord] = deque(maxlen=keep)
+        self.pulses = {"trigger": 0, "reject": 0, "capture": 0}
         self.history = deque(maxlen=20000)  # (t, x) at the end of each step: the last ~20 s
         # belt-coordinate intervals over which each gate is blocked, sorted
         self._gate_events = {g: self._gate_schedule(pos) for g, pos in
@@ -170,12 +194,31 @@ class Plant:
         v = getattr(self, "_v_now", 0.0)
         return max(0.0, self.x - v * (self.t - t))
 
-    def observe(self, kind: str, t: float) -> PulseRecord:
+    def observe(self, kind: str, t: float) -> PulseRecord | CaptureRecord:
+        """Record a pulse of output `kind` ("trigger", "reject" or "capture") at time t, with the truth."""
+        if kind not in self.pulses:
+            raise ValueError(f"unknown output {kind!r}: one of {sorted(self.pulses)}")
         x = self.x_at(t)
-        rec = PulseRecord(t, self.truth_count(x), x)
-        (self.triggers if kind == "trigger" else self.rejects).append(rec)
-        self.pulses["trigger" if kind == "trigger" else "reject"] += 1
+        if kind == "capture":
+            rec = self._capture_truth(t, x)
+            self.captures.append(rec)
+        else:
+            rec = PulseRecord(t, self.truth_count(x), x)
+            (self.triggers if kind == "trigger" else self.rejects).append(rec)
+        self.pulses[kind] += 1
         return rec
+
+    def _capture_truth(self, t: float, x: float) -> CaptureRecord:
+        head = self.sc.colour_head_mm
+        best = None
+        if head is not None:
+            for i, (f0, p) in enumerate(zip(self.fronts0, self.sc.parts)):
+                centre = f0 + x - p.length_mm / 2
+                off = centre - head
+                if abs(off) <= p.length_mm / 2 and (best is None or abs(off) < abs(best[2])):
+                    best = (i, centre, off)
+        part, centre, off = best if best else (None, None, None)
+        return CaptureRecord(t, self.truth_count(x), x, part, centre, off)
 
     def parts_now(self):
         """[(index, front_mm, length_mm, payload)] in belt coordinates (gates at scenario positions)."""

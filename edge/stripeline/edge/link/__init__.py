@@ -2,11 +2,12 @@
 
 from .driver import McuLink
 from .errors import CommandRefused, McuError, McuTimeout, NoBoardError, WrongFirmwareError
-from .events import EventSink, FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, McuReset, TriggerPulse
+from .events import (CaptureEvent, CaptureMissed, EventSink, FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent,
+                     McuReset, TriggerPulse)
 from .transport import PortOpener, SerialPort
 
 __all__ = [
-    "McuLink", "GateEdge", "TriggerPulse", "FaultEvent", "McuReset", "LostEvent", "LinkFault", "LinkEvent", "EventSink",
+    "McuLink", "GateEdge", "TriggerPulse", "CaptureEvent", "CaptureMissed", "FaultEvent", "McuReset", "LostEvent", "LinkFault", "LinkEvent", "EventSink",
     "PortOpener", "SerialPort",
     "McuError", "NoBoardError", "WrongFirmwareError", "McuTimeout", "CommandRefused",
 ]

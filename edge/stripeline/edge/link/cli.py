@@ -8,10 +8,10 @@ import time
 
 from stripeline.proto.argtypes import finite_float, int_range
 from stripeline.proto.cli import command_group
-from stripeline.proto.uart.constants import TRIGGER_MAX, fault_names
+from stripeline.proto.uart.constants import CAPTURE_MAX, TRIGGER_MAX, fault_names
 
 from .driver import McuLink
-from .events import FaultEvent, GateEdge, LinkFault, McuReset, TriggerPulse
+from .events import CaptureEvent, CaptureMissed, FaultEvent, GateEdge, LinkFault, McuReset, TriggerPulse
 
 
 def mcu_actions(subparsers):
@@ -39,10 +39,13 @@ def register(subparsers) -> None:
     m.add_argument("--duty", type=int_range(0, 255), default=255, help="PWM duty 0..255 (default 255)")
     t = sub.add_parser("trigger", help="camera trigger every N encoder counts (0 = off)")
     t.add_argument("n", type=int_range(0, TRIGGER_MAX, "counts"))
+    c = sub.add_parser("capture", help="fire the colour head D encoder counts after each part's centre passes gate A "
+                                       "(0 = off)")
+    c.add_argument("distance", type=int_range(0, CAPTURE_MAX, "counts"))
     r = sub.add_parser("reject", help="pulse the reject output at encoder count C")
     r.add_argument("count", type=int_range(0, 2**62, "counts"))
     sub.add_parser("clear", help="clear latched faults")
-    w = sub.add_parser("watch", help="print events (gate edges, triggers, faults) while heartbeating")
+    w = sub.add_parser("watch", help="print events (gate edges, triggers, colour captures, faults) while heartbeating")
     w.add_argument("--seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=10.0)
     for action in sub.choices.values():
         action.set_defaults(func=run)
@@ -76,6 +79,9 @@ def run(args) -> int:
         elif c == "trigger":
             link.set_trigger(args.n)
             print(f"trigger every {args.n} counts")
+        elif c == "capture":
+            link.set_capture_distance(args.distance)
+            print(f"colour head {args.distance} counts past gate A" if args.distance else "colour head off")
         elif c == "reject":
             link.schedule_reject(args.count)
             print(f"reject scheduled at count {args.count}")
@@ -93,6 +99,10 @@ def run(args) -> int:
                     print(f"gate {ev.gate} {'blocked' if ev.blocked else 'clear'} at count {ev.count} ({ev.ms} ms)")
                 elif isinstance(ev, TriggerPulse):
                     print(f"trigger {ev.index} at count {ev.count}")
+                elif isinstance(ev, CaptureEvent):
+                    print(f"colour capture at count {ev.count} (part centre at gate A {ev.entry_centre})")
+                elif isinstance(ev, CaptureMissed):
+                    print(f"colour capture MISSED ({ev.reason}) due at count {ev.count}")
                 elif isinstance(ev, FaultEvent):
                     print(f"FAULT {ev.code} ({ev.name}) at count {ev.count}")
                 elif isinstance(ev, McuReset):

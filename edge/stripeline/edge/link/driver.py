@@ -24,8 +24,8 @@ class McuLink:
     emulated MCU's pty).
 
     Commands block until ACKed (retried with the same seq, which the MCU executes once) and
-    are safe from any thread. Events (GateEdge, TriggerPulse, FaultEvent, McuReset,
-    LostEvent) go in order to `on_event` if given, else to `events` (a bounded queue.Queue);
+    are safe from any thread. Events (GateEdge, TriggerPulse, CaptureEvent, CaptureMissed, FaultEvent,
+    McuReset, LostEvent) go in order to `on_event` if given, else to `events` (a bounded queue.Queue);
     gaps are detected by sequence number and asked for again (at most as far back as the MCU
     can answer). A heartbeat is sent every `heartbeat_s` while `auto_heartbeat` is set: without
     it the MCU stops the motor. Nothing from the MCU for `silent_s` raises LinkFault("silent")
@@ -107,6 +107,17 @@ class McuLink:
         """Trigger the camera every n encoder counts (0 = off); the next pulse is n counts from now."""
         self._session.set_trigger(n)
 
+    def set_capture_distance(self, counts: int) -> None:
+        """Fire the colour head for every part when its centre is `counts` encoder counts past the entry gate (the
+        midpoint of gate A's blocked and cleared counts + counts; 0 = off, at most P.CAPTURE_MAX). Kept and set
+        again after an MCU reset. Each part then brings a CaptureEvent (or a CaptureMissed saying why not)."""
+        self._session.set_capture_distance(counts)
+
+    @property
+    def capture_distance(self) -> int:
+        """The gate-to-colour-head distance set (counts; 0 = off)."""
+        return self._session.capture_distance
+
     def schedule_reject(self, count: int) -> None:
         """Pulse the reject output at encoder count `count` (edge counts, continuous across resets)."""
         self._session.schedule_reject(count)
@@ -187,4 +198,5 @@ class McuLink:
                 "duplicates": self._stream.duplicates, "repairs_queued": self._jobs.queued,
                 "repairs_peak": self._jobs.peak, "silences": self._router.silences,
                 "count_wraps": self._clock.count_wraps, "uptime_wraps": self._clock.uptime_wraps,
-                "events_dropped": self.events.dropped}
+                "events_dropped": self.events.dropped, "captures": self._stream.captures,
+                "captures_missed": self._stream.captures_missed}

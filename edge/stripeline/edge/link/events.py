@@ -1,4 +1,4 @@
-"""What the MCU link delivers (gate edges, trigger pulses, faults, resets, lost events) and the sinks they go to."""
+"""What the MCU link delivers (gate edges, trigger pulses, colour captures, faults, resets, lost events) and the sinks they go to."""
 
 from __future__ import annotations
 
@@ -28,6 +28,32 @@ class TriggerPulse:
     index: int
     k: int
     count: int
+
+
+@dataclass(frozen=True)
+class CaptureEvent:
+    """The colour head's trigger (projector flash + camera exposure) fired at encoder `count`, for the part whose
+    centre passed the entry gate at `entry_centre` (the midpoint of gate A's blocked and cleared counts, within a
+    count: `count` less the gate-to-head distance in force). Counts are edge counts, like GateEdge's."""
+
+    count: int
+    ms: int
+    seq: int
+    entry_centre: int
+
+
+@dataclass(frozen=True)
+class CaptureMissed:
+    """A part that got no colour capture: `reason` "queue full" (the MCU's schedule table, shared with the
+    rejects, had no free slot when the part cleared gate A) or "late" (its centre had passed the head by then:
+    a part longer than twice the gate-to-head distance). `count` is the count the capture was due at,
+    `entry_centre` the part's gate-A midpoint as for CaptureEvent."""
+
+    reason: str
+    count: int
+    ms: int
+    seq: int
+    entry_centre: int
 
 
 @dataclass(frozen=True)
@@ -67,7 +93,7 @@ class LinkFault:
     active: bool = True
 
 
-LinkEvent = GateEdge | TriggerPulse | FaultEvent | McuReset | LostEvent | LinkFault
+LinkEvent = GateEdge | TriggerPulse | CaptureEvent | CaptureMissed | FaultEvent | McuReset | LostEvent | LinkFault
 
 
 class EventSink(Protocol):

@@ -7,7 +7,7 @@ import threading
 
 from stripeline.proto import uart as P
 from .counts import CountClock
-from .events import EventSink, FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, TriggerPulse
+from .events import CaptureEvent, CaptureMissed, EventSink, FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, TriggerPulse
 from .jobs import Repair, RepairQueue
 
 # How far back the MCU can still answer: REPLAY for the last EVENT_SLOTS events, GET_TRIGGER for the last 255
@@ -135,6 +135,10 @@ class EventStream:
 
     def __init__(self, clock: CountClock, repairs: RepairQueue, sink: EventSink) -> None:
         self.lost = 0
+        self.captures = 0                      # colour-head pulses delivered
+        self.captures_missed = 0               # ... and parts the MCU said it could not capture
+        # the gate-to-colour-head distance in force (Session.set_capture_distance), to name each capture's part
+        self.capture_distance = 0
         self.refused = 0                       # frames refused as too far ahead (stale replays, bogus frames)
         self._clock = clock
         self._repairs = repairs
@@ -191,7 +195,7 @@ class EventStream:
             self._history = {}
 
     def take_history(self) -> list[LinkEvent]:
-        """What came of the history asked for, in seq order (GateEdge and FaultEvent)."""
+        """What came of the history asked for, in seq order (GateEdge, FaultEvent, CaptureEvent, CaptureMissed)."""
         with self._lock:
             order = sorted(self._history, key=lambda s: (s - self._events.expected) % 256)
             out = [self._history[s] for s in order]
@@ -297,6 +301,10 @@ class EventStream:
 
     def _deliver_event(self, ev: P.Event) -> None:
         item = self._convert(ev)
+        if isinstance(item, CaptureEvent):
+            self.captures += 1
+        elif isinstance(item, CaptureMissed):
+            self.captures_missed += 1
         if item is not None:
             self._sink(item)
 
@@ -308,6 +316,13 @@ class EventStream:
             item = GateEdge(ev.gate, ev.blocked, count, ms, ev.seq)
         elif ev.is_fault:
             item = FaultEvent(ev.fault_code, P.FAULT_NAMES.get(ev.fault_code, "fault"), count, ms)
+        elif ev.is_capture:
+            reason = ev.capture_missed
+            centre = count - self.capture_distance
+            if reason is None:
+                item = CaptureEvent(count, ms, ev.seq, centre)
+            else:
+                item = CaptureMissed(reason, count, ms, ev.seq, centre)
         # (a BOOT event tells nothing more: a reset is recognised from the status uptime, see CountClock)
         return item
 

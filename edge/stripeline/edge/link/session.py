@@ -19,7 +19,7 @@ BANNER = "stripeline-c51"
 
 class Session:
     """Brings the link up (firmware and protocol checked, seq numbering resumed, the event stream started), sets
-    the trigger interval, motor and rejects while keeping what it set, and re-applies that after the MCU reset
+    the trigger interval, colour-head distance, motor and rejects while keeping what it set, and re-applies that after the MCU reset
     or the port reconnected. `up` is set once the firmware answered hello: heartbeats and checks wait for it."""
 
     def __init__(self, commands: CommandChannel, transport: Transport, clock: CountClock,
@@ -34,6 +34,7 @@ class Session:
         self._stream = stream
         self._lock = threading.Lock()
         self._trigger = 0
+        self._capture = 0                      # gate A to colour head, counts (0: off)
         self._motor: int | None = None         # duty while on
         # edge counts scheduled and not yet passed: few, the MCU accepts REJECT_SLOTS at a time
         self._rejects: list[int] = []
@@ -92,6 +93,21 @@ class Session:
         with self._lock:
             self._trigger = int(n)
 
+    @property
+    def capture_distance(self) -> int:
+        with self._lock:
+            return self._capture
+
+    def set_capture_distance(self, counts: int) -> None:
+        if isinstance(counts, bool) or not isinstance(counts, int) or not 0 <= counts <= P.CAPTURE_MAX:
+            raise ValueError(f"the gate-to-colour-head distance must be a whole number of encoder counts 0..{P.CAPTURE_MAX} "
+                             f"(0 = colour head off), not {counts!r:.40}")
+        self._commands.command(P.CMD_SET_CAPTURE, counts)
+        with self._lock:
+            self._capture = counts
+        # (parts that cleared gate A before this took the old distance: the MCU scheduled them already)
+        self._stream.capture_distance = counts
+
     def motor(self, on: bool, duty: int) -> None:
         if not 0 <= int(duty) <= 255:
             raise ValueError(f"duty must be 0..255, not {duty}")
@@ -113,7 +129,7 @@ class Session:
 
     def restore(self) -> None:
         """Hello again (the firmware checked again: after a reconnect another board may be on the port; numbering
-        on from the MCU's last seq), then trigger, pending rejects and motor re-applied."""
+        on from the MCU's last seq), then trigger, colour-head distance, pending rejects and motor re-applied."""
         hello = self._commands.hello()
         self._check_firmware(hello)
         self.hello_info = hello
@@ -127,6 +143,10 @@ class Session:
             self._stream.restart_triggers()
             self._commands.command(P.CMD_SET_TRIGGER, n)
             self._stream.triggers_restarted()
+        with self._lock:
+            d = self._capture
+        if d:
+            self._commands.command(P.CMD_SET_CAPTURE, d)
         with self._lock:
             rejects = list(self._rejects)
         for c in rejects:
