@@ -15,8 +15,31 @@ def test_trigger_pairer_uses_the_mcu_count_and_counts_gaps():
     # the camera numbers its frames from 0; the first frame is trigger 10's exposure
     assert p.encoder_for(0) == 1040
     assert p.encoder_for(4) == 1056
-    assert p.encoder_for(6) is None      # trigger 16 was lost: unpaired, not guessed
+    # trigger 16's report was lost; the triggers either side are evenly spaced (the MCU fires every 4 counts),
+    # so its count is on that line: inferred and counted
+    assert p.encoder_for(6) == 1064 and p.triggers_inferred == 1
     assert p.encoder_for(8) == 1072
+
+
+def test_a_lost_trigger_is_inferred_only_across_an_even_closed_gap():
+    p = TriggerPairer()
+    for n in range(0, 5):
+        p.add_trigger(n, 500 + 6 * n)
+    assert p.encoder_for(0) == 500
+    assert p.encoder_for(6) is None            # trigger 6 lost and nothing reported after it yet: wait
+    p.add_trigger(9, 500 + 6 * 9 + 1)         # a tick's lag: still even within a count
+    # on the line within the one count a tick may lag
+    assert abs(p.encoder_for(6) - (500 + 6 * 6)) <= 1 and abs(p.encoder_for(7) - (500 + 6 * 7)) <= 1
+    p.add_trigger(10, 560)                    # the interval changed (or the belt stopped) ...
+    p.add_trigger(14, 600)
+    p.add_trigger(15, 630)                    # ... so a gap whose spacing disagrees with the one before it
+    assert p.encoder_for(12) is None          # is not bridged: unpaired, not guessed
+    q = TriggerPairer()
+    q.add_trigger(0, 0)
+    q.add_trigger(1, 4)
+    q.add_trigger(1 + TriggerPairer.MAX_INFERRED_GAP + 5, 4 * (1 + TriggerPairer.MAX_INFERRED_GAP + 5))
+    assert q.encoder_for(0) == 0 and q.encoder_for(30) is None   # too long a gap to infer
+    assert p.triggers_inferred == 2 and q.triggers_inferred == 0
 
 
 def test_trigger_pairer_resyncs_after_an_mcu_reset_that_lost_its_last_pulses():

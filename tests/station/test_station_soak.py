@@ -21,11 +21,16 @@ def test_a_short_soak_survives_every_injection_and_its_figures_add_up(tmp_path):
     assert {name for name, _, _ in PLAN} <= done
     assert report["daemon_lives"] == 2 and report["mcu_resets"] == 1
     assert all(life["parts"] > 0 for life in report["lives"]), report["lives"]
-    # everything measured reaches the subscriber once, through the stall, the full disk and the restart
-    assert report["parts_delivered"] == report["parts_measured"] > 0
+    # every record reaches the subscriber once, through the stall, the full disk and the restart
+    assert report["parts_delivered"] == report["records"] > 0
     assert report["duplicates"] == 0
     assert 0 < report["parts_measured"] <= report["parts_passed"]
-    assert report["rejects_fired"] <= report["rejects_due"] + 1
+    # no part dropped (issue 12): each one that passed the laser is measured or published saying why not, once
+    assert report["parts_lost"] == 0, report["lost"]
+    assert report["parts_measured"] + report["parts_not_measured"] == report["parts_passed"]
+    assert report["parts_duplicated"] == report["records_on_no_part"] == 0, (report["duplicated"],
+                                                                          report["on_no_part"])
+    assert report["rejects_fired"] >= report["rejects_due"]
     # the silent MCU was raised and cleared; the start on a running MCU, the reset and the full disk raised
     assert report["faults_cleared"] >= 1 and report["faults_raised"] >= 4
     faults = [f for life in report["lives"] for f in life["faults"]]

@@ -292,6 +292,9 @@ PART = Schema("part message", (
     Field("disagree", Flag()),
     Field("missing_head", Text(choices=HEADS)),
     Field("missing_reason", Text(1000)),
+    # issue 12: a part that passed but could not be measured is published with why, never dropped
+    Field("not_measured", Text(1000)),
+    Field("review", Text(1000)),        # measured, but flagged for review (a gate/laser disagreement)
 ))
 
 HEIGHTMAP_DTYPE = "<f4"                 # numpy's name for it: little-endian IEEE-754 float32

@@ -29,6 +29,10 @@ class DemoGeometry:
     image_size: tuple = (376, 240)   # half of paper 001's 752x480 at twice the pixel footprint: renders in ~15 ms
     mm_per_px: float = 0.42
     gap_mm: tuple = (25.0, 45.0)     # free belt between parts, uniform
+    # the colour head (issue 14): 90 mm past the laser (between gate B and the diverter, so a class it names
+    # can still be rejected), its camera at h14head's demo size (docs/colour.md gives the time per part)
+    colour_head_mm: float = 200.0
+    colour_size: tuple = (640, 480)
 
 
 def random_parts(n: int, rng: random.Random, defect_rate: float = 0.1):
@@ -57,7 +61,7 @@ class DemoScene:
     """The plant scenario and the renderer's view of the same parts, kept in one place so they agree."""
 
     def __init__(self, n_parts: int = 2000, seed: int = 1, geometry: DemoGeometry = DemoGeometry(),
-                 specs: list[dict] | None = None) -> None:
+                 specs: list[dict] | None = None, colour: bool = False) -> None:
         from .laser_parts import PartSpec, class_for_top_range
         from .laser_scene import paper_calibration
         from .plant import Part, Plant, Scenario
@@ -73,10 +77,19 @@ class DemoScene:
             t = shape.truth()
             self.truth.append({"index": i, "class": class_for_top_range(t["top_range_mm"]), **t})
         # the first part starts just upstream of gate A, so the belt is busy within a few seconds
-        self.scenario = Scenario(parts=parts, start_mm=40.0, speed_max_mm_s=200.0, seed=seed)
+        self.colour = colour        # a station with the colour head too (both heads measure every part)
+        self.scenario = Scenario(parts=parts, start_mm=40.0, speed_max_mm_s=200.0, seed=seed,
+                                 colour_head_mm=g.colour_head_mm if colour else None)
         self.counts_per_mm = self.scenario.counts_per_mm
         self.calibration = paper_calibration(image_size=g.image_size, mm_per_px=g.mm_per_px,
                                              mm_per_count=1.0 / self.counts_per_mm)
+        self.covered_parts: set[int] = set()     # parts whose colour shot is taken with the lens covered
+        self._colour = None
+        if colour:
+            from .colour_head import HeadRig, truth_section
+            # the head's truth (the demo's calibration is the renderers' truth, as for the laser)
+            self.colour_rig = HeadRig(cam_size=tuple(g.colour_size), head_offset_mm=g.colour_head_mm - g.laser_mm)
+            self.calibration["colour_head"] = truth_section(self.colour_rig, 1.0 / self.counts_per_mm)
         # Each part in the renderer's belt-fixed map frame: map y = Y is under the laser when the belt has
         # travelled Y mm, i.e. when the part's centre reaches the laser line.
         # where the plant puts each part at the start (its own convention for gaps, read back, not re-derived)
@@ -122,6 +135,21 @@ class DemoScene:
             self._rng = np.random.default_rng(7)
         return self._renderer.render(belt_mm, self.parts_near(belt_mm), self._rng)
 
+    def render_colour(self, belt_mm: float, _parts=None):
+        """The colour head's shot (H x W x 3 RGB) when the belt has travelled belt_mm (its CAPTURE pulse)."""
+        from .colour_head import HeadScene, render_shot
+
+        rig, mpc = self.colour_rig, 1.0 / self.counts_per_mm
+        if self._colour is None:
+            from stripeline.edge.oneshot.transitions import transition_pattern
+            self._colour = transition_pattern(proj_width=rig.proj_size[0], proj_height=rig.proj_size[1]).to_image()
+        axis = belt_mm - rig.head_offset_mm          # the map y under the head's axis now
+        near = self.parts_near(axis)
+        index = min(range(len(self._ys)), key=lambda i: abs(self._ys[i] - axis)) if near else None
+        scene = HeadScene(near, int(round(belt_mm / mpc)), mpc, seed=int(belt_mm * 10) % 2**31,
+                          covered="lens" if index in self.covered_parts else None)
+        return render_shot(rig, scene, self._colour, supersample=1).image
+
     def part_centre_at(self, index: int, belt_mm: float) -> float:
         """Belt coordinate (mm) of part `index`'s centre when the belt has travelled belt_mm."""
         return self.fronts0[index] + belt_mm - self.scenario.parts[index].length_mm / 2
@@ -143,6 +171,10 @@ class DemoScene:
             "processing": {"queue_frames": 64},
             "alarms": {"belt_speed_mm_s": round(self.belt_speed_mm_s, 1)},   # arms the speed rule (alarms.py)
             "zenoh": {"mode": mode, "listen": list(listen), "connect": list(connect), "token": DEMO_TOKEN},
+            # the simulated colour camera renders a shot in about a second on a loaded machine: a part waits
+            # that long past the head for its shot (the station's own processing is far quicker)
+            **({"colour": {"source": "renderer", "gate_to_head": self.scenario.colour_head_counts, "wait_s": 10.0}}
+               if self.colour else {}),
         })
 
 
@@ -170,14 +202,21 @@ class DemoRun:
         from .hil import EmulatedMcu
 
         self.source = RenderedSource(self.scene.render, queue_size=32, block=self.wait_for_camera)
-        self.mcu = EmulatedMcu(self.scene.scenario, realtime=self.realtime,
+        self.colour_source = None
+        on_capture = None
+        if self.scene.colour:
+            # the colour camera: a shot per CAPTURE pulse, numbered like the pulses (the daemon pairs the k-th
+            # shot with the k-th CAPTURE event the link brings)
+            self.colour_source = RenderedSource(self.scene.render_colour, queue_size=4, block=self.wait_for_camera)
+            on_capture = lambda rec: self.colour_source.trigger(self.mcu.plant.pulses["capture"], rec.belt_mm, None)  # noqa: E731
+        self.mcu = EmulatedMcu(self.scene.scenario, realtime=self.realtime, on_capture=on_capture,
                                on_trigger=lambda k, count, belt_mm: self.source.trigger(k, belt_mm, None))
         self.mcu.start()
         try:
             config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode)
             config.zenoh_options = self.zenoh_options
             self.station = Station(config, source=self.source, on_part=self.on_part,
-                                   record_to=self.record_to).__enter__()
+                                   record_to=self.record_to, colour_source=self.colour_source).__enter__()
         except BaseException:
             self.mcu.stop()
             raise
@@ -199,6 +238,8 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int_range(1, 65535), default=8080, help="dashboard port on 127.0.0.1 (default 8080)")
     p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=1, help="random order of the parts")
     p.add_argument("--speed", type=finite_float(1.0, 200.0, "mm/s"), default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 45; the firmware's PWM gives steps of 22 mm/s)")
+    p.add_argument("--no-colour", action="store_true",
+                   help="the laser head only (default: the colour head measures every part too, issue 14)")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="also save the session as a scan recording (replay it with `edge run`, camera source recording)")
     add_zenoh_args(p, listen=[DEMO_ENDPOINT])
@@ -210,14 +251,17 @@ def run(args) -> int:
     from stripeline.host.model import HostModel
 
     mode, connect, listen = endpoints_from_args(args)
-    scene = DemoScene(seed=args.seed, geometry=DemoGeometry(speed_mm_s=args.speed))
+    scene = DemoScene(seed=args.seed, geometry=DemoGeometry(speed_mm_s=args.speed), colour=not args.no_colour)
     workdir = Path(tempfile.mkdtemp(prefix="stripeline-demo-"))
     counts = {}
 
     def on_part(result):
         r = result.record
         counts[r["class"]] = counts.get(r["class"], 0) + 1
-        print(f"part #{r['seq']:<4} {r['class']:<12} {r['decision']:<4} max {r['max_height_mm']:5.1f} mm"
+        colour = r.get("heads", {}).get("colour")
+        both = (f"  colour {colour['max_height_mm']:5.1f} mm" if colour else
+                f"  colour head missing: {r['missing_reason']}" if r.get("missing_head") == "colour" else "")
+        print(f"part #{r['seq']:<4} {r['class']:<12} {r['decision']:<4} max {r['max_height_mm']:5.1f} mm{both}"
               f"{'  -> reject at count %d' % r['reject_at'] if 'reject_at' in r else ''}", flush=True)
 
     t0 = time.monotonic()
@@ -245,6 +289,7 @@ def run(args) -> int:
                     close_session(session)
             c = demo.station.daemon.counters
             camera_dropped = demo.source.dropped    # exposures the renderer could not keep up with
+            colour = demo.station.daemon.status()["counters"] if scene.colour else None
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     minutes = (time.monotonic() - t0) / 60
@@ -252,4 +297,9 @@ def run(args) -> int:
           f"{dict(sorted(counts.items()))}; frames {c.frames_captured}, dropped at capture "
           f"{c.dropped_capture + camera_dropped}, at processing {c.dropped_processing}, "
           f"rejects {c.rejects_scheduled}, max latency {c.max_latency_ms:.0f} ms", flush=True)
+    if colour is not None:
+        print(f"demo: colour head ({'x'.join(map(str, scene.geometry.colour_size))} camera): {colour['colour_parts']} "
+              f"parts measured by both heads, {colour['colour_missing']} with the colour head missing (hit rate "
+              f"{colour['colour_hit_rate']:.0%}), {colour['colour_disagree']} disagreeing; shots dropped "
+              f"{colour['colour_dropped']}, {colour['colour_max_ms']:.0f} ms the longest per shot", flush=True)
     return 0

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import gc
 import json
 import shutil
 import socket
@@ -29,6 +30,7 @@ import sys
 import tempfile
 import threading
 import time
+import weakref
 from pathlib import Path
 
 # when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
@@ -60,6 +62,72 @@ def _slope(samples: list[tuple[float, float]]) -> float:
     return 3600.0 * sum((t - mt) * (v - mv) for t, v in samples) / var if var else 0.0
 
 
+def account(centres_mm: list[float], lengths_mm: list[float], passed: list[int], records, count_map,
+            mm_per_count: float, belt_times, injected: list[dict], *, past_diverter=(),
+            margin_mm: float = 10.0) -> dict:
+    """The oracle: which plant part each record is, and what became of every part that passed the laser.
+
+    `centres_mm[i]` is the belt travel at which part i's centre is under the laser (the scene's own numbers),
+    `records` (life, centre count, uid, why not measured or None[, a reject was scheduled]) what the daemons
+    handed on, `count_map`
+    (life, count, belt_mm) samples of each daemon's count beside the plant's belt. A record's centre count
+    becomes belt travel through the samples of its own life nearest in count (the offset between the two
+    changes at an MCU reset and a new daemon), then the part whose centre is within half its length plus
+    `margin_mm` of it (the gaps between parts are wider than the margin). Every passed part is `measured`,
+    `not_measured` (published with the daemon's reason) or `lost` (no record at all: named with the
+    injection active around its passage); a record on no part is a `phantom`, a second one a `duplicate`.
+    `rejects_due`: the parts of `past_diverter` (they have reached the diverter) whose record asked for one."""
+    import bisect
+    import statistics
+
+    lives: dict[int, list[tuple[int, float]]] = {}
+    for life, count, belt in count_map:
+        lives.setdefault(life, []).append((count, belt - count * mm_per_count))
+    for v in lives.values():
+        v.sort()
+    order = sorted(range(len(centres_mm)), key=lambda i: centres_mm[i])
+    ys = [centres_mm[i] for i in order]
+    on: dict[int, list[tuple[str, str | None]]] = {}
+    phantoms = []
+    rejected = set()
+    for life, centre, uid, why, *reject in records:
+        samples = lives.get(life)
+        if not samples:
+            phantoms.append({"uid": uid, "why": "no count samples in its life"})
+            continue
+        k = bisect.bisect_left(samples, (centre, float("-inf")))
+        near = samples[max(0, k - 3):k + 3]
+        belt = centre * mm_per_count + statistics.median(off for _, off in near)
+        j = bisect.bisect_left(ys, belt)
+        best = min((c for c in (j - 1, j) if 0 <= c < len(ys)), key=lambda c: abs(ys[c] - belt), default=None)
+        if best is None or abs(ys[best] - belt) > lengths_mm[order[best]] / 2 + margin_mm:
+            phantoms.append({"uid": uid, "belt_mm": round(belt, 1), "not_measured": why})
+            continue
+        on.setdefault(order[best], []).append((uid, why))
+        if reject and reject[0]:
+            rejected.add(order[best])
+    times = [t for t, _ in belt_times]
+    belts = [b for _, b in belt_times]
+    out = {"measured": 0, "not_measured": [], "lost": [], "duplicates": [], "phantoms": phantoms,
+           "rejects_due": len(rejected & set(past_diverter))}
+    for i in passed:
+        got = on.get(i, [])
+        if len(got) > 1:
+            out["duplicates"].append({"part": i, "records": len(got)})
+        if any(why is None for _, why in got):
+            out["measured"] += 1
+            continue
+        k = min(bisect.bisect_left(belts, centres_mm[i]), len(times) - 1) if times else None
+        at = round(times[k], 1) if k is not None else None
+        if got:
+            out["not_measured"].append({"part": i, "at_s": at, "reason": got[0][1]})
+            continue
+        during = [x["what"] for x in injected
+                  if at is not None and x["at_s"] - 3.0 <= at <= x["at_s"] + x["for_s"] + 3.0]
+        out["lost"].append({"part": i, "at_s": at, "during": during or None})
+    return out
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -67,42 +135,87 @@ def _free_port() -> int:
 
 
 class Subscriber:
-    """A plant PC's view: every part record the station delivers on Zenoh, de-duplicated by uid; `stall`
-    makes the callback sleep (a subscriber that stops reading)."""
+    """A plant PC's view, in a process of its own (as it would be: a subscriber in the daemon's process shares
+    its Zenoh runtime, so its stall would stall the station's Zenoh from inside): every part record the
+    station delivers, de-duplicated by uid; `stall(s)` makes its callback sleep (a subscriber that stops
+    reading, whose back-pressure reaches the publisher over TCP)."""
 
     def __init__(self, endpoint: str, station: str) -> None:
-        from stripeline.proto.keys import StationKeys
-        from stripeline.proto.session import open_session
+        import subprocess
 
         self.uids: set[str] = set()
         self.received = 0
         self.duplicates = 0
-        self.stall_until = 0.0
         self._lock = threading.Lock()
-        self.session = open_session("peer", [endpoint], [])
-        self._sub = self.session.declare_subscriber(StationKeys(station).part, self._on_part)
+        self.proc = subprocess.Popen([sys.executable, "-m", "stripeline.sim.soak", "--subscriber", endpoint,
+                                      station], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self._ready = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="soak-subscriber", daemon=True)
+        self._reader.start()
+        if not self._ready.wait(30.0):
+            raise RuntimeError("the soak's subscriber process did not start within 30 s")
 
-    def _on_part(self, sample) -> None:
-        while time.monotonic() < self.stall_until:
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            key = line.strip()
+            if key == "ready":
+                self._ready.set()
+                continue
+            with self._lock:
+                self.received += 1
+                if key in self.uids:
+                    self.duplicates += 1
+                else:
+                    self.uids.add(key)
+
+    def stall(self, seconds: float) -> None:
+        self.proc.stdin.write(f"stall {seconds}\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.write("quit\n")
+            self.proc.stdin.close()
+            self.proc.wait(15.0)
+        except Exception:   # (a child that will not end is killed: it must not outlive the soak)
+            self.proc.kill()
+            self.proc.wait(5.0)
+        self._reader.join(5.0)
+
+
+def subscriber_main(endpoint: str, station: str) -> int:
+    """The subscriber process: prints each part record's uid on a line; reads `stall S` and `quit` on stdin."""
+    from stripeline.proto.keys import StationKeys
+    from stripeline.proto.session import close_session, open_session
+
+    stall_until = [0.0]
+    out_lock = threading.Lock()
+
+    def on_part(sample) -> None:
+        while time.monotonic() < stall_until[0]:
             time.sleep(0.05)
         try:
             record = json.loads(bytes(sample.payload.to_bytes()))
+            key = record.get("uid") or f"{record.get('boot_id')}:{record.get('seq')}"
         except (ValueError, AttributeError):
             return
-        key = record.get("uid") or f"{record.get('boot_id')}:{record.get('seq')}"
-        with self._lock:
-            self.received += 1
-            if key in self.uids:
-                self.duplicates += 1
-            else:
-                self.uids.add(key)
+        with out_lock:
+            print(key, flush=True)
 
-    def close(self) -> None:
-        from stripeline.proto.session import close_session
-        try:
-            self._sub.undeclare()
-        finally:
-            close_session(self.session)
+    session = open_session("peer", [endpoint], [])
+    sub = session.declare_subscriber(StationKeys(station).part, on_part)
+    print("ready", flush=True)
+    try:
+        for line in sys.stdin:
+            cmd = line.split()
+            if cmd[:1] == ["stall"] and len(cmd) == 2:
+                stall_until[0] = time.monotonic() + float(cmd[1])
+            elif cmd[:1] == ["quit"]:
+                break
+    finally:
+        sub.undeclare()
+        close_session(session)
+    return 0
 
 
 class Soak:
@@ -119,7 +232,12 @@ class Soak:
         self.source = None
         self.trigger_base = 0            # plant pulses before the current daemon's camera opened
         self.lives: list[dict] = []      # per daemon life: its counters and faults when it ended
-        self.results: dict[str, bool] = {}   # uid -> a reject was due, for every part measured (not the record)
+        # every record the daemons handed on, compact: (life, centre count, uid, why not measured or None)
+        self.records: list[tuple[int, float, str, str | None]] = []
+        # (life, the daemon's newest count, the plant's belt_mm) and (t_s, belt_mm): the oracle's maps from a
+        # record's counts to the plant part it is, and from a part's passage to the wall time it passed
+        self.count_map: collections.deque[tuple[int, int, float]] = collections.deque(maxlen=400_000)
+        self.belt_times: collections.deque[tuple[float, float]] = collections.deque(maxlen=400_000)
         self.injected: list[dict] = []
         self.not_injected: list[dict] = []
         # one sample per RSS_EVERY_S: bounded too (~55 h of them), a soak may run for days
@@ -136,8 +254,13 @@ class Soak:
 
     def _on_part(self, result) -> None:
         r = result.record
+        uid = r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}"
+        centre = r.get("centre_count")
+        if centre is None:
+            centre = (r.get("encoder_start", 0) + r.get("encoder_end", 0)) / 2
         with self._lock:
-            self.results[r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}"] = r.get("reject_at") is not None
+            self.records.append((len(self.lives), float(centre), uid, r.get("not_measured"),
+                                 r.get("reject_at") is not None))
 
     def _start_daemon(self) -> None:
         from stripeline.edge.camera.rendered import RenderedSource
@@ -164,9 +287,22 @@ class Soak:
         self.source = None
         self.lives.append({"parts": d.counters.parts, "published": st.publisher.published,
                            "rejects_scheduled": d.counters.rejects_scheduled,
+                           "counters": {k: v for k, v in dataclasses.asdict(d.counters).items()
+                                        if k in ("dropped_capture", "dropped_processing", "trigger_gaps",
+                                                 "empty_windows", "rejects_late", "frames_processed")}
+                           | d.processor.tallies() | {"source_dropped": d.source.dropped,
+                                                      "too_short": d.windows.outlines.too_short,
+                                                      **d.windows.disagreements},
                            "faults_raised": d.faults.raised, "faults_cleared": d.faults.cleared,
                            "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None})
         st.close()
+        # what a closed daemon leaves behind in this process (threads still running, the daemon not freed)
+        gone = weakref.ref(d)
+        del d, st
+        gc.collect()
+        self.lives[-1].update(threads_left=sorted(t.name for t in threading.enumerate()
+                                                  if t is not threading.main_thread()),
+                              daemon_freed=gone() is None, rss_after_close_mib=round(_rss_mib(), 1))
 
     # ---- injections ----
 
@@ -184,7 +320,7 @@ class Soak:
             self.mcu.revive_mcu()                # a fresh s51 (power-on)
             extra = {"note": "s51 killed (SIGKILL) and a fresh one booted"}
         elif name == "subscriber_stall":
-            self.subscriber.stall_until = time.monotonic() + span
+            self.subscriber.stall(span)
             self._sleep(span)
             extra = {}
         elif name == "daemon_restart":
@@ -214,6 +350,13 @@ class Soak:
 
     def _sample(self) -> None:
         now = time.monotonic()
+        st = self.station
+        if st is not None:
+            count = st.daemon.belt.encoder
+            if count and (not self.count_map or self.count_map[-1][1] != count):
+                self.count_map.append((len(self.lives), count, self.mcu.plant.x))
+        if not self.belt_times or self.belt_times[-1][1] != self.mcu.plant.x:
+            self.belt_times.append((now - self.t0, self.mcu.plant.x))
         if not self.rss or now - self.t0 - self.rss[-1][0] >= RSS_EVERY_S:
             self.rss.append((now - self.t0, _rss_mib()))
             s51 = getattr(self.mcu, "_s51", None)
@@ -268,19 +411,25 @@ class Soak:
                          if f0 - p.length_mm + belt > g.diverter_mm]
         # the demo's defective parts: pressed far too thin (random_parts), failing the recipe's minimum height
         defective = [i for i in past_diverter if self.scene.scenario.parts[i].payload["height_mm"] < 3.0]
-        results = list(self.results.values())
-        due = [r for r in results if r]
         store = self.workdir / "soak.sqlite"
         size = sum(p.stat().st_size for p in store.parent.glob(store.name + "*") if p.is_file())
         steady = [s for s in self.rss if s[0] >= 0.2 * self.duration]
+        parts = self.scene.scenario.parts
+        with self._lock:
+            acc = account([s.y_mm for s in self.scene.specs], [p.length_mm for p in parts], passed, list(self.records),
+                          list(self.count_map), 1.0 / self.scene.counts_per_mm, list(self.belt_times),
+                          self.injected, past_diverter=past_diverter)
         return {
             "duration_s": round(time.monotonic() - self.t0, 1), "sim_s": round(snap["t"], 1),
             "belt_mm": round(belt, 1),
-            "parts_passed": len(passed), "parts_measured": len(results),
+            "parts_passed": len(passed), "parts_measured": acc["measured"],
+            "parts_not_measured": len(acc["not_measured"]), "parts_lost": len(acc["lost"]),
+            "parts_duplicated": len(acc["duplicates"]), "records_on_no_part": len(acc["phantoms"]),
+            "records": len(self.records),
             "parts_published": sum(life["published"] for life in self.lives),
             "parts_delivered": len(self.subscriber.uids), "deliveries": self.subscriber.received,
             "duplicates": self.subscriber.duplicates,
-            "rejects_due": len(due), "rejects_fired": snap["rejects"],
+            "rejects_due": acc["rejects_due"], "rejects_fired": snap["rejects"],
             "defective_past_diverter": len(defective),
             "faults_raised": sum(life["faults_raised"] for life in self.lives),
             "faults_cleared": sum(life["faults_cleared"] for life in self.lives),
@@ -291,6 +440,8 @@ class Soak:
             "peak_rss_s51_mib": round(max(self.rss_s51, default=0.0), 1),
             "store_bytes": size,
             "injected": self.injected, "not_injected": self.not_injected,
+            "not_measured": acc["not_measured"], "lost": acc["lost"], "duplicated": acc["duplicates"],
+            "on_no_part": acc["phantoms"],
             "lives": self.lives,
         }
 
@@ -304,7 +455,10 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=600.0, help="wall seconds (default 600; hours: 3600*h)")
     p.add_argument("--seed", type=int, default=1, help="the parts' random order")
     p.add_argument("--out", default=None, help="also write the JSON here")
+    p.add_argument("--subscriber", nargs=2, metavar=("ENDPOINT", "STATION"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.subscriber:
+        return subscriber_main(*args.subscriber)
     if not (args.duration == args.duration and 10.0 <= args.duration <= 7 * 86400):
         p.error(f"--duration must be 10 s .. 7 days, not {args.duration}")
     workdir = Path(tempfile.mkdtemp(prefix="stripeline-soak-"))

@@ -136,6 +136,7 @@ class EdgeDaemon:
     def on_trigger(self, number: int, encoder: int) -> None:
         self.counts.triggers.add_trigger(number, encoder)
         self.counters.trigger_gaps = self.counts.triggers.trigger_gaps
+        self.counters.triggers_inferred = self.counts.triggers.triggers_inferred
         self.belt.note(time.monotonic(), encoder)
 
     def on_capture(self, number: int, count: int) -> None:

@@ -89,11 +89,23 @@ class PartFinisher:
     def finish(self, window: PartWindow, closed_t_us: int | None) -> None:
         cuts = self.pipeline.cut(window.start, window.end)
         if not cuts:
-            # the gates saw something the laser did not (below the height threshold): not a part
+            # the gate or the laser saw something the inspection found no part in: published as not measured
             self.counters.empty_windows += 1
+            self.unmeasured(window, window.review or f"no part found in its window (counts {window.start}.."
+                                                     f"{window.end}): below the height threshold, or not seen whole")
             return
         for measurements, patch, hm_meta in cuts:
             self._finish_one(window, measurements, patch, hm_meta, closed_t_us)
+
+    def unmeasured(self, window: PartWindow, reason: str) -> None:
+        """A part that was there but could not be measured: stored and published as a part saying why
+        (`not_measured`), never dropped; decided "fail" (an uninspected part is diverted, if still in time)."""
+        record = {"class": "unmeasured", "decision": "fail", "not_measured": f"not measured: {reason}"[:1000],
+                  "encoder_start": window.start, "encoder_end": window.end, "centre_count": window.centre}
+        if window.gate_in >= 0:
+            record.update(gate_in=window.gate_in, gate_out=window.gate_out)
+        self.counters.parts_not_measured += 1
+        self._store_publish(window, record, None, None, None, self._reject(window, record))
 
     def join(self, now: float | None = None, final: bool = False) -> None:
         """Take the colour head's new shots and publish every part whose join is decided (heads.HeadJoiner)."""
@@ -119,6 +131,8 @@ class PartFinisher:
         measurements = dict(measurements)
         measurements.update(encoder_start=window.start, encoder_end=window.end,
                             gate_in=window.gate_in, gate_out=window.gate_out)
+        if window.review is not None:
+            measurements["review"] = window.review[:1000]    # measured, but flagged for a person to check
         if self.joiner is None:
             self._store_publish(window, measurements, patch, hm_meta, closed_t_us, self._reject(window, measurements))
             return

@@ -15,11 +15,13 @@ class Counters:
     dropped_capture: int = 0       # frames the camera or capture stage lost (processing queue full, trigger overrun)
     dropped_processing: int = 0    # frames processing discarded (no encoder count for them, pipeline error)
     trigger_gaps: int = 0
+    triggers_inferred: int = 0   # lost trigger reports whose counts were inferred from their neighbours
     serial_errors: int = 0         # the MCU link's line errors, both ends (set from the MCU's status)
     frames_processed: int = 0
     parts: int = 0
     rejects_scheduled: int = 0
-    empty_windows: int = 0         # gate windows with nothing above the height threshold under the laser
+    empty_windows: int = 0         # windows the inspection found no part in (each published as not measured)
+    parts_not_measured: int = 0    # parts published with a `not_measured` reason instead of measurements
     rejects_late: int = 0          # a failing part cut too late for its reject count: raise reject_offset
     max_latency_ms: float = 0.0    # frame that closed a part's window -> part stored and handed to Zenoh
     last_latency_ms: float = 0.0

@@ -9,7 +9,8 @@ import time
 
 from stripeline.proto import uart as P
 
-from ..link import FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, McuError, McuLink, McuReset, TriggerPulse
+from ..link import (CaptureEvent, CaptureMissed, FaultEvent, GateEdge, LinkEvent, LinkFault, LostEvent, McuError,
+                    McuLink, McuReset, TriggerPulse)
 from .config import StationConfig
 from .ports import McuEvents
 
@@ -36,6 +37,7 @@ class DaemonEvents:
         self.gates_refused = 0
         self.link_faults: dict[str, str] = {}  # key -> text of the link faults now active
         self._held: collections.deque[LinkEvent] = collections.deque()
+        self.captures = 0      # CAPTURE events delivered: the colour camera's frame k is the k-th of them
         self._lock = threading.Lock()
         self._order = threading.Lock()         # one delivery at a time, held ones before live ones
 
@@ -91,6 +93,11 @@ class DaemonEvents:
                     self.gates_refused += 1
                     return
                 d.on_gate(item.blocked, item.count)
+        elif isinstance(item, CaptureEvent):
+            self.captures += 1
+            d.on_capture(self.captures, item.count)
+        elif isinstance(item, CaptureMissed):
+            d.on_capture_missed(item.count, item.reason)
         elif isinstance(item, FaultEvent):
             d.on_fault(f"MCU fault: {item.name} (code {item.code}) at count {item.count}")
         elif isinstance(item, McuReset):
@@ -181,6 +188,8 @@ class McuAdapter:
         try:
             link.clear_faults()
             link.set_trigger(config.trigger_interval)
+            # the colour head's trigger: fired by the MCU at each part's centre + gate_to_head (issue 14)
+            link.set_capture_distance(config.colour["gate_to_head"] if config.colour is not None else 0)
             if config.autostart:
                 link.motor(True, config.duty)
         except McuError:

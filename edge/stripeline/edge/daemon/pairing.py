@@ -23,7 +23,16 @@ class TriggerPairer:
     old offset would pair every later frame with a trigger too far on. A reset MCU fires nothing until the link
     sets its trigger interval again, after the reset is told: the first frame taken after `resync` is the new
     life's first trigger. Frames before that one keep the old offset.
+
+    A trigger whose report was lost (line noise beyond the MCU's repair reach) is inferred from its
+    neighbours: the MCU fires every `trigger_interval` counts (mcu/conveyor.c keeps a nominal schedule), so
+    when the reported triggers either side of the gap are evenly spaced, and the spacing just before the gap
+    agrees within a count, the lost one lies on that line (within the one count a tick may lag). Counted in
+    `triggers_inferred`; a gap longer than `MAX_INFERRED_GAP` or uneven spacing (the interval changed, the
+    belt stopped) leaves the frame unpaired.
     """
+
+    MAX_INFERRED_GAP = 64
 
     def __init__(self, keep: int = 4096) -> None:
         self._counts: collections.OrderedDict[int, int] = collections.OrderedDict()
@@ -33,6 +42,7 @@ class TriggerPairer:
         self._lock = threading.Lock()
         self.trigger_gaps = 0
         self.resyncs = 0
+        self.triggers_inferred = 0
         # after a reset: the old life's (offset, last trigger number, time the reset was told, first frame of the
         # new life once known); frames before the new life's first keep the old offset, up to its last trigger
         self._old: list | None = None
@@ -74,14 +84,33 @@ class TriggerPairer:
                 if before:
                     if old_offset is None or old_last is None or frame_index + old_offset > old_last:
                         return None             # an old-life pulse whose report died with it
-                    return self._counts.get(frame_index + old_offset)
+                    return self._count_of(frame_index + old_offset)
             if self._offset is None:
                 if not self._counts:
                     return None
                 # the source and the MCU share the trigger numbering unless told otherwise; if the frame's
                 # number is not among the reported triggers, align it to the oldest trigger we know
                 self._offset = 0 if frame_index in self._counts else next(iter(self._counts)) - frame_index
-            return self._counts.get(frame_index + self._offset)
+            return self._count_of(frame_index + self._offset)
+
+    def _count_of(self, number: int) -> int | None:
+        """The reported count of trigger `number`, or one inferred across a lost report (see the class)."""
+        count = self._counts.get(number)
+        if count is not None:
+            return count
+        counts = self._counts
+        lo = next((n for n in range(number - 1, number - self.MAX_INFERRED_GAP, -1) if n in counts), None)
+        if lo is None:
+            return None
+        hi = next((n for n in range(number + 1, lo + self.MAX_INFERRED_GAP + 1) if n in counts), None)
+        if hi is None or (lo - 1) not in counts:
+            return None                          # the gap is not closed yet (or too long): wait, or stay unpaired
+        step = counts[lo] - counts[lo - 1]
+        span = counts[hi] - counts[lo]
+        if step <= 0 or abs(span - step * (hi - lo)) > 1:
+            return None                          # uneven: the interval changed or the belt stopped in the gap
+        self.triggers_inferred += 1
+        return counts[lo] + round(span * (number - lo) / (hi - lo))
 
 
 class CountInterpolator:

@@ -115,6 +115,12 @@ class McuEvents(Protocol):
     def on_gate(self, blocked: bool, count: int) -> None:
         """An entry-gate edge: opens (blocked) or closes a part window."""
 
+    def on_capture(self, number: int, count: int) -> None:
+        """The MCU fired the colour head (its `number`-th CAPTURE) at encoder `count`."""
+
+    def on_capture_missed(self, count: int, reason: str) -> None:
+        """The MCU could not fire the colour head for the part due at `count`."""
+
     def on_count(self, t_us: int, count: int) -> None:
         """A count at a time on the station's monotonic clock (MCU status telemetry)."""
 

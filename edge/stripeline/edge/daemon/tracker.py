@@ -11,6 +11,7 @@ class PartWindow:
     end: int            # count when its trailing edge has passed the laser (plus padding)
     gate_in: int        # raw gate counts, for the record
     gate_out: int
+    review: str | None = None   # why this window's part is doubtful (a gate/laser disagreement), for the record
 
     @property
     def centre(self) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from .outlines import Outline, Outlines
@@ -83,9 +84,10 @@ class PartWindows:
             return PartWindow(start, end, o.first, o.last)
         gate = self._match(o, take=True)
         if gate is None:
-            self._disagree("laser_only", f"the laser saw a part at counts {o.first}..{o.last} that the entry gate "
-                                         f"did not (check the gate's alignment and mcu.gate_to_laser)")
-            return PartWindow(start, end, -1, -1)
+            text = (f"the laser saw a part at counts {o.first}..{o.last} that the entry gate did not (check the "
+                    f"gate's alignment and mcu.gate_to_laser)")
+            self._disagree("laser_only", text)
+            return PartWindow(start, end, -1, -1, review=f"gate/laser disagreement: {text}")
         return PartWindow(start, end, gate.gate_in, gate.gate_out)
 
     def _match(self, o: Outline, take: bool) -> PartWindow | None:
@@ -108,9 +110,11 @@ class PartWindows:
             if any(o.first <= w.end and o.last >= w.start for o in self.outlines.open):
                 continue
             self.tracker.take(w)
-            self._disagree("gate_only", f"the entry gate saw a part (gate counts {w.gate_in}..{w.gate_out}) whose "
-                                        f"outline the laser did not close; cut at the hard bound")
-            out.append(w)
+            text = (f"the entry gate saw a part (gate counts {w.gate_in}..{w.gate_out}) whose outline the laser did "
+                    f"not close; cut at the hard bound")
+            self._disagree("gate_only", text)
+            # published flagged for review (finish.py), measured or not: a part the gate saw is never dropped
+            out.append(dataclasses.replace(w, review=f"gate/laser disagreement: {text}"))
         return out
 
     def _laser_window(self, o: Outline) -> None:
