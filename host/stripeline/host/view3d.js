@@ -75,7 +75,14 @@ function valid(s) {
 }
 
 async function show(canvas, station, seq) {
-  const v = view(canvas);
+  let v;
+  try {
+    v = view(canvas);
+  } catch (e) {      // no WebGL in this browser (or it is switched off): say so where the view would be
+    canvas.dataset.gl = "none";
+    canvas.title = "the 3-D view needs WebGL, which this browser does not offer: " + e;
+    return;
+  }
   const r = await fetch(`/api/${encodeURIComponent(station)}/surface.json?seq=${encodeURIComponent(seq)}`);
   if (!r.ok) return;
   const s = await r.json();
