@@ -33,6 +33,7 @@ class CameraResult:
     tvecs: list[np.ndarray] = field(default_factory=list)
     brown_rms_px: float = float("nan")
     sigma_intrinsics: list[float] = field(default_factory=list)  # std of fx, fy, cx, cy (px)
+    outliers: list[dict] = field(default_factory=list)  # views whose RMS is OUTLIER_RATIO x the others' median
 
     def report(self) -> dict:
         cal = self.calibration
@@ -51,6 +52,7 @@ class CameraResult:
             "f_rel_sigma": float(self.sigma_intrinsics[0] / cal.camera_matrix[0, 0]) if self.sigma_intrinsics else None,
             "coverage_fraction": round(float(np.mean(self.coverage > 0)), 3),
             "coverage_map": self.coverage.astype(int).tolist(),
+            "outlier_views": self.outliers,
         }
         if cal.distortion_model == "division":
             out["division_kappa"] = cal.division_kappa
@@ -143,7 +145,25 @@ def calibrate_camera(detections: list[Detection], model: str = "brown", *, fix_a
     return CameraResult(calib, rms_detected, per_view, rejected,
                         coverage_map([d.image_points for d in views], image_size),
                         [np.asarray(r).ravel() for r in rvecs], [np.asarray(t).ravel() for t in tvecs], brown_rms,
-                        sigma)
+                        sigma, outlier_views(per_view))
+
+
+OUTLIER_RATIO = 3.0   # a view this many times the others' median RMS was moved, blurred or mis-detected
+
+
+def outlier_views(per_view: list[dict], ratio: float = OUTLIER_RATIO) -> list[dict]:
+    """The views whose RMS is at least `ratio` x the median of the other views' (kept in the fit: the
+    report names them so the operator can retake or drop them)."""
+    out = []
+    for i, v in enumerate(per_view):
+        others = [w["rms_px"] for j, w in enumerate(per_view) if j != i]
+        if len(others) < 2:
+            continue
+        median = float(np.median(others))
+        if median > 0 and v["rms_px"] >= ratio * median:
+            out.append({"name": v["name"], "rms_px": v["rms_px"], "median_rms_px": round(median, 4),
+                        "times_median": round(v["rms_px"] / median, 1)})
+    return out
 
 
 def _require_views(views, rejected) -> None:

@@ -166,6 +166,10 @@ def _camera_text(r: dict) -> str:
     lines.append("  per view RMS px: " + ", ".join(f"{v['name']} {v['rms_px']:.3f}" for v in r["per_view"]))
     for rej in r["rejected"]:
         lines.append(f"  rejected {rej['name']}: {rej['reason']}")
+    for o in r.get("outlier_views", ()):
+        lines.append(f"  warning: outlier view {o['name']}: RMS {o['rms_px']:.3f} px is {o['times_median']:g}x the "
+                     f"other views' median {o['median_rms_px']:.3f} px (the board moved, or the view is blurred or "
+                     f"mis-detected); retake it or leave it out")
     lines.append(f"  coverage (corners per cell, {r['coverage_fraction'] * 100:.0f}% of cells):")
     for row in r["coverage_map"]:
         lines.append("    " + " ".join(f"{c:3d}" if c else "  ." for c in row))

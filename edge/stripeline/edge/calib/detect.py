@@ -118,7 +118,15 @@ def detect(image: np.ndarray, board: Board, name: str = "image") -> Detection:
             det.reject(f"blur: edges spread over sigma {det.blur_px:.1f} px (limit {MAX_BLUR_PX}); refocus or "
                        f"shorten the exposure")
         else:
-            det.reject(f"board not found: no complete {board.spec} in view" + _hint(board, det))
+            real = chessboard_size(grey) if board.kind == "chessboard" else None
+            real = None if real is None else _oriented(real, board)
+            if real is not None and sorted(real) != sorted((board.cols, board.rows)):
+                det.extra["board_found"] = real
+                det.reject(f"wrong board size: the chessboard in view has {real[0]}x{real[1]} inner corners, not "
+                           f"{board.cols}x{board.rows} as the spec says; give --board "
+                           f"{_spec_with(board, real)}")
+            else:
+                det.reject(f"board not found: no complete {board.spec} in view" + _hint(board, det))
         return det
     det.object_points = board.object_points()[det.ids]
     det.blur_px = edge_blur_px(grey, det.image_points)
@@ -126,6 +134,46 @@ def detect(image: np.ndarray, board: Board, name: str = "image") -> Detection:
         det.reject(f"blur: edges spread over sigma {det.blur_px:.1f} px (limit {MAX_BLUR_PX}); corners would be "
                    f"imprecise; refocus or shorten the exposure")
     return det
+
+
+def chessboard_size(grey: np.ndarray) -> tuple[int, int] | None:
+    """The inner corners (cols, rows) of the whole chessboard in view, whatever the spec says, or None.
+    OpenCV's sector-based detector with CALIB_CB_LARGER grows a 3x3 seed to the whole board (~0.15 s)."""
+    try:
+        found, _, meta = cv2.findChessboardCornersSBWithMeta(grey, (3, 3), flags=cv2.CALIB_CB_LARGER)
+    except cv2.error:
+        return None
+    if not found or meta is None or min(meta.shape[:2]) < 3 or tuple(meta.shape[:2]) == (3, 3):
+        return None     # (the seed alone: the board was not grown, its size is unknown)
+    a, b = (int(v) for v in meta.shape[:2])
+    return a, b
+
+
+def _oriented(size: tuple[int, int], board: Board) -> tuple[int, int]:
+    """`size` in the spec's orientation (the detector may see the board turned by 90 degrees)."""
+    a, b = size
+    return (max(a, b), min(a, b)) if board.cols >= board.rows else (min(a, b), max(a, b))
+
+
+def _spec_with(board: Board, size: tuple[int, int]) -> str:
+    return f"chessboard:{size[0]}x{size[1]}:{board.square_mm:g}"
+
+
+def check_board_size(grey: np.ndarray, board: Board, name: str) -> None:
+    """Refuse a chessboard spec smaller than the board in view: OpenCV may then find a part of the board and
+    the calibration would be silently wrong (the corners numbered from the wrong origin)."""
+    if board.kind != "chessboard":
+        return
+    real = chessboard_size(grey)
+    real = None if real is None else _oriented(real, board)
+    if real is not None and sorted(real) != sorted((board.cols, board.rows)) and real[0] * real[1] > board.corner_count:
+        raise BoardSizeError(f"{name}: wrong board size: the chessboard in view has {real[0]}x{real[1]} inner "
+                             f"corners, more than the {board.cols}x{board.rows} the spec says; give --board "
+                             f"{_spec_with(board, real)} (count the INNER corners: squares across - 1)")
+
+
+class BoardSizeError(StripelineError):
+    """The --board spec's corner counts are not the board's in the images."""
 
 
 def _blur_hint(blur: float) -> str:
@@ -148,10 +196,19 @@ def load_and_detect(paths, board: Board, progress=None) -> list[Detection]:
             progress(f"detecting {board.kind} in {Path(path).name} ({i + 1}/{len(paths)})")
         image = load_image(path)
         det = detect(image, board, name=Path(path).name)
+        if det.ok and not any(d.ok for d in detections):
+            check_board_size(to_grey(image), board, Path(path).name)     # once: the first view found
         if size is None:
             size = det.image_size
         elif det.image_size != size:
             raise ImageError(f"{path}: image is {det.image_size[0]}x{det.image_size[1]} but the first one is "
                              f"{size[0]}x{size[1]}; calibrate each camera and resolution separately")
         detections.append(det)
+    found = [tuple(d.extra["board_found"]) for d in detections if "board_found" in d.extra]
+    if found and not any(d.ok for d in detections):
+        # every view says the same: one message, not one per view
+        size = max(set(found), key=found.count)
+        raise BoardSizeError(f"wrong board size: the chessboard in {len(found)} of {len(detections)} images has "
+                             f"{size[0]}x{size[1]} inner corners, not {board.cols}x{board.rows} as --board says; "
+                             f"give --board {_spec_with(board, size)} (count the INNER corners: squares across - 1)")
     return detections
