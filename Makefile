@@ -13,8 +13,10 @@ APT_BINS := sdcc s51 socat chromium chromedriver
 
 .PHONY: setup sysdeps venv lock test hil firmware bench demo soak fuzz clean
 
-setup: sysdeps venv
-	@$(PY) -m stripeline.edge.laser.native  # the C peak kernel (falls back to numpy, saying so)
+# The C peak kernel: the editable install of edge/ compiles it in place (edge/setup.py), again when its source changes.
+KERNEL   := edge/stripeline/edge/laser/_peaks_kernel.json
+setup: sysdeps venv $(KERNEL)
+	@$(PY) -m stripeline.edge.laser.native || true  # says whether peaks run in C or (and why) on numpy
 
 sysdeps:
 	@missing=""; for b in $(APT_BINS); do command -v $$b >/dev/null 2>&1 || missing="$$missing $$b"; done; \
@@ -32,15 +34,23 @@ venv: $(STAMP)
 PARTS    := proto edge host sim
 PART_REQS := -e ./proto[zenoh] -e ./edge[train] -e ./host -e ./sim -r tests/requirements.txt
 
-$(STAMP): $(foreach p,$(PARTS),$(p)/pyproject.toml) tests/requirements.txt requirements.lock
+# pip itself and the parts' build backend (setuptools, --build-constraint) are pinned there too.
+LOCK     := -c requirements.lock --build-constraint requirements.lock
+$(STAMP): $(foreach p,$(PARTS),$(p)/pyproject.toml) edge/setup.py sim/setup.py tests/requirements.txt requirements.lock
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -c requirements.lock $(PART_REQS)
+	$(PIP) install -q -c requirements.lock --upgrade pip
+	$(PIP) install -q $(LOCK) $(PART_REQS)
 	touch $(STAMP)
 
-# Re-pin the whole tree after changing a part's dependencies (then commit requirements.lock).
+$(KERNEL): edge/stripeline/edge/laser/_peaks.c edge/setup.py | $(STAMP)
+	$(PIP) install -q --no-deps --build-constraint requirements.lock -e ./edge
+
+# Re-pin the whole tree after changing a part's dependencies (then commit requirements.lock); the build
+# backend's pin (the lock's last lines) is kept as it is.
+BUILD_PINS := /^\# the parts. build backend/,$$p
 lock: $(STAMP)
-	{ head -n 1 requirements.lock; $(PIP) freeze --exclude-editable | grep -v '^pip=='; } > requirements.lock.new
+	{ head -n 1 requirements.lock; $(PIP) freeze --all --exclude-editable | grep -v '^setuptools=='; \
+	  sed -n '$(BUILD_PINS)' requirements.lock; } > requirements.lock.new
 	mv requirements.lock.new requirements.lock
 
 firmware: sysdeps

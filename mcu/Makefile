@@ -21,16 +21,19 @@ SRCS := main_8051.c conveyor.c sched.c link.c crc16.c
 RELS := $(SRCS:%.c=$(BUILD)/%.rel)
 HDRS := $(wildcard *.h) $(PROTO)/stripeline_proto.h
 
-# The simulators ship the image they emulate as package data (../sim/stripeline/sim/firmware, gitignored).
+# The simulators ship the image they emulate as package data (../sim/stripeline/sim/firmware, gitignored), with
+# the sha256 of its sources and of itself beside it: stripeline.sim.firmware refuses a copy older than the sources.
 SIM_FW   := ../sim/stripeline/sim/firmware/conveyor.ihx
+SIM_SUMS := $(SIM_FW:.ihx=.sha256)
 
 .PHONY: all test clean sizes wrap
 
-all: $(BUILD)/conveyor.ihx sizes $(SIM_FW)
+all: $(BUILD)/conveyor.ihx sizes $(SIM_FW) $(SIM_SUMS)
 
-$(SIM_FW): $(BUILD)/conveyor.ihx
-	mkdir -p $(dir $@)
-	cp $< $@
+$(SIM_FW) $(SIM_SUMS): $(BUILD)/conveyor.ihx $(SRCS) $(HDRS)
+	mkdir -p $(dir $(SIM_FW))
+	cp $< $(SIM_FW)
+	sha256sum $(SRCS) $(HDRS) $< > $(SIM_SUMS)
 
 $(BUILD)/%.rel: %.c $(HDRS) | $(BUILD)
 	$(SDCC) $(SDCCFLAGS) -c $< -o $@
@@ -69,4 +72,4 @@ test: $(BUILD)/test_host
 	$(BUILD)/test_host $(PROTO)/vectors.txt
 
 clean:
-	rm -rf $(BUILD) $(SIM_FW)
+	rm -rf $(BUILD) $(SIM_FW) $(SIM_SUMS)

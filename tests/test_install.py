@@ -37,7 +37,7 @@ def install_alone(tmp_path: Path, parts: tuple[str, ...]) -> Path:
     """A fresh venv with only `parts` installed from copies of the tree (so nothing but declared files goes in)."""
     for part in parts:
         shutil.copytree(REPO / part, tmp_path / part,
-                        ignore=shutil.ignore_patterns("*.egg-info", "build", "__pycache__", "*.pyc"))
+                        ignore=shutil.ignore_patterns("*.egg-info", "build", "__pycache__", "*.pyc", "_peaks_kernel*"))
     venv = tmp_path / "venv"
     made = run([sys.executable, "-m", "venv", venv], timeout=120)
     assert made.returncode == 0, made.stderr

@@ -20,11 +20,13 @@ from collections import deque
 from pathlib import Path
 
 from stripeline.proto.errors import StripelineError
+from . import firmware as packaged_firmware
 from .plant import Plant, Scenario
 
-# The firmware image ships as package data: `make -C mcu` builds it and copies it here (gitignored),
-# so an installed package runs the firmware it was built with. STRIPELINE_FIRMWARE or a path overrides it.
-PACKAGED_FIRMWARE = Path(__file__).resolve().parent / "firmware" / "conveyor.ihx"
+# The firmware image ships as package data: `make -C mcu` builds it and copies it here (gitignored), with its
+# sources' sums, so an installed package runs the firmware it was built with and a checkout refuses a stale copy
+# (sim/firmware). STRIPELINE_FIRMWARE or a path overrides it.
+PACKAGED_FIRMWARE = packaged_firmware.image_path()
 FIRMWARE_ENV = "STRIPELINE_FIRMWARE"
 XTAL_HZ = 11_059_200
 
@@ -54,6 +56,8 @@ def ensure_firmware(path: Path | str | None = None) -> Path:
         raise HilError(f"no firmware image at {fw} ({said}): build it with `make -C mcu` in the stripeline "
                        f"checkout (it copies mcu/build/conveyor.ihx into the simulators' package), or point "
                        f"{FIRMWARE_ENV} at a conveyor.ihx")
+    if fw == PACKAGED_FIRMWARE and (problem := packaged_firmware.stale(fw)):
+        raise HilError(problem)
     return fw
 
 

@@ -1,28 +1,32 @@
-"""The C peak kernel (_peaks.c): built with the system's gcc into a per-user cache, loaded with ctypes.
+"""The C peak kernel (_peaks.c), built by the package's build backend (edge/setup.py) and loaded with ctypes.
 
 numpy cannot reach 10,000 profiles/s at 752x480 on one core (its per-call cost and the gathers cap the
-vectorised path near 5-7k/s on this machine), so the extraction has a small C twin (2-3x faster). `make setup` builds it
-(`python -m stripeline.edge.laser.native`); otherwise the first use does. If gcc is missing or the build
-fails, `load()` returns None with the reason and peaks.py says once on stderr that it runs on numpy.
-Set STRIPELINE_PEAKS=numpy to force the numpy path.
+vectorised path near 5-7k/s on this machine), so the extraction has a small C twin (2-3x faster). `pip install`
+(and `make setup`, editable) compiles it beside this file as `_peaks_kernel.<EXT_SUFFIX>`, with a stamp
+`_peaks_kernel.json` naming the source's sha256, its -march and the build CPU's flags. Nothing is compiled at run
+time: if the library is missing, stale (the _peaks.c beside it changed: a source checkout after an edit) or built
+with -march=native for a CPU this one is not, `load()` returns None with the reason and peaks.py says once on
+stderr that it runs on numpy. Set STRIPELINE_PEAKS=numpy to force the numpy path.
+`python -m stripeline.edge.laser.native` says which path this install takes, and why.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import importlib.machinery
+import json
 import os
-import platform
-import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-SOURCE = Path(__file__).with_name("_peaks.c")
-FLAGS = ["-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno", "-std=c99"]
+HERE = Path(__file__).resolve().parent
+SOURCE = HERE / "_peaks.c"
+LIBRARY_NAME = "_peaks_kernel"          # edge/setup.py's extension name (stripeline.edge.laser._peaks_kernel)
+STAMP = f"{LIBRARY_NAME}.json"            # written beside the library by edge/setup.py
+REBUILD = "reinstall stripeline-edge (`make setup` in a checkout, else `pip install` it again) with a C compiler"
 
 
 class _Params(ctypes.Structure):
@@ -31,43 +35,39 @@ class _Params(ctypes.Structure):
                 ("double_mode", ctypes.c_int), ("saturation", ctypes.c_float), ("min_sigma", ctypes.c_float), ("guard", ctypes.c_int)]
 
 
-def cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "stripeline"
-
-
-def _cpu_flags() -> bytes:
-    """-march=native code is only for this kind of CPU: its flags go into the library's name."""
+def cpu_flags() -> set[str] | None:
+    """This CPU's feature flags (Linux), or None when they cannot be read."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return line.encode()
+            if line.startswith(("flags", "Features")):
+                return set(line.split(":", 1)[-1].split())
     except OSError:
         pass
-    return platform.processor().encode() + platform.machine().encode()
+    return None
 
 
-def library_path() -> Path:
-    digest = hashlib.sha256(SOURCE.read_bytes() + " ".join(FLAGS).encode() + _cpu_flags()).hexdigest()[:16]
-    return cache_dir() / f"slpeaks-{digest}.so"
-
-
-def build() -> Path:
-    """Compile the kernel (if not built yet) and return the library's path; raises OSError on failure."""
-    target = library_path()
-    if target.is_file():
-        return target
-    compiler = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if compiler is None:
-        raise OSError("no C compiler (gcc) on PATH")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        out = Path(tmp) / target.name
-        result = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", str(out), "-lm"], capture_output=True, text=True)
-        if result.returncode != 0:
-            raise OSError(f"{compiler} failed: {result.stderr.strip()[:300]}")
-        os.replace(out, target)  # atomic: parallel first uses never see half a library
-    return target
+def locate(folder: Path) -> tuple[Path | None, str | None]:
+    """(the built kernel in `folder`, None) or (None, why it cannot be used). Loads nothing."""
+    found = [folder / f"{LIBRARY_NAME}{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+    found = [path for path in found if path.is_file()]
+    if not found:
+        return None, f"the C peak kernel was not built into this install ({LIBRARY_NAME}*.so missing in {folder}): {REBUILD}"
+    stamp_path = folder / STAMP
+    try:
+        stamp = json.loads(stamp_path.read_text())
+        source_sha, march = stamp["source_sha256"], stamp["march"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return None, f"the C peak kernel's stamp {stamp_path} is missing or unreadable ({exc}): {REBUILD}"
+    source = folder / SOURCE.name
+    if source.is_file() and hashlib.sha256(source.read_bytes()).hexdigest() != source_sha:
+        return None, f"the C peak kernel is stale: {source} changed since it was built: {REBUILD}"
+    built_for, here = stamp.get("cpu_flags"), cpu_flags()
+    if march == "native" and built_for is not None and here is not None and not set(built_for) <= here:
+        missing = sorted(set(built_for) - here)
+        return None, (f"the C peak kernel was built with -march=native on another CPU (this one lacks "
+                      f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}): build the wheel on this machine, "
+                      f"or with STRIPELINE_MARCH set to a target both CPUs have")
+    return found[0], None
 
 
 _LOADED: dict = {}
@@ -81,15 +81,17 @@ def load():
     if os.environ.get("STRIPELINE_PEAKS", "").lower() == "numpy":
         why = "STRIPELINE_PEAKS=numpy"
     else:
-        try:
-            lib = ctypes.CDLL(str(build()))
-            vp, ci = ctypes.c_void_p, ctypes.c_int
-            for name in ("sl_peaks_batch_u8", "sl_peaks_batch_u16"):
-                func = getattr(lib, name)
-                func.restype = ci
-                func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp] + [vp] * 8
-        except OSError as exc:
-            lib, why = None, str(exc)
+        path, why = locate(HERE)
+        if path is not None:
+            try:
+                lib = ctypes.CDLL(str(path))
+                vp, ci = ctypes.c_void_p, ctypes.c_int
+                for name in ("sl_peaks_batch_u8", "sl_peaks_batch_u16"):
+                    func = getattr(lib, name)
+                    func.restype = ci
+                    func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp] + [vp] * 8
+            except (OSError, AttributeError) as exc:
+                lib, why = None, f"the C peak kernel {path} does not load ({exc}): {REBUILD}"
     _LOADED["lib"], _LOADED["why"] = lib, why
     return lib, why
 
@@ -132,8 +134,15 @@ class NativePeaks:
         return position, quality
 
 
+def main() -> int:
+    """Say which peak extractor this install runs, and why; exit 1 when it falls back to numpy."""
+    lib, why = load()
+    if lib is None:
+        print(f"stripeline: C peak kernel unavailable ({why}); the numpy extractor will be used", file=sys.stderr)
+        return 1
+    print(f"C peak kernel: {lib._name}")
+    return 0
+
+
 if __name__ == "__main__":
-    try:
-        print(f"built {build()}")
-    except OSError as exc:
-        print(f"stripeline: C peak kernel not built ({exc}); the numpy extractor will be used", file=sys.stderr)
+    sys.exit(main())
