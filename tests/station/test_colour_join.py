@@ -228,3 +228,39 @@ def test_decimate_keeps_at_most_the_bound_evenly():
     out = decimate(cloud, 5000)
     assert len(out) == 5000 and out[0, 0] == 0 and out[-1, 0] == 29_994
     assert len(decimate(cloud[:10], 5000)) == 10
+
+
+# ---- station.toml [colour] ------------------------------------------------------------------------------------
+
+def test_the_colour_table_is_checked_and_defaults_follow_the_camera(tmp_path):
+    from stripeline.edge.daemon.config import ConfigError, StationConfig
+
+    token = {"token": "t" * 20}
+    base = {"station": "s1", "zenoh": token}
+    assert StationConfig.from_dict(base).colour is None                   # no colour head fitted
+    c = StationConfig.from_dict({**base, "colour": {"gate_to_head": 900}}).colour
+    assert c == {"gate_to_head": 900, "match_mm": 10.0, "wait_s": 2.0, "max_wait_s": 30.0, "queue_shots": 1,
+                 "source": "renderer"}
+    replay = StationConfig.from_dict({**base, "camera": {"source": "recording", "path": str(tmp_path), "pace": "fast"},
+                                      "colour": {}}).colour
+    assert (replay["source"], replay["path"], replay["pace"]) == ("recording", str(tmp_path), "fast")
+    for table, says in (({"gate_to_head": 40_000}, "'colour.gate_to_head' must be a whole number 0..32767"),
+                        ({"wait_s": float("nan")}, "'colour.wait_s' must be a finite number"),
+                        ({"queue_shots": 0}, "'colour.queue_shots' must be a whole number 1..64"),
+                        ({"source": "sonar"}, "'colour.source' must be one of device, recording, renderer"),
+                        ({"match": 3}, "unknown key 'colour.match' \\(did you mean 'colour.match_mm'\\?\\)")):
+        with pytest.raises(ConfigError, match=says):
+            StationConfig.from_dict({**base, "colour": table})
+
+
+def test_the_example_config_documents_the_colour_table():
+    import tomllib
+    from pathlib import Path
+
+    from stripeline.edge.daemon.config import SCHEMA, _Checker
+
+    lines = (Path(__file__).parents[2] / "examples" / "station.toml").read_text().splitlines()
+    block = "\n".join(l[2:] for l in lines[lines.index("# [colour]"):lines.index("[zenoh]")] if l.startswith("# "))
+    table = tomllib.loads(block)
+    _Checker("examples/station.toml [colour]", block).keys(table, "", SCHEMA)
+    assert {"source", "gate_to_head", "wait_s", "max_wait_s", "queue_shots", "match_mm"} <= set(table["colour"])
