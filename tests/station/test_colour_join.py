@@ -109,6 +109,22 @@ def test_a_part_waits_for_its_shot_only_within_the_bounds():
     assert "session ended" in out.record["missing_reason"]
 
 
+def test_a_part_the_laser_could_not_measure_takes_the_colour_heads_measurements():
+    j, p = joiner()
+    unmeasured = {"class": "unmeasured", "decision": "fail", "not_measured": "not measured: no part found",
+                  "encoder_start": 480, "encoder_end": 520, "centre_count": 500}
+    j.add_laser(unmeasured)
+    j.add_laser(dict(unmeasured, centre_count=900))
+    j.add_shots([shot(601)])
+    p.colour = 1100                      # the colour head is past the second: its shot was lost
+    seen, alone = j.ready()
+    r = record(seen)
+    assert (r["class"], r["decision"], r["missing_head"]) == ("unmeasured", "fail", "laser")
+    assert r["missing_reason"] == "not measured: no part found" and r["heads"]["colour"]["capture_count"] == 601
+    assert "heads" not in record(alone) and record(alone)["class"] == "unmeasured"
+    assert j.tallies()["colour_parts"] == 0 and j.tallies()["colour_missing"] == 0
+
+
 def test_a_shot_no_laser_part_claims_waits_until_the_laser_is_past_it():
     j, p = joiner()
     j.add_shots([shot(1100)])

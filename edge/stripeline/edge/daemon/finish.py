@@ -105,6 +105,9 @@ class PartFinisher:
         if window.gate_in >= 0:
             record.update(gate_in=window.gate_in, gate_out=window.gate_out)
         self.counters.parts_not_measured += 1
+        if self.joiner is not None:     # the colour head may have measured it: it waits for its shot too
+            self.joiner.add_laser(record, (window, None, None, self._reject(window, record)))
+            return
         self._store_publish(window, record, None, None, None, self._reject(window, record))
 
     def join(self, now: float | None = None, final: bool = False) -> None:

@@ -57,6 +57,16 @@ def join_record(laser: dict | None, shot: ColourShot | None, settings: HeadSetti
         record.update(heads=heads, class_head=settings.class_head, missing_head="laser",
                       missing_reason=missing_reason or "the laser head saw no part at this count")
         return record
+    if "max_height_mm" not in laser:
+        # a part the laser head saw but could not measure (finish.unmeasured: its verdict stands, it was
+        # diverted): the colour head's measurements, when it had them, go with it
+        record = dict(laser)
+        record["class_head"] = settings.class_head
+        heads.pop("laser")
+        if colour is not None:
+            record.update(heads=heads, missing_head="laser",
+                          missing_reason=str(laser.get("not_measured", "the laser head could not measure it")))
+        return record
     record = dict(laser)
     record["heads"] = heads
     record["class_head"] = settings.class_head
@@ -121,6 +131,7 @@ class HeadJoiner:
         self.empty_shots = 0       # shots of nothing no laser part claimed (neither head measured anything)
         self.overflow = 0          # waiting items pushed out by the bound (published as missing at once)
         self.disagreements = 0
+        self.unmeasured = 0        # laser parts not measured (finish.unmeasured) that went through the join
         self.late = 0              # shots that came after their part had gone out without them (dropped)
         # where the parts that went out without their shot expected it: a shot that comes later is theirs
         self._gone: collections.deque[int] = collections.deque(maxlen=64)
@@ -218,10 +229,12 @@ class HeadJoiner:
 
     def _emit(self, part: LaserPart, shot: ColourShot | None, reason: str | None = None) -> Joined:
         record = join_record(part.record, shot, self.settings(), reason, laser_to_head=self.laser_to_head)
-        if "missing_head" in record:
+        if shot is None:
+            self._gone.append(part.expected)
+        if "max_height_mm" not in part.record:
+            self.unmeasured += 1           # the laser could not measure it (its own counter); not a hit or a miss
+        elif "missing_head" in record:
             self.colour_missing += 1
-            if shot is None:
-                self._gone.append(part.expected)
         else:
             self.joined += 1
             self.disagreements += record["disagree"]
