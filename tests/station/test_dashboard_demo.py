@@ -1,7 +1,7 @@
 """Issue 13's "done when" for the page, on the running demo (firmware in s51, renderer, edge daemon, dashboard) in
 real headless Chromium: a failing part with its reason, the live frame with its stripe, the profile plot, the 3-D
 view turning under the mouse, a trend chart with the recipe's limits, an alarm raised and cleared by injecting a
-loaded belt, and the last part of both heads side by side (issue 14) when the demo runs the colour head."""
+loaded belt, and the last part of both heads side by side with their agreement and the colour head's hit rate (issue 14)."""
 
 import os
 import shutil
@@ -34,7 +34,7 @@ def test_the_demo_page_shows_every_view_and_an_injected_alarm(tmp_path):
     from stripeline.sim import inject
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
-    scene = DemoScene(specs=[FLAT, THIN, STEEP] * 20, seed=5, geometry=DemoGeometry(speed_mm_s=45.0))
+    scene = DemoScene(specs=[FLAT, THIN, STEEP] * 20, seed=5, geometry=DemoGeometry(speed_mm_s=45.0), colour=True)
     port = 17491
     card = 'section.station[data-station="demo1"]'
     with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"]) as demo:
@@ -68,12 +68,17 @@ def test_the_demo_page_shows_every_view_and_an_injected_alarm(tmp_path):
                 trend = f"{card} .trend[data-m=max_height_mm]"
                 assert wait_for(lambda: data(trend, "limits") == "3,60", 15), data(trend, "limits")
                 assert int(data(trend, "points")) >= 2
-                # both heads, side by side on one scale, when the demo runs the colour head
-                if getattr(demo.station, "colour", None) is not None:
-                    assert wait_for(lambda: js(f"const i = document.querySelector('{card} img.map-colour'); "
-                                               "return i.complete && i.naturalWidth > 0"), 30)
-                    assert wait_for(lambda: "colour head hit rate" in driver.find_element(
-                        By.CSS_SELECTOR, f"{card} .hit-rate").text, 15)
+                # both heads: the colour head's map beside the laser's on one scale, their agreement, its hit rate
+                assert wait_for(lambda: js(f"const i = document.querySelector('{card} img.map-colour'); "
+                                           "return i.complete && i.naturalWidth > 0"), 30)
+                heads = lambda: [r.find_elements(By.TAG_NAME, "td")[-1].text for r in
+                                 driver.find_elements(By.CSS_SELECTOR, f"{card} table.parts tbody tr")]
+                assert wait_for(lambda: any(h.startswith("both") for h in heads()), 30), heads()
+                assert wait_for(lambda: "colour head hit rate" in driver.find_element(
+                    By.CSS_SELECTOR, f"{card} .hit-rate").text, 15)
+                assert wait_for(lambda: "heads agree" in driver.find_element(By.CSS_SELECTOR, f"{card} .agree-badge").text
+                                or "DISAGREE" in driver.find_element(By.CSS_SELECTOR, f"{card} .agree-badge").text, 15)
+                assert driver.find_elements(By.CSS_SELECTOR, f"{card} table.agreement tbody tr")
                 # an alarm raised and cleared: the belt loaded to a third of its speed, then freed
                 line = f"{card} .alarms p.alarm[data-id=belt_speed]"
                 inject.belt_load(demo.mcu, 0.33)
@@ -85,7 +90,7 @@ def test_the_demo_page_shows_every_view_and_an_injected_alarm(tmp_path):
                 inject.belt_load(demo.mcu, 1.0)
                 v = model.stations["demo1"]
                 assert wait_for(lambda: driver.find_elements(By.CSS_SELECTOR, f"{line}[data-state=cleared]"), 45), \
-                    (v.alarms.summary(), v.last_status.get("belt_speed_mm_s"), v.last_status.get("alarms"))
+                    f"belt {v.last_status.get('belt_speed_mm_s')} mm/s, speeds {list(v.speed)[-20:]}"
                 assert driver.find_element(By.CSS_SELECTOR, line).text.startswith("Cleared at ")
                 driver.save_screenshot(str(tmp_path / "dashboard.png"))
                 driver.quit()

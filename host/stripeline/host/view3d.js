@@ -91,11 +91,12 @@ async function show(canvas, station, seq) {
   v.mesh = new THREE.Mesh(geometry(s), new THREE.MeshLambertMaterial({map: texture(), side: THREE.DoubleSide}));
   v.scene.add(v.mesh);
   const w = s.cols * s.pitch_mm[0], h = s.rows * s.pitch_mm[1], size = Math.max(w, h, 1);
-  if (!canvas.dataset.placed) {     // the first part sets the view; later parts keep the user's angle
-    v.camera.position.set(0, -1.3 * size, 1.1 * size);
-    v.controls.target.set(0, 0, 0);
-    canvas.dataset.placed = "1";
-  }
+  // each part is framed whole; the first sets the angle, later parts keep the one the user turned to
+  const dir = canvas.dataset.placed ? v.camera.position.clone().sub(v.controls.target).normalize()
+    : new THREE.Vector3(0, -1.3, 1.1).normalize();
+  v.controls.target.set(0, 0, 0);
+  v.camera.position.copy(dir.multiplyScalar(1.9 * size));
+  canvas.dataset.placed = "1";
   v.controls.update();
   v.renderer.render(v.scene, v.camera);
   canvas.dataset.seq = String(s.seq);
