@@ -203,3 +203,55 @@ def test_a_status_in_flight_does_not_raise_again_what_was_cleared():
     assert book.stale("belt_speed", 19.5)        # a status sent before the clear still lists it: ignored
     assert not book.stale("belt_speed", 20.5)    # one sent after the clear that lists it: raised again
     assert not book.stale("latency", 1.0)
+
+
+def test_the_views_routes_refuse_bad_frames_and_requests(tmp_path):
+    """Over Zenoh and HTTP: a frame that fails its schema or its signature is refused and counted, a good one is
+    served as it came; a head that is not one, a station not heard, a flood of CSV downloads are refused."""
+    import urllib.error
+    import urllib.request
+
+    from stripeline.edge.daemon.sensor_view import frame_message
+    from stripeline.host.model import HostModel
+    from stripeline.host.web import WebServerThread
+    from stripeline.proto.session import close_session, open_session
+    from stripeline.proto.signing import signed
+
+    key = bytes.fromhex("22" * 32)
+    ep = "tcp/127.0.0.1:17438"
+    edge = open_session(listen=[ep])
+    host = open_session(connect=[ep])
+    model = HostModel(host, keys={"signed1": key}).start()
+    web = WebServerThread(model, "127.0.0.1", 18439)
+
+    def get(path):
+        try:
+            with urllib.request.urlopen(web.url + path, timeout=15) as r:
+                return r.status, r.read()
+        except urllib.error.HTTPError as exc:
+            return exc.code, exc.read()
+    try:
+        png, meta = frame_message(np.zeros((40, 60), np.uint8), 5, time.time())
+        plain, signed_pub = edge.declare_publisher("stripeline/open1/frame"), edge.declare_publisher("stripeline/signed1/frame")
+        assert wait(lambda: plain.matching_status.matching and signed_pub.matching_status.matching)
+        plain.put(b"not a png", attachment=json.dumps(meta))
+        plain.put(png, attachment=json.dumps({**meta, "shape": [41, 60]}))
+        signed_pub.put(png, attachment=json.dumps(meta))                          # unsigned, for a signed station
+        signed_pub.put(png, attachment=json.dumps(signed(meta, key, png + b"x")))  # signed over other bytes
+        assert wait(lambda: model.refused["frame"] == 2 and model.refused["frame unsigned"] == 1
+                    and model.refused["frame forged"] == 1), dict(model.refused)
+        assert get("api/open1/frame.png")[0] == 404
+        plain.put(png, attachment=json.dumps(meta))
+        signed_pub.put(png, attachment=json.dumps(signed(meta, key, png)))
+        assert wait(lambda: get("api/open1/frame.png") == (200, png) and get("api/signed1/frame.png") == (200, png))
+        assert get("api/open1/heightmap.png?head=infrared")[0] == 400
+        assert get("api/open1/surface.json?head=colour")[0] == 404
+        assert get("api/nobody/parts.csv")[0] == 404                 # not heard, and no store answers
+        assert get("api/a*b/parts.csv")[0] == 400
+        codes = [get("api/nobody/parts.csv")[0] for _ in range(3)]
+        assert codes[-1] == 429, codes                                # a few downloads a minute per client
+    finally:
+        web.close()
+        model.close()
+        close_session(host)
+        close_session(edge)

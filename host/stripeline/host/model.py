@@ -367,14 +367,17 @@ class HostModel:
         while len(out) < max_parts:
             got: list[dict] = []
             key = StationKeys(station).parts(since=since, limit=min(page, max_parts - len(out)))
-            for reply in self.session.get(key, timeout=10.0):
-                if reply.ok is None:
-                    continue
-                parts = parse_parts_reply(reply.ok.payload.to_bytes(), station)
-                for part in parts:
-                    self._check_signed(station, part, "part")
-                got = sorted(parts, key=lambda p: p["seq"])
-                break
+            try:
+                for reply in self.session.get(key, timeout=10.0):
+                    if reply.ok is None:
+                        continue
+                    parts = parse_parts_reply(reply.ok.payload.to_bytes(), station)
+                    for part in parts:
+                        self._check_signed(station, part, "part")
+                    got = sorted(parts, key=lambda p: p["seq"])
+                    break
+            except zenoh.ZError as exc:
+                raise StripelineError(f"the history query to station {station} failed ({exc}); is it reachable?") from None
             out += got
             if len(got) < page:
                 break

@@ -34,6 +34,8 @@ STATIC = {"dashboard.js": JS, "dashboard.css": CSS, "charts.js": JS, "view3d.js"
           "vendor/uPlot.min.css": CSS, "vendor/LICENSE-three.txt": "text/plain", "vendor/LICENSE-uplot.txt": "text/plain"}
 HEADS = ("laser", "colour")   # issue 14: the part's height map from either head
 MAX_EVENT_CLIENTS = 64        # open /events streams (browser tabs); more get 503 until one closes
+# each CSV download asks the station's store for its whole history: a few a minute per client, 3 at once
+DOWNLOAD_RATE, DOWNLOAD_BURST = 0.1, 3
 
 
 def _error(status: int, message: str, **headers) -> web.Response:
@@ -49,6 +51,7 @@ class Dashboard:
         self.hosts = allowed_hosts(host, options)
         self.commands = RateLimiter(options.command_rate, options.command_burst)
         self.auth_failures = RateLimiter(options.auth_failure_rate, options.auth_failure_burst)
+        self.downloads = RateLimiter(DOWNLOAD_RATE, DOWNLOAD_BURST)
         self.refused: dict[str, int] = {"host": 0, "origin": 0, "csrf": 0, "rate": 0, "request": 0}
         self._clients: set[asyncio.Queue] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -149,16 +152,18 @@ class Dashboard:
 
     async def csv(self, request) -> web.Response:
         """The station's stored parts as CSV (the store export's columns), fetched from its `parts` queryable."""
-        station = request.match_info["station"]
+        station, client = request.match_info["station"], request.remote or "?"
         try:
             check_station_id(station)
         except StripelineError as exc:
             self.refused["request"] += 1
             return _error(400, str(exc))
+        if not self.downloads.take(client):
+            return self._limited("history downloads", self.downloads, client)
         try:
             parts = await asyncio.to_thread(self.model.history, station)
-        except StripelineError as exc:      # a reply that fails its schema or its signature
-            return _error(502, f"the station's history was not understood: {exc}")
+        except StripelineError as exc:      # a reply that fails its schema or signature, or a failed query
+            return _error(502, f"the station's history could not be fetched: {exc}")
         if not parts and station not in self.model.stations:
             return _error(404, f"station {station[:64]} is not heard here and has no history")
         body = await asyncio.to_thread(parts_csv, parts)
