@@ -70,7 +70,7 @@ class EdgeDaemon:
         so `gate_to_head - gate_to_laser` counts after the laser line."""
         c = config.colour
         return HeadJoiner(
-            lambda: pipeline.recipe.heads, c["gate_to_head"] - config.gate_to_laser,
+            pipeline.head_settings, c["gate_to_head"] - config.gate_to_laser,
             match_counts=max(1, int(round(c["match_mm"] / mm_per_count))),
             settle_counts=int(config.max_part_mm / mm_per_count) + pipeline.ready_delay_counts,
             progress=lambda: (self.belt.encoder if mcu is not None else None, self.processor.last_encoder,

@@ -142,6 +142,7 @@ class PartFinisher:
         # the laser head's decision is not held up by the colour head: with class_head laser the reject is
         # scheduled now; the part record waits for its colour shot (bounded) before it is stored and published
         reject_at = self._reject(window, measurements) if self.joiner.settings().class_head == "laser" else None
+        measurements.setdefault("centre_count", window.centre)     # where the colour head will see it
         self._note_latency(closed_t_us)
         self.joiner.add_laser(measurements, (window, patch, hm_meta, reject_at))
 

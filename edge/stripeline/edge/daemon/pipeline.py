@@ -52,6 +52,10 @@ class LaserPipeline:
         with self._lock:
             return self.recipe, self.classifier
 
+    def head_settings(self):
+        """The recipe's [heads]: which head names the class, and the agreement tolerances."""
+        return self.recipe.heads
+
     def add_frame(self, image: np.ndarray, encoder: int):
         return self.builder.add_frame(image, encoder)
 

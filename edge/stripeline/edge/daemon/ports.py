@@ -68,6 +68,9 @@ class Pipeline(Protocol):
     def reload(self, recipe_path) -> None:
         """Swap the recipe (called from a command thread)."""
 
+    def head_settings(self) -> Any:
+        """The recipe's [heads] settings now (parts.recipe.HeadSettings; read by a station with a colour head)."""
+
 
 @runtime_checkable
 class Store(Protocol):
