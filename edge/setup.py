@@ -49,7 +49,7 @@ class BuildKernel(build_ext):
         library.with_name(STAMP).write_text(json.dumps(stamp, indent=1) + "\n")
 
     def build_extension(self, ext):
-        super().build_extension(ext)            # an optional extension's failure is raised here, filtered above
+        super().build_extension(ext)            # raises on failure; build_ext only warns for an optional one
         self.write_stamp(Path(self.get_ext_fullpath(ext.name)))
         self.built = getattr(self, "built", set()) | {ext.name}
 

@@ -164,3 +164,18 @@ def test_this_checkouts_packaged_image_is_what_make_built_from_its_sources():
     assert image == REPO / "sim" / "stripeline" / "sim" / "firmware" / firmware.IMAGE
     assert firmware.stale(image) is None, firmware.stale(image)
     assert image.read_bytes() == (REPO / "mcu" / "build" / "conveyor.ihx").read_bytes()
+
+
+def test_the_emulator_refuses_a_stale_packaged_image(checkout, monkeypatch):
+    from stripeline.sim import hil
+
+    mcu, image = checkout
+    monkeypatch.delenv(hil.FIRMWARE_ENV, raising=False)
+    monkeypatch.setattr(hil, "PACKAGED_FIRMWARE", image)
+    monkeypatch.setattr(firmware, "CHECKOUT_MCU", mcu)
+    assert hil.ensure_firmware() == image
+    (mcu / "main.c").write_text("void main(void) { for (;;); }\n")
+    with pytest.raises(hil.HilError, match="stale.*main.c.*make -C mcu"):
+        hil.ensure_firmware()
+    other = mcu / "build" / "conveyor.ihx"                 # an image named on purpose is the user's choice
+    assert hil.ensure_firmware(other) == other

@@ -116,6 +116,31 @@ def test_the_sim_wheel_has_the_firmware_that_make_built_from_these_sources(built
         assert hashlib.sha256((src / "mcu" / name).read_bytes()).hexdigest() == digest, name
 
 
+def test_the_sim_wheel_refuses_an_image_that_is_not_its_own(tmp_path):
+    """Built without a checkout beside it (an sdist), the image must match its own sums; a changed one stops the
+    build with the reason."""
+    image = Path("sim/stripeline/sim/firmware/conveyor.ihx")
+    assert (REPO / image).is_file(), "no packaged firmware image: run `make -C mcu`"
+    shutil.copytree(REPO / "sim", tmp_path / "sim", ignore=shutil.ignore_patterns(*NOT_SOURCES[:4]))
+    (tmp_path / image).write_text((REPO / image).read_text().replace(":00000001FF", ":0100000000FF\n:00000001FF"))
+    made = run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--build-constraint", LOCK,
+                "-w", tmp_path / "wheels", tmp_path / "sim"], timeout=300)
+    assert made.returncode != 0 and "is not the one" in made.stdout + made.stderr, made.stdout + made.stderr
+    assert not list((tmp_path / "wheels").glob("*.whl"))
+
+
+def test_the_sim_wheel_build_stops_when_the_firmware_does_not_build(tmp_path):
+    """From a checkout, a firmware that does not compile stops the wheel (no old image is shipped instead)."""
+    src = tmp_path / "src"
+    for part in ("sim", "mcu", "proto"):
+        shutil.copytree(REPO / part, src / part, ignore=shutil.ignore_patterns(*NOT_SOURCES))
+    (src / "mcu" / "crc16.c").write_text((src / "mcu" / "crc16.c").read_text() + "\nthis is not C;\n")
+    made = run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--build-constraint", LOCK,
+                "-w", tmp_path / "wheels", src / "sim"], timeout=300)
+    said = made.stdout + made.stderr
+    assert made.returncode != 0 and "make -C" in said and "failed" in said and "crc16.c" in said, said
+
+
 def test_the_installed_station_runs_the_demo_on_its_own_kernel_and_firmware(built, tmp_path):
     """From the fresh venv, outside the checkout, as a new user: the C kernel and the firmware come from the
     installed packages, nothing is compiled into the home folder, and the demo measures its parts correctly."""

@@ -44,11 +44,16 @@ def read_sums(path: Path) -> dict[str, str]:
     return sums
 
 
-def stale(image: Path, mcu_dir: Path | None = CHECKOUT_MCU) -> str | None:
+_CHECKOUT = object()
+
+
+def stale(image: Path, mcu_dir=_CHECKOUT) -> str | None:
     """Why `image` is not what its sources build (a sentence saying what to do), or None when it is.
 
     The image must match the sums file beside it; with `mcu_dir` (a checkout's mcu/, used when it has a
-    Makefile) every source listed there must be unchanged too."""
+    Makefile; by default CHECKOUT_MCU, None for none) every source listed there must be unchanged too."""
+    if mcu_dir is _CHECKOUT:
+        mcu_dir = CHECKOUT_MCU
     sums_path = image.with_name(SUMS)
     try:
         sums = read_sums(sums_path)
