@@ -280,3 +280,27 @@ def test_the_example_config_documents_the_colour_table():
     table = tomllib.loads(block)
     _Checker("examples/station.toml [colour]", block).keys(table, "", SCHEMA)
     assert {"source", "gate_to_head", "wait_s", "max_wait_s", "queue_shots", "match_mm"} <= set(table["colour"])
+
+
+def test_a_colour_camera_that_fails_is_a_fault_and_ends_the_wait():
+    from stripeline.edge.camera.base import CameraError
+
+    class Broken(Shots):
+        def frames(self, stop):
+            raise CameraError("colour camera 1 stopped delivering frames")
+            yield
+
+    head = ColourHead(Broken(), lambda image, count: None)
+    stop = threading.Event()
+    head.start(stop)
+    try:
+        assert head.exhausted.wait(5)
+        assert any(f.startswith("colour camera: colour camera 1 stopped") for f in head.take_faults())
+    finally:
+        stop.set()
+        head.join()
+    j, p = joiner()
+    j.add_laser(laser(500))
+    p.done = True                          # the colour head's source has ended: nobody waits for it
+    (out,) = j.ready()
+    assert out.record["missing_reason"] == "the colour head's source has ended"

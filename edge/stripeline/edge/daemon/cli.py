@@ -69,5 +69,7 @@ def run_record(args) -> int:
         print(f"recording {config.station} into {args.out} for {args.duration:g} s", flush=True)
         wait_until_stopped(args.duration, station.daemon.finished)
         n = station.daemon.counters.frames_processed
-    print(f"recorded {n} frames into {args.out}")
+        colour = station.daemon.colour
+        shots = f" and {colour.shots} colour shots" if colour is not None else ""
+    print(f"recorded {n} frames{shots} into {args.out}")
     return 0
