@@ -146,6 +146,9 @@ class Calibration:
             extras={k: v for k, v in data.items() if k not in known},
         )
         calib._check_consistency(source)
+        if data.get("colour_head") is not None and motion is not None and planes["belt_plane"] is not None:
+            from .colour.rig import ColourRig  # the optional colour head's section, checked (docs/colour.md)
+            ColourRig.from_calibration(calib, source)
         return calib
 
     @classmethod

@@ -106,11 +106,27 @@ class MapSurface:
 
     def hit(self, o, d):
         d = np.asarray(d, float)
-        om = np.broadcast_to(np.asarray(o, float) @ self.R.T + self.t, d.shape)
+        om = np.ascontiguousarray(np.broadcast_to(np.asarray(o, float) @ self.R.T + self.t, d.shape))
         dm = d @ self.R.T
-        t_in, _, normal = self.part.ray_entry(np.ascontiguousarray(om), dm, t_min=1e-6)
-        # Only the part above the belt: its z >= 0 face coincides with the belt plane, which wins there.
-        return np.where(np.isfinite(t_in), t_in, np.inf), normal @ self.R
+        # Only rays passing over the part's footprint between the belt and its top can meet it (most miss):
+        # the exact entry is computed for those alone.
+        x0, x1, y0, y1 = self.part.bounds()
+        top = self.part.height_mm + self.part._top_half_range() + 1.0
+        dz = np.where(np.abs(dm[:, 2]) > 1e-12, dm[:, 2], 1e-12)
+        ta, tb = (0.0 - om[:, 2]) / dz, (top - om[:, 2]) / dz
+        t0, t1 = np.maximum(np.minimum(ta, tb), 0.0), np.maximum(np.maximum(ta, tb), 0.0)
+        pa, pb = om + t0[:, None] * dm, om + t1[:, None] * dm
+        near = ((np.minimum(pa[:, 0], pb[:, 0]) <= x1 + 1) & (np.maximum(pa[:, 0], pb[:, 0]) >= x0 - 1)
+                & (np.minimum(pa[:, 1], pb[:, 1]) <= y1 + 1) & (np.maximum(pa[:, 1], pb[:, 1]) >= y0 - 1) & (t1 > 0))
+        idx = np.flatnonzero(near)
+        t = np.full(len(d), np.inf)
+        normal = np.zeros_like(d)
+        if len(idx):
+            t_in, _, n = self.part.ray_entry(om[idx], dm[idx], t_min=1e-6)
+            # Only the part above the belt: its z >= 0 face coincides with the belt plane, which wins there.
+            t[idx] = np.where(np.isfinite(t_in), t_in, np.inf)
+            normal[idx] = n @ self.R
+        return t, normal
 
 
 @dataclass
@@ -223,3 +239,23 @@ def truth_section(rig: HeadRig, mm_per_count: float = 0.05) -> dict:
     R, t = rig.cam_to_map(0, mm_per_count)
     return {"procam": procam_fields(from_fields(rig.procam(), "truth")), "rotation": R.tolist(), "translation": t.tolist(),
             "quality": {"source": "stripeline.sim.colour_head (truth)"}}
+
+
+def calibration_shots(rig: HeadRig, pattern_image: np.ndarray, *, mm_per_count: float = 0.05, places=(-35.0, 0.0, 35.0),
+                      start_y: float = 1050.0, seed: int = 0, supersample: int = 1):
+    """The rig-to-belt calibration's shots: the bare belt, and a box target at `places` across the belt.
+
+    Returns (belt images, [(image, count, true centre (x, y), true height)]): the true centre stands for the
+    laser head's measured centroid (the box's footprint centroid is its centre)."""
+    empty = HeadScene([], rig.fire_count_for(start_y, mm_per_count), mm_per_count, seed=seed)
+    belt = [render_shot(rig, empty, pattern_image, supersample=supersample).image]
+    shots = []
+    for i, x in enumerate(places):
+        y = start_y + 60.0 * i
+        target = PartSpec("box", float(x), y, height_mm=15.0, width_mm=40.0, length_mm=30.0, angle_deg=10.0 * i)
+        scene = part_scene(rig, [target], mm_per_count=mm_per_count, seed=seed + 1 + i)
+        # the shot fires a little late or early (the MCU's +-1 count and the part's place on the belt)
+        scene.fire_count += (i - 1) * 40
+        shots.append((render_shot(rig, scene, pattern_image, supersample=supersample).image, scene.fire_count,
+                      (target.x_mm, target.y_mm), target.height_mm))
+    return belt, shots

@@ -92,6 +92,9 @@ def register(subparsers) -> None:
     from .procam_cli import add_parser as add_procam  # one camera + projector (oneshot's procam format)
 
     add_procam(steps)
+    from ..colour.rig_cli import add_parser as add_colour_rig  # the colour head's rig-to-belt transform
+
+    add_colour_rig(steps)
 
 
 # ---- helpers ---------------------------------------------------------------------------------

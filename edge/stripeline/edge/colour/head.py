@@ -103,6 +103,9 @@ class ColourHead:
         self.rig, self.pattern, self.pitch = rig, pattern, float(pitch_mm)
         self.params, self.segmentation = params.check(), segmentation
         self.planes = TablePlanes(rig.procam, pattern.edges - 0.5)  # continuous columns -> OpenCV pixels
+        self._black = ~pattern.bits.astype(bool).any(axis=1)  # per stripe: the projector shows black there
+        # shadows fall away from the projector: along the image's x, the side the projector is not on
+        self._shadow_dx = -1 if rig.procam.projector_centre[0] > 0 else 1
         self.size = rig.procam.camera.size
         self.x_limits = self._view_x(x_range)
 
@@ -218,8 +221,10 @@ class ColourHead:
         result.cloud = mp[::step].astype(np.float32)
         # rasterise: coarse (4 x the pitch) over the window to find what stands above the belt, then at the
         # pitch over that only (the cells stay the laser map's: multiples of the pitch)
+        lit = np.zeros(image.shape[:2], np.uint8)
+        lit[r0:r1, c0:c1] = crop.max(axis=2)
         zimg = fill_rows((self.size[1], self.size[0]), row, x, mp[:, 2], k, found_row, found_x,
-                         max_slope=p.max_slope, x_mm=mp[:, 0])
+                         shadow_dx=self._shadow_dx, brightness=lit, dark=0.15 * bright, black=self._black, max_slope=p.max_slope, x_mm=mp[:, 0])
         coarse = 4 * self.pitch
         xs_c, ys_c = grid(xs[0], xs[-1], coarse), grid(ys[0], ys[-1], coarse)
         zc, _ = rasterise(zimg, lookup, xs_c, ys_c)

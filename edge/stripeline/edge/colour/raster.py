@@ -19,13 +19,22 @@ import numpy as np
 
 from ..laser.scan import HeightMap
 
+# How far a surface reaches past its last stripe edge at a step, in stripe spacings, when no image edge marks
+# its border: the border lies 0..1 spacing on; the middle (0.5) over-counts (a border edge the rhythm took as
+# the surface's own already moved it on), a quarter under-counts: on rendered boxes and cylinders 0.5 read
+# volumes 1.7 % high, 0.25 1 % low (docs/colour.md).
+REACH = 0.375
 
-def fill_rows(shape, row, x, z, k, found_row, found_x, *, max_slope: float = 3.0, max_gap: float = 1.8,
-              x_mm=None) -> np.ndarray:
+
+def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, brightness=None, dark: float = 0.0,
+              black=None, max_slope: float = 3.0, max_gap: float = 1.8, x_mm=None) -> np.ndarray:
     """Camera-pixel image (h, w) float32 of map z, filled along rows between decoded edges.
 
     row, x, z, k: decoded edges sorted by (row, x): row, sub-pixel column, map z, projector edge index.
     found_row, found_x: every edge the image showed (decoded or not), sorted by (row, x).
+    Towards the projector's shadows (shadow_dx: +1 or -1, the image x direction away from the projector) a
+    surface runs on over a stripe only if the stripe is lit (brightness, the image's brightest channel, above
+    `dark`) or black in the pattern (`black`: per stripe): a shadow's border is the surface's own end.
     x_mm: map x of each decoded edge (for the slope test); max_gap: a link longer than this many typical
     spacings is a gap.
     """
@@ -37,6 +46,15 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, max_slope: float = 3.0
     same = row[1:] == row[:-1]
     gap = x[1:] - x[:-1]
     typical = float(np.median(gap[same])) if same.any() else 1.0
+    # The stripes' spacing where each pair lies: that of the single steps beside it (a surface turned from the
+    # projector squeezes them), else the image's usual one.
+    single = same & (np.abs(k[1:] - k[:-1]) == 1) & (gap < 2.5 * typical)
+    g1 = np.where(single, gap, np.nan)
+    left, right = np.concatenate([[np.nan], g1[:-1]]), np.concatenate([g1[1:], [np.nan]])
+    with np.errstate(invalid="ignore"):
+        local = np.where(np.isfinite(left) & np.isfinite(right), 0.5 * (left + right),
+                         np.where(np.isfinite(left), left, np.where(np.isfinite(right), right, typical)))
+    typical = np.clip(local, 0.4 * typical, 1.6 * typical)
     dz = z[1:] - z[:-1]
     dxm = np.abs(x_mm[1:] - x_mm[:-1]) if x_mm is not None else gap
     joined = same & (np.abs(k[1:] - k[:-1]) == 1) & (gap < max_gap * typical) & \
@@ -63,20 +81,40 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, max_slope: float = 3.0
     ext_a, ext_b = x[:-1].astype(np.float64), x[1:].astype(np.float64)
     ja, jb = ia.copy(), ib.copy()
     go_a, go_b = same.copy(), same.copy()
-    for _ in range(8):
+    steps = np.sign(k[1:] - k[:-1])[single]
+    direction = int(np.sign(np.median(steps))) if len(steps) else 1  # projector edges' order along a row
+    ka, kb = k[:-1].astype(np.int64), k[1:].astype(np.int64)
+    check_a, check_b = shadow_dx > 0, shadow_dx < 0  # a runs to +x, b to -x
+    if brightness is None or black is None:
+        check_a = check_b = False
+    else:
+        black = np.asarray(black, bool)
+
+    def lit(r, x0, x1, edge_from, edge_to):
+        """The stripe between two edges (image x0..x1 on row r) is lit, or the pattern's is black there."""
+        mid = np.clip(np.rint(0.5 * (x0 + x1)).astype(np.int64), 0, w - 1)
+        stripe = np.maximum(edge_from, edge_to)  # edge j lies between stripes j and j + 1
+        dark_pattern = black[np.clip(stripe, 0, len(black) - 1)]
+        return (brightness[np.clip(r, 0, h - 1), mid] > dark) | dark_pattern
+
+    for m in range(1, 9):
         ca = fx[np.clip(ja, 0, nf - 1)]
         ok = go_a & has & (ja <= ib) & (np.abs(ca - ext_a - typical) < 0.3 * typical)
+        if check_a:
+            ok &= lit(row[:-1], ext_a, ca, ka + (m - 1) * direction, ka + m * direction)
         ext_a, ja, go_a = np.where(ok, ca, ext_a), ja + ok, ok
         cb = fx[np.clip(jb, 0, nf - 1)]
         ok = go_b & has & (jb >= ia) & (np.abs(ext_b - cb - typical) < 0.3 * typical)
+        if check_b:
+            ok &= lit(row[1:], cb, ext_b, kb - (m - 1) * direction, kb - m * direction)
         ext_b, jb, go_b = np.where(ok, cb, ext_b), jb - ok, ok
         if not (go_a.any() or go_b.any()):
             break
-    # beyond its last edge a surface reaches on by up to a spacing: a quarter, or to the next edge found
+    # beyond its last edge a surface reaches on by up to a spacing (REACH of it), or to the next edge found
     next_a = np.where(ja <= ib, fx[np.clip(ja, 0, nf - 1)], x[1:])
     prev_b = np.where(jb >= ia, fx[np.clip(jb, 0, nf - 1)], x[:-1])
-    reach_a = np.minimum(ext_a + 0.25 * typical, next_a)
-    reach_b = np.maximum(ext_b - 0.25 * typical, prev_b)
+    reach_a = np.minimum(ext_a + REACH * typical, next_a)
+    reach_b = np.maximum(ext_b - REACH * typical, prev_b)
     a_high = z[:-1] >= z[1:]
     split_a = np.where(a_high, reach_a, np.minimum(reach_a, reach_b))
     split_b = np.where(a_high, np.maximum(reach_b, reach_a), reach_b)
