@@ -21,11 +21,13 @@ volatile uint8_t sch_n;
 volatile uint8_t sch_cap;
 
 /* RAM is the scarce resource (128 B with the stack), hence the narrow fields. */
-/* ms left of the reject pulse (low 5 bits) and of the capture pulse (high 3 bits): one byte */
-static volatile uint8_t pulse_ms;
+/* What is left of the pulses, in one byte: the reject's ms (low 5 bits, counted down by the 1 ms
+ * steps) and the capture's ticks (high 3 bits, counted down by the tick itself: the main loop can be
+ * ~10 ms late while it sends, which a solenoid does not mind and a flash does) */
+static volatile uint8_t pulse_left;
 #define PULSE_REJECT 0x1F
 #define PULSE_CAPTURE 0xE0
-#define PULSE_CAPTURE_1MS 0x20
+#define PULSE_CAPTURE_TICK 0x20
 static uint16_t cap_blocked;    /* low 16 bits of the count at gate A's last blocked edge */
 static uint8_t cap_fired8;      /* low byte of the count at the capture pulse, for its event (the tick pushes none) */
 static FLAG cap_done;           /* set by the tick with cap_fired, cleared when the event is stored */
@@ -86,7 +88,7 @@ void conv_init(void)
     trig_n = trig_k = 0;
     trig_left = 0;
     rej_fired = 0;
-    pulse_ms = 0;
+    pulse_left = 0;
     cap_dist = 0;
     cap_done = 0;
     sched_init();
@@ -149,18 +151,25 @@ void conv_tick(void)
         trig_left += trig_n;
     }
 
+    /* the colour capture's pulse: exactly CAPTURE_PULSE_TICKS ticks */
+    if (pulse_left & PULSE_CAPTURE) {
+        pulse_left -= PULSE_CAPTURE_TICK;
+        if (!(pulse_left & PULSE_CAPTURE))
+            HAL_CAPTURE(0);
+    }
+
     /* reject or colour capture: the earliest entry of the schedule table, when due; conv_poll
-     * ends the pulses. A reject due while the solenoid is still out keeps it out for another
+     * ends the reject's pulse. A reject due while the solenoid is still out keeps it out for another
      * full pulse from its own count (so the table's head never waits on a pulse). */
     if (SCHED_DUE(now)) {
         if (SCHED_HEAD_IS_CAPTURE()) {
             HAL_CAPTURE(1);
-            pulse_ms = (pulse_ms & PULSE_REJECT) | (CAPTURE_PULSE_MS * PULSE_CAPTURE_1MS);
+            pulse_left = (pulse_left & PULSE_REJECT) | (CAPTURE_PULSE_TICKS * PULSE_CAPTURE_TICK);
             cap_fired8 = (uint8_t)now;
             cap_done = 1;
         } else {
             HAL_REJECT(1);
-            pulse_ms = (pulse_ms & PULSE_CAPTURE) | REJECT_PULSE_MS;
+            pulse_left = (pulse_left & PULSE_CAPTURE) | REJECT_PULSE_MS;
             rej_fired++;
         }
         SCHED_POP();
@@ -249,19 +258,14 @@ void conv_poll(void)
         if ((ms_seen & 1) == 0 && conv_hb != 0xFF)
             conv_hb++;
 
-        /* the pulses' ms, with the tick held off: it may restart either meanwhile */
+        /* the reject pulse's ms, with the tick held off (it may restart it, or count the capture's) */
         CRITICAL_BEGIN();
-        edge = pulse_ms;
+        edge = pulse_left;
         if (edge & PULSE_REJECT) {
             if ((--edge & PULSE_REJECT) == 0)
                 HAL_REJECT(0);
+            pulse_left = edge;
         }
-        if (edge & PULSE_CAPTURE) {
-            edge -= PULSE_CAPTURE_1MS;
-            if (!(edge & PULSE_CAPTURE))
-                HAL_CAPTURE(0);
-        }
-        pulse_ms = edge;
         edge = cap_done;
         cap_done = 0;
         lo = count_at(cap_fired8);

@@ -12,7 +12,7 @@
  *   P1.2  TRIG_N       camera trigger pulse, low = pulse
  *   P1.3  REJECT_N     reject solenoid pulse, low = pulse
  *   P1.4  LED_N        status LED, low = lit (steady = fault latched, blink = running)
- *   P1.5  CAPTURE_N    colour head: projector flash + camera exposure, low = pulse (CAPTURE_PULSE_MS)
+ *   P1.5  CAPTURE_N    colour head: projector flash + camera exposure, low = pulse (CAPTURE_PULSE_TICKS, 2.78 ms)
  *   P3.0/P3.1          UART RXD/TXD (RS232 level shifter)
  *   P3.2  GATE_A       IR gate A (entry) on INT0, high = beam received, low = blocked
  *   P3.3  GATE_B       IR gate B (exit) on INT1, same polarity

@@ -226,8 +226,8 @@ static void test_capture(void)
           (unsigned long)want);
     ev = newest_event(EVK_CAPTURE);
     CHECK(ev == (int)(uint16_t)want, "CAPTURE event count %d, want %lu", ev, (unsigned long)want);
-    /* 1800 ticks per s: a pulse of 2..3 ms is 4..6 ticks */
-    CHECK(cap_ticks_high >= 3 && cap_ticks_high <= 6, "capture pulse %d ticks, want 2..3 ms", cap_ticks_high);
+    /* exactly CAPTURE_PULSE_TICKS ticks (2.78 ms), timed by the tick */
+    CHECK(cap_ticks_high == CAPTURE_PULSE_TICKS, "capture pulse %d ticks, want %d", cap_ticks_high, CAPTURE_PULSE_TICKS);
     CHECK(newest_event(EVK_GATE) == (int)(uint16_t)(b + 41), "gate A cleared at %d", newest_event(EVK_GATE));
 
     /* a reject due at the same count: both fire, one tick apart at most */

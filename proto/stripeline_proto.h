@@ -71,7 +71,7 @@
 #define SPEED_WINDOW_MS 256
 #define TELEMETRY_MS 128
 #define REJECT_PULSE_MS 20
-#define CAPTURE_PULSE_MS 3    /* colour head: flash + exposure, 2..3 ms (ended on the 1 ms steps) */
+#define CAPTURE_PULSE_TICKS 5 /* colour head: flash + exposure, 5 ticks = 2.78 ms (timed by the tick) */
 #define RAMP_MS_PER_STEP 4    /* soft start: duty +1/255 every 4 ms, 0 -> full in 1.02 s */
 #define EVENT_SLOTS 4
 #define EVENT_COPIES 3        /* each EVENT frame is sent this many times */

@@ -73,6 +73,9 @@ def test_colour_trigger_fires_at_its_scheduled_count_for_every_part():
         assert abs(cap.count - (midpoint(tb, tc) + d)) <= 1, (i, cap.count, tb, tc)
         # where that centre truly was at the pulse: on the head, within the count's and the head's rounding
         assert abs(cap.offset_mm) <= 1.6 / sc.counts_per_mm, (i, cap.offset_mm)
+        # a flash of CAPTURE_PULSE_TICKS ticks (2.78 ms) whatever the main loop is busy with (the ISR entry jitters
+        # by tens of us: critical sections), never a tick (0.56 ms) more or less
+        assert cap.width_s == pytest.approx(P.CAPTURE_PULSE_TICKS / P.TICK_HZ, abs=1e-4), cap
         # the event says the count it fired at (the plant may see one more before the pin's write lands)
         assert 0 <= cap.count - ev.count <= 1, (i, cap.count, ev.count)
         assert abs(ev.entry_centre - midpoint(lb, lc)) <= 1, (i, ev.entry_centre, lb, lc)

@@ -473,6 +473,11 @@ class EmulatedMcu:
                     self.on_trigger(self.plant.pulses["trigger"], rec.count, rec.belt_mm)
                 elif pin == "capture" and self.on_capture:
                     self.on_capture(rec)
+            elif val == 1 and pin == "capture":
+                with self._lock:
+                    caps = self.plant.captures
+                    if caps and caps[-1].width_s is None:
+                        caps[-1].width_s = t - caps[-1].t       # the flash's length, for the truth
         if on_now:
             driven += t1 - t_prev
         self._drive = driven / (t1 - t0)

@@ -64,7 +64,8 @@ class PulseRecord:
 class CaptureRecord:
     """A colour-head pulse with its truth: `part` is the index of the part whose true centre was nearest the head
     at the pulse (None if no part's centre was within half its length of it), `centre_mm` that centre (belt
-    coordinates, like the gates), `offset_mm` = centre_mm - the head's position (+ = already past it)."""
+    coordinates, like the gates), `offset_mm` = centre_mm - the head's position (+ = already past it).
+    `width_s` is the pulse's length once it has ended (set by whoever watches the pin: the emulator)."""
 
     t: float
     count: int
@@ -72,6 +73,7 @@ class CaptureRecord:
     part: int | None
     centre_mm: float | None
     offset_mm: float | None
+    width_s: float | None = None
 
 
 @dataclass
