@@ -29,7 +29,7 @@ def add_parser(steps) -> None:
                                      "(the encoder distance between the heads) from a target part both heads "
                                      "measured. Writes the 'colour_head' section of the calibration file "
                                      "(docs/colour.md).")
-    p.add_argument("--camera", required=True, metavar="FILE", help="the station's calibration file (laser head, "
+    p.add_argument("--calib", "--camera", dest="camera", required=True, metavar="FILE", help="the station's calibration file (laser head, "
                                                                    "belt and motion calibrated)")
     p.add_argument("--procam", required=True, metavar="FILE", help="the colour head's procam calibration "
                                                                    "(OpenCV YAML/JSON or Bouguet .m; 'calibrate procam')")
@@ -39,7 +39,7 @@ def add_parser(steps) -> None:
     p.add_argument("--shots", required=True, metavar="FILE", help=SHOTS_HELP)
     p.add_argument("--max-residual", type=finite_float(0, 100, "mm", lo_open=True), default=1.0, metavar="MM",
                    help="refuse a fit whose centroid residual RMS exceeds this (default 1 mm)")
-    p.add_argument("--out", metavar="FILE", help="where to write the updated calibration (default: --camera)")
+    p.add_argument("--out", metavar="FILE", help="where to write the updated calibration (default: --calib)")
     p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
     p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
     p.set_defaults(func=run)
