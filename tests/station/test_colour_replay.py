@@ -130,7 +130,7 @@ def test_the_writer_round_trips_colour_shots_and_refuses_a_bad_one(tmp_path):
 
 def test_replay_measures_every_part_with_both_heads_and_names_the_covered_one(tmp_path, recording):
     rec_dir, truth, _ = recording
-    port = 17461
+    port = 17553
     # the head fires (the counts in colour.csv) where the renderer's head stands: HEAD_OFFSET_MM past the laser
     gate_to_head = round(HEAD_OFFSET_MM / truth["mm_per_count"])
     config = StationConfig.load(write_config(tmp_path, rec_dir, port, f"wait_s = 30.0\ngate_to_head = {gate_to_head}"))

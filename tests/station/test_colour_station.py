@@ -40,7 +40,7 @@ def live(tmp_path_factory):
     work = tmp_path_factory.mktemp("colour-station")
     scene = DemoScene(specs=SPECS, colour=True)
     scene.covered_parts = {COVERED}
-    port = 17471
+    port = 17551
     parts = []
     host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
     sub = subscribe(host, "demo1", parts)
@@ -102,7 +102,7 @@ def test_the_recorded_session_replays_both_heads_through_the_same_pipeline(live,
     scene, got, _, _, work = live
     rec = work / "rec"
     assert (rec / "colour.csv").is_file()
-    port = 17472
+    port = 17552
     text = f"""
 station = "again1"
 calibration = "{rec / 'calibration.json'}"
