@@ -30,7 +30,7 @@ static volatile uint8_t pulse_left;
 #define PULSE_CAPTURE_TICK 0x20
 static uint16_t cap_blocked;    /* low 16 bits of the count at gate A's last blocked edge */
 static uint8_t cap_fired8;      /* low byte of the count at the capture pulse, for its event (the tick pushes none) */
-static FLAG cap_done;           /* set by the tick with cap_fired, cleared when the event is stored */
+static FLAG cap_done;           /* set by the tick with cap_fired8, cleared when the event is stored */
 static uint16_t spd_start;      /* low 16 bits of the count at the window start */
 static uint8_t ms_acc;          /* 5/9 ms per tick, accumulated */
 static uint8_t ms_seen;         /* low byte of the last ms conv_poll handled */
