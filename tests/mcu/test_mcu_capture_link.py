@@ -116,3 +116,21 @@ def test_capture_event_vectors_decode_to_their_meaning():
         ev = P.decode_message(P.FrameDecoder().feed(bytes.fromhex(frames[name][5]))[0])
         assert (ev.is_capture, ev.capture_missed, ev.count, ev.is_gate, ev.is_fault) == \
             (is_capture, missed, count, False, False), name
+
+
+@pytest.mark.parametrize("value", ["32768", "-1", "1.5", "near"])
+def test_mcu_capture_refuses_a_bad_distance_on_the_command_line(value, capsys):
+    from stripeline.proto.cli import main
+    with pytest.raises(SystemExit) as done:
+        main(["mcu", "-e", "fake://none", "capture", value])
+    assert done.value.code == 2
+    err = capsys.readouterr().err
+    assert "distance" in err and "counts" in err, err
+
+
+def test_mcu_capture_is_a_leaf_of_mcu(capsys):
+    from stripeline.proto.cli import main
+    with pytest.raises(SystemExit) as done:
+        main(["mcu", "capture", "--help"])
+    assert done.value.code == 0
+    assert "colour head" in capsys.readouterr().out

@@ -4,10 +4,13 @@ The simulators add `mcu emulate` (the real firmware in s51 under the conveyor pl
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 
 from stripeline.proto.argtypes import finite_float, int_range
 from stripeline.proto.cli import command_group
+from stripeline.proto.cliconv import add_json, renamed
 from stripeline.proto.uart.constants import CAPTURE_MAX, TRIGGER_MAX, fault_names
 
 from .driver import McuLink
@@ -32,21 +35,23 @@ def _link_flags(p) -> None:
 
 def register(subparsers) -> None:
     sub = mcu_actions(subparsers)
-    sub.add_parser("hello", help="print the firmware banner, versions and build options")
-    sub.add_parser("status", help="print one status frame")
+    add_json(sub.add_parser("hello", help="print the firmware banner, versions and build options"), "the hello frame")
+    add_json(sub.add_parser("status", help="print one status frame"), "the status frame (and its faults by name)")
     m = sub.add_parser("motor", help="motor on (soft start to DUTY) or off")
     m.add_argument("state", choices=["on", "off"])
     m.add_argument("--duty", type=int_range(0, 255), default=255, help="PWM duty 0..255 (default 255)")
     t = sub.add_parser("trigger", help="camera trigger every N encoder counts (0 = off)")
     t.add_argument("n", type=int_range(0, TRIGGER_MAX, "counts"))
-    c = sub.add_parser("capture", help="fire the colour head D encoder counts after each part's centre passes gate A "
-                                       "(0 = off)")
-    c.add_argument("distance", type=int_range(0, CAPTURE_MAX, "counts"))
+    what = "fire the colour head D encoder counts after each part's centre passes gate A (0 = off)"
+    c = sub.add_parser("capture", help=what, description=what + "; the MCU keeps it until it resets")
+    c.add_argument("distance", type=int_range(0, CAPTURE_MAX, "counts"),
+                   help=f"gate A to the colour head in encoder counts, 0..{CAPTURE_MAX}")
     r = sub.add_parser("reject", help="pulse the reject output at encoder count C")
     r.add_argument("count", type=int_range(0, 2**62, "counts"))
     sub.add_parser("clear", help="clear latched faults")
     w = sub.add_parser("watch", help="print events (gate edges, triggers, colour captures, faults) while heartbeating")
-    w.add_argument("--seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=10.0)
+    renamed(w, "--duration", "--seconds", dest="seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=10.0,
+            help="how long to watch, s (default 10)")
     for action in sub.choices.values():
         action.set_defaults(func=run)
 
@@ -64,7 +69,13 @@ def run(args) -> int:
     link = McuLink(args.connect, auto_heartbeat=args.mcu_cmd in ("watch", "motor"))
     with link:
         c = args.mcu_cmd
-        if c == "hello":
+        if getattr(args, "json", False) and c in ("hello", "status"):
+            frame = link.hello_info if c == "hello" else link.status()
+            out = dataclasses.asdict(frame)
+            if c == "status":
+                out["fault_names"] = fault_names(frame.faults)
+            print(json.dumps(out, default=str))
+        elif c == "hello":
             h = link.hello_info
             print(f"{h.banner} firmware {h.fw_version[0]}.{h.fw_version[1]} protocol {h.proto_version}; "
                   f"{h.clock_khz} kHz clock, tick {h.tick_hz} Hz, debounce {h.debounce_ticks} ticks, "
