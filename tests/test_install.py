@@ -205,6 +205,9 @@ def test_edge_installs_alone_and_replays_a_recording(tmp_path):
     assert helped.returncode == 0 and "--out" in helped.stdout
     for module in ("stripeline.sim", "stripeline.host"):
         assert_not_importable(venv, module)
+    # pip built the C peak kernel into the install (edge/setup.py); nothing is compiled at first use
+    kernel = run([venv / "bin" / "python", "-m", "stripeline.edge.laser.native"], cwd=tmp_path)
+    assert kernel.returncode == 0 and "site-packages/stripeline/edge/laser/_peaks_kernel." in kernel.stdout, kernel
 
     # a short recording rendered here (the simulators are not in that venv), replayed there
     recording = tmp_path / "rec"
