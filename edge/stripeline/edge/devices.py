@@ -64,12 +64,22 @@ def usb_adapters() -> tuple[list[dict], str | None]:
 
 
 def register(subparsers) -> None:
+    from stripeline.proto.cliconv import add_json
+
     p = subparsers.add_parser("devices", help="list cameras and USB serial adapters (which looks like the MCU)")
+    add_json(p, "{cameras, serial_ports, usb_adapters, note}")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     cams = cameras()
+    if getattr(args, "json", False):
+        import json
+
+        adapters, problem = usb_adapters()
+        print(json.dumps({"cameras": cams, "serial_ports": serial_ports(),
+                          "usb_adapters": [a for a in adapters if a["bridge"]], "note": problem}, default=str))
+        return 0
     print("cameras:")
     if not cams:
         print("  none found (no /dev/video*; is the camera plugged in and its driver loaded?)")

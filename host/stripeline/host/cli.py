@@ -49,6 +49,7 @@ def register(subparsers) -> None:
     watch.add_argument("--duration", type=finite_float(0, 1e9, "s", lo_open=True), default=None,
                        help="stop after this many seconds (exit 1 if no station answered)")
     watch.add_argument("--stations", default="*", help="station id or key pattern to show (default all)")
+    watch.add_argument("--json", action="store_true", help="one JSON object a line: parts, status, online/offline")
     add_keys_arg(watch)
     add_zenoh_args(watch, connect=[DEMO_EDGE])
     watch.set_defaults(func=run_watch)
@@ -129,7 +130,7 @@ def run_watch(args) -> int:
     model = HostModel(session, args.stations, keys=keys).start()
     try:
         left = None if args.duration is None else max(0.0, args.duration - (time.monotonic() - start))
-        return watch(model, left)
+        return watch(model, left, as_json=args.json)
     except KeyboardInterrupt:
         return 0
     finally:

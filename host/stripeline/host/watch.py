@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+import json
 import queue
 import sys
 import time
 
 from .model import HostModel
+
+
+def _json_line(obj: dict) -> str:
+    """Strict JSON (a non-finite number, e.g. an unseen height, becomes null)."""
+    return json.dumps(_finite(obj), default=str, allow_nan=False)
+
+
+def _finite(value):
+    if isinstance(value, float) and value != value or value in (float("inf"), float("-inf")):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
 
 
 def format_part(station: str, p: dict) -> str:
@@ -29,9 +45,17 @@ def format_status(v) -> str:
 
 
 def watch(model: HostModel, duration: float | None = None, out=sys.stdout, status_every: float = 2.0, *,
-          quiet_after: float = 5.0, err=None) -> int:
+          quiet_after: float = 5.0, err=None, as_json: bool = False) -> int:
     """Print parts and station health until `duration` ends (None: until Ctrl-C). Says on `err` (stderr) once
-    no station has been heard for `quiet_after` s; returns 1 if the time ran out with no station heard."""
+    no station has been heard for `quiet_after` s; returns 1 if the time ran out with no station heard.
+    `as_json`: each line a JSON object instead, {"type": "part"|"alive"|"status", "station", ...}."""
+    if as_json:
+        formats = {"part": lambda st, p: _json_line({"type": "part", "station": st, "part": p}),
+                   "status": lambda v: _json_line({"type": "status", "station": v.station, "online": v.online,
+                                                   "status": v.last_status, "counts": dict(v.counts),
+                                                   "decisions": dict(v.decisions)})}
+    else:
+        formats = {"part": format_part, "status": format_status}
     err = sys.stderr if err is None else err
     events: queue.Queue = queue.Queue()
     quiet_at = time.monotonic() + quiet_after
@@ -46,9 +70,10 @@ def watch(model: HostModel, duration: float | None = None, out=sys.stdout, statu
             except queue.Empty:
                 ev = None
             if ev is not None and ev["type"] == "part":
-                print(format_part(ev["station"], ev["part"]), file=out, flush=True)
+                print(formats["part"](ev["station"], ev["part"]), file=out, flush=True)
             elif ev is not None and ev["type"] == "alive":
-                print(f"{ev['station']:>10} {'came online' if ev['online'] else 'went OFFLINE'}", file=out, flush=True)
+                print(_json_line({"type": "alive", "station": ev["station"], "online": ev["online"]}) if as_json else
+                      f"{ev['station']:>10} {'came online' if ev['online'] else 'went OFFLINE'}", file=out, flush=True)
             if quiet_at is not None and time.monotonic() >= quiet_at:
                 quiet_at = None
                 if not model.stations:
@@ -57,9 +82,9 @@ def watch(model: HostModel, duration: float | None = None, out=sys.stdout, statu
             if time.monotonic() >= next_status:
                 next_status += status_every
                 for v in list(model.stations.values()):
-                    print(format_status(v), file=out, flush=True)
+                    print(formats["status"](v), file=out, flush=True)
                 refused = sum(model.refused.values())
-                if refused > refused_shown:
+                if refused > refused_shown and not as_json:
                     refused_shown = refused
                     print(f"{'':>10} refused {refused} malformed messages; last: {model.last_refusal}", file=out, flush=True)
     finally:

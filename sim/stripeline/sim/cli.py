@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from stripeline.proto.argtypes import finite_float, int_range
+from stripeline.proto.cliconv import renamed
 
 # ---- calibrate render ----------------------------------------------------------------------------
 
@@ -23,7 +24,9 @@ def register_calibrate(subparsers) -> None:
 
     p = calibrate_steps(subparsers).add_parser(
         "render", help="render a simulated calibration session with ground truth (to try the steps)")
-    p.add_argument("out_dir", metavar="DIR")
+    # --out is the folder (the conventions' name); a bare DIR, the old form, still works
+    p.add_argument("out_dir", metavar="DIR", nargs="?", help=argparse.SUPPRESS)
+    p.add_argument("--out", metavar="DIR", help="folder to render the session into (created)")
     p.add_argument("--board", default="chessboard:9x6:25", help=SPEC_HELP)
     p.add_argument("--model", choices=("brown", "division"), default="brown", help="distortion of the simulated lens")
     p.add_argument("--grey", action="store_true", help="monochrome images (default: colour, red laser)")
@@ -39,6 +42,11 @@ def calibrate_render(args) -> int:
 
     from .calib_render import write_station_set
 
+    from stripeline.proto.errors import UsageError
+
+    if (args.out is None) == (args.out_dir is None):
+        raise UsageError("calibrate render: give the folder to render into once, as --out DIR")
+    args.out_dir = args.out or args.out_dir
     board = Board.parse(args.board)
     progress = step_progress(args)
     if progress:
@@ -50,11 +58,11 @@ def calibrate_render(args) -> int:
     text = "\n".join([
         f"rendered into {d} (ground truth in {d}/truth.json); try:",
         f"  stripeline calibrate camera {d}/camera_*.png --board {b} --model {args.model} --out {d}/calibration.json",
-        f"  stripeline calibrate laser-plane {laser} --board {b} --camera {d}/calibration.json",
+        f"  stripeline calibrate laser-plane {laser} --board {b} --calib {d}/calibration.json",
         f"  stripeline calibrate motion {' '.join(f'{d}/{f}' for f in files['motion'])} --counts "
-        f"{' '.join(str(c) for c in truth['counts'])} --board {b} --camera {d}/calibration.json",
+        f"{' '.join(str(c) for c in truth['counts'])} --board {b} --calib {d}/calibration.json",
         f"  stripeline calibrate belt {' '.join(f'{d}/{f}' for f in files['belt'])} --board {b} --thickness "
-        f"{truth['thickness_mm']:g} --camera {d}/calibration.json",
+        f"{truth['thickness_mm']:g} --calib {d}/calibration.json",
         f"  stripeline calibrate check {d}/calibration.json"])
     emit_report(args, truth, text)
     return 0
@@ -98,13 +106,14 @@ def _render_dots_parser() -> argparse.ArgumentParser:
     from stripeline.edge.oneshot.cli import size_arg, step_parser
 
     p = step_parser("render-dots", "Render the calibration captures (dot grid, panel heights).")
-    p.add_argument("--rig", required=True, help="the rig to render with (the truth)")
+    renamed(p, "--calib", "--rig", required=True, dest="rig", help="the rig to render with (the truth)")
     p.add_argument("--out", required=True, help="directory for the images and manifest.json")
     p.add_argument("--heights", type=heights_arg, default=heights_arg("0:150:10"), help="panel heights, mm")
     p.add_argument("--size", type=size_arg, help="camera pixel count, e.g. 512x384")
     p.add_argument("--noise", type=finite_float(0, 255, "counts"), default=2.0, help="camera noise, counts (sigma)")
     p.add_argument("--tilt", type=finite_float(-10, 10), nargs=2, default=(0.0, 0.0), metavar=("DZDX", "DZDY"))
     p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress on standard error")
     p.set_defaults(func=oneshot_render_dots)
     return p
 
@@ -113,7 +122,7 @@ def _render_colours_parser() -> argparse.ArgumentParser:
     from stripeline.edge.oneshot.cli import step_parser
 
     p = step_parser("render-colours", "Render colour trials: stripes of each input colour.")
-    p.add_argument("--rig", required=True)
+    renamed(p, "--calib", "--rig", required=True, dest="rig", help="the rig to render with")
     p.add_argument("--out", required=True)
     p.add_argument("--levels", type=int_range(2, 256), default=11, help="levels per component (paper: 11)")
     p.add_argument("--noise", type=finite_float(0, 255, "counts"), default=1.5)
@@ -125,11 +134,12 @@ def _render_parser() -> argparse.ArgumentParser:
     from stripeline.edge.oneshot.cli import size_arg, step_parser
 
     p = step_parser("render", "Render a scene lit by the pattern in both cameras, with ground truth.")
-    p.add_argument("--rig", required=True)
+    renamed(p, "--calib", "--rig", required=True, dest="rig", help="the rig to render with")
     p.add_argument("--pattern", required=True)
     p.add_argument("--scene", help="scene JSON (default: plane, sphere, box and cylinder)")
     p.add_argument("--out", required=True)
     p.add_argument("--size", type=size_arg)
+    p.add_argument("--quiet", action="store_true", help="no progress on standard error")
     p.set_defaults(func=oneshot_render)
     return p
 
@@ -142,8 +152,11 @@ def oneshot_render_dots(args) -> int:
     rig = Rig.load(args.rig)
     if args.size:
         rig = rig.with_camera_size(*args.size)
-    man = render_dot_captures(rig, args.out, args.heights, noise=args.noise, seed=args.seed,
-                              tilt=tuple(args.tilt))
+    from stripeline.edge.progress import Progress
+
+    with Progress("oneshot render-dots", total=2 * len(args.heights), enabled=not args.quiet) as progress:
+        man = render_dot_captures(rig, args.out, args.heights, noise=args.noise, seed=args.seed,
+                                  tilt=tuple(args.tilt), progress=progress)
     print(f"wrote {len(man['views'])} views x 2 cameras and manifest.json to {args.out}")
     return 0
 
@@ -183,13 +196,20 @@ def oneshot_render(args) -> int:
     scene = Scene.load(args.scene) if args.scene else demo_scene()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    from stripeline.edge.progress import Progress
+
     img = pat.to_image()
-    dm = projector_depth(rig, scene)
-    for cam in ("cam1", "cam2"):
-        cap = render(rig, scene, img, cam, dm)
-        write_rgb(out / f"{cam}.png", cap.image)
-        np.savez_compressed(out / f"{cam}_truth.npz", points=cap.points.astype(np.float32),
-                            proj_u=cap.proj_u.astype(np.float32), object_id=cap.object_id.astype(np.int16))
+    with Progress("oneshot render", total=3, enabled=not args.quiet) as progress:
+        progress.start("the projector's depth map")
+        dm = projector_depth(rig, scene)
+        progress.step("projector depth")
+        for cam in ("cam1", "cam2"):
+            progress.start(f"rendering {cam}")
+            cap = render(rig, scene, img, cam, dm)
+            write_rgb(out / f"{cam}.png", cap.image)
+            np.savez_compressed(out / f"{cam}_truth.npz", points=cap.points.astype(np.float32),
+                                proj_u=cap.proj_u.astype(np.float32), object_id=cap.object_id.astype(np.int16))
+            progress.step(f"{cam}.png")
     print(f"wrote {out}/cam1.png, cam2.png and their ground truth (*_truth.npz)")
     return 0
 
@@ -203,7 +223,8 @@ def register_mcu(subparsers) -> None:
     em = mcu_actions(subparsers).add_parser(
         "emulate", help="run the emulated MCU (real firmware in s51, conveyor plant) and print its pty for -e; "
                         "paced to real time")
-    em.add_argument("--seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=600.0, help="how long to run (simulated = wall seconds)")
+    renamed(em, "--duration", "--seconds", dest="seconds", type=finite_float(0, 1e7, "s", lo_open=True), default=600.0,
+            help="how long to run, s (simulated = wall seconds)")
     em.add_argument("--firmware", type=Path, metavar="IHX",
                     help="firmware image to run (default: $STRIPELINE_FIRMWARE, else the one packaged with the "
                          "simulators by `make -C mcu`)")

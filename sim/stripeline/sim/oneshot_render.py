@@ -376,8 +376,9 @@ def dot_pattern(points, width: int = 1024, height: int = 768, radius: float = 5.
 
 
 def render_dot_captures(rig: Rig, out_dir, heights, grid=None, noise: float = 2.0, tilt=(0.0, 0.0),
-                        seed: int = 0) -> dict:
-    """Render the paper's calibration captures (panel at each height, both cameras) and a manifest.json."""
+                        seed: int = 0, progress=None) -> dict:
+    """Render the paper's calibration captures (panel at each height, both cameras) and a manifest.json.
+    `progress`: an edge.progress.Progress stepped once per image."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     proj = rig.projector
@@ -396,6 +397,8 @@ def render_dot_captures(rig: Rig, out_dir, heights, grid=None, noise: float = 2.
             name = f"{cam}_z{i:02d}.png"
             cv2.imwrite(str(out / name), cv2.cvtColor(cap.image, cv2.COLOR_RGB2BGR))
             view[cam] = name
+            if progress is not None:
+                progress.step(f"{name} (panel at {float(z):g} mm)")
         views.append(view)
     manifest = {"format": "stripeline-oneshot-dots/1", "grid": {"cols": 9, "rows": 9,
                 "points": np.asarray(grid).round(4).tolist()}, "views": views}

@@ -197,6 +197,9 @@ def rendered_parts(n_parts: int, seed: int, recipe: Recipe, progress: bool = Tru
     # About 1.3 planar parts a scene: render the scenes that will surely be needed two at a time first
     # (the result is the same as one by one: each scene is fixed by its own seed).
     fill_cache([training_seed(seed, i) for i in range(int(n_parts / 1.6) + 1)], workers=2)
+    from stripeline.edge.progress import Progress
+
+    bar = Progress("train: parts from envelope scenes", total=n_parts, enabled=progress)
     out: list[LabelledPart] = []
     index = 0
     while len(out) < n_parts:
@@ -209,8 +212,8 @@ def rendered_parts(n_parts: int, seed: int, recipe: Recipe, progress: bool = Tru
                 out.append(LabelledPart(part.features(), part.truth["class"],
                                         f"envelope scene {scene_seed} part {part.record['id']}", part.record["class"]))
         index += 1
-        if progress:
-            print(f"train: {len(out)}/{n_parts} parts from {index} envelope scenes", file=sys.stderr, flush=True)
+        bar.step(f"{index} scenes", n=len(out) - bar.done)
+    bar.close()
     return out
 
 

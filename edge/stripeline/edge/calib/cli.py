@@ -10,6 +10,7 @@ import numpy as np
 
 from stripeline.proto.argtypes import finite_float
 from stripeline.proto.cli import command_group
+from stripeline.proto.cliconv import renamed
 
 from ..calibration import Calibration
 from ..errors import CalibrationError
@@ -34,9 +35,9 @@ def register(subparsers) -> None:
         if board:
             p.add_argument("--board", required=True, help=SPEC_HELP)
         if camera:
-            p.add_argument("--camera", required=True, metavar="FILE", help="calibration file with the camera "
-                                                                           "(from 'calibrate camera')")
-            p.add_argument("--out", metavar="FILE", help="where to write the updated calibration (default: --camera)")
+            renamed(p, "--calib", "--camera", required=True, dest="camera", metavar="FILE",
+                    help="calibration file with the camera (from 'calibrate camera')")
+            p.add_argument("--out", metavar="FILE", help="where to write the updated calibration (default: --calib)")
         p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
         p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
 
@@ -76,8 +77,9 @@ def register(subparsers) -> None:
     p.add_argument("--thickness", type=finite_float(0, 100, "mm"), default=0.0, metavar="MM", help="plate thickness (plate method)")
     p.add_argument("--laser", action="store_true",
                    help="images show the laser on the bare belt (needs laser_plane and motion_per_count)")
-    p.add_argument("--camera", required=True, metavar="FILE", help="calibration file to start from")
-    p.add_argument("--out", metavar="FILE", help="where to write (default: --camera)")
+    renamed(p, "--calib", "--camera", required=True, dest="camera", metavar="FILE",
+            help="calibration file to start from")
+    p.add_argument("--out", metavar="FILE", help="where to write (default: --calib)")
     p.add_argument("--json", action="store_true", help="machine-readable report on standard output")
     p.add_argument("--quiet", action="store_true", help="no progress messages on standard error")
     p.add_argument("--pattern-model", action="store_true", help="pattern-model the corners before each pose")

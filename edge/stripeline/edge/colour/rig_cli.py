@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from stripeline.proto.argtypes import finite_float
+from stripeline.proto.cliconv import renamed
 
 from ..calibration import Calibration
 from ..files import read_json, writable_file
@@ -29,7 +30,7 @@ def add_parser(steps) -> None:
                                      "(the encoder distance between the heads) from a target part both heads "
                                      "measured. Writes the 'colour_head' section of the calibration file "
                                      "(docs/colour.md).")
-    p.add_argument("--calib", "--camera", dest="camera", required=True, metavar="FILE", help="the station's calibration file (laser head, "
+    renamed(p, "--calib", "--camera", dest="camera", required=True, metavar="FILE", help="the station's calibration file (laser head, "
                                                                    "belt and motion calibrated)")
     p.add_argument("--procam", required=True, metavar="FILE", help="the colour head's procam calibration "
                                                                    "(OpenCV YAML/JSON or Bouguet .m; 'calibrate procam')")

@@ -98,6 +98,9 @@ class StationConfig:
                 raise ConfigError(f"{where}: 'camera.path' is missing (the recording to replay)")
             camera["path"] = str(rel(camera["path"]))
         zen = data.get("zenoh", {})
+        if zen.get("create_token_file") and isinstance(zen.get("token_file"), str) and zen["token_file"]:
+            _make_token_file(base / zen["token_file"], check.at("zenoh", "create_token_file"))
+        zen = {k: v for k, v in zen.items() if k != "create_token_file"}
         try:   # the token and signing key policy's one home: daemon/secrets.py ("web")
             token, signing_key = station_secrets(zen, path, where)
         except SecretError as exc:
@@ -297,6 +300,7 @@ SCHEMA = {
         "listen": TextList(),
         "connect": TextList(),
         "token": None, "token_file": None, "key": None, "key_file": None, "min_token_length": None,
+        "create_token_file": Flag(),   # token_file missing: make one (random, 0600) at the first run
     },
 }
 
@@ -361,6 +365,27 @@ def _line_of(lines: list[str], table: str, key: str) -> int | None:
         if section == "" and dotted is not None and dotted.match(line):
             return n
     return None
+
+
+def _make_token_file(path: Path, where: str) -> None:
+    """A new random command token in `path` (mode 0600, created exclusively: an existing file is never
+    replaced), for a station whose config asks for one (examples/station.toml): no shared placeholder."""
+    import logging
+    import os
+    import secrets
+
+    if path.exists():
+        return
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return                      # made meanwhile by another start
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot make the token file {path} ({exc.strerror}); create it yourself: "
+                          f"`openssl rand -hex 16 > {path}; chmod 600 {path}`") from None
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_hex(16) + "\n")
+    logging.getLogger(__name__).warning("made a new command token in %s (commands need it)", path)
 
 
 def _shown(value) -> str:

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from stripeline.proto.argtypes import finite_float, int_range
+from stripeline.proto.cliconv import add_json, renamed
 
 from ..errors import RecordingError, StripelineError
 from ..recording import Recording
@@ -40,12 +41,14 @@ def register(subparsers) -> None:
     rp.add_argument("--recipe", type=Path, default=None, help="recipe TOML (default: the packaged paper-001 recipe)")
     rp.add_argument("--calib", type=Path, default=None, help="calibration.json to use instead of the recording's own")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    add_json(rp, "the summary (frames, parts, passed, classes, out)")
     rp.set_defaults(func=_replay)
 
     bl = bench_subparsers(subparsers).add_parser("laser", help="peak-extraction speed on frames already in memory")
     bl.add_argument("--frames", type=Path, required=True, help="a recording folder, or a folder of PNG frames")
     bl.add_argument("--json", action="store_true", help="print {\"profiles_per_s\", \"frame_shape\", ...} as JSON")
-    bl.add_argument("--seconds", type=finite_float(0, 3600, "s", lo_open=True), default=2.0, help="how long to time (default 2 s)")
+    renamed(bl, "--duration", "--seconds", dest="seconds", type=finite_float(0, 3600, "s", lo_open=True), default=2.0,
+            help="how long to time (default 2 s)")
     bl.add_argument("--max-frames", type=int_range(1, 100_000), default=64, help="frames loaded into memory (default 64)")
     bl.set_defaults(func=_bench)
 
@@ -55,6 +58,13 @@ def _replay(args) -> int:
 
     scan = replay(args.recording, args.out, args.recipe, progress=not args.quiet, calibration_path=args.calib)
     passed = sum(1 for p in scan["parts"] if p["decision"] == "pass")
+    if args.json:
+        classes = {}
+        for p in scan["parts"]:
+            classes[p["class"]] = classes.get(p["class"], 0) + 1
+        print(json.dumps({"out": str(args.out), "frames": scan["frames"], "parts": len(scan["parts"]),
+                          "passed": passed, "failed": len(scan["parts"]) - passed, "classes": classes}))
+        return 0
     print(f"{args.out}: {scan['frames']} frames, {len(scan['parts'])} parts ({passed} pass)")
     return 0
 

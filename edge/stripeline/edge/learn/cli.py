@@ -44,6 +44,7 @@ def register(subparsers) -> None:
                    help="keep the reconstructed parts' features here and reuse them when the same data is asked "
                         "for again (rendering is the slow step)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--json", action="store_true", help="print the report as JSON on standard output")
     p.set_defaults(func=run)
 
 
@@ -108,9 +109,15 @@ def run(args: argparse.Namespace) -> int:
     disagree = sum(a != b for a, b in zip(said, expected))
     report["onnx_disagreements"] = disagree
     report["model_id"] = runner.model_id
-    print(format_report(report))
+    if getattr(args, "json", False):
+        import json
+
+        print(json.dumps(report, default=str))
+    else:
+        print(format_report(report))
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes, model id {runner.model_id}); "
-          f"onnxruntime and NumPy disagree on {disagree} of {len(parts)} parts")
+          f"onnxruntime and NumPy disagree on {disagree} of {len(parts)} parts",
+          file=sys.stderr if getattr(args, "json", False) else sys.stdout)
     if disagree:
         print(f"train: warning: onnxruntime and NumPy differ on {disagree} part(s), at the probability or "
               f"envelope threshold (float32 against float64)", file=sys.stderr)

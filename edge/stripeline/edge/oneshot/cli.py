@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from stripeline.proto.argtypes import finite_float, int_range
+from stripeline.proto.cliconv import renamed
 
 from ..errors import StripelineError
 
@@ -185,7 +186,7 @@ def _rig_parser():
 def _calibrate_parser():
     p = step_parser("calibrate", "Fit the 27 rig parameters to dot captures (minimise E1, E2, E3).")
     p.add_argument("manifest", help="manifest.json of the captures (see docs/oneshot.md)")
-    p.add_argument("--rig", required=True, help="initial guess: a rig description (stripeline oneshot rig)")
+    renamed(p, "--calib", "--rig", required=True, dest="rig", help="initial guess: a rig description (stripeline oneshot rig)")
     p.add_argument("--out", required=True, help="calibrated rig file to write")
     p.add_argument("--tilt", action="store_true", help="also fit the panel's tilt (two more parameters)")
     p.add_argument("--init", choices=("rig", "opencv"), default="rig",
