@@ -1,6 +1,7 @@
 """Alarms: the health rules raise and clear with their times and a plain sentence (unit, on made-up status
-samples and a test clock), and over a running station: a loaded belt injected into the plant raises
-`belt_speed` on Zenoh `alarm` and in status, and ending the load clears it."""
+samples and a test clock), and over a running station (faults injected into the plant, stripeline.sim.inject):
+a loaded belt raises `belt_speed` on Zenoh `alarm` and in status and ending the load clears it; a jam raises
+the MCU's fault by name and starting the belt clears it; a noisy serial line raises `serial_errors`."""
 
 import json
 import shutil
@@ -141,7 +142,7 @@ def test_each_change_is_a_valid_alarm_message_and_a_bad_one_is_refused():
 
 @pytest.mark.hil
 @pytest.mark.skipif(shutil.which("s51") is None, reason="s51 not installed (make setup installs sdcc-ucsim)")
-def test_a_loaded_belt_raises_and_clears_belt_speed_over_a_running_station(tmp_path):
+def test_injected_faults_raise_and_clear_alarms_over_a_running_station(tmp_path):
     from stripeline.proto.keys import StationKeys
     from stripeline.proto.session import close_session, open_session
     from stripeline.sim import inject
@@ -172,6 +173,22 @@ def test_a_loaded_belt_raises_and_clears_belt_speed_over_a_running_station(tmp_p
             assert cleared, (got, statuses[-1].get("belt_speed_mm_s"))
             assert cleared[0]["raised"] == raised[0]["raised"] < cleared[0]["cleared"]
             assert wait_for(lambda: not any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
+            # a jam: the MCU's fault by name, raised; cleared once the belt is started again (cmd/start)
+            inject.jam(demo.mcu, 1.5)
+            jam = wait_for(lambda: [a for a in got if a["id"] == "mcu_fault:jam" and a["state"] == "raised"],
+                           timeout=30)
+            assert jam and "jam" in jam[0]["text"] and "0x" not in jam[0]["text"], got
+            assert wait_for(lambda: demo.mcu.t > demo.mcu.scenario.jam_at_s + 2.0, timeout=30)
+            demo.station.daemon.controls.commands()["start"]({})
+            assert wait_for(lambda: [a for a in got if a["id"] == "mcu_fault:jam" and a["state"] == "cleared"],
+                            timeout=15), got
+            # a noisy serial line: serial_errors (its clearing takes the 60 s window: the unit test has it)
+            inject.serial_noise(demo.mcu, 0.01)
+            noisy = wait_for(lambda: [a for a in got if a["id"] == "serial_errors" and a["state"] == "raised"],
+                             timeout=40)
+            inject.clear(demo.mcu)
+            assert noisy and "serial line errors in the last 60 s" in noisy[0]["text"], statuses[-1]["counters"]
+            assert [a["seq"] for a in got] == list(range(1, len(got) + 1))    # one message per change, none lost
     finally:
         for s in subs:
             s.undeclare()

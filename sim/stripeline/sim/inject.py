@@ -35,3 +35,12 @@ def clear(mcu: EmulatedMcu) -> None:
     normal = _normal(mcu)
     mcu.scenario.speed_max_mm_s = normal["speed_max_mm_s"]
     mcu.scenario.line_noise = normal["line_noise"]
+
+
+def jam(mcu: EmulatedMcu, seconds: float) -> None:
+    """The belt stops dead now for `seconds` (plant time), motor or not: the firmware latches its jam fault
+    and stops the motor. The jam then ends by itself; the fault stays latched until cleared (cmd/start)."""
+    if not 0.0 < seconds <= 3600.0:
+        raise ValueError(f"jam seconds must be in (0, 3600], got {seconds!r}")
+    mcu.scenario.jam_for_s = seconds
+    mcu.scenario.jam_at_s = mcu.t
