@@ -197,3 +197,47 @@ def test_host_watch_json_lines():
     assert lines[0] == {"type": "alive", "station": "s1", "online": True}
     assert lines[1]["type"] == "part" and lines[1]["part"]["seq"] == 3
     assert lines[1]["part"]["max_height_mm"] is None            # strict JSON: NaN is null
+
+
+# ---- progress: a bar on a terminal, plain lines otherwise, nothing with --quiet ------------------------------
+
+def test_progress_plain_lines_on_a_pipe_and_a_bar_on_a_terminal():
+    import io
+
+    from stripeline.edge.progress import Progress
+
+    pipe = io.StringIO()
+    with Progress("render", total=3, stream=pipe, every_s=0.0, tty=False) as p:
+        p.start("cam1")
+        p.step("cam1.png")
+        p.step("cam2.png")
+        p.step("done")
+    lines = pipe.getvalue().splitlines()
+    assert lines[0].startswith("render: 0/3") and lines[0].endswith("cam1...")
+    assert [line.split(" (")[0] for line in lines[1:]] == ["render: 1/3", "render: 2/3", "render: 3/3"]
+    slow = io.StringIO()
+    with Progress("train", total=100, stream=slow, every_s=3600.0, tty=False) as p:
+        for _ in range(100):
+            p.step()
+    assert len(slow.getvalue().splitlines()) == 2               # the first and the last, not 100
+    term = io.StringIO()
+    with Progress("render", total=2, stream=term, tty=True) as p:
+        p.step("a")
+        p.step("b")
+    assert "\r" in term.getvalue() and "2/2" in term.getvalue()   # tqdm's bar, redrawn in place
+    quiet = io.StringIO()
+    with Progress("render", total=2, stream=quiet, enabled=False, tty=True) as p:
+        p.step()
+    assert quiet.getvalue() == ""
+
+
+def test_render_dots_shows_progress_and_quiet_silences_it(tmp_path, capsys):
+    assert main(["oneshot", "rig", "--out", str(tmp_path / "rig.json"), "--size", "128x96"]) == 0
+    capsys.readouterr()
+    assert main(["oneshot", "render-dots", "--calib", str(tmp_path / "rig.json"), "--out", str(tmp_path / "d"),
+                 "--heights", "0,10"]) == 0
+    err = capsys.readouterr().err
+    assert "oneshot render-dots: 4/4" in err and "cam2_z01.png" in err
+    assert main(["oneshot", "render-dots", "--calib", str(tmp_path / "rig.json"), "--out", str(tmp_path / "q"),
+                 "--heights", "0", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
