@@ -87,3 +87,59 @@ def test_a_stuck_colour_head_delays_no_reject_and_loses_no_part(tmp_path):
         held.set()
         daemon.stop()
         store.close()
+
+
+def test_with_class_head_colour_the_colour_verdict_schedules_the_reject(tmp_path):
+    """The recipe's class_head = "colour": the laser's pass does not decide; the shot's fail rejects the part, at
+    its centre plus the offset, scheduled once the shot is in (the head is between the laser and the diverter)."""
+    a, b = 200, 260
+    centre = (a + b) // 2 + GATE_TO_LASER
+    cfg = StationConfig.from_dict({
+        "station": "core1", "zenoh": {"token": "0123456789abcdef"},
+        "mcu": {"gate_to_laser": GATE_TO_LASER, "reject_offset": REJECT_OFFSET, "trigger_interval": 4},
+        "processing": {"queue_frames": 10_000},
+        "colour": {"gate_to_head": GATE_TO_LASER + LASER_TO_HEAD, "wait_s": 5.0}})
+
+    class ColourNames(Pipeline):
+        @staticmethod
+        def head_settings():
+            return HeadSettings(class_head="colour")
+
+    def reconstruct(image, count):
+        return ColourShot(count, {"class": "odd", "decision": "fail", "max_height_mm": 6.2, "mean_height_mm": 6.0,
+                                  "top_range_mm": 0.1, "slope_deg": 0.0, "volume_mm3": 10.0, "footprint_mm2": 2.0,
+                                  "failed_limits": [{"limit": "max_height_mm", "value": 6.2, "min": None, "max": 6.1}]})
+
+    source = RenderedSource(lambda pos, _: np.full((6, 6), pos, np.float32), queue_size=10_000)
+    shots = RenderedSource(lambda pos, _: np.zeros((4, 4, 3), np.uint8), queue_size=10_000)
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    mcu = ScriptedMcu()
+    colour = ColourHead(shots, reconstruct)
+    daemon = EdgeDaemon(cfg, source, ColourNames(), store, mcu=mcu, colour=colour).start()
+    n = 0
+    try:
+        for c in range(0, 900):
+            daemon.belt.note(c * 1e-3, c)
+            if c == a:
+                daemon.on_gate(True, c)
+            if c == b:
+                daemon.on_gate(False, c)
+            if c == centre + LASER_TO_HEAD:
+                daemon.on_capture(1, c)
+                shots.trigger(1, 0.0, [])
+                # the belt moves on only once the station has the shot's verdict (a lock-stepped belt)
+                assert wait_for(lambda: len(store.since(0)) == 1, timeout=20)
+            if c % 4 == 0:
+                source.trigger(n, 6.0 if a + GATE_TO_LASER <= c <= b + GATE_TO_LASER else 0.0, [])
+                daemon.on_trigger(n, c)
+                n += 1
+                if c < centre + LASER_TO_HEAD:
+                    assert wait_for(lambda: daemon.counters.frames_processed == n, timeout=20)
+        (record,) = [p.record for p in store.since(0)]
+        assert (record["class"], record["decision"], record["class_head"]) == ("odd", "fail", "colour")
+        assert record["heads"]["laser"]["decision"] == "pass" and record["max_height_mm"] == 6.2
+        assert record["failed_limits"][0]["limit"] == "max_height_mm"
+        assert mcu.rejects == [(centre + REJECT_OFFSET, centre + LASER_TO_HEAD)] and record["reject_at"] == centre + REJECT_OFFSET
+    finally:
+        daemon.stop()
+        store.close()

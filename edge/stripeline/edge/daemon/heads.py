@@ -75,12 +75,12 @@ def join_record(laser: dict | None, shot: ColourShot | None, settings: HeadSetti
         record["missing_reason"] = (shot.reason if shot is not None and shot.reason else missing_reason) \
             or "the colour head gave no result for this part"
         return record
-    agreement = {"max_height_mm": round(colour["max_height_mm"] - laser["max_height_mm"], 3),
-                 "top_range_mm": round(colour["top_range_mm"] - laser["top_range_mm"], 3)}
-    if laser["volume_mm3"] > 0:
+    # each figure both heads measured (a pipeline may measure fewer than the six)
+    agreement = {k: round(colour[k] - laser[k], 3) for k in ("max_height_mm", "top_range_mm") if k in colour and k in laser}
+    if laser.get("volume_mm3", 0) > 0 and "volume_mm3" in colour:
         agreement["volume_pct"] = round(100.0 * (colour["volume_mm3"] - laser["volume_mm3"]) / laser["volume_mm3"], 2)
-    disagree = (abs(agreement["max_height_mm"]) > settings.max_height_tol_mm
-                or abs(agreement["top_range_mm"]) > settings.top_range_tol_mm
+    disagree = (abs(agreement.get("max_height_mm", 0.0)) > settings.max_height_tol_mm
+                or abs(agreement.get("top_range_mm", 0.0)) > settings.top_range_tol_mm
                 or abs(agreement.get("volume_pct", 0.0)) > settings.volume_tol_pct)
     if settings.class_head == "colour":
         # the colour head names the part: its measurements and verdict are the part's
