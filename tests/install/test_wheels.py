@@ -68,6 +68,9 @@ def built(tmp_path_factory):
     pip = run([venv / "bin" / "python", "-m", "pip", "install", "-q", "--disable-pip-version-check",
                "-c", LOCK, *found.values()], timeout=900, env=clean_env(root / "home"))
     assert pip.returncode == 0, f"pip install of the wheels failed:\n{pip.stdout[-3000:]}\n{pip.stderr[-3000:]}"
+    [site] = (venv / "lib").glob("python3*/site-packages")
+    print(f"\nwheels: {', '.join(f'{w.name} {w.stat().st_size // 1024} KB' for w in found.values())}; "
+          f"the whole station installed: site-packages {run(['du', '-sm', site]).stdout.split()[0]} MB (du -sm)")
     return src, found, venv
 
 
