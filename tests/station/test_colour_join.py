@@ -304,3 +304,12 @@ def test_a_colour_camera_that_fails_is_a_fault_and_ends_the_wait():
     p.done = True                          # the colour head's source has ended: nobody waits for it
     (out,) = j.ready()
     assert out.record["missing_reason"] == "the colour head's source has ended"
+
+
+def test_a_free_running_colour_camera_is_refused():
+    from stripeline.edge.camera import CameraError, open_colour_source
+
+    with pytest.raises(CameraError, match="must be triggered by the MCU's CAPTURE output"):
+        open_colour_source({"source": "device", "device": 7, "hardware_triggered": False})
+    with pytest.raises(CameraError, match="runs inside `stripeline demo`"):
+        open_colour_source({"source": "renderer"})

@@ -27,8 +27,11 @@ def open_colour_source(colour: dict) -> CameraSource:
     kind = colour.get("source", "renderer")
     if kind == "device":
         from .device import DeviceSource
-        return DeviceSource.from_config({**colour, "hardware_triggered": colour.get("hardware_triggered", True)},
-                                        colour=True)
+        if not colour.get("hardware_triggered", True):
+            # its k-th frame is paired with the k-th CAPTURE: a free-running camera's frames would not be the shots
+            raise CameraError("colour.hardware_triggered = false: the colour head's camera must be triggered by the "
+                              "MCU's CAPTURE output (pin P1.5, docs/firmware.md); wire it and set it true")
+        return DeviceSource.from_config({**colour, "hardware_triggered": True}, colour=True)
     if kind == "recording":
         from .replay import ColourRecordingSource
         return ColourRecordingSource(colour["path"], pace=colour.get("pace", "realtime"))
