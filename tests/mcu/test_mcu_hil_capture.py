@@ -146,3 +146,31 @@ def test_the_distance_is_set_again_after_an_mcu_reset():
     assert [c.part for c in caps] == [0, 1], caps        # the part after the reset is caught too
     assert caps[1].t > 2.0 and abs(caps[1].offset_mm) <= 1.6 / sc.counts_per_mm
     assert len([e for e in events if isinstance(e, CaptureEvent)]) == 2
+
+
+def test_captures_come_through_line_noise():
+    # 1 % of the bytes corrupted both ways: each part's five events (gate A twice, the capture, gate B twice)
+    # reach the edge once each, repaired where needed; parts 150 mm apart, so the MCU's ring of 4 holds them
+    parts = [Part(30.0, 150.0, i) for i in range(5)]
+    sc = Scenario(parts=parts, start_mm=10.0, gate_a_mm=40.0, gate_b_mm=110.0, colour_head_mm=75.0,
+                  line_noise=0.01, seed=11)
+    with EmulatedMcu(sc) as st, McuLink(st.url, timeout=0.5, retries=12) as link:
+        link.set_capture_distance(sc.colour_head_counts)
+        link.motor(True, 255)
+        deadline = st.t + 20.0                        # (simulated s: bounded, whatever the belt does)
+        while st.t < deadline and (len(st.plant.gate_edges) < 20 or st.plant.pulses["capture"] < len(parts)):
+            st.wait_until(st.t + 0.3)
+            if link.faults:                           # a heartbeat lost to the noise stopped the belt
+                link.clear_faults()
+                link.motor(True, 255)
+        link.motor(False)
+        st.wait_until(st.t + 1.0)
+        link.status()
+        events = drain(link)
+        caps = list(st.plant.captures)
+        corrupted = dict(st.corrupted)
+    assert corrupted["to_host"] > 20 and corrupted["to_mcu"] >= 2, corrupted
+    assert not [e for e in events if isinstance(e, (LostEvent, CaptureMissed))]
+    got = [e for e in events if isinstance(e, CaptureEvent)]
+    assert [c.part for c in caps] == list(range(len(parts))) and len(got) == len(parts)
+    assert all(0 <= c.count - e.count <= 1 for c, e in zip(caps, got)), [(c.count, e.count) for c, e in zip(caps, got)]
