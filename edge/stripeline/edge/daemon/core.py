@@ -153,6 +153,8 @@ class EdgeDaemon:
     def on_mcu_reset(self) -> None:
         """The MCU restarted: frames from now on pair with its new life's triggers (see TriggerPairer.resync)."""
         self.counts.triggers.resync()
+        if self.colour is not None:     # and the colour camera's shots with its new life's CAPTUREs
+            self.colour.captures.resync()
 
     def on_gate(self, blocked: bool, count: int) -> None:
         self.windows.on_gate(blocked, count)
