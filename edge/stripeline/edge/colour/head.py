@@ -16,15 +16,17 @@ import numpy as np
 
 from ..errors import StripelineError
 from ..laser.scan import HeightMap
-from ..oneshot.single import find_edges, decode_edges, normalise
+from ..oneshot.single import decode_edges, normalise
 from ..oneshot.transitions import NO_CHANGE, TransitionPattern
 from ..parts.measure import measure
 from ..parts.segment import Region, SegmentParams, segment
+from .edges import find_edges_local
 from .raster import MapLookup, fill_rows, grid, rasterise
 from .rig import ColourRig
 from .triangulate import TablePlanes
 
 REASONS = ("covered", "no_pattern", "no_part")
+COARSE_ROWS = 3  # the coarse pass reads every third camera row (0.84 mm on the belt at the demo's size)
 
 
 class ColourError(StripelineError):
@@ -187,7 +189,7 @@ class ColourHead:
             result.reason, result.message = "no_part", "the part's place on the belt is outside the colour head's view"
             return result
         crop = image[r0:r1, c0:c1]
-        bright = float(np.percentile(crop[::4, ::4].max(axis=2), 99))
+        bright = float(np.percentile(crop[::4, ::4].max(axis=2), 99))  # a sample: the share, not the place
         if bright < p.dark_level:
             result.reason = "covered"
             result.message = (f"colour head: image dark (brightest 1 % at {bright:.0f} counts < {p.dark_level:g}): lens "
@@ -196,7 +198,7 @@ class ColourHead:
             return result
         # decode
         norm, valid = normalise(crop)
-        edges = find_edges(norm, valid, local=True)
+        edges = find_edges_local(norm, valid)
         edges = decode_edges(edges, self.pattern, crop.shape[:2])
         t1 = time.perf_counter()
         found_row = edges.row + r0
@@ -205,42 +207,61 @@ class ColourHead:
         readable = int(np.count_nonzero(edges.code != NO_CHANGE))
         result.decoded_share = float(dec.sum() / max(readable, 1))
         row, x, k = found_row[dec], found_x[dec], edges.index[dec]
-        pts, res = self.planes.triangulate_edges(row, x, k)
-        good = res <= p.max_residual_px
-        row, x, k, pts = row[good], x[good], k[good], pts[good]
-        mp = self.rig.to_map(pts, fire_count)
-        result.points = int(len(mp))
-        t2 = time.perf_counter()
-        if len(mp) < p.min_points:
+        result.points = int(len(row))
+        if len(row) < p.min_points:
             result.reason = "no_pattern"
-            result.message = (f"colour head: only {len(mp)} stripe edges decoded (< {p.min_points}; image lit, brightest "
-                              f"1 % at {bright:.0f} counts): the projector did not flash, or the pattern is out of view")
-            result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "total": time.perf_counter() - t0}
+            result.message = (f"colour head: only {len(row)} stripe edges decoded (< {p.min_points}; image lit, "
+                              f"brightest 1 % at {bright:.0f} counts): the projector did not flash, or the pattern is "
+                              f"out of view")
+            result.times_s = {"decode": t1 - t0, "total": time.perf_counter() - t0}
             return result
-        step = max(1, int(math.ceil(len(mp) / p.cloud_points)))
-        result.cloud = mp[::step].astype(np.float32)
-        # rasterise: coarse (4 x the pitch) over the window to find what stands above the belt, then at the
-        # pitch over that only (the cells stay the laser map's: multiples of the pitch)
         lit = np.zeros(image.shape[:2], np.uint8)
-        lit[r0:r1, c0:c1] = crop.max(axis=2)
-        zimg = fill_rows((self.size[1], self.size[0]), row, x, mp[:, 2], k, found_row, found_x,
-                         shadow_dx=self._shadow_dx, brightness=lit, dark=0.15 * bright, black=self._black, max_slope=p.max_slope, x_mm=mp[:, 0])
+        lit[r0:r1, c0:c1] = np.maximum(np.maximum(crop[..., 0], crop[..., 1]), crop[..., 2])
+        fill = dict(shadow_dx=self._shadow_dx, brightness=lit, dark=0.15 * bright, black=self._black,
+                    max_slope=p.max_slope)
+        # Coarse pass (every COARSE_ROWS-th camera row, cells of 4 x the pitch) over the window: where something
+        # stands above the belt.  Then the rows and cells over that only, at the pitch (the laser map's cells).
+        on_c = row % COARSE_ROWS == 0
+        pts_c, mp_c, keep_c = self._points(row[on_c], x[on_c], k[on_c], fire_count)
+        f_c = found_row % COARSE_ROWS == 0
+        w, h = self.size
+        zimg_c = fill_rows((h // COARSE_ROWS + 1, w), row[on_c][keep_c] // COARSE_ROWS, x[on_c][keep_c], mp_c[:, 2],
+                           k[on_c][keep_c], found_row[f_c] // COARSE_ROWS, found_x[f_c], x_mm=mp_c[:, 0], **fill)
+        t2 = time.perf_counter()
         coarse = 4 * self.pitch
         xs_c, ys_c = grid(xs[0], xs[-1], coarse), grid(ys[0], ys[-1], coarse)
-        zc, _ = rasterise(zimg, lookup, xs_c, ys_c)
+        zc, _ = rasterise(zimg_c, lookup, xs_c, ys_c, row_step=COARSE_ROWS)
         with np.errstate(invalid="ignore"):
             above = np.nan_to_num(zc, nan=0.0) > 0.5 * seg.threshold_mm
         rr, cc = np.nonzero(above)
         if len(rr) == 0:
+            result.cloud = _decimate(mp_c, p.cloud_points)
             result.reason = "no_part"
-            result.message = (f"colour head: {len(mp)} edges decoded, nothing stands {seg.threshold_mm:g} mm above the "
-                              f"belt near y = {y_c:.1f} mm")
+            result.message = (f"colour head: {len(row)} edges decoded, nothing stands {seg.threshold_mm:g} mm above "
+                              f"the belt near y = {y_c:.1f} mm")
             result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "raster": time.perf_counter() - t2,
                               "total": time.perf_counter() - t0}
             return result
         pad = seg.padding_mm + 2 * coarse + 1.0
         xs = grid(xs_c[cc.min()] - pad, xs_c[cc.max()] + pad, self.pitch, (xs[0], xs[-1]))
         ys = grid(ys_c[rr.min()] - pad, ys_c[rr.max()] + pad, self.pitch, (ys[0], ys[-1]))
+        top = float(np.nanmax(zc)) + 1.0
+        v_lo, v_hi = self._rows_over(lookup, xs, ys, top)
+        # the fine pass's rows: those the cells' look-ups reach (the coarse rows among them are done)
+        on_f = (row >= v_lo) & (row <= v_hi)
+        new = on_f & ~on_c
+        pts_n, mp_n, keep_n = self._points(row[new], x[new], k[new], fire_count)
+        sel_c = (row[on_c][keep_c] >= v_lo) & (row[on_c][keep_c] <= v_hi)
+        r_f = np.concatenate([row[on_c][keep_c][sel_c], row[new][keep_n]])
+        x_f = np.concatenate([x[on_c][keep_c][sel_c], x[new][keep_n]])
+        k_f = np.concatenate([k[on_c][keep_c][sel_c], k[new][keep_n]])
+        mp_f = np.concatenate([mp_c[sel_c], mp_n])
+        order = np.lexsort((x_f, r_f))
+        r_f, x_f, k_f, mp_f = r_f[order], x_f[order], k_f[order], mp_f[order]
+        f_f = (found_row >= v_lo) & (found_row <= v_hi)
+        zimg = fill_rows((h, w), r_f, x_f, mp_f[:, 2], k_f, found_row[f_f], found_x[f_f], x_mm=mp_f[:, 0], **fill)
+        result.cloud = _decimate(np.concatenate([mp_c, mp_n]), p.cloud_points)
+        row, x = r_f, x_f
         z, pix = rasterise(zimg, lookup, xs, ys)
         hm = HeightMap(z, float(xs[0]), float(ys[0]), (self.pitch, self.pitch))
         result.heightmap = hm
@@ -248,7 +269,7 @@ class ColourHead:
         regions = segment(hm, seg)
         if not regions:
             result.reason = "no_part"
-            result.message = (f"colour head: {len(mp)} edges decoded, nothing stands {seg.threshold_mm:g} mm above the "
+            result.message = (f"colour head: {result.points} edges decoded, nothing stands {seg.threshold_mm:g} mm above the "
                               f"belt near y = {y_c:.1f} mm")
             result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "raster": t3 - t2,
                               "total": time.perf_counter() - t0}
@@ -263,6 +284,19 @@ class ColourHead:
         result.times_s = {"decode": t1 - t0, "triangulate": t2 - t1, "raster": t3 - t2, "measure": t4 - t3,
                           "total": t4 - t0}
         return result
+
+    def _points(self, row, x, k, fire_count):
+        """Camera points, map points and the kept mask of decoded edges (off their column by more: dropped)."""
+        pts, res = self.planes.triangulate_edges(row, x, k)
+        keep = res <= self.params.max_residual_px
+        return pts[keep], self.rig.to_map(pts[keep], fire_count), keep
+
+    def _rows_over(self, lookup: MapLookup, xs, ys, top: float) -> tuple[int, int]:
+        """The camera rows the map cells xs x ys see between the belt and `top` (with a margin)."""
+        X, Y = np.meshgrid([xs[0], xs[len(xs) // 2], xs[-1]], [ys[0], ys[-1]])
+        vs = [lookup.pixels(X.astype(float), Y.astype(float), np.full(X.shape, z))[1] for z in (0.0, top)]
+        v = np.concatenate([a.ravel() for a in vs])
+        return int(np.floor(v.min())) - 3, int(np.ceil(v.max())) + 3
 
     def _hit_rate(self, hm: HeightMap, region: Region, lookup: MapLookup, pix, row, x) -> float:
         """Decoded edges over the footprint / the pattern's edges that fall on it, camera row by camera row."""
@@ -299,6 +333,11 @@ class ColourHead:
         pi = np.minimum(pos[on], len(rows) - 1)
         got = int(np.count_nonzero((x[on] >= xmin[pi] - 0.5) & (x[on] <= xmax[pi] + 0.5)))
         return float(min(1.0, got / expected)) if expected else 0.0
+
+
+def _decimate(points: np.ndarray, n: int) -> np.ndarray:
+    step = max(1, int(math.ceil(len(points) / n)))
+    return points[::step].astype(np.float32)
 
 
 def _distance(region: Region, hm: HeightMap, y: float) -> float:

@@ -184,9 +184,9 @@ def sample(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def rasterise(zimage: np.ndarray, lookup: MapLookup, xs: np.ndarray, ys: np.ndarray, *, iterations: int = 3,
-              settle_mm: float = 0.3) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+              settle_mm: float = 0.3, row_step: int = 1) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """Heights (len(ys), len(xs)) float32 on the map grid from the camera-pixel height image, and each cell's
-    camera pixel (u, v) at its height."""
+    camera pixel (u, v) at its height.  row_step: zimage holds every row_step-th camera row only."""
     X, Y = np.meshgrid(np.asarray(xs, np.float32), np.asarray(ys, np.float32))
     R, t = lookup.Rt, lookup.t.astype(np.float32)
     # X_cam = R^T (X_map - t) is A + z b with A the cell at the belt: only z changes between iterations.
@@ -210,7 +210,7 @@ def rasterise(zimage: np.ndarray, lookup: MapLookup, xs: np.ndarray, ys: np.ndar
         yd = yn * radial + p1 * (r2 + 2 * yn * yn) + p2 * xy2
         u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
         v = K[1, 1] * yd + K[1, 2]
-        prev, z = z, sample(zimage, u, v)
+        prev, z = z, sample(zimage, u, v if row_step == 1 else v / np.float32(row_step))
     # A cell whose look-up still moves sees something else from where it would stand: hidden, unseen.
     with np.errstate(invalid="ignore"):
         unsettled = (np.abs(z - prev) > settle_mm) | (np.isnan(z) != np.isnan(prev))

@@ -13,11 +13,11 @@ calibration inline:
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..calibration import Calibration, _array, _show
 from ..errors import CalibrationError
 from ..oneshot.procam import ProcamCalibration, ProcamError, from_fields
 
@@ -100,11 +100,8 @@ class ColourRig:
         unknown = sorted(set(data) - {"procam", "rotation", "translation", "quality"})
         if unknown:
             raise ColourRigError(f"{where} has unknown field(s) {unknown} (known: procam, rotation, translation, quality)")
-        try:
-            R = _array(data["rotation"], (3, 3), f"{SECTION}.rotation", source, "a 3x3 matrix of numbers")
-            t = _array(data["translation"], (3,), f"{SECTION}.translation", source, "a list of 3 numbers (mm)")
-        except CalibrationError as e:
-            raise ColourRigError(str(e)) from None
+        R = _numbers(data["rotation"], (3, 3), f"{source}: '{SECTION}.rotation'", "a 3x3 matrix of numbers")
+        t = _numbers(data["translation"], (3,), f"{source}: '{SECTION}.translation'", "a list of 3 numbers (mm)")
         if not isinstance(data["procam"], dict):
             raise ColourRigError(f"{where}.procam must be an object (the procam calibration's fields)")
         try:
@@ -120,8 +117,9 @@ class ColourRig:
             raise ColourRigError(f"{source}: {e}") from None
 
     @classmethod
-    def from_calibration(cls, calibration: Calibration, source: str = "calibration") -> "ColourRig | None":
-        """The head's rig from a loaded laser calibration (None when it has no colour head)."""
+    def from_calibration(cls, calibration, source: str = "calibration") -> "ColourRig | None":
+        """The head's rig from a loaded laser calibration (stripeline.edge.calibration.Calibration; None when it
+        has no colour head)."""
         data = calibration.extras.get(SECTION)
         if data is None:
             return None
@@ -146,7 +144,32 @@ def flatten(fields: dict) -> dict:
     return out
 
 
-def belt_travel_y(calibration: Calibration) -> float:
+def _show(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _numbers(value, shape: tuple, where: str, what: str) -> np.ndarray:
+    """Nested lists of this shape holding finite JSON numbers (no bools, strings or 10**400), as floats."""
+    def walk(v, depth):
+        if depth == len(shape):
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                raise ColourRigError(f"{where} must be {what}, got {_show(value)}")
+            try:
+                f = float(v)
+            except OverflowError:
+                raise ColourRigError(f"{where} holds a number too large ({_show(value)})") from None
+            if not math.isfinite(f):
+                raise ColourRigError(f"{where} must hold finite numbers, got {_show(value)}")
+            return f
+        if not isinstance(v, (list, tuple)) or len(v) != shape[depth]:
+            raise ColourRigError(f"{where} must be {what}, got {_show(value)}")
+        return [walk(item, depth + 1) for item in v]
+
+    return np.array(walk(value, 0), dtype=np.float64).reshape(shape)
+
+
+def belt_travel_y(calibration) -> float:
     """The belt's travel along map y per count: the laser map's y_of_encoder slope (laser/geometry.py)."""
     R, _ = calibration.belt_frame()
     return float((R @ calibration.motion_per_count)[1])
