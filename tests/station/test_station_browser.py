@@ -29,7 +29,9 @@ def chrome(profile_dir, *, webgl=False):
     from selenium.webdriver.chrome.service import Service
 
     opts = webdriver.ChromeOptions()
-    gl = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader") if webgl else ("--disable-gpu",)
+    # the 3-D view gets WebGL from SwiftShader; the page itself is rastered and composited without it (cheaper)
+    gl = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-gpu-rasterization",
+          "--disable-gpu-compositing") if webgl else ("--disable-gpu",)
     for flag in ("--headless", "--no-sandbox", *gl, "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--disable-dev-shm-usage", f"--user-data-dir={profile_dir}"):
