@@ -76,7 +76,9 @@ def test_the_demo_page_shows_every_view_and_an_injected_alarm(tmp_path):
         # station has the machine to itself: a loaded machine slows the emulated belt, which is this very alarm)
         v = wait_for(lambda: demo.model.stations.get("demo1"), 20)
         set_point = demo.scene.belt_speed_mm_s
-        assert wait_for(lambda: abs(v.last_status.get("belt_speed_mm_s", 0) - set_point) < 0.1 * set_point, 30)
+        assert wait_for(lambda: abs(v.last_status.get("belt_speed_mm_s", 0) - set_point) < 0.1 * set_point, 30), \
+            f"the belt never reached its set-point {set_point} mm/s (is the machine too loaded for s51 in real time?): " \
+            f"{[round(s[1], 1) for s in list(v.speed)[-20:]]}"
         line = f"{CARD} .alarms p.alarm[data-id=belt_speed]"
         inject.belt_load(demo.mcu, 0.33)
         assert wait_for(lambda: driver.find_elements(By.CSS_SELECTOR, f"{line}[data-state=raised]"), 30)
