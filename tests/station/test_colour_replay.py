@@ -188,3 +188,20 @@ def test_replay_measures_every_part_with_both_heads_and_names_the_covered_one(tm
         xyz = np.asarray(payloads.decode_cloud(meta, blob)).reshape(-1, 3)
         assert 100 < len(xyz) <= 5000 and np.nanmax(xyz[:, 2]) > 15.0
     assert len(clouds) == 2
+
+
+def test_stripeline_replay_reconstructs_the_colour_shots_beside_the_laser_scan(tmp_path, recording):
+    from stripeline.edge.replay import replay
+
+    rec_dir, truth, shots = recording
+    scan = replay(rec_dir, tmp_path / "out", progress=False)
+    assert [s["capture_count"] for s in scan["colour_shots"]] == [c for c, _ in shots]
+    assert [s["measured"] for s in scan["colour_shots"]] == [True, False, True]
+    assert "covered" in scan["colour_shots"][1]["reason"]
+    assert len(scan["parts"]) == 3
+    first, covered, third = scan["parts"]
+    for part, t in ((first, truth["parts"][0]), (third, truth["parts"][2])):
+        assert part["heads"]["colour"]["max_height_mm"] == pytest.approx(t["max_height_mm"], abs=2.5)
+        assert part["heads"]["colour"]["capture_count"] in (shots[0][0], shots[2][0]) and "agreement" in part
+    assert covered["missing_head"] == "colour" and "colour_shots" in covered["missing_reason"]
+    assert json.loads((tmp_path / "out" / "scan.json").read_text())["colour_shots"][0]["measured"] is True

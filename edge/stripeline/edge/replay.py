@@ -109,8 +109,48 @@ def replay(rec_dir, out_dir, recipe_path=None, progress: bool = True, params: Sc
         "recipe": recipe.name,
         "parts": [{**p.record, **(p.fit or {})} for p in parts],
     }
+    if recording.colour_records:
+        _replay_colour(recording, calibration, recipe, classifier, builder, scan)
     (out_dir / "scan.json").write_text(json.dumps(scan, indent=2) + "\n")
     return scan
+
+
+COLOUR_MATCH_MM = 10.0   # a colour shot's part and a laser part whose centroids are this close are one part
+
+
+def _replay_colour(recording, calibration, recipe, classifier, builder, scan: dict) -> None:
+    """The recording's colour shots (docs/recording.md) through the station's colour head: scan.json gets
+    `colour_shots` (each shot's count and result or reason) and each laser part the colour head also measured
+    its `heads`/`agreement`/`disagree` (or `missing_head`), as in the part message (proto/zenoh.md)."""
+    from types import SimpleNamespace
+
+    from .colour.head import ColourHead
+    from .colour.rig import ColourRig
+    from .daemon.colour_measure import ColourMeasurer
+    from .daemon.heads import join_record
+    from .oneshot.transitions import transition_pattern
+
+    rig = ColourRig.from_calibration(calibration)
+    if rig is None:
+        scan["colour_note"] = ("the recording has colour shots but its calibration no 'colour_head' section: not "
+                               "reconstructed (run `stripeline calibrate colour-rig`)")
+        return
+    pw, ph = rig.procam.projector.size
+    head = ColourHead(rig, transition_pattern(proj_width=pw, proj_height=ph), pitch_mm=builder.pitch,
+                      x_range=(float(builder.grid_x[0]), float(builder.grid_x[-1])))
+    measure = ColourMeasurer(head, SimpleNamespace(current=lambda: (recipe, classifier)))
+    shots = [measure(recording.load_colour(i), r.encoder) for i, r in enumerate(recording.colour_records)]
+    scan["colour_shots"] = [{"index": r.index, "capture_count": s.capture_count, "points": s.points,
+                             **({"measured": True, **s.measurements} if s.measurements else
+                                {"measured": False, "reason": s.reason})}
+                            for r, s in zip(recording.colour_records, shots)]
+    measured = [s for s in shots if s.measurements and "centroid_mm" in s.measurements]
+    for i, part in enumerate(scan["parts"]):
+        y = part["centroid_mm"]
+        near = [s for s in measured if np.hypot(*np.subtract(s.measurements["centroid_mm"], y)) <= COLOUR_MATCH_MM]
+        shot = min(near, key=lambda s: np.hypot(*np.subtract(s.measurements["centroid_mm"], y)), default=None)
+        scan["parts"][i] = join_record(part, shot, recipe.heads, "no colour shot measured this part (colour_shots "
+                                                                 "says what each shot saw)")
 
 
 def _full_mask(part, shape) -> np.ndarray:
