@@ -201,3 +201,22 @@ def test_zenoh_md_documents_every_alarm_field():
     assert "stripeline/<st>/alarm" in doc
     undocumented = [n for n in payloads.ALARM.names if f'"{n}"' not in doc and f"`{n}`" not in doc]
     assert not undocumented
+
+
+def test_alarm_log_goes_out_on_a_change_or_every_30_s_and_windows_stay_bounded():
+    alarms, clock, sent = rig(belt_speed_mm_s=45.0, speed_hold_s=0.0, serial_window_s=86_400.0)
+    assert "alarm_log" in alarms.watch(status())                 # the first sample has it
+    assert "alarm_log" not in run(alarms, clock, status(), 5)
+    assert run(alarms, clock, status(speed=5.0), 1.0)["alarm_log"][-1]["state"] == "raised"
+    assert "alarm_log" not in run(alarms, clock, status(speed=5.0), 1)
+    later = []
+    for _ in range(60):                                          # unchanged for 30 s: sent once more
+        clock.t += 0.5
+        later.append("alarm_log" in alarms.watch(status(speed=5.0)))
+    assert later.count(True) == 1
+    # a day's window at two samples a second keeps at most ~1000 samples, and still counts the day's rise
+    for i in range(20_000):
+        clock.t += 0.5
+        alarms.watch(status(speed=5.0, serial=i // 1000))
+    assert len(alarms._serial._points) <= alarms._serial.KEEP + 2
+    assert [a["id"] for a in alarms.active()].count("serial_errors") == 1   # 19 errors in the window >= 10

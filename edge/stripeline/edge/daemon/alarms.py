@@ -39,17 +39,23 @@ class Alarm:
 
 
 class _Window:
-    """A counter's samples over the last `span` s: how much it rose within them (bounded: one sample a tick)."""
+    """How much a counter rose within the last `span` s. Bounded whatever the span: a sample is kept at most
+    every span / KEEP s (the rise is then over a window up to that much longer, never shorter)."""
 
-    def __init__(self, span: float, keep: int = 4096) -> None:
+    KEEP = 1024
+
+    def __init__(self, span: float) -> None:
         self.span = span
-        self._points: collections.deque[tuple[float, float]] = collections.deque(maxlen=keep)
+        self._step = span / self.KEEP
+        self._points: collections.deque[tuple[float, float]] = collections.deque(maxlen=self.KEEP + 2)
 
     def rise(self, now: float, value: float) -> float:
-        self._points.append((now, value))
+        if self._points and value < self._points[-1][1]:
+            self._points.clear()     # the counter went down: it restarted (an MCU reset); count from here
+        if not self._points or now - self._points[-1][0] >= self._step:
+            self._points.append((now, value))
         while len(self._points) > 1 and self._points[1][0] <= now - self.span:
             self._points.popleft()
-        # (a counter that went down restarted, e.g. an MCU reset: count from its new value)
         return max(0.0, value - self._points[0][1])
 
 
@@ -76,10 +82,12 @@ class _Held:
 
 class StationAlarms:
     """Evaluates the health rules on each status sample (`watch`, called by the status loop) and sends each
-    change, raised or cleared, to `publish` (one dict, proto.payloads.ALARM). The active alarms and the newest
-    LOG changes go into the status sample. `clock` gives UNIX seconds (tests pass their own)."""
+    change, raised or cleared, to `publish` (one dict, proto.payloads.ALARM). The active alarms go into every
+    status sample; the newest LOG changes (`alarm_log`) when they change, else every LOG_EVERY_S (as the
+    faults' log: not re-sent twice a second). `clock` gives UNIX seconds (tests pass their own)."""
 
     LOG = 20
+    LOG_EVERY_S = 30.0
 
     def __init__(self, limits: AlarmLimits = AlarmLimits(), *, publish: Callable[[dict], None] | None = None,
                  clock: Callable[[], float] = time.time) -> None:
@@ -93,13 +101,15 @@ class StationAlarms:
         self._speed = _Held(limits.speed_hold_s)
         self._latency_seen = None          # the newest part count whose latency was judged
         self._latency_high = False
+        self._log_sent = None              # clock time the log last went into a status sample
         self.seq = 0
         self.raised = 0
         self.publish_errors = 0
         self._lock = threading.Lock()
 
     def watch(self, status: dict) -> dict:
-        """Judge one status sample; returns it with `alarms` (the active ones) and `alarm_log` added."""
+        """Judge one status sample; returns it with `alarms` (the active ones) and, on a change or every
+        LOG_EVERY_S, `alarm_log` added."""
         now = self.clock()
         with self._lock:
             wanted = self._rules(status, now)
@@ -123,10 +133,13 @@ class StationAlarms:
                 self._log.append(change)
                 out.append(change)
             active = [a.as_dict() for a in sorted(self._active.values(), key=lambda a: a.raised)]
-            log = list(self._log)
+            extra = {"alarms": active}
+            if out or self._log_sent is None or now - self._log_sent >= self.LOG_EVERY_S:
+                self._log_sent = now
+                extra["alarm_log"] = list(self._log)
         for change in out:
             self._send(change)
-        return {**status, "alarms": active, "alarm_log": log}
+        return {**status, **extra}
 
     def active(self) -> list[dict]:
         with self._lock:
