@@ -255,3 +255,16 @@ def test_the_views_routes_refuse_bad_frames_and_requests(tmp_path):
         model.close()
         close_session(host)
         close_session(edge)
+
+
+@pytest.mark.parametrize("value, why", [("0", "out of range"), ("nan", "not a finite number"), ("x", "not a number")])
+def test_host_web_refuses_a_silent_delay_that_is_no_positive_time(value, why):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).parent / "stripeline"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "stripeline"]
+    r = subprocess.run([*cmd, "host", "web", "--silent-after", value], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--silent-after" in r.stderr and why in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr

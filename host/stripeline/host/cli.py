@@ -14,7 +14,7 @@ from stripeline.proto.session import (add_zenoh_args, close_session, endpoints_f
                                       session_options, wait_until_stopped)
 
 from .guard import WebOptions
-from .model import HostModel
+from .model import SILENT_S, HostModel
 
 DEMO_EDGE = "tcp/127.0.0.1:7447"
 
@@ -42,6 +42,9 @@ def register(subparsers) -> None:
     web.add_argument("--auth-failures-per-min", type=_positive, default=d.auth_failure_rate * 60, metavar="N",
                      help=f"refused tokens per minute per client before its commands get 429 "
                           f"(default {d.auth_failure_rate * 60:g}, {d.auth_failure_burst} at once)")
+    web.add_argument("--silent-after", type=finite_float(0, 86400, "s", lo_open=True), default=SILENT_S, metavar="S",
+                     help=f"raise 'station gone silent' when a station sends no status for this long "
+                          f"(default {SILENT_S:g} s)")
     add_keys_arg(web)
     add_zenoh_args(web, connect=[DEMO_EDGE])
     web.set_defaults(func=run_web)
@@ -102,7 +105,7 @@ def run_web(args) -> int:
     exposure(args.host, args.port, options)     # refuse before opening anything
     keys = _keys(args)
     session = open_session(*endpoints_from_args(args), **session_options(args))
-    model = HostModel(session, args.stations, keys=keys).start()
+    model = HostModel(session, args.stations, keys=keys, silent_s=args.silent_after).start()
     try:
         asyncio.run(serve(model, args.host, args.port, ready=lambda url: print(f"dashboard: {url}", flush=True),
                           options=options, warn=lambda text: print(text, file=sys.stderr, flush=True)))
