@@ -303,7 +303,7 @@ def test_a_colour_camera_that_fails_is_a_fault_and_ends_the_wait():
     j.add_laser(laser(500))
     p.done = True                          # the colour head's source has ended: nobody waits for it
     (out,) = j.ready()
-    assert out.record["missing_reason"] == "the colour head's source has ended"
+    assert out.record["missing_reason"].startswith("the colour head stopped")
 
 
 def test_a_free_running_colour_camera_is_refused():

@@ -72,6 +72,7 @@ class ColourHead:
         self._keep = keep
         self._lock = threading.Lock()
         self._threads: list[threading.Thread] = []
+        self._stop_event: threading.Event | None = None
         self.frames = 0          # colour frames taken from the camera
         self.shots = 0           # shots reconstructed (a result, measured or not)
         self.measured = 0        # shots that measured a part
@@ -102,7 +103,13 @@ class ColourHead:
 
     # ---- threads ----
 
+    @property
+    def stopping(self) -> bool:
+        """The station is stopping (its threads were told to end): an ended source is no fault then."""
+        return self._stop_event is not None and self._stop_event.is_set()
+
     def start(self, stop: threading.Event) -> "ColourHead":
+        self._stop_event = stop
         for name, target in (("capture", self._capture), ("process", self._process)):
             t = threading.Thread(target=target, args=(stop,), name=f"edge-colour-{name}", daemon=True)
             t.start()

@@ -114,7 +114,8 @@ class PartFinisher:
         """Take the colour head's new shots and publish every part whose join is decided (heads.HeadJoiner)."""
         for text in self.colour.take_faults():
             self.faults.add(text)
-        if self.colour.exhausted.is_set() and getattr(self.colour.source, "live", True) and not final:
+        if (self.colour.exhausted.is_set() and getattr(self.colour.source, "live", True) and not final
+                and not self.colour.stopping):
             self.faults.add("colour head: its camera stopped delivering (or its thread ended): parts are "
                             "published with the colour head missing; check the colour camera")
         progress = self.joiner.progress()     # before taking: a shot that comes meanwhile waits for the next tick

@@ -176,7 +176,7 @@ class HeadJoiner:
             if final:
                 reason = "the session ended before the colour head's result came"
             elif colour_done:
-                reason = "the colour head's source has ended"
+                reason = "the colour head stopped (its camera or recording ended, or the station is stopping)"
             elif len(self.laser) > self.keep:
                 self.overflow += 1
                 reason = f"more than {self.keep} parts waited for the colour head"
