@@ -118,22 +118,27 @@ def _robust_plane(design: np.ndarray, z: np.ndarray, rounds: int = 3) -> tuple[n
     so the spread is 1.4826 * median absolute residual (the RMS for Gaussian noise), and cells beyond
     4 of those are left out of the next fit. A curved top has a wide residual everywhere and keeps it.
     """
-    keep = np.ones(len(z), dtype=bool)
+    # Speed (issue 16) without changing a value: the same fits on the same cells in the same layout (the kept
+    # rows gathered by np.compress, a C-contiguous copy like design[keep]; the first round uses all of them,
+    # and the residual's absolute value is taken once per round); a test holds it equal to the previous code.
+    keep = None                   # None: every cell kept
+    kept, z_kept = design, z
     coef = np.zeros(3)
     sigma = 0.0
     for _ in range(rounds):
         # Normal equations: a 3x3 solve (the design is centred, so they are well conditioned).
-        kept = design[keep]
         try:
-            coef = np.linalg.solve(kept.T @ kept, kept.T @ z[keep])
+            coef = np.linalg.solve(kept.T @ kept, kept.T @ z_kept)
         except np.linalg.LinAlgError:  # all cells on one line: no plane to fit
-            coef = np.linalg.lstsq(kept, z[keep], rcond=None)[0]
-        residual = z - design @ coef
-        sigma = float(1.4826 * np.median(np.abs(residual[keep])))
-        new_keep = np.abs(residual) <= max(4 * sigma, 1e-6)
-        if new_keep.sum() < 6 or np.array_equal(new_keep, keep):
+            coef = np.linalg.lstsq(kept, z_kept, rcond=None)[0]
+        off = np.abs(z - design @ coef)
+        sigma = float(1.4826 * np.median(off if keep is None else np.compress(keep, off), overwrite_input=keep is not None))
+        new_keep = off <= max(4 * sigma, 1e-6)
+        kept_n = int(np.count_nonzero(new_keep))
+        if kept_n < 6 or (kept_n == len(z) if keep is None else np.array_equal(new_keep, keep)):
             break
         keep = new_keep
+        kept, z_kept = np.compress(keep, design, axis=0), np.compress(keep, z)
     return coef, sigma
 
 
