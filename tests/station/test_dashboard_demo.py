@@ -31,14 +31,14 @@ CARD = 'section.station[data-station="demo1"]'
 
 
 @contextlib.contextmanager
-def demo_page(tmp_path, *, colour: bool, port: int, web_port: int):
+def demo_page(tmp_path, *, colour: bool, port: int, web_port: int, speed_mm_s: float = 45.0):
     """The demo station and its dashboard, the page open in headless Chromium with WebGL: (demo, driver)."""
     from stripeline.host.model import HostModel
     from stripeline.host.web import WebServerThread
     from stripeline.proto.session import close_session, open_session
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
-    scene = DemoScene(specs=[FLAT, THIN, STEEP] * 20, seed=5, geometry=DemoGeometry(speed_mm_s=45.0), colour=colour)
+    scene = DemoScene(specs=[FLAT, THIN, STEEP] * 20, seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s), colour=colour)
     with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"]) as demo:
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         model = HostModel(session).start()
@@ -71,7 +71,9 @@ def test_the_demo_page_shows_every_view_and_an_injected_alarm(tmp_path):
 
     from stripeline.sim import inject
 
-    with demo_page(tmp_path, colour=False, port=17491, web_port=18491) as (demo, driver):
+    # the firmware's slowest step above a crawl (22 mm/s): half the frames of the default belt, so a loaded machine
+    # keeps the emulated belt at its set-point more easily
+    with demo_page(tmp_path, colour=False, port=17491, web_port=18491, speed_mm_s=22.0) as (demo, driver):
         # an alarm raised and cleared: the belt loaded to a third of its speed, then freed (first, while the
         # station has the machine to itself: a loaded machine slows the emulated belt, which is this very alarm)
         v = wait_for(lambda: demo.model.stations.get("demo1"), 20)
