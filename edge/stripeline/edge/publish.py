@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import hmac
 import json
 import logging
@@ -98,6 +99,9 @@ class PartPublisher(_ZenohSide):
         self.store = store
         self.key = key            # signs every part record and height map (proto.signing); None: unsigned
         self._wake = threading.Event()
+        self._colour_views: collections.OrderedDict[int, list] = collections.OrderedDict()
+        self._colour_lock = threading.Lock()
+        self.colour_views_dropped = 0
         self.published = 0
         self.publish_errors = 0
 
@@ -159,23 +163,28 @@ class PartPublisher(_ZenohSide):
             return False
         return self.sensor_view.offer(image, encoder, profile)
 
+    COLOUR_VIEWS = 64      # colour views of parts not yet sent, kept at most (the oldest go: colour_views_dropped)
+
     def publish_colour(self, record: dict, shot) -> None:
         """The colour head's height map and decimated cloud of the stored part `record` (its seq and id), signed
-        like the laser's height map (proto/zenoh.md colour/heightmap, colour/cloud); may drop."""
+        like the laser's height map (proto/zenoh.md colour/heightmap, colour/cloud). They go out with the part,
+        just before its sample, when someone listens; they are not stored (a live view: none in `parts?since`)."""
         ids = {"seq": record["seq"], "id": record["id"]}
-        try:
-            if shot.heightmap is not None:
-                cells = np.ascontiguousarray(shot.heightmap, dtype="<f4")
-                meta = {**(shot.hm_meta or {}), **ids, "shape": list(cells.shape), "dtype": cells.dtype.str}
-                self._colour_hm_pub.put(cells.tobytes(), attachment=json.dumps(signed(meta, self.key, cells.tobytes())))
-            if shot.cloud is not None:
-                cloud = np.ascontiguousarray(shot.cloud, dtype="<f4").reshape(-1, 3)
-                meta = {**ids, "shape": list(cloud.shape), "dtype": cloud.dtype.str,
-                        "frame": "belt-fixed map frame (docs/laser.md)", "decimated_from": int(shot.points)}
-                self._colour_cloud_pub.put(cloud.tobytes(), attachment=json.dumps(signed(meta, self.key, cloud.tobytes())))
-        except zenoh.ZError as exc:
-            self.publish_errors += 1
-            log.warning("publishing the colour head's view failed: %s", exc)
+        views = []
+        if shot.heightmap is not None:
+            cells = np.ascontiguousarray(shot.heightmap, dtype="<f4").tobytes()
+            meta = {**(shot.hm_meta or {}), **ids, "shape": list(shot.heightmap.shape), "dtype": "<f4"}
+            views.append((self._colour_hm_pub, cells, json.dumps(signed(meta, self.key, cells))))
+        if shot.cloud is not None:
+            cloud = np.ascontiguousarray(shot.cloud, dtype="<f4").reshape(-1, 3)
+            meta = {**ids, "shape": list(cloud.shape), "dtype": "<f4",
+                    "frame": "belt-fixed map frame (docs/laser.md)", "decimated_from": int(shot.points)}
+            views.append((self._colour_cloud_pub, cloud.tobytes(), json.dumps(signed(meta, self.key, cloud.tobytes()))))
+        with self._colour_lock:
+            self._colour_views[record["seq"]] = views
+            while len(self._colour_views) > self.COLOUR_VIEWS:
+                self._colour_views.popitem(last=False)
+                self.colour_views_dropped += 1
 
     def _flush_loop(self) -> None:
         while not self._stop.is_set():
@@ -196,6 +205,10 @@ class PartPublisher(_ZenohSide):
                 time.sleep(0.2)
 
     def _send(self, part: StoredPart) -> None:
+        with self._colour_lock:
+            views = self._colour_views.pop(part.seq, ())
+        for pub, blob, attachment in views:       # the colour head's view of the part, just before it
+            pub.put(blob, attachment=attachment)
         if part.heightmap is not None:
             cells = part.heightmap.tobytes()
             self._hm_pub.put(cells, attachment=json.dumps(signed(part.hm_meta, self.key, cells)))

@@ -106,7 +106,7 @@ class PartFinisher:
             record.update(gate_in=window.gate_in, gate_out=window.gate_out)
         self.counters.parts_not_measured += 1
         if self.joiner is not None:     # the colour head may have measured it: it waits for its shot too
-            self.joiner.add_laser(record, (window, None, None, self._reject(window, record)))
+            self.joiner.add_laser(record, (window, None, None, self._reject(window, record), True))
             return
         self._store_publish(window, record, None, None, None, self._reject(window, record))
 
@@ -148,16 +148,18 @@ class PartFinisher:
         reject_at = self._reject(window, measurements) if self.joiner.settings().class_head == "laser" else None
         measurements.setdefault("centre_count", window.centre)     # where the colour head will see it
         self._note_latency(closed_t_us)
-        self.joiner.add_laser(measurements, (window, patch, hm_meta, reject_at))
+        # (decided: the laser's verdict stands and its reject, if any, is scheduled; else the join decides)
+        self.joiner.add_laser(measurements, (window, patch, hm_meta, reject_at, reject_at is not None
+                                             or self.joiner.settings().class_head == "laser"))
 
     def _publish_joined(self, joined: "Joined") -> None:
         record, shot = joined.record, joined.shot
         if joined.laser is None:        # a colour-only part: no laser map
             count = int(record["centre_count"])
-            window, patch, hm_meta, reject_at = PartWindow(count, count, count, count), None, None, None
+            window, patch, hm_meta, reject_at, decided = PartWindow(count, count, count, count), None, None, None, False
         else:
-            window, patch, hm_meta, reject_at = joined.laser.payload
-        if reject_at is None and record.get("decision") != "pass":
+            window, patch, hm_meta, reject_at, decided = joined.laser.payload
+        if not decided and record.get("decision") != "pass":
             reject_at = self._reject(window, record)
         elif reject_at is not None:
             record["reject_at"] = reject_at
