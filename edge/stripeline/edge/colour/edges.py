@@ -19,15 +19,13 @@ def find_edges_local(norm: np.ndarray, valid: np.ndarray, *, window: int = 15, t
                      min_strength: float = 0.35, min_contrast: float = 0.05) -> Edges:
     """single.find_edges(norm, valid, local=True, ...) with its channel reductions written out."""
     g = norm[:, 1:] - norm[:, :-1]
-    g2 = np.zeros_like(g)
-    g2[:, 1:-1] = norm[:, 3:] - norm[:, :-3]
     k = np.ones((1, window), np.uint8)
     rng = cv2.dilate(norm, k) - cv2.erode(norm, k)
     rng = cv2.blur(rng, (window, 1))
     top = np.maximum(np.maximum(rng[..., 0], rng[..., 1]), rng[..., 2])[..., None]
     rng = np.maximum(rng, np.maximum(0.25 * top, min_contrast))
     r = 0.5 * (rng[:, 1:] + rng[:, :-1])
-    g, g2 = g / r, g2 / r
+    g = g / r
     a = np.abs(g)
     s = a[..., 0] + a[..., 1] + a[..., 2]
     peak = np.zeros_like(s, bool)
@@ -40,7 +38,10 @@ def find_edges_local(norm: np.ndarray, valid: np.ndarray, *, window: int = 15, t
     den = ll - 2 * lc + lr
     off = np.where(den < 0, 0.5 * (ll - lr) / np.where(den < 0, den, -1), 0.0)
     x = cols + 0.5 + np.clip(off, -0.5, 0.5)
-    d = g2[rows, cols]
+    # the plateau difference across each edge (pixels j-1 and j+2), only where there are edges
+    inner = (cols >= 1) & (cols <= norm.shape[1] - 3)
+    cl, cr = np.clip(cols - 1, 0, None), np.minimum(cols + 2, norm.shape[1] - 1)
+    d = np.where(inner[:, None], (norm[rows, cr] - norm[rows, cl]) / r[rows, cols], 0.0)
     ratio = np.abs(d)
     sign = np.where(ratio > threshold, np.sign(d), 0).astype(int)
     conf = np.clip(np.abs(ratio - threshold) / threshold, 0, 1).min(axis=1)
