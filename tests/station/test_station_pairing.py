@@ -112,3 +112,54 @@ def test_tracker_places_windows_at_the_laser_and_drops_flicker():
     t.take(w)
     assert [x.gate_in for x in t.waiting] == [400]
     assert t.on_gate(False, 999) is None and t.unpaired_edges == 1
+
+
+def test_a_late_trigger_report_is_estimated_on_the_mcus_schedule():
+    # the line's repairs hold the MCU's reports back in order: frames 10.. have no report yet
+    p = TriggerPairer()
+    for n in range(0, 10):
+        p.add_trigger(n, 4000 + 6 * n)
+    assert p.encoder_for(0) == 4000
+    assert p.encoder_for(13) is None                       # not reported: waits
+    assert p.estimate_for(13) == 4000 + 6 * 13 and p.triggers_estimated == 1
+    assert p.estimate_for(5) == 4030 and p.triggers_estimated == 1   # a reported one is its report
+    assert p.estimate_for(9 + TriggerPairer.MAX_ESTIMATE_AHEAD + 1) is None   # too far past the newest report
+    q = TriggerPairer()
+    for n, c in ((0, 0), (1, 6), (2, 20)):                 # uneven: the interval changed (or the belt stopped)
+        q.add_trigger(n, c)
+    assert q.encoder_for(0) == 0 and q.estimate_for(4) is None and q.triggers_estimated == 0
+
+
+def test_no_estimate_across_an_mcu_reset():
+    p = TriggerPairer()
+    for n in range(0, 6):
+        p.add_trigger(n, 100 + 6 * n)
+    assert p.encoder_for(0, t_us=0) == 100
+    p.resync(t_us=1000)
+    p.add_trigger(6, 900)                                  # the new life's first pulse (the link numbers on)
+    assert p.encoder_for(20, t_us=2000) == 900             # frame 20 is the new life's first trigger
+    # frame 23 = trigger 9: not reported, and the new life has no spacing of its own yet (the old life's
+    # would put it on the old schedule)
+    assert p.estimate_for(23, t_us=2100) is None
+    p.add_trigger(7, 906)
+    p.add_trigger(8, 912)
+    assert p.estimate_for(23, t_us=2100) == 918
+    # an old-life frame past the old life's last report stays unpaired (its report died with the MCU)
+    assert p.estimate_for(8, t_us=500) is None
+
+
+def test_frame_counts_estimate_only_a_frame_that_waited():
+    import time
+
+    from stripeline.edge.camera.base import Frame
+    from stripeline.edge.daemon.pairing import FrameCounts
+
+    fc = FrameCounts(hardware_triggered=True)
+    for n in range(0, 10):
+        fc.triggers.add_trigger(n, 6 * n)
+    now = time.monotonic_ns() // 1000
+    img = np.zeros((2, 2), np.uint8)
+    assert fc.count_of(Frame(img, now, 0, received_us=now)) == 0
+    assert fc.count_of(Frame(img, now, 12, received_us=now)) is None          # just taken: wait for its report
+    old = now - FrameCounts.ESTIMATE_AFTER_US - 1000
+    assert fc.count_of(Frame(img, old, 12, received_us=old)) == 72

@@ -3,17 +3,22 @@
     .venv/bin/python -m stripeline.sim.soak --duration 600 [--seed 1] [--out out/soak.json]
 
 The station is the demo's (the firmware in s51 under the plant, the renderer as the camera, the edge daemon
-with its store and Zenoh publisher) at its full belt speed, paced to the wall clock, plus a Zenoh subscriber that counts what is
-delivered. The firmware is the `make -C mcu wrap` build, whose encoder count and uptime start 4096 before
-their u32 wraps, so every MCU life crosses both. Over the run, at fixed fractions of it:
+with its store and Zenoh publisher) at its full belt speed, paced to the wall clock, plus a Zenoh subscriber
+that counts what is delivered. The daemon runs in a process of its own (each life a fresh one, as a restarted
+service is: its RSS is the daemon's), fed the plant's trigger pulses; the subscriber in another. The firmware
+is the `make -C mcu wrap` build, whose encoder count and uptime start 4096 before their u32 wraps, so every
+MCU life crosses both. Over the run, at fixed fractions of it:
 
   line noise      1 % of the UART bytes corrupted, each way, for a tenth of the run
   mcu silent      s51 killed (SIGKILL) for 2.5 s, then a fresh one powered on
   subscriber      the subscriber's callback stalls for 5 s (Zenoh back-pressure reaches the publisher)
-  daemon restart  the daemon cut off (heartbeat and link closed without stopping the belt, as a kill would
-                  leave it), then a new one started on the same store and MCU
+  daemon restart  the daemon's process killed (SIGKILL; the MCU stops the belt 400 ms later), then a new one
+                  started on the same store and MCU
   disk full       the store's budget (store.limits.max_mb) set to what it uses, for a tenth of the run
 
+The oracle (`account`) names what became of every part the plant passed: measured, published as not
+measured with the daemon's reason, or lost (no record at all; the JSON lists each with the injection active
+when it passed), and counts parts with two records and records on no part.
 What cannot be injected is listed, with why, in the JSON's "not_injected".
 """
 
@@ -22,7 +27,6 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
-import gc
 import json
 import shutil
 import socket
@@ -30,7 +34,6 @@ import sys
 import tempfile
 import threading
 import time
-import weakref
 from pathlib import Path
 
 # when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
@@ -218,6 +221,136 @@ def subscriber_main(endpoint: str, station: str) -> int:
     return 0
 
 
+class DaemonLife:
+    """One daemon life in a process of its own (`--daemon`): the demo's station on the shared MCU and store.
+    Its camera is fed the plant's trigger pulses through stdin (`t index belt_mm`), as the MCU's trigger line
+    would expose a real one; commands `disk_full`, `disk_ok`, `stop`, `end` on stdin too. It answers JSON
+    lines (a part, its newest count, its life's figures), each handed to `on_message`. `kill()` is SIGKILL."""
+
+    def __init__(self, args: list, on_message) -> None:
+        import subprocess
+
+        self.on_message = on_message
+        self._lock = threading.Lock()
+        self.proc = subprocess.Popen([sys.executable, "-m", "stripeline.sim.soak", "--daemon", json.dumps(args)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        self._reader = threading.Thread(target=self._read, name="soak-daemon-out", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(msg, dict):
+                self.on_message(msg)
+
+    def send(self, line: str) -> None:
+        with self._lock:
+            try:
+                self.proc.stdin.write(line + "\n")
+            except (BrokenPipeError, ValueError, OSError):
+                pass                     # the life is over (killed): its triggers go nowhere, as a dead camera's
+
+    def trigger(self, index: int, belt_mm: float) -> None:
+        self.send(f"t {index} {belt_mm!r}")
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait(10.0)
+        self._reader.join(5.0)
+
+    def end(self, timeout: float = 60.0) -> None:
+        self.send("end")
+        try:
+            self.proc.wait(timeout)
+        except Exception:   # (one that will not end is killed: it must not outlive the soak)
+            self.proc.kill()
+            self.proc.wait(5.0)
+        self._reader.join(5.0)
+
+
+def daemon_main(args: list) -> int:
+    """A daemon life (see DaemonLife): the station of `Soak._start_daemon`, talking JSON lines on stdout."""
+    from stripeline.edge.camera.rendered import RenderedSource
+    from stripeline.edge.daemon.station import Station
+
+    from .demo import DemoGeometry, DemoScene
+
+    duration, seed, workdir, mcu_url, endpoint = args
+    workdir = Path(workdir)
+    scene = DemoScene(n_parts=max(200, int(duration * 2)), seed=seed, geometry=DemoGeometry())
+    out_lock = threading.Lock()
+
+    def say(msg: dict) -> None:
+        with out_lock:
+            sys.stdout.write(json.dumps(msg, default=str) + "\n")
+            sys.stdout.flush()
+
+    def on_part(result) -> None:
+        r = result.record
+        centre = r.get("centre_count")
+        if centre is None:
+            centre = (r.get("encoder_start", 0) + r.get("encoder_end", 0)) / 2
+        say({"part": {"uid": r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}", "centre": centre,
+                      "not_measured": r.get("not_measured"), "reject": r.get("reject_at") is not None}})
+
+    source = RenderedSource(scene.render, queue_size=32, block=True)
+    config = scene.station_config(workdir, mcu_url, [endpoint], (), "peer", store=workdir / "soak.sqlite")
+    extra: dict = {}
+    with Station(config, source=source, on_part=on_part) as st:
+        d = st.daemon
+        stop = threading.Event()
+
+        def figures() -> dict:
+            return {"parts": d.counters.parts, "published": st.publisher.published,
+                    "rejects_scheduled": d.counters.rejects_scheduled,
+                    "counters": {k: v for k, v in dataclasses.asdict(d.counters).items()
+                                 if k in ("dropped_capture", "dropped_processing", "trigger_gaps", "triggers_inferred",
+                                          "triggers_estimated", "empty_windows", "parts_not_measured", "rejects_late",
+                                          "frames_processed")}
+                    | d.processor.tallies() | {"source_dropped": d.source.dropped,
+                                               "too_short": d.windows.outlines.too_short, **d.windows.disagreements,
+                                               "resumed_measured": d.windows.resumed_measured},
+                    "faults_raised": d.faults.raised, "faults_cleared": d.faults.cleared,
+                    "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None, **extra}
+
+        def report() -> None:
+            # the newest count often (the soak's map from counts to the plant's belt), the figures now and then
+            n = 0
+            while not stop.wait(0.25):
+                say({"count": d.belt.encoder})
+                n += 1
+                if n % 8 == 0:
+                    say({"life": figures()})
+
+        threading.Thread(target=report, name="soak-report", daemon=True).start()
+        limits = st.store.limits
+        for line in sys.stdin:
+            cmd = line.split()
+            if not cmd:
+                continue
+            if cmd[0] == "t" and len(cmd) == 3:
+                source.trigger(int(cmd[1]), float(cmd[2]), None)
+            elif cmd[0] == "disk_full":
+                used_mb = st.store.stats()["store_bytes"] / 1e6
+                st.store.limits = dataclasses.replace(limits, max_mb=max(used_mb, 0.001))
+                extra["disk_full_mb"] = round(used_mb, 3)
+            elif cmd[0] == "disk_ok":
+                st.store.limits = limits
+            elif cmd[0] == "stop":
+                try:
+                    d.controls.stop({})
+                except Exception as exc:  # reported: a stop the MCU refused is a finding
+                    extra["stop_error"] = repr(exc)
+            elif cmd[0] == "end":
+                break
+        stop.set()
+        say({"life": figures()})
+    return 0
+
+
 class Soak:
     """One run: the emulated MCU lives for the whole run; the daemon (a Station) may be restarted."""
 
@@ -228,8 +361,10 @@ class Soak:
         self.workdir = workdir
         self.scene = DemoScene(n_parts=max(200, int(duration_s * 2)), seed=seed, geometry=DemoGeometry())
         self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
-        self.station = None
-        self.source = None
+        self.seed = seed
+        self.life: DaemonLife | None = None
+        self._life_info: dict = {}
+        self._life_rss: list[tuple[float, float]] = []
         self.trigger_base = 0            # plant pulses before the current daemon's camera opened
         self.lives: list[dict] = []      # per daemon life: its counters and faults when it ended
         # every record the daemons handed on, compact: (life, centre count, uid, why not measured or None)
@@ -241,68 +376,56 @@ class Soak:
         self.injected: list[dict] = []
         self.not_injected: list[dict] = []
         # one sample per RSS_EVERY_S: bounded too (~55 h of them), a soak may run for days
+        # the daemon's RSS (its process: each life a fresh one, as a restarted service is) and the soak's own
         self.rss: collections.deque[tuple[float, float]] = collections.deque(maxlen=100_000)
+        self.rss_soak: collections.deque[tuple[float, float]] = collections.deque(maxlen=100_000)
         self.rss_s51: collections.deque[float] = collections.deque(maxlen=100_000)
         self._lock = threading.Lock()
 
-    # ---- the station ----
+    # ---- the station: each daemon life a process of its own ----
 
     def _on_trigger(self, index: int, count: int, belt_mm: float) -> None:
-        src = self.source
-        if src is not None:
-            src.trigger(index - self.trigger_base, belt_mm, None)
+        life = self.life
+        if life is not None:
+            life.trigger(index - self.trigger_base, belt_mm)
 
-    def _on_part(self, result) -> None:
-        r = result.record
-        uid = r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}"
-        centre = r.get("centre_count")
-        if centre is None:
-            centre = (r.get("encoder_start", 0) + r.get("encoder_end", 0)) / 2
-        with self._lock:
-            self.records.append((len(self.lives), float(centre), uid, r.get("not_measured"),
-                                 r.get("reject_at") is not None))
+    def _on_message(self, life_index: int, msg: dict) -> None:
+        """A line from a daemon process: a part record, the daemon's newest count, or its life's figures."""
+        if "part" in msg:
+            r = msg["part"]
+            with self._lock:
+                self.records.append((life_index, float(r["centre"]), r["uid"], r.get("not_measured"),
+                                     bool(r.get("reject"))))
+        elif "count" in msg:
+            with self._lock:
+                self.count_map.append((life_index, int(msg["count"]), self.mcu.plant.x))
+        elif "life" in msg:
+            self._life_info = msg["life"]
 
     def _start_daemon(self) -> None:
-        from stripeline.edge.camera.rendered import RenderedSource
-        from stripeline.edge.daemon.station import Station
-
         self.trigger_base = self.mcu.plant.pulses["trigger"]   # a new camera counts its frames from 1
-        source = RenderedSource(self.scene.render, queue_size=32, block=True)
-        config = self.scene.station_config(self.workdir, self.mcu.url, [self.endpoint], (), "peer",
-                                           store=self.workdir / "soak.sqlite")
-        self.source = source
-        self.station = Station(config, source=source, on_part=self._on_part).__enter__()
+        self._life_info = {}
+        index = len(self.lives)
+        self.life = DaemonLife([self.duration, self.seed, str(self.workdir), self.mcu.url, self.endpoint],
+                               on_message=lambda msg: self._on_message(index, msg))
+        self._life_rss: list[tuple[float, float]] = []
 
     def _end_daemon(self, *, kill: bool) -> None:
-        st, self.station = self.station, None
-        if st is None:
+        life, self.life = self.life, None
+        if life is None:
             return
-        d = st.daemon
-        if kill and st.mcu is not None:
-            # as `kill -9` leaves it: no more heartbeats, the link gone, the belt not stopped by the edge (the
-            # MCU stops it itself 400 ms later)
-            st.mcu._stop.set()
-            st.mcu.link._commands._timeout = 0.02
-            st.mcu.link.close()
-        self.source = None
-        self.lives.append({"parts": d.counters.parts, "published": st.publisher.published,
-                           "rejects_scheduled": d.counters.rejects_scheduled,
-                           "counters": {k: v for k, v in dataclasses.asdict(d.counters).items()
-                                        if k in ("dropped_capture", "dropped_processing", "trigger_gaps",
-                                                 "empty_windows", "rejects_late", "frames_processed")}
-                           | d.processor.tallies() | {"source_dropped": d.source.dropped,
-                                                      "too_short": d.windows.outlines.too_short,
-                                                      **d.windows.disagreements},
-                           "faults_raised": d.faults.raised, "faults_cleared": d.faults.cleared,
-                           "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None})
-        st.close()
-        # what a closed daemon leaves behind in this process (threads still running, the daemon not freed)
-        gone = weakref.ref(d)
-        del d, st
-        gc.collect()
-        self.lives[-1].update(threads_left=sorted(t.name for t in threading.enumerate()
-                                                  if t is not threading.main_thread()),
-                              daemon_freed=gone() is None, rss_after_close_mib=round(_rss_mib(), 1))
+        if kill:
+            life.kill()          # SIGKILL: no heartbeat, the link gone mid-sentence (the MCU stops the belt 400 ms on)
+        else:
+            life.end()
+        info = dict(self._life_info)
+        rss = self._life_rss
+        info.update(killed=kill, exit_code=life.proc.returncode,
+                    peak_rss_mib=round(max((v for _, v in rss), default=0.0), 1),
+                    rss_first_last_mib=[round(rss[0][1], 1), round(rss[-1][1], 1)] if rss else None,
+                    # the slope after the life's first 30 s (its imports, caches and first parts)
+                    rss_slope_mib_per_h=round(_slope([x for x in rss if x[0] >= rss[0][0] + 30.0]), 1) if rss else 0.0)
+        self.lives.append(info)
 
     # ---- injections ----
 
@@ -329,14 +452,12 @@ class Soak:
             self._start_daemon()
             extra = {}
         elif name == "disk_full":
-            store = self.station.store
-            before = store.limits
-            used_mb = store.stats()["store_bytes"] / 1e6
-            store.limits = dataclasses.replace(before, max_mb=max(used_mb, 0.001))
+            life = self.life
+            life.send("disk_full")          # the store's budget set to what it uses now
             self._sleep(span)
-            if self.station is not None and self.station.store is store:
-                store.limits = before
-            extra = {"max_mb": round(used_mb, 3)}
+            if self.life is life:
+                life.send("disk_ok")
+            extra = {"max_mb": self._life_info.get("disk_full_mb")}
         else:
             raise ValueError(name)
         self.injected.append({"what": name, "at_s": round(t0 - self.t0, 1),
@@ -350,15 +471,16 @@ class Soak:
 
     def _sample(self) -> None:
         now = time.monotonic()
-        st = self.station
-        if st is not None:
-            count = st.daemon.belt.encoder
-            if count and (not self.count_map or self.count_map[-1][1] != count):
-                self.count_map.append((len(self.lives), count, self.mcu.plant.x))
         if not self.belt_times or self.belt_times[-1][1] != self.mcu.plant.x:
             self.belt_times.append((now - self.t0, self.mcu.plant.x))
-        if not self.rss or now - self.t0 - self.rss[-1][0] >= RSS_EVERY_S:
-            self.rss.append((now - self.t0, _rss_mib()))
+        if not self.rss_soak or now - self.t0 - self.rss_soak[-1][0] >= RSS_EVERY_S:
+            self.rss_soak.append((now - self.t0, _rss_mib()))
+            life = self.life
+            if life is not None and life.proc.poll() is None:
+                v = _rss_mib(life.proc.pid)
+                if v:
+                    self.rss.append((now - self.t0, v))
+                    self._life_rss.append((now - self.t0, v))
             s51 = getattr(self.mcu, "_s51", None)
             if s51 is not None:
                 self.rss_s51.append(_rss_mib(s51.proc.pid))
@@ -388,11 +510,10 @@ class Soak:
                     self._inject(name, length)
                 self._sleep(max(0.0, self.t0 + self.duration - time.monotonic()))
                 # the end: the belt stopped (cmd/stop), what is on its way measured and sent
-                try:
-                    self.station.daemon.controls.stop({})
-                except Exception as exc:  # a stop the MCU refused is itself a finding, not the end of the run
-                    self.not_injected.append({"what": "final stop", "why": repr(exc)})
+                self.life.send("stop")
                 self._sleep(3.0)
+                if self._life_info.get("stop_error"):   # a stop the MCU refused is a finding, not the end
+                    self.not_injected.append({"what": "final stop", "why": self._life_info["stop_error"]})
                 snap = self.mcu.snapshot()
                 self._end_daemon(kill=False)
                 self._sleep(1.0)
@@ -434,9 +555,14 @@ class Soak:
             "faults_raised": sum(life["faults_raised"] for life in self.lives),
             "faults_cleared": sum(life["faults_cleared"] for life in self.lives),
             "mcu_resets": snap["resets"], "daemon_lives": len(self.lives),
+            # the daemon's process (each life a fresh one): over the run after its first fifth, and per life
             "peak_rss_mib": round(max((v for _, v in self.rss), default=0.0), 1),
             "rss_slope_mib_per_h": round(_slope(steady), 1),
+            "rss_slope_per_life_mib_per_h": [life.get("rss_slope_mib_per_h") for life in self.lives],
             "rss_mib_trace": [[round(t), round(v, 1)] for t, v in list(self.rss)[::max(1, len(self.rss) // 12)]],
+            # the soak's own process (the plant, the MCU emulator's lock-step and logs, the oracle's maps)
+            "peak_rss_soak_mib": round(max((v for _, v in self.rss_soak), default=0.0), 1),
+            "rss_soak_slope_mib_per_h": round(_slope([x for x in self.rss_soak if x[0] >= 0.2 * self.duration]), 1),
             "peak_rss_s51_mib": round(max(self.rss_s51, default=0.0), 1),
             "store_bytes": size,
             "injected": self.injected, "not_injected": self.not_injected,
@@ -456,7 +582,10 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1, help="the parts' random order")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--subscriber", nargs=2, metavar=("ENDPOINT", "STATION"), help=argparse.SUPPRESS)
+    p.add_argument("--daemon", metavar="JSON", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.daemon:
+        return daemon_main(json.loads(args.daemon))
     if args.subscriber:
         return subscriber_main(*args.subscriber)
     if not (args.duration == args.duration and 10.0 <= args.duration <= 7 * 86400):

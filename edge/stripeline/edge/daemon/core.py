@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .capture import Capture
@@ -14,6 +15,7 @@ from .faults import Faults
 from .finish import OnPart, PartFinisher, PartResult
 from .heads import HeadJoiner
 from .health import Belt, Counters
+from .journal import Journal, run as run_journal
 from .pairing import FrameCounts
 from .ports import Camera, Mcu, PartSink, Pipeline, Recorder, Store
 from .processing import Processor
@@ -86,6 +88,10 @@ class EdgeDaemon:
             self.colour.start(self._stop)
         if self.mcu is not None:
             self.mcu.attach(self)
+            if getattr(self.store, "path", None) is not None:
+                # the parts on their way, for the daemon after a kill (and what the one before left: journal.py)
+                journal = Journal(Path(f"{self.store.path}.journal.json"))
+                self._spawn("journal", lambda stop: run_journal(journal, self, stop))
         self.controls.running = True
         return self
 
@@ -137,6 +143,7 @@ class EdgeDaemon:
         self.counts.triggers.add_trigger(number, encoder)
         self.counters.trigger_gaps = self.counts.triggers.trigger_gaps
         self.counters.triggers_inferred = self.counts.triggers.triggers_inferred
+        self.counters.triggers_estimated = self.counts.triggers.triggers_estimated
         self.belt.note(time.monotonic(), encoder)
 
     def on_capture(self, number: int, count: int) -> None:

@@ -87,6 +87,9 @@ class PartFinisher:
             self._next_prune = now + (self.PRUNE_BACKLOG_S if more else self.PRUNE_EVERY_S)
 
     def finish(self, window: PartWindow, closed_t_us: int | None) -> None:
+        if window.unseen:           # a part the laser cannot have seen whole (journal.py): not cut, said why
+            self.unmeasured(window, window.review or "not seen", divert=window.divert)
+            return
         cuts = self.pipeline.cut(window.start, window.end)
         if not cuts:
             # the gate or the laser saw something the inspection found no part in: published as not measured
@@ -97,18 +100,20 @@ class PartFinisher:
         for measurements, patch, hm_meta in cuts:
             self._finish_one(window, measurements, patch, hm_meta, closed_t_us)
 
-    def unmeasured(self, window: PartWindow, reason: str) -> None:
+    def unmeasured(self, window: PartWindow, reason: str, *, divert: bool = True) -> None:
         """A part that was there but could not be measured: stored and published as a part saying why
-        (`not_measured`), never dropped; decided "fail" (an uninspected part is diverted, if still in time)."""
+        (`not_measured`), never dropped; decided "fail" (an uninspected part is diverted, if still in time and
+        `divert`: its counts are exact)."""
         record = {"class": "unmeasured", "decision": "fail", "not_measured": f"not measured: {reason}"[:1000],
                   "encoder_start": window.start, "encoder_end": window.end, "centre_count": window.centre}
         if window.gate_in >= 0:
             record.update(gate_in=window.gate_in, gate_out=window.gate_out)
         self.counters.parts_not_measured += 1
+        reject = self._reject(window, record) if divert else None
         if self.joiner is not None:     # the colour head may have measured it: it waits for its shot too
-            self.joiner.add_laser(record, (window, None, None, self._reject(window, record), True))
+            self.joiner.add_laser(record, (window, None, None, reject, True))
             return
-        self._store_publish(window, record, None, None, None, self._reject(window, record))
+        self._store_publish(window, record, None, None, None, reject)
 
     def join(self, now: float | None = None, final: bool = False) -> None:
         """Take the colour head's new shots and publish every part whose join is decided (heads.HeadJoiner)."""

@@ -16,6 +16,7 @@ class Counters:
     dropped_processing: int = 0    # frames processing discarded (no encoder count for them, pipeline error)
     trigger_gaps: int = 0
     triggers_inferred: int = 0   # lost trigger reports whose counts were inferred from their neighbours
+    triggers_estimated: int = 0  # late trigger reports whose frames took the MCU's schedule's count
     serial_errors: int = 0         # the MCU link's line errors, both ends (set from the MCU's status)
     frames_processed: int = 0
     parts: int = 0

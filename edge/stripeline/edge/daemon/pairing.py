@@ -33,6 +33,7 @@ class TriggerPairer:
     """
 
     MAX_INFERRED_GAP = 64
+    MAX_ESTIMATE_AHEAD = 128      # triggers past the newest report before it (~3 s of the demo's frames)
 
     def __init__(self, keep: int = 4096) -> None:
         self._counts: collections.OrderedDict[int, int] = collections.OrderedDict()
@@ -43,6 +44,8 @@ class TriggerPairer:
         self.trigger_gaps = 0
         self.resyncs = 0
         self.triggers_inferred = 0
+        self.triggers_estimated = 0
+        self._recent: collections.OrderedDict[int, int] = collections.OrderedDict()   # this MCU life's newest
         # after a reset: the old life's (offset, last trigger number, time the reset was told, first frame of the
         # new life once known); frames before the new life's first keep the old offset, up to its last trigger
         self._old: list | None = None
@@ -62,10 +65,14 @@ class TriggerPairer:
             if self._old is not None and self._old[3] is None and self._resync_trigger is None:
                 self._resync_trigger = number
                 self._last_trigger = None       # (the pulses the old life lost are no gap of the new one)
+                self._recent.clear()
             if self._last_trigger is not None and number > self._last_trigger + 1:
                 self.trigger_gaps += number - self._last_trigger - 1
             self._last_trigger = number if self._last_trigger is None else max(number, self._last_trigger)
             self._counts[number] = int(encoder)
+            self._recent[number] = int(encoder)
+            while len(self._recent) > self.MAX_ESTIMATE_AHEAD:
+                self._recent.popitem(last=False)
             while len(self._counts) > self._keep:
                 self._counts.popitem(last=False)
 
@@ -73,25 +80,54 @@ class TriggerPairer:
         """The count of the trigger that exposed this frame (taken at `t_us`), or None if that trigger has not
         been reported."""
         with self._lock:
-            if self._old is not None:
-                old_offset, old_last, told_us, first_new = self._old
-                if first_new is None and t_us is not None and t_us >= told_us:
-                    if self._resync_trigger is None:
-                        return None             # the new life has not reported its first pulse yet
-                    self._old[3] = first_new = frame_index
-                    self._offset = self._resync_trigger - frame_index
-                before = frame_index < first_new if first_new is not None else t_us is not None and t_us < told_us
-                if before:
-                    if old_offset is None or old_last is None or frame_index + old_offset > old_last:
-                        return None             # an old-life pulse whose report died with it
-                    return self._count_of(frame_index + old_offset)
-            if self._offset is None:
-                if not self._counts:
-                    return None
-                # the source and the MCU share the trigger numbering unless told otherwise; if the frame's
-                # number is not among the reported triggers, align it to the oldest trigger we know
-                self._offset = 0 if frame_index in self._counts else next(iter(self._counts)) - frame_index
-            return self._count_of(frame_index + self._offset)
+            number, _ = self._number(frame_index, t_us)
+            return None if number is None else self._count_of(number)
+
+    def estimate_for(self, frame_index: int, t_us: int | None = None) -> int | None:
+        """For a frame whose trigger report is late (the line's repairs hold the MCU's later reports back, in
+        order): its count from the newest reported trigger before it, on the MCU's nominal schedule (it fires
+        every `trigger_interval` counts: the spacing of the reports before that one, which must agree within
+        a count). None when that spacing is uneven, the frame is more than MAX_ESTIMATE_AHEAD triggers on, or
+        its trigger is an old life's pulse whose report died with it. Counted in `triggers_estimated`."""
+        with self._lock:
+            number, current = self._number(frame_index, t_us)
+            if number is None:
+                return None
+            count = self._count_of(number)
+            if count is not None or not current:
+                return count
+            counts = self._recent                # this MCU life's own reports only
+            lo = next((n for n in range(number - 1, number - self.MAX_ESTIMATE_AHEAD - 1, -1) if n in counts), None)
+            if lo is None or (lo - 1) not in counts or (lo - 2) not in counts:
+                return None
+            step = counts[lo] - counts[lo - 1]
+            if step <= 0 or abs((counts[lo - 1] - counts[lo - 2]) - step) > 1:
+                return None                      # uneven: the interval changed or the belt stopped
+            self.triggers_estimated += 1
+            return counts[lo] + step * (number - lo)
+
+    def _number(self, frame_index: int, t_us: int | None) -> tuple[int | None, bool]:
+        """The MCU trigger number that exposed this frame (None while it is not known), and whether it is of
+        the MCU's current life (not the one before a reset). Under the lock."""
+        if self._old is not None:
+            old_offset, old_last, told_us, first_new = self._old
+            if first_new is None and t_us is not None and t_us >= told_us:
+                if self._resync_trigger is None:
+                    return None, True       # the new life has not reported its first pulse yet
+                self._old[3] = first_new = frame_index
+                self._offset = self._resync_trigger - frame_index
+            before = frame_index < first_new if first_new is not None else t_us is not None and t_us < told_us
+            if before:
+                if old_offset is None or old_last is None or frame_index + old_offset > old_last:
+                    return None, False      # an old-life pulse whose report died with it
+                return frame_index + old_offset, False
+        if self._offset is None:
+            if not self._counts:
+                return None, True
+            # the source and the MCU share the trigger numbering unless told otherwise; if the frame's
+            # number is not among the reported triggers, align it to the oldest trigger we know
+            self._offset = 0 if frame_index in self._counts else next(iter(self._counts)) - frame_index
+        return frame_index + self._offset, True
 
     def _count_of(self, number: int) -> int | None:
         """The reported count of trigger `number`, or one inferred across a lost report (see the class)."""
@@ -151,6 +187,11 @@ class FrameCounts:
     """A frame's encoder count, whichever way it is known: its own (a recording), its MCU trigger's (a
     hardware-triggered camera) or interpolated at its timestamp (a free-running one); None while unknown."""
 
+    # a frame whose trigger report has not come this long after it was taken (a line error's repairs hold the
+    # MCU's reports back, up to ~1.5 s) gets the count the MCU's schedule gives it (TriggerPairer.estimate_for)
+    # rather than be dropped at processing's PAIRING_WAIT_S (2 s)
+    ESTIMATE_AFTER_US = 1_200_000
+
     def __init__(self, hardware_triggered: bool) -> None:
         self.hardware_triggered = hardware_triggered
         self.triggers = TriggerPairer()
@@ -160,6 +201,10 @@ class FrameCounts:
         if frame.encoder is not None:
             return frame.encoder
         if self.hardware_triggered:
-            return self.triggers.encoder_for(frame.index, frame.t_us)
+            count = self.triggers.encoder_for(frame.index, frame.t_us)
+            if count is None and frame.received_us and (
+                    time.monotonic_ns() // 1000 - frame.received_us >= self.ESTIMATE_AFTER_US):
+                count = self.triggers.estimate_for(frame.index, frame.t_us)
+            return count
         value = self.times.count_at(frame.t_us)
         return None if value is None else int(value)

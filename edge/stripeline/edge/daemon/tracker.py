@@ -12,6 +12,8 @@ class PartWindow:
     gate_in: int        # raw gate counts, for the record
     gate_out: int
     review: str | None = None   # why this window's part is doubtful (a gate/laser disagreement), for the record
+    unseen: bool = False        # the laser cannot have seen it whole (a previous daemon's): not measured, not cut
+    divert: bool = True         # its counts are exact enough to divert it by (False: an estimated place)
 
     @property
     def centre(self) -> int:

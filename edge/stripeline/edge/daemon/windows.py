@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import threading
@@ -34,6 +35,11 @@ class PartWindows:
         self.faults = faults
         self.disagreements = {"laser_only": 0, "gate_only": 0}
         self._lock = threading.Lock()
+        # a previous daemon's parts on their way (journal.py): released once the laser is past them, unless
+        # a window this daemon cut covers them (it measured the part after all)
+        self._resumed: list[PartWindow] = []
+        self._cut: collections.deque[tuple[int, int]] = collections.deque(maxlen=64)
+        self.resumed_measured = 0
 
     def on_gate(self, blocked: bool, count: int) -> None:
         with self._lock:
@@ -48,10 +54,18 @@ class PartWindows:
                 if self.virtual:
                     for o in closed:
                         self._laser_window(o)
-                return self._hard_bound(encoder)
+                ready = self._hard_bound(encoder)
+                return ready + self._release(encoder, ready)
             ready = [self._window(o) for o in closed]
             ready += self._gate_only(encoder)
+            ready += self._release(encoder, ready)
         return ready
+
+    def add_ready(self, windows: list[PartWindow]) -> None:
+        """Windows of parts nobody can measure any more (a previous daemon's): handed back by `advance` once
+        the laser is past them (published as not measured), unless a window this daemon cuts covers one."""
+        with self._lock:
+            self._resumed.extend(windows)
 
     def close_all(self) -> list[PartWindow]:
         """The source ran out (a recording's end): nothing more will come, so every part seen is ready."""
@@ -59,7 +73,8 @@ class PartWindows:
         with self._lock:
             if self.incremental:
                 ready = [self._window(o) for o in closed]
-                return ready + self._gate_only(10**15 + self.ready_delay)
+                ready += self._gate_only(10**15 + self.ready_delay)
+                return ready + self._release(10**15 + self.ready_delay, ready)
             if self.virtual:
                 for o in closed:
                     self._laser_window(o)
@@ -128,6 +143,18 @@ class PartWindows:
             self.faults.add(f"gate/laser disagreement: {text}")
         elif self.disagreements[kind] == 1:
             log.warning("gate/laser disagreement: %s", text)
+
+    def _release(self, encoder: int, ready: list[PartWindow]) -> list[PartWindow]:
+        self._cut.extend((w.start, w.end) for w in ready)
+        out = []
+        for w in list(self._resumed):
+            if any(a <= w.end and b >= w.start for a, b in self._cut):
+                self._resumed.remove(w)
+                self.resumed_measured += 1
+            elif encoder - self.ready_delay >= w.end:
+                self._resumed.remove(w)
+                out.append(w)
+        return out
 
     def _hard_bound(self, encoder: int) -> list[PartWindow]:
         """Tops lit after their feet: a window is ready only `ready_delay` counts after its end."""
