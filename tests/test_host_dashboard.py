@@ -268,3 +268,13 @@ def test_host_web_refuses_a_silent_delay_that_is_no_positive_time(value, why):
     r = subprocess.run([*cmd, "host", "web", "--silent-after", value], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--silent-after" in r.stderr and why in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_the_colour_scale_is_the_recipes_when_the_station_sends_its_limits():
+    from stripeline.host.picture import SCALE_MM, recipe_scale
+
+    assert recipe_scale(None) == SCALE_MM
+    assert recipe_scale({"footprint_mm2": [100.0, None]}) == SCALE_MM
+    assert recipe_scale({"max_height_mm": [3.0, None]}) == SCALE_MM          # no top: the default's
+    assert recipe_scale({"max_height_mm": [3.0, 25.0]}) == (0.0, 25.0)
+    assert recipe_scale({"max_height_mm": [None, -5.0]}) == SCALE_MM         # not above the belt

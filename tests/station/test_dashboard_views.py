@@ -29,7 +29,7 @@ from stripeline.proto.session import close_session, open_session  # noqa: E402
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup)")]
 
-LIMITS = {"max_height_mm": [3.0, 60.0], "footprint_mm2": [100.0, None]}
+LIMITS = {"max_height_mm": [3.0, 40.0], "footprint_mm2": [100.0, None]}     # a recipe topping out at 40 mm
 STRIPE_ROW = 300.0      # where the test's own frame has its laser line (camera pixels, 640 x 480)
 
 
@@ -44,7 +44,7 @@ def record(h, cls="flat", *, recipe_fail=False, colour=None, disagree=False, mis
     m = {"max_height_mm": h, "mean_height_mm": h * 0.9, "top_range_mm": 0.5, "slope_deg": 1.0,
          "volume_mm3": 40.0 * h, "footprint_mm2": 400.0}
     rec = {"class": cls, "decision": "fail" if recipe_fail else "pass", **m,
-           "failed_limits": [{"limit": "max_height_mm", "value": h, "min": 3.0, "max": 60.0}] if recipe_fail else []}
+           "failed_limits": [{"limit": "max_height_mm", "value": h, "min": 3.0, "max": 40.0}] if recipe_fail else []}
     if colour is not None:
         c = {**m, "max_height_mm": colour, "class": cls, "decision": rec["decision"], "points": 5000,
              "capture_count": 100, "process_ms": 40.0}
@@ -143,7 +143,11 @@ def test_views_alarms_heads_and_csv_in_headless_chromium(tmp_path):
 
             # trends: a run chart per measurement with the recipe's limits (from the station's config reply)
             trend = f"{card} .trend[data-m=max_height_mm]"
-            assert wait_for(lambda: js(f"return document.querySelector('{trend}').dataset.limits") == "3,60", 10)
+            assert wait_for(lambda: js(f"return document.querySelector('{trend}').dataset.limits") == "3,40", 10)
+            # the height colour scale is the station's recipe's (belt to its max_height_mm limit), legend and 3-D alike
+            assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, f"{card} .scale .hi").text == "40 mm", 10)
+            with urllib.request.urlopen(f"{web.url}api/{st}/surface.json", timeout=15) as r:
+                assert json.loads(r.read())["scale_mm"] == [0.0, 40.0]
             assert js(f"return document.querySelector('{trend}').dataset.points") == "4"
             assert js(f"return document.querySelector('{card} .trend[data-m=footprint_mm2]').dataset.limits") == "100,"
             assert driver.find_element(By.CSS_SELECTOR, f"{card} table.shares").text.startswith("flat 4 100.0 %")
@@ -181,7 +185,7 @@ def test_views_alarms_heads_and_csv_in_headless_chromium(tmp_path):
             assert table[0][:10] == ["seq", "uid", "boot_id", "id", "station", "t", "time_utc", "delivered", "class",
                                      "decision"]
             assert [row[0] for row in table[1:]] == ["1", "2", "3", "4"]
-            assert table[2][-1] == "max_height_mm=2 (min 3, max 60)"
+            assert table[2][-1] == "max_height_mm=2 (min 3, max 40)"
             assert driver.find_element(By.CSS_SELECTOR, f"{card} a.csv").get_attribute("href").endswith(f"/api/{st}/parts.csv")
 
             # the host's own rule: the station stops sending status -> "gone silent" raised, then cleared

@@ -7,7 +7,7 @@ const HEALTH = ["running", "belt_speed_mm_s", "encoder", "frames_captured", "dro
   "dropped_processing", "trigger_gaps", "serial_errors", "max_latency_ms", "parts", "pending", "published"];
 
 const SEEN_MAX = 5000;    // part identities remembered per card for de-duplication (bounded: runs for months)
-const SCALE_TICKS = 5;   // labels on the height legend, belt to top (the scale is fixed: HostModel.scale_mm)
+const SCALE_TICKS = 5;   // labels on the height legend, belt to top (fixed per station by its recipe: picture.recipe_scale)
 const TREND_MAX = 200;   // parts kept per card for the trend charts (the host keeps as many: model.RECENT)
 const CLEARED_SHOWN = 5; // cleared alarms still shown under the active ones, newest first
 const THROUGHPUT_S = 60; // parts/min over this window
@@ -384,7 +384,7 @@ function loadState(state) {
   setRefused(state.refused, state.last_refusal);
   for (const s of state.stations) {
     const c = card(s.station);
-    setScale(c, state.scale_mm);
+    setScale(c, s.scale_mm || state.scale_mm);
     for (const p of s.parts) addPart(c, p);
     if (s.status && Object.keys(s.status).length) setStatus(c, s.status);
     if (s.heightmap) setHeightmap(c, s.station, s.heightmap);
@@ -417,7 +417,7 @@ function connect() {
     else if (ev.type === "colour_heightmap") setColourHeightmap(c, ev.station, ev.meta);
     else if (ev.type === "frame") setFrame(c, ev.station, ev.meta);
     else if (ev.type === "alarm") setAlarm(c, ev.alarm);
-    else if (ev.type === "limits") { c.limits = ev.limits; soon(c, "trends", drawTrends); }
+    else if (ev.type === "limits") { c.limits = ev.limits; setScale(c, ev.scale_mm); soon(c, "trends", drawTrends); }
   };
   es.onerror = () => {
     conn.textContent = "dashboard server unreachable"; conn.className = "down";

@@ -24,7 +24,7 @@ from stripeline.proto.signing import verify
 from stripeline.proto.uart.constants import fault_names
 
 from .alarms import AlarmBook
-from .picture import SCALE_MM, finite_range
+from .picture import SCALE_MM, finite_range, recipe_scale
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +107,7 @@ class StationView:
     frame_meta: dict | None = None
     limits: dict | None = None                     # the recipe's limits from the station's `config` ({name: [lo, hi]})
     alarms: AlarmBook | None = None
+    scale_mm: tuple[float, float] = SCALE_MM       # its height maps' colour scale: belt to its recipe's top
     caught_up: bool = False       # the recent history has been fetched once
 
     def resume_from(self) -> int:
@@ -128,7 +129,8 @@ class StationView:
                 "status": self.last_status, "counts": dict(self.counts), "decisions": dict(self.decisions),
                 "parts": list(self.parts), "speed": list(self.speed), "last_seq": self.last_seq,
                 "heightmap": self.hm_meta, "colour_heightmap": self.colour_meta, "frame": self.frame_meta,
-                "limits": self.limits, "alarms": self.alarms.summary() if self.alarms else None,
+                "limits": self.limits, "scale_mm": list(self.scale_mm),
+                "alarms": self.alarms.summary() if self.alarms else None,
                 "signing": self.signing}
 
 
@@ -224,7 +226,8 @@ class HostModel:
                                        f"dashboard shows; give it its own dashboard (--stations PATTERN)", "station")
                 self.stations[station] = StationView(check_station_id(station),
                                                      signing=station in self.signing_keys,
-                                                     alarms=AlarmBook(station, silent_s=self.silent_s))
+                                                     alarms=AlarmBook(station, silent_s=self.silent_s),
+                                                     scale_mm=self.scale_mm)
             return self.stations[station]
 
     def _check_signed(self, station: str, obj: dict, kind: str, blob: bytes = b"") -> None:
@@ -330,10 +333,10 @@ class HostModel:
         self._check_signed(station, meta, kind, payload)
         cells = decode_heightmap(meta, payload)
         meta.pop("sig", None)
-        # the part's seen range (for its caption) and the fixed colour scale the picture is drawn with
+        # the part's seen range (for its caption) and the station's fixed colour scale the picture is drawn with
         lo, hi = finite_range(cells)
         meta["min_mm"], meta["max_mm"] = lo, hi
-        meta["scale_mm"] = list(self.scale_mm)
+        meta["scale_mm"] = list(self.view(station).scale_mm)
         return station, HeightMap(meta["shape"][0], meta["shape"][1], cells, lo, hi), meta
 
     def fetch_limits(self, station: str) -> dict | None:
@@ -353,7 +356,11 @@ class HostModel:
                 v = self.view(station)
                 with self._lock:
                     v.limits = limits
-                self._emit({"type": "limits", "station": station, "limits": limits})
+                    v.scale_mm = recipe_scale(limits, self.scale_mm)
+                    for meta in (v.hm_meta, v.colour_meta):
+                        if meta is not None:
+                            meta["scale_mm"] = list(v.scale_mm)
+                self._emit({"type": "limits", "station": station, "limits": limits, "scale_mm": list(v.scale_mm)})
                 return limits
         except zenoh.ZError as exc:
             log.warning("config query to %s failed: %s", station, exc)

@@ -39,10 +39,20 @@ def png(width: int, height: int, rows) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
 
 
-# The height map's colour scale, one for every part: belt (0 mm) to the default recipe's max_height_mm limit
-# (edge/parts/default_recipe.toml, 60 mm; its classes bound no height). Neither the part message nor status
-# carries the station's recipe, so this is a fixed default (`host web` builds HostModel(scale_mm=...) with it).
+# The height map's colour scale, one for every part of a station: belt (0 mm) to its recipe's max_height_mm limit,
+# from the station's `config` reply (`limits`); until that comes, or when the recipe sets no such bound, the default
+# recipe's (edge/parts/default_recipe.toml, 60 mm; its classes bound no height): `host web` builds
+# HostModel(scale_mm=...) with it.
 SCALE_MM = (0.0, 60.0)
+
+
+def recipe_scale(limits: dict | None, default: tuple[float, float] = SCALE_MM) -> tuple[float, float]:
+    """The colour scale for a station with these recipe limits ({name: [min, max]}, checked): belt to the
+    max_height_mm limit's max when it is a height above the belt, else `default`."""
+    top = (limits or {}).get("max_height_mm", [None, None])[1]
+    if isinstance(top, (int, float)) and math.isfinite(top) and top > default[0]:
+        return (default[0], float(top))
+    return default
 
 
 def finite_range(cells: array) -> tuple[float, float]:

@@ -118,7 +118,8 @@ class Dashboard:
         return web.Response(body=colorscale_png(), content_type="image/png")
 
     def _map(self, request):
-        """(height map, its attachment) of the station's last part from the `head` the query names (laser by default)."""
+        """(height map, its attachment, the station's colour scale) of the station's last part from the `head` the
+        query names (laser by default)."""
         station, head = request.match_info["station"], request.query.get("head", "laser")
         if head not in HEADS:
             self.refused["request"] += 1
@@ -128,18 +129,17 @@ class Dashboard:
             (v.heightmap, v.hm_meta) if head == "laser" else (v.colour_heightmap, v.colour_meta)
         if hm is None:
             raise web.HTTPNotFound(text=f"no {head} height map from station {station[:64]} yet")
-        return hm, meta
+        return hm, meta, v.scale_mm
 
     async def heightmap(self, request) -> web.Response:
-        hm, _ = self._map(request)
-        lo, hi = self.model.scale_mm    # fixed, never the part's own range: a 2.5 mm part is drawn low
+        hm, _, (lo, hi) = self._map(request)    # the recipe's, never the part's own range: a 2.5 mm part is drawn low
         png = await asyncio.to_thread(heightmap_png, hm.cells, hm.rows, hm.cols, lo, hi)
         return web.Response(body=png, content_type="image/png", headers={"Cache-Control": "no-store"})
 
     async def surface(self, request) -> web.Response:
-        hm, meta = self._map(request)
+        hm, meta, scale = self._map(request)
         body = await asyncio.to_thread(surface, hm.cells, hm.rows, hm.cols, meta.get("pitch_mm"))
-        body.update(seq=meta.get("seq"), scale_mm=list(self.model.scale_mm))
+        body.update(seq=meta.get("seq"), scale_mm=list(scale))
         return web.json_response(body, headers={"Cache-Control": "no-store"})
 
     async def frame(self, request) -> web.Response:
