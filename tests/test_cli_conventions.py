@@ -241,3 +241,23 @@ def test_render_dots_shows_progress_and_quiet_silences_it(tmp_path, capsys):
     assert main(["oneshot", "render-dots", "--calib", str(tmp_path / "rig.json"), "--out", str(tmp_path / "q"),
                  "--heights", "0", "--quiet"]) == 0
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.hil
+def test_mcu_hello_and_status_json_over_the_emulated_mcu(capsys):
+    import json
+    import shutil
+
+    if shutil.which("s51") is None:
+        pytest.skip("s51 not installed (make setup installs sdcc-ucsim)")
+    from stripeline.proto.uart.constants import fault_names
+    from stripeline.sim.hil import EmulatedMcu
+
+    with EmulatedMcu() as mcu:
+        assert main(["mcu", "-e", mcu.url, "hello", "--json"]) == 0
+        hello = json.loads(capsys.readouterr().out)
+        assert main(["mcu", "-e", mcu.url, "status", "--json"]) == 0
+        status = json.loads(capsys.readouterr().out)
+    assert hello["fw_version"] and hello["proto_version"] >= 1
+    assert {"count", "uptime_ms", "faults", "motor_on", "crc_errors"} <= set(status)
+    assert status["fault_names"] == fault_names(status["faults"])
