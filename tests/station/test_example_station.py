@@ -68,3 +68,12 @@ def test_the_live_station_settings_load_as_they_are(examples):
     assert config.calibration.is_file() and config.recipe.is_file()
     assert config.mcu_url == "/dev/ttyUSB0" and config.camera["source"] == "device"
     assert len(config.token) == 32
+
+
+def test_a_missing_calibration_names_the_setting_and_how_to_make_it(examples, capsys):
+    (examples / "calibration.json").unlink()
+    assert main(["edge", "run", "--config", str(examples / "replay.toml"), "-l", "tcp/127.0.0.1:17493",
+                 "--duration", "5"]) == 1
+    err = capsys.readouterr().err
+    assert "replay.toml: 'calibration' names" in err and "stripeline calibrate camera" in err
+    assert "--calib" not in err and "Traceback" not in err

@@ -63,6 +63,10 @@ class Station:
         if not replay and not cfg.mcu_url:
             raise ConfigError(f"{cfg.source or 'station config'}: 'mcu.url' is missing: a live station needs "
                               f"its conveyor MCU (e.g. /dev/ttyUSB0; `stripeline devices` lists candidates)")
+        if not cfg.calibration.is_file():    # (the loader's own hint names replay's --calib: not this command's)
+            raise CalibrationError(f"{cfg.source or 'station config'}: 'calibration' names {cfg.calibration}, which "
+                                   f"is not a file; make it with `stripeline calibrate camera ... --out "
+                                   f"{cfg.calibration}` and the later steps (docs/calibration.md), or fix the path")
         self.calibration = Calibration.load(cfg.calibration)
         self.calibration_dict = json.loads(cfg.calibration.read_text())
         self.pipeline = LaserPipeline(self.calibration, cfg.recipe, cfg.height_threshold_mm)
