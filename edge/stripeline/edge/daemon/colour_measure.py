@@ -65,6 +65,8 @@ class ColourMeasurer:
                   "probability": float(verdict.probability), "model_id": verdict.model_id,
                   "failed_limits": recipe.limit_failures(m, verdict.class_name)}
         record = {k: (float(v) if isinstance(v, (np.floating, np.integer)) else v) for k, v in record.items()}
+        if "centroid_mm" in record:                 # JSON takes no numpy scalars
+            record["centroid_mm"] = [float(v) for v in record["centroid_mm"]]
         meta = {"pitch_mm": [float(p) for p in hm.pitch],
                 "origin_mm": [float(hm.xs[region.cols.start]), float(hm.ys[region.rows.start])],
                 "units": "mm above the belt", "frame": "belt-fixed map frame (docs/laser.md)", "head": "colour",
