@@ -143,3 +143,48 @@ def test_with_class_head_colour_the_colour_verdict_schedules_the_reject(tmp_path
     finally:
         daemon.stop()
         store.close()
+
+
+def test_a_part_only_the_colour_head_saw_is_published_with_the_laser_named_missing(tmp_path):
+    cfg = StationConfig.from_dict({
+        "station": "core1", "zenoh": {"token": "0123456789abcdef"},
+        "mcu": {"gate_to_laser": GATE_TO_LASER, "reject_offset": REJECT_OFFSET, "trigger_interval": 4},
+        "processing": {"queue_frames": 10_000, "max_part_mm": 200.0},
+        "colour": {"gate_to_head": GATE_TO_LASER + LASER_TO_HEAD}})
+    fire = 600
+
+    def reconstruct(image, count):
+        return ColourShot(count, {"class": "flat", "decision": "pass", "max_height_mm": 4.0, "mean_height_mm": 3.9,
+                                  "top_range_mm": 0.2, "slope_deg": 0.5, "volume_mm3": 400.0, "footprint_mm2": 100.0,
+                                  "centroid_mm": [1.0, 450.0]},
+                          heightmap=np.full((3, 4), 4.0, np.float32),
+                          hm_meta={"pitch_mm": [0.5, 0.5], "origin_mm": [0.0, 449.0]})
+
+    source = RenderedSource(lambda pos, _: np.zeros((6, 6), np.float32), queue_size=10_000)
+    shots = RenderedSource(lambda pos, _: np.zeros((4, 4, 3), np.uint8), queue_size=10_000)
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    daemon = EdgeDaemon(cfg, source, Pipeline(), store, mcu=ScriptedMcu(), colour=ColourHead(shots, reconstruct)).start()
+    n = 0
+    try:
+        for c in range(0, 1200):
+            daemon.belt.note(c * 1e-3, c)
+            if c == fire:                     # the gate's part the laser saw nothing of (below its threshold)
+                daemon.on_capture(1, c)
+                shots.trigger(1, 0.0, [])
+                assert wait_for(lambda: daemon.colour.shots == 1, timeout=20)
+            if c % 4 == 0:
+                source.trigger(n, 0.0, [])
+                daemon.on_trigger(n, c)
+                n += 1
+            if c % 8 == 0:
+                threading.Event().wait(0.002)
+        assert wait_for(lambda: len(store.since(0)) == 1, timeout=20)
+        (part,) = store.since(0, with_heightmap=True)
+        r = part.record
+        assert (r["missing_head"], r["class"], r["centre_count"]) == ("laser", "flat", fire - LASER_TO_HEAD)
+        assert r["missing_reason"].startswith("the laser head saw no part") and list(r["heads"]) == ["colour"]
+        assert part.heightmap.shape == (3, 4) and part.hm_meta["origin_mm"] == [0.0, 449.0]
+        assert daemon.status()["counters"]["colour_only"] == 1
+    finally:
+        daemon.stop()
+        store.close()
