@@ -8,6 +8,7 @@ Two demo runs: the colour head's renderer (640 x 480 shots) takes so much of two
 belt falls below its set-point, which is the very alarm the first test must see clear."""
 
 import contextlib
+import dataclasses
 import os
 import shutil
 import sys
@@ -38,7 +39,16 @@ def demo_page(tmp_path, *, colour: bool, port: int, web_port: int, speed_mm_s: f
     from stripeline.proto.session import close_session, open_session
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
-    scene = DemoScene(specs=[FLAT, THIN, STEEP] * 20, seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s), colour=colour)
+    class Scene(DemoScene):
+        def station_config(self, *args, **kwargs):
+            # the belt rule a little wider and quicker than the demo's (20 % for 3 s): an emulated belt on a loaded
+            # machine wanders by more than 20 % while s51 catches up with the wall clock; a third of the speed is
+            # still far outside it
+            config = super().station_config(*args, **kwargs)
+            config.alarms = dataclasses.replace(config.alarms, speed_tolerance=0.4, speed_hold_s=2.0)
+            return config
+
+    scene = Scene(specs=[FLAT, THIN, STEEP] * 20, seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s), colour=colour)
     with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"]) as demo:
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         model = HostModel(session).start()
@@ -78,7 +88,7 @@ def test_the_demo_page_shows_every_view_and_an_injected_alarm(tmp_path):
         # station has the machine to itself: a loaded machine slows the emulated belt, which is this very alarm)
         v = wait_for(lambda: demo.model.stations.get("demo1"), 20)
         set_point = demo.scene.belt_speed_mm_s
-        assert wait_for(lambda: abs(v.last_status.get("belt_speed_mm_s", 0) - set_point) < 0.1 * set_point, 30), \
+        assert wait_for(lambda: abs(v.last_status.get("belt_speed_mm_s", 0) - set_point) < 0.2 * set_point, 30), \
             f"the belt never reached its set-point {set_point} mm/s (is the machine too loaded for s51 in real time?): " \
             f"{[round(s[1], 1) for s in list(v.speed)[-20:]]}"
         line = f"{CARD} .alarms p.alarm[data-id=belt_speed]"
