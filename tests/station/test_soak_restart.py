@@ -126,3 +126,28 @@ def test_windows_release_a_resumed_part_once_the_laser_is_past_it_unless_a_cut_c
     # what it has on its way, for its own journal
     pw.on_gate(True, 9000)
     assert entries_of(pw) == [{"start": 9000 + G2L - 40, "end": 9000 + G2L + 40, "gate_in": 9000, "gate_out": None}]
+
+
+def test_the_mcus_own_count_gives_the_offset_while_it_lives(tmp_path):
+    class Status:
+        def __init__(self, uptime_ms):
+            self.uptime_ms = uptime_ms
+
+    class Link:
+        def __init__(self, uptime_ms):
+            self.start_status = Status(uptime_ms)
+
+        def edge_count(self, raw):
+            return raw + 1_000_000            # this link's origin
+
+    j = Journal(tmp_path / "j.json")
+    # the old link counted the MCU's u32 count 5000 as 2000 (its own origin); the belt has moved since
+    j.write("a" * 16, 2100, [entry(1400, 1593)], mcu=[5000, 2000, 60_000])
+    prev = j.take()
+    out, exact = j.resume(prev, boot_id="b" * 16, encoder=5000 + 1_000_000 + 400, known=[], finished=[],
+                          link=Link(61_500))
+    assert exact and out[0].gate_in == 1400 + 1_000_000 + 3000 and out[0].divert
+    # the MCU restarted since (its uptime went back): that count is another life's; estimated instead
+    out, exact = j.resume(prev, boot_id="b" * 16, encoder=5000 + 1_000_000 + 400, known=[], finished=[],
+                          link=Link(900))
+    assert not exact and not out[0].divert

@@ -18,6 +18,7 @@ RESUMED = "the daemon stopped (killed or crashed) while this part was on its way
 # 400 ms heartbeat failsafe, the belt's coast, a slow start; beyond it a journal entry is not matched by counts
 MAX_TRAVEL_COUNTS = 1500
 TYPICAL_TRAVEL_COUNTS = 200     # (the demo's belt, 240 counts/s, for the ~0.8 s a kill's failsafe takes to stop it)
+ESTIMATE_MARGIN_COUNTS = 100    # how far an estimated place may be off (a window this near one cut is that part)
 
 
 class Journal:
@@ -42,8 +43,10 @@ class Journal:
 
     # ---- writing ----
 
-    def write(self, boot_id: str, encoder: int, entries: list[dict]) -> None:
-        text = json.dumps({"boot_id": boot_id, "encoder": int(encoder), "t": time.time(), "entries": entries})
+    def write(self, boot_id: str, encoder: int, entries: list[dict], mcu: list[int] | None = None) -> None:
+        """`mcu`: [the MCU's own u32 count, that count as this daemon's link counts it, the MCU's uptime ms]
+        from one status: the next daemon's link maps the same u32 count to its own counts (same MCU life)."""
+        text = json.dumps({"boot_id": boot_id, "encoder": int(encoder), "mcu": mcu, "entries": entries})
         if text == self._written:
             return
         tmp = self.path.with_name(self.path.name + ".tmp")
@@ -76,19 +79,23 @@ class Journal:
         try:
             prev = json.loads(text)
             entries = [_entry(e) for e in prev["entries"]]
-            prev = {"boot_id": str(prev["boot_id"]), "encoder": int(prev["encoder"]), "entries": entries}
+            mcu = prev.get("mcu")
+            mcu = [int(v) for v in mcu] if isinstance(mcu, list) and len(mcu) == 3 else None
+            prev = {"boot_id": str(prev["boot_id"]), "encoder": int(prev["encoder"]), "mcu": mcu, "entries": entries}
         except (ValueError, KeyError, TypeError) as exc:
             self.resume_problem = f"{self.path}: not a journal ({exc!r})"
             return None
         return prev
 
     def resume(self, prev: dict, *, boot_id: str, encoder: int, known: list[PartWindow],
-               finished: list[dict], anchors: list[PartWindow] = ()) -> tuple[list[PartWindow], bool]:
+               finished: list[dict], anchors: list[PartWindow] = (), link=None) -> tuple[list[PartWindow], bool]:
         """The previous daemon's parts on their way that nobody measures, as windows in this daemon's counts
         (each `unseen`, with why in `review`), and whether their place is exact (an entry both saw). `encoder`
         is this daemon's newest count, `known` its own windows (from the MCU's history), `finished` the
         records the previous daemon stored (its counts), `anchors` the other entries of the MCU's history
-        (parts past the laser already: they place the old entries, nobody measures them whole)."""
+        (parts past the laser already: they place the old entries, nobody measures them whole), `link` this
+        daemon's MCU link (its `edge_count` of the MCU's u32 count the journal noted gives the offset exactly,
+        while the MCU has not restarted since: its uptime has not gone back)."""
         if prev["boot_id"] == boot_id:
             return [], False
         entries = prev["entries"]
@@ -100,7 +107,9 @@ class Journal:
         if not entries:
             return [], False
         estimate = encoder - prev["encoder"]       # minus the travel since the write (unknown, bounded)
-        offset, exact = _common_offset(entries, list(known) + list(anchors), estimate)
+        offset, exact = _link_offset(prev.get("mcu"), link)
+        if not exact:
+            offset, exact = _common_offset(entries, list(known) + list(anchors), estimate)
         if not exact:
             offset = estimate - TYPICAL_TRAVEL_COUNTS
         out = []
@@ -115,6 +124,17 @@ class Journal:
                                   unseen=True, divert=exact))
         self.resumed += len(out)
         return out, exact
+
+
+def _link_offset(noted: list[int] | None, link) -> tuple[int | None, bool]:
+    """The offset from the MCU's own count, noted by the old daemon beside its link's count for it."""
+    st = getattr(link, "start_status", None)
+    if noted is None or st is None:
+        return None, False
+    raw, edge, uptime_ms = noted
+    if st.uptime_ms < uptime_ms:
+        return None, False             # the MCU restarted since (or its uptime wrapped): another life's counts
+    return link.edge_count(raw) - edge, True
 
 
 def _common_offset(entries: list[dict], known: list[PartWindow], estimate: int) -> tuple[int | None, bool]:
@@ -183,13 +203,17 @@ def run(journal: Journal, daemon, stop: threading.Event) -> None:
                 a = tracker.open_since + tracker.gate_to_laser - daemon.windows.padding
                 known.append(PartWindow(a, a + 2 * daemon.windows.padding, tracker.open_since, tracker.open_since))
         windows, _ = journal.resume(prev, boot_id=daemon.store.boot_id, encoder=daemon.belt.encoder, known=known,
-                                    finished=finished, anchors=_history_entries(daemon.mcu))
+                                    finished=finished, anchors=_history_entries(daemon.mcu),
+                                    link=getattr(daemon.mcu, "link", None))
         if windows:
             daemon.windows.add_ready(windows)
             daemon.faults.add(f"{len(windows)} part(s) a previous daemon had on their way when it stopped are "
                               f"published as not measured (counter parts_not_measured)")
+    link = getattr(daemon.mcu, "link", None)
     while not stop.wait(Journal.EVERY_S):
-        journal.write(daemon.store.boot_id, daemon.belt.encoder, entries_of(daemon.windows))
+        st = getattr(link, "last_status", None)
+        mcu = [st.count, link.edge_count(st.count), st.uptime_ms] if st is not None else None
+        journal.write(daemon.store.boot_id, daemon.belt.encoder, entries_of(daemon.windows), mcu)
 
 
 def _history_entries(mcu) -> list[PartWindow]:

@@ -6,6 +6,7 @@ import collections
 import dataclasses
 import logging
 import threading
+from .journal import ESTIMATE_MARGIN_COUNTS
 from .outlines import Outline, Outlines
 from .ports import Pipeline, Profile
 from .tracker import PartTracker, PartWindow
@@ -148,10 +149,13 @@ class PartWindows:
         self._cut.extend((w.start, w.end) for w in ready)
         out = []
         for w in list(self._resumed):
-            if any(a <= w.end and b >= w.start for a, b in self._cut):
+            m = 0 if w.divert else ESTIMATE_MARGIN_COUNTS      # (a place estimated, not exact)
+            if any(a - m <= w.end and b + m >= w.start for a, b in self._cut):
                 self._resumed.remove(w)
                 self.resumed_measured += 1
-            elif encoder - self.ready_delay >= w.end:
+            elif any(o.first - m <= w.end and o.last + m >= w.start for o in self.outlines.open):
+                continue                      # the laser sees something there now: wait for its window
+            elif encoder - self.ready_delay >= w.end + m:
                 self._resumed.remove(w)
                 out.append(w)
         return out
