@@ -38,8 +38,8 @@ class ColourParams:
     """How one shot is turned into a measured part."""
 
     window_mm: float = 90.0  # the height map's extent along the belt, centred on the part
-    max_height_mm: float = 60.0  # the tallest part: the image region decoded covers it
-    margin_px: int = 24  # around that region (the decoder reads windows of neighbouring edges)
+    max_height_mm: float = 40.0  # the tallest part: the image region decoded covers it
+    margin_px: int = 16  # around that region (the decoder reads windows of neighbouring edges)
     dark_level: float = 14.0  # brightest 1 % of the image below this (counts): nothing lit, the lens covered
     min_points: int = 300  # fewer decoded edges: the pattern was not seen (flash failed, projector off)
     max_residual_px: float = 0.05  # triangulated point off its projector column by more: dropped
@@ -246,7 +246,7 @@ class ColourHead:
         xs = grid(xs_c[cc.min()] - pad, xs_c[cc.max()] + pad, self.pitch, (xs[0], xs[-1]))
         ys = grid(ys_c[rr.min()] - pad, ys_c[rr.max()] + pad, self.pitch, (ys[0], ys[-1]))
         top = float(np.nanmax(zc)) + 1.0
-        v_lo, v_hi = self._rows_over(lookup, xs, ys, top)
+        v_lo, v_hi, u_lo, u_hi = self._rows_over(lookup, xs, ys, top)
         # the fine pass's rows: those the cells' look-ups reach (the coarse rows among them are done)
         on_f = (row >= v_lo) & (row <= v_hi)
         new = on_f & ~on_c
@@ -259,7 +259,8 @@ class ColourHead:
         order = np.lexsort((x_f, r_f))
         r_f, x_f, k_f, mp_f = r_f[order], x_f[order], k_f[order], mp_f[order]
         f_f = (found_row >= v_lo) & (found_row <= v_hi)
-        zimg = fill_rows((h, w), r_f, x_f, mp_f[:, 2], k_f, found_row[f_f], found_x[f_f], x_mm=mp_f[:, 0], **fill)
+        zimg = fill_rows((h, w), r_f, x_f, mp_f[:, 2], k_f, found_row[f_f], found_x[f_f], x_mm=mp_f[:, 0],
+                         columns=(u_lo, u_hi), **fill)
         result.cloud = _decimate(np.concatenate([mp_c, mp_n]), p.cloud_points)
         row, x = r_f, x_f
         z, pix = rasterise(zimg, lookup, xs, ys)
@@ -291,12 +292,14 @@ class ColourHead:
         keep = res <= self.params.max_residual_px
         return pts[keep], self.rig.to_map(pts[keep], fire_count), keep
 
-    def _rows_over(self, lookup: MapLookup, xs, ys, top: float) -> tuple[int, int]:
-        """The camera rows the map cells xs x ys see between the belt and `top` (with a margin)."""
-        X, Y = np.meshgrid([xs[0], xs[len(xs) // 2], xs[-1]], [ys[0], ys[-1]])
-        vs = [lookup.pixels(X.astype(float), Y.astype(float), np.full(X.shape, z))[1] for z in (0.0, top)]
-        v = np.concatenate([a.ravel() for a in vs])
-        return int(np.floor(v.min())) - 3, int(np.ceil(v.max())) + 3
+    def _rows_over(self, lookup: MapLookup, xs, ys, top: float) -> tuple[int, int, int, int]:
+        """The camera rows and columns the map cells xs x ys see between the belt and `top` (with a margin)."""
+        X, Y = np.meshgrid([xs[0], xs[len(xs) // 2], xs[-1]], [ys[0], ys[len(ys) // 2], ys[-1]])
+        uv = [lookup.pixels(X.astype(float), Y.astype(float), np.full(X.shape, z)) for z in (0.0, top)]
+        u = np.concatenate([a[0].ravel() for a in uv])
+        v = np.concatenate([a[1].ravel() for a in uv])
+        return (int(np.floor(v.min())) - 3, int(np.ceil(v.max())) + 3, int(np.floor(u.min())) - 3,
+                int(np.ceil(u.max())) + 3)
 
     def _hit_rate(self, hm: HeightMap, region: Region, lookup: MapLookup, pix, row, x) -> float:
         """Decoded edges over the footprint / the pattern's edges that fall on it, camera row by camera row."""

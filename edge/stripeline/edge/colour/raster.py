@@ -27,7 +27,7 @@ REACH = 0.375
 
 
 def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, brightness=None, dark: float = 0.0,
-              black=None, max_slope: float = 3.0, max_gap: float = 1.8, x_mm=None) -> np.ndarray:
+              black=None, max_slope: float = 3.0, max_gap: float = 1.8, x_mm=None, columns=None) -> np.ndarray:
     """Camera-pixel image (h, w) float32 of map z, filled along rows between decoded edges.
 
     row, x, z, k: decoded edges sorted by (row, x): row, sub-pixel column, map z, projector edge index.
@@ -36,7 +36,7 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, br
     surface runs on over a stripe only if the stripe is lit (brightness, the image's brightest channel, above
     `dark`) or black in the pattern (`black`: per stripe): a shadow's border is the surface's own end.
     x_mm: map x of each decoded edge (for the slope test); max_gap: a link longer than this many typical
-    spacings is a gap.
+    spacings is a gap; columns: (first, last) image columns wanted (the rest stays NaN).
     """
     h, w = shape
     out = np.full(h * w, np.nan, np.float32)
@@ -119,9 +119,13 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, br
     split_a = np.where(a_high, reach_a, np.minimum(reach_a, reach_b))
     split_b = np.where(a_high, np.maximum(reach_b, reach_a), reach_b)
     use = joined | step
+    if columns is not None:
+        use &= (x[1:] >= columns[0]) & (x[:-1] <= columns[1])
     i = np.flatnonzero(use)
     lo = np.ceil(x[i]).astype(np.int64)
     hi = np.ceil(x[i + 1]).astype(np.int64)  # pixels lo .. hi-1 lie in [x_i, x_i+1)
+    if columns is not None:
+        lo, hi = np.maximum(lo, int(columns[0])), np.minimum(hi, int(columns[1]) + 1)
     length = np.maximum(hi - lo, 0)
     total = int(length.sum())
     if total == 0:
