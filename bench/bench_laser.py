@@ -103,9 +103,55 @@ def scan_accuracy() -> None:
           f"any step: {stray} of {(truth_map > 0).sum()} part cells")
 
 
+PEAK_BUDGETS = {(480, 752): 8.0, (1088, 2048): 20.0}   # issue 16: times the plain numpy CoG, same run
+
+
+def roi_speed(height: int, width: int, seconds: float, n_frames: int = 160) -> None:
+    """ROI peaks (laser/roi.py) against the full search and the plain numpy CoG on a rendered scan (the band
+    needs a stripe that moves as on a belt, not random stripes), batches of 8, CPU time of this process,
+    interleaved rounds so the machine's load falls on all three alike."""
+    import os
+
+    from stripeline.edge.laser.roi import RoiPeaks
+
+    calib = paper_calibration(image_size=(width, height), mm_per_px=0.21 * 752 / width)
+    frames = []
+    for _, _, frame, _ in scan_frames(calib, paper_parts(extras=False), BeltMotion(speed_mm_s=40.0, wobble=0.3), seed=2):
+        frames.append(frame)
+        if len(frames) == n_frames:
+            break
+    frames = np.stack(frames)
+    cv2.setNumThreads(1)
+    full = PeakExtractor(frames.shape[1:], frames.dtype)
+    roi = RoiPeaks(frames.shape[1:], frames.dtype)
+    ways = {"cog": lambda fs: [numpy_cog(f) for f in fs], "full": full.batch, "roi": roi.batch}
+    cpu = dict.fromkeys(ways, 0.0)
+    done = dict.fromkeys(ways, 0)
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for name, run in ways.items():
+            t0 = time.process_time()
+            for i in range(0, len(frames), 8):
+                run(frames[i:i + 8])
+            cpu[name] += time.process_time() - t0
+            done[name] += len(frames)
+    rate = {k: done[k] / max(cpu[k], 1e-9) for k in ways}
+    budget = PEAK_BUDGETS.get((height, width))
+    ratio = rate["roi"] / rate["cog"]
+    verdict = "" if budget is None else f" [budget {budget:.0f}x: {'met' if ratio >= budget else f'MISSED by {budget / ratio:.2f}x'}]"
+    s = roi.stats
+    print(f"peaks ROI {width}x{height} ({full.backend}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): "
+          f"per CPU second plain numpy CoG {rate['cog']:,.0f} profiles/s (baseline), full search {rate['full']:,.0f} "
+          f"({rate['full'] / rate['cog']:.1f}x), ROI {rate['roi']:,.0f} ({ratio:.1f}x){verdict}; the band averaged "
+          f"{s.rows_searched / max(s.frames, 1):.0f} of {height} rows, full searches {100 * s.full / max(s.frames, 1):.0f} % of "
+          f"frames (lost {s.lost}, at the edge {s.at_edge}, refresh {s.refresh})")
+
+
 if __name__ == "__main__":
     quick = "--quick" in sys.argv
     speed_and_error(480, 752, 1.0 if quick else 3.0)
     speed_and_error(1088, 2048, 1.0 if quick else 3.0)
+    roi_speed(480, 752, 2.0 if quick else 6.0)
+    roi_speed(1088, 2048, 2.0 if quick else 6.0, n_frames=64 if quick else 96)
     if not quick:
         scan_accuracy()
