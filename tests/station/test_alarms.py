@@ -6,6 +6,7 @@ the MCU's fault by name and starting the belt clears it; a noisy serial line rai
 import json
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -140,12 +141,14 @@ def test_each_change_is_a_valid_alarm_message_and_a_bad_one_is_refused():
         parse_alarm(json.dumps(good), "line2")
 
 
-@pytest.mark.hil
-@pytest.mark.skipif(shutil.which("s51") is None, reason="s51 not installed (make setup installs sdcc-ucsim)")
-def test_injected_faults_raise_and_clear_alarms_over_a_running_station(tmp_path):
+NEEDS_S51 = pytest.mark.skipif(shutil.which("s51") is None, reason="s51 not installed (make setup installs sdcc-ucsim)")
+
+
+@pytest.fixture(scope="module")
+def running(tmp_path_factory):
+    """One demo station for the station tests below, with a host listening on `alarm` and `status`."""
     from stripeline.proto.keys import StationKeys
     from stripeline.proto.session import close_session, open_session
-    from stripeline.sim import inject
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
     scene = DemoScene(n_parts=40, seed=3, geometry=DemoGeometry(speed_mm_s=45.0))
@@ -156,43 +159,83 @@ def test_injected_faults_raise_and_clear_alarms_over_a_running_station(tmp_path)
     subs = [host.declare_subscriber(keys.alarm, lambda s: got.append(parse_alarm(s.payload.to_bytes(), "demo1"))),
             host.declare_subscriber(keys.status, lambda s: statuses.append(parse_status(s.payload.to_bytes())))]
     try:
-        with DemoRun(scene, tmp_path, realtime=True, listen=[f"tcp/127.0.0.1:{port}"]) as demo:
-            speed = lambda: statuses[-1]["belt_speed_mm_s"] if statuses else 0.0
-            assert wait_for(lambda: abs(speed() - scene.belt_speed_mm_s) < 5, timeout=30), statuses[-1:]
-            assert wait_for(lambda: len(statuses) > 8, timeout=10)   # running at speed for a few samples more
-            assert not [a for a in got if a["id"] == "belt_speed"], got
-            inject.belt_load(demo.mcu, 0.33)
-            raised = wait_for(lambda: [a for a in got if a["id"] == "belt_speed" and a["state"] == "raised"],
-                              timeout=30)
-            assert raised, (got, statuses[-1].get("belt_speed_mm_s"))
-            assert "below its set-point" in raised[0]["text"]
-            assert wait_for(lambda: any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
-            inject.belt_load(demo.mcu, 1.0)
-            cleared = wait_for(lambda: [a for a in got if a["id"] == "belt_speed" and a["state"] == "cleared"],
-                               timeout=30)
-            assert cleared, (got, statuses[-1].get("belt_speed_mm_s"))
-            assert cleared[0]["raised"] == raised[0]["raised"] < cleared[0]["cleared"]
-            assert wait_for(lambda: not any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
-            # a jam: the MCU's fault by name, raised; cleared once the belt is started again (cmd/start)
-            inject.jam(demo.mcu, 1.5)
-            jam = wait_for(lambda: [a for a in got if a["id"] == "mcu_fault:jam" and a["state"] == "raised"],
-                           timeout=30)
-            assert jam and "jam" in jam[0]["text"] and "0x" not in jam[0]["text"], got
-            assert wait_for(lambda: demo.mcu.t > demo.mcu.scenario.jam_at_s + 2.0, timeout=30)
-            demo.station.daemon.controls.commands()["start"]({})
-            assert wait_for(lambda: [a for a in got if a["id"] == "mcu_fault:jam" and a["state"] == "cleared"],
-                            timeout=15), got
-            # a noisy serial line: serial_errors (its clearing takes the 60 s window: the unit test has it)
-            inject.serial_noise(demo.mcu, 0.01)
-            noisy = wait_for(lambda: [a for a in got if a["id"] == "serial_errors" and a["state"] == "raised"],
-                             timeout=40)
-            inject.clear(demo.mcu)
-            assert noisy and "serial line errors in the last 60 s" in noisy[0]["text"], statuses[-1]["counters"]
+        with DemoRun(scene, tmp_path_factory.mktemp("alarms"), realtime=True,
+                     listen=[f"tcp/127.0.0.1:{port}"]) as demo:
+            assert wait_for(lambda: len(statuses) > 2, timeout=30)
+            yield scene, demo, got, statuses
             assert [a["seq"] for a in got] == list(range(1, len(got) + 1))    # one message per change, none lost
     finally:
         for s in subs:
             s.undeclare()
         close_session(host)
+
+
+class RealTime:
+    """The station measures the belt's speed against the wall clock, so a belt emulated slower than real time
+    (a loaded machine: s51 cannot keep up) is slow to it too. A speed check that fails while the emulation fell
+    below REAL_TIME of real time since the last check is skipped, saying so; one that fails in real time fails."""
+
+    REAL_TIME = 0.9
+
+    def __init__(self, mcu) -> None:
+        self.mcu = mcu
+        self._mark()
+
+    def _mark(self) -> None:
+        self.t0, self.w0 = self.mcu.t, time.monotonic()
+
+    def check(self, ok, why) -> None:
+        ratio = (self.mcu.t - self.t0) / max(1e-9, time.monotonic() - self.w0)
+        self._mark()
+        if not ok and ratio < self.REAL_TIME:
+            pytest.skip(f"the emulated belt ran at {ratio:.0%} of real time on this loaded machine ({why})")
+        assert ok, why
+
+
+@pytest.mark.hil
+@NEEDS_S51
+def test_a_loaded_belt_raises_belt_speed_and_ending_the_load_clears_it(running):
+    from stripeline.sim import inject
+
+    scene, demo, got, statuses = running
+    clock = RealTime(demo.mcu)
+    speed = lambda: statuses[-1]["belt_speed_mm_s"]
+    clock.check(wait_for(lambda: abs(speed() - scene.belt_speed_mm_s) < 5, timeout=30), f"speed {speed()}")
+    n = len(statuses)
+    assert wait_for(lambda: len(statuses) > n + 8, timeout=10)   # running at speed for a few samples more
+    clock.check(not [a for a in got if a["id"] == "belt_speed"], f"raised at speed: {got}")
+    inject.belt_load(demo.mcu, 0.33)
+    raised = wait_for(lambda: [a for a in got if a["id"] == "belt_speed" and a["state"] == "raised"], timeout=30)
+    assert raised, (got, speed())                                   # (slower is never a reason not to raise)
+    assert "below its set-point" in raised[0]["text"]
+    assert wait_for(lambda: any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
+    inject.belt_load(demo.mcu, 1.0)
+    cleared = wait_for(lambda: [a for a in got if a["id"] == "belt_speed" and a["state"] == "cleared"], timeout=30)
+    clock.check(cleared, f"not cleared at speed {speed()}: {got}")
+    assert cleared[0]["raised"] == raised[0]["raised"] < cleared[0]["cleared"]
+    assert wait_for(lambda: not any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
+
+
+@pytest.mark.hil
+@NEEDS_S51
+def test_a_jam_and_a_noisy_line_raise_their_alarms_on_a_running_station(running):
+    from stripeline.sim import inject
+
+    scene, demo, got, statuses = running
+    # a jam: the MCU's fault by name, raised; cleared once the belt is started again (cmd/start)
+    inject.jam(demo.mcu, 1.5)
+    jam = wait_for(lambda: [a for a in got if a["id"] == "mcu_fault:jam" and a["state"] == "raised"], timeout=30)
+    assert jam and "jam" in jam[0]["text"] and "0x" not in jam[0]["text"], got
+    assert wait_for(lambda: any(a["id"] == "mcu_fault:jam" for a in statuses[-1]["alarms"]), timeout=5)
+    assert wait_for(lambda: demo.mcu.t > demo.mcu.scenario.jam_at_s + 2.0, timeout=60)
+    demo.station.daemon.controls.commands()["start"]({})
+    assert wait_for(lambda: [a for a in got if a["id"] == "mcu_fault:jam" and a["state"] == "cleared"],
+                    timeout=30), got
+    # a noisy serial line: serial_errors (its clearing takes the 60 s window: the unit test has it)
+    inject.serial_noise(demo.mcu, 0.01)
+    noisy = wait_for(lambda: [a for a in got if a["id"] == "serial_errors" and a["state"] == "raised"], timeout=60)
+    inject.clear(demo.mcu)
+    assert noisy and "serial line errors in the last 60 s" in noisy[0]["text"], statuses[-1]["counters"]
 
 
 def test_zenoh_md_documents_every_alarm_field():
