@@ -140,7 +140,7 @@ def time_numpy_cog(frames: np.ndarray, seconds: float) -> float:
 def _bench(args) -> int:
     frames = load_bench_frames(args.frames, args.max_frames)
     if not (args.seconds > 0 and np.isfinite(args.seconds)):
-        raise StripelineError("--seconds must be a positive number of seconds")
+        raise StripelineError("--duration must be a positive number of seconds")
     if args.max_frames < 1:
         raise StripelineError("--max-frames must be at least 1")
     # the baseline is timed in the same run, before and after, so a loaded machine shows in both
