@@ -301,5 +301,6 @@ def run(args) -> int:
         print(f"demo: colour head ({'x'.join(map(str, scene.geometry.colour_size))} camera): {colour['colour_parts']} "
               f"parts measured by both heads, {colour['colour_missing']} with the colour head missing (hit rate "
               f"{colour['colour_hit_rate']:.0%}), {colour['colour_disagree']} disagreeing; shots dropped "
-              f"{colour['colour_dropped']}, {colour['colour_max_ms']:.0f} ms the longest per shot", flush=True)
+              f"{colour['colour_dropped']}, {colour['colour_max_ms']:.0f} ms the longest per shot; a part waited at "
+              f"most {colour['colour_wait_max_ms'] / 1000:.1f} s past the laser for its shot", flush=True)
     return 0

@@ -132,6 +132,8 @@ class HeadJoiner:
         self.overflow = 0          # waiting items pushed out by the bound (published as missing at once)
         self.disagreements = 0
         self.unmeasured = 0        # laser parts not measured (finish.unmeasured) that went through the join
+        self.last_wait_s = 0.0
+        self.max_wait_seen_s = 0.0
         self.late = 0              # shots that came after their part had gone out without them (dropped)
         # where the parts that went out without their shot expected it: a shot that comes later is theirs
         self._gone: collections.deque[int] = collections.deque(maxlen=64)
@@ -151,7 +153,9 @@ class HeadJoiner:
                 "colour_only": self.laser_missing, "colour_empty_shots": self.empty_shots,
                 "colour_join_overflow": self.overflow, "colour_disagree": self.disagreements,
                 "colour_hit_rate": round(self.joined / done, 4) if done else 0.0,
-                "colour_waiting": len(self.laser), "colour_late": self.late}
+                "colour_waiting": len(self.laser), "colour_late": self.late,
+                "colour_wait_last_ms": round(1000 * self.last_wait_s, 1),
+                "colour_wait_max_ms": round(1000 * self.max_wait_seen_s, 1)}
 
     def ready(self, now: float | None = None, final: bool = False, progress: tuple | None = None) -> list[Joined]:
         """Every part whose join is decided, in belt order; `final`: the session ended, decide them all.
@@ -228,6 +232,9 @@ class HeadJoiner:
                           None, shot))
 
     def _emit(self, part: LaserPart, shot: ColourShot | None, reason: str | None = None) -> Joined:
+        # how long the laser's part waited for its shot (the belt's travel to the head, then the processing)
+        self.last_wait_s = time.monotonic() - part.added
+        self.max_wait_seen_s = max(self.max_wait_seen_s, self.last_wait_s)
         record = join_record(part.record, shot, self.settings(), reason, laser_to_head=self.laser_to_head)
         if shot is None:
             self._gone.append(part.expected)
