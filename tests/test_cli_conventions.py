@@ -261,3 +261,24 @@ def test_mcu_hello_and_status_json_over_the_emulated_mcu(capsys):
     assert hello["fw_version"] and hello["proto_version"] >= 1
     assert {"count", "uptime_ms", "faults", "motor_on", "crc_errors"} <= set(status)
     assert status["fault_names"] == fault_names(status["faults"])
+
+
+def test_calibrate_steps_show_a_bar_on_a_terminal_and_lines_otherwise(monkeypatch):
+    import io
+    import sys
+    from types import SimpleNamespace
+
+    from stripeline.edge.calib.report import step_progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, bar in ((io.StringIO(), False), (Terminal(), True)):
+        monkeypatch.setattr(sys, "stderr", stream)
+        say = step_progress(SimpleNamespace(quiet=False, step="camera"))
+        say("detecting chessboard in v0.png (1/2)")
+        say("detecting chessboard in v1.png (2/2)")
+        text = stream.getvalue()
+        assert "v1.png (2/2)" in text and ("\r" in text) == bar, text
+    assert step_progress(SimpleNamespace(quiet=True, step="camera")) is None

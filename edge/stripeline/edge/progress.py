@@ -38,9 +38,11 @@ class Progress:
         if not self.enabled:
             return
         if self._bar is not None:
-            self._bar.update(n)
             if note:
                 self._bar.set_postfix_str(note, refresh=False)
+            self._bar.update(n)
+            if note:
+                self._bar.refresh()        # (the step may be the last for a while: show what it was)
             return
         last = self.total is not None and self.done >= self.total
         if last or time.monotonic() - self._said >= self.every_s:

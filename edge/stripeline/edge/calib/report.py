@@ -9,8 +9,14 @@ import numpy as np
 
 
 def step_progress(args):
+    """What a step says as it goes: a tqdm counter with the newest message on a terminal, a line per message
+    otherwise (a log), nothing with --quiet."""
     if args.quiet:
         return None
+    if sys.stderr.isatty():
+        from ..progress import Progress
+
+        return Progress(f"calibrate {args.step}", stream=sys.stderr, tty=True).step
     return lambda msg: print(f"calibrate {args.step}: {msg}", file=sys.stderr, flush=True)
 
 
