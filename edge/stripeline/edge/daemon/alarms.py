@@ -21,7 +21,7 @@ class AlarmLimits:
     serial_window_s: float = 60.0
     dropped_frames: int = 5            # frames dropped (capture or processing) within dropped_window_s
     dropped_window_s: float = 60.0
-    latency_budget_ms: float = 500.0   # frame that closed a part's window -> part stored and handed to Zenoh
+    latency_budget_ms: float = 1000.0  # frame that closed a part's window -> part stored (the demo: 0.2-0.5 s)
 
 
 @dataclass
