@@ -50,7 +50,7 @@ TREE = full_tree()
 
 # Commands that print no report (they stream events, serve, or write files and say where): no --json needed.
 NOT_REPORTS = {
-    "edge run": "runs the station", "record": "writes a recording", "demo": "runs the demo", "router": "routes",
+    "record": "writes a recording", "demo": "runs the demo", "router": "routes",
     "host web": "serves the dashboard", "mcu motor": "one action", "mcu trigger": "one action",
     "mcu capture": "one action", "mcu reject": "one action", "mcu clear": "one action",
     "mcu watch": "streams events", "mcu emulate": "runs the emulator", "store export": "writes a file",

@@ -57,10 +57,14 @@ def test_the_example_station_runs_as_it_is(examples, capsys):
     assert main(["store", "summary", str(examples.parent / "var" / "example.sqlite"), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["parts"] == 3 and summary["by_decision"] == {"pass": 2, "fail": 1}
-    # a second run keeps the token it made
+    # a second run keeps the token it made; --json gives the run's summary
     first = token.read_text()
-    StationConfig.load(examples / "replay.toml")
+    assert main(["edge", "run", "--config", str(examples / "replay.toml"), "-l", f"tcp/127.0.0.1:{port}",
+                 "--duration", "60", "--json"]) == 0
     assert token.read_text() == first
+    again = json.loads(capsys.readouterr().out)
+    assert again["station"] == "example" and again["parts"] == 3 and again["frames_captured"] == 214
+    assert again["dropped_capture"] == again["dropped_processing"] == 0 and again["store"]["store_failures"] == 0
 
 
 def test_the_live_station_settings_load_as_they_are(examples):

@@ -14,6 +14,8 @@ def register(subparsers) -> None:
     run = sub.add_parser("run", help="run a station from its station.toml (examples/station.toml)")
     run.add_argument("--config", required=True, help="station.toml")
     run.add_argument("--duration", type=finite_float(0, 1e9, "s", lo_open=True), default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    run.add_argument("--json", action="store_true",
+                     help="print the run's summary (parts, frames, drops, store) as JSON at the end")
     add_zenoh_args(run)
     run.set_defaults(func=run_edge)
 
@@ -45,14 +47,20 @@ def run_edge(args) -> int:
     config = _overrides(args, StationConfig.load(args.config))
     with Station(config) as station:
         print(f"edge {config.station}: running (zenoh {config.zenoh_mode}, listen {config.listen}, "
-              f"connect {config.connect}); Ctrl-C stops", flush=True)
+              f"connect {config.connect}); Ctrl-C stops", flush=True, file=sys.stderr if args.json else sys.stdout)
         for warning in station.source.warnings:
             print(f"warning: {warning}", file=sys.stderr)
         wait_until_stopped(args.duration, station.daemon.finished)
         c = station.daemon.counters
         store = station.store.stats()
-    print(f"edge {config.station}: stopped after {c.parts} parts, {c.frames_captured} frames "
-          f"({c.dropped_capture} dropped at capture, {c.dropped_processing} at processing)")
+    if args.json:
+        import dataclasses
+        import json
+
+        print(json.dumps({"station": config.station, **dataclasses.asdict(c), "store": store}, default=str))
+    else:
+        print(f"edge {config.station}: stopped after {c.parts} parts, {c.frames_captured} frames "
+              f"({c.dropped_capture} dropped at capture, {c.dropped_processing} at processing)")
     if store["store_failures"] or store["parts_lost"]:
         # the disk refused parts during the run: say what became of them (the log has the details)
         print(f"edge {config.station}: the store refused {store['store_failures']} parts (published from memory); "
