@@ -189,12 +189,20 @@ def _not_under_light(group, y, z, *, sheet_s: float, above: float, beyond: float
     limit = foot - a * above  # sheets with their foot before this pass under P by more than `above`
     spread = np.zeros(n) if spread is None else np.asarray(spread, dtype=np.float64)
     air = np.ones(n, dtype=bool)
+    # Where each column's samples start in `key` (keys of column G lie within G * span +- span / 4, so the
+    # search for (G - 1/2) * span lands in the gap before them): one search per column, not per sample.
+    wide = int(np.ceil(np.max(np.abs(spread), initial=0.0))) + 2     # the farthest column checked
+    g_lo = int(group.min()) - wide
+    starts = np.searchsorted(key, (np.arange(g_lo, int(group.max()) + wide + 1, dtype=np.float64) - 0.5) * span,
+                             side="left")
     # the columns beside each checked one too: a cell next to a side carries the side's sample (the one
     # wrong column of a step), while the light there reached the belt beyond it
     for fraction, side in itertools.product((0.0, 0.5, 1.0), (-1.0, 0.0, 1.0)):
         g = group + np.rint(fraction * spread) + side
-        last = np.searchsorted(key, g * span + limit, side="left") - 1
-        first = np.searchsorted(key, g * span - 0.5 * span, side="left")
+        # searched in the keys' own order (near-sorted needles walk the keys in cache order): same indices
+        last = np.empty(n, dtype=np.intp)
+        last[order] = np.searchsorted(key, (g * span + limit)[order], side="left") - 1
+        first = starts[g.astype(np.intp) - g_lo]
         has = last >= first
         here = np.zeros(n, dtype=bool)
         here[has] = reach[last[has]] > u[has] + beyond
@@ -385,11 +393,12 @@ class ScanBuilder:
         pitch = self.pitch
         lo_q = -np.inf if y_from is None else y_from - pitch
         hi_q = np.inf if y_to is None else y_to + pitch
-        inside = [i for i, (a, b) in enumerate(self._spans) if b >= lo_q and a <= hi_q]
-        if inside:
+        spans = np.asarray(self._spans, dtype=np.float64).reshape(-1, 2)
+        inside = np.flatnonzero((spans[:, 1] >= lo_q) & (spans[:, 0] <= hi_q))
+        if inside.size:
             # a join spans consecutive frames, however far apart they land: take the frames round the range
             extra = int(self.params.max_missing_frames) + 2
-            use = list(range(max(0, inside[0] - extra), min(len(self._spans), inside[-1] + extra + 1)))
+            use = list(range(max(0, int(inside[0]) - extra), min(len(self._spans), int(inside[-1]) + extra + 1)))
         else:
             use = list(range(len(self._spans)))
         Y = np.vstack([self._rows_y[i] for i in use]).astype(np.float64)
@@ -459,12 +468,14 @@ class ScanBuilder:
         base_left = np.where(left_high, z[:-1], np.fmin(z[:-1], z_prev))
         base_right = np.where(left_high, np.fmin(z[1:], z_next), z[1:])
         reach = np.where(seen_between, np.inf, pitch)
-        q_col = np.broadcast_to(np.arange(n_x, dtype=np.float64), (n_y, n_x)).ravel()
-        q_y = np.broadcast_to(grid_y[:, None], (n_y, n_x)).ravel()
+        # queries column by column (the samples' order: the searches walk them in cache order), then transposed
+        q_col = np.broadcast_to(np.arange(n_x, dtype=np.float64)[:, None], (n_x, n_y)).ravel()
+        q_y = np.broadcast_to(grid_y[None, :], (n_x, n_y)).ravel()
         (zi,) = interpolate_line(q_y, key, g, q_col, [z], np.append(joined, False), np.append(split, np.inf),
                                  reach=np.append(reach, pitch), slope_left=slope_left, slope_right=slope_right,
                                  base_left=np.append(base_left, 0.0), base_right=np.append(base_right, 0.0))
-        return HeightMap(zi.reshape(n_y, n_x).astype(np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
+        z_map = np.ascontiguousarray(zi.reshape(n_x, n_y).T).astype(np.float32)
+        return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
 
     def profile_spans(self) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
         """(encoders, per-profile y on the x grid, per-profile z on the x grid) for encoder spans of parts."""

@@ -51,14 +51,14 @@ def encoder_span(region: Region, heightmap: HeightMap, encoders, rows_y, rows_z,
     ys = heightmap.ys[region.rows]
     y_lo, y_hi = ys[0], ys[-1]
     c0, c1 = region.cols.start, region.cols.stop
-    hits = []
-    for encoder, y_row, z_row in zip(encoders, rows_y, rows_z):
-        y, z = y_row[c0:c1], z_row[c0:c1]
-        with np.errstate(invalid="ignore"):
-            on = (z > threshold_mm) & (y >= y_lo) & (y <= y_hi)
-        if on.any():
-            hits.append(encoder)
-    return [int(min(hits)), int(max(hits))] if hits else [0, 0]
+    if not len(rows_y):
+        return [0, 0]
+    # all profiles at once (one stacked comparison, not a loop of small ones: issue 16's part end)
+    y, z = np.stack(rows_y)[:, c0:c1], np.stack(rows_z)[:, c0:c1]
+    with np.errstate(invalid="ignore"):
+        on = ((z > threshold_mm) & (y >= y_lo) & (y <= y_hi)).any(axis=1)
+    hits = np.asarray(encoders)[on]
+    return [int(hits.min()), int(hits.max())] if hits.size else [0, 0]
 
 
 def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles=None, first_id: int = 1) -> list[InspectedPart]:

@@ -1,0 +1,111 @@
+"""The part end's work made cheaper (issue 16) computes what it computed before: the light-sheet air check
+and the encoder span, each against the previous implementation kept here verbatim, on a rendered scan's
+samples (the sim's renderer, an independent model of the camera); and the cut of a window still measures
+each part against the renderer's truth. Orders of events, not times, are test_station_latency.py's."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from stripeline.edge.calibration import Calibration
+from stripeline.edge.daemon.pipeline import LaserPipeline
+from stripeline.edge.laser import scan as scan_module
+from stripeline.edge.parts.inspect import encoder_span
+from stripeline.edge.parts.segment import segment
+from stripeline.sim.laser_parts import PartSpec
+from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
+
+CPM = 500 / (math.pi * 30.0)
+START = 10_000
+PARTS = [PartSpec("cylinder", x_mm=-4.0, y_mm=40.0, radius_mm=17.0, height_mm=20.0),
+         PartSpec("cylinder", x_mm=5.0, y_mm=105.0, radius_mm=18.0, height_mm=22.0, slope_deg=25.0, slope_dir_deg=40.0)]
+
+
+def previous_not_under_light(group, y, z, *, sheet_s, above, beyond, spread=None):
+    """scan._not_under_light before issue 16 (commit 91c932a), unchanged but for its docstring."""
+    n = len(z)
+    if n < 2:
+        return np.ones(n, dtype=bool)
+    sign = 1.0 if sheet_s < 0 else -1.0
+    a = abs(sheet_s)
+    group = np.asarray(group, dtype=np.float64)
+    u = sign * np.asarray(y, dtype=np.float64)
+    foot = u + a * np.asarray(z, dtype=np.float64)
+    span = float(np.nanmax(np.abs(foot)) + np.nanmax(np.abs(u)) + 10.0) * 4.0
+    order = np.lexsort((foot, group))
+    key = group[order] * span + foot[order]
+    reach = np.maximum.accumulate(group[order] * span + u[order]) - group[order] * span
+    limit = foot - a * above
+    spread = np.zeros(n) if spread is None else np.asarray(spread, dtype=np.float64)
+    air = np.ones(n, dtype=bool)
+    for fraction, side in itertools.product((0.0, 0.5, 1.0), (-1.0, 0.0, 1.0)):
+        g = group + np.rint(fraction * spread) + side
+        last = np.searchsorted(key, g * span + limit, side="left") - 1
+        first = np.searchsorted(key, g * span - 0.5 * span, side="left")
+        has = last >= first
+        here = np.zeros(n, dtype=bool)
+        here[has] = reach[last[has]] > u[has] + beyond
+        air &= here
+    return ~air
+
+
+def previous_encoder_span(region, heightmap, encoders, rows_y, rows_z, threshold_mm):
+    """inspect.encoder_span before issue 16, unchanged but for its docstring."""
+    ys = heightmap.ys[region.rows]
+    y_lo, y_hi = ys[0], ys[-1]
+    c0, c1 = region.cols.start, region.cols.stop
+    hits = []
+    for encoder, y_row, z_row in zip(encoders, rows_y, rows_z):
+        y, z = y_row[c0:c1], z_row[c0:c1]
+        with np.errstate(invalid="ignore"):
+            on = (z > threshold_mm) & (y >= y_lo) & (y <= y_hi)
+        if on.any():
+            hits.append(encoder)
+    return [int(min(hits)), int(max(hits))] if hits else [0, 0]
+
+
+@pytest.fixture(scope="module")
+def scanned():
+    calib = paper_calibration(image_size=(376, 240), mm_per_px=0.42, mm_per_count=1.0 / CPM)
+    pipeline = LaserPipeline(Calibration.from_dict(calib))
+    for _, encoder, frame, _ in scan_frames(calib, PARTS, BeltMotion(speed_mm_s=45.0, wobble=0.0), fps=40.0, start_count=START):
+        pipeline.add_frame(frame, encoder)
+    return pipeline
+
+
+def test_the_light_sheet_air_check_is_the_previous_one(scanned):
+    b = scanned.builder
+    Y, Z = np.vstack(b._rows_y), np.vstack(b._rows_z).astype(np.float64)
+    col = np.broadcast_to(np.arange(Y.shape[1]), Y.shape)
+    ok = np.isfinite(Y) & np.isfinite(Z)
+    g, y, z = col[ok].astype(np.float64), Y[ok], Z[ok]
+    assert (z > 5).sum() > 1000                                 # parts in it, not only belt
+    rng = np.random.default_rng(4)
+    for spread in (None, np.clip(rng.normal(0, 20, len(z)), -60, 60), np.full(len(z), -60.0)):
+        for sheet_s in (b.sheet_s, -b.sheet_s):
+            kw = dict(sheet_s=sheet_s, above=3 * b.noise_z, beyond=b.pitch, spread=spread)
+            now = scan_module._not_under_light(g, y, z, **kw)
+            assert np.array_equal(now, previous_not_under_light(g, y, z, **kw))
+    assert not now.all()                                        # it did call some samples air
+
+
+def test_the_encoder_span_is_the_previous_one_and_the_cut_measures_the_parts(scanned):
+    b = scanned.builder
+    hm = b.heightmap()
+    regions = segment(hm, scanned.recipe.segmentation)
+    assert len(regions) == len(PARTS)
+    for region in regions:
+        for threshold in (0.5, 1.5, 30.0):
+            assert encoder_span(region, hm, *b.profile_spans(), threshold) == \
+                previous_encoder_span(region, hm, *b.profile_spans(), threshold)
+    assert encoder_span(regions[0], hm, [], [], [], 0.5) == [0, 0]
+    for part in PARTS:
+        _, _, y0, y1 = part.bounds()
+        cuts = scanned.cut(START + int(y0 * CPM) - 40, START + int(y1 * CPM) + 40)
+        assert len(cuts) == 1
+        record = cuts[0][0]
+        truth = part.truth()
+        assert abs(record["max_height_mm"] - truth["max_height_mm"]) < 0.6           # the renderer's truth
+        assert abs(record["footprint_mm2"] / truth["footprint_mm2"] - 1) < 0.08
