@@ -40,7 +40,10 @@ class PeakParams:
     snr: float = 6.0
     min_level: float = 6.0
     min_sigma_px: float = 0.5  # stripe narrower than this (log-parabola sigma): one noisy pixel, not a laser
-    half_window: int = 3  # CoG window: peak row +- half_window
+    # CoG window: peak row +- half_window. 4, not 3: on a top facing the light the stripe is up to 3x wider
+    # than on the belt and speckled, and a +-3 window fitted a speckle grain inside it (issue 10: envelope
+    # scenes with such tops measured 0.2-0.3 mm high; +-5 and more take in a reflection lying beside the stripe)
+    half_window: int = 4
     max_sigma_px: float = 3.0  # stripe wider than this (log-parabola sigma) is rejected: a smeared reflection
     # rows beyond the window still counted as the stripe itself when looking for a rival (a wide stripe's
     # tails and speckle are not a second stripe)
@@ -217,7 +220,8 @@ class PeakExtractor:
             logs = np.log(np.maximum(signal[k - 1:k + 2], 1e-3))
             denom = logs[0] - 2.0 * logs[1] + logs[2]
             gauss = 0.5 * (logs[0] - logs[2]) / denom
-            use_gauss = (denom < 0) & (np.abs(gauss) <= 1.0) & (contrast + background < self.saturation) \
+            # (the window's centre unsaturated, as the C twin: at the frame's edge the window is clipped off the peak)
+            use_gauss = (denom < 0) & (np.abs(gauss) <= 1.0) & (window[k] < self.saturation) \
                 & (signal[k - 1] > 0) & (signal[k + 1] > 0) & (sigma2 <= p.gauss_max_sigma_px ** 2)
             offset = np.where(use_gauss, gauss, cog)
 
