@@ -318,16 +318,11 @@ class ColourHead:
         r, u, pu = r[ok], u[ok].astype(np.float64), pu[ok]
         if len(r) == 0:
             return 0.0
-        rows = np.unique(r)
-        idx = np.searchsorted(rows, r)
-        umin = np.full(len(rows), np.inf)
-        umax = np.full(len(rows), -np.inf)
-        np.minimum.at(umin, idx, pu)
-        np.maximum.at(umax, idx, pu)
-        xmin = np.full(len(rows), np.inf)
-        xmax = np.full(len(rows), -np.inf)
-        np.minimum.at(xmin, idx, u)
-        np.maximum.at(xmax, idx, u)
+        order = np.argsort(r, kind="stable")
+        r, u, pu = r[order], u[order], pu[order]
+        rows, start = np.unique(r, return_index=True)
+        umin, umax = np.minimum.reduceat(pu, start), np.maximum.reduceat(pu, start)
+        xmin, xmax = np.minimum.reduceat(u, start), np.maximum.reduceat(u, start)
         cols = self.planes.columns
         expected = int((np.searchsorted(cols, umax, side="right") - np.searchsorted(cols, umin)).sum())
         # decoded edges on those rows within the footprint's span

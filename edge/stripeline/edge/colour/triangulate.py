@@ -4,7 +4,8 @@ The same geometry as stripeline.edge.oneshot.single.ColumnPlanes (a column's tan
 projector row, then Newton steps along the camera ray through the projector's distortion model), with
 cv2.undistortPointsIter taken out of the per-shot path: the camera's rays are a per-pixel table (linear
 between columns: edges lie on integer rows), and each pattern edge's column plane normal a table over the
-projector's rows.  tests/colour/test_colour_triangulate.py holds it to ColumnPlanes to a micrometre.
+projector's rows; one Newton step (ColumnPlanes takes two; the second moves a point by under 1e-6 mm).
+tests/colour/test_colour_triangulate.py holds it to ColumnPlanes to a micrometre.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class TablePlanes(ColumnPlanes):
         f = (pos - i)[:, None]
         return self.normals[k, i] * (1 - f) + self.normals[k, i + 1] * f
 
-    def triangulate_edges(self, row: np.ndarray, x: np.ndarray, k: np.ndarray, *, newton: int = 2):
+    def triangulate_edges(self, row: np.ndarray, x: np.ndarray, k: np.ndarray, *, newton: int = 1):
         """Camera-frame points (N, 3) where pixels (x, row) meet the planes of tabled columns k; |u residual| px."""
         k = np.asarray(k, np.intp)
         if len(k) == 0:
