@@ -109,3 +109,54 @@ def test_the_encoder_span_is_the_previous_one_and_the_cut_measures_the_parts(sca
         truth = part.truth()
         assert abs(record["max_height_mm"] - truth["max_height_mm"]) < 0.6           # the renderer's truth
         assert abs(record["footprint_mm2"] / truth["footprint_mm2"] - 1) < 0.08
+
+
+@pytest.fixture(scope="module")
+def varied():
+    """Cylinders with tilted tops, a box and a dome (the paper's set), and two parts side by side."""
+    from stripeline.sim.laser_scene import paper_parts
+
+    calib = paper_calibration(image_size=(376, 240), mm_per_px=0.42, mm_per_count=1.0 / CPM)
+    parts = paper_parts() + [PartSpec("cylinder", x_mm=-30.0, y_mm=330.0, radius_mm=12.0, height_mm=30.0),
+                             PartSpec("cylinder", x_mm=28.0, y_mm=332.0, radius_mm=10.0, height_mm=8.0)]
+    pipeline = LaserPipeline(Calibration.from_dict(calib))
+    for _, encoder, frame, _ in scan_frames(calib, parts, BeltMotion(speed_mm_s=45.0, wobble=0.2), fps=40.0,
+                                            start_count=START, seed=7):
+        pipeline.add_frame(frame, encoder)
+    return pipeline, parts
+
+
+def test_a_map_of_the_parts_columns_is_the_whole_maps_there(varied):
+    pipeline, parts = varied
+    b = pipeline.builder
+    whole = b.heightmap()
+    y0, y1 = whole.ys[0], whole.ys[-1]
+    full = b.heightmap(y0, y1)
+    cols = b.part_columns(y0, y1, above_mm=1.0, margin_mm=8.0)
+    assert cols is not None and cols[1] - cols[0] < 0.95 * full.z.shape[1]
+    crop = b.heightmap(y0, y1, columns=cols)
+    assert crop.z.shape == full.z.shape and (crop.x0, crop.y0, crop.pitch) == (full.x0, full.y0, full.pitch)
+    k0, k1 = cols
+    assert np.array_equal(crop.z[:, k0:k1], full.z[:, k0:k1], equal_nan=True)
+    assert np.isnan(crop.z[:, :k0]).all() and np.isnan(crop.z[:, k1:]).all()
+    assert b.part_columns(y0, y1, above_mm=500.0, margin_mm=8.0) is None      # nothing that tall
+    assert np.isnan(b.heightmap(y0, y1, columns=(5, 5)).z).all()
+
+
+def test_the_cut_of_the_parts_columns_measures_what_the_whole_width_did(varied, monkeypatch):
+    pipeline, parts = varied
+    b = pipeline.builder
+    lo = min(p.bounds()[2] for p in parts)
+    hi = max(p.bounds()[3] for p in parts)
+    step = 25.0                                   # windows of the scan, each with its padding
+    windows = [(START + int((y - 3) * CPM), START + int((y + step + 3) * CPM)) for y in np.arange(lo - 5, hi + 5, step)]
+    cropped = [pipeline.cut(*w) for w in windows]
+    with monkeypatch.context() as m:
+        m.setattr(type(b), "part_columns", lambda self, *a, **k: None)
+        whole = [pipeline.cut(*w) for w in windows]
+    assert sum(len(c) for c in whole) >= len(parts) - 2        # the windows did hold parts
+    for got, want in zip(cropped, whole):
+        assert len(got) == len(want)
+        for (rec_c, patch_c, meta_c), (rec_w, patch_w, meta_w) in zip(got, want):
+            assert rec_c == rec_w and meta_c == meta_w
+            assert np.array_equal(patch_c, patch_w, equal_nan=True)

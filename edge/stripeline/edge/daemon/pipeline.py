@@ -93,7 +93,8 @@ class LaserPipeline:
         if not b.encoders:
             return []
         y0, y1 = sorted((b.y_of_encoder(start), b.y_of_encoder(end)))
-        hm = b.heightmap(y0, y1)
+        # only the columns the window's parts stand in, with room for their rims and patches (issue 16)
+        hm = b.heightmap(y0, y1, columns=b.part_columns(y0, y1, above_mm=CUT_ABOVE_MM, margin_mm=CUT_MARGIN_MM))
         fill_frame_gaps(hm, *b.profile_spans())
         with self._lock:
             recipe, classifier = self.recipe, self.classifier
@@ -120,6 +121,11 @@ class LaserPipeline:
         """Free profiles before `count`, keeping what a tall part's leaning stripe still needs."""
         return self.builder.drop_before(self.builder.y_of_encoder(count - self.ready_delay_counts))
 
+
+# The cut maps the columns where profiles saw something above CUT_ABOVE_MM, CUT_MARGIN_MM wider each way
+# (a rim down to the segmentation's edge level, the patch's padding); the belt beyond stays unmapped (NaN).
+CUT_ABOVE_MM = 1.0
+CUT_MARGIN_MM = 8.0
 
 # A gap between two profiles wider than this many typical frame spacings is frames that never came (dropped).
 GAP_FRAMES = 2.0

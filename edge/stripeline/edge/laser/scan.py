@@ -27,6 +27,8 @@ from .triangulate import Triangulator
 # The line generator stands at least this share of the camera's height above the belt (the pipeline knows the
 # sheet's plane, not its fan's origin; _not_under_light allows for rays that far from parallel).
 SOURCE_HEIGHT_SHARE = 0.5
+# The light check looks at most this many columns aside for the fan's spread (_not_under_light's `spread`).
+SPREAD_COLUMNS = 60
 
 
 @dataclass(frozen=True)
@@ -386,21 +388,47 @@ class ScanBuilder:
         """Map y of belt material under the laser (at x = 0, belt level) at this count."""
         return float(encoder) * float(self.triangulator.belt_map.motion_belt[1])
 
-    def heightmap(self, y_from: float | None = None, y_to: float | None = None) -> HeightMap:
-        """The height map over [y_from, y_to] (mm, map frame) from the profiles seen so far."""
+    def _use(self, lo_q: float, hi_q: float) -> list[int]:
+        """The profiles a map over [lo_q, hi_q] is made from."""
+        spans = np.asarray(self._spans, dtype=np.float64).reshape(-1, 2)
+        inside = np.flatnonzero((spans[:, 1] >= lo_q) & (spans[:, 0] <= hi_q))
+        if not inside.size:
+            return list(range(len(self._spans)))
+        # a join spans consecutive frames, however far apart they land: take the frames round the range
+        extra = int(self.params.max_missing_frames) + 2
+        return list(range(max(0, int(inside[0]) - extra), min(len(self._spans), int(inside[-1]) + extra + 1)))
+
+    def part_columns(self, y_from: float, y_to: float, *, above_mm: float, margin_mm: float,
+                     min_samples: int = 2) -> tuple[int, int] | None:
+        """Map columns [c0, c1) a cut over [y_from, y_to] needs: those where at least `min_samples` profile
+        samples on that stretch stand above `above_mm`, widened by `margin_mm` each way; None: nothing there."""
+        if not self._rows_y:
+            return None
+        use = self._use(y_from - self.pitch, y_to + self.pitch)
+        Y = np.vstack([self._rows_y[i] for i in use])
+        Z = np.vstack([self._rows_z[i] for i in use])
+        with np.errstate(invalid="ignore"):
+            high = (Z > above_mm) & (Y >= y_from - self.pitch) & (Y <= y_to + self.pitch)
+        cols = np.flatnonzero(np.count_nonzero(high, axis=0) >= min_samples)
+        if not cols.size:
+            return None
+        margin = int(np.ceil(margin_mm / self.pitch))
+        return max(0, int(cols[0]) - margin), min(len(self.grid_x), int(cols[-1]) + 1 + margin)
+
+    def heightmap(self, y_from: float | None = None, y_to: float | None = None, *,
+                  columns: tuple[int, int] | None = None) -> HeightMap:
+        """The height map over [y_from, y_to] (mm, map frame) from the profiles seen so far.
+
+        columns: only map columns [c0, c1) are made (the others NaN, unseen), each cell of them the whole
+        map's bit for bit: every rule works along one column but the light check, which looks at most its
+        fan's spread aside, and the columns that far beyond are taken in and then left out (issue 16: a part
+        end maps the part's columns, not the belt's width)."""
         if not self._rows_y:
             raise ValueError("no profiles yet: add frames before asking for a height map")
         pitch = self.pitch
         lo_q = -np.inf if y_from is None else y_from - pitch
         hi_q = np.inf if y_to is None else y_to + pitch
-        spans = np.asarray(self._spans, dtype=np.float64).reshape(-1, 2)
-        inside = np.flatnonzero((spans[:, 1] >= lo_q) & (spans[:, 0] <= hi_q))
-        if inside.size:
-            # a join spans consecutive frames, however far apart they land: take the frames round the range
-            extra = int(self.params.max_missing_frames) + 2
-            use = list(range(max(0, int(inside[0]) - extra), min(len(self._spans), int(inside[-1]) + extra + 1)))
-        else:
-            use = list(range(len(self._spans)))
+        use = self._use(lo_q, hi_q)
         Y = np.vstack([self._rows_y[i] for i in use]).astype(np.float64)
         Z = np.vstack([self._rows_z[i] for i in use]).astype(np.float64)
         F = np.broadcast_to(np.asarray([self._frames[i] for i in use], dtype=np.float64)[:, None], Y.shape)
@@ -412,7 +440,20 @@ class ScanBuilder:
         n_y = max(1, int(np.floor((hi - y0) / pitch)) + 1)
         grid_y = y0 + pitch * np.arange(n_y)
         n_x = len(self.grid_x)
-        col = np.broadcast_to(np.arange(n_x), Y.shape)
+        a = b = None
+        if columns is not None:
+            k0, k1 = max(0, int(columns[0])), min(n_x, int(columns[1]))
+            if k1 <= k0:
+                return HeightMap(np.full((n_y, n_x), np.nan, np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
+            # how far aside the light check looks from these columns (its spread, below, bounded by the
+            # tallest sample there and the farthest column from the camera), and one more for its neighbours
+            with np.errstate(invalid="ignore"):
+                z_top = max(float(np.nanmax(Z[:, k0:k1], initial=0.0)), 0.0)
+            off = float(np.max(np.abs(self.grid_x[[k0, k1 - 1]] - self._camera0[0])))
+            aside = min(int(np.ceil(off * z_top / (SOURCE_HEIGHT_SHARE * self._camera0[2] * pitch))), SPREAD_COLUMNS) + 2
+            a, b = max(0, k0 - aside), min(n_x, k1 + aside)
+            Y, Z, F = Y[:, a:b], Z[:, a:b], F[:, a:b]
+        col = np.broadcast_to(np.arange(n_x) if a is None else np.arange(a, b), Y.shape)
         valid = np.isfinite(Y) & np.isfinite(Z)
         g, key, z, frame = col[valid].astype(np.float64), Y[valid], Z[valid], F[valid]
         if len(key) < 2:
@@ -424,7 +465,7 @@ class ScanBuilder:
         off_axis = self.grid_x[g.astype(np.intp)] - self._camera0[0]
         spread = off_axis * np.maximum(z, 0.0) / (SOURCE_HEIGHT_SHARE * self._camera0[2] * pitch)
         lit = _not_under_light(g, key, z, sheet_s=self.sheet_s, above=3.0 * self.noise_z, beyond=pitch,
-                               spread=np.clip(spread, -60, 60))
+                               spread=np.clip(spread, -SPREAD_COLUMNS, SPREAD_COLUMNS))
         g, key, z, frame = g[lit], key[lit], z[lit], frame[lit]
         order = np.lexsort((frame, key, g))
         g, key, z, frame = g[order], key[order], z[order], frame[order]
@@ -469,12 +510,17 @@ class ScanBuilder:
         base_right = np.where(left_high, np.fmin(z[1:], z_next), z[1:])
         reach = np.where(seen_between, np.inf, pitch)
         # queries column by column (the samples' order: the searches walk them in cache order), then transposed
-        q_col = np.broadcast_to(np.arange(n_x, dtype=np.float64)[:, None], (n_x, n_y)).ravel()
-        q_y = np.broadcast_to(grid_y[None, :], (n_x, n_y)).ravel()
+        q0, q1 = (0, n_x) if a is None else (k0, k1)
+        q_col = np.broadcast_to(np.arange(q0, q1, dtype=np.float64)[:, None], (q1 - q0, n_y)).ravel()
+        q_y = np.broadcast_to(grid_y[None, :], (q1 - q0, n_y)).ravel()
         (zi,) = interpolate_line(q_y, key, g, q_col, [z], np.append(joined, False), np.append(split, np.inf),
                                  reach=np.append(reach, pitch), slope_left=slope_left, slope_right=slope_right,
                                  base_left=np.append(base_left, 0.0), base_right=np.append(base_right, 0.0))
-        z_map = np.ascontiguousarray(zi.reshape(n_x, n_y).T).astype(np.float32)
+        z_map = np.full((n_y, n_x), np.nan, np.float32) if a is not None else None
+        if z_map is None:
+            z_map = np.ascontiguousarray(zi.reshape(n_x, n_y).T).astype(np.float32)
+        else:
+            z_map[:, q0:q1] = zi.reshape(q1 - q0, n_y).T
         return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
 
     def profile_spans(self) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
