@@ -5,13 +5,15 @@ For the demo rig (376x240, the live station's) and the paper rig (752x480, the i
 scan of four cylinders (flat, 12 and 30 degree tops) goes frame by frame through the daemon's LaserPipeline
 and PartWindows (as the processing thread feeds them); each ready window is then cut again and again, timed
 in CPU seconds of this process, split into the height map, the gap fill and the inspection (segment, measure,
-rules), and the learned classifier's features and ONNX run on each part. Budget: the whole latency (tail
+rules), and the learned classifier's features and ONNX run on each part; beside it the previous cut's
+height map (the belt's whole width) in the same run. Budget: the whole latency (tail
 leaves the laser -> part on Zenoh) p95 <= 50 ms at 45 mm/s, of which this is the daemon's work; features
 <= 2 ms a part. Prints, never asserts.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import sys
@@ -21,15 +23,14 @@ import cv2
 import numpy as np
 
 from stripeline.edge.calibration import Calibration
-from stripeline.edge.daemon.pipeline import LaserPipeline, fill_frame_gaps
+from stripeline.edge.daemon.pipeline import CUT_ABOVE_MM, CUT_MARGIN_MM, LaserPipeline, fill_frame_gaps
 from stripeline.edge.daemon.windows import PartWindows
 from stripeline.edge.laser.cli import numpy_cog
 from stripeline.edge.learn import DEFAULT_MODEL
 from stripeline.edge.learn.classifier import ModelClassifier
 from stripeline.edge.learn.features import part_features
-from stripeline.edge.parts.inspect import inspect_heightmap
+from stripeline.edge.parts.inspect import inspect_heightmap, segment_seen
 from stripeline.edge.parts.measure import measure
-from stripeline.edge.parts.segment import segment
 from stripeline.proto.errors import StripelineError
 from stripeline.sim.laser_parts import PartSpec
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
@@ -80,18 +81,23 @@ def rig(name: str, calib: dict, model: ModelClassifier | None, repeats: int) -> 
     per_frame = (time.process_time() - t0) / len(frames) * 1e3
     b = pipeline.builder
     recipe, classifier = pipeline.current()
-    split = {"height map": 0.0, "gap fill": 0.0, "inspect (segment, measure, rules)": 0.0}
-    cut, features, onnx, cells = [], [], [], []
+    split = {"columns": 0.0, "height map of them": 0.0, "gap fill": 0.0, "inspect (segment, measure, rules)": 0.0}
+    cut, whole, features, onnx, cells = [], [], [], [], []
     for w in ready:
         y0, y1 = sorted((b.y_of_encoder(w.start), b.y_of_encoder(w.end)))
         cut.append(cpu_ms(lambda: pipeline.cut(w.start, w.end), repeats))
-        hm = b.heightmap(y0, y1)
-        split["height map"] += cpu_ms(lambda: b.heightmap(y0, y1), repeats)
-        split["gap fill"] += cpu_ms(lambda: fill_frame_gaps(b.heightmap(y0, y1), *b.profile_spans()), repeats) \
-            - cpu_ms(lambda: b.heightmap(y0, y1), 1)
+        # the previous cut's map (the belt's whole width), timed in the same run: the plain baseline
+        whole.append(cpu_ms(lambda: b.heightmap(y0, y1), repeats))
+        cols = b.part_columns(y0, y1, above_mm=CUT_ABOVE_MM, margin_mm=CUT_MARGIN_MM)
+        split["columns"] += cpu_ms(lambda: b.part_columns(y0, y1, above_mm=CUT_ABOVE_MM, margin_mm=CUT_MARGIN_MM), repeats)
+        split["height map of them"] += cpu_ms(lambda: b.heightmap(y0, y1, columns=cols), repeats)
+        hm = b.heightmap(y0, y1, columns=cols)
+        copies = [copy.deepcopy(hm) for _ in range(repeats)]
+        split["gap fill"] += cpu_ms(lambda: fill_frame_gaps(copies.pop(), *b.profile_spans()), repeats)
+        fill_frame_gaps(hm, *b.profile_spans())
         split["inspect (segment, measure, rules)"] += cpu_ms(
             lambda: inspect_heightmap(hm, recipe, classifier, profiles=b.profile_spans()), repeats)
-        for region in segment(hm, recipe.segmentation):
+        for region in segment_seen(hm, recipe.segmentation):
             m, patch = measure(hm, region), region.patch(hm).copy()
             features.append(cpu_ms(lambda: part_features(m, patch, hm.pitch), repeats))
             if model is not None:
@@ -105,7 +111,8 @@ def rig(name: str, calib: dict, model: ModelClassifier | None, repeats: int) -> 
           f"{SPEED_MM_S:.0f} mm/s [the whole latency's budget p95 {LATENCY_BUDGET_MS:.0f} ms: the cut alone "
           f"{'fits' if max(cut) <= LATENCY_BUDGET_MS else 'MISSES it'}]; of it "
           + ", ".join(f"{k} {v / n:.1f} ms" for k, v in split.items())
-          + f"; the frames before it {per_frame:.2f} ms each")
+          + f"; the whole width's map (the previous cut's, same run) {np.median(whole):.1f} ms; the frames before it "
+          f"{per_frame:.2f} ms each")
     feat = float(np.median(features)) if features else float("nan")
     print(f"part end, {name} rig: classifier features median {feat:.2f} ms a part (footprints of "
           f"{int(np.median(cells)) if cells else 0} cells) [budget {FEATURES_BUDGET_MS:.0f} ms: "

@@ -160,3 +160,19 @@ def test_the_cut_of_the_parts_columns_measures_what_the_whole_width_did(varied, 
         for (rec_c, patch_c, meta_c), (rec_w, patch_w, meta_w) in zip(got, want):
             assert rec_c == rec_w and meta_c == meta_w
             assert np.array_equal(patch_c, patch_w, equal_nan=True)
+
+
+def test_segmenting_the_seen_columns_finds_the_whole_maps_regions(varied):
+    from stripeline.edge.parts.inspect import segment_seen
+
+    pipeline, _ = varied
+    b = pipeline.builder
+    whole = b.heightmap()
+    y0, y1 = whole.ys[0], whole.ys[-1]
+    crop = b.heightmap(y0, y1, columns=b.part_columns(y0, y1, above_mm=1.0, margin_mm=8.0))
+    params = pipeline.recipe.segmentation
+    want, got = segment(crop, params), segment_seen(crop, params)
+    assert len(want) >= 5 and len(got) == len(want)
+    for a, r in zip(got, want):
+        assert (a.rows, a.cols) == (r.rows, r.cols) and np.array_equal(a.mask, r.mask)
+    assert segment_seen(type(crop)(np.full((4, 4), np.nan, np.float32), 0.0, 0.0, (1.0, 1.0)), params) == []

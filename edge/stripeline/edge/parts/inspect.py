@@ -61,6 +61,25 @@ def encoder_span(region: Region, heightmap: HeightMap, encoders, rows_y, rows_z,
     return [int(hits.min()), int(hits.max())] if hits.size else [0, 0]
 
 
+def segment_seen(heightmap: HeightMap, params) -> list[Region]:
+    """parts.segment.segment over the columns the map has anything in (a part end's map is its parts' columns,
+    the rest NaN: issue 16), widened by the segmentation's own reach so each region is the whole map's."""
+    seen = np.flatnonzero(np.isfinite(heightmap.z).any(axis=0))
+    n_x = heightmap.z.shape[1]
+    if not seen.size:
+        return []
+    px, py = heightmap.pitch
+    # a region's box padding and the gap merging's dilation reach this far beyond a cell; NaN cells are
+    # belt to the segmentation, so columns beyond that change nothing
+    aside = int(np.ceil(params.padding_mm / px)) + int(round(params.gap_mm / 2 / min(px, py))) + 2
+    c0, c1 = max(0, int(seen[0]) - aside), min(n_x, int(seen[-1]) + 1 + aside)
+    if c0 == 0 and c1 == n_x:
+        return segment(heightmap, params)
+    part = HeightMap(heightmap.z[:, c0:c1], heightmap.x0 + c0 * px, heightmap.y0, heightmap.pitch)
+    regions = segment(part, params)
+    return [Region(r.rows, slice(r.cols.start + c0, r.cols.stop + c0), r.mask) for r in regions]
+
+
 def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles=None, first_id: int = 1) -> list[InspectedPart]:
     """Every part in the height map, in the order they reached the laser.
 
@@ -69,7 +88,7 @@ def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles
     profiles: (encoders, rows_y, rows_z) from ScanBuilder.profile_spans() for encoder spans.
     """
     out = []
-    for n, region in enumerate(segment(heightmap, recipe.segmentation)):
+    for n, region in enumerate(segment_seen(heightmap, recipe.segmentation)):
         m = measure(heightmap, region)
         patch = region.patch(heightmap).copy()
         result = classifier.classify(m, patch, heightmap.pitch)
