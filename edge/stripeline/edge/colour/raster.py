@@ -54,6 +54,9 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, br
     with np.errstate(invalid="ignore"):
         local = np.where(np.isfinite(left) & np.isfinite(right), 0.5 * (left + right),
                          np.where(np.isfinite(left), left, np.where(np.isfinite(right), right, typical)))
+    # each side of a step keeps its own rhythm: the spacing on its own side
+    side_a = np.clip(np.where(np.isfinite(left), left, typical), 0.4 * typical, 1.6 * typical)
+    side_b = np.clip(np.where(np.isfinite(right), right, typical), 0.4 * typical, 1.6 * typical)
     typical = np.clip(local, 0.4 * typical, 1.6 * typical)
     dz = z[1:] - z[:-1]
     dxm = np.abs(x_mm[1:] - x_mm[:-1]) if x_mm is not None else gap
@@ -99,12 +102,12 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, br
 
     for m in range(1, 9):
         ca = fx[np.clip(ja, 0, nf - 1)]
-        ok = go_a & has & (ja <= ib) & (np.abs(ca - ext_a - typical) < 0.3 * typical)
+        ok = go_a & has & (ja <= ib) & (np.abs(ca - ext_a - side_a) < 0.3 * side_a)
         if check_a:
             ok &= lit(row[:-1], ext_a, ca, ka + (m - 1) * direction, ka + m * direction)
         ext_a, ja, go_a = np.where(ok, ca, ext_a), ja + ok, ok
         cb = fx[np.clip(jb, 0, nf - 1)]
-        ok = go_b & has & (jb >= ia) & (np.abs(ext_b - cb - typical) < 0.3 * typical)
+        ok = go_b & has & (jb >= ia) & (np.abs(ext_b - cb - side_b) < 0.3 * side_b)
         if check_b:
             ok &= lit(row[1:], cb, ext_b, kb - (m - 1) * direction, kb - m * direction)
         ext_b, jb, go_b = np.where(ok, cb, ext_b), jb - ok, ok
@@ -113,8 +116,8 @@ def fill_rows(shape, row, x, z, k, found_row, found_x, *, shadow_dx: int = 0, br
     # beyond its last edge a surface reaches on by up to a spacing (REACH of it), or to the next edge found
     next_a = np.where(ja <= ib, fx[np.clip(ja, 0, nf - 1)], x[1:])
     prev_b = np.where(jb >= ia, fx[np.clip(jb, 0, nf - 1)], x[:-1])
-    reach_a = np.minimum(ext_a + REACH * typical, next_a)
-    reach_b = np.maximum(ext_b - REACH * typical, prev_b)
+    reach_a = np.minimum(ext_a + REACH * side_a, next_a)
+    reach_b = np.maximum(ext_b - REACH * side_b, prev_b)
     a_high = z[:-1] >= z[1:]
     split_a = np.where(a_high, reach_a, np.minimum(reach_a, reach_b))
     split_b = np.where(a_high, np.maximum(reach_b, reach_a), reach_b)
