@@ -176,3 +176,33 @@ def test_segmenting_the_seen_columns_finds_the_whole_maps_regions(varied):
     for a, r in zip(got, want):
         assert (a.rows, a.cols) == (r.rows, r.cols) and np.array_equal(a.mask, r.mask)
     assert segment_seen(type(crop)(np.full((4, 4), np.nan, np.float32), 0.0, 0.0, (1.0, 1.0)), params) == []
+
+
+def test_each_result_is_out_before_its_part_reaches_the_diverter(scanned):
+    """Orders of events in encoder counts, as the processing thread runs them: frames in one by one, a window
+    ready at a frame, cut there (before the next frame is taken in); the failing part's reject count, its
+    centre's count plus the diverter's distance, must still lie ahead of the belt, at examples/station.toml's
+    diverter and at the demo's (the nearest one)."""
+    import tomllib
+    from pathlib import Path
+
+    from stripeline.edge.daemon.windows import PartWindows
+    from stripeline.sim.demo import DemoGeometry
+
+    root = Path(__file__).resolve().parents[2]
+    g = DemoGeometry()
+    offsets = {"examples/station.toml": tomllib.loads((root / "examples" / "station.toml").read_text())["mcu"]["reject_offset"],
+               "demo": int(round((g.diverter_mm - g.laser_mm) * CPM))}
+    calib = paper_calibration(image_size=(376, 240), mm_per_px=0.42, mm_per_count=1.0 / CPM)
+    pipeline = LaserPipeline(Calibration.from_dict(calib))
+    windows = PartWindows(pipeline, virtual=True, gate_to_laser=600, padding=pipeline.min_padding_counts)
+    results = []
+    for _, encoder, frame, _ in scan_frames(calib, PARTS, BeltMotion(speed_mm_s=45.0, wobble=0.0), fps=40.0, start_count=START):
+        for window in windows.advance(encoder, pipeline.add_frame(frame, encoder)):
+            results += [(encoder, record) for record, _, _ in pipeline.cut(window.start, window.end)]
+    assert len(results) == len(PARTS)
+    for (belt, record), part in zip(results, PARTS):
+        tail = START + part.bounds()[3] * CPM
+        assert tail <= belt                                   # decided once the tail has passed, not before
+        for name, offset in offsets.items():
+            assert belt < record["centre_count"] + offset, (name, belt, record["centre_count"], offset)
