@@ -547,7 +547,8 @@ class Soak:
             "parts_not_measured": len(acc["not_measured"]), "parts_lost": len(acc["lost"]),
             "parts_duplicated": len(acc["duplicates"]), "records_on_no_part": len(acc["phantoms"]),
             "records": len(self.records),
-            "parts_published": sum(life["published"] for life in self.lives),
+            # (a killed life's count is its last report's, up to 2 s before the kill: `records` counts them all)
+            "parts_published": sum(life.get("published", 0) for life in self.lives),
             "parts_delivered": len(self.subscriber.uids), "deliveries": self.subscriber.received,
             "duplicates": self.subscriber.duplicates,
             "rejects_due": acc["rejects_due"], "rejects_fired": snap["rejects"],
