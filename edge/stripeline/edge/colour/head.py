@@ -226,7 +226,8 @@ class ColourHead:
         f_c = found_row % COARSE_ROWS == 0
         w, h = self.size
         zimg_c = fill_rows((h // COARSE_ROWS + 1, w), row[on_c][keep_c] // COARSE_ROWS, x[on_c][keep_c], mp_c[:, 2],
-                           k[on_c][keep_c], found_row[f_c] // COARSE_ROWS, found_x[f_c], x_mm=mp_c[:, 0], **fill)
+                           k[on_c][keep_c], found_row[f_c] // COARSE_ROWS, found_x[f_c], x_mm=mp_c[:, 0],
+                           **(fill | {"brightness": lit[::COARSE_ROWS]}))
         t2 = time.perf_counter()
         coarse = 4 * self.pitch
         xs_c, ys_c = grid(xs[0], xs[-1], coarse), grid(ys[0], ys[-1], coarse)
