@@ -1,18 +1,19 @@
 """Learned part classifier on held-out envelope parts: a table by shape, size, height and border distance against the rules, ECE, the issue's targets, time per part.
 
 The parts come from the independent envelope generator (stripeline.sim.envelope) on the held-out scene
-seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set C
-(picked after the model was frozen, used in no choice: the figure to quote), set A (the date; its first
-scenes were looked at during development) and set B (a second generator seed, reported separately).
-No training run used any of them. Scenes are cached
-(~/.cache/stripeline/envelope-scenes, keyed on the pipeline's source), so a rerun only refits the table;
-the first run renders (tens of seconds a scene on a loaded 2-core machine).
+seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set D
+(picked before the shipped model was built, used in no choice: the figure to quote, >= 300 parts) and set
+E (a second generator seed, reported separately). Sets C, A and B were looked at while the model was
+designed (C's misses of the previous model chose the features): BENCH_CLASSIFY_DEV_SCENES > 0 adds them.
+No training run used any of them. Scenes are cached (~/.cache/stripeline/envelope-scenes, keyed on the
+pipeline's source), so a rerun only refits the table; the first run renders (tens of seconds a scene on a
+loaded 2-core machine).
 
 Then shapes the generator does not draw (BENCH_CLASSIFY_CHOSEN scenes each, default 4, rendered every run):
 two cylinders touching and hemispheres.
 
-BENCH_CLASSIFY_SCENES (default 155: about 310 parts, sets C and A) and BENCH_CLASSIFY_SCENES_B (default 25) set the sizes;
-BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
+BENCH_CLASSIFY_SCENES (default 155: about 310 parts of set D) and BENCH_CLASSIFY_SCENES_E (default 12) set
+the sizes; BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
 """
 
 import os
@@ -34,8 +35,10 @@ from stripeline.sim.training_parts import (custom_scene, fill_cache, held_out_se
 def main() -> None:
     cv2.setNumThreads(1)
     model = ModelClassifier(os.environ.get("BENCH_CLASSIFY_MODEL") or DEFAULT_MODEL)
-    n = int(os.environ.get("BENCH_CLASSIFY_SCENES", "155"))
-    sizes = {"C": n, "A": n, "B": int(os.environ.get("BENCH_CLASSIFY_SCENES_B", "25"))}
+    sizes = {"D": int(os.environ.get("BENCH_CLASSIFY_SCENES", "155")), "E": int(os.environ.get("BENCH_CLASSIFY_SCENES_E", "12"))}
+    dev = int(os.environ.get("BENCH_CLASSIFY_DEV_SCENES", "0"))
+    if dev > 0:
+        sizes.update({"C": dev, "A": dev, "B": min(dev, 25)})
     workers = int(os.environ.get("BENCH_CLASSIFY_WORKERS", "2"))
     print(f"model {model.model_id}; pipeline source {pipeline_hash()}")
     for name, count in sizes.items():
@@ -49,7 +52,7 @@ def main() -> None:
     touching_and_spheres(model, int(os.environ.get("BENCH_CLASSIFY_CHOSEN", "4")))
 
     # Time per part, one core: features + onnxruntime against the rules (the plain baseline).
-    parts = [p for i in range(min(10, sizes["A"])) for p in scan_scene(held_out_seed("A", i))]
+    parts = [p for i in range(min(10, sizes["D"])) for p in scan_scene(held_out_seed("D", i))]
     rules = RulesClassifier(Recipe.default())
     for label, classify in (("model (features + onnxruntime)", model.classify), ("rules", rules.classify)):
         times = []

@@ -29,7 +29,7 @@ def test_sloped_cylinder_top_is_planar_and_disc_shaped():
     x, y = _grid()
     rng = np.random.default_rng(0)
     z = np.where(np.hypot(x, y) < 20, 20 + math.tan(math.radians(30)) * x, 0) + rng.normal(0, 0.05, x.shape)
-    plane_range, fill, rms, rect_fill, aspect, curvature, convexity = _features(z.astype(np.float32))
+    plane_range, fill, rms, rect_fill, aspect, curvature, convexity, share, on_plane = _features(z.astype(np.float32))
     assert plane_range == pytest.approx(40 * math.tan(math.radians(30)), rel=0.02)
     assert rms == pytest.approx(0.05, abs=0.02)
     assert rect_fill == pytest.approx(math.pi / 4, abs=0.03)
@@ -37,20 +37,24 @@ def test_sloped_cylinder_top_is_planar_and_disc_shaped():
     assert fill == pytest.approx(20 / (20 + 20 * math.tan(math.radians(30))), abs=0.02)
     assert curvature < 0.05  # a plane, however tilted
     assert convexity == pytest.approx(1.0, abs=0.03)
+    assert share > 0.95
+    # the plane over the footprint cells: the rim's cell centres lie up to a cell inside the true rim
+    assert on_plane == pytest.approx(40 * math.tan(math.radians(30)), abs=0.3)
 
 
 def test_box_fills_its_rectangle_and_dome_is_curved():
     x, y = _grid()
     box = np.where((abs(x) < 25) & (abs(y) < 12), 15.0, 0.0).astype(np.float32)
-    _, _, rms, rect_fill, aspect, curvature, convexity = _features(box)
+    _, _, rms, rect_fill, aspect, curvature, convexity, share, on_plane = _features(box)
     assert rect_fill == pytest.approx(1.0, abs=0.03)
     assert aspect == pytest.approx(50 / 24, rel=0.04)
     assert rms < 0.01
     assert curvature < 0.01 and convexity == pytest.approx(1.0, abs=0.03)
+    assert share == 1.0 and on_plane < 0.01
     dome = np.sqrt(np.maximum(30.0 ** 2 - x ** 2 - y ** 2, 0)) - 15.0  # a spherical cap 15 mm high
     dome = np.where(dome > 0, dome, 0).astype(np.float32)
-    _, fill, rms, _, _, curvature, _ = _features(dome)
-    assert rms > 1.0
+    _, fill, rms, _, _, curvature, _, share, _ = _features(dome)
+    assert rms > 1.0 and share < 0.2  # no plane holds more than a narrow band of a sphere
     assert curvature > 8.0  # most of the cap's 15 mm sag lies inside the inset top
     assert fill == pytest.approx(15 * (3 * 30 - 15) / (3 * (2 * 30 * 15 - 15 ** 2)), abs=0.03)
 
@@ -87,3 +91,34 @@ def test_missing_measurement_and_empty_patch_are_clear_errors():
         shape_features(np.zeros_like(x), PITCH, max_height_mm=1, volume_mm3=1, footprint_mm2=1)
     with pytest.raises(FeatureError, match="pitch_mm"):
         shape_features(np.ones_like(x), (0.2, -1), max_height_mm=1, volume_mm3=1, footprint_mm2=1)
+
+
+def test_mirror_ghost_over_a_shiny_top_leaves_it_planar_and_its_range_true():
+    """A shiny part's mirror ghost: a third of the top read as a wild surface tens of millimetres off (as
+    the pipeline reads it on envelope scenes). The largest plane still holds the rest of the top, and its
+    range over the footprint cells on it is the true top's; curvature_mm and the least-squares plane's
+    range are thrown by it (why neither is the class feature nor the envelope)."""
+    x, y = _grid()
+    rng = np.random.default_rng(4)
+    inside = np.hypot(x, y) < 18
+    clean = np.where(inside, 30 + 0.2 * x, 0) + rng.normal(0, 0.04, x.shape)
+    ghost = clean.copy()
+    band = inside & (y > 6)
+    ghost[band] += 8.0 + 6.0 * np.sin(x[band] * 0.9) + rng.normal(0, 2.0, band.sum())
+    c = _features(clean.astype(np.float32))
+    g = _features(ghost.astype(np.float32))
+    assert c[7] > 0.95 and 0.55 < g[7] < 0.85
+    assert g[8] == pytest.approx(36 * 0.2, abs=0.3) and c[8] == pytest.approx(36 * 0.2, abs=0.3)
+    assert g[5] > 1.0 and g[0] > c[0] + 1.0
+
+
+def test_plane_share_does_not_depend_on_size_height_or_tilt_and_is_low_on_every_dome():
+    x, y = _grid(130.0)
+    rng = np.random.default_rng(5)
+    for radius, height, slope in ((9.0, 6.0, 0.0), (28.0, 55.0, 0.7)):  # the station's extremes, tilt up to 35 deg
+        flat = np.where(np.hypot(x, y) < radius, height + slope * x, 0) + rng.normal(0, 0.05, x.shape)
+        assert _features(flat.astype(np.float32))[7] > 0.9
+    for radius, sag in ((10.0, 3.0), (28.0, 3.0), (20.0, 12.0)):  # the generator's shallowest domes and a deep one
+        rho = (radius ** 2 + sag ** 2) / (2 * sag)
+        dome = np.where(np.hypot(x, y) < radius, 20.0 - rho + sag + np.sqrt(np.maximum(rho ** 2 - x ** 2 - y ** 2, 0)), 0)
+        assert _features((dome + rng.normal(0, 0.05, x.shape)).astype(np.float32))[7] < 0.3, (radius, sag)

@@ -25,7 +25,7 @@ def _toy_features(rng, n_per_class=30):
             area = np.pi * d * d / 4
             rows.append([h + tr / 2, h, tr, slope + rng.normal(0, 0.5), area * h, area, tr * 1.15,
                          h / (h + tr / 2), rng.uniform(0.03, 0.08), rng.uniform(0.77, 0.80), rng.uniform(1.0, 1.05),
-                         rng.uniform(0.0, 0.05), rng.uniform(0.96, 0.99)])
+                         rng.uniform(0.0, 0.05), rng.uniform(0.96, 0.99), rng.uniform(0.85, 1.0), tr + rng.normal(0, 0.05)])
             labels.append(label)
     return np.asarray(rows), np.asarray(labels)
 
@@ -59,11 +59,13 @@ def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
     _, x, y = toy_model
     runner = OnnxClassifier(model_file)
     odd = x[0].copy()
-    odd[FEATURE_NAMES.index("curvature_mm")] = 3.0  # a curved top, unlike any planar one seen
+    odd[FEATURE_NAMES.index("plane_share")] = 0.15  # a curved top: no plane holds more than a band of it
     prediction = runner.predict(odd)[0]
     assert prediction.class_name == "unknown"
     assert prediction.nearest_class == "flat"
-    assert "curvature_mm" in prediction.reason
+    assert "plane_share" in prediction.reason
+    odd[FEATURE_NAMES.index("plane_share")] = 0.5  # a planar top with a mirror ghost over half of it: planar
+    assert runner.predict(odd)[0].class_name == "flat"
     # From the flattest low-slope part down to the steepest flat one: the answer goes from one class to
     # the other (a class is a range: a part near a border is one or the other, never unknown), and the
     # probability drops towards one half at the border.
@@ -71,6 +73,7 @@ def test_part_outside_envelope_is_unknown_with_reason(model_file, toy_model):
     top = np.linspace(x[y == 1, 2].min(), x[y == 0, 2].max(), 200)
     walk[:, FEATURE_NAMES.index("top_range_mm")] = top
     walk[:, FEATURE_NAMES.index("plane_range_mm")] = top * 1.15
+    walk[:, FEATURE_NAMES.index("on_plane_range_mm")] = top
     walk[:, FEATURE_NAMES.index("fill_ratio")] = walk[:, 1] / (walk[:, 1] + top / 2)
     predictions = runner.predict(walk)
     said = [p.class_name for p in predictions]
@@ -115,7 +118,7 @@ def _rewrite(model_file, **props):
 
 def test_model_for_other_features_is_refused(model_file):
     _rewrite(model_file, features=json.dumps(list(FEATURE_NAMES[:-1]) + ["hue"]))
-    with pytest.raises(ModelError, match=r"other features.*missing \['convexity'\].*unknown \['hue'\]"):
+    with pytest.raises(ModelError, match=r"other features.*missing \['on_plane_range_mm'\].*unknown \['hue'\]"):
         OnnxClassifier(model_file)
 
 
@@ -151,3 +154,24 @@ def test_size_never_makes_a_part_unknown(model_file, toy_model):
     for name in ("max_height_mm", "mean_height_mm", "volume_mm3", "footprint_mm2"):
         big[:, FEATURE_NAMES.index(name)] *= 10
     assert [p.class_name for p in runner.predict(big)] == [CLASSES[i] for i in y]
+
+
+def test_borders_from_the_recipe_stay_where_the_definition_puts_them():
+    """With the recipe's borders the softmax changes class at 3 and 15 mm of the class feature even when the
+    training parts leave wide gaps there (an unconstrained fit would put its border anywhere in the gap),
+    and the sharpness is learned: sure far from a border, about one half at it."""
+    rng = np.random.default_rng(3)
+    x, y = _toy_features(rng)
+    j = FEATURE_NAMES.index("on_plane_range_mm")
+    model = train(x, y, CLASSES, borders=[3.0, 15.0])
+    assert model.provenance["class_borders"] == [3.0, 15.0]
+    probe = np.repeat(x[:1], 4, axis=0)
+    probe[:, j] = [2.95, 3.05, 14.95, 15.05]
+    assert [CLASSES[i] for i in model.predicted_classes(probe)] == ["flat", "low-slope", "low-slope", "steep-slope"]
+    prob, _ = model.predict(probe)
+    assert 0.35 < prob[0].max() < 0.65 and 0.35 < prob[3].max() < 0.65
+    far = probe.copy()
+    far[:, j] = [0.5, 9.0, 9.0, 30.0]
+    assert model.predict(far)[0].max(axis=1).min() > 0.95
+    with pytest.raises(ValueError, match="increasing"):
+        train(x, y, CLASSES, borders=[15.0, 3.0])

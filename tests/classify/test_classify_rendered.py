@@ -71,7 +71,7 @@ def test_dome_and_hemisphere_are_unknown_and_the_box_is_named(chosen):
     for kind in ("dome", "cap"):
         _, prediction = chosen[kind]
         assert prediction.class_name == "unknown", (kind, prediction)
-        assert "curvature_mm" in prediction.reason
+        assert "plane_share" in prediction.reason
     part, prediction = chosen["box"]
     assert prediction.class_name == part.truth["class"] == "low-slope"
 

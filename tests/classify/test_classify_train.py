@@ -127,6 +127,8 @@ def test_shipped_model_is_what_its_training_command_writes(tmp_path):
     key, parts = read_cache(DEFAULT_PARTS)
     assert key["seed"] == provenance["seed"] and key["synthetic"] == provenance["synthetic"] == len(parts)
     assert key["pipeline"] == provenance["pipeline"] and key["generator"] == "stripeline.sim.envelope.random_scene"
-    model, _ = fit(parts, list(CLASSES), seed=provenance["seed"], held_out=provenance["held_out"], provenance=provenance)
+    assert provenance["class_borders"] == [3.0, 15.0]  # the default recipe's, as the command passes them
+    model, _ = fit(parts, list(CLASSES), seed=provenance["seed"], held_out=provenance["held_out"], provenance=provenance,
+                   borders=provenance["class_borders"])
     export.save(model, tmp_path / "again.onnx")
     assert hashlib.sha256((tmp_path / "again.onnx").read_bytes()).hexdigest() == hashlib.sha256(DEFAULT_MODEL.read_bytes()).hexdigest()

@@ -16,7 +16,7 @@ from ..parts.classes import UNKNOWN
 from ..parts.recipe import Recipe
 from .dataset import TrainingError, check_labels, write_report
 from .onnx_classifier import OnnxClassifier
-from .training import fit, format_report, load_cache, save_cache
+from .training import class_borders, fit, format_report, load_cache, save_cache
 
 # Entry-point group of the sources of rendered training parts: `--synthetic` takes the one named
 # "synthetic" (the simulators declare it; the edge never imports them).
@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
                   "held_out": args.held_out,
                   "parts": len(parts), "recipe": recipe.name, **data}
     try:
-        model, report = fit(parts, classes, seed=args.seed, held_out=args.held_out, provenance=provenance)
+        model, report = fit(parts, classes, seed=args.seed, held_out=args.held_out, provenance=provenance,
+                            borders=class_borders(recipe))
     except ValueError as exc:
         raise TrainingError(str(exc)) from None
     from . import export  # onnx is slow to import: only when a model is written

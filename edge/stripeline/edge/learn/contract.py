@@ -10,7 +10,8 @@ import numpy as np
 # The runner refuses files whose `stripeline.format` differs: bump it when the contract changes.
 # 2: the graph also outputs each feature's excursion, so the runner needs nothing but onnxruntime.
 # 3: two shape features (curvature_mm, convexity) added; the envelope is on shape only (docs/classifier.md).
-FORMAT = "stripeline-part-classifier/3"
+# 4: the features plane_share and on_plane_range_mm added (issue 17's second model: unknown on plane_share).
+FORMAT = "stripeline-part-classifier/4"
 OPSET = 17
 INPUT = "features"                      # float32 [N, F], F = len(FEATURE_NAMES)
 OUTPUT_PROBABILITIES = "probabilities"  # float32 [N, C]: softmax over the classes
@@ -38,6 +39,10 @@ SHAPE_FEATURES = (
     "curvature_mm",      # range over the top of the quadratic part of a robust quadratic fit: ~0 for a plane,
                          # about the cap's height for a dome or a sphere, whatever the part's size or height
     "convexity",         # footprint / its convex hull: ~1 for every convex part, lower for two parts touching
+    "plane_share",       # share of the inset top's cells on its largest plane (to noise level): ~1 for a
+                         # planar top even with a mirror ghost over part of it, under 0.2 for a dome or a sphere
+    "on_plane_range_mm", # range of that largest plane over the footprint cells on it: the top's spread as the
+                         # pipeline reads a plane's, with a mirror ghost's cells (off the plane) left out
 )
 FEATURE_NAMES = MEASUREMENT_FEATURES + SHAPE_FEATURES
 

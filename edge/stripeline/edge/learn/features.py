@@ -37,7 +37,8 @@ def part_features(measurements: dict, patch: np.ndarray, pitch_mm) -> np.ndarray
 
 def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_mm3: float,
                    footprint_mm2: float) -> tuple[float, ...]:
-    """(plane_range_mm, fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio, curvature_mm, convexity) of the part in `patch`."""
+    """(plane_range_mm, fill_ratio, top_plane_rms_mm, rect_fill, aspect_ratio, curvature_mm, convexity, plane_share,
+    on_plane_range_mm) of the part in `patch`."""
     patch = np.asarray(patch, dtype=np.float32)
     if patch.ndim != 2 or patch.size == 0:
         raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
@@ -84,7 +85,8 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2).astype(np.float64)
     hull_area = cv2.contourArea(hull.astype(np.float32)) + 0.5 * (pitch_x + pitch_y) / 2 * cv2.arcLength(hull.astype(np.float32), True)
     convexity = float(np.count_nonzero(mask) * pitch_x * pitch_y / hull_area) if hull_area > 0 else 1.0
-    return plane_range, float(fill), plane_rms, rect_fill, aspect, curvature, convexity
+    share, on_plane_range = _largest_plane(x, y, z, _cell_noise(patch, top), patch, mask, (pitch_x, pitch_y))
+    return plane_range, float(fill), plane_rms, rect_fill, aspect, curvature, convexity, share, on_plane_range
 
 
 def _curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
@@ -109,6 +111,88 @@ def _curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
     sag = quad[inliers] @ coef[3:]
     low, high = np.percentile(sag, [1, 99])
     return float(high - low)
+
+
+# plane_share: a cell is on the top's plane within this many times the top's cell-to-cell noise, and never
+# closer than PLANE_SHARE_FLOOR_MM (the renderer's quietest tops would otherwise ask for hundredths).
+PLANE_SHARE_NOISE = 4.0
+PLANE_SHARE_FLOOR_MM = 0.25
+PLANE_SHARE_TRIALS = 96      # candidate planes through 3 cells each (a fixed RNG: the feature is reproducible)
+PLANE_SHARE_SCORED = 800     # cells the candidates are scored on (evenly spread over the top), at most
+NOISE_CELLS = 4000           # top cells the noise is read at, at most
+
+
+def _largest_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, noise_mm: float, patch: np.ndarray,
+                   mask: np.ndarray, pitch: tuple[float, float]) -> tuple[float, float]:
+    """(plane_share, on_plane_range_mm): the share of the inset top's cells (x, y, z) on its largest plane
+    (within max(4 x noise, 0.25 mm), vertically), and that plane's range over the footprint cells on it.
+
+    What says "a planar top" when a shiny part's mirror ghost lies over part of it: the ghost's cells are
+    off the plane, but the rest of the top is on it to noise level (0.7-1 of the cells), whereas no plane
+    holds more than a narrow band of a dome's or a sphere's top (under 0.2 of it). The plane is the one
+    that holds most cells, not a least-squares one (which a large ghost tilts off the top): candidates
+    through three cells each, scored on a spread sample of cells, the best refitted on all its cells.
+    The range is read as the pipeline reads a planar top's (parts/measure.py: the plane's extremes over the
+    footprint cells on it, widened by a quarter cell each way) but ghost-proof: the ghost's cells are off
+    this plane and out of the range, where they are inside the footprint's percentiles.
+    """
+    n = len(z)
+    if n < 12:  # too few cells to tell a plane: nothing against one, and the cells' own spread
+        return 1.0, float(z.max() - z.min()) if n else 0.0
+    tol = max(PLANE_SHARE_NOISE * float(noise_mm), PLANE_SHARE_FLOOR_MM)
+    scored = np.linspace(0, n - 1, min(n, PLANE_SHARE_SCORED)).astype(np.int64)
+    sx, sy, sz = x[scored], y[scored], z[scored]
+    pick = np.random.default_rng(0).integers(0, len(scored), size=(PLANE_SHARE_TRIALS, 3))
+    p = np.stack([sx[pick], sy[pick], sz[pick]], axis=-1)           # (T, 3 points, xyz)
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])          # (T, 3)
+    good = np.abs(normal[:, 2]) > 1e-9 * (np.abs(normal).sum(axis=1) + 1e-12)
+    if not good.any():  # every cell on one line (a one-cell ridge): no plane to find, as above
+        return 1.0, float(z.max() - z.min())
+    normal, origin = normal[good], p[good, 0]
+    gx, gy = -normal[:, 0] / normal[:, 2], -normal[:, 1] / normal[:, 2]
+    at = origin[:, 2:3] + gx[:, None] * (sx[None, :] - origin[:, 0:1]) + gy[:, None] * (sy[None, :] - origin[:, 1:2])
+    best = int(np.argmax((np.abs(sz[None, :] - at) <= tol).sum(axis=1)))
+    residual = z - (origin[best, 2] + gx[best] * (x - origin[best, 0]) + gy[best] * (y - origin[best, 1]))
+    keep = np.abs(residual) <= tol
+    xm, ym = float(x.mean()), float(y.mean())
+    design = np.column_stack([x - xm, y - ym, np.ones_like(x)])
+    coef = np.array([gx[best], gy[best], origin[best, 2] + gx[best] * (xm - origin[best, 0]) + gy[best] * (ym - origin[best, 1])])
+    for _ in range(3):  # refit on the plane's own cells: the three cells' noise does not set the plane
+        if keep.sum() < 6:
+            break
+        kept = design[keep]
+        coef = np.linalg.lstsq(kept.T @ kept, kept.T @ z[keep], rcond=None)[0]  # normal equations (centred: well conditioned)
+        new_keep = np.abs(z - design @ coef) <= tol
+        if np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    rows, cols = np.nonzero(mask & np.isfinite(patch))
+    at = (cols * pitch[0] - xm) * coef[0] + (rows * pitch[1] - ym) * coef[1] + coef[2]
+    on = np.abs(patch[rows, cols] - at) <= tol
+    at = at[on] if on.sum() >= 10 else at
+    on_plane_range = float(at.max() - at.min()) + 0.5 * (abs(coef[0]) * pitch[0] + abs(coef[1]) * pitch[1])
+    return float(keep.mean()), on_plane_range
+
+
+def _cell_noise(patch: np.ndarray, top: np.ndarray) -> float:
+    """The top's cell-to-cell noise (mm): robust spread of second differences along rows and columns at up
+    to NOISE_CELLS top cells (evenly spread), which a plane cancels exactly and a smooth curve nearly (a
+    dome's sag changes by hundredths from one cell to the next)."""
+    rows, cols = np.nonzero(top[1:-1, 1:-1])
+    if len(rows) < 10:
+        return 0.0
+    pick = np.linspace(0, len(rows) - 1, min(len(rows), NOISE_CELLS)).astype(np.int64)
+    r, c = rows[pick] + 1, cols[pick] + 1
+    z = patch
+    values = []
+    for dr, dc in ((1, 0), (0, 1)):
+        ok = top[r - dr, c - dc] & top[r + dr, c + dc]
+        rr, cc = r[ok], c[ok]
+        values.append(z[rr - dr, cc - dc].astype(np.float64) - 2 * z[rr, cc] + z[rr + dr, cc + dc])
+    second = np.concatenate(values)
+    if len(second) < 10:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(second)) / math.sqrt(6.0))  # var(z[i+1]-2z[i]+z[i-1]) = 6 var(z)
 
 
 def _robust_plane(design: np.ndarray, z: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, float]:

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .contract import FEATURE_NAMES
-from .model import PartModel, confusion_matrix, train
+from .model import CLASS_QUANTITY, PartModel, confusion_matrix, train
 from ..parts.classes import UNKNOWN
 
 
@@ -43,9 +44,24 @@ def held_out_split(labels: list[str], fraction: float, seed: int) -> tuple[np.nd
     return np.sort(np.asarray(train_idx, dtype=np.int64)), np.sort(np.asarray(test_idx, dtype=np.int64))
 
 
+def class_borders(recipe, quantity: str = CLASS_QUANTITY) -> list[float] | None:
+    """The recipe's borders between consecutive classes when every class is one range of `quantity` (the
+    spread the model's class feature reads) and each class starts where the one before it ends; else None
+    (the model then learns its own borders)."""
+    borders = []
+    for before, after in zip(recipe.classes, recipe.classes[1:]):
+        if set(before.bounds) != {quantity} or set(after.bounds) != {quantity}:
+            return None
+        if not math.isfinite(before.bounds[quantity].maximum) or before.bounds[quantity].maximum != after.bounds[quantity].minimum:
+            return None
+        borders.append(float(before.bounds[quantity].maximum))
+    return borders if len(recipe.classes) > 1 else None
+
+
 def fit(parts: list[LabelledPart], classes: list[str], *, seed: int, held_out: float,
-        provenance: dict) -> tuple[PartModel, dict]:
-    """Train on the training split, evaluate on the held-out one; the report holds every figure."""
+        provenance: dict, borders=None) -> tuple[PartModel, dict]:
+    """Train on the training split, evaluate on the held-out one; the report holds every figure.
+    borders: the recipe's class borders (class_borders) or None."""
     unknown_labels = sorted({p.label for p in parts} - set(classes))
     if unknown_labels:
         raise ValueError(f"parts labelled {unknown_labels} are not among the classes {classes}")
@@ -53,7 +69,7 @@ def fit(parts: list[LabelledPart], classes: list[str], *, seed: int, held_out: f
     train_idx, test_idx = held_out_split(labels, held_out, seed)
     x = np.stack([p.features for p in parts]).astype(np.float64)
     y = np.array([classes.index(label) for label in labels])
-    model = train(x[train_idx], y[train_idx], classes, provenance=provenance)
+    model = train(x[train_idx], y[train_idx], classes, borders=borders, provenance=provenance)
     report = {"classes": classes, "seed": seed, "train_parts": int(len(train_idx)),
               "held_out_parts": int(len(test_idx)), "provenance": provenance}
     if len(test_idx):
