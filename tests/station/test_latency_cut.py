@@ -206,3 +206,42 @@ def test_each_result_is_out_before_its_part_reaches_the_diverter(scanned):
         assert tail <= belt                                   # decided once the tail has passed, not before
         for name, offset in offsets.items():
             assert belt < record["centre_count"] + offset, (name, belt, record["centre_count"], offset)
+
+
+def test_the_profile_join_rule_is_the_previous_one(scanned):
+    """ScanBuilder._joins_x (per frame, the capacity's largest share) against its previous form, np.cross and
+    np.linalg.norm, on a profile's neighbour pairs and random chords (steps, flats, degenerate)."""
+    b = scanned.builder
+
+    def previous(x_a, y_a, z_a, x_b, y_b, z_b):
+        dx, dy, dz = x_b - x_a, y_b - y_a, z_b - z_a
+        dz_eff = np.sign(dz) * np.maximum(np.abs(dz) - b.noise_z, 0.0)
+        dy_eff = dy * np.divide(dz_eff, dz, out=np.zeros_like(dz), where=dz != 0)
+        t = np.stack([dx, dy_eff, dz_eff], axis=-1)
+        norm_t = np.linalg.norm(t, axis=-1)
+        ray = np.array([0.0, b.sheet_s, 1.0]) / np.hypot(b.sheet_s, 1.0)
+        view = np.stack(b._camera_view(0.5 * (x_a + x_b), 0.5 * (y_a + y_b), 0.5 * (z_a + z_b)), axis=-1)
+        view /= np.linalg.norm(view, axis=-1, keepdims=True)
+        sin_min = np.sin(np.radians(b.params.min_incidence_deg))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            to_light = np.linalg.norm(np.cross(t, ray), axis=-1) / norm_t
+            to_camera = np.linalg.norm(np.cross(t, view), axis=-1) / norm_t
+        return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9)
+
+    rng = np.random.default_rng(8)
+    n = 20_000
+    x_a = rng.uniform(-60, 60, n)
+    y_a = rng.uniform(0, 300, n)
+    z_a = rng.choice([0.0, 5.0, 20.0], n) + rng.normal(0, 0.05, n)
+    x_b = x_a + rng.choice([0.0, 0.4, 1.2], n)
+    y_b = y_a + rng.normal(0, 0.5, n)
+    z_b = z_a + rng.choice([0.0, 0.02, 3.0, -15.0], n)
+    args = (x_a, y_a, z_a, x_b, y_b, z_b)
+    now = b._joins_x(*args)
+    assert np.array_equal(now, previous(*args)) and 0 < now.mean() < 1
+    row = scanned.builder
+    p = np.isfinite(row._rows_z[len(row._rows_z) // 2])
+    xs = row.grid_x[p]
+    ys, zs = row._rows_y[len(row._rows_z) // 2][p], row._rows_z[len(row._rows_z) // 2][p].astype(np.float64)
+    pair = (xs[:-1], ys[:-1], zs[:-1], xs[1:], ys[1:], zs[1:])
+    assert np.array_equal(b._joins_x(*pair), previous(*pair))

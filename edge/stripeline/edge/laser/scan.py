@@ -304,15 +304,23 @@ class ScanBuilder:
         dx, dy, dz = x_b - x_a, y_b - y_a, z_b - z_a
         dz_eff = np.sign(dz) * np.maximum(np.abs(dz) - self.noise_z, 0.0)
         dy_eff = dy * np.divide(dz_eff, dz, out=np.zeros_like(dz), where=dz != 0)
-        t = np.stack([dx, dy_eff, dz_eff], axis=-1)
-        norm_t = np.linalg.norm(t, axis=-1)
+        # Per component, as np.stack / np.linalg.norm / np.cross compute them (the same operations in the same
+        # order, so the same bits) without their per-call overhead, which was most of a profile's cost.
+        t0, t1, t2 = dx, dy_eff, dz_eff
+        norm_t = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
         ray = np.array([0.0, self.sheet_s, 1.0]) / np.hypot(self.sheet_s, 1.0)
-        view = np.stack(self._camera_view(0.5 * (x_a + x_b), 0.5 * (y_a + y_b), 0.5 * (z_a + z_b)), axis=-1)
-        view /= np.linalg.norm(view, axis=-1, keepdims=True)
+        v0, v1, v2 = self._camera_view(0.5 * (x_a + x_b), 0.5 * (y_a + y_b), 0.5 * (z_a + z_b))
+        v_norm = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        v0, v1, v2 = v0 / v_norm, v1 / v_norm, v2 / v_norm
         sin_min = np.sin(np.radians(self.params.min_incidence_deg))
+
+        def cross_norm(b0, b1, b2):
+            c0, c1, c2 = t1 * b2 - t2 * b1, t2 * b0 - t0 * b2, t0 * b1 - t1 * b0
+            return np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+
         with np.errstate(invalid="ignore", divide="ignore"):
-            to_light = np.linalg.norm(np.cross(t, ray), axis=-1) / norm_t
-            to_camera = np.linalg.norm(np.cross(t, view), axis=-1) / norm_t
+            to_light = cross_norm(*ray) / norm_t
+            to_camera = cross_norm(v0, v1, v2) / norm_t
         return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9)
 
     # ---- per frame ---------------------------------------------------------------------------
