@@ -125,6 +125,8 @@ def capacity(n_parts: int, port: int) -> None:
         frames = len(Recording(tmp / "npy"))
         print(f"capacity: rendered {frames} frames 752x480 of {n_parts} parts in {time.perf_counter() - t:.0f} s "
               f"(camera: {CAMERA_FPS:.0f} fps; budget >= {CAPACITY_BUDGET:.0f}x = {CAMERA_FPS * CAPACITY_BUDGET:.0f} frames/s)")
+        print(f"capacity: machine load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; baseline in this run: "
+              f"plain numpy CoG {_cog_rate():,.0f} profiles/s at 752x480 per CPU s (the issue's slow board: 604-880)")
         rec = Recording(tmp / "npy")
         memory = [(image, r.t_us, r.encoder) for r, image in rec.iter_frames()]
         for name, source in (("PNG recording (previous format)", "png"), (".npy recording", "npy"),
@@ -146,6 +148,18 @@ def capacity(n_parts: int, port: int) -> None:
                   f"processing {c.cpu_processing_s / max(c.frames_processed, 1) * 1e3:.2f} ms/frame, reading "
                   f"{c.cpu_capture_s / max(c.frames_processed, 1) * 1e3:.2f} ms/frame")
             del r
+
+
+def _cog_rate(seconds: float = 1.0) -> float:
+    """The plain numpy CoG's profiles per CPU second on a 752x480 frame: the machine's pace, beside the figures."""
+    from stripeline.edge.laser.cli import numpy_cog
+
+    frame = np.random.default_rng(0).integers(0, 60, (480, 752), dtype=np.uint8)
+    done, t0 = 0, time.process_time()
+    while time.process_time() - t0 < seconds:
+        numpy_cog(frame)
+        done += 1
+    return done / (time.process_time() - t0)
 
 
 LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
@@ -200,7 +214,8 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
         # the belt's real mean speed (the demo's duty is open loop: the firmware's PWM makes it faster than asked)
         speed = float((x_log[-1] - x_log[0]) / (t_log[-1] - t_log[0])) if x_log.size > 1 else speed_mm_s
         load = os.getloadavg()[0]
-        print(f"live: machine load average {load:.1f} on {os.cpu_count()} cores during the run")
+        print(f"live: machine load average {load:.1f} on {os.cpu_count()} cores during the run; baseline now: plain numpy "
+              f"CoG {_cog_rate():,.0f} profiles/s at 752x480 per CPU s")
         print(f"live: {len(got)} parts in {wall:.0f} s = {len(got) / wall * 60:.1f} parts/min at "
               f"{snap['speed_mm_s']:.0f} mm/s ({right} right class); frames {c.frames_captured}, dropped "
               f"{c.dropped_capture}/{c.dropped_processing}, rejects {c.rejects_scheduled}, late {c.rejects_late}")
