@@ -128,7 +128,7 @@ def _largest_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, noise_mm: float,
     (within max(4 x noise, 0.25 mm), vertically), and that plane's range over the footprint cells on it.
 
     What says "a planar top" when a shiny part's mirror ghost lies over part of it: the ghost's cells are
-    off the plane, but the rest of the top is on it to noise level (0.7-1 of the cells), whereas no plane
+    off the plane, but the rest of the top is on it to noise level (0.45-1 of the cells seen), whereas no plane
     holds more than a narrow band of a dome's or a sphere's top (under 0.2 of it). The plane is the one
     that holds most cells, not a least-squares one (which a large ghost tilts off the top): candidates
     through three cells each, scored on a spread sample of cells, the best refitted on all its cells.
