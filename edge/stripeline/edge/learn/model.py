@@ -60,7 +60,7 @@ ENVELOPE_STD_MARGIN = 0.5       # of the feature's robust standard deviation (1.
 # lie on one plane for it to be a planar top.
 ENVELOPE_QUANTILE = 0.1
 # Smallest tolerance: a top whose largest plane holds less than about a third of it (the 10th percentile of
-# training tops, ~0.93, less 0.6) is no planar top; a dome's holds under a fifth, a planar top with a ghost
+# training tops, 0.93-0.94, less 0.6) is no planar top; a dome's holds under a fifth, a planar top with a ghost
 # over it 0.45 and more (docs/classifier.md).
 ENVELOPE_FLOOR = {"plane_share": 0.6}
 # Everything else is outside the envelope's reach (bounds -inf..inf).
