@@ -116,6 +116,8 @@ def run(args) -> int:
     if not isinstance(pattern, TransitionPattern):
         raise ColourRigError(f"{args.pattern}: the colour head projects a transition-coded pattern; this is a "
                              f"colour-stripe one")
+    if len(args.belt) > MAX_SHOTS:
+        raise ColourRigError(f"--belt: give 1..{MAX_SHOTS} shots of the bare belt, got {len(args.belt)}")
     belt = [read_rgb(p) for p in args.belt]
     shots = read_shots(args.shots)
     if progress:
