@@ -15,7 +15,10 @@ rule of a full search). The whole frame is searched again when the stripe may ha
 Inside the band a column's result is the full search's, bit for bit, whenever its stripe and every rival
 within reach lie in the band (the band starts on a 4-row block boundary, as the full search's blocks do).
 What the band cannot see is a rival stripe (a reflection) outside it: such a column is kept where a full
-search would have called it a double stripe, until the next full search. That is why this is a choice of the
+search would have called it a double stripe, until the next full search; and up to `lost_columns` columns
+whose stripe jumped out of the band at once (the first frames of a part's front, where its chord is narrow)
+stay empty until the chord is wider or the next full search. 16 columns and 48 frames are where a rendered
+scan's full searches fell to ~10 % of frames (3 columns: a third of them, and no gain over the full search). That is why this is a choice of the
 caller (ScanParams does not turn it on by itself) and why refresh_frames is short.
 """
 
@@ -62,7 +65,7 @@ class RoiPeaks:
     """
 
     def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams(), *,
-                 margin_px: int = 24, lost_columns: int = 3, refresh_frames: int = 32, backend: str = "auto") -> None:
+                 margin_px: int = 24, lost_columns: int = 16, refresh_frames: int = 48, backend: str = "auto") -> None:
         for name, value, low in (("margin_px", margin_px, 1), ("lost_columns", lost_columns, 0),
                                  ("refresh_frames", refresh_frames, 1)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
