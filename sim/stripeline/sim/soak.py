@@ -225,7 +225,8 @@ class DaemonLife:
     """One daemon life in a process of its own (`--daemon`): the demo's station on the shared MCU and store.
     Its camera is fed the plant's trigger pulses through stdin (`t index belt_mm`), as the MCU's trigger line
     would expose a real one; commands `disk_full`, `disk_ok`, `stop`, `end` on stdin too. It answers JSON
-    lines (a part, its newest count, its life's figures), each handed to `on_message`. `kill()` is SIGKILL."""
+    lines (a part, a frame's count beside its belt travel, its life's figures), each handed to `on_message`.
+    `kill()` is SIGKILL."""
 
     def __init__(self, args: list, on_message) -> None:
         import subprocess
@@ -299,9 +300,24 @@ def daemon_main(args: list) -> int:
     source = RenderedSource(scene.render, queue_size=32, block=True)
     config = scene.station_config(workdir, mcu_url, [endpoint], (), "peer", store=workdir / "soak.sqlite")
     extra: dict = {}
+    # the oracle's map from counts to the plant's belt: the count the daemon gave a frame, beside the belt
+    # travel that frame was rendered at (exact, whatever the lag between the daemon and the plant)
+    belts: collections.OrderedDict[int, float] = collections.OrderedDict()
+    paired: list = [None]
     with Station(config, source=source, on_part=on_part) as st:
         d = st.daemon
         stop = threading.Event()
+        count_of = d.counts.count_of
+
+        def noting_count_of(frame):
+            count = count_of(frame)
+            if count is not None:
+                belt_mm = belts.get(frame.index)
+                if belt_mm is not None:
+                    paired[0] = (count, belt_mm)
+            return count
+
+        d.counts.count_of = noting_count_of
 
         def figures() -> dict:
             return {"parts": d.counters.parts, "published": st.publisher.published,
@@ -317,10 +333,13 @@ def daemon_main(args: list) -> int:
                     "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None, **extra}
 
         def report() -> None:
-            # the newest count often (the soak's map from counts to the plant's belt), the figures now and then
+            # a frame's count and belt travel often (the soak's map from counts to the plant), the figures now and then
             n = 0
+            last = None
             while not stop.wait(0.25):
-                say({"count": d.belt.encoder})
+                if paired[0] is not None and paired[0] != last:
+                    last = paired[0]
+                    say({"pair": list(last)})
                 n += 1
                 if n % 8 == 0:
                     say({"life": figures()})
@@ -332,6 +351,9 @@ def daemon_main(args: list) -> int:
             if not cmd:
                 continue
             if cmd[0] == "t" and len(cmd) == 3:
+                belts[int(cmd[1])] = float(cmd[2])
+                while len(belts) > 8192:
+                    belts.popitem(last=False)
                 source.trigger(int(cmd[1]), float(cmd[2]), None)
             elif cmd[0] == "disk_full":
                 used_mb = st.store.stats()["store_bytes"] / 1e6
@@ -369,7 +391,7 @@ class Soak:
         self.lives: list[dict] = []      # per daemon life: its counters and faults when it ended
         # every record the daemons handed on, compact: (life, centre count, uid, why not measured or None)
         self.records: list[tuple[int, float, str, str | None]] = []
-        # (life, the daemon's newest count, the plant's belt_mm) and (t_s, belt_mm): the oracle's maps from a
+        # (life, a frame's count, the belt_mm it was taken at) and (t_s, belt_mm): the oracle's maps from a
         # record's counts to the plant part it is, and from a part's passage to the wall time it passed
         self.count_map: collections.deque[tuple[int, int, float]] = collections.deque(maxlen=400_000)
         self.belt_times: collections.deque[tuple[float, float]] = collections.deque(maxlen=400_000)
@@ -390,15 +412,16 @@ class Soak:
             life.trigger(index - self.trigger_base, belt_mm)
 
     def _on_message(self, life_index: int, msg: dict) -> None:
-        """A line from a daemon process: a part record, the daemon's newest count, or its life's figures."""
+        """A line from a daemon process: a part record, a frame's count and belt travel, or its life's figures."""
         if "part" in msg:
             r = msg["part"]
             with self._lock:
                 self.records.append((life_index, float(r["centre"]), r["uid"], r.get("not_measured"),
                                      bool(r.get("reject"))))
-        elif "count" in msg:
+        elif "pair" in msg:
+            count, belt_mm = msg["pair"]
             with self._lock:
-                self.count_map.append((life_index, int(msg["count"]), self.mcu.plant.x))
+                self.count_map.append((life_index, int(count), float(belt_mm)))
         elif "life" in msg:
             self._life_info = msg["life"]
 
