@@ -68,9 +68,12 @@ class Outlines:
         self._last = encoder
         gap = False
         if step is not None:
-            gap = bool(self._steps) and step > GAP_STEPS * min(self._steps)
-            if not gap:
-                self._steps.append(step)
+            # against the median of the recent steps, every step kept: one short step (the first frame of an
+            # MCU's new life, off the old schedule) once made the typical step the shortest ever seen and
+            # kept it so (gaps were not kept), so every later step was a gap and no part closed again
+            typical = sorted(self._steps)[len(self._steps) // 2] if self._steps else None
+            gap = typical is not None and step > GAP_STEPS * typical
+            self._steps.append(step)
         touched = set()
         for lo, hi in self.pipeline.part_spans(profile, self.merge_counts):
             near = [o for o in self.open
