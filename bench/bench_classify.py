@@ -12,7 +12,7 @@ loaded 2-core machine).
 Then shapes the generator does not draw (BENCH_CLASSIFY_CHOSEN scenes each, default 4, rendered every run):
 two cylinders touching and hemispheres.
 
-BENCH_CLASSIFY_SCENES (default 155: about 310 parts of set D) and BENCH_CLASSIFY_SCENES_E (default 12) set
+BENCH_CLASSIFY_SCENES (default 155: about 310 parts of set D) and BENCH_CLASSIFY_SCENES_E (default 50) set
 the sizes; BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
 """
 
@@ -35,7 +35,7 @@ from stripeline.sim.training_parts import (custom_scene, fill_cache, held_out_se
 def main() -> None:
     cv2.setNumThreads(1)
     model = ModelClassifier(os.environ.get("BENCH_CLASSIFY_MODEL") or DEFAULT_MODEL)
-    sizes = {"D": int(os.environ.get("BENCH_CLASSIFY_SCENES", "155")), "E": int(os.environ.get("BENCH_CLASSIFY_SCENES_E", "12"))}
+    sizes = {"D": int(os.environ.get("BENCH_CLASSIFY_SCENES", "155")), "E": int(os.environ.get("BENCH_CLASSIFY_SCENES_E", "50"))}
     dev = int(os.environ.get("BENCH_CLASSIFY_DEV_SCENES", "0"))
     if dev > 0:
         sizes.update({"C": dev, "A": dev, "B": min(dev, 25)})
