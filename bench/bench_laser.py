@@ -3,6 +3,7 @@
 Prints, does not assert. Run: .venv/bin/python bench/bench_laser.py [--quick]
 """
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -45,7 +46,8 @@ def speed_and_error(height: int, width: int, seconds: float) -> None:
         done += 1
     cog_rate = done / (time.perf_counter() - start)
     numpy_path = time_extraction_numpy(frames, seconds / 2)
-    print(f"peaks {width}x{height} ({result['backend']}): {result['profiles_per_s']:,.0f} profiles/s on one core "
+    print(f"peaks {width}x{height} ({result['backend']}; load average {os.getloadavg()[0]:.1f}): "
+          f"{result['profiles_per_s']:,.0f} profiles/s on one core "
           f"(per CPU second {result['cpu_profiles_per_s']:,.0f}, best pass {result['best_profiles_per_s']:,.0f}); "
           f"numpy path {numpy_path:,.0f}/s; plain numpy CoG {cog_rate:,.0f}/s, so {result['profiles_per_s'] / cog_rate:.1f}x "
           f"the CoG at the same load (the issue's CoG: 2,800-3,400/s); sub-pixel error on clean stripes: "
@@ -110,8 +112,6 @@ def roi_speed(height: int, width: int, seconds: float, n_frames: int = 160) -> N
     """ROI peaks (laser/roi.py) against the full search and the plain numpy CoG on a rendered scan (the band
     needs a stripe that moves as on a belt, not random stripes), batches of 8, CPU time of this process,
     interleaved rounds so the machine's load falls on all three alike."""
-    import os
-
     from stripeline.edge.laser.roi import RoiPeaks
 
     calib = paper_calibration(image_size=(width, height), mm_per_px=0.21 * 752 / width)
