@@ -151,3 +151,13 @@ def test_the_mcus_own_count_gives_the_offset_while_it_lives(tmp_path):
     out, exact = j.resume(prev, boot_id="b" * 16, encoder=5000 + 1_000_000 + 400, known=[], finished=[],
                           link=Link(900))
     assert not exact and not out[0].divert
+
+
+def test_a_journal_that_cannot_be_written_does_not_stop_the_station(tmp_path, caplog):
+    j = Journal(tmp_path / "gone" / "j.json")              # its folder does not exist (a disk gone away)
+    j.write("a" * 16, 1, [])
+    j.write("a" * 16, 2, [])
+    assert j.write_failing and sum("not written" in r.message for r in caplog.records) == 1
+    (tmp_path / "gone").mkdir()
+    j.write("a" * 16, 3, [])
+    assert not j.write_failing and j.take()["encoder"] == 3

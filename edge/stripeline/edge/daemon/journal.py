@@ -40,6 +40,7 @@ class Journal:
         self._written: str | None = None
         self.resumed = 0          # parts a previous daemon had on their way, published as not measured
         self.resume_problem: str | None = None
+        self.write_failing = False
 
     # ---- writing ----
 
@@ -54,8 +55,11 @@ class Journal:
             tmp.write_text(text)
             os.replace(tmp, self.path)
             self._written = text
+            self.write_failing = False
         except OSError as exc:   # a full disk must not stop the station: the journal is a help, not its record
-            log.warning("journal %s not written: %s", self.path, exc)
+            if not self.write_failing:
+                log.warning("journal %s not written: %s (said once until it is written again)", self.path, exc)
+            self.write_failing = True
 
     def clear(self) -> None:
         """A clean stop: nothing is on its way that the next daemon must account for."""
