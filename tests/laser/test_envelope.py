@@ -22,7 +22,7 @@ SEEDS = list(range(30))
 # The seeds today's pipeline fails (issue 10: fast sweeps on tops facing the light, noise cells in laser shadow,
 # percentile top ranges, the rim halo, mirror stripes); "laser" removes them as the fixes land. The others are
 # plain tests: a pipeline change that breaks one of them is a regression.
-PARTS_FAIL_TODAY = set(SEEDS) - {0, 1, 3, 4, 5, 7, 11, 13, 14, 15, 17, 18, 19, 20, 22, 23, 24, 25, 28, 29}
+PARTS_FAIL_TODAY = set(SEEDS) - {0, 1, 3, 4, 5, 7, 11, 13, 14, 15, 16, 17, 18, 19, 20, 22, 23, 24, 25, 28, 29}
 # seed 20 passed the map check until the +-4 peak window (laser, issue 10): one cell 1.03 mm above the belt at
 # x = -58.5 mm, beside the unseen region of its 35 mm cylinder; the window made 7 more seeds' parts pass
 CELLS_FAIL_TODAY = set(SEEDS) - {0, 3, 4, 5, 6, 9, 10, 13, 16, 17, 21, 22, 25, 26, 28}

@@ -6,8 +6,9 @@ A top whose robust residual stays below PLANAR_RMS_MM is planar ("top_model": "p
 and its range are the plane's over the footprint's outline, the true rim (the outermost footprint cells on
 the plane, a quarter cell further out along the tilt), each with a standard uncertainty from the
 fit's covariance and the outline's half-cell quantisation. Any other top ("top_model": "robust", domes)
-keeps robust statistics: the 1st-99th percentile range of the top, the maximum after a 3x3 mean (noise
-would bias a raw maximum upwards); their uncertainties are the top's noise.
+keeps robust statistics: the 1st-99th percentile range of the top, and as maximum the apex of a quadratic
+fitted to the top's highest millimetre (fit_apex; the maximum after a 3x3 mean where that is no cap: the
+largest of many noisy means reads high); their uncertainties are the fit's and the top's noise.
 """
 
 from __future__ import annotations
@@ -107,6 +108,11 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
         noise = _cell_noise(z, top)
         max_sd = noise / 3.0  # a 3x3 mean
         range_sd = math.sqrt(2.0) * noise
+        # The largest of many noisy means reads high (by ~2 sd of a 3x3 mean, more where the camera's column
+        # noise lines up): the apex of a quadratic fitted round the top's highest region is not biased so.
+        apex = fit_apex(xx, yy, z, top, max_height)
+        if apex is not None:
+            max_height, max_sd = apex
 
     return {
         "max_height_mm": max_height,
@@ -123,6 +129,37 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
         "top_rms_mm": float(rms),
         "top_inliers": float(inliers),
     }
+
+
+APEX_DROP_MM = 1.0  # the apex fit takes the top's cells within this of its highest 3x3 mean
+
+
+def fit_apex(xx: np.ndarray, yy: np.ndarray, z: np.ndarray, top: np.ndarray, highest: float):
+    """(apex height, its sd) of a quadratic z = a + b x + c y + d x^2 + e x y + f y^2 fitted to the top's cells
+    within APEX_DROP_MM of `highest`, or None where that is no cap (too few cells, not concave, or its apex
+    outside the cells fitted). A sphere of radius >= 10 mm departs from the quadratic by < 0.01 mm there."""
+    near = top & np.isfinite(z) & (z >= highest - APEX_DROP_MM)
+    if near.sum() < 30:
+        return None
+    x, y, h = xx[near], yy[near], z[near]
+    x0, y0 = float(x.mean()), float(y.mean())
+    u, v = x - x0, y - y0
+    design = np.column_stack([np.ones(len(u)), u, v, u * u, u * v, v * v])
+    coef, *_ = np.linalg.lstsq(design, h, rcond=None)
+    _, b, c, d, e, f = coef
+    hessian = np.array([[2 * d, e], [e, 2 * f]])
+    if not (hessian[0, 0] < 0 and np.linalg.det(hessian) > 0):
+        return None
+    du, dv = np.linalg.solve(hessian, [-b, -c])
+    if not (u.min() <= du <= u.max() and v.min() <= dv <= v.max()):
+        return None
+    row = np.array([1.0, du, dv, du * du, du * dv, dv * dv])
+    residual = h - design @ coef
+    try:
+        cov = np.linalg.inv(design.T @ design) * float(residual @ residual) / max(len(h) - 6, 1)
+    except np.linalg.LinAlgError:
+        return None
+    return float(row @ coef), math.sqrt(max(float(row @ cov @ row), 0.0))
 
 
 def fit_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
