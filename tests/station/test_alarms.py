@@ -170,40 +170,19 @@ def running(tmp_path_factory):
         close_session(host)
 
 
-class RealTime:
-    """The station measures the belt's speed against the wall clock, so a belt emulated slower than real time
-    (a loaded machine: s51 cannot keep up) is slow to it too. A speed check that fails while the emulation fell
-    below REAL_TIME of real time since the last check is skipped, saying so; one that fails in real time fails."""
-
-    REAL_TIME = 0.9
-
-    def __init__(self, mcu) -> None:
-        self.mcu = mcu
-        self._mark()
-
-    def _mark(self) -> None:
-        self.t0, self.w0 = self.mcu.t, time.monotonic()
-
-    def check(self, ok, why) -> None:
-        ratio = (self.mcu.t - self.t0) / max(1e-9, time.monotonic() - self.w0)
-        self._mark()
-        if not ok and ratio < self.REAL_TIME:
-            pytest.skip(f"the emulated belt ran at {ratio:.0%} of real time on this loaded machine ({why})")
-        assert ok, why
-
-
 @pytest.mark.hil
 @NEEDS_S51
 def test_a_loaded_belt_raises_belt_speed_and_ending_the_load_clears_it(running):
     from stripeline.sim import inject
 
     scene, demo, got, statuses = running
-    clock = RealTime(demo.mcu)
     speed = lambda: statuses[-1]["belt_speed_mm_s"]
-    clock.check(wait_for(lambda: abs(speed() - scene.belt_speed_mm_s) < 5, timeout=30), f"speed {speed()}")
+    # the station reads the belt's speed on the MCU's clock (health.Belt), so this holds on a loaded machine too,
+    # where s51 runs behind real time
+    assert wait_for(lambda: abs(speed() - scene.belt_speed_mm_s) < 5, timeout=30), f"speed {speed()}"
     n = len(statuses)
     assert wait_for(lambda: len(statuses) > n + 8, timeout=10)   # running at speed for a few samples more
-    clock.check(not [a for a in got if a["id"] == "belt_speed"], f"raised at speed: {got}")
+    assert not [a for a in got if a["id"] == "belt_speed"], f"raised at speed: {got}"
     inject.belt_load(demo.mcu, 0.33)
     raised = wait_for(lambda: [a for a in got if a["id"] == "belt_speed" and a["state"] == "raised"], timeout=30)
     assert raised, (got, speed())                                   # (slower is never a reason not to raise)
@@ -211,7 +190,7 @@ def test_a_loaded_belt_raises_belt_speed_and_ending_the_load_clears_it(running):
     assert wait_for(lambda: any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
     inject.belt_load(demo.mcu, 1.0)
     cleared = wait_for(lambda: [a for a in got if a["id"] == "belt_speed" and a["state"] == "cleared"], timeout=30)
-    clock.check(cleared, f"not cleared at speed {speed()}: {got}")
+    assert cleared, f"not cleared at speed {speed()}: {got}"
     assert cleared[0]["raised"] == raised[0]["raised"] < cleared[0]["cleared"]
     assert wait_for(lambda: not any(a["id"] == "belt_speed" for a in statuses[-1]["alarms"]), timeout=5)
 

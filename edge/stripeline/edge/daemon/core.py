@@ -169,7 +169,7 @@ class EdgeDaemon:
     def on_count(self, t_us: int, count: int) -> None:
         """A timestamped count (status telemetry) for free-running cameras and the belt speed."""
         self.counts.times.add_sample(t_us, count)
-        self.belt.note(t_us / 1e6, count)
+        self.belt.note_mcu(t_us / 1e6, count)
 
     def on_fault(self, text: str) -> None:
         self.faults.add(text)

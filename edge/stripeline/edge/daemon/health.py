@@ -59,24 +59,44 @@ class Faults:
 class Belt:
     """The belt's speed over the last second and its newest encoder count, from the MCU's counts. With no
     count noted for STALE_S (wall time) the speed is unknown and shown as 0: a silent MCU must not leave
-    the last speed on the dashboard."""
+    the last speed on the dashboard.
+
+    Counts come with one of two clocks: the MCU's own (status telemetry, `note_mcu`) or this host's arrival
+    time (trigger and capture reports, `note`). The two are never mixed in one slope: when the host and the
+    MCU run at different rates (an emulated MCU behind real time, a loaded host) a mixed slope reads nonsense.
+    The MCU's clock is preferred, being the one the counts were taken with; the host's is the fallback for
+    stations whose MCU sends no timed counts (recordings, free-running cameras)."""
 
     WINDOW_S = 1.0
     STALE_S = 2.0
 
     def __init__(self, mm_per_count: float) -> None:
         self.mm_per_count = mm_per_count
-        self._points: collections.deque[tuple[float, int]] = collections.deque(maxlen=64)   # (t_s, count)
+        self._host: collections.deque[tuple[float, int]] = collections.deque(maxlen=64)   # (host s, count)
+        self._mcu: collections.deque[tuple[float, int]] = collections.deque(maxlen=64)    # (MCU s, count)
         self._encoder = 0
-        self._noted = 0.0              # monotonic s of the newest note
+        self._noted = 0.0              # monotonic s of the newest note of either kind
+        self._mcu_noted = 0.0          # monotonic s of the newest MCU-timed note
         self._lock = threading.Lock()
 
     def note(self, t_s: float, count: int) -> None:
+        """A count as this host saw it arrive (t_s: this host's monotonic seconds)."""
         with self._lock:
             self._noted = time.monotonic()
-            if not self._points or t_s > self._points[-1][0]:
-                self._points.append((t_s, int(count)))
-            self._encoder = max(self._encoder, int(count))
+            self._add(self._host, t_s, count)
+
+    def note_mcu(self, t_s: float, count: int) -> None:
+        """A count with the MCU's own timestamp (t_s: the MCU's clock in seconds)."""
+        with self._lock:
+            self._noted = self._mcu_noted = time.monotonic()
+            if self._mcu and t_s < self._mcu[-1][0]:
+                self._mcu.clear()      # the MCU's clock went back: it restarted (or wrapped); a new slope
+            self._add(self._mcu, t_s, count)
+
+    def _add(self, points: collections.deque, t_s: float, count: int) -> None:
+        if not points or t_s > points[-1][0]:
+            points.append((t_s, int(count)))
+        self._encoder = max(self._encoder, int(count))
 
     @property
     def encoder(self) -> int:
@@ -85,8 +105,13 @@ class Belt:
 
     @property
     def speed_mm_s(self) -> float:
+        now = time.monotonic()
         with self._lock:
-            pts = [p for p in self._points if p[0] >= self._points[-1][0] - self.WINDOW_S] if self._points else []
-        if len(pts) < 2 or pts[-1][0] <= pts[0][0] or time.monotonic() - self._noted > self.STALE_S:
+            if now - self._noted > self.STALE_S:
+                return 0.0
+            fresh_mcu = now - self._mcu_noted <= self.STALE_S
+            points = self._mcu if fresh_mcu and len(self._mcu) >= 2 else self._host
+            pts = [p for p in points if p[0] >= points[-1][0] - self.WINDOW_S] if points else []
+        if len(pts) < 2 or pts[-1][0] <= pts[0][0]:
             return 0.0
         return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0]) * self.mm_per_count
