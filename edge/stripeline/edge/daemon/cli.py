@@ -45,7 +45,7 @@ def run_edge(args) -> int:
     from .station import Station
 
     config = _overrides(args, StationConfig.load(args.config))
-    with Station(config) as station:
+    with Station(config, open_timeout_s=args.duration) as station:
         print(f"edge {config.station}: running (zenoh {config.zenoh_mode}, listen {config.listen}, "
               f"connect {config.connect}); Ctrl-C stops", flush=True, file=sys.stderr if args.json else sys.stdout)
         for warning in station.source.warnings:
@@ -73,7 +73,7 @@ def run_record(args) -> int:
     from .station import Station
 
     config = _overrides(args, StationConfig.load(args.config))
-    with Station(config, record_to=args.out) as station:
+    with Station(config, record_to=args.out, open_timeout_s=args.duration) as station:
         print(f"recording {config.station} into {args.out} for {args.duration:g} s", flush=True)
         wait_until_stopped(args.duration, station.daemon.finished)
         n = station.daemon.counters.frames_processed

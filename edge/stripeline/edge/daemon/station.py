@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 
-from stripeline.proto.session import close_session, open_session
+from stripeline.proto.session import ZenohError, close_session, open_session_within
 
 from ..calibration import Calibration
 from ..errors import CalibrationError
@@ -30,8 +31,10 @@ class Station:
     hands it parts, then the server whose status and commands are the daemon's."""
 
     def __init__(self, config: StationConfig, source: Camera | None = None, record_to=None,
-                 on_part: OnPart | None = None, colour_source: Camera | None = None) -> None:
+                 on_part: OnPart | None = None, colour_source: Camera | None = None,
+                 open_timeout_s: float | None = None) -> None:
         self.config = config
+        self.open_timeout_s = open_timeout_s   # how long a client waits for its Zenoh router (None: for ever)
         self.source = source
         self.colour_source = colour_source     # the colour head's camera ([colour]; the demo passes its renderer)
         self.colour = None
@@ -50,6 +53,22 @@ class Station:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def _open_session(self, cfg):
+        """A peer opens at once; a client only once its router answers: say so within 5 s, and give up after
+        open_timeout_s (the run's --duration) with a clear error rather than hang silently."""
+        def slow():
+            print(f"edge {cfg.station}: no Zenoh router answers at {', '.join(cfg.connect) or '(no endpoint)'} yet "
+                  f"({cfg.zenoh_mode} mode); still trying (start one with `stripeline router`, or run in peer mode)",
+                  file=sys.stderr, flush=True)
+
+        session = open_session_within(self.open_timeout_s, cfg.zenoh_mode, cfg.connect, cfg.listen, slow_after=4.0,
+                                      on_slow=slow, **cfg.zenoh_options)
+        if session is None:
+            raise ZenohError(f"no Zenoh router answered at {', '.join(cfg.connect) or '(no endpoint)'} within "
+                             f"{self.open_timeout_s:g} s ({cfg.zenoh_mode} mode): start the router, check the "
+                             f"endpoint, or run the edge in peer mode (-m peer)")
+        return session
 
     def _open(self) -> None:
         from ..camera import open_source
@@ -81,7 +100,7 @@ class Station:
             self._closers.append(self.mcu.close)
         self.store = PartStore(cfg.store, cfg.station, limits=cfg.store_limits)
         self._closers.append(self.store.close)
-        self.session = open_session(cfg.zenoh_mode, cfg.connect, cfg.listen, **cfg.zenoh_options)
+        self.session = self._open_session(cfg)
         self._closers.append(lambda: close_session(self.session))
         recorder = None
         if self.record_to is not None:
