@@ -4,6 +4,8 @@ Layout of a recording directory DIR:
     DIR/frames/000000.png ...   one image per frame (8- or 16-bit grey, or colour: the laser's channel is used),
                                 or 000000.npy (a raw 2-D uint8/uint16 array: ~20x faster to read than a PNG,
                                 ~10x bigger on disk); a frame's .npy is read when there, else its .png
+    DIR/frames.npy              or all frames in one (N, H, W) stack (framestack.py): read as zero-copy slices of
+                                a memory map, the fastest; used instead of frames/ when there
     DIR/frames.csv              header `index,t_us,encoder`, one row per frame
     DIR/calibration.json        see stripeline.calibration
     DIR/recording.json          optional metadata: {"laser_channel": "red"|"green"|"blue", "source": ..., ...}
@@ -25,10 +27,11 @@ import numpy as np
 
 from .errors import RecordingError
 from .files import read_json
+from .framestack import STACK_NAME, FrameStack, StackWriter
 
 CSV_HEADER = ["index", "t_us", "encoder"]
 COLOUR_HEADER = ["index", "t_us", "count"]
-FRAME_FORMATS = ("png", "npy")
+FRAME_FORMATS = ("png", "npy", "stack")
 MAX_LOG_BYTES = 1 << 30          # frames.csv: ~25 bytes a row, so 40 million frames (~6 days at 81 fps)
 # Counts are used as float64 map coordinates: beyond 2**53 they are no longer exact (and 1e30 is no count).
 MAX_ENCODER = 2 ** 53
@@ -60,6 +63,16 @@ class Recording:
             raise RecordingError(f"{self.root / 'recording.json'}: 'laser_channel' must be red, green or blue, got {laser!r}")
         self.laser_channel = laser
         self.records = self._read_log()
+        self.warnings: list[str] = []
+        self.stack = None
+        if self.stack_path.is_file():
+            self.stack = FrameStack(self.stack_path, len(self.records))
+            if self.stack.warning:
+                if not self.stack.complete:
+                    raise RecordingError(f"{self.stack_path}: frames.csv lists {len(self.records)} frames but the stack "
+                                         f"holds no complete frame: nothing to replay; record again")
+                self.warnings.append(self.stack.warning)
+                self.records = self.records[:self.stack.complete]
         # the colour head's shots, when the session had one (docs/recording.md)
         colour_log = self.root / "colour.csv"
         self.colour_records = self._read_log(colour_log, COLOUR_HEADER) if colour_log.is_file() else []
@@ -68,8 +81,14 @@ class Recording:
     def calibration_path(self) -> Path:
         return self.root / "calibration.json"
 
+    @property
+    def stack_path(self) -> Path:
+        return self.root / STACK_NAME
+
     def frame_path(self, index: int) -> Path:
-        """The frame's file: its .npy when there, else its .png (named in messages either way)."""
+        """The frame's file: the stack when the recording has one, else its .npy when there, else its .png."""
+        if self.stack is not None:
+            return self.stack_path
         npy = self.root / "frames" / f"{index:06d}.npy"
         return npy if npy.is_file() else self.root / "frames" / f"{index:06d}.png"
 
@@ -79,6 +98,8 @@ class Recording:
     def load_frame(self, position: int) -> np.ndarray:
         """The frame at `position` in the log as a 2-D uint8 or uint16 array (the laser channel for colour)."""
         record = self.records[position]
+        if self.stack is not None:
+            return self.stack[position]      # slot k holds the k-th logged frame
         path = self.frame_path(record.index)
         if not path.is_file():
             raise RecordingError(f"{path}: frame {record.index} (frames.csv row {position + 2}) is missing")
@@ -228,7 +249,13 @@ class RecordingWriter:
             raise RecordingError(f"frame format must be one of {', '.join(FRAME_FORMATS)}, got {frame_format!r}")
         self.frame_format = frame_format
         self.root = Path(root)
-        (self.root / "frames").mkdir(parents=True, exist_ok=True)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._stack = StackWriter(self.root / STACK_NAME) if frame_format == "stack" else None
+        # a stack holds 2-D frames: a colour frame keeps the channel the metadata names (read back as PNGs are)
+        laser = (meta or {}).get("laser_channel", "red")
+        self._laser = laser if laser in CHANNELS_BGR else "red"
+        if self._stack is None:
+            (self.root / "frames").mkdir(exist_ok=True)
         self._log = (self.root / "frames.csv").open("w", newline="")
         self._csv = csv.writer(self._log)
         self._csv.writerow(CSV_HEADER)
@@ -244,7 +271,9 @@ class RecordingWriter:
     def write(self, image: np.ndarray, t_us: int, encoder: int) -> int:
         index = self._next_index
         path = self.root / "frames" / f"{index:06d}.{self.frame_format}"
-        if self.frame_format == "npy":
+        if self._stack is not None:
+            self._stack.write(to_laser_image(np.asarray(image), self._laser))    # before its row: a row always has its frame
+        elif self.frame_format == "npy":
             image = to_laser_image(np.asarray(image))      # the reader takes 2-D frames only
             try:
                 np.save(path, np.ascontiguousarray(image), allow_pickle=False)
@@ -281,6 +310,8 @@ class RecordingWriter:
         (self.root / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
 
     def close(self) -> None:
+        if self._stack is not None:
+            self._stack.close()
         self._log.close()
         with self._colour_lock:
             if self._colour_log is not None:

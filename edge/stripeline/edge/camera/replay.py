@@ -16,8 +16,9 @@ class RecordingSource(CameraSource):
         self.recording = Recording(path)
         self.pace = pace
         self.live = pace == "realtime"   # read flat out, the recording waits for processing: nothing is lost
-        self.info = {"source": "recording", "path": str(path), "frames": len(self.recording), "pace": pace}
-        self.warnings = []
+        self.info = {"source": "recording", "path": str(path), "frames": len(self.recording), "pace": pace,
+                     "format": "stack" if self.recording.stack is not None else "files"}
+        self.warnings = list(self.recording.warnings)     # e.g. a stack cut short by a crash: its complete frames
 
     def frames(self, stop: threading.Event):
         start_wall = time.monotonic()
