@@ -99,8 +99,9 @@ def _run_station(cfg, port: int, source=None) -> dict:
 
 
 def capacity(n_parts: int, port: int) -> None:
-    """Frames/s through the whole edge on one core, from a recording in PNG (the previous format), in .npy
-    (raw arrays) and from memory (no decoding at all), in the same run."""
+    """Frames/s through the whole edge on one core, from a recording in PNG (the first format), in per-frame .npy
+    (raw arrays), in one frames.npy stack (memory-mapped, zero-copy) and from memory (no reading at all), in the
+    same run."""
     from stripeline.edge.camera.memory import MemorySource
     from stripeline.edge.recording import Recording, RecordingWriter
     from stripeline.sim.laser_parts import PartSpec
@@ -118,10 +119,13 @@ def capacity(n_parts: int, port: int) -> None:
         tmp = Path(tmp)
         t = time.perf_counter()
         with RecordingWriter(tmp / "png", calibration=calib, meta={"laser_channel": "red"}) as png, \
-                RecordingWriter(tmp / "npy", calibration=calib, meta={"laser_channel": "red"}, frame_format="npy") as npy:
+                RecordingWriter(tmp / "npy", calibration=calib, meta={"laser_channel": "red"}, frame_format="npy") as npy, \
+                RecordingWriter(tmp / "stack", calibration=calib, meta={"laser_channel": "red"},
+                                frame_format="stack") as stack:
             for t_us, encoder, frame, _ in scan_frames(calib, parts, BeltMotion(speed_mm_s=40.0, wobble=0.3)):
                 png.write(frame, t_us, encoder)
                 npy.write(frame, t_us, encoder)
+                stack.write(frame, t_us, encoder)
         frames = len(Recording(tmp / "npy"))
         print(f"capacity: rendered {frames} frames 752x480 of {n_parts} parts in {time.perf_counter() - t:.0f} s "
               f"(camera: {CAMERA_FPS:.0f} fps; budget >= {CAPACITY_BUDGET:.0f}x = {CAMERA_FPS * CAPACITY_BUDGET:.0f} frames/s)")
@@ -129,12 +133,12 @@ def capacity(n_parts: int, port: int) -> None:
               f"plain numpy CoG {_cog_rate():,.0f} profiles/s at 752x480 per CPU s (the issue's slow board: 604-880)")
         rec = Recording(tmp / "npy")
         memory = [(image, r.t_us, r.encoder) for r, image in rec.iter_frames()]
-        for name, source in (("PNG recording (previous format)", "png"), (".npy recording", "npy"),
-                             ("frames in memory", memory)):
+        for run, (name, source) in enumerate((("PNG recording (first format)", "png"), ("per-frame .npy recording", "npy"),
+                             ("frames.npy stack recording", "stack"), ("frames in memory", memory))):
             path = tmp / (source if isinstance(source, str) else "npy")
             cfg = StationConfig.from_dict({
                 "station": "bench1", "calibration": str(path / "calibration.json"),
-                "store": str(tmp / f"{name[:3]}.sqlite"),
+                "store": str(tmp / f"run{run}.sqlite"),
                 "camera": {"source": "recording", "path": str(path), "pace": "fast"},
                 "processing": {"queue_frames": 100000},
                 "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "token": TOKEN}})
