@@ -164,3 +164,21 @@ def test_replay_of_a_stack_gives_the_parts_of_its_png_recording(tmp_path):
     for a, b in zip(want, got):
         assert {k: v for k, v in a.items() if k not in skip} == {k: v for k, v in b.items() if k not in skip}
     assert len(want) == len(got) == 3
+
+
+def test_offline_replay_of_a_stack_writes_the_scan_of_its_png_recording(tmp_path):
+    import json
+
+    from stripeline.edge.replay import replay
+    from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, write_scan
+
+    png = tmp_path / "png"
+    write_scan(png, paper_calibration(image_size=(376, 240), mm_per_px=0.42), paper_parts(extras=False)[:2],
+               BeltMotion(speed_mm_s=80, wobble=0.3))
+    to_stack(png, tmp_path / "stack")
+    replay(png, tmp_path / "out_png", progress=False)
+    replay(tmp_path / "stack", tmp_path / "out_stack", progress=False)
+    a = json.loads((tmp_path / "out_png" / "scan.json").read_text())
+    b = json.loads((tmp_path / "out_stack" / "scan.json").read_text())
+    assert a["parts"] and [p["class"] for p in a["parts"]] == [p["class"] for p in b["parts"]]
+    assert json.dumps(a["parts"], sort_keys=True) == json.dumps(b["parts"], sort_keys=True)
