@@ -1,7 +1,6 @@
 """The stack frame format (frames.npy, issue 16): round trip, a crash's truncated file, a corrupt header, old
 formats beside it, and a replay through the station giving the same parts as the PNG recording."""
 
-import shutil
 import sys
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from stripeline.edge.camera.replay import RecordingSource  # noqa: E402
 from stripeline.edge.daemon.config import StationConfig  # noqa: E402
 from stripeline.edge.daemon.station import Station  # noqa: E402
 from stripeline.edge.errors import RecordingError  # noqa: E402
-from stripeline.edge.recording import Recording, RecordingWriter  # noqa: E402
+from stripeline.edge.recording import Recording, RecordingWriter, copy_as_stack  # noqa: E402
 
 
 def frames_of(n, dtype=np.uint8, shape=(12, 16), seed=1):
@@ -124,15 +123,8 @@ def test_old_formats_still_read_and_the_writer_refuses_a_bad_frame(tmp_path):
 
 
 def to_stack(src, dst):
-    """A copy of a PNG recording with its frames in a stack, log, calibration and truth unchanged."""
-    dst.mkdir()
-    for name in ("frames.csv", "calibration.json", "recording.json", "truth.json"):
-        if (src / name).is_file():
-            shutil.copy(src / name, dst / name)
-    writer = framestack.StackWriter(dst / "frames.npy")
-    for _, image in Recording(src).iter_frames():
-        writer.write(image)
-    writer.close()
+    assert copy_as_stack(src, dst) == len(Recording(src))
+    assert not (dst / "frames").exists() and (dst / "frames.csv").read_bytes() == (src / "frames.csv").read_bytes()
 
 
 def run_parts(tmp_path, scan_dir, port):
@@ -182,3 +174,18 @@ def test_offline_replay_of_a_stack_writes_the_scan_of_its_png_recording(tmp_path
     b = json.loads((tmp_path / "out_stack" / "scan.json").read_text())
     assert a["parts"] and [p["class"] for p in a["parts"]] == [p["class"] for p in b["parts"]]
     assert json.dumps(a["parts"], sort_keys=True) == json.dumps(b["parts"], sort_keys=True)
+
+
+def test_a_stacked_copy_keeps_the_colour_shots_and_refuses_an_existing_folder(tmp_path):
+    frames = frames_of(3)
+    with RecordingWriter(tmp_path / "src", meta={"laser_channel": "red"}) as w:
+        for i, f in enumerate(frames):
+            w.write(f, 1000 * i, 4 * i)
+        shot = np.random.default_rng(2).integers(0, 255, (8, 10, 3), dtype=np.uint8)
+        w.write_colour(shot, 1500, 6)
+    assert copy_as_stack(tmp_path / "src", tmp_path / "dst") == 3
+    rec = Recording(tmp_path / "dst")
+    assert rec.stack is not None and all(np.array_equal(a, b) for (_, a), b in zip(rec.iter_frames(), frames))
+    assert np.array_equal(rec.load_colour(0), shot) and rec.colour_records[0].encoder == 6
+    with pytest.raises(RecordingError, match="already exists"):
+        copy_as_stack(tmp_path / "src", tmp_path / "dst")

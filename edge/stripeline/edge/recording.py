@@ -240,6 +240,34 @@ def to_laser_image(image: np.ndarray, laser_channel: str = "red") -> np.ndarray:
     raise RecordingError(f"unsupported image layout {image.shape}")
 
 
+def copy_as_stack(src, dst) -> int:
+    """A copy of the recording `src` in `dst` with its frames in one frames.npy stack; the logs, calibration,
+    metadata, truth and colour shots copied unchanged. Returns the frames written."""
+    import shutil
+
+    recording, dst = Recording(src), Path(dst)
+    if dst.exists():
+        raise RecordingError(f"{dst}: already exists; give a new folder for the stacked copy")
+    dst.mkdir(parents=True)
+    writer = StackWriter(dst / STACK_NAME)
+    try:
+        for _, image in recording.iter_frames():
+            writer.write(image)
+    finally:
+        writer.close()
+    # the log as read: a stack cut short upstream keeps only its complete frames' rows
+    with (dst / "frames.csv").open("w", newline="") as handle:
+        out = csv.writer(handle)
+        out.writerow(CSV_HEADER)
+        out.writerows([r.index, r.t_us, r.encoder] for r in recording.records)
+    for name in ("calibration.json", "recording.json", "truth.json", "colour.csv"):
+        if (recording.root / name).is_file():
+            shutil.copy(recording.root / name, dst / name)
+    if (recording.root / "colour").is_dir() and recording.colour_records:
+        shutil.copytree(recording.root / "colour", dst / "colour")
+    return writer.count
+
+
 class RecordingWriter:
     """Writes a recording frame by frame; the log is flushed per frame so a crash keeps what was written."""
 
