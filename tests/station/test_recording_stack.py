@@ -68,6 +68,7 @@ def test_a_crash_before_close_keeps_every_logged_frame(tmp_path, monkeypatch):
     rec = Recording(tmp_path)
     assert len(rec) == 8 and rec.warnings == []
     assert all(np.array_equal(a, b) for (_, a), b in zip(rec.iter_frames(), frames))
+    writer.close()               # (the test's own descriptors)
 
 
 def test_a_truncated_stack_keeps_its_complete_frames_and_says_so(tmp_path):
