@@ -302,7 +302,7 @@ class RecordingWriter:
         if self._stack is not None:
             self._stack.write(to_laser_image(np.asarray(image), self._laser))    # before its row: a row always has its frame
         elif self.frame_format == "npy":
-            image = to_laser_image(np.asarray(image))      # the reader takes 2-D frames only
+            image = to_laser_image(np.asarray(image), self._laser)      # the reader takes 2-D frames only
             try:
                 np.save(path, np.ascontiguousarray(image), allow_pickle=False)
             except OSError as exc:
