@@ -278,3 +278,20 @@ def test_the_colour_scale_is_the_recipes_when_the_station_sends_its_limits():
     assert recipe_scale({"max_height_mm": [3.0, None]}) == SCALE_MM          # no top: the default's
     assert recipe_scale({"max_height_mm": [3.0, 25.0]}) == (0.0, 25.0)
     assert recipe_scale({"max_height_mm": [None, -5.0]}) == SCALE_MM         # not above the belt
+
+
+def test_the_host_counts_parts_not_measured_and_for_review_once_each():
+    from stripeline.host.model import HostModel
+    model = HostModel(None)       # no session needed: parts are handed in as the subscriber would
+    v = model.view("st1")
+    base = {"station": "st1", "t": 100.0, "id": "p"}
+    parts = [{**base, "seq": 1, "class": "flat", "decision": "pass"},
+             {**base, "seq": 2, "class": "unmeasured", "decision": "fail", "not_measured": "no laser profile in the gate"},
+             {**base, "seq": 3, "class": "flat", "decision": "pass", "review": "gate and laser disagree on length"},
+             {**base, "seq": 4, "class": "unmeasured", "decision": "fail", "not_measured": ""}]
+    for p in parts + parts[1:3]:   # the last two again (a history fetch overlapping live parts): counted once
+        model._take(v, p)
+    summary = model.snapshot()["stations"][0]
+    assert summary["flags"] == {"not_measured": 2, "review": 1}
+    assert summary["decisions"] == {"pass": 2, "fail": 2}
+    assert [p.get("not_measured") for p in summary["parts"]] == [None, "no laser profile in the gate", None, ""]

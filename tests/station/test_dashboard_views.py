@@ -1,7 +1,8 @@
 """The dashboard's views in real headless Chromium, fed by a station's Zenoh side with crafted but schema-true
 messages: the live frame with its stripe where it was drawn, the profile plot, the 3-D view turning under the mouse,
 run charts with the recipe's limits, alarms raised and cleared (the station's and the host's own "gone silent"),
-both heads side by side with their agreement and the colour head's hit rate, and the CSV download."""
+both heads side by side with their agreement and the colour head's hit rate, the CSV download, and parts not measured
+or flagged for review (list, card, header count)."""
 
 import csv
 import io
@@ -196,6 +197,31 @@ def test_views_alarms_heads_and_csv_in_headless_chromium(tmp_path):
             server = StationServer(edge, st, parts, token=TOKEN, config=lambda: {"station": st}, calibration=lambda: None,
                                    commands={}, status=lambda: {"belt_speed_mm_s": 40.0}, status_period=0.2).start()
             assert wait_for(lambda: driver.find_elements(By.CSS_SELECTOR, f"{silent}[data-state=cleared]"), 10)
+
+            # a part that passed the gate but could not be measured, then one measured but flagged for review:
+            # each in the parts list and (the newest) on the card as the station's words, counted in the header
+            assert driver.find_element(By.ID, "part-flags").text == ""
+            why_not = 'no laser profile while the gate was dark <img src=x onerror="window.__xss=1">'
+            store.add({"class": "unmeasured", "decision": "fail", "not_measured": why_not})
+            parts.notify()
+            note = f"{card} .part-note"
+            assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, note).text == f"part 5 not measured: {why_not}", 10)
+            assert driver.find_element(By.ID, "part-flags").text == "1 not measured"
+            look = "gate says 61 mm long, laser 48 mm: <b>check</b>"
+            store.add({**record(9.0), "review": look}, dome(9.0), {"pitch_mm": [0.5, 0.5]})
+            parts.notify()
+            assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, note).text == f"part 6 for review: {look}", 10)
+            assert driver.find_element(By.ID, "part-flags").text == "1 not measured, 1 for review"
+            assert wait_for(lambda: len(driver.find_elements(By.CSS_SELECTOR, rows)) == 6, 10)
+            top = driver.find_elements(By.CSS_SELECTOR, rows)[:2]      # newest first
+            assert [r.get_attribute("class") for r in top] == ["for-review", "unmeasured"]
+            assert [r.find_element(By.CSS_SELECTOR, "td.review").text for r in top] == [look, ""]
+            assert top[1].find_element(By.CSS_SELECTOR, "td.why").text == f"not measured: {why_not}"
+            assert top[1].find_elements(By.TAG_NAME, "td")[4].text == "fail"
+            assert not driver.find_elements(By.CSS_SELECTOR, f"{card} table.parts img, {card} .part-note b")
+            # a page opened now gets the host's counts with its state
+            driver.refresh()
+            assert wait_for(lambda: driver.find_element(By.ID, "part-flags").text == "1 not measured, 1 for review", 15)
             assert js("return window.__xss === undefined")
             driver.quit()
             driver = None

@@ -11,6 +11,7 @@ const SCALE_TICKS = 5;   // labels on the height legend, belt to top (fixed per 
 const TREND_MAX = 200;   // parts kept per card for the trend charts (the host keeps as many: model.RECENT)
 const CLEARED_SHOWN = 5; // cleared alarms still shown under the active ones, newest first
 const THROUGHPUT_S = 60; // parts/min over this window
+const PART_FLAGS = ["not_measured", "review"];   // counted per card and in the header (model.PART_FLAGS)
 const MEASUREMENTS = ["max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3", "footprint_mm2"];
 
 function fmt(v, d) { return (typeof v === "number") ? v.toFixed(d) : (v === undefined ? "" : String(v)); }
@@ -43,7 +44,7 @@ function card(station) {
   const after = [...list.children].find(c => c.dataset.station > station);
   list.insertBefore(el, after || null);
   cards[station] = {el, station, counts: {}, decisions: {}, speed: [], seen: new Set(), trend: [], limits: null,
-    learned: {}, alarms: new Map(), cleared: [], counters: {}};
+    learned: {}, alarms: new Map(), cleared: [], counters: {}, flags: {not_measured: 0, review: 0}};
   setScale(cards[station], scaleMm);
   return cards[station];
 }
@@ -62,11 +63,15 @@ function addPart(c, p) {
   if (c.seen.size > SEEN_MAX) c.seen.delete(c.seen.values().next().value);
   c.counts[p.class] = (c.counts[p.class] || 0) + 1;
   c.decisions[p.decision] = (c.decisions[p.decision] || 0) + 1;
+  for (const f of PART_FLAGS) if (typeof p[f] === "string") c.flags[f] += 1;
   const tb = c.el.querySelector(".parts tbody");
   const tr = textRow([p.seq, p.id, p.class, fmt(p.probability, 2), p.decision, reasons(p), classifiedBy(p),
     fmt(p.max_height_mm, 2), fmt(p.mean_height_mm, 2), fmt(p.top_range_mm, 2), fmt(p.slope_deg, 1),
-    fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0), headsText(p)]);
+    fmt(p.volume_mm3, 0), fmt(p.footprint_mm2, 0), typeof p.review === "string" ? (p.review || "yes") : "", headsText(p)]);
   tr.children[5].className = "why";
+  tr.children[13].className = "review";
+  if (typeof p.not_measured === "string") tr.classList.add("unmeasured");
+  if (typeof p.review === "string") tr.classList.add("for-review");
   tr.children[6].className = "by";
   if (typeof p.model_id === "string") tr.children[6].title = p.model_id;
   tr.dataset.seq = p.seq;
@@ -82,10 +87,35 @@ function addPart(c, p) {
   c.trend.push(p);
   c.trend.sort((a, b) => a.t - b.t || a.seq - b.seq);
   while (c.trend.length > TREND_MAX) c.trend.shift();
-  if (c.trend[c.trend.length - 1] === p) drawHeads(c, p);
+  if (c.trend[c.trend.length - 1] === p) { drawHeads(c, p); drawNote(c, p); }
   drawCounts(c);
+  drawFlags();
   drawRejects(c);
   soon(c, "trends", drawTrends);
+}
+
+// ---- parts a person should look at: not measured (passed the gate, no measurement) and flagged for review ----
+
+// the last part's note on its card: why it was not measured, or why it is to be reviewed (the station's words, as text)
+function drawNote(c, p) {
+  const el = c.el.querySelector(".part-note"), bits = [];
+  if (typeof p.not_measured === "string") bits.push(`part ${p.seq} not measured: ${p.not_measured || "no reason sent"}`);
+  if (typeof p.review === "string") bits.push(`part ${p.seq} for review: ${p.review || "no reason sent"}`);
+  el.textContent = bits.join("; ");
+  el.className = "part-note" + (typeof p.not_measured === "string" ? " unmeasured" : "") +
+    (typeof p.review === "string" ? " for-review" : "");
+}
+
+// the header's count over every card, e.g. "3 not measured, 1 for review"
+function drawFlags() {
+  const n = {not_measured: 0, review: 0};
+  for (const c of Object.values(cards)) for (const f of PART_FLAGS) n[f] += c.flags[f] || 0;
+  const bits = [];
+  if (n.not_measured) bits.push(`${n.not_measured} not measured`);
+  if (n.review) bits.push(`${n.review} for review`);
+  const el = document.getElementById("part-flags");
+  el.textContent = bits.join(", ");
+  el.dataset.notMeasured = String(n.not_measured); el.dataset.review = String(n.review);
 }
 
 // redraws that many events may ask for at once are done once, a moment later
@@ -269,6 +299,7 @@ function reasons(p) {
   if (p.decision === "pass") return "";
   const out = [];
   if (p.class === "unknown") out.push("no class of the recipe matches");
+  if (typeof p.not_measured === "string") out.push(`not measured: ${p.not_measured || "no reason sent"}`);
   for (const f of Array.isArray(p.failed_limits) ? p.failed_limits : []) {
     if (typeof f === "string") { out.push(f); continue; }
     if (!f || typeof f !== "object") continue;
@@ -391,6 +422,10 @@ function loadState(state) {
     if (s.colour_heightmap) setColourHeightmap(c, s.station, s.colour_heightmap);
     if (s.frame) setFrame(c, s.station, s.frame);
     if (s.limits) c.limits = s.limits;
+    // the host counted every part since it started, the page only the recent ones it was sent
+    if (s.flags && typeof s.flags === "object")
+      for (const f of PART_FLAGS) if (typeof s.flags[f] === "number") c.flags[f] = Math.max(c.flags[f], s.flags[f]);
+    drawFlags();
     loadAlarms(c, s.alarms);
     drawTrends(c);
     setOnline(c, s.online);

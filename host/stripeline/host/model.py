@@ -37,6 +37,7 @@ LOGGED_REFUSALS = 10   # refusals of one kind logged each; after that every REFU
 REFUSAL_LOG_EVERY = 1000
 MAX_CLASSES = 64       # class names counted per station; more are counted together as OTHER_CLASS
 OTHER_CLASS = "(other)"
+PART_FLAGS = ("not_measured", "review")   # a part's reasons a person should see: counted per station
 SEEN_PARTS = 20000     # part identities remembered per station for de-duplication (oldest forgotten first)
 
 
@@ -98,6 +99,7 @@ class StationView:
     signing: bool = False                        # this host has the station's key: unsigned or forged are refused
     counts: collections.Counter = field(default_factory=collections.Counter)
     decisions: collections.Counter = field(default_factory=collections.Counter)
+    flags: collections.Counter = field(default_factory=collections.Counter)   # parts "not_measured", for "review"
     speed: collections.deque = field(default_factory=lambda: collections.deque(maxlen=SPEED_POINTS))
     heightmap: HeightMap | None = None
     hm_meta: dict | None = None
@@ -127,6 +129,7 @@ class StationView:
     def summary(self) -> dict:
         return {"station": self.station, "online": self.online, "alive": self.alive,
                 "status": self.last_status, "counts": dict(self.counts), "decisions": dict(self.decisions),
+                "flags": {k: self.flags[k] for k in PART_FLAGS},
                 "parts": list(self.parts), "speed": list(self.speed), "last_seq": self.last_seq,
                 "heightmap": self.hm_meta, "colour_heightmap": self.colour_meta, "frame": self.frame_meta,
                 "limits": self.limits, "scale_mm": list(self.scale_mm),
@@ -295,6 +298,9 @@ class HostModel:
             name = part["class"]
             v.counts[name if name in v.counts or len(v.counts) < MAX_CLASSES else OTHER_CLASS] += 1
             v.decisions[part["decision"]] += 1
+            for flag in PART_FLAGS:     # a reason string (proto/zenoh.md `part`); an empty one is still the flag
+                if isinstance(part.get(flag), str):
+                    v.flags[flag] += 1
         self._emit({"type": "part", "station": v.station, "part": part, "signing": v.signing})
         return True
 
