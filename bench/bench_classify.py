@@ -1,9 +1,10 @@
 """Learned part classifier on held-out envelope parts: a table by shape, size, height and border distance against the rules, ECE, the issue's targets, time per part.
 
 The parts come from the independent envelope generator (stripeline.sim.envelope) on the held-out scene
-seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set D
-(picked before the shipped model was built, used in no choice: the figure to quote, >= 300 parts) and set
-E (a second generator seed, reported separately). Sets C, A and B were looked at while the model was
+seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set F
+(picked when the shipped model was rebuilt on the settled pipeline, used in no choice: the figure to quote,
+>= 300 parts), set D (picked before the model's design was frozen; it scored the first build, on the
+earlier pipeline) and set E (a second generator seed, reported separately). Sets C, A and B were looked at while the model was
 designed (C's misses of the previous model chose the features): BENCH_CLASSIFY_DEV_SCENES > 0 adds them.
 No training run used any of them. Scenes are cached (~/.cache/stripeline/envelope-scenes, keyed on the
 pipeline's source), so a rerun only refits the table; the first run renders (tens of seconds a scene on a
@@ -12,8 +13,8 @@ loaded 2-core machine).
 Then shapes the generator does not draw (BENCH_CLASSIFY_CHOSEN scenes each, default 4, rendered every run):
 two cylinders touching and hemispheres.
 
-BENCH_CLASSIFY_SCENES (default 155: about 310 parts of set D) and BENCH_CLASSIFY_SCENES_E (default 50) set
-the sizes; BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
+BENCH_CLASSIFY_SCENES_F (default 155: about 310 parts), BENCH_CLASSIFY_SCENES (set D, default 155) and
+BENCH_CLASSIFY_SCENES_E (default 50) set the sizes; BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
 """
 
 import os
@@ -35,7 +36,8 @@ from stripeline.sim.training_parts import (custom_scene, fill_cache, held_out_se
 def main() -> None:
     cv2.setNumThreads(1)
     model = ModelClassifier(os.environ.get("BENCH_CLASSIFY_MODEL") or DEFAULT_MODEL)
-    sizes = {"D": int(os.environ.get("BENCH_CLASSIFY_SCENES", "155")), "E": int(os.environ.get("BENCH_CLASSIFY_SCENES_E", "50"))}
+    sizes = {"F": int(os.environ.get("BENCH_CLASSIFY_SCENES_F", "155")),
+             "D": int(os.environ.get("BENCH_CLASSIFY_SCENES", "155")), "E": int(os.environ.get("BENCH_CLASSIFY_SCENES_E", "50"))}
     dev = int(os.environ.get("BENCH_CLASSIFY_DEV_SCENES", "0"))
     if dev > 0:
         sizes.update({"C": dev, "A": dev, "B": min(dev, 25)})

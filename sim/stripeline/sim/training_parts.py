@@ -51,12 +51,15 @@ PARTS_PER_SCENE = 2
 TRAINING_STRIDE = 10 ** 6
 # Held-out sets, picked on 2026-12-16 before any result was seen (the date, and the date written the other
 # way round): bench/bench_classify.py and tests/classify score on them; no training run may use them.
-HELD_OUT_SEEDS = {"A": 20261216, "B": 16122026, "C": 15212026, "D": 17191216, "E": 16121719}
+HELD_OUT_SEEDS = {"A": 20261216, "B": 16122026, "C": 15212026, "D": 17191216, "E": 16121719, "F": 18281216}
 # Set C was picked at 15:21 UTC that day, after the model was frozen: the first scenes of A and B (up to
 # about 60 and 20) had been looked at on an earlier pipeline state while the envelope's quantile and the
 # class feature were chosen; C has been used in no choice at all (until its misses were studied for the
 # next model, issue 17's second round). D and E were picked at 17:19 UTC that day, before that model was
 # built: D (>= 300 parts) is the figure to quote for it, E the second generator seed; neither is used in any choice.
+# F was picked at 18:28 UTC that day, when the model was rebuilt (same command, same seed) on the settled laser
+# pipeline after D had scored the build on the earlier pipeline: F (>= 300 parts) is the figure to quote for the
+# rebuilt model; D and E are still reported.
 HELD_OUT_STRIDE = 10 ** 4  # set base b, index i: scene seed b * HELD_OUT_STRIDE + i (far above any training seed)
 # A measured region whose footprint is off the true one by more than this share is not a measurement of
 # that part (a shiny part's mirror ghost merged into it: +55 to +90 % seen): it teaches nothing about the class.
