@@ -3,6 +3,8 @@ each one nobody measures as not measured (in its own counts), and none that eith
 
 import json
 
+import pytest
+
 from stripeline.edge.daemon.journal import RESUMED, Journal, entries_of
 from stripeline.edge.daemon.tracker import PartWindow
 from stripeline.edge.daemon.windows import PartWindows
@@ -161,3 +163,61 @@ def test_a_journal_that_cannot_be_written_does_not_stop_the_station(tmp_path, ca
     (tmp_path / "gone").mkdir()
     j.write("a" * 16, 3, [])
     assert not j.write_failing and j.take()["encoder"] == 3
+
+
+class Laser(Stub):
+    """A stand-in that sees a part: a profile is (count, high?); a high one spans its own count."""
+
+    def part_spans(self, profile, gap):
+        count, high = profile
+        return [(count, count)] if high else []
+
+
+@pytest.mark.parametrize("left", [
+    {"start": 1360, "end": 1640, "gate_in": None, "gate_out": None},           # its outline open, no gate window
+    {"start": 1360, "end": 1392, "gate_in": 1126, "gate_out": None}])          # the gate blocked, no clear edge
+def test_the_part_under_the_laser_at_the_kill_gets_one_record_its_tail_measured(tmp_path, left):
+    # the old daemon did not know the part's end when it was killed: its journal entry ends at what it saw
+    # (plus padding); the belt moved on ~200 counts before the new daemon's first count and its first frame
+    # came 50 counts later and saw the part's tail 40 counts after that (the soak's seed 4 double), as a
+    # laser-only part
+    class Status:
+        uptime_ms = 61_000
+
+    class Link:
+        start_status = Status()
+
+        def edge_count(self, raw):
+            return raw - 5000 + 1650 + OFFSET
+
+    j = Journal(tmp_path / "j.json")
+    j.write("a" * 16, 1650, [left], mcu=[5000, 1650, 60_000])
+    now = 1650 + OFFSET + 200
+    first = now + 50
+    out, exact = j.resume(j.take(), boot_id="b" * 16, encoder=now, known=[], finished=[], link=Link(),
+                          laser_at=first)
+    assert exact and len(out) == 1 and out[0].start == 1360 + OFFSET
+    pw = PartWindows(Laser(), virtual=False, gate_to_laser=G2L, padding=40)
+    pw.add_ready(out)
+    ready = []
+    for c in range(first, first + 600, 10):           # the tail seen 40 counts in, for 60 counts, then clear belt
+        ready += pw.advance(c, (c, first + 40 <= c < first + 100))
+    # one record: the tail's cut (laser only, flagged for review), the journal's entry counted as measured
+    assert len(ready) == 1, ready
+    assert not ready[0].unseen and ready[0].review.startswith("gate/laser disagreement")
+    assert ready[0].start == first + 40 - 40 and pw.resumed_measured == 1
+
+
+def test_the_part_under_the_laser_at_the_kill_that_passed_unseen_is_published_as_not_measured(tmp_path):
+    # the same kill, but the part's tail had passed before the new daemon's first frame: one not-measured record
+    j = Journal(tmp_path / "j.json")
+    j.write("a" * 16, 1650, [{"start": 1360, "end": 1640, "gate_in": None, "gate_out": None}])
+    now = 1650 + OFFSET + 200
+    out, _ = j.resume(j.take(), boot_id="b" * 16, encoder=now, known=[], finished=[])
+    pw = PartWindows(Laser(), virtual=False, gate_to_laser=G2L, padding=40)
+    pw.add_ready(out)
+    ready = []
+    for c in range(now, now + 600, 10):
+        ready += pw.advance(c, (c, False))
+    assert len(ready) == 1 and ready[0].unseen and ready[0].review.startswith(RESUMED)
+    assert pw.resumed_measured == 0

@@ -29,10 +29,9 @@ def test_a_short_soak_survives_every_injection_and_its_figures_add_up(tmp_path):
     assert report["parts_lost"] == 0, report["lost"]
     assert report["parts_measured"] + report["parts_not_measured"] == report["parts_passed"]
     assert report["records_on_no_part"] == 0, report["on_no_part"]
-    # the one known exception (docs/station.md, "No part dropped"): the part under the laser when the daemon is
-    # killed may be measured in part by the next daemon (laser only, flagged for review) and also published as
-    # not measured from the journal; the 10-minute soak had none, this compressed one sometimes has it
-    assert report["parts_duplicated"] <= 1, report["duplicated"]
+    # one record per part, also for the part under the laser when the daemon is killed (its tail measured by the
+    # next daemon, laser only, and not also published as not measured from the journal: test_soak_restart.py)
+    assert report["parts_duplicated"] == 0, report["duplicated"]
     assert report["rejects_fired"] >= report["rejects_due"]
     # the silent MCU was raised and cleared; the start on a running MCU, the reset and the full disk raised
     assert report["faults_cleared"] >= 1 and report["faults_raised"] >= 4

@@ -92,14 +92,16 @@ class Journal:
         return prev
 
     def resume(self, prev: dict, *, boot_id: str, encoder: int, known: list[PartWindow],
-               finished: list[dict], anchors: list[PartWindow] = (), link=None) -> tuple[list[PartWindow], bool]:
+               finished: list[dict], anchors: list[PartWindow] = (), link=None,
+               laser_at: int | None = None) -> tuple[list[PartWindow], bool]:
         """The previous daemon's parts on their way that nobody measures, as windows in this daemon's counts
         (each `unseen`, with why in `review`), and whether their place is exact (an entry both saw). `encoder`
         is this daemon's newest count, `known` its own windows (from the MCU's history), `finished` the
         records the previous daemon stored (its counts), `anchors` the other entries of the MCU's history
         (parts past the laser already: they place the old entries, nobody measures them whole), `link` this
         daemon's MCU link (its `edge_count` of the MCU's u32 count the journal noted gives the offset exactly,
-        while the MCU has not restarted since: its uptime has not gone back)."""
+        while the MCU has not restarted since: its uptime has not gone back). `laser_at`: the count of this
+        daemon's first frame (default `encoder`); the entry of a part whose end was not known reaches it."""
         if prev["boot_id"] == boot_id:
             return [], False
         entries = prev["entries"]
@@ -121,6 +123,13 @@ class Journal:
             start, end = e["start"] + offset, e["end"] + offset
             if any(w.start <= end and w.end >= start for w in known):
                 continue                               # this daemon has its entry: it measures the part
+            if e["gate_out"] is None:
+                # an outline still open (or a gate still blocked) at the write: the part's end was not known; it
+                # may reach past where this daemon's laser starts (the belt moved on; the old daemon saw more of
+                # it). This daemon may see its tail from there as a laser-only part (its first high profile a few
+                # frames in): the window reaches that far, so the tail's cut stands for it (windows.py), else the
+                # part would get two records, measured and not measured
+                end = max(end, (encoder if laser_at is None else laser_at) + ESTIMATE_MARGIN_COUNTS)
             gi = e["gate_in"] + offset if e["gate_in"] is not None else -1
             go = e["gate_out"] + offset if e["gate_out"] is not None else gi
             where = "" if exact else " (its place estimated: not diverted)"
@@ -198,6 +207,15 @@ def run(journal: Journal, daemon, stop: threading.Event) -> None:
         end = time.monotonic() + 5.0
         while not daemon.belt.encoder and time.monotonic() < end and not stop.wait(0.02):
             pass
+        encoder = daemon.belt.encoder      # (read before the frame's wait: it places an estimated entry)
+        # and for this daemon's first frame (bounded): the part under the laser at the kill shows its tail from
+        # that frame's count on, which the entry of a part whose end was not known must reach (resume)
+        processor = getattr(daemon, "processor", None)
+        end = time.monotonic() + 5.0
+        while (processor is not None and getattr(processor, "last_encoder", 0) is None
+               and time.monotonic() < end and not stop.wait(0.02)):
+            pass
+        seen = getattr(processor, "last_encoder", None)
         finished = [p.record for p in daemon.store.since(max(0, _last_seq(daemon.store) - 50))
                     if p.record.get("boot_id") == prev["boot_id"]]
         with daemon.windows._lock:
@@ -206,9 +224,10 @@ def run(journal: Journal, daemon, stop: threading.Event) -> None:
             if tracker.open_since is not None:       # a part in the gate now, from the MCU's history
                 a = tracker.open_since + tracker.gate_to_laser - daemon.windows.padding
                 known.append(PartWindow(a, a + 2 * daemon.windows.padding, tracker.open_since, tracker.open_since))
-        windows, _ = journal.resume(prev, boot_id=daemon.store.boot_id, encoder=daemon.belt.encoder, known=known,
+        windows, _ = journal.resume(prev, boot_id=daemon.store.boot_id, encoder=encoder, known=known,
                                     finished=finished, anchors=_history_entries(daemon.mcu),
-                                    link=getattr(daemon.mcu, "link", None))
+                                    link=getattr(daemon.mcu, "link", None),
+                                    laser_at=None if seen is None else max(seen, encoder))
         if windows:
             daemon.windows.add_ready(windows)
             daemon.faults.add(f"{len(windows)} part(s) a previous daemon had on their way when it stopped are "
