@@ -23,7 +23,7 @@ from ..parts.segment import Region, SegmentParams, segment
 from .edges import find_edges_local
 from .raster import MapLookup, fill_rows, grid, rasterise
 from .rig import ColourRig
-from .triangulate import TablePlanes
+from .triangulate import TablePlanes, transform
 
 REASONS = ("covered", "no_pattern", "no_part")
 COARSE_ROWS = 3  # the coarse pass reads every third camera row (0.84 mm on the belt at the demo's size)
@@ -311,8 +311,8 @@ class ColourHead:
         Z = np.nan_to_num(zz[mask].astype(np.float64), nan=0.0)
         u, v = pix[0][region.rows, region.cols][mask], pix[1][region.rows, region.cols][mask]
         # the footprint cells' projector columns (through the rig: camera frame, then the projector's model)
-        R, t = lookup.Rt.T, lookup.t
-        cam = (np.column_stack([X, Y, Z]) - t) @ R
+        t = lookup.t
+        cam = transform(np.column_stack([X - t[0], Y - t[1], Z - t[2]]), lookup.Rt)  # R^T (X - t), one core
         pu = self.planes.project(cam)[:, 0]
         r = np.rint(v).astype(np.int64)
         ok = np.isfinite(pu) & (r >= 0) & (r < self.size[1])

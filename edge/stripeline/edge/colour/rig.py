@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import CalibrationError
 from ..oneshot.procam import ProcamCalibration, ProcamError, from_fields
+from .triangulate import transform
 
 SECTION = "colour_head"
 MAX_TRANSLATION_MM = 1e5  # 100 m: a head further than this from the laser is a wrong unit, not a station
@@ -60,7 +61,7 @@ class ColourRig:
 
     def to_map(self, points_cam: np.ndarray, fire_count: float) -> np.ndarray:
         R, t = self.map_pose(fire_count)
-        return np.asarray(points_cam, np.float64).reshape(-1, 3) @ R.T + t
+        return transform(points_cam, R, t)  # not `@`: OpenBLAS would take every core
 
     @property
     def belt_normal_cam(self) -> np.ndarray:
