@@ -130,10 +130,13 @@ def test_the_demo_page_shows_both_heads(tmp_path):
             f"const i = document.querySelector('{CARD} img.map-colour'); return i.complete && i.naturalWidth > 0"), 60)
         assert driver.execute_script(
             f"const i = document.querySelector('{CARD} img.map'); return i.complete && i.naturalWidth > 0")
-        heads = lambda: [r.find_elements(By.TAG_NAME, "td")[-1].text for r in
-                         driver.find_elements(By.CSS_SELECTOR, f"{CARD} table.parts tbody tr")]
+        # read in one script: the page re-renders its rows as parts come, so element handles can go stale
+        heads = lambda: driver.execute_script(
+            f"return [...document.querySelectorAll('{CARD} table.parts tbody tr')]"
+            ".map(r => r.lastElementChild ? r.lastElementChild.textContent : '')")
+        badge = lambda: driver.execute_script(
+            f"const b = document.querySelector('{CARD} .agree-badge'); return b ? b.textContent : ''")
         assert wait_for(lambda: any(h.startswith("both") for h in heads()), 30), heads()
-        badge = lambda: driver.find_element(By.CSS_SELECTOR, f"{CARD} .agree-badge").text
         assert wait_for(lambda: "heads agree" in badge() or "heads DISAGREE" in badge(), 15), badge()
         rows = [r.text for r in driver.find_elements(By.CSS_SELECTOR, f"{CARD} table.agreement tbody tr")]
         assert any(r.startswith("max height mm") for r in rows), rows

@@ -29,9 +29,11 @@ class DemoGeometry:
     image_size: tuple = (376, 240)   # half of paper 001's 752x480 at twice the pixel footprint: renders in ~15 ms
     mm_per_px: float = 0.42
     gap_mm: tuple = (25.0, 45.0)     # free belt between parts, uniform
-    # the colour head (issue 14): 90 mm past the laser (between gate B and the diverter, so a class it names
-    # can still be rejected), its camera at h14head's demo size (docs/colour.md gives the time per part)
-    colour_head_mm: float = 200.0
+    # the colour head (issue 14): 40 mm past the laser, so a class it names can still be rejected and a part's
+    # message waits less than one part's pitch for its shot; near enough to the entry gate that its captures and
+    # the rejects in flight fit the firmware's 4-slot schedule (at 90 mm past the laser, runs of failing parts
+    # filled it: "queue full"); its camera at the demo size of docs/colour.md
+    colour_head_mm: float = 150.0
     colour_size: tuple = (640, 480)
 
 
