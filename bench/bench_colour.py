@@ -6,8 +6,13 @@ rendered for both heads: the colour head by stripeline.sim.colour_head (640x480 
 laser head by stripeline.sim.laser_scene (paper-001 rig) and its pipeline (inspect_frames).
 """
 
+import os
 import sys
 import time
+
+# One core, as the target says: OpenBLAS (numpy's matrix products, e.g. the measurement's plane fits) otherwise
+# runs on every core and its threads spin after each call, which counted ~50 ms a part of CPU on two cores.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import cv2
 import numpy as np
