@@ -13,11 +13,17 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from importlib.metadata import entry_points
 
 from . import __version__
 from .errors import StripelineError, UsageError
+
+# Before any command imports numpy: the station's matrix products are small (per part, per frame), and
+# OpenBLAS's worker threads spin on the second core after each one, stealing it from the daemon's own threads
+# (capture, the colour head) and doubling the CPU a part costs (docs/colour.md). Set the variable to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ENTRY_POINT_GROUP = "stripeline.commands"
 # Parts in the order their manifests are read: the first part to name a word gives its summary.
