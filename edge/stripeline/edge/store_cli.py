@@ -15,17 +15,17 @@ import urllib.parse
 from pathlib import Path
 
 from stripeline.proto.argtypes import int_range
+from stripeline.proto.partcsv import csv_columns, csv_row
+from stripeline.proto.partcsv import failed_text as _failed
+from stripeline.proto.partcsv import utc_text as _utc
 
 from .errors import StripelineError
 from stripeline.proto.errors import UsageError
 
 # The columns every CSV export starts with; the part's other scalar measurements follow in the order first seen.
-BASE_COLUMNS = ("seq", "uid", "boot_id", "id", "station", "t", "time_utc", "delivered", "class", "decision")
-FAILED_COLUMN = "failed_limits"
 REQUIRED_COLUMNS = {"seq", "part_id", "station", "t", "record", "delivered", "uid", "boot_id"}
 MAX_LAST = 10_000_000
 # A spreadsheet runs a cell that starts with one of these as a formula: such text is exported with a leading '
-FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 
 
 class StoreReadError(StripelineError):
@@ -144,73 +144,6 @@ def _filters(args) -> dict:
         raise UsageError(f"--until ({_utc(args.until)}) must be after --since ({_utc(args.since)})")
     return {"since": args.since, "until": args.until, "last": args.last, "part_class": args.part_class,
             "decision": args.decision}
-
-
-def _utc(t) -> str:
-    if not isinstance(t, (int, float)) or not math.isfinite(t):
-        return ""
-    return dt.datetime.fromtimestamp(t, dt.timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def _failed(rec: dict) -> str:
-    """The record's failed limits as text: 'max_height_mm=9.2 (max 8)' each (parts.recipe.limit_failures), ';'-joined."""
-    failed = rec.get("failed_limits", rec.get("failed"))
-    if failed is None:
-        return ""
-    if not isinstance(failed, (list, tuple)):
-        return str(failed)
-    return ";".join(_limit_text(f) for f in failed)
-
-
-def _limit_text(failure) -> str:
-    if not isinstance(failure, dict):
-        return str(failure)
-    text = str(failure.get("limit", "?"))
-    value = failure.get("value")
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        text += f"={value:g}"
-    bounds = [f"{side} {failure[side]:g}" for side in ("min", "max")
-              if isinstance(failure.get(side), (int, float)) and not isinstance(failure.get(side), bool)]
-    return text + (f" ({', '.join(bounds)})" if bounds else "")
-
-
-def _scalar(value):
-    """A CSV cell: numbers and text as they are, a list of scalars joined by ';', anything else left out (None)."""
-    if isinstance(value, bool) or value is None:
-        return "" if value is None else str(value).lower()
-    if isinstance(value, (int, float, str)):
-        return value
-    if isinstance(value, (list, tuple)) and all(isinstance(v, (int, float, str)) and not isinstance(v, bool) for v in value):
-        return ";".join(str(v) for v in value)
-    return None
-
-
-def _cell(value):
-    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
-        return "'" + value
-    return value
-
-
-def csv_columns(rows) -> list[str]:
-    extra: dict[str, None] = {}
-    for rec in rows:
-        for key, value in rec.items():
-            if key not in BASE_COLUMNS and key not in ("failed", FAILED_COLUMN) and _scalar(value) is not None:
-                extra.setdefault(key)
-    return [*BASE_COLUMNS, *extra, FAILED_COLUMN]
-
-
-def csv_row(rec: dict, columns: list[str]) -> list:
-    row = []
-    for col in columns:
-        if col == "time_utc":
-            value = _utc(rec.get("t"))
-        elif col == FAILED_COLUMN:
-            value = _failed(rec)
-        else:
-            value = _scalar(rec.get(col))
-        row.append(_cell("" if value is None else value))
-    return row
 
 
 def _json_line(rec: dict) -> str:
