@@ -1,10 +1,11 @@
 """The tabled column planes agree with oneshot's ColumnPlanes (their reference) to a micrometre."""
 
+import cv2
 import numpy as np
 
-from stripeline.edge.colour.triangulate import TablePlanes, transform
+from stripeline.edge.colour.triangulate import TablePlanes
 from stripeline.edge.oneshot.procam import from_fields
-from stripeline.edge.oneshot.single import ColumnPlanes
+from stripeline.edge.oneshot.single import ColumnPlanes, transform
 
 
 def test_tabled_planes_match_column_planes(head_rig, pattern):
@@ -28,19 +29,19 @@ def test_tabled_planes_match_column_planes(head_rig, pattern):
     assert res[both].max() < 0.01
 
 
-def test_project_and_transform_match_their_matrix_forms(head_rig, pattern):
-    # TablePlanes.project and transform() spell out ColumnPlanes.project's and `@`'s arithmetic (one core):
-    # the same numbers to float noise, on points in front of and behind the projector
+def test_project_and_transform_match_opencv_and_matrix_forms(head_rig, pattern):
+    # ColumnPlanes.project (which TablePlanes uses) is OpenCV's lens model in numpy, and transform() spells out
+    # `@` (one core): the same numbers as cv2.projectPoints and the matrix product, to float noise
     cal = from_fields(head_rig.procam(), "truth")
     planes = TablePlanes(cal, pattern.edges - 0.5)
     rng = np.random.default_rng(2)
     pts = np.column_stack([rng.uniform(-200, 200, 5000), rng.uniform(-150, 150, 5000), rng.uniform(-50, 500, 5000)])
-    ref = ColumnPlanes(cal).project(pts)
-    got = planes.project(pts)
-    fin = np.isfinite(ref)
-    assert fin.sum() > 9000
-    assert np.array_equal(fin, np.isfinite(got))
-    assert np.allclose(got[fin], ref[fin], rtol=1e-12, atol=1e-9)
+    in_front = (pts @ cal.R.T + cal.T)[:, 2] > 50.0
+    assert in_front.sum() > 3000
+    p = cal.projector
+    ref, _ = cv2.projectPoints(pts[in_front].reshape(-1, 1, 3), cv2.Rodrigues(cal.R)[0], cal.T, p.K, p.dist)
+    got = planes.project(pts[in_front])
+    assert np.allclose(got, ref.reshape(-1, 2), rtol=1e-10, atol=1e-7)
     R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
     t = rng.normal(size=3) * 100
     assert np.allclose(transform(pts, R, t), pts @ R.T + t, rtol=0, atol=1e-10)

@@ -16,14 +16,13 @@ import numpy as np
 
 from ..errors import StripelineError
 from ..laser.scan import HeightMap
-from ..oneshot.single import decode_edges, normalise
+from ..oneshot.single import decode_edges, find_edges, normalise, transform
 from ..oneshot.transitions import NO_CHANGE, TransitionPattern
 from ..parts.measure import measure
 from ..parts.segment import Region, SegmentParams, segment
-from .edges import find_edges_local
 from .raster import MapLookup, fill_rows, grid, rasterise
 from .rig import ColourRig
-from .triangulate import TablePlanes, transform
+from .triangulate import TablePlanes
 
 REASONS = ("covered", "no_pattern", "no_part")
 COARSE_ROWS = 3  # the coarse pass reads every third camera row (0.84 mm on the belt at the demo's size)
@@ -198,7 +197,7 @@ class ColourHead:
             return result
         # decode
         norm, valid = normalise(crop)
-        edges = find_edges_local(norm, valid)
+        edges = find_edges(norm, valid, local=True)
         edges = decode_edges(edges, self.pattern, crop.shape[:2])
         t1 = time.perf_counter()
         found_row = edges.row + r0

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import CalibrationError
 from ..oneshot.procam import ProcamCalibration, ProcamError, from_fields
-from .triangulate import transform
+from ..oneshot.single import transform
 
 SECTION = "colour_head"
 MAX_TRANSLATION_MM = 1e5  # 100 m: a head further than this from the laser is a wrong unit, not a station

@@ -19,19 +19,6 @@ from ..oneshot.single import UNDISTORT, ColumnPlanes
 ROW_STEP = 16  # projector rows between the table's plane normals (normals change slowly along a column)
 
 
-def transform(points: np.ndarray, R: np.ndarray, t=None) -> np.ndarray:
-    """points @ R.T + t for (N, 3) points, written column by column: a matrix product of (N, 3) by (3, 3) goes
-    to OpenBLAS, which runs it on every core and spins its threads after (twice the CPU time on two cores;
-    the head's budget is one core)."""
-    p = np.asarray(points, np.float64).reshape(-1, 3)
-    R = np.asarray(R, np.float64)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    out = np.empty_like(p)
-    for i in range(3):
-        out[:, i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + (0.0 if t is None else float(t[i]))
-    return out
-
-
 class TablePlanes(ColumnPlanes):
     """ColumnPlanes for a fixed set of projector columns (a pattern's edges) with tabled rays and normals."""
 
@@ -59,24 +46,6 @@ class TablePlanes(ColumnPlanes):
         f = (x - j)[:, None]
         xy = self.ray_table[r, j] * (1 - f) + self.ray_table[r, j + 1] * f
         return np.column_stack([xy, np.ones(len(xy))])
-
-    def project(self, pts: np.ndarray) -> np.ndarray:
-        """ColumnPlanes.project (OpenCV's model in numpy) with its rotation written out (transform(): one core).
-        tests/colour/test_colour_triangulate.py holds the two equal."""
-        p = self.cal.projector
-        if len(p.dist) > 8:
-            return super().project(pts)
-        k = np.zeros(8)
-        k[:len(p.dist)] = p.dist
-        k1, k2, p1, p2, k3, k4, k5, k6 = k
-        q = transform(pts, self.cal.R, self.cal.T)
-        x, y = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
-        r2 = x * x + y * y
-        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        K = p.K
-        return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
 
     def _normal(self, k: np.ndarray, v: np.ndarray) -> np.ndarray:
         pos = np.clip((v - self.rows[0]) / ROW_STEP, 0.0, len(self.rows) - 1.001)

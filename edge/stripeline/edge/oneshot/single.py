@@ -84,12 +84,9 @@ def find_edges(norm: np.ndarray, valid: np.ndarray, *, local: bool, window: int 
     `local`: scale each channel by its local range along the row (no white frame); otherwise the
     normalised image is used as is (a flip is about 1).
     """
-    h, w = norm.shape[:2]
+    w = norm.shape[1]
     g = norm[:, 1:] - norm[:, :-1]  # (h, w-1, 3): change between pixel j and j+1, located at j + 0.5
-    # The plateau difference across the edge (pixels j-1 and j+2; edges are blurred over ~2 px) is the
-    # symbol's evidence.
-    g2 = np.zeros_like(g)
-    g2[:, 1:-1] = norm[:, 3:] - norm[:, :-3]
+    r = None
     if local:
         # Each channel's changes relative to its local range along the row.  The range is smoothed and
         # divides the differences (not the image), so its steps where the window passes an edge make no
@@ -98,11 +95,14 @@ def find_edges(norm: np.ndarray, valid: np.ndarray, *, local: bool, window: int 
         k = np.ones((1, window), np.uint8)
         rng = cv2.dilate(norm, k) - cv2.erode(norm, k)
         rng = cv2.blur(rng, (window, 1))
-        rng = np.maximum(rng, np.maximum(0.25 * rng.max(axis=2, keepdims=True), min_contrast))
+        # reductions over the three channels written out: numpy's over a last axis of three are several
+        # times slower than these (the colour head's time budget runs this per shot)
+        top = np.maximum(np.maximum(rng[..., 0], rng[..., 1]), rng[..., 2])[..., None]
+        rng = np.maximum(rng, np.maximum(0.25 * top, min_contrast))
         r = 0.5 * (rng[:, 1:] + rng[:, :-1])
-        g, g2 = g / r, g2 / r
-    strength = np.abs(g).sum(axis=2)
-    s = strength
+        g = g / r
+    a = np.abs(g)
+    s = a[..., 0] + a[..., 1] + a[..., 2]
     peak = np.zeros_like(s, bool)
     peak[:, 1:-1] = (s[:, 1:-1] > s[:, :-2]) & (s[:, 1:-1] >= s[:, 2:]) & (s[:, 1:-1] >= min_strength)
     ok = valid[:, 1:] & valid[:, :-1]
@@ -115,7 +115,14 @@ def find_edges(norm: np.ndarray, valid: np.ndarray, *, local: bool, window: int 
     den = ll - 2 * lc + lr
     off = np.where(den < 0, 0.5 * (ll - lr) / np.where(den < 0, den, -1), 0.0)
     x = cols + 0.5 + np.clip(off, -0.5, 0.5)
-    d = g2[rows, cols]  # (N, 3)
+    # The plateau difference across the edge (pixels j-1 and j+2; edges are blurred over ~2 px) is the
+    # symbol's evidence; taken only where there are edges, 0 at the row's ends.
+    inner = (cols >= 1) & (cols <= w - 3)
+    cl, cr = np.clip(cols - 1, 0, None), np.minimum(cols + 2, w - 1)
+    d = norm[rows, cr] - norm[rows, cl]
+    if r is not None:
+        d = d / r[rows, cols]
+    d = np.where(inner[:, None], d, 0.0)
     ratio = np.abs(d)
     sign = np.where(ratio > threshold, np.sign(d), 0).astype(int)
     # Confidence: the least clear channel's distance from the threshold, 1 = a full flip or none at all.
@@ -227,6 +234,19 @@ def row_links(row: np.ndarray, x: np.ndarray, max_gap_factor: float = 1.8) -> np
 
 # ---- triangulation: camera rays met with projector column surfaces -----------------------------------------------
 
+def transform(points: np.ndarray, R: np.ndarray, t=None) -> np.ndarray:
+    """points @ R.T + t for (N, 3) points, written column by column: a matrix product of (N, 3) by (3, 3) goes
+    to OpenBLAS, which runs it on every core and spins its threads after (twice the CPU time on two cores;
+    the colour head's budget is one core)."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    R = np.asarray(R, np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    out = np.empty_like(p)
+    for i in range(3):
+        out[:, i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + (0.0 if t is None else float(t[i]))
+    return out
+
+
 class ColumnPlanes:
     """Intersections of camera rays with the surfaces of projector columns, through both lens models."""
 
@@ -251,7 +271,7 @@ class ColumnPlanes:
         k = np.zeros(8)
         k[:len(p.dist)] = p.dist
         k1, k2, p1, p2, k3, k4, k5, k6 = k
-        q = pts @ self.cal.R.T + self.cal.T
+        q = transform(pts, self.cal.R, self.cal.T)
         x, y = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
         r2 = x * x + y * y
         radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
