@@ -52,3 +52,20 @@ class EdgeOnZenoh:
 
 def edge_publisher(session, station, store, commands=None):
     return EdgeOnZenoh(session, station, store, commands)
+
+
+def close_all(*things):
+    """Close each thing in order (Zenoh sessions through close_session, with its bound), every one of them even when
+    one fails: a test's ending must not leave a session on its port for the next test. The first error is raised."""
+    import zenoh
+
+    from stripeline.proto.session import close_session
+
+    first = None
+    for thing in things:
+        try:
+            close_session(thing) if isinstance(thing, zenoh.Session) else thing.close()
+        except Exception as exc:  # noqa: BLE001 - closing the rest matters more; the first is raised below
+            first = first or exc
+    if first is not None:
+        raise first

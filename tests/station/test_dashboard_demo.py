@@ -12,17 +12,16 @@ import dataclasses
 import os
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from station_util import wait_for  # noqa: E402
-from test_station_browser import CHROMEDRIVER, chrome  # noqa: E402
+from station_util import close_all, wait_for  # noqa: E402
+from browser_util import browser, needs_chromium  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.hil,
-              pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup)"),
+              needs_chromium,
               pytest.mark.skipif(shutil.which("s51") is None, reason="s51 not installed (make setup)")]
 
 THIN = {"kind": "cylinder", "x_mm": 3.0, "radius_mm": 17.0, "height_mm": 2.4, "slope_deg": 0.0, "slope_dir_deg": 0.0}
@@ -36,7 +35,7 @@ def demo_page(tmp_path, *, colour: bool, port: int, web_port: int, speed_mm_s: f
     """The demo station and its dashboard, the page open in headless Chromium with WebGL: (demo, driver)."""
     from stripeline.host.model import HostModel
     from stripeline.host.web import WebServerThread
-    from stripeline.proto.session import close_session, open_session
+    from stripeline.proto.session import open_session
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
     class Scene(DemoScene):
@@ -53,22 +52,14 @@ def demo_page(tmp_path, *, colour: bool, port: int, web_port: int, speed_mm_s: f
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         model = HostModel(session).start()
         web = WebServerThread(model, "127.0.0.1", web_port)
-        driver = None
         try:
-            with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-                driver = chrome(profile, webgl=True)
+            with browser(webgl=True) as driver:
                 driver.set_window_size(1400, 1700)
                 driver.get(web.url)
                 demo.model = model
                 yield demo, driver
-                driver.quit()
-                driver = None
         finally:
-            if driver is not None:
-                driver.quit()
-            web.close()
-            model.close()
-            close_session(session)
+            close_all(web, model, session)
 
 
 def data(driver, sel: str, key: str) -> str:

@@ -8,7 +8,6 @@ import csv
 import io
 import json
 import sys
-import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -18,17 +17,17 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from station_util import TOKEN, wait_for  # noqa: E402
-from test_station_browser import CHROMEDRIVER, chrome  # noqa: E402
+from station_util import TOKEN, close_all, wait_for  # noqa: E402
+from browser_util import browser, needs_chromium  # noqa: E402
 
 from stripeline.edge.publish import PartPublisher, StationServer  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
 from stripeline.host.model import HostModel  # noqa: E402
 from stripeline.host.web import WebServerThread  # noqa: E402
-from stripeline.proto.session import close_session, open_session  # noqa: E402
+from stripeline.proto.session import open_session  # noqa: E402
 
 pytestmark = [pytest.mark.browser,
-              pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup)")]
+              needs_chromium]
 
 LIMITS = {"max_height_mm": [3.0, 40.0], "footprint_mm2": [100.0, None]}     # a recipe topping out at 40 mm
 STRIPE_ROW = 300.0      # where the test's own frame has its laser line (camera pixels, 640 x 480)
@@ -82,12 +81,10 @@ def test_views_alarms_heads_and_csv_in_headless_chromium(tmp_path):
     colour_pub = edge.declare_publisher(f"stripeline/{st}/colour/heightmap")
     model = HostModel(host, silent_s=1.5).start()
     web = WebServerThread(model, "127.0.0.1", 18437)
-    driver = None
     card = f'section.station[data-station="{st}"]'
     js = lambda script: driver.execute_script(script)      # noqa: E731
     try:
-        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-            driver = chrome(profile, webgl=True)
+        with browser(webgl=True) as driver:
             driver.set_window_size(1500, 1800)
             driver.get(web.url)
             assert wait_for(lambda: parts.has_subscribers, 10)
@@ -223,15 +220,5 @@ def test_views_alarms_heads_and_csv_in_headless_chromium(tmp_path):
             driver.refresh()
             assert wait_for(lambda: driver.find_element(By.ID, "part-flags").text == "1 not measured, 1 for review", 15)
             assert js("return window.__xss === undefined")
-            driver.quit()
-            driver = None
     finally:
-        if driver is not None:
-            driver.quit()
-        web.close()
-        model.close()
-        server.close()
-        parts.close()
-        close_session(host)
-        close_session(edge)
-        store.close()
+        close_all(web, model, server, parts, host, edge, store)

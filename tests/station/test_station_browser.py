@@ -1,9 +1,7 @@
 """The web dashboard in real headless Chromium: loads, shows parts live as they are measured, refuses a command
 without the token, shows a station going offline."""
 
-import shutil
 import sys
-import tempfile
 import threading
 from pathlib import Path
 
@@ -11,7 +9,8 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from station_util import TOKEN, edge_publisher, wait_for  # noqa: E402
+from browser_util import browser, needs_chromium  # noqa: E402
+from station_util import TOKEN, close_all, edge_publisher, wait_for  # noqa: E402
 
 from stripeline.proto.session import close_session, open_session  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
@@ -19,29 +18,9 @@ from stripeline.host.model import HostModel  # noqa: E402
 from stripeline.host.web import WebServerThread  # noqa: E402
 
 pytestmark = pytest.mark.browser
-CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def chrome(profile_dir, *, webgl=False):
-    """Headless Chromium; `webgl`: with WebGL on the software rasteriser (SwiftShader) for the 3-D view."""
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    # the 3-D view gets WebGL from SwiftShader; the page itself is rastered and composited without it (cheaper)
-    gl = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-gpu-rasterization",
-          "--disable-gpu-compositing") if webgl else ("--disable-gpu",)
-    for flag in ("--headless", "--no-sandbox", *gl, "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--disable-dev-shm-usage", f"--user-data-dir={profile_dir}"):
-        opts.add_argument(flag)
-    if CHROMIUM:
-        opts.binary_location = CHROMIUM
-    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
-
-
-@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+@needs_chromium
 def test_dashboard_in_headless_chromium(tmp_path):
     from selenium.webdriver.common.by import By
 
@@ -57,7 +36,6 @@ def test_dashboard_in_headless_chromium(tmp_path):
     pub2.notify()
     model = HostModel(host).start()
     web = WebServerThread(model, "127.0.0.1", 18431)
-    driver = None
     stop_feed = threading.Event()
 
     def feed():  # parts keep arriving while the page is open, as on a running line
@@ -73,8 +51,7 @@ def test_dashboard_in_headless_chromium(tmp_path):
 
     feeder = threading.Thread(target=feed, daemon=True)
     try:
-        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-            driver = chrome(profile)
+        with browser() as driver:
             driver.get(web.url)
             assert "stripeline" in driver.title
             feeder.start()
@@ -113,21 +90,12 @@ def test_dashboard_in_headless_chromium(tmp_path):
             pub2.close()
             close_session(edge)
             assert wait_for(lambda: "offline" in driver.find_element(By.CSS_SELECTOR, f"{web1} .badge").text, 20)
-            driver.quit()
-            driver = None
     finally:
         stop_feed.set()
-        if driver is not None:
-            driver.quit()
-        web.close()
-        model.close()
-        close_session(host)
-        close_session(edge)
-        store.close()
-        store2.close()
+        close_all(web, model, host, edge, store, store2)
 
 
-@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+@needs_chromium
 def test_markup_published_by_anyone_is_shown_as_text_and_never_runs(tmp_path):
     """Stored XSS (issue 12 item 1): anyone who can publish on stripeline/<station>/status or part put status values
     into the page's HTML; now every value is text, and the page's CSP would refuse inline script anyway."""
@@ -141,14 +109,12 @@ def test_markup_published_by_anyone_is_shown_as_text_and_never_runs(tmp_path):
     host = open_session(connect=[ep])
     model = HostModel(host).start()
     web = WebServerThread(model, "127.0.0.1", 18433)
-    driver = None
     img = '<img src=x onerror="window.__xss=(window.__xss||0)+1">'
     try:
         status_pub = forger.declare_publisher("stripeline/xss1/status")
         part_pub = forger.declare_publisher("stripeline/xss1/part")
         assert wait_for(lambda: status_pub.matching_status.matching and part_pub.matching_status.matching)
-        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-            driver = chrome(profile)
+        with browser() as driver:
             driver.get(web.url)
             for i in range(5):
                 status_pub.put(json.dumps({"station": "xss1", "t": time.time(), "parts": img, "pending": 1,
@@ -167,18 +133,11 @@ def test_markup_published_by_anyone_is_shown_as_text_and_never_runs(tmp_path):
             time.sleep(0.5)   # an onerror would have fired by now
             assert driver.execute_script("return window.__xss === undefined")
             assert driver.find_elements(By.CSS_SELECTOR, f"{card} table img, {card} .faults img, #boldid") == []
-            driver.quit()
-            driver = None
     finally:
-        if driver is not None:
-            driver.quit()
-        web.close()
-        model.close()
-        close_session(host)
-        close_session(forger)
+        close_all(web, model, host, forger)
 
 
-@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+@needs_chromium
 def test_the_page_shows_parts_of_a_store_that_restarted_at_seq_1(tmp_path):
     """The page de-duplicated by seq: a station whose store starts again at seq 1 had its new parts hidden. Now by
     part identity (uid): all shown, newest first; and a forged part from a host with the station's key is refused
@@ -196,11 +155,9 @@ def test_the_page_shows_parts_of_a_store_that_restarted_at_seq_1(tmp_path):
     host = open_session(connect=[ep])
     model = HostModel(host, keys={"re1": key}).start()
     web = WebServerThread(model, "127.0.0.1", 18435)
-    driver = None
     stores = []
     try:
-        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-            driver = chrome(profile)
+        with browser() as driver:
             driver.get(web.url)
             rows = 'section.station[data-station="re1"] table.parts tbody tr'
             for name, cls in (("a", "flat"), ("b", "steep")):
@@ -225,14 +182,5 @@ def test_the_page_shows_parts_of_a_store_that_restarted_at_seq_1(tmp_path):
             assert len(driver.find_elements(By.CSS_SELECTOR, rows)) == 4
             assert "signed parts checked" in driver.find_element(
                 By.CSS_SELECTOR, 'section.station[data-station="re1"] .signing').text
-            driver.quit()
-            driver = None
     finally:
-        if driver is not None:
-            driver.quit()
-        web.close()
-        model.close()
-        close_session(host)
-        close_session(edge)
-        for s in stores:
-            s.close()
+        close_all(web, model, host, edge, *stores)

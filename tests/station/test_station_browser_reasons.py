@@ -1,24 +1,22 @@
 """The dashboard in real headless Chromium says why a part failed (limit, measured value, bound), counts rejects
 from the station's status, shows the MCU's latched faults by name, and keeps one height legend for every part."""
 
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from station_util import TOKEN, wait_for  # noqa: E402
-from test_station_browser import CHROMEDRIVER, chrome  # noqa: E402
+from station_util import TOKEN, close_all, wait_for  # noqa: E402
+from browser_util import browser, needs_chromium  # noqa: E402
 
 from stripeline.edge.parts.recipe import Recipe  # noqa: E402
 from stripeline.edge.publish import PartPublisher, StationServer  # noqa: E402
 from stripeline.edge.store import PartStore  # noqa: E402
 from stripeline.host.model import HostModel  # noqa: E402
 from stripeline.host.web import WebServerThread  # noqa: E402
-from stripeline.proto.session import close_session, open_session  # noqa: E402
+from stripeline.proto.session import open_session  # noqa: E402
 
 
 
@@ -52,7 +50,7 @@ def test_limit_failures_carry_value_and_bound_as_plain_json():
 
 
 @pytest.mark.browser
-@pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup installs it)")
+@needs_chromium
 def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp_path):
     from selenium.webdriver.common.by import By
 
@@ -71,7 +69,6 @@ def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp
     model = HostModel(host).start()
     web = WebServerThread(model, "127.0.0.1", 18437)
     card = 'section.station[data-station="why1"]'
-    driver = None
 
     def send(height, **who):
         rec = part(recipe, height, **who)
@@ -94,8 +91,7 @@ def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp
 
     try:
         assert wait_for(lambda: parts.has_subscribers, 10)
-        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-            driver = chrome(profile)
+        with browser() as driver:
             driver.get(web.url)
             assert wait_for(lambda: driver.find_elements(By.CSS_SELECTOR, card), 15)
             # a 2.5 mm part: below the recipe's min height, so it fails, and the page says which limit and why
@@ -137,15 +133,5 @@ def test_failing_part_shows_its_reason_rejects_count_and_the_legend_is_fixed(tmp
             assert wait_for(lambda: driver.find_element(By.CSS_SELECTOR, f"{card} .mcu-faults").text
                             == "MCU faults: heartbeat lost, jam", 10)
             assert driver.find_element(By.CSS_SELECTOR, f"{card} .rejects .fired").text == "2"
-            driver.quit()
-            driver = None
     finally:
-        if driver is not None:
-            driver.quit()
-        web.close()
-        model.close()
-        server.close()
-        parts.close()
-        close_session(host)
-        close_session(edge)
-        store.close()
+        close_all(web, model, server, parts, host, edge, store)

@@ -6,7 +6,6 @@ import re
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 from pathlib import Path
 
@@ -14,13 +13,13 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from station_util import wait_for  # noqa: E402
-from test_station_browser import CHROMEDRIVER, chrome  # noqa: E402
+from browser_util import browser, needs_chromium  # noqa: E402
 
 from stripeline.sim.demo import DEMO_TOKEN  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.browser, pytest.mark.hil,
-              pytest.mark.skipif(not Path(CHROMEDRIVER).exists(), reason="chromedriver not installed (make setup)")]
+              needs_chromium]
 
 
 def test_demo_in_headless_chromium():
@@ -32,12 +31,10 @@ def test_demo_in_headless_chromium():
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     lines: list[str] = []
     threading.Thread(target=lambda: [lines.append(line) for line in proc.stdout], daemon=True).start()
-    driver = None
     try:
         url = wait_for(lambda: next((m.group(1) for m in map(re.compile(r"dashboard: (http://\S+)").search, lines) if m), None), 60)
         assert url, "the demo printed no dashboard URL:\n" + "".join(lines)
-        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
-            driver = chrome(profile)
+        with browser() as driver:
             driver.get(url)
             assert "stripeline" in driver.title
             rows = lambda: driver.find_elements(By.CSS_SELECTOR, 'section.station[data-station="demo1"] table.parts tbody tr')
@@ -60,11 +57,7 @@ def test_demo_in_headless_chromium():
             assert wait_for(lambda: re.search(r"running\s+false", health()), 10)
             assert wait_for(lambda: re.search(r"belt speed mm s\s+0\.0", health()), 15), health()
             assert len(rows()) >= n_before
-            driver.quit()
-            driver = None
     finally:
-        if driver is not None:
-            driver.quit()
         proc.send_signal(signal.SIGTERM)
         try:
             proc.wait(30)
