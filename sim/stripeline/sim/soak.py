@@ -1,6 +1,7 @@
 """`make soak`: the whole emulated station at full speed for a set time, with faults injected; prints JSON.
 
     .venv/bin/python -m stripeline.sim.soak --duration 600 [--seed 1] [--out out/soak.json]
+        [--one-life] [--probe out/probe.jsonl --probe-every 10]
 
 The station is the demo's (the firmware in s51 under the plant, the renderer as the camera, the edge daemon
 with its store and Zenoh publisher) at its full belt speed, paced to the wall clock, plus a Zenoh subscriber
@@ -12,14 +13,16 @@ MCU life crosses both. Over the run, at fixed fractions of it:
   line noise      1 % of the UART bytes corrupted, each way, for a tenth of the run
   mcu silent      s51 killed (SIGKILL) for 2.5 s, then a fresh one powered on
   subscriber      the subscriber's callback stalls for 5 s (Zenoh back-pressure reaches the publisher)
-  daemon restart  the daemon's process killed (SIGKILL; the MCU stops the belt 400 ms later), then a new one
-                  started on the same store and MCU
   disk full       the store's budget (store.limits.max_mb) set to what it uses, for a tenth of the run
+  daemon restart  the daemon's process killed (SIGKILL; the MCU stops the belt 400 ms later), then a new one
+                  started on the same store and MCU (not with --one-life: one daemon for the whole run)
 
 The oracle (`account`) names what became of every part the plant passed: measured, published as not
 measured with the daemon's reason, or lost (no record at all; the JSON lists each with the injection active
 when it passed), and counts parts with two records and records on no part.
-What cannot be injected is listed, with why, in the JSON's "not_injected".
+What cannot be injected is listed, with why, in the JSON's "not_injected". The daemon's RSS is sampled every
+2 s: its slope over the run, and within each life after its first 30 s and after its warm-up (RSS_WARMUP_S).
+`--probe` has each daemon write what it holds (native memory, threads, fds, its containers' sizes: `probe`).
 """
 
 from __future__ import annotations
@@ -37,10 +40,16 @@ import time
 from pathlib import Path
 
 # when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
+# (the restart late: the first daemon life long enough for its RSS slope after the warm-up, RSS_WARMUP_S)
 PLAN = (("line_noise", 0.10, 0.10), ("mcu_silent", 0.25, 2.5), ("subscriber_stall", 0.40, 5.0),
-        ("daemon_restart", 0.55, 0.0), ("disk_full", 0.70, 0.10))
+        ("disk_full", 0.55, 0.10), ("daemon_restart", 0.75, 0.0))
 WRAP_FIRMWARE = Path(__file__).resolve().parents[3] / "mcu" / "build" / "wrap" / "conveyor.ihx"
 RSS_EVERY_S = 2.0
+# A daemon's RSS climbs for its first minutes (glibc's arenas reaching their working size in each thread, Python's
+# and SQLite's caches, the bounded lists filling) and is then flat (docs/station.md: a 25-minute life measured):
+# the within-life slope is given after this warm-up, for lives with RSS_STEADY_MIN_S of samples after it
+RSS_WARMUP_S = 240.0
+RSS_STEADY_MIN_S = 120.0
 
 
 def _rss_mib(pid: int | str = "self") -> float:
@@ -63,6 +72,35 @@ def _slope(samples: list[tuple[float, float]]) -> float:
     mv = sum(v for _, v in samples) / n
     var = sum((t - mt) ** 2 for t, _ in samples)
     return 3600.0 * sum((t - mt) * (v - mv) for t, v in samples) / var if var else 0.0
+
+
+def life_rss(rss: list[tuple[float, float]]) -> dict:
+    """One daemon life's RSS figures from its (t_s, MiB) samples: peak, first/after warm-up/last, and the slope
+    after its first 30 s (its imports and first parts) and after RSS_WARMUP_S (None when fewer than
+    RSS_STEADY_MIN_S of samples follow the warm-up: too short a span for a slope to mean anything)."""
+    if not rss:
+        return {"life_s": 0.0, "peak_rss_mib": 0.0, "rss_first_warm_last_mib": None,
+                "rss_slope_after_30s_mib_per_h": None, "rss_slope_after_warmup_mib_per_h": None}
+    t0 = rss[0][0]
+    warm = [x for x in rss if x[0] >= t0 + RSS_WARMUP_S]
+    long_enough = bool(warm) and warm[-1][0] - warm[0][0] >= RSS_STEADY_MIN_S
+    return {"life_s": round(rss[-1][0] - t0, 1), "peak_rss_mib": round(max(v for _, v in rss), 1),
+            "rss_first_warm_last_mib": [round(rss[0][1], 1), round(warm[0][1], 1) if warm else None,
+                                        round(rss[-1][1], 1)],
+            "rss_slope_after_30s_mib_per_h": round(_slope([x for x in rss if x[0] >= t0 + 30.0]), 1),
+            "rss_slope_after_warmup_mib_per_h": round(_slope(warm), 1) if long_enough else None}
+
+
+def _longest_life(lives: list[dict]) -> dict:
+    """The longest daemon life's RSS figures, under names saying so (the one a month-long daemon is like)."""
+    if not lives:
+        return {}
+    i = max(range(len(lives)), key=lambda k: lives[k].get("life_s", 0.0))
+    life = lives[i]
+    return {"rss_longest_life": i, "rss_longest_life_s": life.get("life_s"),
+            "rss_longest_life_first_warm_last_mib": life.get("rss_first_warm_last_mib"),
+            "rss_slope_longest_life_after_30s_mib_per_h": life.get("rss_slope_after_30s_mib_per_h"),
+            "rss_slope_longest_life_after_warmup_mib_per_h": life.get("rss_slope_after_warmup_mib_per_h")}
 
 
 def account(centres_mm: list[float], lengths_mm: list[float], passed: list[int], records, count_map,
@@ -279,7 +317,8 @@ def daemon_main(args: list) -> int:
 
     from .demo import DemoGeometry, DemoScene
 
-    duration, seed, workdir, mcu_url, endpoint = args
+    duration, seed, workdir, mcu_url, endpoint, *more = args
+    probe_every = float(more[0]) if more and more[0] else 0.0
     workdir = Path(workdir)
     scene = DemoScene(n_parts=max(200, int(duration * 2)), seed=seed, geometry=DemoGeometry())
     out_lock = threading.Lock()
@@ -343,6 +382,8 @@ def daemon_main(args: list) -> int:
                 n += 1
                 if n % 8 == 0:
                     say({"life": figures()})
+                if probe_every and n % max(1, round(probe_every / 0.25)) == 0:
+                    say({"mem": probe(st)})
 
         threading.Thread(target=report, name="soak-report", daemon=True).start()
         limits = st.store.limits
@@ -373,11 +414,64 @@ def daemon_main(args: list) -> int:
     return 0
 
 
+def probe(root) -> dict:
+    """What a daemon process holds (`--probe`): its native memory (memory.snapshot), the Python heap's blocks and
+    objects, the types most numerous, and every container reachable from the station (4 attributes deep) with
+    8 or more items, or array of 1 MB or more: a growing one is named by its path."""
+    import gc
+
+    import numpy as np
+
+    from stripeline.edge.daemon import memory
+
+    sizes: dict[str, int] = {}
+    seen: set[int] = set()
+    todo = [("st", root, 0)]
+    while todo:
+        path, obj, depth = todo.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, np.ndarray):
+            if obj.nbytes >= 1 << 20:
+                sizes[path + ":bytes"] = int(obj.nbytes)
+            continue
+        if isinstance(obj, (list, tuple, dict, set, frozenset, collections.deque, bytes, bytearray)):
+            try:
+                n = len(obj)
+            except TypeError:
+                n = 0
+            if n >= 8:
+                sizes[path] = n
+            if isinstance(obj, (bytes, bytearray)) or depth >= 5:
+                continue
+            items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else ()
+            for k, v in list(items)[:64]:
+                todo.append((f"{path}[{k!r}]"[:160], v, depth + 1))
+            continue
+        if depth >= 5 or isinstance(obj, (type, type(sys), type(probe))):
+            continue
+        attrs = getattr(obj, "__dict__", None)
+        if isinstance(attrs, dict):
+            for k, v in list(attrs.items()):
+                todo.append((f"{path}.{k}", v, depth + 1))
+    objs = gc.get_objects()
+    types = collections.Counter(type(o).__name__ for o in objs)
+    return {"t": time.monotonic(), **memory.snapshot(), "py_blocks": sys.getallocatedblocks(), "py_objects": len(objs),
+            "py_types": dict(types.most_common(12)), "python_threads": sorted(t.name for t in threading.enumerate()),
+            "sizes": dict(sorted(sizes.items(), key=lambda kv: -kv[1])[:60])}
+
+
 class Soak:
     """One run: the emulated MCU lives for the whole run; the daemon (a Station) may be restarted."""
 
-    def __init__(self, duration_s: float, *, seed: int = 1, workdir: Path) -> None:
+    def __init__(self, duration_s: float, *, seed: int = 1, workdir: Path, one_life: bool = False,
+                 probe_every_s: float = 0.0, probe_out: Path | None = None) -> None:
         from .demo import DemoGeometry, DemoScene
+
+        self.one_life = one_life            # no daemon restart: one life for the whole run (its RSS curve)
+        self.probe_every_s = probe_every_s  # > 0: each daemon reports what it holds (probe()) this often
+        self.probe_out = probe_out          # ... as JSON lines in this file
 
         self.duration = float(duration_s)
         self.workdir = workdir
@@ -424,12 +518,17 @@ class Soak:
                 self.count_map.append((life_index, int(count), float(belt_mm)))
         elif "life" in msg:
             self._life_info = msg["life"]
+        elif "mem" in msg and self.probe_out is not None:
+            with self._lock, open(self.probe_out, "a") as f:
+                f.write(json.dumps({"life": life_index, "at_s": round(time.monotonic() - self.t0, 1), **msg["mem"]})
+                        + "\n")
 
     def _start_daemon(self) -> None:
         self.trigger_base = self.mcu.plant.pulses["trigger"]   # a new camera counts its frames from 1
         self._life_info = {}
         index = len(self.lives)
-        self.life = DaemonLife([self.duration, self.seed, str(self.workdir), self.mcu.url, self.endpoint],
+        self.life = DaemonLife([self.duration, self.seed, str(self.workdir), self.mcu.url, self.endpoint,
+                                self.probe_every_s],
                                on_message=lambda msg: self._on_message(index, msg))
         self._life_rss: list[tuple[float, float]] = []
 
@@ -442,12 +541,7 @@ class Soak:
         else:
             life.end()
         info = dict(self._life_info)
-        rss = self._life_rss
-        info.update(killed=kill, exit_code=life.proc.returncode,
-                    peak_rss_mib=round(max((v for _, v in rss), default=0.0), 1),
-                    rss_first_last_mib=[round(rss[0][1], 1), round(rss[-1][1], 1)] if rss else None,
-                    # the slope after the life's first 30 s (its imports, caches and first parts)
-                    rss_slope_mib_per_h=round(_slope([x for x in rss if x[0] >= rss[0][0] + 30.0]), 1) if rss else 0.0)
+        info.update(killed=kill, exit_code=life.proc.returncode, **life_rss(self._life_rss))
         self.lives.append(info)
 
     # ---- injections ----
@@ -530,6 +624,9 @@ class Soak:
             try:
                 for name, at, length in PLAN:
                     self._sleep(max(0.0, self.t0 + at * self.duration - time.monotonic()))
+                    if name == "daemon_restart" and self.one_life:
+                        self.not_injected.append({"what": name, "why": "--one-life: one daemon for the whole run"})
+                        continue
                     self._inject(name, length)
                 self._sleep(max(0.0, self.t0 + self.duration - time.monotonic()))
                 # the end: the belt stopped (cmd/stop), what is on its way measured and sent
@@ -582,7 +679,13 @@ class Soak:
             # the daemon's process (each life a fresh one): over the run after its first fifth, and per life
             "peak_rss_mib": round(max((v for _, v in self.rss), default=0.0), 1),
             "rss_slope_mib_per_h": round(_slope(steady), 1),
-            "rss_slope_per_life_mib_per_h": [life.get("rss_slope_mib_per_h") for life in self.lives],
+            # within each life (each a fresh process): after its first 30 s, and after its warm-up (None: the
+            # life too short for one), and the longest life's curve
+            "rss_slope_per_life_after_30s_mib_per_h": [life.get("rss_slope_after_30s_mib_per_h") for life in self.lives],
+            "rss_warmup_s": RSS_WARMUP_S,
+            "rss_slope_per_life_after_warmup_mib_per_h": [life.get("rss_slope_after_warmup_mib_per_h")
+                                                          for life in self.lives],
+            **_longest_life(self.lives),
             "rss_mib_trace": [[round(t), round(v, 1)] for t, v in list(self.rss)[::max(1, len(self.rss) // 12)]],
             # the soak's own process (the plant, the MCU emulator's lock-step and logs, the oracle's maps)
             "peak_rss_soak_mib": round(max((v for _, v in self.rss_soak), default=0.0), 1),
@@ -605,6 +708,10 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=600.0, help="wall seconds (default 600; hours: 3600*h)")
     p.add_argument("--seed", type=int, default=1, help="the parts' random order")
     p.add_argument("--out", default=None, help="also write the JSON here")
+    p.add_argument("--one-life", action="store_true", help="no daemon restart: one daemon life for the whole run")
+    p.add_argument("--probe", metavar="JSONL", default=None,
+                   help="each daemon reports what it holds (native memory, containers) every --probe-every s here")
+    p.add_argument("--probe-every", type=float, default=10.0, help="seconds between probes (default 10)")
     p.add_argument("--subscriber", nargs=2, metavar=("ENDPOINT", "STATION"), help=argparse.SUPPRESS)
     p.add_argument("--daemon", metavar="JSON", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -614,9 +721,13 @@ def main(argv=None) -> int:
         return subscriber_main(*args.subscriber)
     if not (args.duration == args.duration and 10.0 <= args.duration <= 7 * 86400):
         p.error(f"--duration must be 10 s .. 7 days, not {args.duration}")
+    if not (args.probe_every == args.probe_every and 1.0 <= args.probe_every <= 3600.0):
+        p.error(f"--probe-every must be 1 .. 3600 s, not {args.probe_every}")
     workdir = Path(tempfile.mkdtemp(prefix="stripeline-soak-"))
     try:
-        report = Soak(args.duration, seed=args.seed, workdir=workdir).run()
+        report = Soak(args.duration, seed=args.seed, workdir=workdir, one_life=args.one_life,
+                      probe_every_s=args.probe_every if args.probe else 0.0,
+                      probe_out=Path(args.probe) if args.probe else None).run()
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     text = json.dumps(report, indent=2)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from . import memory
 from .capture import Capture
 from .config import StationConfig
 from .control import Controls
@@ -36,6 +37,9 @@ class EdgeDaemon:
 
     STALL_S = 3.0   # a processing loop silent this long is hung (a slow first cut on a busy machine is not)
     FAULT_LOG_EVERY_S = 30.0   # the faults' details (counts, times) go out on a change, else this often
+    # glibc keeps the pages freed in each thread's arena (numpy temporaries of the capture, processing and
+    # sensor-view threads, zenoh's and sqlite's buffers): trimmed this often, the RSS shown in status
+    MEMORY_EVERY_S = 30.0
 
     def __init__(self, config: StationConfig, source: Camera, pipeline: Pipeline, store: Store,
                  publisher: PartSink | None = None, mcu: Mcu | None = None, mm_per_count: float = 1.0,
@@ -84,6 +88,7 @@ class EdgeDaemon:
     def start(self) -> "EdgeDaemon":
         self._spawn("capture", self.capture.run)
         self._spawn("process", self._process)
+        self._spawn("memory", self._memory)
         if self.colour is not None:
             self.colour.start(self._stop)
         if self.mcu is not None:
@@ -124,6 +129,15 @@ class EdgeDaemon:
         t.start()
         self._threads[name] = t
 
+    def _memory(self, stop: threading.Event) -> None:
+        """Every MEMORY_EVERY_S: free heap pages back to the system (memory.trim), the RSS into the counters."""
+        while True:
+            if memory.trim():
+                self.counters.memory_trimmed += 1
+            self.counters.rss_mib = round(memory.rss_mib(), 1)
+            if stop.wait(self.MEMORY_EVERY_S):
+                return
+
     def _process(self, stop: threading.Event) -> None:
         self.processor.run(stop)
         self.finished.set()
@@ -145,6 +159,7 @@ class EdgeDaemon:
         self.counters.triggers_inferred = self.counts.triggers.triggers_inferred
         self.counters.triggers_estimated = self.counts.triggers.triggers_estimated
         self.belt.note(time.monotonic(), encoder)
+        self.processor.wake()          # a frame may be waiting for this count (processing.Processor.wake)
 
     def on_capture(self, number: int, count: int) -> None:
         """The MCU fired the colour head's trigger `number` at encoder `count` (its CAPTURE event)."""

@@ -1,0 +1,94 @@
+"""The soak's RSS figures: within each daemon life after its warm-up, beside the overall slope; the daemon's memory."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from stripeline.edge.daemon import memory
+from stripeline.sim.soak import RSS_STEADY_MIN_S, RSS_WARMUP_S, _longest_life, _slope, life_rss
+
+
+def _life(seconds: float, *, t0: float = 100.0, ramp_mib: float = 12.0, leak_mib_per_h: float = 0.0):
+    """RSS every 2 s: a warm-up that climbs ramp_mib over its first 180 s and levels off, plus a steady leak."""
+    out = []
+    for k in range(int(seconds / 2) + 1):
+        t = 2.0 * k
+        out.append((t0 + t, 130.0 + ramp_mib * min(1.0, t / 180.0) + leak_mib_per_h * t / 3600.0))
+    return out
+
+
+def test_a_warm_up_that_levels_off_is_not_reported_as_a_leak():
+    f = life_rss(_life(900))
+    # the first 30 s on: the warm-up's climb reads as a creep of tens of MiB/h
+    assert f["rss_slope_after_30s_mib_per_h"] > 15.0
+    assert f["rss_slope_after_warmup_mib_per_h"] == pytest.approx(0.0, abs=0.05)
+    assert f["rss_first_warm_last_mib"] == [130.0, 142.0, 142.0]
+    assert f["life_s"] == 900.0 and f["peak_rss_mib"] == 142.0
+
+
+def test_a_leak_after_the_warm_up_is_its_slope():
+    f = life_rss(_life(1500, leak_mib_per_h=30.0))
+    assert f["rss_slope_after_warmup_mib_per_h"] == pytest.approx(30.0, abs=0.1)
+
+
+def test_a_life_too_short_for_a_slope_after_its_warm_up_says_none():
+    short = life_rss(_life(RSS_WARMUP_S + RSS_STEADY_MIN_S - 10))
+    assert short["rss_slope_after_warmup_mib_per_h"] is None
+    assert short["rss_slope_after_30s_mib_per_h"] > 0
+    assert life_rss([])["rss_slope_after_warmup_mib_per_h"] is None
+
+
+def test_the_longest_life_is_named():
+    lives = [life_rss(_life(500, leak_mib_per_h=60.0)), life_rss(_life(120, t0=700.0))]
+    out = _longest_life(lives)
+    assert out["rss_longest_life"] == 0 and out["rss_longest_life_s"] == 500.0
+    assert out["rss_slope_longest_life_after_warmup_mib_per_h"] == pytest.approx(60.0, abs=0.1)
+    assert _longest_life([]) == {}
+
+
+def test_slope_is_per_hour_least_squares():
+    assert _slope([(0.0, 1.0), (1800.0, 2.0), (3600.0, 3.0)]) == pytest.approx(2.0)
+    assert _slope([(0.0, 1.0), (1.0, 5.0)]) == 0.0          # fewer than 3 samples
+
+
+def test_memory_snapshot_names_anonymous_file_heap_and_arenas():
+    s = memory.snapshot()
+    assert s["rss_mib"] > 0 and 0 < s["anonymous_mib"] <= s["rss_mib"]
+    assert s["threads"] >= 1 and s["fds"] >= 3
+    assert s["arenas"] >= 1 and len(s["arena_mib"]) == s["arenas"]
+    assert s["heap_in_use_mib"] > 0 and s["heap_free_mib"] >= 0
+    assert abs(memory.rss_mib() - s["rss_mib"]) < 64
+
+
+_FRAGMENT = r"""
+import json, threading
+from stripeline.edge.daemon import memory
+keep = []
+def work():
+    # 64 KiB blocks (below glibc's mmap threshold: they come from the thread's arena), every 16th kept: the
+    # arena's pages between the kept ones are free but stay resident
+    blocks = [bytearray(65536) for _ in range(800)]
+    keep.extend(blocks[::16])
+threads = [threading.Thread(target=work) for _ in range(4)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+before = memory.snapshot()
+trimmed = memory.trim()
+after = memory.snapshot()
+print(json.dumps({"before": before, "after": after, "trimmed": trimmed, "kept": len(keep)}))
+"""
+
+
+def test_trim_gives_the_free_pages_of_every_threads_arena_back():
+    # in a process of its own: the pattern a daemon's threads leave (freed temporaries between live blocks)
+    out = json.loads(subprocess.run([sys.executable, "-c", _FRAGMENT], capture_output=True, text=True, check=True,
+                                    timeout=60).stdout)
+    before, after = out["before"], out["after"]
+    freed_mib = 4 * 800 * 65536 * (15 / 16) / 2**20           # 187.5 MiB freed, 12.5 MiB kept
+    assert out["trimmed"] is True and out["kept"] == 200
+    assert before["arenas"] >= 2                               # the threads had arenas of their own
+    assert before["heap_free_mib"] > 0.8 * freed_mib           # freed, but held by glibc ...
+    assert before["anonymous_mib"] - after["anonymous_mib"] > 0.8 * freed_mib   # ... until trimmed
+    assert after["heap_in_use_mib"] == pytest.approx(before["heap_in_use_mib"], abs=2.0)
