@@ -71,20 +71,4 @@ class TablePlanes(ColumnPlanes):
             good = np.isfinite(t) & (t > 0)
             if good.any():
                 v[good] = self.project(t[good, None] * d[good])[:, 1]
-        for _ in range(newton):
-            good = np.isfinite(t) & (t > 0)
-            if not good.any():
-                break
-            dt = 1e-3 * t[good]
-            u0 = self.project(t[good, None] * d[good])[:, 0]
-            u1 = self.project((t[good] + dt)[:, None] * d[good])[:, 0]
-            slope = (u1 - u0) / dt
-            with np.errstate(divide="ignore", invalid="ignore"):
-                step = np.where(np.abs(slope) > 1e-9, (u[good] - u0) / slope, np.nan)
-            t[good] = t[good] + step
-        pts = t[:, None] * d
-        res = np.full(len(k), np.inf)
-        good = np.isfinite(t) & (t > 0)
-        if good.any():
-            res[good] = np.abs(self.project(pts[good])[:, 0] - u[good])
-        return pts, res
+        return self.onto_columns(t, d, u, newton=newton)

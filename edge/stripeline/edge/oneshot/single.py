@@ -309,7 +309,12 @@ class ColumnPlanes:
             if good.any():
                 uv[good] = self.project(pts[good])
             v = np.where(np.isfinite(uv[:, 1]), uv[:, 1], v)
-        for _ in range(newton):  # along the ray, onto the column exactly as the distortion model has it
+        return self.onto_columns(t, d, u, newton=newton)
+
+    def onto_columns(self, t: np.ndarray, d: np.ndarray, u: np.ndarray, *, newton: int):
+        """Newton steps of depths t along rays d onto projector columns u, exactly as the distortion model has
+        them: the points (N, 3) and |u residual| px (inf where a ray has no depth in front)."""
+        for _ in range(newton):
             good = np.isfinite(t) & (t > 0)
             if not good.any():
                 break
@@ -319,8 +324,7 @@ class ColumnPlanes:
             slope = (u1 - u0) / dt
             with np.errstate(divide="ignore", invalid="ignore"):
                 step = np.where(np.abs(slope) > 1e-9, (u[good] - u0) / slope, np.nan)
-            tg = t[good] + step
-            t[good] = tg
+            t[good] = t[good] + step
         pts = t[:, None] * d
         res = np.full(len(u), np.inf)
         good = np.isfinite(t) & (t > 0)
