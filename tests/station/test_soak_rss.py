@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from stripeline.edge.daemon import memory
@@ -92,3 +93,29 @@ def test_trim_gives_the_free_pages_of_every_threads_arena_back():
     assert before["heap_free_mib"] > 0.8 * freed_mib           # freed, but held by glibc ...
     assert before["anonymous_mib"] - after["anonymous_mib"] > 0.8 * freed_mib   # ... until trimmed
     assert after["heap_in_use_mib"] == pytest.approx(before["heap_in_use_mib"], abs=2.0)
+
+
+def test_the_daemon_trims_its_heap_shows_its_rss_and_keeps_a_bounded_few_results(tmp_path):
+    from stripeline.edge.camera.rendered import RenderedSource
+    from stripeline.edge.daemon.core import EdgeDaemon
+    from stripeline.edge.store import PartStore
+
+    from station_util import wait_for
+    from test_station_daemon_core import HeightPipeline, ScriptedMcu, config
+
+    source = RenderedSource(lambda pos, _: np.full((6, 6), pos, np.float32), queue_size=10_000)
+    store = PartStore(tmp_path / "s.sqlite", "core1")
+    daemon = EdgeDaemon(config(queue_frames=10_000), source, HeightPipeline(), store, mcu=ScriptedMcu())
+    assert daemon.finisher.results.maxlen == EdgeDaemon.RESULTS_KEEP <= 200
+    daemon.start()
+    try:
+        assert "memory" in daemon._threads and daemon._threads["memory"].is_alive()
+        # its first round runs at the start: RSS in status (as the dashboard gets it), the trim timed
+        assert wait_for(lambda: daemon.status()["counters"]["rss_mib"] > 0, timeout=10)
+        c = daemon.status()["counters"]
+        assert 0 < c["rss_mib"] < 64 * 1024 and 0 <= c["memory_trim_max_ms"] < 10_000
+        assert c["rss_mib"] == pytest.approx(memory.rss_mib(), rel=0.5)
+    finally:
+        daemon.stop()
+        store.close()
+    assert not daemon._threads["memory"].is_alive()     # stop ends it at once, not after its 30 s wait

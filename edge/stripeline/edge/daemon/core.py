@@ -40,6 +40,9 @@ class EdgeDaemon:
     # glibc keeps the pages freed in each thread's arena (numpy temporaries of the capture, processing and
     # sensor-view threads, zenoh's and sqlite's buffers): trimmed this often, the RSS shown in status
     MEMORY_EVERY_S = 30.0
+    # the newest results kept in memory (tests, benches; every part is in the store): ~4 KB each, so 1000 took
+    # the demo's half hour to fill, an RSS climb of ~8 MiB/h all that time, read as a leak by a soak
+    RESULTS_KEEP = 100
 
     def __init__(self, config: StationConfig, source: Camera, pipeline: Pipeline, store: Store,
                  publisher: PartSink | None = None, mcu: Mcu | None = None, mm_per_count: float = 1.0,
@@ -59,7 +62,8 @@ class EdgeDaemon:
         if colour is not None:
             self.joiner = self._joiner(config, pipeline, mcu, mm_per_count)
         self.finisher = PartFinisher(pipeline, store, publisher, mcu, config.reject_offset, self.counters,
-                                     self.faults, self.belt, on_part, colour=colour, joiner=self.joiner)
+                                     self.faults, self.belt, on_part, keep=self.RESULTS_KEEP, colour=colour,
+                                     joiner=self.joiner)
         self.processor = Processor(self.capture.frames, self.counts, pipeline, self.windows, self.finisher,
                                    self.counters, self.faults, publisher, recorder,
                                    source_dropped=lambda: source.dropped,
@@ -132,8 +136,12 @@ class EdgeDaemon:
     def _memory(self, stop: threading.Event) -> None:
         """Every MEMORY_EVERY_S: free heap pages back to the system (memory.trim), the RSS into the counters."""
         while True:
+            t0 = time.perf_counter()
             if memory.trim():
                 self.counters.memory_trimmed += 1
+            # (trimming holds each arena's lock in turn: a thread allocating there waits, so its longest is shown)
+            self.counters.memory_trim_max_ms = max(self.counters.memory_trim_max_ms,
+                                                   round(1e3 * (time.perf_counter() - t0), 2))
             self.counters.rss_mib = round(memory.rss_mib(), 1)
             if stop.wait(self.MEMORY_EVERY_S):
                 return

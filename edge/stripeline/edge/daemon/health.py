@@ -30,6 +30,7 @@ class Counters:
     cpu_capture_s: float = 0.0     # CPU time of the capture thread (camera read/decode; the renderer in the demo)
     rss_mib: float = 0.0           # the daemon process's resident memory, MiB (edge-memory thread, every MEMORY_EVERY_S)
     memory_trimmed: int = 0        # times glibc gave free heap pages back (memory.trim) in that thread
+    memory_trim_max_ms: float = 0.0   # the longest such trim (the arenas are locked meanwhile, one at a time)
 
 
 class Faults:
