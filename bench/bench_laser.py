@@ -142,9 +142,10 @@ def roi_speed(height: int, width: int, seconds: float, n_frames: int = 160) -> N
     s = roi.stats
     print(f"peaks ROI {width}x{height} ({full.backend}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): "
           f"per CPU second plain numpy CoG {rate['cog']:,.0f} profiles/s (baseline), full search {rate['full']:,.0f} "
-          f"({rate['full'] / rate['cog']:.1f}x), ROI {rate['roi']:,.0f} ({ratio:.1f}x){verdict}; the band averaged "
-          f"{s.rows_searched / max(s.frames, 1):.0f} of {height} rows, full searches {100 * s.full / max(s.frames, 1):.0f} % of "
-          f"frames (lost {s.lost}, at the edge {s.at_edge}, refresh {s.refresh})")
+          f"({rate['full'] / rate['cog']:.1f}x), ROI {rate['roi']:,.0f} ({ratio:.1f}x){verdict}; the windows read "
+          f"{s.rows_per_frame:.0f} of {height} rows a column on average, whole-frame searches {100 * s.full / max(s.frames, 1):.1f} % "
+          f"of frames (periodic {s.refresh}, too many columns lost {s.lost}), {s.columns / max(s.frames, 1):.1f} columns a frame "
+          f"searched again in full")
 
 
 if __name__ == "__main__":

@@ -1,17 +1,20 @@
-"""ROI peaks (laser/roi.py): the band round the previous stripe gives the full search's peaks, a stripe that
-leaves the band is found in the same frame by a full search, one outside it within refresh_frames, and the
-band is a fraction of the frame. Frames: the sim's laser renderer (an independent model of the camera) and
-clean synthetic stripes with known centres."""
+"""ROI peaks (laser/roi.py): per-column windows round the previous stripe give the full search's peaks where the
+stripe stays in them (a rendered scan; a part's front entering, a step, a dropout), a stripe that leaves them is
+found in the same frame by searching those columns again, one that appears away from them within refresh_frames,
+and the C kernel and its numpy twin agree. Frames: the sim's laser renderer (an independent model of the camera)
+and clean synthetic stripes with known centres. What a window cannot see (a reflection outside it) is tested too."""
 
 import numpy as np
 import pytest
 from scipy.special import erf
 
-from stripeline.edge.laser.peaks import PeakExtractor
+from stripeline.edge.laser import native
+from stripeline.edge.laser.peaks import PeakExtractor, PeakParams
 from stripeline.edge.laser.roi import RoiPeaks
 from stripeline.sim.laser_scene import BeltMotion, paper_calibration, paper_parts, scan_frames
 
 H, W = 240, 320
+BACKENDS = ["numpy"] + (["native"] if native.load()[0] is not None else [])
 
 
 def stripe(centre: np.ndarray, height: int = H, sigma: float = 1.3, amplitude: float = 170.0, seed: int = 0) -> np.ndarray:
@@ -24,70 +27,171 @@ def stripe(centre: np.ndarray, height: int = H, sigma: float = 1.3, amplitude: f
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
-def same_peaks(a, b):
-    """Positions equal where both accept (to float32's rounding of the band's row offset), acceptance equal."""
-    assert np.array_equal(np.isfinite(a), np.isfinite(b))
+def run(frames, backend, batch=1, **kwargs):
+    """ROI positions of a frame sequence, and the full search's at the ROI's acceptance level (ROI, full, roi)."""
+    roi = RoiPeaks(frames.shape[1:], frames.dtype, backend=backend, **kwargs)
+    full = PeakExtractor(frames.shape[1:], frames.dtype, backend=backend)
+    got, expected = [], []
+    for i in range(0, len(frames), batch):
+        part = frames[i:i + batch]
+        got.append(roi.batch(part)[0])
+        expected.append(full.batch(part, levels=np.full(len(part), roi._level, np.float32))[0])
+    return np.concatenate(got), np.concatenate(expected), roi
+
+
+def assert_same(a, b):
+    """Acceptance equal, positions equal (the same arithmetic on the same rows)."""
+    assert np.array_equal(np.isfinite(a), np.isfinite(b)), np.argwhere(np.isfinite(a) != np.isfinite(b))[:5]
     both = np.isfinite(a)
-    assert np.abs(a[both] - b[both]).max(initial=0.0) <= 1e-4
+    assert np.abs(a[both] - b[both]).max(initial=0.0) <= 1e-5
 
 
 @pytest.fixture(scope="module")
 def rendered():
     calib = paper_calibration(image_size=(376, 240), mm_per_px=0.42)
     frames = [f for _, _, f, _ in scan_frames(calib, paper_parts(extras=False), BeltMotion(speed_mm_s=40.0, wobble=0.3), fps=40.0, seed=3)]
-    return np.stack(frames[:240])
+    return np.stack(frames)
 
 
-def test_rendered_scan_gives_the_full_searchs_peaks_from_a_fraction_of_the_rows(rendered):
-    full = PeakExtractor(rendered.shape[1:])
-    roi = RoiPeaks(rendered.shape[1:])
-    expected, _ = full.batch(rendered)
-    got = np.concatenate([roi.batch(rendered[i:i + 8])[0] for i in range(0, len(rendered), 8)])
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_rendered_scan_gives_the_full_searchs_peaks_from_a_fraction_of_the_rows(rendered, backend):
+    got, expected, roi = run(rendered, backend, batch=8)
     both = np.isfinite(expected) & np.isfinite(got)
     assert both.sum() > 0.5 * expected.size                       # the parts and the belt were seen
-    assert np.abs(expected[both] - got[both]).max() <= 1e-4
-    # acceptance: the band holds the newest full search's level (the frame's own noise differs a little)
-    assert np.mean(np.isfinite(expected) != np.isfinite(got)) < 0.002
+    differ = (np.isfinite(expected) != np.isfinite(got)) | (both & ~np.isclose(expected, got, rtol=0, atol=1e-5))
+    # where not: the first frame of a part's front in a few columns (its stripe outside the windows, brighter
+    # than the belt's or a double stripe with it for the full search), a stripe spreading along the profile into
+    # columns that had none, a frame late
+    assert np.mean(differ) < 0.001
     s = roi.stats
-    assert s.frames == len(rendered) and s.full < 0.5 * s.frames
-    assert s.rows_searched < 0.7 * s.frames * rendered.shape[1]   # a band, not the frame
+    assert s.frames == len(rendered) and s.full <= len(rendered) // 48 + 2
+    assert s.rows_per_frame < 0.4 * rendered.shape[1]              # windows, not the frame
 
 
-def test_a_stripe_that_jumps_out_of_the_band_is_found_in_that_frame():
-    base = np.full(W, 180.0)
-    roi = RoiPeaks((H, W), margin_px=12)
-    full = PeakExtractor((H, W))
-    for i in range(4):
-        roi(stripe(base + 0.3 * i, seed=i))
-    assert roi.band() is not None and roi.band()[1] - roi.band()[0] < H / 2
-    jumped = base.copy()
-    jumped[100:160] = 60.0                                          # a part's front: 120 rows up in 60 columns
-    frame = stripe(jumped, seed=9)
-    position, _ = roi(frame)
-    same_peaks(position, full(frame)[0])
-    assert np.abs(position[100:160] - 60.0).max() < 0.2 and roi.stats.lost == 1
-    position, _ = roi(stripe(jumped, seed=10))                      # the band now holds both
-    assert roi.stats.full == 2 and np.abs(position[100:160] - 60.0).max() < 0.2
+@pytest.mark.skipif(len(BACKENDS) < 2, reason="the C peak kernel is not built")
+def test_c_kernel_and_numpy_twin_agree(rendered):
+    c_pos, _, c_roi = run(rendered[:120], "native", batch=8)
+    n_pos, _, n_roi = run(rendered[:120], "numpy", batch=8)
+    assert_same(c_pos, n_pos)
+    assert c_roi.stats == n_roi.stats
+    c_pos, _, c_roi = run(rendered[:60], "native", batch=8, margin_px=10, refresh_frames=7, max_research=3)
+    n_pos, _, n_roi = run(rendered[:60], "numpy", batch=8, margin_px=10, refresh_frames=7, max_research=3)
+    assert_same(c_pos, n_pos)
+    assert c_roi.stats == n_roi.stats and c_roi.stats.lost > 0 and c_roi.stats.columns > 0
 
 
-def test_a_stripe_outside_the_band_is_found_within_refresh_frames():
+def moving(base: np.ndarray, n: int, drift: float = 0.4, seed: int = 0):
+    """n frames of a stripe at `base` drifting `drift` rows a frame (as on a belt), and the centres."""
+    centres = [base + drift * i for i in range(n)]
+    return np.stack([stripe(c, seed=seed + i) for i, c in enumerate(centres)]), centres
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_part_front_entering_is_found_in_its_first_frame(backend):
+    frames, centres = moving(np.full(W, 180.0), 6)
+    front = centres[-1].copy()
+    front[100:160] = 60.0                                          # a part's front: 120 rows up in 60 columns
+    frames = np.concatenate([frames, stripe(front, seed=20)[None], stripe(front + 0.3, seed=21)[None]])
+    got, expected, roi = run(frames, backend, max_research=80)
+    assert_same(got, expected)
+    assert np.abs(got[6, 100:160] - 60.0).max() < 0.2 and np.abs(got[7, 100:160] - 60.3).max() < 0.2
+    s = roi.stats
+    assert s.full == 1 and s.columns == 60                         # those columns alone, once
+    got, expected, roi = run(frames, backend, max_research=20)     # more than max_research: the whole frame
+    assert_same(got, expected)
+    assert roi.stats.full == 2 and roi.stats.lost == 1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_step_and_a_slope_follow_as_the_full_search(backend):
+    base = np.full(W, 170.0)
+    base[120:200] = 110.0 + 0.25 * np.arange(80)                   # a part's top, sloping, 60 rows over the belt
+    frames, _ = moving(base, 12, drift=-0.7)
+    got, expected, roi = run(frames, backend)
+    assert_same(got, expected)
+    assert np.isfinite(got[:, 130:190]).all() and roi.stats.full == 1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_dropout_and_the_stripe_coming_back(backend):
+    frames, centres = moving(np.full(W, 150.0), 4)
+    dark = centres[-1].copy()
+    dark[40:90] = np.nan                                            # occluded (a laser shadow)
+    extra = [stripe(dark, seed=30), stripe(dark, seed=31), stripe(centres[-1], seed=32), stripe(centres[-1], seed=33)]
+    got, expected, roi = run(np.concatenate([frames, np.stack(extra)]), backend)
+    assert_same(got, expected)                                      # back where it was: in its neighbours' windows
+    assert np.isnan(got[4:6, 42:88]).all() and np.isfinite(got[6:, 40:90]).all()
+    assert roi.stats.full == 1 and roi.stats.columns >= 50          # those columns searched again once, not frames
+    # back 30 rows up, where no window reaches: what a window cannot see, until the next whole-frame search
+    back = centres[-1].copy()
+    back[40:90] = 120.0
+    extra = [stripe(dark, seed=30), stripe(dark, seed=31)] + [stripe(back, seed=34 + i) for i in range(6)]
+    got, expected, roi = run(np.concatenate([frames, np.stack(extra)]), backend, refresh_frames=8)
+    assert np.abs(expected[6:, 40:90] - 120.0).max() < 0.2
+    assert np.isnan(got[6:9, 50:80]).all() and np.abs(got[9:, 40:90] - 120.0).max() < 0.2   # frame 9: 8 window frames on
+    assert_same(got[9:], expected[9:])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_what_a_window_cannot_see_a_reflection_outside_it(backend):
+    frames, centres = moving(np.full(W, 170.0), 4, drift=0.0)
+    reflected = [np.maximum(stripe(centres[-1], seed=40 + i), stripe(np.where(np.arange(W) < 60, 60.0, np.nan), seed=50 + i))
+                 for i in range(6)]
+    frames = np.concatenate([frames, np.stack(reflected)])
+    got, expected, roi = run(frames, backend, refresh_frames=6)
+    # the full search calls columns 0-59 double stripes (rejected); the windows do not see the reflection 110 rows
+    # off but in the whole-frame searches (frame 7: six window frames after frame 0), so they keep the stripe
+    assert np.isnan(expected[4:, :60]).all()
+    assert np.isfinite(got[4:7, :60]).all() and np.isnan(got[7, :60]).all() and np.isfinite(got[8:, :60]).all()
+    assert np.abs(got[4:7, :60] - 170.0).max() < 0.2
+    assert_same(got[:, 60:], expected[:, 60:])
+    # a reflection inside the window (10 rows off, beyond the rival guard) is seen as the full search sees it
+    near = np.stack([np.maximum(stripe(centres[-1], seed=60 + i), stripe(np.where(np.arange(W) < 60, 160.0, np.nan), seed=70 + i))
+                     for i in range(3)])
+    got, expected, _ = run(np.concatenate([frames[:4], near]), backend)
+    assert_same(got, expected)
+    with np.errstate(invalid="ignore"):
+        assert (np.isnan(got[4:, :60]) | (np.abs(got[4:, :60] - 160.0) < 0.3)).all()   # a double stripe, or the other
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_stripe_away_from_the_windows_is_found_within_refresh_frames(backend):
     centre = np.full(W, np.nan)
     centre[:150] = 190.0                                            # only part of the line is lit
-    roi = RoiPeaks((H, W), margin_px=10, refresh_frames=5)
+    roi = RoiPeaks((H, W), margin_px=12, refresh_frames=5, backend=backend)
     roi(stripe(centre))
     later = centre.copy()
-    later[200:210] = 30.0                                           # a few columns light up far away (< lost_columns new)
+    later[200:210] = 30.0                                           # a few columns light up far away
     found_at = None
-    for i in range(1, 8):
+    for i in range(1, 9):
         position, _ = roi(stripe(later, seed=i))
         if np.isfinite(position[200:210]).all():
             found_at = i
             break
-    assert found_at is not None and found_at <= 5 + 1        # at most refresh_frames band searches in a row
+    assert found_at is not None and found_at <= 5 + 1               # at most refresh_frames window frames in a row
 
 
-@pytest.mark.parametrize("kwargs", [{"margin_px": 0}, {"margin_px": True}, {"lost_columns": 2.5},
-                                    {"refresh_frames": -1}, {"refresh_frames": "8"}])
+def test_the_double_stripe_rule_inside_a_window_is_the_full_searchs():
+    base = np.full(W, 150.0)
+    frames = []
+    for i in range(6):
+        both = np.maximum(stripe(base, seed=i), stripe(base + 12.0, seed=100 + i, amplitude=150.0))
+        frames.append(both)
+    frames = np.stack(frames)
+    for backend in BACKENDS:
+        for double in ("lower_row", "higher_row"):
+            params = PeakParams(double=double)
+            roi = RoiPeaks((H, W), params=params, backend=backend)
+            full = PeakExtractor((H, W), params=params, backend=backend)
+            for frame in frames:
+                got = roi(frame)[0]
+                expected = full.batch(frame[None], levels=np.full(1, roi._level, np.float32))[0][0]
+                assert_same(got, expected)
+            assert np.abs(got[10:-10] - (150.0 if double == "lower_row" else 162.0)).max() < 0.2
+
+
+@pytest.mark.parametrize("kwargs", [{"margin_px": 9}, {"margin_px": True}, {"max_research": 2.5},
+                                    {"refresh_frames": -1}, {"refresh_frames": "8"}, {"level_frames": 0}])
 def test_bad_settings_are_refused_by_name(kwargs):
     name = next(iter(kwargs))
     with pytest.raises(ValueError, match=name):
@@ -100,3 +204,5 @@ def test_a_frame_of_another_size_is_refused():
         roi(np.zeros((H, W + 1), np.uint8))
     with pytest.raises(ValueError, match="shape"):
         roi(np.zeros((H, W), np.uint16))
+    with pytest.raises(ValueError, match="columns"):
+        RoiPeaks((H, 16))

@@ -243,3 +243,282 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
 
 DEFINE_BATCH(sl_peaks_batch_u8, sl_peaks_u8, uint8_t)
 DEFINE_BATCH(sl_peaks_batch_u16, sl_peaks_u16, uint16_t)
+
+/* ---- region of interest: per-column row windows that follow the stripe (roi.py) ----------------------
+ *
+ * sl_window_* searches column c only in its blocks first[c]..last[c] (inclusive, 4-row grid; first > last:
+ * not searched), with the full search's rules: the first block holding the window's maximum and the middle
+ * of the equal rows in it, the rival = the brightest in-window block outside the stripe's (guarded) blocks,
+ * the same window fit on the image's own rows. So where a column's stripe and every rival lie in its window
+ * its result is the full search's. Columns are taken TILE at a time (the union of their windows, row by row:
+ * contiguous loads, vectorised), the fits only for the listed columns `cols` (all, or the few re-searched).
+ */
+#define TILE 32
+#define GROUP 8   /* columns whose previous windows are pooled (see DEFINE_ROI) */
+#define INACTIVE 0xFFFF
+typedef uint16_t vu16 __attribute__((vector_size(2 * TILE)));   /* a tile's columns, 16-bit lanes */
+typedef uint8_t vu8 __attribute__((vector_size(TILE)));
+
+typedef struct {
+    int margin;        /* a window is the previous centre +- margin rows, widened to whole blocks */
+    int edge;          /* a peak this near its window's end (not the frame's) is searched again in full */
+    int refresh;       /* window frames between full searches of the whole frame */
+    int max_research;  /* more columns to search again than this: the whole frame instead */
+} sl_roi;
+
+/* stats (int64): 0 frames, 1 full searches, 2 of them periodic, 3 of them for too many lost columns,
+   4 columns searched again in full, 5 column-rows read (sum over columns), 6 frames since the last full
+   search (state, in/out), 7 whether prev holds a frame (state) */
+#define DEFINE_WINDOW(NAME, FIT, T, VT)                                                                 \
+static void NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q,               \
+                 const uint16_t *__restrict first, const uint16_t *__restrict last,                    \
+                 const uint16_t *__restrict cols, int ncols, float *__restrict pos, float *__restrict quality, \
+                 uint16_t *__restrict rival, uint16_t *__restrict rival_row, uint16_t *__restrict tiles, \
+                 float *__restrict fwork,                                                               \
+                 int64_t *__restrict touched) {                                                        \
+    int k = q->k, nb = (h + BLOCK - 1) / BLOCK;                                                        \
+    /* tiles of TILE columns as one vector each (GCC vector extensions: the compiler's own SIMD width); \
+       the last tile ends at the frame's edge, overlapping the one before (a column's result depends on  \
+       its own window only) */                                                                         \
+    /* each tile's rows first, and all of them asked of the memory at once: a window is a few short     \
+       pieces of many rows, which the hardware's prefetchers do not foresee (each its own miss, in turn) */ \
+    for (int t0 = 0, t = 0; t0 < w; t0 += TILE, t++) {                                                 \
+        int c0 = t0 + TILE <= w ? t0 : w - TILE, b0 = nb, b1 = -1;                                     \
+        for (int c = c0; c < c0 + TILE; c++) {                                                         \
+            if (first[c] > last[c]) continue;                                                          \
+            if (first[c] < b0) b0 = first[c];                                                          \
+            if (last[c] > b1) b1 = last[c];                                                            \
+        }                                                                                              \
+        int r0 = b1 < b0 ? 0 : b0 * BLOCK, r1 = b1 < b0 ? 0 : (b1 + 1) * BLOCK < h ? (b1 + 1) * BLOCK : h; \
+        tiles[2 * t] = (uint16_t)r0; tiles[2 * t + 1] = (uint16_t)r1;                                  \
+        for (int r = r0; r < r1; r++) __builtin_prefetch(img + (size_t)r * stride + c0);               \
+    }                                                                                                  \
+    for (int t0 = 0, t = 0; t0 < w; t0 += TILE, t++) {                                                 \
+        int c0 = t0 + TILE <= w ? t0 : w - TILE, r0 = tiles[2 * t], r1 = tiles[2 * t + 1];            \
+        if (r1 <= r0) continue;                                                                        \
+        *touched += (int64_t)(r1 - r0) * (c0 + TILE - t0);                                             \
+        vu16 fi, la, x;                                                                                \
+        memcpy(&fi, first + c0, sizeof fi); memcpy(&la, last + c0, sizeof la);                         \
+        vu16 m = fi ^ fi, fr = fi * BLOCK, lr = fr;                                                    \
+        /* the window's maximum: its first row, and the last equal row of that row's block */         \
+        for (int r = r0; r < r1; r++) {                                                                \
+            uint16_t rb = (uint16_t)(r / BLOCK), rr = (uint16_t)r;                                     \
+            { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
+            vu16 v = x & (vu16)((fi <= rb) & (la >= rb));                                              \
+            vu16 gt = (vu16)(v > m), ge = gt | (vu16)((v == m) & ((fr / BLOCK) == rb));                \
+            fr = (gt & rr) | (~gt & fr);                                                               \
+            lr = (ge & rr) | (~ge & lr);                                                               \
+            m = (gt & v) | (~gt & m);                                                                  \
+        }                                                                                              \
+        /* the peak row, and the blocks round it that are the stripe itself (into fr / lr) */          \
+        uint16_t fa[TILE], lb_[TILE];                                                                  \
+        memcpy(fa, &fr, sizeof fa); memcpy(lb_, &lr, sizeof lb_);                                      \
+        for (int j = 0; j < TILE; j++) {                                                               \
+            int c = c0 + j, p = (fa[j] + lb_[j]) / 2;                                                  \
+            if (p < k) p = k;                                                                          \
+            if (p > h - 1 - k) p = h - 1 - k;                                                          \
+            int g0 = p - k - q->guard;                                                                 \
+            pos[c] = first[c] <= last[c] ? (float)p : pos[c];  /* others keep their result */          \
+            fa[j] = (uint16_t)((g0 > 0 ? g0 : 0) / BLOCK);                                             \
+            lb_[j] = (uint16_t)((p + k + q->guard) / BLOCK);                                           \
+        }                                                                                              \
+        memcpy(&fr, fa, sizeof fa); memcpy(&lr, lb_, sizeof lb_);                                      \
+        /* the rival: brightest in-window row outside those blocks (its block: the first with it) */   \
+        vu16 rv = fi ^ fi, rw = rv;                                                                    \
+        for (int r = r0; r < r1; r++) {                                                                \
+            uint16_t rb = (uint16_t)(r / BLOCK), rr = (uint16_t)r;                                     \
+            { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
+            vu16 v = x & (vu16)((fi <= rb) & (la >= rb) & ((fr > rb) | (lr < rb)));                    \
+            vu16 better = (vu16)(v > rv);                                                              \
+            rw = (better & rr) | (~better & rw);                                                       \
+            rv = (better & v) | (~better & rv);                                                        \
+        }                                                                                              \
+        memcpy(rival + c0, &rv, sizeof rv); memcpy(rival_row + c0, &rw, sizeof rw);                    \
+    }                                                                                                  \
+    /* the fits of the listed columns, column-parallel (as the full search's pass 4) */               \
+    int n_win = 2 * k + 1;                                                                             \
+    float *__restrict win = fwork, *__restrict bgv = fwork + (size_t)n_win * w;                        \
+    float *__restrict tot = bgv + w, *__restrict mo1 = tot + w, *__restrict mo2 = mo1 + w;             \
+    float *__restrict top = mo2 + w;                                                                   \
+    for (int j = 0; j < n_win; j++) {                                                                  \
+        float *__restrict wj = win + (size_t)j * w;                                                    \
+        for (int i = 0; i < ncols; i++) {                                                              \
+            int c = cols[i];                                                                           \
+            wj[i] = (float)img[(size_t)((int)pos[c] - k + j) * stride + c];                            \
+        }                                                                                              \
+    }                                                                                                  \
+    for (int i = 0; i < ncols; i++) {                                                                  \
+        float a = win[i], b = win[(size_t)(n_win - 1) * w + i];                                        \
+        bgv[i] = a < b ? a : b; tot[i] = 0.f; mo1[i] = 0.f; mo2[i] = 0.f; top[i] = 0.f;                \
+    }                                                                                                  \
+    for (int j = 0; j < n_win; j++) {                                                                  \
+        const float *__restrict wj = win + (size_t)j * w;                                              \
+        float o = (float)(j - k);                                                                      \
+        for (int i = 0; i < ncols; i++) {                                                              \
+            float v = wj[i], sg = v - bgv[i];                                                          \
+            sg = sg > 0.f ? sg : 0.f;                                                                  \
+            tot[i] += sg; mo1[i] += sg * o; mo2[i] += sg * o * o;                                      \
+            top[i] = v > top[i] ? v : top[i];                                                          \
+        }                                                                                              \
+    }                                                                                                  \
+    const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;      \
+    const float *__restrict wc = win + (size_t)(k + 1) * w;                                            \
+    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;        \
+    int doubles = 0;                                                                                   \
+    for (int i = 0; i < ncols; i++) {                                                                  \
+        float bg = bgv[i], total = tot[i];                                                             \
+        float cog = total > 0.f ? mo1[i] / total : 0.f;                                                \
+        float sigma2 = total > 0.f ? mo2[i] / total - cog * cog : 0.f;                                 \
+        float sa = wa[i] - bg, sb = wb[i] - bg, sc = wc[i] - bg;                                       \
+        float la = log_signal(sa), lb = log_signal(sb), lc = log_signal(sc);                           \
+        float denom = la - 2.f * lb + lc;                                                              \
+        float gauss = denom != 0.f ? 0.5f * (la - lc) / denom : 0.f;                                   \
+        float raw_denom = log_raw(wa[i]) - 2.f * log_raw(wb[i]) + log_raw(wc[i]);                      \
+        float width2 = raw_denom < 0.f ? -1.f / raw_denom : sigma2;                                    \
+        int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[i] < q->saturation && sa > 0.f &&    \
+                        sc > 0.f && sigma2 <= gmax2;                                                   \
+        float contrast = top[i] - bg;                                                                  \
+        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2 &&                      \
+                    !too_narrow(sa, sc, denom, q->min_sigma);                                          \
+        float ratio = contrast > 0.f ? ((float)rival[cols[i]] - bg) / contrast : 1.f;                  \
+        ratio = ratio < 0.f ? 0.f : ratio;                                                             \
+        float strength = contrast / (4.f * q->min_level);                                              \
+        strength = strength > 1.f ? 1.f : strength;                                                    \
+        int single = clean && ratio <= q->reflection_ratio;                                            \
+        doubles |= clean && !single;                                                                   \
+        bgv[i] = clean ? (use_gauss ? gauss : cog) : NAN;  /* results in the listed order: vectorises */ \
+        mo1[i] = single ? (1.f - ratio) * strength : 0.f;                                              \
+        tot[i] = clean && !single ? 1.f : 0.f;            /* a double stripe */                       \
+        mo2[i] = contrast;                                                                             \
+    }                                                                                                  \
+    for (int i = 0; i < ncols; i++) {                                                                  \
+        int c = cols[i];                                                                               \
+        pos[c] += bgv[i];                                                                              \
+        quality[c] = mo1[i];                                                                           \
+    }                                                                                                  \
+    /* double stripes (few columns): reject, or fit the rival too and keep the requested side */       \
+    for (int i = 0; doubles && i < ncols; i++) {                                                       \
+        if (tot[i] == 0.f) continue;                                                                   \
+        int c = cols[i];                                                                               \
+        if (q->double_mode == 0) { pos[c] = NAN; continue; }                                           \
+        float centre = pos[c], contrast = mo2[i];                                                      \
+        int b0 = (rival_row[c] / BLOCK) * BLOCK, peak_row = b0;                                        \
+        T bv = 0;                                                                                      \
+        for (int r = b0; r < b0 + BLOCK && r < h; r++) {                                               \
+            T v = img[(size_t)r * stride + c];                                                         \
+            if (v > bv) { bv = v; peak_row = r; }                                                      \
+        }                                                                                              \
+        float other, ocontrast, obg;                                                                   \
+        int oclean = FIT(img, h, stride, c, peak_row, q, &other, &ocontrast, &obg);                    \
+        int take = oclean && (q->double_mode == 1 ? other < centre : other > centre);                 \
+        float kept = take ? ocontrast : contrast;                                                      \
+        float s2 = kept / (4.f * q->min_level);                                                        \
+        pos[c] = take ? other : centre;                                                                \
+        quality[c] = 0.5f * (s2 > 1.f ? 1.f : s2);                                                     \
+    }                                                                                                  \
+}
+
+/* A batch of frames in order, each searched in windows round the previous frame's stripe (prev: (w,) in/out,
+   the newest frame's positions), columns whose stripe left its window searched again in full, the whole
+   frame every `refresh` frames, when no column had a stripe, or when more than max_research columns left. */
+#define DEFINE_ROI(NAME, ONE, WINDOW, T)                                                              \
+int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
+         const float *levels, const sl_roi *roi, float *prev, int64_t *stats, float *pos, float *quality, \
+         uint16_t *colmax, uint16_t *best, uint16_t *lo, uint16_t *hi, uint16_t *blocks, uint16_t *rival, \
+         uint16_t *rival_block, float *fwork, uint16_t *first, uint16_t *last, uint16_t *cols) {       \
+    int nb = (h + BLOCK - 1) / BLOCK, k = q->k;                                                       \
+    if (k < 1 || 2 * k + 1 > 64 || h < 2 * k + 3 || h > 65535 - 2 * BLOCK || w < TILE) return -1;    \
+    if (roi->margin < 1 || roi->refresh < 1) return -2;                                              \
+    init_log_table();                                                                                  \
+    sl_params frame_q = *q;                                                                            \
+    for (int i = 0; i < n; i++) {                                                                      \
+        const T *f = img + (size_t)i * frame_stride;                                                   \
+        float *P = pos + (size_t)i * w, *Q = quality + (size_t)i * w;                                  \
+        frame_q.min_level = levels[i];                                                                 \
+        stats[0] += 1;                                                                                 \
+        int full = !stats[7] || stats[6] >= roi->refresh, any = 0;                                     \
+        if (!full) {                                                                                   \
+            /* each column's window round its previous centre; a column without one takes its tile's \
+               union (its neighbours'), a tile without any the union of the nearest tiles with one */ \
+            for (int c = 0; c < w; c++) {                                                              \
+                float v = prev[c];                                                                     \
+                if (v == v) {                                                                          \
+                    int centre = (int)(v + 0.5f);                                                      \
+                    int a = centre - roi->margin, b = centre + roi->margin;                            \
+                    a = a < 0 ? 0 : a; b = b > h - 1 ? h - 1 : b;                                      \
+                    first[c] = (uint16_t)(a / BLOCK); last[c] = (uint16_t)(b / BLOCK); any = 1;        \
+                } else { first[c] = INACTIVE; last[c] = 0; }                                           \
+            }                                                                                          \
+            full = !any;                                                                               \
+        }                                                                                              \
+        if (!full) {                                                                                   \
+            /* the union of each group of GROUP columns' windows (INACTIVE: none had a stripe), an empty   \
+               group takes the nearest groups' on both sides; a column's window is then the union of its   \
+               group's and the two beside it, so a stripe that appears next to where a neighbour's was (a  \
+               part's chord widening frame by frame) is in it, and so is any rival there */                \
+            int ng = (w + GROUP - 1) / GROUP, src = -1;                                                    \
+            for (int g = 0; g < ng; g++) {                                                                 \
+                int a = INACTIVE, b = 0;                                                                   \
+                for (int c = g * GROUP; c < w && c < (g + 1) * GROUP; c++) {                               \
+                    if (first[c] == INACTIVE) continue;                                                    \
+                    if (first[c] < a) a = first[c];                                                        \
+                    if (last[c] > b) b = last[c];                                                          \
+                }                                                                                          \
+                lo[g] = (uint16_t)a; hi[g] = (uint16_t)b;                                                  \
+            }                                                                                              \
+            for (int g = 0; g < ng; g++) { if (lo[g] != INACTIVE) src = g; rival[g] = (uint16_t)(src < 0 ? INACTIVE : src); } \
+            src = -1;                                                                                      \
+            for (int g = ng - 1; g >= 0; g--) { if (lo[g] != INACTIVE) src = g; rival_block[g] = (uint16_t)(src < 0 ? INACTIVE : src); } \
+            for (int g = 0; g < ng; g++) {                                                                 \
+                if (lo[g] != INACTIVE) { colmax[g] = lo[g]; best[g] = hi[g]; continue; }                   \
+                int a = INACTIVE, b = 0, u = rival[g], v = rival_block[g];                                 \
+                if (u != INACTIVE) { a = lo[u]; b = hi[u]; }                                               \
+                if (v != INACTIVE) { if (lo[v] < a) a = lo[v]; if (hi[v] > b) b = hi[v]; }                 \
+                colmax[g] = (uint16_t)a; best[g] = (uint16_t)b;                                            \
+            }                                                                                              \
+            for (int c = 0; c < w; c++) {                                                                  \
+                int g = c / GROUP, a = colmax[g], b = best[g];                                             \
+                if (g > 0) { if (colmax[g - 1] < a) a = colmax[g - 1]; if (best[g - 1] > b) b = best[g - 1]; } \
+                if (g + 1 < ng) { if (colmax[g + 1] < a) a = colmax[g + 1]; if (best[g + 1] > b) b = best[g + 1]; } \
+                first[c] = (uint16_t)a; last[c] = (uint16_t)b;                                             \
+            }                                                                                              \
+            for (int c = 0; c < w; c++) cols[c] = (uint16_t)c;                                         \
+            WINDOW(f, h, w, stride, &frame_q, first, last, cols, w, P, Q, rival, rival_block, colmax,  \
+                   fwork,                                                                              \
+                   &stats[5]);                                                                         \
+            /* columns to search again in full: a stripe lost from its window, a peak at its end */   \
+            int nres = 0;                                                                              \
+            for (int c = 0; c < w; c++) {                                                              \
+                float p = P[c];                                                                        \
+                int lost = prev[c] == prev[c] && p != p;                                               \
+                int top = first[c] * BLOCK, bottom = (last[c] + 1) * BLOCK - 1;                        \
+                int edge = p == p && ((top > 0 && p < (float)(top + roi->edge)) ||                     \
+                                      (bottom < h - 1 && p > (float)(bottom - roi->edge)));            \
+                if (lost || edge) cols[nres++] = (uint16_t)c;                                          \
+            }                                                                                          \
+            if (nres > roi->max_research) { full = 1; stats[3] += 1; }                                 \
+            else if (nres) {                                                                           \
+                for (int c = 0; c < w; c++) { first[c] = INACTIVE; last[c] = 0; }                      \
+                for (int j = 0; j < nres; j++) { first[cols[j]] = 0; last[cols[j]] = (uint16_t)(nb - 1); } \
+                WINDOW(f, h, w, stride, &frame_q, first, last, cols, nres, P, Q, rival, rival_block,   \
+                       colmax, fwork, &stats[5]);                                                      \
+                stats[4] += nres;                                                                      \
+            }                                                                                          \
+            if (!full) stats[6] += 1;                                                                  \
+        } else stats[2] += 1;                                                                          \
+        if (full) {                                                                                    \
+            int status = ONE(f, h, w, stride, &frame_q, P, Q, colmax, best, lo, hi, blocks, rival,     \
+                             rival_block, fwork);                                                      \
+            if (status != 0) return status;                                                            \
+            stats[1] += 1; stats[5] += (int64_t)h * w; stats[6] = 0;                                   \
+        }                                                                                              \
+        memcpy(prev, P, sizeof(float) * (size_t)w);                                                    \
+        stats[7] = 1;                                                                                  \
+    }                                                                                                  \
+    return 0;                                                                                          \
+}
+
+DEFINE_WINDOW(window_u8, fit_u8, uint8_t, vu8)
+DEFINE_WINDOW(window_u16, fit_u16, uint16_t, vu16)
+DEFINE_ROI(sl_peaks_roi_u8, sl_peaks_u8, window_u8, uint8_t)
+DEFINE_ROI(sl_peaks_roi_u16, sl_peaks_u16, window_u16, uint16_t)

@@ -35,6 +35,13 @@ class _Params(ctypes.Structure):
                 ("double_mode", ctypes.c_int), ("saturation", ctypes.c_float), ("min_sigma", ctypes.c_float), ("guard", ctypes.c_int)]
 
 
+class _Roi(ctypes.Structure):
+    _fields_ = [("margin", ctypes.c_int), ("edge", ctypes.c_int), ("refresh", ctypes.c_int), ("max_research", ctypes.c_int)]
+
+
+ROI_STATS = ("frames", "full", "refresh", "lost", "columns", "column_rows", "since_full", "primed")  # the kernel's int64 stats
+
+
 def cpu_flags() -> set[str] | None:
     """This CPU's feature flags (Linux), or None when they cannot be read."""
     try:
@@ -90,6 +97,10 @@ def load():
                     func = getattr(lib, name)
                     func.restype = ci
                     func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp] + [vp] * 8
+                for name in ("sl_peaks_roi_u8", "sl_peaks_roi_u16"):
+                    func = getattr(lib, name)
+                    func.restype = ci
+                    func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp, vp, vp, vp] + [vp] * 11
             except (OSError, AttributeError) as exc:
                 lib, why = None, f"the C peak kernel {path} does not load ({exc}): {REBUILD}"
     _LOADED["lib"], _LOADED["why"] = lib, why
@@ -115,6 +126,8 @@ class NativePeaks:
             + [np.empty((2 * int(params.half_window) + 1 + 5) * width, np.float32)]  # the window fits' rows
         self._work = [a.ctypes.data for a in self._buffers]
         self._params_ptr = ctypes.addressof(self.params)
+        self._roi_func = lib.sl_peaks_roi_u8 if self.dtype == np.uint8 else lib.sl_peaks_roi_u16
+        self._roi_buffers = None   # each column's window (first, last block) and the columns to fit: made when used
 
     def batch(self, frames: np.ndarray, levels: np.ndarray):
         """Frames (N, H, W), C-contiguous rows, and each frame's least accepted contrast (N,) ->
@@ -131,6 +144,30 @@ class NativePeaks:
                            self._params_ptr, levels.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._work)
         if status != 0:
             raise ValueError("peak kernel refused the frames (window larger than the image)")
+        return position, quality
+
+
+    def roi_batch(self, frames: np.ndarray, levels: np.ndarray, roi: _Roi, prev: np.ndarray, stats: np.ndarray):
+        """Frames (N, H, W) in order, each searched in per-column windows round the previous frame's stripe
+        (`prev` (W,) float32, updated to the newest frame's; `stats` int64 ROI_STATS, updated): as batch()."""
+        n = len(frames)
+        height, width = self.shape
+        if self._roi_buffers is None:
+            self._roi_buffers = [np.empty(width, np.uint16) for _ in range(3)]
+        position = np.empty((n, width), np.float32)
+        quality = np.empty((n, width), np.float32)
+        levels = np.ascontiguousarray(levels, dtype=np.float32)
+        if levels.shape != (n,) or prev.shape != (width,) or prev.dtype != np.float32 or stats.shape != (len(ROI_STATS),) \
+                or stats.dtype != np.int64:
+            raise ValueError("ROI batch: one level per frame, prev (W,) float32 and stats int64 are needed")
+        item = frames.itemsize
+        status = self._roi_func(frames.ctypes.data, n, height, width, frames.strides[1] // item, frames.strides[0] // item,
+                                self._params_ptr, levels.ctypes.data, ctypes.addressof(roi), prev.ctypes.data,
+                                stats.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._work,
+                                *(b.ctypes.data for b in self._roi_buffers))
+        if status != 0:
+            raise ValueError(f"peak kernel refused the ROI search (status {status}: window larger than the image, "
+                             f"or an image over 65,000 rows)")
         return position, quality
 
 

@@ -150,27 +150,33 @@ class PeakExtractor:
         position, quality = self.batch(np.asarray(image)[None])
         return position[0], quality[0]
 
-    def batch(self, frames: np.ndarray):
-        """Frames (N, H, W) -> (position (N, W), quality (N, W)) float32."""
+    def batch(self, frames: np.ndarray, *, levels: np.ndarray | None = None):
+        """Frames (N, H, W) -> (position (N, W), quality (N, W)) float32. levels: each frame's least accepted
+        contrast in grey units (default: measured on the frame, `levels()`)."""
         frames = np.asarray(frames)
         if frames.ndim != 3 or frames.shape[1:] != self.shape or frames.dtype != self.dtype:
             raise ValueError(f"frames of shape {frames.shape} {frames.dtype} given to an extractor for "
                              f"{self.shape} {self.dtype}")
         if not frames.flags.c_contiguous:
             frames = np.ascontiguousarray(frames)
+        if levels is not None:
+            levels = np.asarray(levels, dtype=np.float32)
+            if levels.shape != (len(frames),) or not np.isfinite(levels).all() or (levels < 0).any():
+                raise ValueError(f"levels: one finite level >= 0 per frame, got shape {levels.shape} for {len(frames)} frames")
         if self.native is not None:
-            return self.native.batch(frames, self.levels(frames))
+            return self.native.batch(frames, self.levels(frames) if levels is None else levels)
         if len(frames) > self.max_batch:
-            parts = [self.batch(frames[i:i + self.max_batch]) for i in range(0, len(frames), self.max_batch)]
+            parts = [self.batch(frames[i:i + self.max_batch], levels=None if levels is None else levels[i:i + self.max_batch])
+                     for i in range(0, len(frames), self.max_batch)]
             return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
-        return self._extract(frames)
+        return self._extract(frames, levels)
 
     def levels(self, frames: np.ndarray) -> np.ndarray:
         """Per frame: the least contrast accepted, in the frames' grey units (snr x noise, floor min_level)."""
         p = self.params
         return np.maximum(p.min_level * self.scale, p.snr * frame_noise(frames)).astype(np.float32)
 
-    def _extract(self, frames: np.ndarray):
+    def _extract(self, frames: np.ndarray, levels: np.ndarray | None = None):
         n = len(frames)
         height, width = self.shape
         k, p = self.k, self.params
@@ -206,12 +212,64 @@ class PeakExtractor:
         win_rows = (peak_row.astype(np.float32) + a["frame_row0"]) + offsets[:, None, None]
         window = cv2.remap(stacked, a["map_x_window"], win_rows.reshape(2 * k + 1, n * width), cv2.INTER_NEAREST)
         window = window.astype(np.float32).reshape(2 * k + 1, n * width)
+        # 4. the brightest competitor outside the window (reflections), then the fit (shared with the ROI's windows)
+        rivals = blocks.copy()
+        flat = rivals.reshape(-1)
+        base = a["flat_base"]
+        # The window spans at most span_blocks blocks: blank them all, leaving the other stripes.
+        first_block = np.maximum(peak_row - k - self.guard, 0) // BLOCK
+        last_block = np.minimum((peak_row + k + self.guard) // BLOCK, self.n_blocks - 1)
+        for j in range(self.span_blocks):
+            flat[base + np.minimum(first_block + j, last_block) * width] = 0
+        levels = self.levels(frames) if levels is None else levels
+        position, quality = self._fit(frames, window, peak_row.reshape(-1), peak_value.reshape(-1).astype(np.float32),
+                                      rivals.max(axis=1).reshape(-1).astype(np.float32), np.repeat(levels, width),
+                                      lambda at: (at // width, at % width, rivals[at // width, :, at % width].argmax(axis=1)),
+                                      levels)
+        return position.reshape(n, width), quality.reshape(n, width)
+
+    def windows(self, frame: np.ndarray, first: np.ndarray, last: np.ndarray, cols: np.ndarray, level: float):
+        """numpy twin of _peaks.c's window search: (position, quality) of columns `cols` of one frame, column c
+        searched only in its blocks first[c]..last[c] (inclusive, BLOCK rows each) with the full search's
+        rules: the first block holding the window's maximum and the middle of its equal rows, a rival only
+        from the window, the fit on the frame's own rows. `level`: the least accepted contrast (grey units)."""
+        height, k = self.shape[0], self.k
+        cols = np.asarray(cols, dtype=np.intp)
+        f, l = first[cols].astype(np.int64), last[cols].astype(np.int64)
+        r0, r1 = int(f.min()) * BLOCK, min(height, (int(l.max()) + 1) * BLOCK)
+        rows = np.arange(r0, r1)
+        band = frame[r0:r1][:, cols]
+        rb = (rows // BLOCK)[:, None]
+        inside = (rb >= f) & (rb <= l)
+        values = np.where(inside, band, 0)
+        peak_value = values.max(axis=0)
+        top = np.where(peak_value > 0, values.argmax(axis=0) + r0, f * BLOCK)   # C: no rise above 0, the window's top
+        same = (values == peak_value) & (rb == top // BLOCK)
+        bottom = np.where(same, rows[:, None], top).max(axis=0)
+        peak_row = np.clip((top + bottom) // 2, k, height - 1 - k)
+        g0, g1 = np.maximum(peak_row - k - self.guard, 0) // BLOCK, (peak_row + k + self.guard) // BLOCK
+        rivals = np.where(inside & ((rb < g0) | (rb > g1)), band, 0)
+        rival_row = rivals.argmax(axis=0) + r0
+        window = frame[peak_row[None, :] + np.arange(-k, k + 1)[:, None], cols[None, :]].astype(np.float32)
+        at_top = window.max(axis=0)   # the window's own maximum (the C kernel's contrast; the same where the peak is in it)
+        levels = np.full(1, level, np.float32)
+        return self._fit(frame[None], window, peak_row, at_top, rivals.max(axis=0).astype(np.float32),
+                         np.full(len(cols), level, np.float32),
+                         lambda at: (np.zeros(len(at), np.intp), cols[at], rival_row[at] // BLOCK), levels)
+
+    def _fit(self, frames, window, peak_row, peak_value, rival, min_level, rival_block, levels):
+        """Windows (2k+1, M) float32 round the peak rows (M,) of M places in `frames`, each place's maximum, its
+        brightest rival outside the window and its acceptance level -> (position, quality) (M,): the CoG /
+        log-parabola centre, contrast, width and reflection rules. rival_block(places) -> (frame, column, the
+        rival's block) of those places, for the double stripes (few); levels: per frame."""
+        k, p = self.k, self.params
+        offsets = np.arange(-k, k + 1, dtype=np.float32)
         # Local background (ambient light): the darker end of the window; min grey level above it.
         background = np.minimum(window[0], window[-1])
         signal = window - background
         np.maximum(signal, 0.0, out=signal)
         total = signal.sum(axis=0)
-        contrast = peak_value.reshape(-1) - background
+        contrast = peak_value - background
         with np.errstate(invalid="ignore", divide="ignore"):
             cog = (offsets @ signal) / total
             sigma2 = ((offsets * offsets) @ signal) / total - cog * cog
@@ -225,17 +283,7 @@ class PeakExtractor:
                 & (signal[k - 1] > 0) & (signal[k + 1] > 0) & (sigma2 <= p.gauss_max_sigma_px ** 2)
             offset = np.where(use_gauss, gauss, cog)
 
-            # 4. quality: contrast, width, and the brightest competitor outside the window (reflections).
-            rivals = blocks.copy()
-            flat = rivals.reshape(-1)
-            base = a["flat_base"]
-            # The window spans at most span_blocks blocks: blank them all, leaving the other stripes.
-            first_block = np.maximum(peak_row - k - self.guard, 0) // BLOCK
-            last_block = np.minimum((peak_row + k + self.guard) // BLOCK, self.n_blocks - 1)
-            for j in range(self.span_blocks):
-                flat[base + np.minimum(first_block + j, last_block) * width] = 0
-            ratio = (rivals.max(axis=1).reshape(-1) - background) / contrast
-            min_level = np.repeat(self.levels(frames), width)
+            ratio = (rival - background) / contrast
             # Width: a log-parabola's own sigma (-1/denom) sees a stripe wider than the window; where
             # the three samples do not make a parabola (flat top), the window's second moment.
             # (on the raw grey levels: subtracting a background taken inside a wide stripe would narrow it)
@@ -245,14 +293,13 @@ class PeakExtractor:
             clean = (contrast >= min_level) & (width2 <= p.max_sigma_px ** 2) & ~_too_narrow(signal[k - 1:k + 2], p)
             valid = clean & (ratio <= p.reflection_ratio)
             quality = (1.0 - np.maximum(ratio, 0.0)) * np.minimum(contrast / (4.0 * min_level), 1.0)
-        position = peak_row.reshape(-1) + offset
+        position = peak_row + offset
         if p.double != "reject":
             double = np.flatnonzero(clean & (ratio > p.reflection_ratio))
             if len(double):
                 # The rival stripe's block, then its centre by plain fancy indexing (few columns).
-                f_idx, c_idx = double // width, double % width
-                rival_block = rivals[f_idx, :, c_idx].argmax(axis=1)
-                other, other_ok, other_contrast = self._centre(frames, f_idx, c_idx, rival_block)
+                f_idx, c_idx, block = rival_block(double)
+                other, other_ok, other_contrast = self._centre(frames, f_idx, c_idx, block, levels)
                 take_other = (other < position[double]) if p.double == "lower_row" else (other > position[double])
                 take_other &= other_ok
                 position[double] = np.where(take_other, other, position[double])
@@ -260,11 +307,11 @@ class PeakExtractor:
                 # a double stripe is never as trustworthy as a single one
                 quality[double] = 0.5 * np.minimum(contrast_kept / (4.0 * min_level[double]), 1.0)
                 valid[double] = True
-        quality = np.where(valid, quality, 0.0).astype(np.float32).reshape(n, width)
-        position = np.where(valid, position, np.nan).astype(np.float32).reshape(n, width)
+        quality = np.where(valid, quality, 0.0).astype(np.float32)
+        position = np.where(valid, position, np.nan).astype(np.float32)
         return position, quality
 
-    def _centre(self, frames: np.ndarray, f_idx: np.ndarray, c_idx: np.ndarray, block: np.ndarray):
+    def _centre(self, frames: np.ndarray, f_idx: np.ndarray, c_idx: np.ndarray, block: np.ndarray, levels: np.ndarray):
         """Stripe centre (CoG + Gaussian) in given (frame, column, block) places: (position, clean, contrast)."""
         height = self.shape[0]
         k, p = self.k, self.params
@@ -289,7 +336,7 @@ class PeakExtractor:
             raw = np.log(np.maximum(win[:, k - 1:k + 2], 1.0))
             raw_denom = raw[:, 0] - 2.0 * raw[:, 1] + raw[:, 2]
             width2 = np.where(raw_denom < 0, -1.0 / raw_denom, sigma2)
-        level = self.levels(frames)[f_idx]
+        level = levels[f_idx]
         clean = (contrast >= level) & (width2 <= p.max_sigma_px ** 2) & ~_too_narrow(signal[:, k - 1:k + 2].T, p)
         return peak + np.where(use_gauss, gauss, cog), clean, contrast
 

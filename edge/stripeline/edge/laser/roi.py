@@ -1,172 +1,205 @@
-"""Peaks in a region of interest that follows the stripe: the rows round the previous frame's stripe, the whole frame when it is lost.
+"""Peaks in per-column windows that follow the stripe from the previous frame, columns that lose it searched again in full.
 
-From one frame to the next the stripe moves by a few rows (the belt carries the surface under it a step
-along), so most of a frame is never looked at: `RoiPeaks` runs the same extractor (peaks.PeakExtractor, the
-C kernel or its numpy twin) on a band of rows round where the previous frame's stripe was, widened by
-`margin_px`, with the acceptance level measured on the whole frame (so a column is accepted by exactly the
-rule of a full search). The whole frame is searched again when the stripe may have left the band:
+From one frame to the next the stripe moves by a few rows in each column (the belt carries the surface under
+it a step along), so most of a frame is never looked at: `RoiPeaks` searches each column only in a window of
+rows round where the previous frame's stripe was in that column (+- `margin_px`, widened to whole 4-row
+blocks) pooled with its neighbours' (the union over its group of 8 columns and the two groups beside it, so a
+stripe appearing next to a neighbour's, as on a part's chord widening frame by frame, is seen, and so is a rival
+there), with the full search's rules (peaks.PeakExtractor; the C kernel _peaks.c, or its numpy twin
+PeakExtractor.windows). A column whose group had no stripe takes the nearest groups'. A column is searched again
+in full, in the same frame and alone (not the frame), when:
 
-- more than `lost_columns` columns that had a stripe in the previous frame have none in the band (a part's
-  front entering the sheet makes the stripe jump by tens of rows in many columns at once);
-- a peak lies at the band's edge (the true maximum may be just outside, a window cut short by the band);
-- after at most `refresh_frames` frames searched in the band, in any case, so a stripe the band never covered
-  (a few columns lighting up far from the stripe) is found in the frame after those.
+- it had a stripe in the previous frame and has none in its window (a part's front entering the sheet makes
+  the stripe jump by tens of rows; a dropout);
+- its peak lies within `edge` rows (half window + rival guard + 1) of its window's end (the true maximum may
+  be just outside, the stripe moving faster than margin_px - edge rows a frame).
 
-Inside the band a column's result is the full search's, bit for bit, whenever its stripe and every rival
-within reach lie in the band (the band starts on a 4-row block boundary, as the full search's blocks do).
-What the band cannot see is a rival stripe (a reflection) outside it: such a column is kept where a full
-search would have called it a double stripe, until the next full search; and up to `lost_columns` columns
-whose stripe jumped out of the band at once (the first frames of a part's front, where its chord is narrow)
-stay empty until the chord is wider or the next full search. 16 columns and 48 frames are where a rendered
-scan's full searches fell to ~10 % of frames (3 columns: a third of them, and no gain over the full search). That is why this is a choice of the
-caller (ScanParams does not turn it on by itself) and why refresh_frames is short.
+The whole frame is searched when more than `max_research` columns need it (a part's front across the sheet),
+when no column had a stripe, and every `refresh_frames` window frames in any case.
+
+Where a column's stripe and every rival within reach lie in its window, its result is the full search's, bit for
+bit (same block grid, same fit on the frame's own rows). What a window cannot see, until the next full search:
+- a rival stripe (a reflection) outside the window: such a column keeps its stripe where a full search would
+  call it a double stripe (rejected, or the other side kept with double="lower_row"/"higher_row");
+- a brighter stripe appearing outside the window in a column that keeps a clean peak in it (a second surface
+  lit far from the first), or a stripe appearing in a column that had none, away from its neighbours' windows.
+The acceptance level (snr x the camera's noise) is measured every `level_frames` frames and held in between,
+for the full searches too (the noise changes slowly; measuring it costs a tenth of a window search).
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import native
 from .peaks import BLOCK, PeakExtractor, PeakParams
 
-BAND_STEP = 4 * BLOCK      # band heights are rounded up to this (one extractor per height, few heights)
-MAX_EXTRACTORS = 16        # band extractors kept (least recently used leaves)
+TILE = 32              # columns whose windows are searched together (as _peaks.c's TILE)
+GROUP = 8              # columns whose previous windows are pooled (as _peaks.c's GROUP)
+INACTIVE = 0xFFFF      # a column not searched (its first block beyond any last block)
 
 
-@dataclass
+@dataclass(frozen=True)
 class RoiStats:
-    """What the ROI search did: frames, full searches (and why), band rows searched."""
+    """What the ROI search did: frames, full searches (and why), columns searched again, rows read."""
 
     frames: int = 0
-    full: int = 0
-    lost: int = 0           # full searches because the stripe left the band
-    at_edge: int = 0        # ... because a peak lay at the band's edge
-    refresh: int = 0        # ... because refresh_frames had passed (or the first frame)
-    rows_searched: int = 0  # rows handed to the extractor in all, full searches included
-
-
-class _FixedLevel(PeakExtractor):
-    """An extractor whose acceptance level is set from outside (the whole frame's, not the band's)."""
-
-    level: np.ndarray | None = None
-
-    def levels(self, frames: np.ndarray) -> np.ndarray:
-        return self.level if self.level is not None else super().levels(frames)
+    full: int = 0            # whole-frame searches
+    refresh: int = 0         # ... of them periodic (or the first frame, or no stripe anywhere before)
+    lost: int = 0            # ... of them because more than max_research columns had to be searched again
+    columns: int = 0         # columns searched again in full, alone
+    rows_per_frame: float = 0.0   # rows read per column per frame, on average, full searches included
 
 
 class RoiPeaks:
     """`roi(frame)` / `roi.batch(frames)` -> (position, quality) like PeakExtractor's, following the stripe.
 
-    One instance per camera (it remembers where the stripe was); `reset()` forgets it (a new scan). A batch
-    (N, H, W) is searched in one band: the rows the previous batch's stripe spanned, widened by margin_px
-    (the stripe moves a few rows a frame, so margin_px covers a batch of 8 at the belt's speed).
+    One instance per camera (it remembers where the stripe was), frames in the order they were taken; `reset()`
+    forgets it (a new scan).
     """
 
     def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams(), *,
-                 margin_px: int = 24, lost_columns: int = 16, refresh_frames: int = 48, backend: str = "auto") -> None:
-        for name, value, low in (("margin_px", margin_px, 1), ("lost_columns", lost_columns, 0),
-                                 ("refresh_frames", refresh_frames, 1)):
+                 margin_px: int = 16, refresh_frames: int = 48, max_research: int | None = None,
+                 level_frames: int = 8, backend: str = "auto") -> None:
+        self.full = PeakExtractor(shape, dtype, params, backend=backend)
+        self.shape, self.dtype, self.params, self.backend = self.full.shape, self.full.dtype, params, self.full.backend
+        height, width = self.shape
+        if height > 65535 - 2 * BLOCK or width < TILE:
+            raise ValueError(f"RoiPeaks takes frames of {TILE} columns or more and up to 65,000 rows, got {width}x{height}")
+        # a peak this near its window's end may be a maximum cut short (window +- k, rival guard beyond it)
+        self.edge = self.full.k + self.full.guard + 1
+        if max_research is None:
+            max_research = width // 4
+        for name, value, low in (("margin_px", margin_px, self.edge + 1), ("refresh_frames", refresh_frames, 1),
+                                 ("max_research", max_research, 0), ("level_frames", level_frames, 1)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"RoiPeaks {name} must be a whole number >= {low}, got {value!r}")
-        self.full = _FixedLevel(shape, dtype, params, backend=backend)
-        self.shape, self.dtype, self.params, self.backend = self.full.shape, self.full.dtype, params, backend
-        self.margin = int(margin_px)
-        self.lost_columns = int(lost_columns)
-        self.refresh_frames = int(refresh_frames)
-        # a peak this near a band edge may be a maximum cut short (window +- k, rival guard beyond it)
-        self.edge = self.full.k + self.full.guard + 1
-        self._bands: OrderedDict[int, _FixedLevel] = OrderedDict()
-        self.stats = RoiStats()
+        self.margin, self.refresh_frames = int(margin_px), int(refresh_frames)
+        self.max_research, self.level_frames = int(max_research), int(level_frames)
+        self._roi = native._Roi(self.margin, self.edge, self.refresh_frames, self.max_research)
+        self._stats = np.zeros(len(native.ROI_STATS), np.int64)
         self.reset()
 
     def reset(self) -> None:
-        self._last: np.ndarray | None = None         # the previous frame's positions
-        self._rows: tuple[float, float] | None = None  # rows the previous batch's stripe spanned
-        self._level: float | None = None              # acceptance level of the newest full search
-        self._since_full = 0
+        """Forget where the stripe was (the next frame is searched in full) and the held acceptance level."""
+        self._prev = np.full(self.shape[1], np.nan, np.float32)
+        self._stats[native.ROI_STATS.index("since_full")] = 0
+        self._stats[native.ROI_STATS.index("primed")] = 0
+        self._level: float | None = None
+        self._since_level = 0
 
-    def _band_extractor(self, rows: int) -> _FixedLevel:
-        ext = self._bands.get(rows)
-        if ext is None:
-            ext = _FixedLevel((rows, self.shape[1]), self.dtype, self.params, backend=self.backend)
-            self._bands[rows] = ext
-            if len(self._bands) > MAX_EXTRACTORS:
-                self._bands.popitem(last=False)
-        else:
-            self._bands.move_to_end(rows)
-        return ext
-
-    def band(self) -> tuple[int, int] | None:
-        """Rows [r0, r1) the next batch is searched in, or None (a full search comes next)."""
-        if self._rows is None or self._level is None or self._since_full >= self.refresh_frames:
-            return None
-        height = self.shape[0]
-        lo, hi = self._rows
-        r0 = max(0, int(np.floor(lo)) - self.margin)
-        r0 -= r0 % BLOCK                                   # on the full search's block grid
-        r1 = int(np.ceil(hi)) + self.margin + 1
-        rows = -(-(r1 - r0) // BAND_STEP) * BAND_STEP
-        if rows >= height - BAND_STEP:
-            return None                                     # hardly smaller than the frame
-        if r0 + rows > height:
-            r0 = height - rows
-            r0 -= r0 % BLOCK
-            rows = height - r0
-        return r0, r0 + rows
+    @property
+    def stats(self) -> RoiStats:
+        s = dict(zip(native.ROI_STATS, (int(v) for v in self._stats)))
+        rows = s["column_rows"] / (s["frames"] * self.shape[1]) if s["frames"] else 0.0
+        return RoiStats(s["frames"], s["full"], s["refresh"], s["lost"], s["columns"], rows)
 
     def __call__(self, frame: np.ndarray):
         position, quality = self.batch(np.asarray(frame)[None])
         return position[0], quality[0]
 
     def batch(self, frames: np.ndarray):
+        """Frames (N, H, W) in order -> (position (N, W), quality (N, W)) float32, as PeakExtractor.batch."""
         frames = np.asarray(frames)
         if frames.ndim != 3 or frames.shape[1:] != self.shape or frames.dtype != self.dtype:
             raise ValueError(f"frames of shape {frames.shape} {frames.dtype} given to an ROI search for "
                              f"{self.shape} {self.dtype}")
+        if not frames.flags.c_contiguous:
+            frames = np.ascontiguousarray(frames)
         n = len(frames)
         if n == 0:
             return np.empty((0, self.shape[1]), np.float32), np.empty((0, self.shape[1]), np.float32)
-        self.stats.frames += n
-        band = self.band()
-        if band is None:
-            self.stats.refresh += n
-            position, quality = self._full(frames)
-        else:
-            r0, r1 = band
-            ext = self._band_extractor(r1 - r0)
-            # the newest full search's level: the camera's noise changes slowly, and measuring it costs as
-            # much as the band's search (peaks.frame_noise)
-            ext.level = np.full(n, self._level, np.float32)
-            position, quality = ext.batch(frames[:, r0:r1])
-            position += np.float32(r0)
-            self.stats.rows_searched += n * (r1 - r0)
-            found = np.isfinite(position)
-            before = np.vstack([self._last[None], position[:-1]]) if self._last is not None else found
-            had = np.isfinite(before) if self._last is not None else np.zeros_like(found)
-            lost = np.count_nonzero(had & ~found, axis=1) > self.lost_columns
-            near = found & (((position < r0 + self.edge) & (r0 > 0)) |
-                            ((position > r1 - 1 - self.edge) & (r1 < self.shape[0])))
-            edge = near.any(axis=1) & ~lost
-            self.stats.lost += int(lost.sum())
-            self.stats.at_edge += int(edge.sum())
-            again = lost | edge
-            if again.any():
-                position[again], quality[again] = self._full(frames[again])
-            else:
-                self._since_full += n
-        seen = position[np.isfinite(position)]
-        self._rows = (float(seen.min()), float(seen.max())) if seen.size else None
-        self._last = position[-1].copy()
-        return position, quality
+        if self._level is None or self._since_level >= self.level_frames:
+            self._level, self._since_level = float(self.full.levels(frames[:1])[0]), 0
+        self._since_level += n
+        levels = np.full(n, self._level, np.float32)
+        if self.full.native is not None:
+            return self.full.native.roi_batch(frames, levels, self._roi, self._prev, self._stats)
+        out = [self._frame(frame, float(level)) for frame, level in zip(frames, levels)]
+        return np.stack([p for p, _ in out]), np.stack([q for _, q in out])
 
-    def _full(self, frames: np.ndarray):
-        levels = PeakExtractor.levels(self.full, frames)
-        self.full.level = levels
-        position, quality = self.full.batch(frames)
-        self._level = float(levels[-1])
-        self._since_full = 0
-        self.stats.full += len(frames)
-        self.stats.rows_searched += len(frames) * self.shape[0]
+    # ---- the numpy twin of _peaks.c's DEFINE_ROI (same steps, same order) -------------------------
+
+    def _windows_round(self, prev: np.ndarray):
+        """Each column's window (first, last block): the union of its group's previous windows and the two
+        groups' beside it (an empty group: the nearest groups' on both sides); None when no column had one."""
+        height, width = self.shape
+        valid = np.isfinite(prev)
+        if not valid.any():
+            return None
+        centre = np.where(valid, prev + np.float32(0.5), 0).astype(np.int64)
+        first = np.where(valid, np.maximum(centre - self.margin, 0) // BLOCK, INACTIVE)
+        last = np.where(valid, np.minimum(centre + self.margin, height - 1) // BLOCK, 0)
+        ng = -(-width // GROUP)
+        pad = ng * GROUP - width
+        lo = np.pad(first, (0, pad), constant_values=INACTIVE).reshape(ng, GROUP).min(axis=1)
+        hi = np.pad(last, (0, pad), constant_values=0).reshape(ng, GROUP).max(axis=1)
+        source = np.flatnonzero(lo != INACTIVE)
+        left = np.searchsorted(source, np.arange(ng), side="right") - 1     # nearest source at or before
+        right = np.searchsorted(source, np.arange(ng), side="left")          # nearest source at or after
+        has_left, has_right = left >= 0, right < len(source)
+        left_g, right_g = source[np.maximum(left, 0)], source[np.minimum(right, len(source) - 1)]
+        fill_lo = np.minimum(np.where(has_left, lo[left_g], INACTIVE), np.where(has_right, lo[right_g], INACTIVE))
+        fill_hi = np.maximum(np.where(has_left, hi[left_g], 0), np.where(has_right, hi[right_g], 0))
+        lo, hi = np.where(lo != INACTIVE, lo, fill_lo), np.where(lo != INACTIVE, hi, fill_hi)
+        lo3, hi3 = lo.copy(), hi.copy()
+        lo3[1:], hi3[1:] = np.minimum(lo3[1:], lo[:-1]), np.maximum(hi3[1:], hi[:-1])
+        lo3[:-1], hi3[:-1] = np.minimum(lo3[:-1], lo[1:]), np.maximum(hi3[:-1], hi[1:])
+        group = np.arange(width) // GROUP
+        return lo3[group], hi3[group]
+
+    def _touched(self, first: np.ndarray, last: np.ndarray) -> int:
+        """Column-rows the C kernel reads for these windows: per tile (the last one ends at the frame's edge,
+        overlapping the one before) the union of its columns' windows, as _peaks.c counts them."""
+        height, width = self.shape
+        total = 0
+        for t0 in range(0, width, TILE):
+            c0 = t0 if t0 + TILE <= width else width - TILE
+            on = first[c0:c0 + TILE] <= last[c0:c0 + TILE]
+            if on.any():
+                r0, r1 = first[c0:c0 + TILE][on].min() * BLOCK, min(height, (last[c0:c0 + TILE][on].max() + 1) * BLOCK)
+                total += int(r1 - r0) * (c0 + TILE - t0)
+        return total
+
+    def _frame(self, frame: np.ndarray, level: float):
+        height, width = self.shape
+        s = self._stats
+        prev = self._prev
+        s[0] += 1
+        windows = None if (not s[7] or s[6] >= self.refresh_frames) else self._windows_round(prev)
+        full = windows is None
+        if full:
+            s[2] += 1
+        else:
+            first, last = windows
+            cols = np.arange(width)
+            position, quality = self.full.windows(frame, first, last, cols, level)
+            s[5] += self._touched(first, last)
+            top, bottom = first * BLOCK, (last + 1) * BLOCK - 1
+            with np.errstate(invalid="ignore"):
+                lost = np.isfinite(prev) & ~np.isfinite(position)
+                edge = np.isfinite(position) & (((top > 0) & (position < (top + self.edge).astype(np.float32))) |
+                                                ((bottom < height - 1) & (position > (bottom - self.edge).astype(np.float32))))
+            again = np.flatnonzero(lost | edge)
+            if len(again) > self.max_research:
+                full = True
+                s[3] += 1
+            elif len(again):
+                first, last = np.full(width, INACTIVE, np.int64), np.zeros(width, np.int64)
+                first[again], last[again] = 0, (height + BLOCK - 1) // BLOCK - 1
+                position[again], quality[again] = self.full.windows(frame, first, last, again, level)
+                s[5] += self._touched(first, last)
+                s[4] += len(again)
+            if not full:
+                s[6] += 1
+        if full:
+            position, quality = self.full._extract(frame[None], np.full(1, level, np.float32))
+            position, quality = position[0], quality[0]
+            s[1] += 1
+            s[5] += height * width
+            s[6] = 0
+        self._prev = position.astype(np.float32, copy=True)
+        s[7] = 1
         return position, quality
