@@ -1,9 +1,10 @@
 """Learned part classifier on held-out envelope parts: a table by shape, size, height and border distance against the rules, ECE, the issue's targets, time per part.
 
 The parts come from the independent envelope generator (stripeline.sim.envelope) on the held-out scene
-seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set F
-(picked when the shipped model was rebuilt on the settled pipeline, used in no choice: the figure to quote,
->= 300 parts), set D (picked before the model's design was frozen; it scored the first build, on the
+seeds of stripeline.sim.training_parts.HELD_OUT_SEEDS, scanned by the pipeline as replay does: set G
+(picked before issue 16's cheaper features were trained on, used in no choice: the figure to quote,
+>= 300 parts), set F (picked when the previous model was rebuilt on the settled pipeline: its figure, kept
+for comparison), set D (picked before the model's design was frozen; it scored the first build, on the
 earlier pipeline) and set E (a second generator seed, reported separately). Sets C, A and B were looked at while the model was
 designed (C's misses of the previous model chose the features): BENCH_CLASSIFY_DEV_SCENES > 0 adds them.
 No training run used any of them. Scenes are cached (~/.cache/stripeline/envelope-scenes, keyed on the
@@ -13,8 +14,10 @@ loaded 2-core machine).
 Then shapes the generator does not draw (BENCH_CLASSIFY_CHOSEN scenes each, default 4, rendered every run):
 two cylinders touching and hemispheres.
 
-BENCH_CLASSIFY_SCENES_F (default 155: about 310 parts), BENCH_CLASSIFY_SCENES (set D, default 155) and
-BENCH_CLASSIFY_SCENES_E (default 50) set the sizes; BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2).
+BENCH_CLASSIFY_SCENES_G and BENCH_CLASSIFY_SCENES_F (default 155 each: about 310 parts), BENCH_CLASSIFY_SCENES
+(set D, default 155) and BENCH_CLASSIFY_SCENES_E (default 50) set the sizes (0 leaves a set out);
+BENCH_CLASSIFY_MODEL another model file; BENCH_CLASSIFY_WORKERS the rendering processes (default 2);
+BENCH_CLASSIFY_CHOSEN=0 leaves out the shapes the generator does not draw.
 """
 
 import os
@@ -36,7 +39,7 @@ from stripeline.sim.training_parts import (custom_scene, fill_cache, held_out_se
 def main() -> None:
     cv2.setNumThreads(1)
     model = ModelClassifier(os.environ.get("BENCH_CLASSIFY_MODEL") or DEFAULT_MODEL)
-    sizes = {"F": int(os.environ.get("BENCH_CLASSIFY_SCENES_F", "155")),
+    sizes = {"G": int(os.environ.get("BENCH_CLASSIFY_SCENES_G", "155")), "F": int(os.environ.get("BENCH_CLASSIFY_SCENES_F", "155")),
              "D": int(os.environ.get("BENCH_CLASSIFY_SCENES", "155")), "E": int(os.environ.get("BENCH_CLASSIFY_SCENES_E", "50"))}
     dev = int(os.environ.get("BENCH_CLASSIFY_DEV_SCENES", "0"))
     if dev > 0:
@@ -44,6 +47,8 @@ def main() -> None:
     workers = int(os.environ.get("BENCH_CLASSIFY_WORKERS", "2"))
     print(f"model {model.model_id}; pipeline source {pipeline_hash()}")
     for name, count in sizes.items():
+        if count <= 0:
+            continue
         seeds = [held_out_seed(name, i) for i in range(count)]
         fill_cache(seeds, workers)
         rows = [row for seed in seeds for row in scene_rows(seed, model)]
@@ -51,10 +56,15 @@ def main() -> None:
         for check, (met, figures) in done_when(rows).items():
             print(f"  {'MET ' if met else 'NOT MET'} {check}: {figures}")
 
-    touching_and_spheres(model, int(os.environ.get("BENCH_CLASSIFY_CHOSEN", "4")))
+    chosen = int(os.environ.get("BENCH_CLASSIFY_CHOSEN", "4"))
+    if chosen > 0:
+        touching_and_spheres(model, chosen)
 
     # Time per part, one core: features + onnxruntime against the rules (the plain baseline).
-    parts = [p for i in range(min(10, sizes["D"])) for p in scan_scene(held_out_seed("D", i))]
+    timed = next((name for name in ("D", "G", "F", "E") if sizes.get(name, 0) > 0), None)
+    if timed is None:
+        return
+    parts = [p for i in range(min(10, sizes[timed])) for p in scan_scene(held_out_seed(timed, i))]
     rules = RulesClassifier(Recipe.default())
     for label, classify in (("model (features + onnxruntime)", model.classify), ("rules", rules.classify)):
         times = []
@@ -62,7 +72,8 @@ def main() -> None:
             t0 = time.perf_counter()
             classify(part.record, part.patch, part.pitch_mm)
             times.append(time.perf_counter() - t0)
-        print(f"time per part, {label}: median {1e3 * np.median(times):.3f} ms over {len(times)} parts")
+        print(f"time per part, {label}: median {1e3 * np.median(times):.3f} ms over {len(times)} parts of set {timed} "
+              f"(load average {os.getloadavg()[0]:.1f})")
 
 
 def touching_and_spheres(model, count: int) -> None:

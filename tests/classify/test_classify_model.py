@@ -122,6 +122,14 @@ def test_model_for_other_features_is_refused(model_file):
         OnnxClassifier(model_file)
 
 
+def test_model_of_an_older_feature_contract_is_refused_with_retrain(model_file):
+    """Format 4's features were computed on every top cell, format 5's on a sub-grid (issue 16): same names,
+    other values, so a file of the older contract is refused and the message says to retrain."""
+    _rewrite(model_file, **{"stripeline.format": "stripeline-part-classifier/4"})
+    with pytest.raises(ModelError, match=r"another feature contract.*'stripeline-part-classifier/4'.*retrain it with `stripeline train`"):
+        OnnxClassifier(model_file)
+
+
 def test_foreign_onnx_model_is_refused(tmp_path):
     graph = onnx.helper.make_graph(
         [onnx.helper.make_node("Relu", ["x"], ["y"])], "other",

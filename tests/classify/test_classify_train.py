@@ -132,3 +132,18 @@ def test_shipped_model_is_what_its_training_command_writes(tmp_path):
                    borders=provenance["class_borders"])
     export.save(model, tmp_path / "again.onnx")
     assert hashlib.sha256((tmp_path / "again.onnx").read_bytes()).hexdigest() == hashlib.sha256(DEFAULT_MODEL.read_bytes()).hexdigest()
+
+
+def test_parts_cache_of_other_features_is_not_reused(tmp_path, monkeypatch):
+    """A parts cache holds feature vectors: written under another features' format (contract.FORMAT), it is
+    not reused for the same key (the vectors would be computed by other code), and it is for the same format."""
+    from stripeline.edge.learn import training
+    from stripeline.edge.learn.contract import FEATURE_NAMES
+
+    parts = [training.LabelledPart(np.arange(len(FEATURE_NAMES), dtype=np.float32), "flat", "part 1", "flat")]
+    key = {"seed": 7, "recipe": "r", "synthetic": 1}
+    training.save_cache(tmp_path / "p.npz", key, parts)
+    again = training.load_cache(tmp_path / "p.npz", key)
+    assert again is not None and np.array_equal(again[0].features, parts[0].features)
+    monkeypatch.setattr(training, "FORMAT", "stripeline-part-classifier/4")
+    assert training.load_cache(tmp_path / "p.npz", key) is None

@@ -51,7 +51,8 @@ PARTS_PER_SCENE = 2
 TRAINING_STRIDE = 10 ** 6
 # Held-out sets, picked on 2026-12-16 before any result was seen (the date, and the date written the other
 # way round): bench/bench_classify.py and tests/classify score on them; no training run may use them.
-HELD_OUT_SEEDS = {"A": 20261216, "B": 16122026, "C": 15212026, "D": 17191216, "E": 16121719, "F": 18281216}
+HELD_OUT_SEEDS = {"A": 20261216, "B": 16122026, "C": 15212026, "D": 17191216, "E": 16121719, "F": 18281216,
+                  "G": 21161216}
 # Set C was picked at 15:21 UTC that day, after the model was frozen: the first scenes of A and B (up to
 # about 60 and 20) had been looked at on an earlier pipeline state while the envelope's quantile and the
 # class feature were chosen; C has been used in no choice at all (until its misses were studied for the
@@ -60,6 +61,8 @@ HELD_OUT_SEEDS = {"A": 20261216, "B": 16122026, "C": 15212026, "D": 17191216, "E
 # F was picked at 18:28 UTC that day, when the model was rebuilt (same command, same seed) on the settled laser
 # pipeline after D had scored the build on the earlier pipeline: F (>= 300 parts) is the figure to quote for the
 # rebuilt model; D and E are still reported.
+# G was picked at 19:50 UTC that day, before issue 16's cheaper features were trained on (format 5): the figure to
+# quote for that model (F beside it for comparison); used in no choice.
 HELD_OUT_STRIDE = 10 ** 4  # set base b, index i: scene seed b * HELD_OUT_STRIDE + i (far above any training seed)
 # A measured region whose footprint is off the true one by more than this share is not a measurement of
 # that part (a shiny part's mirror ghost merged into it: +55 to +90 % seen): it teaches nothing about the class.

@@ -11,7 +11,8 @@ import numpy as np
 # 2: the graph also outputs each feature's excursion, so the runner needs nothing but onnxruntime.
 # 3: two shape features (curvature_mm, convexity) added; the envelope is on shape only (docs/classifier.md).
 # 4: the features plane_share and on_plane_range_mm added (issue 17's second model: unknown on plane_share).
-FORMAT = "stripeline-part-classifier/4"
+# 5: the top's fits read a regular sub-grid of at most 1,200 cells (issue 16: 2 ms a part); values moved a little.
+FORMAT = "stripeline-part-classifier/5"
 OPSET = 17
 INPUT = "features"                      # float32 [N, F], F = len(FEATURE_NAMES)
 OUTPUT_PROBABILITIES = "probabilities"  # float32 [N, C]: softmax over the classes

@@ -47,30 +47,38 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     if not mask.any():
         raise FeatureError("part patch holds no point above the belt")
 
+    # The fits read the top on a regular sub-grid of at most TOP_SAMPLE_CELLS cells (every step-th row and
+    # column): the cost no longer grows with the footprint (issue 16: 2 ms a part at 752x480) and a part
+    # gives about the same sample whatever the camera's resolution. The footprint's own figures (area,
+    # outline, rectangle, hull, on_plane_range_mm) still use every cell: they are cheap and exact.
+    seen = mask & np.isfinite(patch)
+    step = _step(np.count_nonzero(mask), FOOTPRINT_SAMPLE_CELLS)
+    heights = patch[::step, ::step][seen[::step, ::step]]
     # Against the 99th percentile of the footprint's heights, not max_height_mm: a few spikes
     # (reflections) must not change the shape.
-    heights = patch[mask & np.isfinite(patch)]
     top_height = float(np.percentile(heights, 99)) if heights.size else 0.0
     fill = volume_mm3 / (footprint_mm2 * top_height) if footprint_mm2 > 0 and top_height > 0 else 0.0
 
     inset = max(1, int(round(SHAPE_TOP_INSET_MM / min(pitch_x, pitch_y))))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inset + 1, 2 * inset + 1))
-    top = cv2.erode(mask.astype(np.uint8), kernel).astype(bool) & np.isfinite(patch)
-    if top.sum() < 6:  # too small to shrink: fit what there is
-        top = mask & np.isfinite(patch)
-    rows, cols = np.nonzero(top)
+    top = cv2.erode(mask.view(np.uint8), kernel).view(bool) & seen
+    if np.count_nonzero(top) < 6:  # too small to shrink: fit what there is
+        top = seen
+    rows, cols = _sample(top, TOP_SAMPLE_CELLS)
     y = rows * pitch_y
     x = cols * pitch_x
     z = patch[rows, cols].astype(np.float64)
-    design = np.column_stack([x - x.mean(), y - y.mean(), np.ones_like(x)])
+    xm, ym = float(x.mean()), float(y.mean())
+    x, y = x - xm, y - ym           # centred: the normal equations stay well conditioned
+    design = np.column_stack([x, y, np.ones_like(x)])
     coef, plane_rms = _robust_plane(design, z)
 
     # A plane's extremes over the footprint, and the footprint's minimum-area rectangle, are those of its
     # outline (same convex hull): a few hundred points instead of every cell.
-    outline, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    outline, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     points = np.vstack([c.reshape(-1, 2) for c in outline]).astype(np.float64) * np.array([pitch_x, pitch_y])
     # The plane over the footprint's cells, widened by half a cell each way (cells have extent).
-    plane = (points[:, 0] - x.mean()) * coef[0] + (points[:, 1] - y.mean()) * coef[1]
+    plane = (points[:, 0] - xm) * coef[0] + (points[:, 1] - ym) * coef[1]
     plane_range = float(plane.max() - plane.min()) + abs(coef[0]) * pitch_x + abs(coef[1]) * pitch_y
     (_, _), (w, h), _ = cv2.minAreaRect(points.astype(np.float32))
     # minAreaRect runs through pixel centres; a pixel reaches half a pitch beyond its centre
@@ -78,15 +86,38 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     w += 0.5 * (pitch_x + pitch_y)
     h += 0.5 * (pitch_x + pitch_y)
     rect_area = w * h
-    rect_fill = float(np.count_nonzero(mask) * pitch_x * pitch_y / rect_area) if rect_area > 0 else 0.0
+    area = np.count_nonzero(mask) * pitch_x * pitch_y
+    rect_fill = float(area / rect_area) if rect_area > 0 else 0.0
     aspect = float(max(w, h) / min(w, h)) if min(w, h) > 0 else 1.0
-    curvature = _curvature(x - x.mean(), y - y.mean(), z)
+    curvature = _curvature(x, y, z)
     # The hull of the outline's cell centres misses half a cell all round, as the rectangle above does.
-    hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-    hull_area = cv2.contourArea(hull.astype(np.float32)) + 0.5 * (pitch_x + pitch_y) / 2 * cv2.arcLength(hull.astype(np.float32), True)
-    convexity = float(np.count_nonzero(mask) * pitch_x * pitch_y / hull_area) if hull_area > 0 else 1.0
-    share, on_plane_range = _largest_plane(x, y, z, _cell_noise(patch, top), patch, mask, (pitch_x, pitch_y))
+    hull = cv2.convexHull(points.astype(np.float32))
+    hull_area = cv2.contourArea(hull) + 0.5 * (pitch_x + pitch_y) / 2 * cv2.arcLength(hull, True)
+    convexity = float(area / hull_area) if hull_area > 0 else 1.0
+    share, on_plane_range = _largest_plane(x, y, z, _cell_noise(patch, top, rows, cols), patch, seen,
+                                           (pitch_x, pitch_y), (xm, ym))
     return plane_range, float(fill), plane_rms, rect_fill, aspect, curvature, convexity, share, on_plane_range
+
+
+# The fits' sample: at most this many cells of the inset top, a regular sub-grid (every step-th row and column).
+TOP_SAMPLE_CELLS = 1200
+# The footprint's heights (its 99th percentile, for fill_ratio) are read on a sub-grid of at most this many.
+FOOTPRINT_SAMPLE_CELLS = 4000
+
+
+def _step(n: int, limit: int) -> int:
+    """The sub-grid step that leaves about `limit` of `n` cells (1: every cell)."""
+    return max(1, math.ceil(math.sqrt(n / limit)))
+
+
+def _sample(cells: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the `cells` on the sub-grid of every step-th row and column, at most `limit` of them."""
+    step = _step(np.count_nonzero(cells), limit)
+    while True:  # the step from the count is about right; a shape that packs the grid's rows needs one more
+        rows, cols = np.nonzero(cells[::step, ::step])
+        if len(rows) <= limit:
+            return rows * step, cols * step
+        step += 1
 
 
 def _curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
@@ -104,7 +135,7 @@ def _curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
     u, v = x / s, y / s
     quad = np.column_stack([u * u, u * v, v * v])
     design = np.column_stack([u, v, np.ones_like(u), quad])
-    coef, sigma = _robust_plane(design, z, rounds=8)
+    coef, sigma = _robust_plane(design, z, rounds=CURVATURE_ROUNDS)
     inliers = np.abs(z - design @ coef) <= max(4 * sigma, 1e-6)
     if inliers.sum() < 12:
         inliers = np.ones(len(z), dtype=bool)
@@ -113,19 +144,23 @@ def _curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> float:
     return float(high - low)
 
 
+# Robust refits of the quadratic (each leaves out the cells beyond 4 robust sigmas of the last): a ghost over a
+# shiny top is shed in the first two or three, a planar or spherical top converges at once.
+CURVATURE_ROUNDS = 5
+
 # plane_share: a cell is on the top's plane within this many times the top's cell-to-cell noise, and never
 # closer than PLANE_SHARE_FLOOR_MM (the renderer's quietest tops would otherwise ask for hundredths).
 PLANE_SHARE_NOISE = 4.0
 PLANE_SHARE_FLOOR_MM = 0.25
 PLANE_SHARE_TRIALS = 96      # candidate planes through 3 cells each (a fixed RNG: the feature is reproducible)
-PLANE_SHARE_SCORED = 800     # cells the candidates are scored on (evenly spread over the top), at most
-NOISE_CELLS = 4000           # top cells the noise is read at, at most
+PLANE_SHARE_SCORED = 600     # sample cells the candidates are scored on (evenly spread over the top), at most
 
 
 def _largest_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, noise_mm: float, patch: np.ndarray,
-                   mask: np.ndarray, pitch: tuple[float, float]) -> tuple[float, float]:
-    """(plane_share, on_plane_range_mm): the share of the inset top's cells (x, y, z) on its largest plane
-    (within max(4 x noise, 0.25 mm), vertically), and that plane's range over the footprint cells on it.
+                   seen: np.ndarray, pitch: tuple[float, float], centre: tuple[float, float]) -> tuple[float, float]:
+    """(plane_share, on_plane_range_mm): the share of the inset top's sample cells (x, y, z; centred on
+    `centre`) on its largest plane (within max(4 x noise, 0.25 mm), vertically), and that plane's range over
+    the footprint cells on it (every cell).
 
     What says "a planar top" when a shiny part's mirror ghost lies over part of it: the ghost's cells are
     off the plane, but the rest of the top is on it to noise level (0.45-1 of the cells seen), whereas no plane
@@ -143,46 +178,54 @@ def _largest_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, noise_mm: float,
     scored = np.linspace(0, n - 1, min(n, PLANE_SHARE_SCORED)).astype(np.int64)
     sx, sy, sz = x[scored], y[scored], z[scored]
     pick = np.random.default_rng(0).integers(0, len(scored), size=(PLANE_SHARE_TRIALS, 3))
-    p = np.stack([sx[pick], sy[pick], sz[pick]], axis=-1)           # (T, 3 points, xyz)
-    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])          # (T, 3)
-    good = np.abs(normal[:, 2]) > 1e-9 * (np.abs(normal).sum(axis=1) + 1e-12)
+    px, py, pz = sx[pick], sy[pick], sz[pick]                        # (T, 3 points) each
+    ux, uy, uz = px[:, 1] - px[:, 0], py[:, 1] - py[:, 0], pz[:, 1] - pz[:, 0]
+    vx, vy, vz = px[:, 2] - px[:, 0], py[:, 2] - py[:, 0], pz[:, 2] - pz[:, 0]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx  # the normal: u x v
+    good = np.abs(nz) > 1e-9 * (np.abs(nx) + np.abs(ny) + np.abs(nz) + 1e-12)
     if not good.any():  # every cell on one line (a one-cell ridge): no plane to find, as above
         return 1.0, float(z.max() - z.min())
-    normal, origin = normal[good], p[good, 0]
-    gx, gy = -normal[:, 0] / normal[:, 2], -normal[:, 1] / normal[:, 2]
-    at = origin[:, 2:3] + gx[:, None] * (sx[None, :] - origin[:, 0:1]) + gy[:, None] * (sy[None, :] - origin[:, 1:2])
-    best = int(np.argmax((np.abs(sz[None, :] - at) <= tol).sum(axis=1)))
-    residual = z - (origin[best, 2] + gx[best] * (x - origin[best, 0]) + gy[best] * (y - origin[best, 1]))
-    keep = np.abs(residual) <= tol
-    xm, ym = float(x.mean()), float(y.mean())
-    design = np.column_stack([x - xm, y - ym, np.ones_like(x)])
-    coef = np.array([gx[best], gy[best], origin[best, 2] + gx[best] * (xm - origin[best, 0]) + gy[best] * (ym - origin[best, 1])])
+    # Each candidate as z = a x + b y + c: all of them at every scored cell in one product.
+    a, b = -nx[good] / nz[good], -ny[good] / nz[good]
+    planes = np.column_stack([a, b, pz[good, 0] - a * px[good, 0] - b * py[good, 0]])
+    off = planes @ np.stack([sx, sy, np.ones_like(sx)])
+    off -= sz
+    best = int(np.argmax(np.count_nonzero(np.abs(off, out=off) <= tol, axis=1)))
+    design = np.column_stack([x, y, np.ones_like(x)])
+    coef = planes[best]
+    keep = np.abs(z - design @ coef) <= tol
     for _ in range(3):  # refit on the plane's own cells: the three cells' noise does not set the plane
-        if keep.sum() < 6:
+        if np.count_nonzero(keep) < 6:
             break
         kept = design[keep]
-        coef = np.linalg.lstsq(kept.T @ kept, kept.T @ z[keep], rcond=None)[0]  # normal equations (centred: well conditioned)
+        try:  # normal equations (centred: well conditioned)
+            coef = np.linalg.solve(kept.T @ kept, kept.T @ z[keep])
+        except np.linalg.LinAlgError:  # the kept cells on one line: keep the last plane
+            break
         new_keep = np.abs(z - design @ coef) <= tol
         if np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    rows, cols = np.nonzero(mask & np.isfinite(patch))
-    at = (cols * pitch[0] - xm) * coef[0] + (rows * pitch[1] - ym) * coef[1] + coef[2]
-    on = np.abs(patch[rows, cols] - at) <= tol
-    at = at[on] if on.sum() >= 10 else at
-    on_plane_range = float(at.max() - at.min()) + 0.5 * (abs(coef[0]) * pitch[0] + abs(coef[1]) * pitch[1])
+    # The plane over every footprint cell: a row term plus a column term (the grid is regular).
+    along = ((np.arange(patch.shape[0]) * pitch[1] - centre[1]) * coef[1] + coef[2]).astype(np.float32)
+    across = ((np.arange(patch.shape[1]) * pitch[0] - centre[0]) * coef[0]).astype(np.float32)
+    at = np.add.outer(along, across)
+    off = patch - at
+    on = np.abs(off, out=off) <= np.float32(tol)   # an unseen (NaN) cell is never on it
+    on &= seen
+    values = at[on] if np.count_nonzero(on) >= 10 else at[seen]
+    on_plane_range = float(values.max() - values.min()) + 0.5 * (abs(coef[0]) * pitch[0] + abs(coef[1]) * pitch[1])
     return float(keep.mean()), on_plane_range
 
 
-def _cell_noise(patch: np.ndarray, top: np.ndarray) -> float:
-    """The top's cell-to-cell noise (mm): robust spread of second differences along rows and columns at up
-    to NOISE_CELLS top cells (evenly spread), which a plane cancels exactly and a smooth curve nearly (a
-    dome's sag changes by hundredths from one cell to the next)."""
-    rows, cols = np.nonzero(top[1:-1, 1:-1])
-    if len(rows) < 10:
+def _cell_noise(patch: np.ndarray, top: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> float:
+    """The top's cell-to-cell noise (mm): robust spread of second differences along rows and columns at the
+    top's sample cells (rows, cols), between their neighbours on the full grid, which a plane cancels exactly
+    and a smooth curve nearly (a dome's sag changes by hundredths from one cell to the next)."""
+    inside = (rows >= 1) & (rows < top.shape[0] - 1) & (cols >= 1) & (cols < top.shape[1] - 1)
+    r, c = rows[inside], cols[inside]
+    if len(r) < 10:
         return 0.0
-    pick = np.linspace(0, len(rows) - 1, min(len(rows), NOISE_CELLS)).astype(np.int64)
-    r, c = rows[pick] + 1, cols[pick] + 1
     z = patch
     values = []
     for dr, dc in ((1, 0), (0, 1)):
@@ -192,38 +235,43 @@ def _cell_noise(patch: np.ndarray, top: np.ndarray) -> float:
     second = np.concatenate(values)
     if len(second) < 10:
         return 0.0
-    return float(1.4826 * np.median(np.abs(second)) / math.sqrt(6.0))  # var(z[i+1]-2z[i]+z[i-1]) = 6 var(z)
+    return float(1.4826 * _median(np.abs(second)) / math.sqrt(6.0))  # var(z[i+1]-2z[i]+z[i-1]) = 6 var(z)
 
 
 def _robust_plane(design: np.ndarray, z: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, float]:
-    """Least-squares plane refitted without outliers; (coefficients, robust RMS of the residual).
+    """Least-squares fit refitted without outliers; (coefficients, robust RMS of the residual).
 
     Isolated spikes (a reflection mistaken for the stripe) must not make a planar top look curved,
     so the spread is 1.4826 * median absolute residual (the RMS for Gaussian noise), and cells beyond
     4 of those are left out of the next fit. A curved top has a wide residual everywhere and keeps it.
     """
-    # Speed (issue 16) without changing a value: the same fits on the same cells in the same layout (the kept
-    # rows gathered by np.compress, a C-contiguous copy like design[keep]; the first round uses all of them,
-    # and the residual's absolute value is taken once per round); a test holds it equal to the previous code.
     keep = None                   # None: every cell kept
     kept, z_kept = design, z
-    coef = np.zeros(3)
+    coef = np.zeros(design.shape[1])
     sigma = 0.0
     for _ in range(rounds):
-        # Normal equations: a 3x3 solve (the design is centred, so they are well conditioned).
+        # Normal equations (the design is centred, so they are well conditioned).
         try:
             coef = np.linalg.solve(kept.T @ kept, kept.T @ z_kept)
         except np.linalg.LinAlgError:  # all cells on one line: no plane to fit
             coef = np.linalg.lstsq(kept, z_kept, rcond=None)[0]
         off = np.abs(z - design @ coef)
-        sigma = float(1.4826 * np.median(off if keep is None else np.compress(keep, off), overwrite_input=keep is not None))
+        kept_off = off if keep is None else off[keep]
+        sigma = float(1.4826 * _median(kept_off))
         new_keep = off <= max(4 * sigma, 1e-6)
         kept_n = int(np.count_nonzero(new_keep))
         if kept_n < 6 or (kept_n == len(z) if keep is None else np.array_equal(new_keep, keep)):
             break
         keep = new_keep
-        kept, z_kept = np.compress(keep, design, axis=0), np.compress(keep, z)
+        kept, z_kept = design[keep], z[keep]
     return coef, sigma
+
+
+def _median(values: np.ndarray) -> float:
+    """The median of `values` (not changed), by one partial sort (np.median also checks for NaN and averages
+    the two middle values: a sample's median needs neither)."""
+    middle = len(values) // 2
+    return float(np.partition(values, middle)[middle])
 
 
 def _pitch(pitch_mm) -> tuple[float, float]:

@@ -139,6 +139,11 @@ def check_model_bytes(data: bytes, path) -> ModelSummary:
                          f"with `stripeline train`") from None
     meta = model["metadata"]
     fmt = meta.get("stripeline.format")
+    family = contract.FORMAT.rsplit("/", 1)[0] + "/"
+    if isinstance(fmt, str) and fmt.startswith(family) and fmt != contract.FORMAT:
+        raise ModelError(f"{path}: a part classifier of another feature contract (format {fmt!r}, this station "
+                         f"reads {contract.FORMAT!r}): its features are computed differently now; retrain it with "
+                         f"`stripeline train`")
     if fmt != contract.FORMAT:
         raise ModelError(f"{path}: not a stripeline part classifier (format {fmt!r}, expected {contract.FORMAT!r}); "
                          f"train one with `stripeline train`")

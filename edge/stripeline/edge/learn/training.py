@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .contract import FEATURE_NAMES
+from .contract import FEATURE_NAMES, FORMAT
 from .model import CLASS_QUANTITY, PartModel, confusion_matrix, train
 from ..parts.classes import UNKNOWN
 
@@ -120,7 +120,7 @@ def save_cache(path, key: dict, parts: list[LabelledPart]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("wb") as handle:  # np.savez would append .npz to a name without it
         np.savez_compressed(
-            handle, key=json.dumps({**key, "features": list(FEATURE_NAMES)}, sort_keys=True),
+            handle, key=json.dumps(_stored_key(key), sort_keys=True),
             features=np.stack([p.features for p in parts]) if parts else np.zeros((0, len(FEATURE_NAMES)), np.float32),
             labels=np.array([p.label for p in parts]), sources=np.array([p.source for p in parts]),
             rules=np.array([p.rules_class for p in parts]))
@@ -134,7 +134,13 @@ def load_cache(path, key: dict) -> list[LabelledPart] | None:
         stored, parts = read_cache(path)
     except (OSError, ValueError, KeyError):
         return None  # an unreadable cache is rebuilt, never trusted
-    return parts if stored == {**key, "features": list(FEATURE_NAMES)} else None
+    return parts if stored == _stored_key(key) else None
+
+
+def _stored_key(key: dict) -> dict:
+    """The key with the features' names and format: features computed by other code (an older contract.FORMAT)
+    are never reused."""
+    return {**key, "features": list(FEATURE_NAMES), "format": FORMAT}
 
 
 def read_cache(path) -> tuple[dict, list[LabelledPart]]:
