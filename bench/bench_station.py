@@ -11,6 +11,7 @@ and CPU use of the daemon's own threads (one core: cv2.setNumThreads(1)).
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import sys
@@ -166,6 +167,98 @@ def _cog_rate(seconds: float = 1.0) -> float:
     return done / (time.process_time() - t0)
 
 
+def now() -> float:
+    return time.monotonic()
+
+
+class Probe:
+    """Timestamps along one part's chain (bench-side wrappers on a running station; the daemon is not changed):
+    its closing frame's exposure -> rendered (taken by the capture thread) -> its trigger report at the daemon
+    -> paired -> profile -> outline closed -> cut -> reject scheduled -> stored -> published (after the store
+    marks it delivered, so the subscriber may have it first)."""
+
+    def __init__(self, st: Station) -> None:
+        self.report: dict[int, float] = {}      # MCU trigger number -> when its report reached the daemon
+        self.parts: dict[tuple, dict] = {}      # (encoder_start, encoder_end) -> stage times of its closing frame
+        self.local = threading.local()
+        d = st.daemon
+        self.daemon = d
+        self._wrap(d, "on_trigger", before=lambda number, encoder: self.report.__setitem__(number, now()))
+        proc = d.processor
+        orig_process = proc._process
+
+        def process(frame, encoder):
+            self.local.cur = {"index": frame.index, "t_us": frame.t_us, "received": frame.received_us / 1e6,
+                              "paired": now()}
+            return orig_process(frame, encoder)
+        proc._process = process
+        self._wrap(st.pipeline, "add_frame", after=lambda r, *a: self._mark("profile"))
+        orig_advance = d.windows.advance
+
+        def advance(encoder, profile):
+            out = orig_advance(encoder, profile)
+            if out:
+                cur = dict(getattr(self.local, "cur", {}), closed=now())
+                for w in out:
+                    self.parts[(w.start, w.end)] = cur
+                self.local.part = cur
+            return out
+        d.windows.advance = advance
+        self._wrap(st.pipeline, "cut", after=lambda r, *a: self._part("cut"))
+        self._wrap(d.finisher, "_reject", after=lambda r, *a: self._part("reject"))
+        self._wrap(st.store, "add", after=lambda r, *a, **k: self._stored(r))
+        orig_send = st.publisher._send
+
+        def send(part):
+            orig_send(part)
+            key = (part.record.get("encoder_start"), part.record.get("encoder_end"))
+            if key in self.parts:
+                self.parts[key]["published"] = now()
+        st.publisher._send = send
+
+    def _wrap(self, obj, name, before=None, after=None):
+        orig = getattr(obj, name)
+
+        def wrapped(*a, **k):
+            if before:
+                before(*a, **k)
+            r = orig(*a, **k)
+            if after:
+                after(r, *a, **k)
+            return r
+        setattr(obj, name, wrapped)
+
+    def _mark(self, stage):
+        cur = getattr(self.local, "cur", None)
+        if cur is not None:
+            cur[stage] = now()
+
+    def _part(self, stage):
+        cur = getattr(self.local, "part", None)
+        if cur is not None and stage not in cur:
+            cur[stage] = now()
+
+    def _stored(self, stored):
+        key = (stored.record.get("encoder_start"), stored.record.get("encoder_end"))
+        if key in self.parts:
+            self.parts[key]["stored"] = now()
+
+
+# stages of the breakdown: (from, to) marks of the Probe, in the order of the chain
+BREAKDOWN = {
+    "tail leaves the laser -> closing frame exposed (belt to it)": ("tail", "exposed"),
+    "exposed -> rendered (renderer in the capture thread)": ("exposed", "received"),
+    "exposed -> its trigger report at the daemon (emulated UART)": ("exposed", "report"),
+    "rendered -> paired, processing begins": ("received", "paired"),
+    "paired -> profile": ("paired", "profile"),
+    "profile -> outline closed": ("profile", "closed"),
+    "closed -> cut done (map, segment, measure, classify)": ("closed", "cut"),
+    "cut -> reject scheduled": ("cut", "reject"),
+    "reject -> stored": ("reject", "stored"),
+    "stored -> published": ("stored", "published"),
+    "published -> subscriber": ("published", "received_sub"),
+    "tail -> subscriber (the whole)": ("tail", "received_sub"),
+}
 LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
 
 
@@ -186,6 +279,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
     try:
         with tempfile.TemporaryDirectory() as tmp, DemoRun(scene, Path(tmp), realtime=True,
                                                            listen=[f"tcp/127.0.0.1:{port}"]) as demo:
+            probe = Probe(demo.station)
             original = demo.mcu.on_trigger
             demo.mcu.on_trigger = lambda k, count, belt_mm: (belt_log.append((time.monotonic(), belt_mm)),
                                                               original(k, count, belt_mm))
@@ -200,6 +294,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
         t_log = np.array([t for t, _ in belt_log])
         x_log = np.array([x for _, x in belt_log])
         latencies, right, slack, past_tail = [], 0, [], []
+        stages = collections.defaultdict(list)
         for t_recv, rec in got.values():
             # which plant part: the one whose centre crossed the laser at the record's centre count
             travel = rec["centre_count"] / scene.counts_per_mm
@@ -209,6 +304,15 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
             if x_log.size and x_log[0] <= tail_travel <= x_log[-1]:
                 t_tail = float(np.interp(tail_travel, x_log, t_log))
                 latencies.append((t_recv - t_tail) * 1e3)
+                marks = probe.parts.get((rec.get("encoder_start"), rec.get("encoder_end")))
+                if marks is not None and "t_us" in marks:
+                    marks = dict(marks, tail=t_tail, exposed=marks["t_us"] / 1e6, received_sub=t_recv)
+                    number = marks["index"] + (probe.daemon.counts.triggers._offset or 0)
+                    if number in probe.report:
+                        marks["report"] = probe.report[number]
+                    for name, (a, b) in BREAKDOWN.items():
+                        if a in marks and b in marks:
+                            stages[name].append((marks[b] - marks[a]) * 1e3)
             if x_log.size and t_log[0] <= t_recv <= t_log[-1]:
                 # belt still to run, when the result arrived, before this part's centre is at the diverter
                 past_laser = float(np.interp(t_recv, t_log, x_log)) - scene.specs[i].y_mm
@@ -235,6 +339,11 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
                 print(f"live: of which in the daemon (the closing frame taken -> part cut, measured, stored): median "
                       f"{np.median(in_daemon):.0f} ms, p95 {np.percentile(in_daemon, 95):.0f} ms; the rest is the belt "
                       f"to the next profile, rendering it, and its trigger report over the emulated UART")
+        if stages:
+            print("live: where the time goes, per part (ms, median / p95 / max; from the part's closing frame):")
+            for name, values in stages.items():
+                v = np.array(values)
+                print(f"live:   {name:<58s} {np.median(v):6.1f} {np.percentile(v, 95):6.1f} {v.max():6.1f}")
         if past_tail:
             print(f"live: the same in belt travel (what the reject needs; free of the sim's lag behind real time): "
                   f"the result arrives a median {np.median(past_tail):.1f} mm, p95 {np.percentile(past_tail, 95):.1f} mm "
@@ -254,19 +363,112 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
         close_session(host)
 
 
+def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
+    """The daemon alone: the demo rig's parts rendered beforehand into a recording (a frame every 6 counts, the
+    demo's trigger interval), replayed at its own pace through the whole edge (pipeline, store, Zenoh with a
+    subscriber), no renderer, plant or MCU link in the process. The latency is the belt from the part's tail
+    to its closing frame's exposure (the recording's clock) plus that frame taken -> the part at a subscriber."""
+    import random
+
+    from stripeline.edge.recording import RecordingWriter
+    from stripeline.sim.demo import DemoGeometry, random_parts
+    from stripeline.sim.laser_parts import PartSpec
+    from stripeline.sim.laser_scene import BeltMotion, paper_calibration, scan_frames
+
+    g = DemoGeometry()
+    cpm = 500 / (np.pi * 30.0)              # the demo plant's counts per mm
+    calib = paper_calibration(image_size=g.image_size, mm_per_px=g.mm_per_px, mm_per_count=1.0 / cpm)
+    rng = random.Random(11)
+    parts, y = [], 30.0
+    for spec in random_parts(n_parts, rng):
+        part = PartSpec(y_mm=0.0, **spec)
+        half = (part.bounds()[3] - part.bounds()[2]) / 2
+        parts.append(PartSpec(y_mm=y + half, **spec))
+        y += 2 * half + rng.uniform(*g.gap_mm)
+    start = 10_000
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        log = []
+        with RecordingWriter(tmp / "rec", calibration=calib, meta={"laser_channel": "red"}, frame_format="stack") as rec:
+            fps = speed_mm_s * cpm / g.trigger_interval
+            for t_us, encoder, frame, _ in scan_frames(calib, parts, BeltMotion(speed_mm_s=speed_mm_s, wobble=0.0),
+                                                       fps=fps, start_count=start):
+                rec.write(frame, t_us, encoder)
+                log.append((t_us, encoder))
+        print(f"alone: rendered {len(log)} frames {g.image_size[0]}x{g.image_size[1]} of {n_parts} parts at "
+              f"{fps:.1f} fps in {time.perf_counter() - t0:.0f} s; replaying them at their pace")
+        cfg = StationConfig.from_dict({
+            "station": "alone1", "calibration": str(tmp / "rec" / "calibration.json"), "store": str(tmp / "s.sqlite"),
+            "camera": {"source": "recording", "path": str(tmp / "rec"), "pace": "realtime"},
+            "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "token": TOKEN}})
+        host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        got = []
+        sub = host.declare_subscriber("stripeline/alone1/part",
+                                      lambda smp: got.append((time.monotonic(), json.loads(smp.payload.to_string()))))
+        try:
+            time.sleep(1.0)
+            with Station(cfg) as st:
+                probe = Probe(st)
+                st.daemon.finished.wait(3600)
+                end = time.monotonic() + 10
+                while len(got) < st.daemon.counters.parts and time.monotonic() < end:
+                    time.sleep(0.01)
+        finally:
+            sub.undeclare()
+            close_session(host)
+    t_log = np.array([t for t, _ in log], dtype=np.float64) / 1e6
+    c_log = np.array([c for _, c in log], dtype=np.float64)
+    whole, belt, daemon, stages = [], [], [], collections.defaultdict(list)
+    for t_recv, rec in got:
+        marks = probe.parts.get((rec.get("encoder_start"), rec.get("encoder_end")))
+        if marks is None:
+            continue
+        i = int(np.argmin([abs(start + p.y_mm * cpm - rec["centre_count"]) for p in parts]))
+        tail = start + parts[i].bounds()[3] * cpm
+        closing = marks["t_us"] / 1e6 - float(np.interp(tail, c_log, t_log))    # recording's clock
+        belt.append(closing * 1e3)
+        daemon.append((t_recv - marks["received"]) * 1e3)
+        whole.append(belt[-1] + daemon[-1])
+        marks = dict(marks, received_sub=t_recv)
+        for name, (a, b) in BREAKDOWN.items():
+            if a in marks and b in marks and a not in ("tail", "exposed") and b != "report":
+                stages[name].append((marks[b] - marks[a]) * 1e3)
+    load = os.getloadavg()[0]
+    print(f"alone: machine load average {load:.1f} on {os.cpu_count()} cores; baseline now: plain numpy CoG "
+          f"{_cog_rate():,.0f} profiles/s at 752x480 per CPU s; {len(got)} parts of {n_parts} on Zenoh")
+    if whole:
+        w = np.array(whole)
+        p95 = np.percentile(w, 95)
+        print(f"alone: latency tail leaves the laser line -> part on Zenoh at {speed_mm_s:.0f} mm/s: median "
+              f"{np.median(w):.0f} ms, p95 {p95:.0f} ms, max {w.max():.0f} ms [budget p95 <= {LATENCY_P95_BUDGET_MS:.0f} ms: "
+              f"{'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}]; of it the belt to the closing frame median "
+              f"{np.median(belt):.0f} ms, p95 {np.percentile(belt, 95):.0f} ms (a frame every "
+              f"{1e3 / fps:.0f} ms), the daemon (frame taken -> subscriber) median {np.median(daemon):.1f} ms, "
+              f"p95 {np.percentile(daemon, 95):.1f} ms, max {max(daemon):.1f} ms")
+        for name, values in stages.items():
+            v = np.array(values)
+            print(f"alone:   {name:<58s} {np.median(v):6.1f} {np.percentile(v, 95):6.1f} {v.max():6.1f}")
+
+
 def main() -> int:
     cv2.setNumThreads(1)
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--parts", type=int, default=5, help="parts in the capacity recording (its frames are held in memory once)")
     ap.add_argument("--live-s", type=float, default=60.0, help="seconds of the live demo run")
     ap.add_argument("--speed", type=float, default=45.0, help="belt speed of the live run, mm/s")
+    ap.add_argument("--port", type=int, default=17490, help="first of the TCP ports on 127.0.0.1 it listens on (two)")
     ap.add_argument("--skip-live", action="store_true")
     ap.add_argument("--skip-capacity", action="store_true")
+    ap.add_argument("--skip-alone", action="store_true")
+    ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
     args = ap.parse_args()
     if not args.skip_capacity:
-        capacity(args.parts, 17490)
+        capacity(args.parts, args.port)
+    if not args.skip_alone:
+        alone(args.alone_parts, args.port + 2, args.speed)
     if not args.skip_live:
-        live(args.live_s, 17491, args.speed)
+        live(args.live_s, args.port + 1, args.speed)
     return 0
 
 

@@ -19,7 +19,7 @@ class Stub:
 
 
 def run(steps_after_reset):
-    o = Outlines(Stub(), merge_counts=10, row=3)
+    o = Outlines(Stub(), merge_counts=10, past=3)
     closed, c = [], 0
     for _ in range(20):                       # clear belt every 6 counts
         c += 6
@@ -42,7 +42,7 @@ def test_a_short_step_after_a_reset_does_not_stop_parts_closing():
 
 
 def test_a_real_frame_gap_is_still_unseen_belt():
-    o = Outlines(Stub(), merge_counts=10, row=3)
+    o = Outlines(Stub(), merge_counts=10, past=3)
     c = 0
     for _ in range(10):
         c += 6

@@ -1,10 +1,14 @@
 """Incremental part ends: each part's outline grows with the profiles, and it ends when the map closes behind it.
 
-The laser sees a part as high points in consecutive profiles. A part is over when the sheet's foot has moved at
-least one map row past its last high point and a profile that saw the belt there saw nothing high: the
-outline is then closed (a connected footprint cannot grow across a clear row, and the sheet, which lights
-tops ahead of their feet on this side, has already lit everything behind its foot). That is one profile
-after the tail, not window padding plus two clear profiles plus the gate's report over the MCU's UART.
+The laser sees a part as high points in consecutive profiles. A part is over at the first profile whose sheet's
+foot has reached its last high point and which, seeing the belt there, saw nothing high over the part's
+stretch: the outline is then closed (the sheet on this side lights tops ahead of their feet, so once its foot
+is past a stretch of belt nothing on it can be lit again, and a connected footprint cannot grow across belt
+the foot has shown clear). That is the first profile at or after the tail, not window padding plus two clear
+profiles plus the gate's report over the MCU's UART. (It once waited for the foot to be a whole map row past
+the last high point, 3 counts on the demo rig: 2.9 counts later on average over twelve rendered parts, 0.55 mm
+or 12 ms at 45 mm/s of every part's latency, for a cut that measures the same: the rows past the foot are
+unseen, NaN, in either cut.)
 
 A profile at a count the belt already showed (a stopped belt) adds nothing: it is skipped. A frame gap
 (frames that never came) is unseen belt, not clear belt: it neither closes a part nor starts a new one for
@@ -14,7 +18,6 @@ what follows it, so a part seen on both sides of the gap stays one part.
 from __future__ import annotations
 
 import collections
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,16 +27,6 @@ from .ports import Pipeline, Profile
 MIN_SEEN = 0.25        # a profile that saw less of the belt than this (a dropout, a flash) proves nothing clear
 MIN_PROFILES = 3       # high in fewer distinct profiles is a speck or a stopped belt's one stretch, not a part
 GAP_STEPS = 2.5        # a step this many typical frame steps long is frames that never came
-
-
-def row_counts(pipeline: Pipeline) -> int:
-    """Counts of belt travel per height-map row: how far the foot must pass a part's last high point before
-    the row behind it is decided. From the laser pipeline's geometry; 0 for a stand-in (it has no map)."""
-    # imported here: the laser pipeline pulls in the whole laser and classifier stack, the windows need not
-    from .pipeline import LaserPipeline
-    if isinstance(pipeline, LaserPipeline):
-        return max(1, math.ceil(pipeline.builder.pitch / pipeline.calibration.mm_per_count))
-    return 0
 
 
 @dataclass(eq=False)
@@ -48,12 +41,13 @@ class Outline:
 
 class Outlines:
     """`add(encoder, profile)` -> the outlines that closed with this profile; `close_all()` at a source's end.
-    `skipped_standstill`, `too_short` count what was not taken as a part."""
+    `past`: counts the sheet's foot must be past a part's last high point before a clear profile closes it
+    (0: at it). `skipped_standstill`, `too_short` count what was not taken as a part."""
 
-    def __init__(self, pipeline: Pipeline, *, merge_counts: int, row: int | None = None) -> None:
+    def __init__(self, pipeline: Pipeline, *, merge_counts: int, past: int = 0) -> None:
         self.pipeline = pipeline
         self.merge_counts = int(merge_counts)   # high points this close (counts) are one part
-        self.row = row_counts(pipeline) if row is None else int(row)
+        self.past = int(past)
         self.open: list[Outline] = []          # bounded by the parts under the sheet at once
         self._steps: collections.deque[int] = collections.deque(maxlen=16)
         self._last: int | None = None
@@ -100,7 +94,7 @@ class Outlines:
             if gap:
                 o.unseen += step                  # unseen belt after it: not evidence either way
                 continue
-            if encoder < o.last + self.row or seen < MIN_SEEN:
+            if encoder < o.last + self.past or seen < MIN_SEEN:
                 continue
             if self.pipeline.clear_of(profile, o.first - self.merge_counts, o.last + self.merge_counts):
                 o.closed_at = encoder

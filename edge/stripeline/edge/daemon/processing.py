@@ -32,6 +32,9 @@ class Processor:
     MAX_WAITING = 256      # frames waiting for a count at most (images are large): older ones are dropped
     PROFILE_EVERY = 8      # frames per live profile published (the dashboard needs no more)
     FORGET_EVERY = 64      # frames between freeing the profiles no window needs
+    # while a frame waits for its count, how often the counts are looked at without a wake (a source whose
+    # counts come by another way: timestamped counts, or a report whose wake was missed)
+    REPORT_POLL_S = 0.005
 
     def __init__(self, frames: queue.Queue, counts: FrameCounts, pipeline: Pipeline, windows: PartWindows,
                  finisher: PartFinisher, counters: Counters, faults: Faults,
@@ -54,6 +57,7 @@ class Processor:
         self.unpaired = 0              # frames dropped because their count never came
         self.incomplete = 0            # windows the laser never got past the end of (not measured)
         self.last_encoder: int | None = None
+        self._woken = threading.Event()
 
     def tallies(self) -> dict:
         """The processor's counters for status (beside health.Counters)."""
@@ -65,10 +69,7 @@ class Processor:
         waiting: collections.deque[tuple[Frame, float]] = collections.deque()
         while True:
             self.beat = time.monotonic()
-            try:
-                frame = self.frames.get(timeout=0.05)
-            except queue.Empty:
-                frame = False
+            frame = self._next(waiting)
             if frame is None:
                 self._pair(waiting, final=True)
                 break
@@ -94,6 +95,28 @@ class Processor:
             # the source ran out (a recording's end): nothing more will come, so cut what was seen whole
             self._finish(self._whole(self.windows.close_all()), None)
             self.finisher.end()      # and the colour head's last shots joined (a station with one)
+
+    def wake(self) -> None:
+        """A trigger report came (the MCU link's thread): a frame waiting for its count is paired now, not at
+        the next frame or the queue's timeout (that wait was a frame's spacing and more of every part's latency)."""
+        self._woken.set()
+
+    def _next(self, waiting: collections.deque):
+        """The next frame from the capture queue, None (its end marker) or False (none came). While the oldest
+        frame waits for its count, the wait is for its trigger report (`wake`), not for the next frame: frames
+        are paired in order, so a newer one could not go first anyway."""
+        if waiting:
+            try:
+                return self.frames.get_nowait()
+            except queue.Empty:
+                pass
+            self._woken.wait(self.REPORT_POLL_S if self.counts.hardware_triggered else 0.05)
+            self._woken.clear()
+            return False
+        try:
+            return self.frames.get(timeout=0.05)
+        except queue.Empty:
+            return False
 
     def _whole(self, windows):
         """Windows the laser has passed the (padded) end of. One it never got past (the belt stopped with
