@@ -274,6 +274,7 @@ class ScanBuilder:
         self._next_frame = 0
         self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float64, NaN none)
         self._rows_z: list[np.ndarray] = []
+        self._rows_gap: list[np.ndarray] = []  # per profile: the cells inside a step's gap across it (bool)
         self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
 
     def _sheet_y0(self, x) -> np.ndarray:
@@ -364,18 +365,26 @@ class ScanBuilder:
         n = len(self.grid_x)
         if len(x) >= 2:
             joined = self._joins_x(x[:-1], y[:-1], z[:-1], x[1:], y[1:], z[1:])
+            side = ~joined  # a side: the profile jumps (a hole too wide to bridge is unknown, not a side)
             split = 0.5 * (x[:-1] + x[1:])  # one sheet: a side is where the profile jumps
             # a column's footprint shrinks a little on tall parts (nearer the camera): 10 % slack
             joined &= np.diff(x) <= (int(self.params.max_missing_columns) + 1) * 1.1 * self.pitch
             # across a side, a cell more than ~half a pitch from the last sample is in the unseen gap
             zi, yi = interpolate_line(self.grid_x, x, np.zeros(len(x)), np.zeros(n), [z, y], joined, split,
                                       reach=0.6 * self.pitch)
+            # the cells of a step's unseen gap across the profile: this frame saw a side there, not a dropout
+            pair = np.searchsorted(x, self.grid_x) - 1
+            inside = (pair >= 0) & (pair < len(x) - 1)
+            gap = inside & ~np.isfinite(zi)
+            gap[inside] &= side[pair[inside]]
         else:
             zi = yi = np.full(n, np.nan)
+            gap = np.zeros(n, dtype=bool)
         self.encoders.append(profile.encoder)
         self._frames.append(self._next_frame)
         self._next_frame += 1
         self._rows_z.append(zi.astype(np.float32))
+        self._rows_gap.append(gap)
         # float64: y is belt travel in mm, 8e8 past an encoder's u32 wrap, where float32 steps by 64 mm and the
         # cut of a part found an empty map (issue 12 soak)
         self._rows_y.append(yi.astype(np.float64))
@@ -388,6 +397,7 @@ class ScanBuilder:
         while keep < len(self._rows_y) and not np.any(self._rows_y[keep] >= y_mm):
             keep += 1
         del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep], self._spans[:keep], self._frames[:keep]
+        del self._rows_gap[:keep]
         return keep
 
     # ---- height map --------------------------------------------------------------------------
@@ -440,6 +450,7 @@ class ScanBuilder:
         Y = np.vstack([self._rows_y[i] for i in use]).astype(np.float64)
         Z = np.vstack([self._rows_z[i] for i in use]).astype(np.float64)
         F = np.broadcast_to(np.asarray([self._frames[i] for i in use], dtype=np.float64)[:, None], Y.shape)
+        G = np.vstack([self._rows_gap[i] for i in use])
         if not np.isfinite(Y).any() and (y_from is None or y_to is None):
             raise ValueError("no stripe was found in any frame yet: nothing to build a height map from")
         lo = np.nanmin(Y) if y_from is None else y_from
@@ -460,7 +471,7 @@ class ScanBuilder:
             off = float(np.max(np.abs(self.grid_x[[k0, k1 - 1]] - self._camera0[0])))
             aside = min(int(np.ceil(off * z_top / (SOURCE_HEIGHT_SHARE * self._camera0[2] * pitch))), SPREAD_COLUMNS) + 2
             a, b = max(0, k0 - aside), min(n_x, k1 + aside)
-            Y, Z, F = Y[:, a:b], Z[:, a:b], F[:, a:b]
+            Y, Z, F, G = Y[:, a:b], Z[:, a:b], F[:, a:b], G[:, a:b]
         col = np.broadcast_to(np.arange(n_x) if a is None else np.arange(a, b), Y.shape)
         valid = np.isfinite(Y) & np.isfinite(Z)
         g, key, z, frame = col[valid].astype(np.float64), Y[valid], Z[valid], F[valid]
@@ -488,6 +499,8 @@ class ScanBuilder:
         # lies between two kept neighbours was seen unless frames between saw nothing there
         span = float(frame.max() + 2)
         seen_frames = np.unique(g * span + frame)
+        # every frame whose profile had a step's gap in a column (it saw a side cross that column there)
+        side_frames = np.unique(col[G].astype(np.float64) * span + F[G])
         g, key, z, frame, xg = g[keep], key[keep], z[keep], frame[keep], xg[keep]
         i = np.arange(len(key) - 1)
         joined = joins(i, i + 1)
@@ -496,7 +509,11 @@ class ScanBuilder:
         between = (np.searchsorted(seen_frames, g[1:] * span + f_hi)
                    - np.searchsorted(seen_frames, g[1:] * span + f_lo, side="right"))
         seen_between = (f_hi - f_lo - 1 - between) <= int(self.params.max_missing_frames)
-        joined &= seen_between & (g[1:] == g[:-1])
+        # a frame between that saw a side cross this column (a step across its profile) makes the two a step
+        # here too: a column running along a part's curved rim, not a surface sloping from the top to the belt
+        sides_between = (np.searchsorted(side_frames, g[1:] * span + f_hi)
+                         - np.searchsorted(side_frames, g[1:] * span + f_lo, side="right"))
+        joined &= seen_between & (sides_between == 0) & (g[1:] == g[:-1])
         # At a step the higher side continues with its own slope (that of its joined neighbour pair) up
         # to where the lower sample's sheet proves air; the lower side stays level (join.step_split).
         with np.errstate(invalid="ignore", divide="ignore"):
