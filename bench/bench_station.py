@@ -462,7 +462,12 @@ def main() -> int:
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-alone", action="store_true")
     ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
+    ap.add_argument("--switch-interval", type=float, default=None,
+                    help="the interpreter's thread switch interval, s (default: Python's, 0.005)")
     args = ap.parse_args()
+    if args.switch_interval is not None:
+        sys.setswitchinterval(args.switch_interval)
+    print(f"bench_station: thread switch interval {sys.getswitchinterval() * 1e3:.1f} ms")
     if not args.skip_capacity:
         capacity(args.parts, args.port)
     if not args.skip_alone:

@@ -167,12 +167,13 @@ class Processor:
         c.frames_processed += 1
         self.last_encoder = encoder if self.last_encoder is None else max(self.last_encoder, encoder)
         c.cpu_processing_s = time.thread_time()
+        # the parts this profile closes first: the live views below wait, a part's result does not
+        self._finish(self.windows.advance(encoder, profile), frame.received_us)
         if profile is not None and self.publisher is not None and c.frames_processed % self.PROFILE_EVERY == 0:
             self.publisher.publish_profile(encoder, self.pipeline.live(profile))   # may drop
         offer = getattr(self.publisher, "offer_frame", None)
         if profile is not None and offer is not None:
             offer(frame.image, encoder, profile)     # the live sensor view (publish.py: throttled, may drop)
-        self._finish(self.windows.advance(encoder, profile), frame.received_us)
         if c.frames_processed % self.FORGET_EVERY == 0:
             needed = self.windows.needed_from(encoder)
             if needed < encoder - self.max_window_counts:
