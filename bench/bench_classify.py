@@ -60,7 +60,8 @@ def main() -> None:
     if chosen > 0:
         touching_and_spheres(model, chosen)
 
-    # Time per part, one core: features + onnxruntime against the rules (the plain baseline).
+    # Time per part, one core: features + onnxruntime against the rules (the plain baseline), in CPU time of
+    # this process (the wall clock on a loaded 2-core machine is mostly other processes' time).
     timed = next((name for name in ("D", "G", "F", "E") if sizes.get(name, 0) > 0), None)
     if timed is None:
         return
@@ -69,10 +70,10 @@ def main() -> None:
     for label, classify in (("model (features + onnxruntime)", model.classify), ("rules", rules.classify)):
         times = []
         for part in parts:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             classify(part.record, part.patch, part.pitch_mm)
-            times.append(time.perf_counter() - t0)
-        print(f"time per part, {label}: median {1e3 * np.median(times):.3f} ms over {len(times)} parts of set {timed} "
+            times.append(time.process_time() - t0)
+        print(f"time per part, {label}: median {1e3 * np.median(times):.3f} ms of CPU over {len(times)} parts of set {timed} "
               f"(load average {os.getloadavg()[0]:.1f})")
 
 

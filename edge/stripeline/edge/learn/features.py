@@ -43,8 +43,8 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
     if patch.ndim != 2 or patch.size == 0:
         raise FeatureError(f"part patch must be a non-empty 2-D height map, got shape {patch.shape}")
     pitch_x, pitch_y = _pitch(pitch_mm)
-    mask = _part_mask(patch, max(1, int(round(CLOSE_GAP_MM / min(pitch_x, pitch_y)))))
-    if not mask.any():
+    mask, outline = _part_mask(patch, max(1, int(round(CLOSE_GAP_MM / min(pitch_x, pitch_y)))))
+    if not outline:
         raise FeatureError("part patch holds no point above the belt")
 
     # The fits read the top on a regular sub-grid of at most TOP_SAMPLE_CELLS cells (every step-th row and
@@ -75,7 +75,6 @@ def shape_features(patch: np.ndarray, pitch_mm, *, max_height_mm: float, volume_
 
     # A plane's extremes over the footprint, and the footprint's minimum-area rectangle, are those of its
     # outline (same convex hull): a few hundred points instead of every cell.
-    outline, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     points = np.vstack([c.reshape(-1, 2) for c in outline]).astype(np.float64) * np.array([pitch_x, pitch_y])
     # The plane over the footprint's cells, widened by half a cell each way (cells have extent).
     plane = (points[:, 0] - xm) * coef[0] + (points[:, 1] - ym) * coef[1]
@@ -285,15 +284,22 @@ def _pitch(pitch_mm) -> tuple[float, float]:
     return pitch_x, pitch_y
 
 
-def _part_mask(patch: np.ndarray, gap_px: int) -> np.ndarray:
-    """The largest connected region above the belt (a patch may clip a neighbour's edge), unseen gaps closed."""
+def _part_mask(patch: np.ndarray, gap_px: int) -> tuple[np.ndarray, list]:
+    """(mask, outline): the largest connected region above the belt (a patch may clip a neighbour's edge),
+    unseen gaps closed, and its outer contour(s) (cv2.findContours; none: no region)."""
     above = np.isfinite(patch) & (patch > BELT_LEVEL_MM)
     # Close unseen strips across the part (laser shadow, occlusion) so they do not split it.
     kernel = np.ones((2 * gap_px + 1, 2 * gap_px + 1), np.uint8)
     padded = cv2.copyMakeBorder(above.astype(np.uint8), gap_px, gap_px, gap_px, gap_px, cv2.BORDER_CONSTANT, 0)
-    filled = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[gap_px:-gap_px, gap_px:-gap_px]
+    filled = np.ascontiguousarray(cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[gap_px:-gap_px, gap_px:-gap_px])
+    # One region (the usual case) is the closed map itself, and its outline is found on the way: in RETR_CCOMP
+    # every 8-connected region, an island inside another's hole too, has a contour of its own at the top level.
+    contours, hierarchy = cv2.findContours(filled, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    outer = [c for c, h in zip(contours, hierarchy[0]) if h[3] < 0] if contours else []
+    if len(outer) <= 1:
+        return filled.view(bool), outer
     count, labels, stats, _ = cv2.connectedComponentsWithStats(filled, connectivity=8)
-    if count <= 1:
-        return np.zeros_like(above)
     biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return labels == biggest
+    mask = labels == biggest
+    outline, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return mask, list(outline)
