@@ -122,14 +122,15 @@ def test_a_dropout_and_the_stripe_coming_back(backend):
     assert_same(got, expected)                                      # back where it was: in its neighbours' windows
     assert np.isnan(got[4:6, 42:88]).all() and np.isfinite(got[6:, 40:90]).all()
     assert roi.stats.full == 1 and roi.stats.columns >= 50          # those columns searched again once, not frames
-    # back 30 rows up, where no window reaches: what a window cannot see, until the next whole-frame search
+    # back 30 rows up, where no window reaches: the dark groups were searched in full, the columns beside them in
+    # windows widened to their new neighbours
     back = centres[-1].copy()
     back[40:90] = 120.0
-    extra = [stripe(dark, seed=30), stripe(dark, seed=31)] + [stripe(back, seed=34 + i) for i in range(6)]
-    got, expected, roi = run(np.concatenate([frames, np.stack(extra)]), backend, refresh_frames=8)
-    assert np.abs(expected[6:, 40:90] - 120.0).max() < 0.2
-    assert np.isnan(got[6:9, 50:80]).all() and np.abs(got[9:, 40:90] - 120.0).max() < 0.2   # frame 9: 8 window frames on
-    assert_same(got[9:], expected[9:])
+    extra = [stripe(dark, seed=30), stripe(dark, seed=31)] + [stripe(back, seed=34 + i) for i in range(3)]
+    got, expected, roi = run(np.concatenate([frames, np.stack(extra)]), backend)
+    assert_same(got, expected)
+    assert np.abs(got[6:, 40:90] - 120.0).max() < 0.2
+    assert roi.stats.full == 1 and roi.stats.grown > 0
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -140,10 +141,13 @@ def test_what_a_window_cannot_see_a_reflection_outside_it(backend):
     frames = np.concatenate([frames, np.stack(reflected)])
     got, expected, roi = run(frames, backend, refresh_frames=6)
     # the full search calls columns 0-59 double stripes (rejected); the windows do not see the reflection 110 rows
-    # off but in the whole-frame searches (frame 7: six window frames after frame 0), so they keep the stripe
+    # off until the next whole-frame search (frame 7: six window frames after frame 0), so they keep the stripe;
+    # from then on those columns have none, and groups (8 columns) without a stripe are searched in full; 56-59
+    # share their group with lit columns, so windows again
     assert np.isnan(expected[4:, :60]).all()
-    assert np.isfinite(got[4:7, :60]).all() and np.isnan(got[7, :60]).all() and np.isfinite(got[8:, :60]).all()
-    assert np.abs(got[4:7, :60] - 170.0).max() < 0.2
+    assert np.isfinite(got[4:7, :60]).all() and np.abs(got[4:7, :60] - 170.0).max() < 0.2
+    assert_same(got[7:, :56], expected[7:, :56])
+    assert np.isfinite(got[8:, 56:60]).all()
     assert_same(got[:, 60:], expected[:, 60:])
     # a reflection inside the window (10 rows off, beyond the rival guard) is seen as the full search sees it
     near = np.stack([np.maximum(stripe(centres[-1], seed=60 + i), stripe(np.where(np.arange(W) < 60, 160.0, np.nan), seed=70 + i))

@@ -255,6 +255,7 @@ DEFINE_BATCH(sl_peaks_batch_u16, sl_peaks_u16, uint16_t)
  */
 #define TILE 32
 #define GROUP 8   /* columns whose previous windows are pooled (see DEFINE_ROI) */
+#define GROW_WAVES 64   /* at most: each wave reaches GROUP columns further */
 #define INACTIVE 0xFFFF
 typedef uint16_t vu16 __attribute__((vector_size(2 * TILE)));   /* a tile's columns, 16-bit lanes */
 typedef uint8_t vu8 __attribute__((vector_size(TILE)));
@@ -268,7 +269,8 @@ typedef struct {
 
 /* stats (int64): 0 frames, 1 full searches, 2 of them periodic, 3 of them for too many lost columns,
    4 columns searched again in full, 5 column-rows read (sum over columns), 6 frames since the last full
-   search (state, in/out), 7 whether prev holds a frame (state) */
+   search (state, in/out), 7 whether prev holds a frame (state), 8 columns searched again in a widened window
+   (beside a stripe that moved) */
 #define DEFINE_WINDOW(NAME, FIT, T, VT)                                                                 \
 static void NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q,               \
                  const uint16_t *__restrict first, const uint16_t *__restrict last,                    \
@@ -438,8 +440,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
         stats[0] += 1;                                                                                 \
         int full = !stats[7] || stats[6] >= roi->refresh, any = 0;                                     \
         if (!full) {                                                                                   \
-            /* each column's window round its previous centre; a column without one takes its tile's \
-               union (its neighbours'), a tile without any the union of the nearest tiles with one */ \
+            /* each column's window round its previous centre (INACTIVE: it had no stripe) */          \
             for (int c = 0; c < w; c++) {                                                              \
                 float v = prev[c];                                                                     \
                 if (v == v) {                                                                          \
@@ -452,11 +453,12 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
             full = !any;                                                                               \
         }                                                                                              \
         if (!full) {                                                                                   \
-            /* the union of each group of GROUP columns' windows (INACTIVE: none had a stripe), an empty   \
-               group takes the nearest groups' on both sides; a column's window is then the union of its   \
-               group's and the two beside it, so a stripe that appears next to where a neighbour's was (a  \
-               part's chord widening frame by frame) is in it, and so is any rival there */                \
-            int ng = (w + GROUP - 1) / GROUP, src = -1;                                                    \
+            /* the union of each group of GROUP columns' windows (INACTIVE: none had a stripe); a column's \
+               window is the union of its group's and the two beside it, so a stripe that appears next to   \
+               where a neighbour's was (a part's chord widening frame by frame) is in it, and so is any     \
+               rival there. A group without any stripe is searched in full (a stripe may appear anywhere in \
+               a shadow that ends, and no window would see it) */                                           \
+            int ng = (w + GROUP - 1) / GROUP;                                                              \
             for (int g = 0; g < ng; g++) {                                                                 \
                 int a = INACTIVE, b = 0;                                                                   \
                 for (int c = g * GROUP; c < w && c < (g + 1) * GROUP; c++) {                               \
@@ -466,20 +468,11 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                 }                                                                                          \
                 lo[g] = (uint16_t)a; hi[g] = (uint16_t)b;                                                  \
             }                                                                                              \
-            for (int g = 0; g < ng; g++) { if (lo[g] != INACTIVE) src = g; rival[g] = (uint16_t)(src < 0 ? INACTIVE : src); } \
-            src = -1;                                                                                      \
-            for (int g = ng - 1; g >= 0; g--) { if (lo[g] != INACTIVE) src = g; rival_block[g] = (uint16_t)(src < 0 ? INACTIVE : src); } \
-            for (int g = 0; g < ng; g++) {                                                                 \
-                if (lo[g] != INACTIVE) { colmax[g] = lo[g]; best[g] = hi[g]; continue; }                   \
-                int a = INACTIVE, b = 0, u = rival[g], v = rival_block[g];                                 \
-                if (u != INACTIVE) { a = lo[u]; b = hi[u]; }                                               \
-                if (v != INACTIVE) { if (lo[v] < a) a = lo[v]; if (hi[v] > b) b = hi[v]; }                 \
-                colmax[g] = (uint16_t)a; best[g] = (uint16_t)b;                                            \
-            }                                                                                              \
             for (int c = 0; c < w; c++) {                                                                  \
-                int g = c / GROUP, a = colmax[g], b = best[g];                                             \
-                if (g > 0) { if (colmax[g - 1] < a) a = colmax[g - 1]; if (best[g - 1] > b) b = best[g - 1]; } \
-                if (g + 1 < ng) { if (colmax[g + 1] < a) a = colmax[g + 1]; if (best[g + 1] > b) b = best[g + 1]; } \
+                int g = c / GROUP, a = lo[g], b = hi[g];                                                   \
+                if (a == INACTIVE) { first[c] = 0; last[c] = (uint16_t)(nb - 1); continue; }               \
+                if (g > 0 && lo[g - 1] != INACTIVE) { if (lo[g - 1] < a) a = lo[g - 1]; if (hi[g - 1] > b) b = hi[g - 1]; } \
+                if (g + 1 < ng && lo[g + 1] != INACTIVE) { if (lo[g + 1] < a) a = lo[g + 1]; if (hi[g + 1] > b) b = hi[g + 1]; } \
                 first[c] = (uint16_t)a; last[c] = (uint16_t)b;                                             \
             }                                                                                              \
             for (int c = 0; c < w; c++) cols[c] = (uint16_t)c;                                         \
@@ -496,13 +489,53 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                                       (bottom < h - 1 && p > (float)(bottom - roi->edge)));            \
                 if (lost || edge) cols[nres++] = (uint16_t)c;                                          \
             }                                                                                          \
+            /* keep each column's window (lo, best) and flags (hi: 1 done, 2 moved in this wave) */     \
+            for (int c = 0; c < w; c++) { lo[c] = first[c]; best[c] = last[c]; hi[c] = 0; }            \
             if (nres > roi->max_research) { full = 1; stats[3] += 1; }                                 \
             else if (nres) {                                                                           \
                 for (int c = 0; c < w; c++) { first[c] = INACTIVE; last[c] = 0; }                      \
-                for (int j = 0; j < nres; j++) { first[cols[j]] = 0; last[cols[j]] = (uint16_t)(nb - 1); } \
+                for (int j = 0; j < nres; j++) { first[cols[j]] = 0; last[cols[j]] = (uint16_t)(nb - 1); hi[cols[j]] = 1; } \
                 WINDOW(f, h, w, stride, &frame_q, first, last, cols, nres, P, Q, rival, rival_block,   \
                        colmax, fwork, &stats[5]);                                                      \
                 stats[4] += nres;                                                                      \
+            }                                                                                          \
+            /* a stripe that moved (new in its column, or more than margin rows from the previous one) may \
+               have moved in the neighbours too, outside their windows (a part's front entering, a stripe  \
+               spreading along the profile as a shadow ends): the columns within GROUP of it are searched  \
+               again in their window widened to take it in, wave after wave while stripes keep moving */   \
+            int moved = 0;                                                                             \
+            for (int c = 0; !full && c < w; c++) {                                                     \
+                float p = P[c], v = prev[c];                                                           \
+                if (p == p && (v != v || fabsf(p - v) > (float)roi->margin)) { hi[c] |= 2; moved = 1; } \
+            }                                                                                          \
+            for (int wave = 0; moved && !full && wave < GROW_WAVES; wave++) {                          \
+                int n = 0;                                                                             \
+                for (int c = 0; c < w; c++) { first[c] = INACTIVE; last[c] = 0; }                      \
+                for (int c = 0; c < w; c++) {                                                          \
+                    if (!(hi[c] & 2)) continue;                                                        \
+                    int centre = (int)(P[c] + 0.5f);                                                   \
+                    int a = centre - roi->margin, b = centre + roi->margin;                            \
+                    a = (a < 0 ? 0 : a) / BLOCK; b = (b > h - 1 ? h - 1 : b) / BLOCK;                  \
+                    for (int d = c - GROUP; d <= c + GROUP; d++) {                                     \
+                        if (d < 0 || d >= w || hi[d]) continue;   /* done, or moved itself */          \
+                        if (a >= lo[d] && b <= best[d]) continue; /* its window held it already */      \
+                        if (first[d] == INACTIVE) {                                                    \
+                            cols[n++] = (uint16_t)d; first[d] = lo[d]; last[d] = best[d];              \
+                        }                                                                              \
+                        if (a < first[d]) first[d] = (uint16_t)a;                                      \
+                        if (b > last[d]) last[d] = (uint16_t)b;                                        \
+                    }                                                                                  \
+                }                                                                                      \
+                for (int c = 0; c < w; c++) hi[c] &= 1;                                                \
+                if (!n) break;                                                                         \
+                WINDOW(f, h, w, stride, &frame_q, first, last, cols, n, P, Q, rival, rival_block,      \
+                       colmax, fwork, &stats[5]);                                                      \
+                stats[8] += n;                                                                         \
+                for (int j = 0; j < n; j++) {                                                          \
+                    int d = cols[j];                                                                   \
+                    float p = P[d], v = prev[d];                                                       \
+                    hi[d] = (uint16_t)(1 | ((p == p && (v != v || fabsf(p - v) > (float)roi->margin)) ? 2 : 0)); \
+                }                                                                                      \
             }                                                                                          \
             if (!full) stats[6] += 1;                                                                  \
         } else stats[2] += 1;                                                                          \

@@ -39,7 +39,7 @@ class _Roi(ctypes.Structure):
     _fields_ = [("margin", ctypes.c_int), ("edge", ctypes.c_int), ("refresh", ctypes.c_int), ("max_research", ctypes.c_int)]
 
 
-ROI_STATS = ("frames", "full", "refresh", "lost", "columns", "column_rows", "since_full", "primed")  # the kernel's int64 stats
+ROI_STATS = ("frames", "full", "refresh", "lost", "columns", "column_rows", "since_full", "primed", "grown")  # the kernel's int64 stats
 
 
 def cpu_flags() -> set[str] | None:

@@ -6,8 +6,8 @@ rows round where the previous frame's stripe was in that column (+- `margin_px`,
 blocks) pooled with its neighbours' (the union over its group of 8 columns and the two groups beside it, so a
 stripe appearing next to a neighbour's, as on a part's chord widening frame by frame, is seen, and so is a rival
 there), with the full search's rules (peaks.PeakExtractor; the C kernel _peaks.c, or its numpy twin
-PeakExtractor.windows). A column whose group had no stripe takes the nearest groups'. A column is searched again
-in full, in the same frame and alone (not the frame), when:
+PeakExtractor.windows). The columns of a group that had no stripe are searched in full (a stripe may appear
+anywhere as a shadow ends). A column is searched again in full, in the same frame and alone (not the frame), when:
 
 - it had a stripe in the previous frame and has none in its window (a part's front entering the sheet makes
   the stripe jump by tens of rows; a dropout);
@@ -38,6 +38,7 @@ from .peaks import BLOCK, PeakExtractor, PeakParams
 
 TILE = 32              # columns whose windows are searched together (as _peaks.c's TILE)
 GROUP = 8              # columns whose previous windows are pooled (as _peaks.c's GROUP)
+GROW_WAVES = 64        # widened searches beside moved stripes, at most (as _peaks.c's GROW_WAVES)
 INACTIVE = 0xFFFF      # a column not searched (its first block beyond any last block)
 
 
@@ -50,6 +51,7 @@ class RoiStats:
     refresh: int = 0         # ... of them periodic (or the first frame, or no stripe anywhere before)
     lost: int = 0            # ... of them because more than max_research columns had to be searched again
     columns: int = 0         # columns searched again in full, alone
+    grown: int = 0           # columns searched again in a window widened to a neighbour's stripe that moved
     rows_per_frame: float = 0.0   # rows read per column per frame, on average, full searches included
 
 
@@ -94,7 +96,7 @@ class RoiPeaks:
     def stats(self) -> RoiStats:
         s = dict(zip(native.ROI_STATS, (int(v) for v in self._stats)))
         rows = s["column_rows"] / (s["frames"] * self.shape[1]) if s["frames"] else 0.0
-        return RoiStats(s["frames"], s["full"], s["refresh"], s["lost"], s["columns"], rows)
+        return RoiStats(s["frames"], s["full"], s["refresh"], s["lost"], s["columns"], s["grown"], rows)
 
     def __call__(self, frame: np.ndarray):
         position, quality = self.batch(np.asarray(frame)[None])
@@ -124,7 +126,7 @@ class RoiPeaks:
 
     def _windows_round(self, prev: np.ndarray):
         """Each column's window (first, last block): the union of its group's previous windows and the two
-        groups' beside it (an empty group: the nearest groups' on both sides); None when no column had one."""
+        groups' beside it (those with one); a group without any: the whole column. None when no column had one."""
         height, width = self.shape
         valid = np.isfinite(prev)
         if not valid.any():
@@ -136,17 +138,15 @@ class RoiPeaks:
         pad = ng * GROUP - width
         lo = np.pad(first, (0, pad), constant_values=INACTIVE).reshape(ng, GROUP).min(axis=1)
         hi = np.pad(last, (0, pad), constant_values=0).reshape(ng, GROUP).max(axis=1)
-        source = np.flatnonzero(lo != INACTIVE)
-        left = np.searchsorted(source, np.arange(ng), side="right") - 1     # nearest source at or before
-        right = np.searchsorted(source, np.arange(ng), side="left")          # nearest source at or after
-        has_left, has_right = left >= 0, right < len(source)
-        left_g, right_g = source[np.maximum(left, 0)], source[np.minimum(right, len(source) - 1)]
-        fill_lo = np.minimum(np.where(has_left, lo[left_g], INACTIVE), np.where(has_right, lo[right_g], INACTIVE))
-        fill_hi = np.maximum(np.where(has_left, hi[left_g], 0), np.where(has_right, hi[right_g], 0))
-        lo, hi = np.where(lo != INACTIVE, lo, fill_lo), np.where(lo != INACTIVE, hi, fill_hi)
+        empty = lo == INACTIVE
         lo3, hi3 = lo.copy(), hi.copy()
-        lo3[1:], hi3[1:] = np.minimum(lo3[1:], lo[:-1]), np.maximum(hi3[1:], hi[:-1])
-        lo3[:-1], hi3[:-1] = np.minimum(lo3[:-1], lo[1:]), np.maximum(hi3[:-1], hi[1:])
+        for shift in (1, -1):   # the groups beside (those with a stripe)
+            other_lo, other_hi = np.roll(lo, shift), np.roll(hi, shift)
+            beside = ~np.roll(empty, shift)
+            beside[0 if shift == 1 else -1] = False
+            lo3 = np.where(beside, np.minimum(lo3, other_lo), lo3)
+            hi3 = np.where(beside, np.maximum(hi3, other_hi), hi3)
+        lo3, hi3 = np.where(empty, 0, lo3), np.where(empty, (height + BLOCK - 1) // BLOCK - 1, hi3)
         group = np.arange(width) // GROUP
         return lo3[group], hi3[group]
 
@@ -162,6 +162,42 @@ class RoiPeaks:
                 r0, r1 = first[c0:c0 + TILE][on].min() * BLOCK, min(height, (last[c0:c0 + TILE][on].max() + 1) * BLOCK)
                 total += int(r1 - r0) * (c0 + TILE - t0)
         return total
+
+    def _moved(self, position: np.ndarray) -> np.ndarray:
+        """Columns whose stripe is new or more than margin_px rows from the previous frame's."""
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(position) & (~np.isfinite(self._prev) | (np.abs(position - self._prev) > np.float32(self.margin)))
+
+    def _grow(self, frame, level, position, quality, own_first, own_last, done) -> None:
+        """The columns within GROUP of a stripe that moved, searched again in their windows widened to take it
+        in, wave after wave while stripes keep moving (as _peaks.c; in place)."""
+        height, width = self.shape
+        s = self._stats
+        flags = done.astype(np.uint8)          # 1 done, 2 moved in this wave
+        flags[self._moved(position)] |= 2
+        for _ in range(GROW_WAVES):
+            if not (flags & 2).any():
+                break
+            first, last = np.full(width, INACTIVE, np.int64), np.zeros(width, np.int64)
+            listed = []
+            for c in np.flatnonzero(flags & 2):
+                centre = int(position[c] + np.float32(0.5))
+                a, b = max(centre - self.margin, 0) // BLOCK, min(centre + self.margin, height - 1) // BLOCK
+                for d in range(max(c - GROUP, 0), min(c + GROUP, width - 1) + 1):
+                    if flags[d] or (a >= own_first[d] and b <= own_last[d]):
+                        continue
+                    if first[d] == INACTIVE:
+                        listed.append(d)
+                        first[d], last[d] = own_first[d], own_last[d]
+                    first[d], last[d] = min(first[d], a), max(last[d], b)
+            flags &= 1
+            if not listed:
+                break
+            listed = np.array(listed)
+            position[listed], quality[listed] = self.full.windows(frame, first, last, listed, level)
+            s[5] += self._touched(first, last)
+            s[8] += len(listed)
+            flags[listed] = 1 | (self._moved(position)[listed] * 2).astype(np.uint8)
 
     def _frame(self, frame: np.ndarray, level: float):
         height, width = self.shape
@@ -183,6 +219,8 @@ class RoiPeaks:
                 edge = np.isfinite(position) & (((top > 0) & (position < (top + self.edge).astype(np.float32))) |
                                                 ((bottom < height - 1) & (position > (bottom - self.edge).astype(np.float32))))
             again = np.flatnonzero(lost | edge)
+            own_first, own_last = first, last
+            done = np.zeros(width, bool)
             if len(again) > self.max_research:
                 full = True
                 s[3] += 1
@@ -192,7 +230,9 @@ class RoiPeaks:
                 position[again], quality[again] = self.full.windows(frame, first, last, again, level)
                 s[5] += self._touched(first, last)
                 s[4] += len(again)
+                done[again] = True
             if not full:
+                self._grow(frame, level, position, quality, own_first, own_last, done)
                 s[6] += 1
         if full:
             position, quality = self.full._extract(frame[None], np.full(1, level, np.float32))
