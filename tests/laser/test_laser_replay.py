@@ -37,7 +37,8 @@ def test_replay_writes_every_output(recording, tmp_path, capsys):
     [part] = scan["parts"]
     assert set(part) == {"id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg",
                          "volume_mm3", "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id",
-                         "top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm", "failed_limits"}
+                         "top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm", "failed_limits",
+                         "flank_area_mm2", "flank_volume_mm3", "flank_area_sd_mm2"}
     # the reasons of the decision: each broken limit with its value and bounds (none for a passing part)
     assert isinstance(part["failed_limits"], list) and all("limit" in f for f in part["failed_limits"])
     assert part["decision"] != "pass" or part["failed_limits"] == []

@@ -98,7 +98,7 @@ class LaserPipeline:
         fill_frame_gaps(hm, *b.profile_spans())
         with self._lock:
             recipe, classifier = self.recipe, self.classifier
-        parts = inspect_heightmap(hm, recipe, classifier, profiles=b.profile_spans())
+        parts = inspect_heightmap(hm, recipe, classifier, profiles=b.profile_spans(), sheet_s=b.sheet_s)
         # a region cut off by the window's edge is a neighbour's sliver (windows are padded); keep whole ones
         whole = [p for p in parts if p.region.rows.start > 0 and p.region.rows.stop < hm.z.shape[0]]
         if parts and not whole:

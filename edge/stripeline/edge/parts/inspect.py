@@ -21,7 +21,8 @@ from .segment import Region, segment
 PART_FIELDS = ("id", "class", "decision", "max_height_mm", "mean_height_mm", "top_range_mm", "slope_deg", "volume_mm3",
                "footprint_mm2", "centroid_mm", "encoder_span", "probability", "model_id", "failed_limits")
 # How the top was measured: in scan.json beside each part's published fields (not in the part message).
-FIT_FIELDS = ("top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm")
+FIT_FIELDS = ("top_model", "max_height_sd_mm", "top_range_sd_mm", "top_rms_mm", "flank_area_mm2", "flank_volume_mm3",
+              "flank_area_sd_mm2")
 BATCH = 16  # frames per extraction batch: spreads numpy's per-call cost, keeps a batch's memory small
 
 
@@ -80,16 +81,18 @@ def segment_seen(heightmap: HeightMap, params) -> list[Region]:
     return [Region(r.rows, slice(r.cols.start + c0, r.cols.stop + c0), r.mask) for r in regions]
 
 
-def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles=None, first_id: int = 1) -> list[InspectedPart]:
+def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles=None, first_id: int = 1, *,
+                      sheet_s: float | None = None) -> list[InspectedPart]:
     """Every part in the height map, in the order they reached the laser.
 
     classifier: what names each part (parts.classifier.RulesClassifier, or what
     stripeline.edge.learn.classifier.build_classifier(recipe) gives for the recipe's `classifier` key).
-    profiles: (encoders, rows_y, rows_z) from ScanBuilder.profile_spans() for encoder spans.
+    profiles: (encoders, rows_y, rows_z) from ScanBuilder.profile_spans() for encoder spans; with sheet_s
+    (ScanBuilder.sheet_s) also for a curved top's unseen flank (parts.flank).
     """
     out = []
     for n, region in enumerate(segment_seen(heightmap, recipe.segmentation)):
-        m = measure(heightmap, region)
+        m = measure(heightmap, region, profiles=profiles, sheet_s=sheet_s, edge_mm=recipe.segmentation.edge_mm)
         patch = region.patch(heightmap).copy()
         result = classifier.classify(m, patch, heightmap.pitch)
         span = (encoder_span(region, heightmap, *profiles, recipe.segmentation.threshold_mm) if profiles is not None else [0, 0])
@@ -128,7 +131,8 @@ def inspect_frames(frames, calibration: Calibration, recipe: Recipe, classifier,
     if images:
         _add(builder, images, encoders, on_profiles)
     heightmap = builder.heightmap()
-    return Scan(builder, heightmap, inspect_heightmap(heightmap, recipe, classifier, profiles=builder.profile_spans()))
+    return Scan(builder, heightmap, inspect_heightmap(heightmap, recipe, classifier, profiles=builder.profile_spans(),
+                                                      sheet_s=builder.sheet_s))
 
 
 def _add(builder: ScanBuilder, images: list, encoders: list, on_profiles) -> None:

@@ -8,7 +8,10 @@ the plane, a quarter cell further out along the tilt), each with a standard unce
 fit's covariance and the outline's half-cell quantisation. Any other top ("top_model": "robust", domes)
 keeps robust statistics: the 1st-99th percentile range of the top, and as maximum the apex of a quadratic
 fitted to the top's highest millimetre (fit_apex; the maximum after a 3x3 mean where that is no cap: the
-largest of many noisy means reads high); their uncertainties are the fit's and the top's noise.
+largest of many noisy means reads high); their uncertainties are the fit's and the top's noise. A curved top's flank past the terminator (laser shadow,
+camera occlusion: no profile saw it) is carried over by its fitted sphere down to the rim, inside the circle its
+seen rim draws and under the light that passed there (flank.py, given the scan's profiles and sheet); footprint
+and volume include it, and flank_area_mm2 / flank_volume_mm3 / flank_area_sd_mm2 say how much and how sure.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ import numpy as np
 from scipy import ndimage
 
 from ..laser.scan import HeightMap
-from .segment import Region
+from .flank import extend_flank, unseen
+from .segment import Region, SegmentParams
 
 # A part's top surface is its footprint shrunk by an inset, so edge cells (a mix of wall, belt and top, and
 # laser-shadow fringes) do not count as top. Two uses, two insets:
@@ -45,8 +49,14 @@ def _filled(z: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return z[ri, ci]
 
 
-def measure(heightmap: HeightMap, region: Region) -> dict:
-    """The issue's measurements (mm, mm^2, mm^3, degrees) for one segmented part."""
+def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: float | None = None,
+            edge_mm: float = SegmentParams.edge_mm) -> dict:
+    """The issue's measurements (mm, mm^2, mm^3, degrees) for one segmented part.
+
+    profiles, sheet_s: ScanBuilder.profile_spans() of the map and ScanBuilder.sheet_s (which cells a profile
+    saw, and where the light passed: a curved top's flank past its terminator is carried over, flank.py; without
+    them it is not); edge_mm: the segmentation's rim height (the footprint's edge).
+    """
     px, py = heightmap.pitch
     z = region.patch(heightmap).astype(np.float64)
     mask = region.mask
@@ -58,6 +68,7 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
     heights = filled[mask]
     footprint = float(mask.sum() * cell)
     volume = float(np.clip(heights, 0.0, None).sum() * cell)
+    flank = None
 
     inset = max(1, int(round(TOP_INSET_MM / min(px, py))))
     top = ndimage.binary_erosion(mask, structure=np.ones((3, 3), bool), iterations=inset) & np.isfinite(z)
@@ -66,12 +77,12 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
     tz, tx, ty = z[top], xx[top], yy[top]
     coef, inliers, rms, cov = fit_plane(tx, ty, tz)
     slope = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
-    plane_rows = np.column_stack([np.ones(mask.sum()), xx[mask] - tx.mean(), yy[mask] - ty.mean()])
 
     # planar: the plane explains the top to noise level, bar a few stray cells
     if rms <= PLANAR_RMS_MM and inliers >= PLANAR_INLIERS:
         model = "plane"
         gx, gy = coef[1], coef[2]
+        plane_rows = np.column_stack([np.ones(mask.sum()), xx[mask] - tx.mean(), yy[mask] - ty.mean()])
         # The outline: a footprint cell is one whose centre lies on the part, so the outermost cell centre
         # along the tilt lies 0 to 1 cell inside the rim: half a cell for a straight edge across the tilt,
         # next to nothing for a round rim (lattice points crowd along a curve's extreme). A quarter cell,
@@ -113,7 +124,16 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
         apex = fit_apex(xx, yy, z, top, max_height)
         if apex is not None:
             max_height, max_sd = apex
+        # a curved top's far flank past the terminator: the top's sphere carried down to the rim (flank.py)
+        if profiles is not None and sheet_s is not None:
+            hidden, _, ceiling = unseen(z, rows, region.cols, profiles, edge_mm=edge_mm, pitch_y=py, sheet_s=sheet_s)
+            flank = extend_flank(z, mask, top, xx, yy, hidden, ceiling, edge_mm=edge_mm, cell_mm2=cell,
+                                 pitch_mm=min(px, py))
+    if flank is not None:
+        footprint += flank.area_mm2
+        volume += flank.volume_mm3
 
+    whole = mask if flank is None else mask | flank.added
     return {
         "max_height_mm": max_height,
         "mean_height_mm": volume / footprint if footprint else 0.0,
@@ -121,13 +141,17 @@ def measure(heightmap: HeightMap, region: Region) -> dict:
         "slope_deg": slope,
         "volume_mm3": volume,
         "footprint_mm2": footprint,
-        "centroid_mm": [float(xx[mask].mean()), float(yy[mask].mean())],
+        "centroid_mm": [float(xx[whole].mean()), float(yy[whole].mean())],
         # how the top was measured (scan.json carries these beside the published fields)
         "top_model": model,
         "max_height_sd_mm": float(max_sd),
         "top_range_sd_mm": float(range_sd),
         "top_rms_mm": float(rms),
         "top_inliers": float(inliers),
+        # what the footprint and volume hold of a flank no profile saw (0: none), and the area's sd
+        "flank_area_mm2": 0.0 if flank is None else flank.area_mm2,
+        "flank_volume_mm3": 0.0 if flank is None else flank.volume_mm3,
+        "flank_area_sd_mm2": 0.0 if flank is None else flank.area_sd_mm2,
     }
 
 

@@ -1,0 +1,262 @@
+"""A curved top's unseen flank: the cells beside a footprint no profile saw, and the fitted sphere carried over them.
+
+A cap's or dome's far flank grows steeper than the light sheet (laser shadow) or the camera's line of sight
+(occlusion) can reach: past that terminator nothing is seen, and the map holds NaN there, or the belt level
+the scan builder fills a step's shadow with. The footprint would stop at the terminator, not at the foot.
+
+Which cells were not seen is read off the profiles themselves, per map column: a cell lies in a shadow if the
+samples bracketing it in y are one on the part and one on the belt, further apart than the column's frames
+explain (SHADOW_SPACINGS of its typical sample spacing: a step seen between two frames, or a frame or two
+dropped, is no shadow), and it is not within half a cell of the belt sample; a NaN cell was not seen at all.
+Over those cells, connected to the footprint, the top's sphere (fitted to the whole seen top, robustly) is
+carried down to the rim height; a cell a profile saw as belt is never added. The result says how much it
+added and how sure that is (the rim's position from the fit's residual over the slope there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+# A gap between a part sample and a belt sample longer than this many of the column's typical sample
+# spacings is a shadow (the stripe jumped over ground it could not reach); shorter is a step seen between two
+# frames, or up to ScanParams.max_missing_frames (2) dropped frames.
+SHADOW_SPACINGS = 4.0
+# The top is carried over unseen cells only where a sphere explains it to about the map's noise.
+SPHERE_RMS_MM = 0.15
+SPHERE_INLIERS = 0.85
+MIN_TOP_CELLS = 60
+# ... and only inside the outline the seen rim draws: a circle through the footprint's edge cells that border
+# seen belt, explaining them to within this many cells (RMS). Beyond a terminator a sphere may still stand
+# under the light (a dome's wall top already steeper than the sheet): only the rest of the outline says where
+# the wall is. A top whose seen rim is no circle gets no flank.
+OUTLINE_RMS_CELLS = 1.0
+MIN_OUTLINE_CELLS = 40
+
+
+@dataclass
+class Flank:
+    """Cells added to a footprint (bool, the region's box), their heights, and what that adds with its sd."""
+
+    added: np.ndarray
+    heights: np.ndarray  # on the box; meaningful where `added`
+    area_mm2: float
+    volume_mm3: float
+    area_sd_mm2: float
+    sphere: tuple[float, float, float, float]  # (cx, cy, cz, radius) mm
+    rms_mm: float
+    outline: tuple[float, float, float]  # (cx, cy, radius) mm of the seen rim's circle
+
+
+def fit_sphere(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
+    """Robust sphere through map points: ((cx, cy, cz, radius), inlier share, height residual RMS) or None.
+
+    Algebraic least squares (x^2 + y^2 + z^2 = 2 a x + 2 b y + 2 c z + d), points further than 3 robust sigmas
+    (at least 3 x 0.02 mm) from the sphere dropped, refitted; the RMS is of the heights (z minus the sphere's
+    upper sheet), the quantity the map measures.
+    """
+    x0, y0, z0 = float(x.mean()), float(y.mean()), float(z.mean())
+    u, v, w = x - x0, y - y0, z - z0
+    design = np.column_stack([2 * u, 2 * v, 2 * w, np.ones(len(u))])
+    rhs = u * u + v * v + w * w
+    keep = np.ones(len(u), bool)
+    sphere = None
+    for _ in range(rounds + 1):
+        if keep.sum() < 10:
+            return None
+        sol, *_ = np.linalg.lstsq(design[keep], rhs[keep], rcond=None)
+        a, b, c, d = sol
+        r2 = d + a * a + b * b + c * c
+        if not (np.isfinite(r2) and r2 > 0):
+            return None
+        sphere = (a + x0, b + y0, c + z0, math.sqrt(r2))
+        residual = z - sphere_height(sphere, x, y)
+        ok = np.isfinite(residual)
+        sigma = 1.4826 * float(np.median(np.abs(residual[keep & ok]))) if (keep & ok).any() else np.inf
+        new = ok & (np.abs(residual) <= 3.0 * max(sigma, 0.02))
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    residual = (z - sphere_height(sphere, x, y))[keep]
+    if not len(residual) or not np.isfinite(residual).all():
+        return None
+    return sphere, float(keep.mean()), float(np.sqrt(np.mean(residual ** 2)))
+
+
+def fit_circle(x: np.ndarray, y: np.ndarray, *, rounds: int = 3):
+    """Robust circle through points: ((cx, cy, radius), RMS of the radial residual) or None (Kasa fit, 3 sigma)."""
+    x0, y0 = float(x.mean()), float(y.mean())
+    u, v = x - x0, y - y0
+    design = np.column_stack([2 * u, 2 * v, np.ones(len(u))])
+    rhs = u * u + v * v
+    keep = np.ones(len(u), bool)
+    circle, residual = None, None
+    for _ in range(rounds + 1):
+        if keep.sum() < 10:
+            return None
+        (a, b, d), *_ = np.linalg.lstsq(design[keep], rhs[keep], rcond=None)
+        r2 = d + a * a + b * b
+        if not (np.isfinite(r2) and r2 > 0):
+            return None
+        circle = (a + x0, b + y0, math.sqrt(r2))
+        residual = np.hypot(x - circle[0], y - circle[1]) - circle[2]
+        sigma = 1.4826 * float(np.median(np.abs(residual[keep])))
+        new = np.abs(residual) <= 3.0 * max(sigma, 1e-3)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return circle, float(np.sqrt(np.mean(residual[keep] ** 2)))
+
+
+def sphere_height(sphere, x, y) -> np.ndarray:
+    """The sphere's upper sheet at map (x, y); NaN outside its equator."""
+    cx, cy, cz, r = sphere
+    q = r * r - (x - cx) ** 2 - (y - cy) ** 2
+    with np.errstate(invalid="ignore"):
+        return np.where(q >= 0, cz + np.sqrt(np.where(q >= 0, q, 0.0)), np.nan)
+
+
+def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: float, pitch_y: float,
+           sheet_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(hidden, shadow, ceiling) on a box (z: its heights, ys: its rows' y, cols: its map columns): the cells no profile
+    saw (module docstring), those of them in a shadow gap (seen part on one side, seen belt on the other), and
+    the highest a surface there can stand: below the light sheet of the frames
+    whose samples bracket the cell (their light passed through there to reach the sample), +inf unknown.
+
+    sheet_s: the sheet's dy/dz in the map (ScanBuilder.sheet_s: the sheet at a fixed x is y = Y + s z)."""
+    hidden = ~np.isfinite(z)
+    ceiling = np.full(z.shape, np.inf)
+    nothing = np.zeros(z.shape, bool)
+    if profiles is None:
+        return hidden, nothing, ceiling
+    _, rows_y, rows_z = profiles
+    if not len(rows_y):
+        return hidden, nothing, ceiling
+    c0, c1 = cols.start, cols.stop
+    Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64)
+    Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64)
+    n_cols = c1 - c0
+    ok = np.isfinite(Y) & np.isfinite(Z)
+    lo, hi = float(ys[0]), float(ys[-1])
+    # samples of each column in y order, as one sorted key: column * span + y; a shadow's far sample may lie
+    # well beyond the box (a 60 mm part's shadow is 50 mm long), further ones do not matter
+    reach = 100.0
+    with np.errstate(invalid="ignore"):
+        ok &= (Y >= lo - reach) & (Y <= hi + reach)
+    if not ok.any():
+        return hidden, nothing, ceiling
+    span = (hi - lo) + 2.0 * reach + 1.0
+    col = np.broadcast_to(np.arange(n_cols, dtype=np.float64)[None, :], Y.shape)[ok]
+    key = col * span + (Y[ok] - lo + reach)
+    order = np.argsort(key, kind="stable")
+    key, zs, col = key[order], Z[ok][order], col[order]
+    y_s = key - col * span - reach
+    # each column's typical spacing between neighbouring samples (its median gap)
+    gaps = np.diff(y_s)
+    same = col[1:] == col[:-1]
+    spacing = np.full(n_cols, np.inf)
+    if same.any():
+        g_col = col[1:][same].astype(np.intp)
+        g = gaps[same]
+        o = np.lexsort((g, g_col))
+        g_col, g = g_col[o], g[o]
+        starts = np.searchsorted(g_col, np.arange(n_cols))
+        ends = np.searchsorted(g_col, np.arange(n_cols), side="right")
+        has = ends > starts
+        spacing[has] = g[(starts[has] + ends[has] - 1) // 2]
+    # the two samples bracketing each cell in its column
+    qc = np.broadcast_to(np.arange(n_cols, dtype=np.float64)[None, :], z.shape).ravel()
+    qy = np.broadcast_to((ys - lo)[:, None], z.shape).ravel()
+    b = np.searchsorted(key, qc * span + qy + reach)
+    a = b - 1
+    a_c, b_c = np.clip(a, 0, len(key) - 1), np.clip(b, 0, len(key) - 1)
+    qcol = qc.astype(np.intp)
+    has_a = (a >= 0) & (col[a_c] == qcol)
+    has_b = (b < len(key)) & (col[b_c] == qcol)
+    za, zb = zs[a_c], zs[b_c]
+    ya, yb = y_s[a_c], y_s[b_c]
+    one_on_part = (za > edge_mm) != (zb > edge_mm)
+    long_gap = (yb - ya) > SHADOW_SPACINGS * spacing[qcol]
+    # not within half a cell of the belt-side sample (that one saw belt there)
+    belt_y = np.where(za > edge_mm, yb, ya)
+    off_belt = np.abs(qy - belt_y) > 0.5 * pitch_y
+    shadow = (has_a & has_b & one_on_part & long_gap & off_belt).reshape(z.shape)
+    hidden |= shadow
+    if sheet_s is not None and sheet_s != 0.0:
+        # a sample's light came down its sheet, y = y_k + s (z - z_k) for z above z_k: air all the way
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for has, yk, zk in ((has_a, ya, za), (has_b, yb, zb)):
+                ray = zk + (qy - yk) / sheet_s
+                bound = np.where(has & (ray >= zk), ray, np.inf)
+                ceiling = np.minimum(ceiling, bound.reshape(z.shape))
+    return hidden, shadow, ceiling
+
+
+def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray, hidden: np.ndarray,
+                 ceiling: np.ndarray, *, edge_mm: float, cell_mm2: float, pitch_mm: float) -> Flank | None:
+    """The sphere of the seen top carried over the hidden cells next to the footprint, where it stays under the
+    light that passed there (`ceiling`: a sphere above it is no surface there; the top ended before, in a step
+    such as a dome's wall) and inside the circle the seen rim draws; None where no sphere fits the top."""
+    if top.sum() < MIN_TOP_CELLS or not (hidden & ~mask).any():
+        return None
+    fit = fit_sphere(xx[top], yy[top], z[top])
+    if fit is None:
+        return None
+    sphere, inliers, rms = fit
+    if rms > SPHERE_RMS_MM or inliers < SPHERE_INLIERS:
+        return None
+    circle = rim_circle(mask, hidden, xx, yy, pitch_mm=pitch_mm)
+    if circle is None:
+        return None
+    ox, oy, o_r = circle
+    # edge cells' centres lie 0 to 1 cell inside the rim: half a cell on average
+    inside = np.hypot(xx - ox, yy - oy) <= o_r + 0.5 * pitch_mm
+    h = sphere_height(sphere, xx, yy)
+    out = carry(h, mask, hidden & inside, ceiling, rms=rms, edge_mm=edge_mm, cell_mm2=cell_mm2, pitch_mm=pitch_mm)
+    if out is None:
+        return None
+    added, area, volume, area_sd = out
+    return Flank(added, h, area, volume, area_sd, tuple(float(v) for v in sphere), rms,
+                 (float(ox), float(oy), float(o_r)))
+
+
+def rim_circle(mask: np.ndarray, hidden: np.ndarray, xx: np.ndarray, yy: np.ndarray, *, pitch_mm: float):
+    """(cx, cy, radius) of the circle the seen rim draws (footprint cells next to cells seen as belt, not next to
+    hidden ones), or None where that rim is too short or no circle (OUTLINE_RMS_CELLS)."""
+    ring = np.ones((3, 3), bool)
+    edge = mask & ~ndimage.binary_erosion(mask, structure=ring, border_value=1)
+    belt = ~mask & ~hidden
+    real = edge & ndimage.binary_dilation(belt, structure=ring) & ~ndimage.binary_dilation(hidden & ~mask, structure=ring)
+    if real.sum() < MIN_OUTLINE_CELLS:
+        return None
+    circle = fit_circle(xx[real], yy[real])
+    if circle is None or circle[1] > OUTLINE_RMS_CELLS * pitch_mm:
+        return None
+    return circle[0]
+
+
+def carry(h: np.ndarray, mask: np.ndarray, hidden: np.ndarray, ceiling: np.ndarray, *, rms: float, edge_mm: float,
+          cell_mm2: float, pitch_mm: float):
+    """(added cells, area, volume, area sd) of a fitted surface h carried over hidden cells connected to the
+    footprint where it stands above the rim and under the light (ceiling), or None where none qualify."""
+    with np.errstate(invalid="ignore"):
+        # the sheet's light passed a cell's centre; the surface may reach up to it within the fit's noise
+        candidate = hidden & ~mask & (h > edge_mm) & (h <= ceiling + max(3.0 * rms, 0.05))
+    if not candidate.any():
+        return None
+    labels, _ = ndimage.label(candidate | mask)
+    touching = np.unique(labels[mask])
+    added = candidate & np.isin(labels, touching[touching > 0])
+    if not added.any():
+        return None
+    area = float(added.sum() * cell_mm2)
+    volume = float(np.clip(h[added], 0.0, None).sum() * cell_mm2)
+    # the new rim's position: the fit's height error over the slope there, along the added rim's length
+    outer = added & ~ndimage.binary_erosion(added | mask, structure=np.ones((3, 3), bool))
+    gy, gx = np.gradient(np.where(np.isfinite(h), h, 0.0), pitch_mm)
+    slope = np.hypot(gx, gy)[outer]
+    radial = rms / np.maximum(slope, 0.2) if slope.size else np.zeros(0)
+    return added, area, volume, float(np.sum(radial) * pitch_mm)

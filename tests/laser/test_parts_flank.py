@@ -1,0 +1,90 @@
+"""A curved top's far flank past the terminator (parts.flank): carried over to its foot, never past its wall.
+
+The scans come from the independent envelope renderer (sim.envelope: its own ray tracing, lens and encoder);
+the truth is its closed form (footprint above the recipe's 0.25 mm rim, volume over it).
+"""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from stripeline.edge.calibration import Calibration
+from stripeline.edge.learn.classifier import build_classifier
+from stripeline.edge.parts.flank import fit_circle, fit_sphere, sphere_height
+from stripeline.edge.parts.inspect import inspect_frames
+from stripeline.edge.parts.measure import measure
+from stripeline.edge.parts.recipe import Recipe
+from stripeline.sim.envelope import random_scene, render_scan
+from stripeline.sim.envelope.compare import PipelineResult, compare_parts
+from stripeline.sim.envelope.scene import EnvelopePart
+
+
+def test_sphere_and_circle_fits_recover_known_shapes_through_noise_and_outliers():
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-8, 8, 600), rng.uniform(-8, 8, 600)
+    sphere = (1.5, -2.0, -6.0, 15.0)
+    z = sphere_height(sphere, x, y) + rng.normal(0, 0.05, 600)
+    z[:20] += 3.0  # stray cells
+    (cx, cy, cz, r), inliers, rms = fit_sphere(x, y, z)
+    assert (cx, cy, cz, r) == pytest.approx(sphere, abs=0.15)
+    assert 0.9 < inliers < 0.99 and rms < 0.07
+    a = rng.uniform(0.3, 2.6, 300)  # a seen arc, not the whole circle
+    px, py = 4.0 + 12.0 * np.cos(a) + rng.normal(0, 0.05, 300), -3.0 + 12.0 * np.sin(a) + rng.normal(0, 0.05, 300)
+    (ox, oy, o_r), o_rms = fit_circle(px, py)
+    assert (ox, oy, o_r) == pytest.approx((4.0, -3.0, 12.0), abs=0.1)
+    assert o_rms < 0.07
+
+
+def _scene(parts):
+    """Seed 21's rig and belt (27 mm/s at 89 fps), with the given parts and the scan to cover them."""
+    scene = random_scene(21)
+    tallest = max(p.truth([("x", -math.inf, math.inf)])["max_height_mm"] for p in parts)
+    y0 = min(p.bounds()[2] for p in parts)
+    y1 = max(p.bounds()[3] for p in parts)
+    return dataclasses.replace(scene, parts=parts, start_mm=y0 - 4.0,
+                               end_mm=y1 + tallest * math.tan(math.radians(scene.sheet_deg)) + 4.0)
+
+
+@pytest.fixture(scope="module")
+def cap_and_dome():
+    """A steep cap (its flank past the light's reach) beside a dome on a tall wall (its cap steeper than the
+    sheet at the wall's top: a sphere there stands under the light beyond the wall), through the functions
+    replay calls."""
+    cap = EnvelopePart("cap", x_mm=-30.0, y_mm=36.0, radius_mm=14.0, height_mm=10.0, albedo=0.1)
+    dome = EnvelopePart("dome", x_mm=22.0, y_mm=40.0, radius_mm=20.0, height_mm=18.0, cap_mm=9.0, albedo=0.12)
+    scan = render_scan(_scene([cap, dome]))
+    calibration = Calibration.from_dict(json.loads(json.dumps(scan.calibration)), source="envelope calibration")
+    recipe = Recipe.default()
+    frames = ((frame, encoder) for frame, (_, encoder) in zip(scan.frames, scan.records))
+    out = inspect_frames(frames, calibration, recipe, build_classifier(recipe))
+    hm = out.heightmap
+    result = PipelineResult([p.record for p in out.parts], hm.z, hm.xs, hm.ys, float(hm.pitch[0]))
+    return scan, out, compare_parts(scan.truth, result)
+
+
+def test_a_caps_unseen_flank_is_carried_to_its_foot_and_a_domes_not_past_its_wall(cap_and_dome):
+    scan, out, rows = cap_and_dome
+    assert sorted(r["kind"] for r in rows) == ["cap", "dome"] and len(out.parts) == 2
+    for row in rows:
+        e = row["errors"]
+        assert abs(e["footprint_mm2"]) <= 0.03, (row["kind"], e)
+        assert abs(e["volume_mm3"]) <= 0.03, (row["kind"], e)
+        assert abs(e["max_height_mm"]) <= 0.15, (row["kind"], e)
+    by_kind = {}
+    for part in out.parts:
+        row = min(rows, key=lambda r: math.dist(r["truth"]["centroid_mm"], part.record["centroid_mm"]))
+        by_kind[row["kind"]] = (part, row)
+    part, row = by_kind["cap"]
+    # the cap's far flank lies in the laser's shadow: the footprint says how much of it is extrapolated, with an
+    # uncertainty smaller than that share
+    assert part.fit["flank_area_mm2"] > 0.03 * row["truth"]["footprint_mm2"]
+    assert 0 < part.fit["flank_area_sd_mm2"] < part.fit["flank_area_mm2"]
+    dome, _ = by_kind["dome"]
+    assert dome.fit["flank_area_mm2"] > 0  # its shadowed flank too, bounded by the wall the rest of its rim draws
+    # without the profiles (which cells were seen, where the light passed) the flank is left out: the test can fail
+    bare = measure(out.heightmap, part.region)
+    assert bare["flank_area_mm2"] == 0.0
+    assert bare["footprint_mm2"] < (1 - 0.03) * row["truth"]["footprint_mm2"]
