@@ -225,8 +225,17 @@ def test_the_profile_join_rule_is_the_previous_one(scanned):
         sin_min = np.sin(np.radians(b.params.min_incidence_deg))
         with np.errstate(invalid="ignore", divide="ignore"):
             to_light = np.linalg.norm(np.cross(t, ray), axis=-1) / norm_t
+            # (h10map) and every ray of the fan from the unleaning one to the most leaning (scan._to_fan),
+            # sampled densely: the rule's exact arc minimum must agree away from the threshold
+            lean = -(0.5 * (x_a + x_b) - b._camera0[0]) / np.maximum(
+                scan_module.SOURCE_HEIGHT_SHARE * b._camera0[2] - 0.5 * (z_a + z_b), 1.0)
+            for f in np.linspace(0.0, 1.0, 401):
+                r = np.stack([f * lean, np.full_like(lean, b.sheet_s), np.ones_like(lean)], axis=-1)
+                r /= np.linalg.norm(r, axis=-1, keepdims=True)
+                to_light = np.minimum(to_light, np.linalg.norm(np.cross(t, r), axis=-1) / norm_t)
             to_camera = np.linalg.norm(np.cross(t, view), axis=-1) / norm_t
-        return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9)
+        near = (np.abs(to_light - sin_min) < 1e-4) | (np.abs(to_camera - sin_min) < 1e-4)
+        return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9), near
 
     rng = np.random.default_rng(8)
     n = 20_000
@@ -238,10 +247,12 @@ def test_the_profile_join_rule_is_the_previous_one(scanned):
     z_b = z_a + rng.choice([0.0, 0.02, 3.0, -15.0], n)
     args = (x_a, y_a, z_a, x_b, y_b, z_b)
     now = b._joins_x(*args)
-    assert np.array_equal(now, previous(*args)) and 0 < now.mean() < 1
+    ref, near = previous(*args)
+    assert np.array_equal(now[~near], ref[~near]) and near.mean() < 0.01 and 0 < now.mean() < 1
     row = scanned.builder
     p = np.isfinite(row._rows_z[len(row._rows_z) // 2])
     xs = row.grid_x[p]
     ys, zs = row._rows_y[len(row._rows_z) // 2][p], row._rows_z[len(row._rows_z) // 2][p].astype(np.float64)
     pair = (xs[:-1], ys[:-1], zs[:-1], xs[1:], ys[1:], zs[1:])
-    assert np.array_equal(b._joins_x(*pair), previous(*pair))
+    ref, near = previous(*pair)
+    assert np.array_equal(b._joins_x(*pair)[~near], ref[~near])

@@ -275,6 +275,8 @@ class ScanBuilder:
         self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float64, NaN none)
         self._rows_z: list[np.ndarray] = []
         self._rows_gap: list[np.ndarray] = []  # per profile: the cells inside a step's gap across it (bool)
+        self._rows_hole: list[tuple[np.ndarray, np.ndarray]] = []  # per profile: heights round its dropouts
+        self._travel: list[float] = []  # per profile: its sheet's travel (foot = _sheet_y0(x) + travel)
         self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
 
     def _sheet_y0(self, x) -> np.ndarray:
@@ -320,9 +322,42 @@ class ScanBuilder:
             return np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
 
         with np.errstate(invalid="ignore", divide="ignore"):
-            to_light = cross_norm(*ray) / norm_t
+            to_light = np.minimum(cross_norm(*ray) / norm_t, self._to_fan(t0 / norm_t, t1 / norm_t, t2 / norm_t,
+                                                                         0.5 * (x_a + x_b), 0.5 * (z_a + z_b)))
             to_camera = cross_norm(v0, v1, v2) / norm_t
         return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9)
+
+    def _to_fan(self, t0, t1, t2, x, z):
+        """sin of the least angle between unit chords t and any ray the fan may have sent to (x, z).
+
+        The pipeline knows the sheet's plane, not where along it the line generator stands: a ray reaching x
+        comes from above the camera (as _not_under_light assumes) at least SOURCE_HEIGHT_SHARE of its height
+        up, so it leans across the belt by anything from nothing (the ray (0, s, 1)) to (x - camera x) /
+        (that height - z). A chord that any of those rays grazes may be a laser shadow's edge across the
+        profile (the light passing a part's rim to the belt beside it), and is a step.
+        """
+        r0 = np.array([0.0, self.sheet_s, 1.0]) / np.hypot(self.sheet_s, 1.0)
+        lean = -(np.asarray(x, dtype=np.float64) - self._camera0[0]) / np.maximum(
+            SOURCE_HEIGHT_SHARE * self._camera0[2] - np.asarray(z, dtype=np.float64), 1.0)
+        norm1 = np.sqrt(lean * lean + 1.0 + self.sheet_s ** 2)
+        a0, a1, a2 = lean / norm1, self.sheet_s / norm1, 1.0 / norm1  # the most leaning ray
+        # that ray in the plane's basis (r0, w): cu along r0, cw > 0 along w
+        cu = a1 * r0[1] + a2 * r0[2]
+        w0, w1, w2 = a0, a1 - cu * r0[1], a2 - cu * r0[2]
+        cw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        safe = np.where(cw > 1e-12, cw, 1.0)
+        w0, w1, w2 = w0 / safe, w1 / safe, w2 / safe
+        pu = t1 * r0[1] + t2 * r0[2]
+        pw = t0 * w0 + t1 * w1 + t2 * w2
+        flip = np.where(pu < 0, -1.0, 1.0)  # a chord is a line: either sense
+        pu, pw = pu * flip, pw * flip
+        # normal of the plane of the rays: r0 x w
+        n0, n1, n2 = r0[1] * w2 - r0[2] * w1, r0[2] * w0, -r0[1] * w0
+        off_plane = np.abs(t0 * n0 + t1 * n1 + t2 * n2)
+        between = (cw > 1e-12) & (pw >= 0) & (pw * cu <= cw * pu)
+        c0, c1, c2 = t1 * a2 - t2 * a1, t2 * a0 - t0 * a2, t0 * a1 - t1 * a0
+        to_leaning = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        return np.where(between, off_plane, to_leaning)
 
     # ---- per frame ---------------------------------------------------------------------------
 
@@ -365,9 +400,9 @@ class ScanBuilder:
         n = len(self.grid_x)
         if len(x) >= 2:
             joined = self._joins_x(x[:-1], y[:-1], z[:-1], x[1:], y[1:], z[1:])
-            side = ~joined  # a side: the profile jumps (a hole too wide to bridge is unknown, not a side)
             split = 0.5 * (x[:-1] + x[1:])  # one sheet: a side is where the profile jumps
             # a column's footprint shrinks a little on tall parts (nearer the camera): 10 % slack
+            side = ~joined  # a side: the profile jumps (a hole too wide to bridge is unknown, not a side)
             joined &= np.diff(x) <= (int(self.params.max_missing_columns) + 1) * 1.1 * self.pitch
             # across a side, a cell more than ~half a pitch from the last sample is in the unseen gap
             zi, yi = interpolate_line(self.grid_x, x, np.zeros(len(x)), np.zeros(n), [z, y], joined, split,
@@ -376,15 +411,29 @@ class ScanBuilder:
             pair = np.searchsorted(x, self.grid_x) - 1
             inside = (pair >= 0) & (pair < len(x) - 1)
             gap = inside & ~np.isfinite(zi)
+            hole = gap.copy()
             gap[inside] &= side[pair[inside]]
+            # the other unseen cells between two samples (a dropout): the heights round them, to check a
+            # column's join across this frame against (see heightmap)
+            hole &= ~gap
+            hole_lo, hole_hi = np.full(n, np.nan, np.float32), np.full(n, np.nan, np.float32)
+            at = pair[hole]
+            hole_lo[hole] = np.minimum(z[at], z[at + 1])
+            hole_hi[hole] = np.maximum(z[at], z[at + 1])
+            # where this frame's sheet meets the belt, less the sheet's offset per column (one number a frame)
+            travel = float(y[0] - self.sheet_s * z[0] - self._sheet_y0(x[0]))
         else:
             zi = yi = np.full(n, np.nan)
             gap = np.zeros(n, dtype=bool)
+            hole_lo = hole_hi = np.full(n, np.nan, np.float32)
+            travel = np.nan
         self.encoders.append(profile.encoder)
         self._frames.append(self._next_frame)
         self._next_frame += 1
         self._rows_z.append(zi.astype(np.float32))
         self._rows_gap.append(gap)
+        self._rows_hole.append((hole_lo, hole_hi))
+        self._travel.append(travel)
         # float64: y is belt travel in mm, 8e8 past an encoder's u32 wrap, where float32 steps by 64 mm and the
         # cut of a part found an empty map (issue 12 soak)
         self._rows_y.append(yi.astype(np.float64))
@@ -397,7 +446,7 @@ class ScanBuilder:
         while keep < len(self._rows_y) and not np.any(self._rows_y[keep] >= y_mm):
             keep += 1
         del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep], self._spans[:keep], self._frames[:keep]
-        del self._rows_gap[:keep]
+        del self._rows_gap[:keep], self._rows_hole[:keep], self._travel[:keep]
         return keep
 
     # ---- height map --------------------------------------------------------------------------
@@ -451,6 +500,10 @@ class ScanBuilder:
         Z = np.vstack([self._rows_z[i] for i in use]).astype(np.float64)
         F = np.broadcast_to(np.asarray([self._frames[i] for i in use], dtype=np.float64)[:, None], Y.shape)
         G = np.vstack([self._rows_gap[i] for i in use])
+        H_lo = np.vstack([self._rows_hole[i][0] for i in use])
+        H_hi = np.vstack([self._rows_hole[i][1] for i in use])
+        travel = np.asarray([self._travel[i] for i in use], dtype=np.float64)
+        f_first = self._frames[use[0]]  # frames of `use` are consecutive: row = frame - f_first
         if not np.isfinite(Y).any() and (y_from is None or y_to is None):
             raise ValueError("no stripe was found in any frame yet: nothing to build a height map from")
         lo = np.nanmin(Y) if y_from is None else y_from
@@ -471,7 +524,7 @@ class ScanBuilder:
             off = float(np.max(np.abs(self.grid_x[[k0, k1 - 1]] - self._camera0[0])))
             aside = min(int(np.ceil(off * z_top / (SOURCE_HEIGHT_SHARE * self._camera0[2] * pitch))), SPREAD_COLUMNS) + 2
             a, b = max(0, k0 - aside), min(n_x, k1 + aside)
-            Y, Z, F, G = Y[:, a:b], Z[:, a:b], F[:, a:b], G[:, a:b]
+            Y, Z, F, G, H_lo, H_hi = Y[:, a:b], Z[:, a:b], F[:, a:b], G[:, a:b], H_lo[:, a:b], H_hi[:, a:b]
         col = np.broadcast_to(np.arange(n_x) if a is None else np.arange(a, b), Y.shape)
         valid = np.isfinite(Y) & np.isfinite(Z)
         g, key, z, frame = col[valid].astype(np.float64), Y[valid], Z[valid], F[valid]
@@ -514,6 +567,7 @@ class ScanBuilder:
         sides_between = (np.searchsorted(side_frames, g[1:] * span + f_hi)
                          - np.searchsorted(side_frames, g[1:] * span + f_lo, side="right"))
         joined &= seen_between & (sides_between == 0) & (g[1:] == g[:-1])
+        joined &= self._holes_agree(g, key, z, frame, joined, H_lo, H_hi, travel, f_first, 0 if a is None else a)
         # At a step the higher side continues with its own slope (that of its joined neighbour pair) up
         # to where the lower sample's sheet proves air; the lower side stays level (join.step_split).
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -547,6 +601,48 @@ class ScanBuilder:
         else:
             z_map[:, q0:q1] = zi.reshape(q1 - q0, n_y).T
         return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
+
+    def _holes_agree(self, g, key, z, frame, joined, h_lo, h_hi, travel, f_first, c_first) -> np.ndarray:
+        """Per neighbour pair of a column: False where a frame between them missed the column in a dropout of
+        its profile whose heights round it disagree with the surface the pair would join.
+
+        A surface through the two samples meets the between frame's sheet at a height found along the
+        chord by the sheets' travel; that frame saw the surface on both sides of its dropout, at heights
+        from h_lo to h_hi: a surface joining the pair passes within them (widened by three noise steps and
+        half their spread, for a curved surface). A chord from a top down to the belt beyond its rim,
+        across a frame that saw the top on both sides of the column, is a step.
+        """
+        ok = np.ones(len(joined), dtype=bool)
+        apart = frame[1:] - frame[:-1]
+        cand = np.flatnonzero(joined & (np.abs(apart) >= 2))
+        if not cand.size:
+            return ok
+        col = g[cand].astype(np.intp)
+        x = self.grid_x[col]
+        foot_a = key[cand] - self.sheet_s * z[cand]
+        foot_b = key[cand + 1] - self.sheet_s * z[cand + 1]
+        f_lo = np.minimum(frame[cand], frame[cand + 1]).astype(np.intp)
+        f_hi = np.maximum(frame[cand], frame[cand + 1]).astype(np.intp)
+        y0 = self._sheet_y0(x)
+        for d in range(1, int(min(np.max(f_hi - f_lo), 64))):
+            f = f_lo + d
+            live = f < f_hi
+            r, c = f[live] - f_first, col[live] - c_first
+            lo, hi = h_lo[r, c].astype(np.float64), h_hi[r, c].astype(np.float64)
+            hole = np.isfinite(lo)
+            if not hole.any():
+                continue
+            i = np.flatnonzero(live)[hole]
+            lo, hi = lo[hole], hi[hole]
+            foot = y0[i] + travel[r[hole]]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = (foot - foot_a[i]) / (foot_b[i] - foot_a[i])
+            t = np.clip(np.nan_to_num(t, nan=0.5), 0.0, 1.0)
+            z_at = z[cand[i]] + t * (z[cand[i] + 1] - z[cand[i]])
+            margin = 3.0 * self.noise_z + 0.5 * (hi - lo)
+            bad = (z_at < lo - margin) | (z_at > hi + margin)
+            ok[cand[i[bad]]] = False
+        return ok
 
     def profile_spans(self) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
         """(encoders, per-profile y on the x grid, per-profile z on the x grid) for encoder spans of parts."""
