@@ -29,6 +29,7 @@ SHADOW_SPACINGS = 4.0
 SPHERE_RMS_MM = 0.15
 SPHERE_INLIERS = 0.85
 MIN_TOP_CELLS = 60
+SPHERE_CELLS = 3000  # at most about this many of the top's cells go into the sphere's fit
 # ... and only inside the outline the seen rim draws: a circle through the footprint's edge cells that border
 # seen belt, explaining them to within this many cells (RMS). Beyond a terminator a sphere may still stand
 # under the light (a dome's wall top already steeper than the sheet): only the rest of the outline says where
@@ -120,13 +121,14 @@ def sphere_height(sphere, x, y) -> np.ndarray:
 
 
 def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: float, pitch_y: float,
-           sheet_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           sheet_s: float | None = None, where: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(hidden, shadow, ceiling) on a box (z: its heights, ys: its rows' y, cols: its map columns): the cells no profile
     saw (module docstring), those of them in a shadow gap (seen part on one side, seen belt on the other), and
     the highest a surface there can stand: below the light sheet of the frames
     whose samples bracket the cell (their light passed through there to reach the sample), +inf unknown.
 
-    sheet_s: the sheet's dy/dz in the map (ScanBuilder.sheet_s: the sheet at a fixed x is y = Y + s z)."""
+    sheet_s: the sheet's dy/dz in the map (ScanBuilder.sheet_s: the sheet at a fixed x is y = Y + s z);
+    where: the cells to look at (default all; the others come back as the map has them: hidden where NaN)."""
     hidden = ~np.isfinite(z)
     ceiling = np.full(z.shape, np.inf)
     nothing = np.zeros(z.shape, bool)
@@ -155,21 +157,19 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
     key, zs, col = key[order], Z[ok][order], col[order]
     y_s = key - col * span - reach
     # each column's typical spacing between neighbouring samples (its median gap)
-    gaps = np.diff(y_s)
-    same = col[1:] == col[:-1]
+    with np.errstate(invalid="ignore"):
+        ordered = np.sort(np.where(ok, Y, np.nan), axis=0)  # NaN last
+        gaps = np.diff(ordered, axis=0)
+        gaps = np.sort(gaps, axis=0)  # NaN last again
+    count = np.isfinite(gaps).sum(axis=0)
     spacing = np.full(n_cols, np.inf)
-    if same.any():
-        g_col = col[1:][same].astype(np.intp)
-        g = gaps[same]
-        o = np.lexsort((g, g_col))
-        g_col, g = g_col[o], g[o]
-        starts = np.searchsorted(g_col, np.arange(n_cols))
-        ends = np.searchsorted(g_col, np.arange(n_cols), side="right")
-        has = ends > starts
-        spacing[has] = g[(starts[has] + ends[has] - 1) // 2]
+    has = count > 0
+    if has.any():
+        spacing[has] = np.take_along_axis(gaps, ((count - 1) // 2)[None, :], axis=0)[0][has]
     # the two samples bracketing each cell in its column
-    qc = np.broadcast_to(np.arange(n_cols, dtype=np.float64)[None, :], z.shape).ravel()
-    qy = np.broadcast_to((ys - lo)[:, None], z.shape).ravel()
+    q_r, q_c = np.nonzero(np.ones(z.shape, bool) if where is None else where)
+    qc = q_c.astype(np.float64)
+    qy = ys[q_r] - lo
     b = np.searchsorted(key, qc * span + qy + reach)
     a = b - 1
     a_c, b_c = np.clip(a, 0, len(key) - 1), np.clip(b, 0, len(key) - 1)
@@ -183,7 +183,8 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
     # not within half a cell of the belt-side sample (that one saw belt there)
     belt_y = np.where(za > edge_mm, yb, ya)
     off_belt = np.abs(qy - belt_y) > 0.5 * pitch_y
-    shadow = (has_a & has_b & one_on_part & long_gap & off_belt).reshape(z.shape)
+    shadow = np.zeros(z.shape, bool)
+    shadow[q_r, q_c] = has_a & has_b & one_on_part & long_gap & off_belt
     hidden |= shadow
     if sheet_s is not None and sheet_s != 0.0:
         # a sample's light came down its sheet, y = y_k + s (z - z_k) for z above z_k: air all the way
@@ -191,7 +192,7 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
             for has, yk, zk in ((has_a, ya, za), (has_b, yb, zb)):
                 ray = zk + (qy - yk) / sheet_s
                 bound = np.where(has & (ray >= zk), ray, np.inf)
-                ceiling = np.minimum(ceiling, bound.reshape(z.shape))
+                ceiling[q_r, q_c] = np.minimum(ceiling[q_r, q_c], bound)
     return hidden, shadow, ceiling
 
 
@@ -202,7 +203,9 @@ def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarra
     such as a dome's wall) and inside the circle the seen rim draws; None where no sphere fits the top."""
     if top.sum() < MIN_TOP_CELLS or not (hidden & ~mask).any():
         return None
-    fit = fit_sphere(xx[top], yy[top], z[top])
+    # a sphere has 4 unknowns: a few thousand cells spread over the top fix it as well as all of them
+    step = max(1, int(top.sum()) // SPHERE_CELLS)
+    fit = fit_sphere(xx[top][::step], yy[top][::step], z[top][::step])
     if fit is None:
         return None
     sphere, inliers, rms = fit

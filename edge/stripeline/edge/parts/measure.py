@@ -126,7 +126,8 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
             max_height, max_sd = apex
         # a curved top's far flank past the terminator: the top's sphere carried down to the rim (flank.py)
         if profiles is not None and sheet_s is not None:
-            hidden, _, ceiling = unseen(z, rows, region.cols, profiles, edge_mm=edge_mm, pitch_y=py, sheet_s=sheet_s)
+            hidden, _, ceiling = unseen(z, rows, region.cols, profiles, edge_mm=edge_mm, pitch_y=py, sheet_s=sheet_s,
+                                        where=~mask)
             flank = extend_flank(z, mask, top, xx, yy, hidden, ceiling, edge_mm=edge_mm, cell_mm2=cell,
                                  pitch_mm=min(px, py))
     if flank is not None:
