@@ -28,14 +28,14 @@ def stripe(centre: np.ndarray, height: int = H, sigma: float = 1.3, amplitude: f
 
 
 def run(frames, backend, batch=1, **kwargs):
-    """ROI positions of a frame sequence, and the full search's at the ROI's acceptance level (ROI, full, roi)."""
+    """ROI positions of a frame sequence, and the full search's (ROI, full, roi)."""
     roi = RoiPeaks(frames.shape[1:], frames.dtype, backend=backend, **kwargs)
     full = PeakExtractor(frames.shape[1:], frames.dtype, backend=backend)
     got, expected = [], []
     for i in range(0, len(frames), batch):
         part = frames[i:i + batch]
         got.append(roi.batch(part)[0])
-        expected.append(full.batch(part, levels=np.full(len(part), roi._level, np.float32))[0])
+        expected.append(full.batch(part)[0])
     return np.concatenate(got), np.concatenate(expected), roi
 
 
@@ -189,13 +189,13 @@ def test_the_double_stripe_rule_inside_a_window_is_the_full_searchs():
             full = PeakExtractor((H, W), params=params, backend=backend)
             for frame in frames:
                 got = roi(frame)[0]
-                expected = full.batch(frame[None], levels=np.full(1, roi._level, np.float32))[0][0]
+                expected = full(frame)[0]
                 assert_same(got, expected)
             assert np.abs(got[10:-10] - (150.0 if double == "lower_row" else 162.0)).max() < 0.2
 
 
 @pytest.mark.parametrize("kwargs", [{"margin_px": 9}, {"margin_px": True}, {"max_research": 2.5},
-                                    {"refresh_frames": -1}, {"refresh_frames": "8"}, {"level_frames": 0}])
+                                    {"refresh_frames": -1}, {"refresh_frames": "8"}])
 def test_bad_settings_are_refused_by_name(kwargs):
     name = next(iter(kwargs))
     with pytest.raises(ValueError, match=name):

@@ -260,12 +260,62 @@ DEFINE_BATCH(sl_peaks_batch_u16, sl_peaks_u16, uint16_t)
 typedef uint16_t vu16 __attribute__((vector_size(2 * TILE)));   /* a tile's columns, 16-bit lanes */
 typedef uint8_t vu8 __attribute__((vector_size(TILE)));
 
+#define NOISE_PAIRS 4
+
 typedef struct {
     int margin;        /* a window is the previous centre +- margin rows, widened to whole blocks */
     int edge;          /* a peak this near its window's end (not the frame's) is searched again in full */
     int refresh;       /* window frames between full searches of the whole frame */
     int max_research;  /* more columns to search again than this: the whole frame instead */
+    int noise_rows[NOISE_PAIRS];  /* peaks.frame_noise's rows: each frame's acceptance level measured here */
+    double snr, floor, scale;     /* level = max(floor, snr x noise), noise in the frame's grey units */
 } sl_roi;
+
+/* the k-th smallest of a[0..n), values 0..65535: by counts of the high byte, then of the low byte in its bucket
+   (two passes; four interleaved tallies, as the few distinct values would chain every increment on one) */
+static int32_t select_kth(const int32_t *a, int n, int k) {
+    uint32_t count[4][256];
+    memset(count, 0, sizeof count);
+    for (int i = 0; i < n; i++) count[i & 3][a[i] >> 8]++;
+    int high = 0;
+    for (;; high++) {
+        uint32_t c = count[0][high] + count[1][high] + count[2][high] + count[3][high];
+        if (high == 255 || (uint32_t)k < c) break;
+        k -= (int)c;
+    }
+    memset(count, 0, sizeof count);
+    for (int i = 0; i < n; i++) count[i & 3][a[i] & 255] += (a[i] >> 8) == high;
+    int low = 0;
+    for (;; low++) {
+        uint32_t c = count[0][low] + count[1][low] + count[2][low] + count[3][low];
+        if (low == 255 || (uint32_t)k < c) break;
+        k -= (int)c;
+    }
+    return (int32_t)(high << 8 | low);
+}
+
+/* peaks.py's frame_noise and PeakExtractor.levels for one frame, the same arithmetic (integers exact in
+   double): the robust RMS of neighbouring rows' differences, over sqrt 2; the least accepted contrast */
+#define DEFINE_LEVEL(NAME, T)                                                                         \
+static float NAME(const T *img, int w, int stride, const sl_roi *roi, int32_t *work) {                \
+    int m = 0;                                                                                         \
+    for (int p = 0; p < NOISE_PAIRS; p++) {                                                            \
+        const T *a = img + (size_t)roi->noise_rows[p] * stride, *b = a + stride;                       \
+        for (int c = 0; c < w; c++) { int32_t d = (int32_t)b[c] - (int32_t)a[c]; work[m++] = d < 0 ? -d : d; } \
+    }                                                                                                  \
+    double median = (double)select_kth(work, m, m / 2);                                                \
+    double cut = 5.0 * 1.4826 * median;                                                                \
+    if (cut < 3.0 * roi->scale) cut = 3.0 * roi->scale;                                                \
+    int64_t sum = 0, count = 0;                                                                        \
+    for (int i = 0; i < m; i++)                                                                        \
+        if ((double)work[i] <= cut) { sum += (int64_t)work[i] * work[i]; count++; }                    \
+    double noise = sqrt(0.5 * ((double)sum / (double)(count > 1 ? count : 1)));                        \
+    double level = roi->snr * noise;                                                                   \
+    return (float)(level > roi->floor ? level : roi->floor);                                           \
+}
+
+DEFINE_LEVEL(level_u8, uint8_t)
+DEFINE_LEVEL(level_u16, uint16_t)
 
 /* stats (int64): 0 frames, 1 full searches, 2 of them periodic, 3 of them for too many lost columns,
    4 columns searched again in full, 5 column-rows read (sum over columns), 6 frames since the last full
@@ -423,7 +473,7 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
 /* A batch of frames in order, each searched in windows round the previous frame's stripe (prev: (w,) in/out,
    the newest frame's positions), columns whose stripe left its window searched again in full, the whole
    frame every `refresh` frames, when no column had a stripe, or when more than max_research columns left. */
-#define DEFINE_ROI(NAME, ONE, WINDOW, T)                                                              \
+#define DEFINE_ROI(NAME, ONE, WINDOW, LEVEL, T)                                                            \
 int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
          const float *levels, const sl_roi *roi, float *prev, int64_t *stats, float *pos, float *quality, \
          uint16_t *colmax, uint16_t *best, uint16_t *lo, uint16_t *hi, uint16_t *blocks, uint16_t *rival, \
@@ -431,12 +481,14 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
     int nb = (h + BLOCK - 1) / BLOCK, k = q->k;                                                       \
     if (k < 1 || 2 * k + 1 > 64 || h < 2 * k + 3 || h > 65535 - 2 * BLOCK || w < TILE) return -1;    \
     if (roi->margin < 1 || roi->refresh < 1) return -2;                                              \
+    for (int j = 0; j < NOISE_PAIRS; j++)                                                              \
+        if (roi->noise_rows[j] < 0 || roi->noise_rows[j] > h - 2) return -2;                           \
     init_log_table();                                                                                  \
     sl_params frame_q = *q;                                                                            \
     for (int i = 0; i < n; i++) {                                                                      \
         const T *f = img + (size_t)i * frame_stride;                                                   \
         float *P = pos + (size_t)i * w, *Q = quality + (size_t)i * w;                                  \
-        frame_q.min_level = levels[i];                                                                 \
+        frame_q.min_level = levels ? levels[i] : LEVEL(f, w, stride, roi, (int32_t *)fwork);          \
         stats[0] += 1;                                                                                 \
         int full = !stats[7] || stats[6] >= roi->refresh, any = 0;                                     \
         if (!full) {                                                                                   \
@@ -553,5 +605,5 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
 
 DEFINE_WINDOW(window_u8, fit_u8, uint8_t, vu8)
 DEFINE_WINDOW(window_u16, fit_u16, uint16_t, vu16)
-DEFINE_ROI(sl_peaks_roi_u8, sl_peaks_u8, window_u8, uint8_t)
-DEFINE_ROI(sl_peaks_roi_u16, sl_peaks_u16, window_u16, uint16_t)
+DEFINE_ROI(sl_peaks_roi_u8, sl_peaks_u8, window_u8, level_u8, uint8_t)
+DEFINE_ROI(sl_peaks_roi_u16, sl_peaks_u16, window_u16, level_u16, uint16_t)

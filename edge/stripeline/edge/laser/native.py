@@ -36,7 +36,9 @@ class _Params(ctypes.Structure):
 
 
 class _Roi(ctypes.Structure):
-    _fields_ = [("margin", ctypes.c_int), ("edge", ctypes.c_int), ("refresh", ctypes.c_int), ("max_research", ctypes.c_int)]
+    _fields_ = [("margin", ctypes.c_int), ("edge", ctypes.c_int), ("refresh", ctypes.c_int), ("max_research", ctypes.c_int),
+                ("noise_rows", ctypes.c_int * 4), ("snr", ctypes.c_double), ("floor", ctypes.c_double),
+                ("scale", ctypes.c_double)]
 
 
 ROI_STATS = ("frames", "full", "refresh", "lost", "columns", "column_rows", "since_full", "primed", "grown")  # the kernel's int64 stats
@@ -147,22 +149,24 @@ class NativePeaks:
         return position, quality
 
 
-    def roi_batch(self, frames: np.ndarray, levels: np.ndarray, roi: _Roi, prev: np.ndarray, stats: np.ndarray):
+    def roi_batch(self, frames: np.ndarray, roi: _Roi, prev: np.ndarray, stats: np.ndarray, levels: np.ndarray | None = None):
         """Frames (N, H, W) in order, each searched in per-column windows round the previous frame's stripe
-        (`prev` (W,) float32, updated to the newest frame's; `stats` int64 ROI_STATS, updated): as batch()."""
+        (`prev` (W,) float32, updated to the newest frame's; `stats` int64 ROI_STATS, updated): as batch().
+        levels: each frame's least accepted contrast; None: measured on each frame in C (as levels())."""
         n = len(frames)
         height, width = self.shape
         if self._roi_buffers is None:
             self._roi_buffers = [np.empty(width, np.uint16) for _ in range(3)]
         position = np.empty((n, width), np.float32)
         quality = np.empty((n, width), np.float32)
-        levels = np.ascontiguousarray(levels, dtype=np.float32)
-        if levels.shape != (n,) or prev.shape != (width,) or prev.dtype != np.float32 or stats.shape != (len(ROI_STATS),) \
-                or stats.dtype != np.int64:
+        if levels is not None:
+            levels = np.ascontiguousarray(levels, dtype=np.float32)
+        if (levels is not None and levels.shape != (n,)) or prev.shape != (width,) or prev.dtype != np.float32 \
+                or stats.shape != (len(ROI_STATS),) or stats.dtype != np.int64:
             raise ValueError("ROI batch: one level per frame, prev (W,) float32 and stats int64 are needed")
         item = frames.itemsize
         status = self._roi_func(frames.ctypes.data, n, height, width, frames.strides[1] // item, frames.strides[0] // item,
-                                self._params_ptr, levels.ctypes.data, ctypes.addressof(roi), prev.ctypes.data,
+                                self._params_ptr, None if levels is None else levels.ctypes.data, ctypes.addressof(roi), prev.ctypes.data,
                                 stats.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._work,
                                 *(b.ctypes.data for b in self._roi_buffers))
         if status != 0:

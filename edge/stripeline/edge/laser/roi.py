@@ -23,18 +23,19 @@ bit (same block grid, same fit on the frame's own rows). What a window cannot se
   call it a double stripe (rejected, or the other side kept with double="lower_row"/"higher_row");
 - a brighter stripe appearing outside the window in a column that keeps a clean peak in it (a second surface
   lit far from the first), or a stripe appearing in a column that had none, away from its neighbours' windows.
-The acceptance level (snr x the camera's noise) is measured every `level_frames` frames and held in between,
-for the full searches too (the noise changes slowly; measuring it costs a tenth of a window search).
+Each frame's acceptance level (snr x the camera's noise) is the full search's (peaks.frame_noise, measured in
+C beside the windows on the native path).
 """
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import native
-from .peaks import BLOCK, PeakExtractor, PeakParams
+from .peaks import BLOCK, NOISE_ROW_PAIRS, PeakExtractor, PeakParams
 
 TILE = 32              # columns whose windows are searched together (as _peaks.c's TILE)
 GROUP = 8              # columns whose previous windows are pooled (as _peaks.c's GROUP)
@@ -64,7 +65,7 @@ class RoiPeaks:
 
     def __init__(self, shape: tuple[int, int], dtype=np.uint8, params: PeakParams = PeakParams(), *,
                  margin_px: int = 16, refresh_frames: int = 48, max_research: int | None = None,
-                 level_frames: int = 8, backend: str = "auto") -> None:
+                 backend: str = "auto") -> None:
         self.full = PeakExtractor(shape, dtype, params, backend=backend)
         self.shape, self.dtype, self.params, self.backend = self.full.shape, self.full.dtype, params, self.full.backend
         height, width = self.shape
@@ -75,22 +76,23 @@ class RoiPeaks:
         if max_research is None:
             max_research = width // 4
         for name, value, low in (("margin_px", margin_px, self.edge + 1), ("refresh_frames", refresh_frames, 1),
-                                 ("max_research", max_research, 0), ("level_frames", level_frames, 1)):
+                                 ("max_research", max_research, 0)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"RoiPeaks {name} must be a whole number >= {low}, got {value!r}")
         self.margin, self.refresh_frames = int(margin_px), int(refresh_frames)
-        self.max_research, self.level_frames = int(max_research), int(level_frames)
-        self._roi = native._Roi(self.margin, self.edge, self.refresh_frames, self.max_research)
+        self.max_research = int(max_research)
+        rows = np.linspace(1, height - 3, NOISE_ROW_PAIRS).astype(np.intp)     # peaks.frame_noise's rows
+        self._roi = native._Roi(self.margin, self.edge, self.refresh_frames, self.max_research,
+                                (ctypes.c_int * NOISE_ROW_PAIRS)(*(int(r) for r in rows)), float(params.snr),
+                                float(params.min_level * self.full.scale), float(self.full.scale))
         self._stats = np.zeros(len(native.ROI_STATS), np.int64)
         self.reset()
 
     def reset(self) -> None:
-        """Forget where the stripe was (the next frame is searched in full) and the held acceptance level."""
+        """Forget where the stripe was (the next frame is searched in full)."""
         self._prev = np.full(self.shape[1], np.nan, np.float32)
         self._stats[native.ROI_STATS.index("since_full")] = 0
         self._stats[native.ROI_STATS.index("primed")] = 0
-        self._level: float | None = None
-        self._since_level = 0
 
     @property
     def stats(self) -> RoiStats:
@@ -113,12 +115,9 @@ class RoiPeaks:
         n = len(frames)
         if n == 0:
             return np.empty((0, self.shape[1]), np.float32), np.empty((0, self.shape[1]), np.float32)
-        if self._level is None or self._since_level >= self.level_frames:
-            self._level, self._since_level = float(self.full.levels(frames[:1])[0]), 0
-        self._since_level += n
-        levels = np.full(n, self._level, np.float32)
-        if self.full.native is not None:
-            return self.full.native.roi_batch(frames, levels, self._roi, self._prev, self._stats)
+        if self.full.native is not None:    # each frame's acceptance level measured in C (as peaks.frame_noise)
+            return self.full.native.roi_batch(frames, self._roi, self._prev, self._stats)
+        levels = self.full.levels(frames)
         out = [self._frame(frame, float(level)) for frame, level in zip(frames, levels)]
         return np.stack([p for p, _ in out]), np.stack([q for _, q in out])
 
