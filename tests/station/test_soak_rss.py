@@ -119,3 +119,34 @@ def test_the_daemon_trims_its_heap_shows_its_rss_and_keeps_a_bounded_few_results
         daemon.stop()
         store.close()
     assert not daemon._threads["memory"].is_alive()     # stop ends it at once, not after its 30 s wait
+
+
+_ARENAS = r"""
+import json, os, sys, threading
+from stripeline.edge.daemon import memory
+set_ = memory.tune(arena_max=int(sys.argv[1])) if sys.argv[1] != "-" else {}
+keep = []
+go = threading.Barrier(6)
+def work():
+    go.wait()                                   # all at once: contention is what makes glibc open arenas
+    for _ in range(2000):
+        keep.append(bytearray(4096))
+threads = [threading.Thread(target=work) for _ in range(6)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+print(json.dumps({"set": set_, "arenas": memory.snapshot()["arenas"]}))
+"""
+
+
+def _arenas(arg, env=None):
+    import os
+    return json.loads(subprocess.run([sys.executable, "-c", _ARENAS, arg], capture_output=True, text=True, check=True,
+                                     timeout=60, env={**os.environ, **(env or {})}).stdout)
+
+
+def test_tune_caps_the_arenas_the_threads_take_and_leaves_the_environments_setting_alone():
+    capped = _arenas("2")
+    assert capped["set"] == {"arena_max": 2} and capped["arenas"] <= 2
+    assert _arenas("-")["arenas"] > 2          # uncapped, six busy threads take arenas of their own
+    # a MALLOC_ARENA_MAX in the environment is the operator's: not overridden
+    assert _arenas("2", {"MALLOC_ARENA_MAX": "3"})["set"] == {}

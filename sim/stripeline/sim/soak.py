@@ -31,6 +31,7 @@ import argparse
 import collections
 import dataclasses
 import json
+import os
 import shutil
 import socket
 import sys
@@ -364,12 +365,13 @@ def daemon_main(args: list) -> int:
                     "counters": {k: v for k, v in dataclasses.asdict(d.counters).items()
                                  if k in ("dropped_capture", "dropped_processing", "trigger_gaps", "triggers_inferred",
                                           "triggers_estimated", "empty_windows", "parts_not_measured", "rejects_late",
-                                          "frames_processed")}
+                                          "frames_processed", "rss_mib", "memory_trimmed", "memory_trim_max_ms")}
                     | d.processor.tallies() | {"source_dropped": d.source.dropped,
                                                "too_short": d.windows.outlines.too_short, **d.windows.disagreements,
                                                "resumed_measured": d.windows.resumed_measured},
                     "faults_raised": d.faults.raised, "faults_cleared": d.faults.cleared,
-                    "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None, **extra}
+                    "faults": list(d.faults)[-12:], "mcu": _jsonable(st.mcu.info()) if st.mcu else None, "malloc": st.malloc,
+                    **extra}
 
         def report() -> None:
             # a frame's count and belt travel often (the soak's map from counts to the plant), the figures now and then
@@ -457,7 +459,8 @@ def probe(root) -> dict:
                 todo.append((f"{path}.{k}", v, depth + 1))
     objs = gc.get_objects()
     types = collections.Counter(type(o).__name__ for o in objs)
-    return {"t": time.monotonic(), **memory.snapshot(), "py_blocks": sys.getallocatedblocks(), "py_objects": len(objs),
+    cpu = os.times()
+    return {"t": time.monotonic(), "cpu_user_s": cpu.user, "cpu_sys_s": cpu.system, **memory.snapshot(), "py_blocks": sys.getallocatedblocks(), "py_objects": len(objs),
             "py_types": dict(types.most_common(12)), "python_threads": sorted(t.name for t in threading.enumerate()),
             "sizes": dict(sorted(sizes.items(), key=lambda kv: -kv[1])[:60])}
 

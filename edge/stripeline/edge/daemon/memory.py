@@ -28,12 +28,31 @@ def _libc():
         libc.open_memstream.argtypes = [ctypes.POINTER(ctypes.c_char_p), ctypes.POINTER(ctypes.c_size_t)]
         libc.fclose.argtypes = [ctypes.c_void_p]
         libc.free.argtypes = [ctypes.c_void_p]
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        libc.mallopt.restype = ctypes.c_int
         return libc
     except (OSError, AttributeError):
         return None
 
 
 _LIBC = _libc()
+
+
+M_ARENA_MAX = -8          # glibc's mallopt parameters (malloc.h)
+M_MMAP_THRESHOLD = -3
+
+
+def tune(*, arena_max: int | None = None, mmap_threshold: int | None = None) -> dict:
+    """Set glibc's allocator for a long-running daemon, before its threads start; what was set is returned.
+    A setting the environment already makes (MALLOC_ARENA_MAX, MALLOC_MMAP_THRESHOLD_) is left to it."""
+    done: dict = {}
+    if _LIBC is None:
+        return done
+    for name, param, value, env in (("arena_max", M_ARENA_MAX, arena_max, "MALLOC_ARENA_MAX"),
+                                    ("mmap_threshold", M_MMAP_THRESHOLD, mmap_threshold, "MALLOC_MMAP_THRESHOLD_")):
+        if value is not None and env not in os.environ and _LIBC.mallopt(param, int(value)) == 1:
+            done[name] = int(value)
+    return done
 
 
 def trim() -> bool:

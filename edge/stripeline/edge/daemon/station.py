@@ -13,6 +13,7 @@ from ..calibration import Calibration
 from ..errors import CalibrationError
 from ..publish import PartPublisher, StationServer
 from ..store import PartStore
+from . import memory
 from .alarms import StationAlarms
 from .config import ConfigError, StationConfig
 from .core import EdgeDaemon
@@ -30,6 +31,12 @@ class Station:
     Built in dependency order, each part complete when made: the part publisher, then the daemon that
     hands it parts, then the server whose status and commands are the daemon's."""
 
+    # glibc's arenas, set as the station is made (before its threads, which would each take one of up to
+    # 8 per core): with 16, their heaps grew ~14 MiB/h through a 20-minute life (fragmentation: the bytes in
+    # use flat), with 2 the RSS was flat after its warm-up (docs/station.md "Memory"). MALLOC_ARENA_MAX in the
+    # environment wins.
+    MALLOC_ARENA_MAX = 2
+
     def __init__(self, config: StationConfig, source: Camera | None = None, record_to=None,
                  on_part: OnPart | None = None, colour_source: Camera | None = None,
                  open_timeout_s: float | None = None) -> None:
@@ -42,6 +49,7 @@ class Station:
         self.record_to = record_to
         self.on_part = on_part
         self._closers: list = []
+        self.malloc = memory.tune(arena_max=self.MALLOC_ARENA_MAX)
 
     def __enter__(self) -> "Station":
         try:
