@@ -5,7 +5,11 @@ and CPU use of the daemon's own threads (one core: cv2.setNumThreads(1)).
    Zenoh with a subscriber): the most parts per minute one core of processing handles.
 2. live: the demo station in real time (firmware in s51, plant, live renderer, daemon, Zenoh subscriber)
    for --live-s seconds: parts per minute at the demo's rate, latency from the part's tail crossing the
-   laser line (plant truth) to its `part` sample arriving at a subscriber, and CPU per thread group.
+   laser line (plant truth) to its `part` sample arriving at a subscriber, and CPU per thread group; with
+   each part's latency split stage by stage (Probe: wall time, and the processing thread's CPU time where
+   the stage runs on it). The simulation (renderer, plant lock-step, MCU link) runs in the daemon's process.
+3. alone: the daemon without the simulation in its process: the demo rig's parts rendered beforehand into a
+   recording, replayed at its own pace (no MCU: the laser's outlines alone), latency split the same way.
 """
 
 from __future__ import annotations
@@ -189,7 +193,7 @@ class Probe:
 
         def process(frame, encoder):
             self.local.cur = {"index": frame.index, "t_us": frame.t_us, "received": frame.received_us / 1e6,
-                              "paired": now()}
+                              "paired": now(), "cpu:paired": time.thread_time()}
             return orig_process(frame, encoder)
         proc._process = process
         self._wrap(st.pipeline, "add_frame", after=lambda r, *a: self._mark("profile"))
@@ -199,6 +203,7 @@ class Probe:
             out = orig_advance(encoder, profile)
             if out:
                 cur = dict(getattr(self.local, "cur", {}), closed=now())
+                cur["cpu:closed"] = time.thread_time()
                 for w in out:
                     self.parts[(w.start, w.end)] = cur
                 self.local.part = cur
@@ -231,17 +236,18 @@ class Probe:
     def _mark(self, stage):
         cur = getattr(self.local, "cur", None)
         if cur is not None:
-            cur[stage] = now()
+            cur[stage], cur["cpu:" + stage] = now(), time.thread_time()
 
     def _part(self, stage):
         cur = getattr(self.local, "part", None)
         if cur is not None and stage not in cur:
-            cur[stage] = now()
+            cur[stage], cur["cpu:" + stage] = now(), time.thread_time()
 
     def _stored(self, stored):
         key = (stored.record.get("encoder_start"), stored.record.get("encoder_end"))
         if key in self.parts:
             self.parts[key]["stored"] = now()
+            self.parts[key]["cpu:stored"] = time.thread_time()    # (store.add runs on the processing thread)
 
 
 # stages of the breakdown: (from, to) marks of the Probe, in the order of the chain
@@ -260,6 +266,27 @@ BREAKDOWN = {
     "tail -> subscriber (the whole)": ("tail", "received_sub"),
 }
 LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
+
+
+def add_stages(stages: dict, marks: dict) -> None:
+    """One part's stages (wall ms, and the processing thread's CPU ms where both ends are on it)."""
+    for name, (a, b) in BREAKDOWN.items():
+        if a in marks and b in marks:
+            cpu = marks.get("cpu:" + b, np.nan) - marks.get("cpu:" + a, np.nan)
+            stages[name].append(((marks[b] - marks[a]) * 1e3, cpu * 1e3))
+
+
+def print_stages(section: str, stages: dict) -> None:
+    if not stages:
+        return
+    print(f"{section}: where the time goes, per part, from its closing frame (wall ms median / p95 / max; "
+          f"CPU ms of the processing thread median / max, where the stage is on it):")
+    for name, values in stages.items():
+        wall, cpu = np.array([w for w, _ in values]), np.array([c for _, c in values])
+        line = f"{section}:   {name:<58s} {np.median(wall):6.1f} {np.percentile(wall, 95):6.1f} {wall.max():6.1f}"
+        if np.isfinite(cpu).all():
+            line += f"   CPU {np.median(cpu):5.1f} {cpu.max():5.1f}"
+        print(line)
 
 
 def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
@@ -310,9 +337,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
                     number = marks["index"] + (probe.daemon.counts.triggers._offset or 0)
                     if number in probe.report:
                         marks["report"] = probe.report[number]
-                    for name, (a, b) in BREAKDOWN.items():
-                        if a in marks and b in marks:
-                            stages[name].append((marks[b] - marks[a]) * 1e3)
+                    add_stages(stages, marks)
             if x_log.size and t_log[0] <= t_recv <= t_log[-1]:
                 # belt still to run, when the result arrived, before this part's centre is at the diverter
                 past_laser = float(np.interp(t_recv, t_log, x_log)) - scene.specs[i].y_mm
@@ -332,18 +357,14 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
             print(f"live: latency part tail leaves the laser line -> part on Zenoh at {speed:.0f} mm/s (asked "
                   f"{speed_mm_s:.0f}): median "
                   f"{np.median(lat):.0f} ms, p95 {p95:.0f} ms, max {lat.max():.0f} ms [budget p95 <= "
-                  f"{LATENCY_P95_BUDGET_MS:.0f} ms: {'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}] (the next "
-                  f"profile a map row past the tail, its trigger report over the emulated UART, cut, store, Zenoh); "
+                  f"{LATENCY_P95_BUDGET_MS:.0f} ms: {'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}] (the first "
+                  f"clear profile at the tail, its trigger report over the emulated UART, cut, store, Zenoh); "
                   f"daemon frame->stored max {c.max_latency_ms:.0f} ms")
             if in_daemon:
                 print(f"live: of which in the daemon (the closing frame taken -> part cut, measured, stored): median "
                       f"{np.median(in_daemon):.0f} ms, p95 {np.percentile(in_daemon, 95):.0f} ms; the rest is the belt "
                       f"to the next profile, rendering it, and its trigger report over the emulated UART")
-        if stages:
-            print("live: where the time goes, per part (ms, median / p95 / max; from the part's closing frame):")
-            for name, values in stages.items():
-                v = np.array(values)
-                print(f"live:   {name:<58s} {np.median(v):6.1f} {np.percentile(v, 95):6.1f} {v.max():6.1f}")
+        print_stages("live", stages)
         if past_tail:
             print(f"live: the same in belt travel (what the reject needs; free of the sim's lag behind real time): "
                   f"the result arrives a median {np.median(past_tail):.1f} mm, p95 {np.percentile(past_tail, 95):.1f} mm "
@@ -430,10 +451,7 @@ def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
         belt.append(closing * 1e3)
         daemon.append((t_recv - marks["received"]) * 1e3)
         whole.append(belt[-1] + daemon[-1])
-        marks = dict(marks, received_sub=t_recv)
-        for name, (a, b) in BREAKDOWN.items():
-            if a in marks and b in marks and a not in ("tail", "exposed") and b != "report":
-                stages[name].append((marks[b] - marks[a]) * 1e3)
+        add_stages(stages, dict(marks, received_sub=t_recv))
     load = os.getloadavg()[0]
     print(f"alone: machine load average {load:.1f} on {os.cpu_count()} cores; baseline now: plain numpy CoG "
           f"{_cog_rate():,.0f} profiles/s at 752x480 per CPU s; {len(got)} parts of {n_parts} on Zenoh")
@@ -446,9 +464,7 @@ def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
               f"{np.median(belt):.0f} ms, p95 {np.percentile(belt, 95):.0f} ms (a frame every "
               f"{1e3 / fps:.0f} ms), the daemon (frame taken -> subscriber) median {np.median(daemon):.1f} ms, "
               f"p95 {np.percentile(daemon, 95):.1f} ms, max {max(daemon):.1f} ms")
-        for name, values in stages.items():
-            v = np.array(values)
-            print(f"alone:   {name:<58s} {np.median(v):6.1f} {np.percentile(v, 95):6.1f} {v.max():6.1f}")
+    print_stages("alone", stages)
 
 
 def main() -> int:
