@@ -21,7 +21,8 @@ import numpy as np
 
 from ..calibration import Calibration
 from .join import chord_joins, interpolate_line, step_split
-from .peaks import PeakExtractor, PeakParams, continuity_filter
+from .peaks import PeakParams, continuity_filter
+from .roi import RoiPeaks
 from .triangulate import Triangulator
 
 # The line generator stands at least this share of the camera's height above the belt (the pipeline knows the
@@ -268,7 +269,7 @@ class ScanBuilder:
         # on a noisy camera is well below it), a height change no step is made of.
         dz_row = np.abs(np.diff(lut_map[..., 2], axis=0))
         self.noise_z = 0.5 * float(np.nanmedian(np.where(np.isfinite(dz_row), dz_row, np.nan)))
-        self._extractor: PeakExtractor | None = None
+        self._extractor: RoiPeaks | None = None
         self.encoders: list[int] = []
         self._frames: list[int] = []  # per profile: its frame number (counts on across drop_before)
         self._next_frame = 0
@@ -371,7 +372,8 @@ class ScanBuilder:
             if tuple(frames.shape[1:]) != expected:
                 raise ValueError(f"frame of {frames.shape[2]}x{frames.shape[1]} pixels does not match the "
                                  f"calibration's image_size {expected[1]}x{expected[0]}")
-            self._extractor = PeakExtractor(shape, frames.dtype, self.peak_params)
+            # windows that follow the stripe (issue 16: the full search's results on the envelope seeds, 2x its speed)
+            self._extractor = RoiPeaks(shape, frames.dtype, self.peak_params)
         return self._extractor.batch(frames)
 
     def add_frame(self, image: np.ndarray, encoder: int) -> Profile:
@@ -567,7 +569,15 @@ class ScanBuilder:
         sides_between = (np.searchsorted(side_frames, g[1:] * span + f_hi)
                          - np.searchsorted(side_frames, g[1:] * span + f_lo, side="right"))
         joined &= seen_between & (sides_between == 0) & (g[1:] == g[:-1])
-        joined &= self._holes_agree(g, key, z, frame, joined, H_lo, H_hi, travel, f_first, 0 if a is None else a)
+        # what a frame between saw in this column, or round it when it missed it: a sample, or the heights
+        # either side of the dropout its profile had there
+        # either side of the dropout its profile had there. A sample only ever proves the surface went on
+        # higher (a top beyond where the chord drops to the belt): one below the chord may be noise a
+        # join smooths over, so the bound above it is open.
+        with np.errstate(invalid="ignore"):
+            saw_lo = np.where(np.isfinite(H_lo), H_lo, Z)
+            saw_hi = np.where(np.isfinite(H_hi), H_hi, np.where(np.isfinite(Z), np.inf, np.nan))
+        joined &= self._between_agree(g, key, z, frame, joined, saw_lo, saw_hi, travel, f_first, 0 if a is None else a)
         # At a step the higher side continues with its own slope (that of its joined neighbour pair) up
         # to where the lower sample's sheet proves air; the lower side stays level (join.step_split).
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -602,19 +612,21 @@ class ScanBuilder:
             z_map[:, q0:q1] = zi.reshape(q1 - q0, n_y).T
         return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
 
-    def _holes_agree(self, g, key, z, frame, joined, h_lo, h_hi, travel, f_first, c_first) -> np.ndarray:
-        """Per neighbour pair of a column: False where a frame between them missed the column in a dropout of
-        its profile whose heights round it disagree with the surface the pair would join.
+    def _between_agree(self, g, key, z, frame, joined, h_lo, h_hi, travel, f_first, c_first) -> np.ndarray:
+        """Per neighbour pair of a column: False where a frame between them saw something in that column (a
+        sample out of the pair's order along y), or round it (a dropout of its profile), that disagrees with
+        the surface the pair would join.
 
         A surface through the two samples meets the between frame's sheet at a height found along the
-        chord by the sheets' travel; that frame saw the surface on both sides of its dropout, at heights
-        from h_lo to h_hi: a surface joining the pair passes within them (widened by three noise steps and
-        half their spread, for a curved surface). A chord from a top down to the belt beyond its rim,
-        across a frame that saw the top on both sides of the column, is a step.
+        chord by the sheets' travel; that frame saw a height there (h_lo = h_hi), or the surface on both
+        sides of its dropout at heights from h_lo to h_hi: a surface joining the pair passes within them
+        (widened by three noise steps and half their spread, for a curved surface). A chord from a top down
+        to the belt beyond its rim, across a frame that saw the top in or beside the column, is a step.
         """
         ok = np.ones(len(joined), dtype=bool)
         apart = frame[1:] - frame[:-1]
-        cand = np.flatnonzero(joined & (np.abs(apart) >= 2))
+        # only a chord that changes height beyond noise can be a step (as in join.chord_joins)
+        cand = np.flatnonzero(joined & (np.abs(apart) >= 2) & (np.abs(np.diff(z)) > 3.0 * self.noise_z))
         if not cand.size:
             return ok
         col = g[cand].astype(np.intp)
@@ -639,7 +651,8 @@ class ScanBuilder:
                 t = (foot - foot_a[i]) / (foot_b[i] - foot_a[i])
             t = np.clip(np.nan_to_num(t, nan=0.5), 0.0, 1.0)
             z_at = z[cand[i]] + t * (z[cand[i] + 1] - z[cand[i]])
-            margin = 3.0 * self.noise_z + 0.5 * (hi - lo)
+            with np.errstate(invalid="ignore"):
+                margin = 3.0 * self.noise_z + 0.5 * np.where(np.isfinite(hi), hi - lo, 0.0)
             bad = (z_at < lo - margin) | (z_at > hi + margin)
             ok[cand[i[bad]]] = False
         return ok
