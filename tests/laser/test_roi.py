@@ -59,10 +59,8 @@ def test_rendered_scan_gives_the_full_searchs_peaks_from_a_fraction_of_the_rows(
     both = np.isfinite(expected) & np.isfinite(got)
     assert both.sum() > 0.5 * expected.size                       # the parts and the belt were seen
     differ = (np.isfinite(expected) != np.isfinite(got)) | (both & ~np.isclose(expected, got, rtol=0, atol=1e-5))
-    # where not: the first frame of a part's front in a few columns (its stripe outside the windows, brighter
-    # than the belt's or a double stripe with it for the full search), a stripe spreading along the profile into
-    # columns that had none, a frame late
-    assert np.mean(differ) < 0.001
+    # (on this scan: none; what could differ: a reflection or a new stripe far from every window, roi.py)
+    assert np.mean(differ) < 1e-4
     s = roi.stats
     assert s.frames == len(rendered) and s.full <= len(rendered) // 48 + 2
     assert s.rows_per_frame < 0.4 * rendered.shape[1]              # windows, not the frame
@@ -208,5 +206,11 @@ def test_a_frame_of_another_size_is_refused():
         roi(np.zeros((H, W + 1), np.uint8))
     with pytest.raises(ValueError, match="shape"):
         roi(np.zeros((H, W), np.uint16))
-    with pytest.raises(ValueError, match="columns"):
-        RoiPeaks((H, 16))
+
+
+def test_frames_narrower_than_a_tile_are_searched_whole():
+    frame = stripe(np.full(16, 100.0))
+    roi = RoiPeaks((H, 16))
+    for _ in range(3):
+        assert_same(roi(frame)[0], PeakExtractor((H, 16))(frame)[0])
+    assert roi.stats.full == roi.stats.frames == 3

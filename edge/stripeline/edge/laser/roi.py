@@ -14,6 +14,11 @@ anywhere as a shadow ends). A column is searched again in full, in the same fram
 - its peak lies within `edge` rows (half window + rival guard + 1) of its window's end (the true maximum may
   be just outside, the stripe moving faster than margin_px - edge rows a frame).
 
+Then the columns within 8 of a stripe that moved (new in its column, or more than margin_px from the previous
+frame's) are searched again in their window widened to take that stripe in, wave after wave while stripes keep
+moving (a part's front entering: the belt's stripe still clean beside it; a stripe spreading along the profile
+as a shadow ends).
+
 The whole frame is searched when more than `max_research` columns need it (a part's front across the sheet),
 when no column had a stripe, and every `refresh_frames` window frames in any case.
 
@@ -21,8 +26,11 @@ Where a column's stripe and every rival within reach lie in its window, its resu
 bit (same block grid, same fit on the frame's own rows). What a window cannot see, until the next full search:
 - a rival stripe (a reflection) outside the window: such a column keeps its stripe where a full search would
   call it a double stripe (rejected, or the other side kept with double="lower_row"/"higher_row");
-- a brighter stripe appearing outside the window in a column that keeps a clean peak in it (a second surface
-  lit far from the first), or a stripe appearing in a column that had none, away from its neighbours' windows.
+- a brighter stripe appearing outside the window in a column that keeps a clean peak in it and is not beside a
+  stripe that moved (a second surface lit far from the first), or a stripe appearing far from the windows in a
+  column that had none while its group of 8 had one.
+Its cost follows the scene: a column searched again in full reads the whole column (harsh envelope scenes with
+flickering shadowed columns read 300 of 480 rows a column; a rendered paper scan 70).
 Each frame's acceptance level (snr x the camera's noise) is the full search's (peaks.frame_noise, measured in
 C beside the windows on the native path).
 """
@@ -69,8 +77,9 @@ class RoiPeaks:
         self.full = PeakExtractor(shape, dtype, params, backend=backend)
         self.shape, self.dtype, self.params, self.backend = self.full.shape, self.full.dtype, params, self.full.backend
         height, width = self.shape
-        if height > 65535 - 2 * BLOCK or width < TILE:
-            raise ValueError(f"RoiPeaks takes frames of {TILE} columns or more and up to 65,000 rows, got {width}x{height}")
+        if height > 65535 - 2 * BLOCK:
+            raise ValueError(f"RoiPeaks takes frames of up to 65,000 rows, got {height}")
+        self.narrow = width < TILE      # narrower than one tile: every frame searched whole (a test's tiny frames)
         # a peak this near its window's end may be a maximum cut short (window +- k, rival guard beyond it)
         self.edge = self.full.k + self.full.guard + 1
         if max_research is None:
@@ -115,6 +124,10 @@ class RoiPeaks:
         n = len(frames)
         if n == 0:
             return np.empty((0, self.shape[1]), np.float32), np.empty((0, self.shape[1]), np.float32)
+        if self.narrow:
+            self._stats[:3] += n
+            self._stats[5] += n * self.shape[0] * self.shape[1]
+            return self.full.batch(frames)
         if self.full.native is not None:    # each frame's acceptance level measured in C (as peaks.frame_noise)
             return self.full.native.roi_batch(frames, self._roi, self._prev, self._stats)
         levels = self.full.levels(frames)
