@@ -5,7 +5,8 @@ fitted to it robustly (least squares, cells further than 3 robust sigmas from th
 A top whose robust residual stays below PLANAR_RMS_MM is planar ("top_model": "plane"): its maximum height
 and its range are the plane's over the footprint's outline, the true rim (the outermost footprint cells on
 the plane, a quarter cell further out along the tilt), each with a standard uncertainty from the
-fit's covariance and the outline's half-cell quantisation. Any other top ("top_model": "robust", domes)
+fit's covariance and the outline's half-cell quantisation; where the profiles saw a wall facing the light
+below the top (rim.py), the plane at that wall's y, where the outline stops short of it. Any other top ("top_model": "robust", domes)
 keeps robust statistics: the 1st-99th percentile range of the top, and as maximum the apex of a quadratic
 fitted to the top's highest millimetre (fit_apex; the maximum after a 3x3 mean where that is no cap: the
 largest of many noisy means reads high); their uncertainties are the fit's and the top's noise. A curved top's flank past the terminator (laser shadow,
@@ -23,6 +24,7 @@ from scipy import ndimage
 
 from ..laser.scan import HeightMap
 from .flank import extend_flank, unseen
+from .rim import wall_points
 from .segment import Region, SegmentParams
 
 # A part's top surface is its footprint shrunk by an inset, so edge cells (a mix of wall, belt and top, and
@@ -106,6 +108,27 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         diff = plane_rows[hi_i] - plane_rows[lo_i]
         max_sd = math.sqrt(var_hi + quant ** 2)
         range_sd = math.sqrt(max(float(diff @ cov @ diff), 0.0) + 2 * quant ** 2)
+        # A rim on a wall facing the light stands right above the wall's samples (rim.py): the map's outline
+        # stops short of it by up to a frame's sweep, the wall's y does not. Its sd: the fit's there and the
+        # wall's y within a cell (sd cell / sqrt 12) times the slope along the belt.
+        if profiles is not None:
+            def plane_at(x, y):
+                return coef[0] + gx * (x - tx.mean()) + gy * (y - ty.mean())
+
+            wx, wy = wall_points(plane_at, region.cols, cols, rows, mask, profiles, edge_mm=edge_mm,
+                                 below_mm=max(3.0 * rms, 0.3))
+            if len(wx):
+                w_at = plane_at(wx, wy)
+                k = int(np.argmax(w_at))
+                if w_at[k] > max_height:
+                    low = max_height - top_range
+                    max_height = float(w_at[k])
+                    top_range = max_height - low
+                    row_w = np.array([1.0, wx[k] - tx.mean(), wy[k] - ty.mean()])
+                    wall_q = abs(gy) * py / math.sqrt(12.0)
+                    max_sd = math.sqrt(max(float(row_w @ cov @ row_w), 0.0) + wall_q ** 2)
+                    diff = row_w - plane_rows[lo_i]
+                    range_sd = math.sqrt(max(float(diff @ cov @ diff), 0.0) + wall_q ** 2 + quant ** 2)
     else:
         model = "robust"
         lo, hi = np.percentile(tz, [1, 99])
