@@ -372,7 +372,7 @@ class ScanBuilder:
             if tuple(frames.shape[1:]) != expected:
                 raise ValueError(f"frame of {frames.shape[2]}x{frames.shape[1]} pixels does not match the "
                                  f"calibration's image_size {expected[1]}x{expected[0]}")
-            # windows that follow the stripe (issue 16: the full search's results on the envelope seeds, 2x its speed)
+            # per-column windows that follow the stripe (laser/roi.py; issue 16: the full search's parts and maps on the 30 envelope seeds)
             self._extractor = RoiPeaks(shape, frames.dtype, self.peak_params)
         return self._extractor.batch(frames)
 
@@ -589,8 +589,11 @@ class ScanBuilder:
         slope_high = np.nan_to_num(np.where(left_high, slope_before, slope_after))
         split = step_split(key[:-1], z[:-1], key[1:], z[1:], sheet_s=self.sheet_s, slope_high=slope_high,
                            frames_apart=np.abs(frame[1:] - frame[:-1]))
-        slope_left = np.append(np.where(left_high, slope_before, 0.0), 0.0)
-        slope_right = np.append(np.where(left_high, 0.0, slope_after), 0.0)
+        # ... but never rising past its last sample: the last frames before a sheet leaves a top see only the
+        # part of the sheet's thickness still on it, and that stripe triangulates high (it lies behind the
+        # sheet's centre plane), so a rise into a step is not extrapolated
+        slope_left = np.append(np.where(left_high, np.minimum(np.nan_to_num(slope_before), 0.0), 0.0), 0.0)
+        slope_right = np.append(np.where(left_high, 0.0, np.maximum(np.nan_to_num(slope_after), 0.0)), 0.0)
         # The lower side fills a step's gap (a laser shadow) from the lower of its sample and that
         # sample's joined neighbour beyond: one noisy or mixed sample does not lift a whole shadow.
         z_prev = np.concatenate([[np.nan], np.where(joined[:-1], z[:-2], np.nan)])  # left sample's left neighbour
