@@ -181,6 +181,8 @@ class Probe:
     -> paired -> profile -> outline closed -> cut -> reject scheduled -> stored -> published (after the store
     marks it delivered, so the subscriber may have it first)."""
 
+    nice = None      # --nice-processing: the processing thread's nice value (an experiment)
+
     def __init__(self, st: Station) -> None:
         self.report: dict[int, float] = {}      # MCU trigger number -> when its report reached the daemon
         self.parts: dict[tuple, dict] = {}      # (encoder_start, encoder_end) -> stage times of its closing frame
@@ -192,6 +194,9 @@ class Probe:
         orig_process = proc._process
 
         def process(frame, encoder):
+            if self.nice is not None and not getattr(self.local, "niced", False):
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)   # (this thread only)
+                self.local.niced = True
             self.local.cur = {"index": frame.index, "t_us": frame.t_us, "received": frame.received_us / 1e6,
                               "paired": now(), "cpu:paired": time.thread_time()}
             return orig_process(frame, encoder)
@@ -478,12 +483,17 @@ def main() -> int:
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-alone", action="store_true")
     ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
+    ap.add_argument("--nice-processing", type=int, default=None,
+                    help="an experiment: this nice value for the daemon's processing thread (below 0 needs the "
+                         "privilege to raise priority; a deployment's service settings would give it)")
     ap.add_argument("--switch-interval", type=float, default=None,
                     help="the interpreter's thread switch interval, s (default: Python's, 0.005)")
     args = ap.parse_args()
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
-    print(f"bench_station: thread switch interval {sys.getswitchinterval() * 1e3:.1f} ms")
+    Probe.nice = args.nice_processing
+    print(f"bench_station: thread switch interval {sys.getswitchinterval() * 1e3:.1f} ms; processing thread nice "
+          f"{'as the process (' + str(os.nice(0)) + ')' if args.nice_processing is None else args.nice_processing}")
     if not args.skip_capacity:
         capacity(args.parts, args.port)
     if not args.skip_alone:
