@@ -51,7 +51,7 @@ static inline int too_narrow(float sa, float sc, float denom, float min_sigma) {
 static int NAME(const T *img, int h, int stride, int c, int p, const sl_params *q,                    \
                 float *pos, float *contrast_out, float *background_out) {                             \
     int k = q->k;                                                                                       \
-    float win[64];                                                                                      \
+    float win[64] = {0};  /* (zeroed: gcc cannot see k >= 1 and warns) */                                \
     if (p < k) p = k;                                                                                   \
     if (p > h - 1 - k) p = h - 1 - k;                                                                   \
     float peak = 0.f;                                                                                   \
