@@ -11,9 +11,9 @@ is the `make -C mcu wrap` build, whose encoder count and uptime start 4096 befor
 MCU life crosses both. Over the run, at fixed fractions of it:
 
   line noise      1 % of the UART bytes corrupted, each way, for a tenth of the run
+  disk full       the store's budget (store.limits.max_mb) set to what it uses, for a tenth of the run
   mcu silent      s51 killed (SIGKILL) for 2.5 s, then a fresh one powered on
   subscriber      the subscriber's callback stalls for 5 s (Zenoh back-pressure reaches the publisher)
-  disk full       the store's budget (store.limits.max_mb) set to what it uses, for a tenth of the run
   daemon restart  the daemon's process killed (SIGKILL; the MCU stops the belt 400 ms later), then a new one
                   started on the same store and MCU (not with --one-life: one daemon for the whole run)
 
@@ -41,9 +41,11 @@ import time
 from pathlib import Path
 
 # when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
-# (the restart late: the first daemon life long enough for its RSS slope after the warm-up, RSS_WARMUP_S)
-PLAN = (("line_noise", 0.10, 0.10), ("mcu_silent", 0.25, 2.5), ("subscriber_stall", 0.40, 5.0),
-        ("disk_full", 0.55, 0.10), ("daemon_restart", 0.75, 0.0))
+# The restart late, so the first daemon life is long enough for an RSS slope after its warm-up (RSS_WARMUP_S,
+# 0.40 of a 10-minute run), and the full disk (its held parts are freed when it ends) within that warm-up: a
+# burst a minute before the life's end would read as a slope of tens of MiB/h over so short a span
+PLAN = (("line_noise", 0.10, 0.10), ("disk_full", 0.20, 0.10), ("mcu_silent", 0.32, 2.5),
+        ("subscriber_stall", 0.40, 5.0), ("daemon_restart", 0.75, 0.0))
 WRAP_FIRMWARE = Path(__file__).resolve().parents[3] / "mcu" / "build" / "wrap" / "conveyor.ihx"
 RSS_EVERY_S = 2.0
 # A daemon's RSS climbs for its first minutes (glibc's arenas reaching their working size in each thread, Python's
