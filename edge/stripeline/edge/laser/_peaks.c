@@ -298,6 +298,30 @@ static int32_t select_kth(const int32_t *a, int n, int k) {
    double): the robust RMS of neighbouring rows' differences, over sqrt 2; the least accepted contrast */
 #define DEFINE_LEVEL(NAME, T)                                                                         \
 static float NAME(const T *img, int w, int stride, const sl_roi *roi, int32_t *work) {                \
+    if (sizeof(T) == 1) {  /* 8-bit: differences 0..255, so one pass into counts gives median and sums */ \
+        uint32_t count[4][256];                                                                        \
+        memset(count, 0, sizeof count);                                                                \
+        for (int p = 0; p < NOISE_PAIRS; p++) {                                                        \
+            const T *a = img + (size_t)roi->noise_rows[p] * stride, *b = a + stride;                   \
+            for (int c = 0; c < w; c++) { int d = (int)b[c] - (int)a[c]; count[c & 3][d < 0 ? -d : d]++; } \
+        }                                                                                              \
+        int m = NOISE_PAIRS * w, k = m / 2, v = 0;                                                     \
+        for (;; v++) {                                                                                 \
+            int n = (int)(count[0][v] + count[1][v] + count[2][v] + count[3][v]);                      \
+            if (v == 255 || k < n) break;                                                              \
+            k -= n;                                                                                    \
+        }                                                                                              \
+        double cut = 5.0 * 1.4826 * (double)v;                                                         \
+        if (cut < 3.0 * roi->scale) cut = 3.0 * roi->scale;                                            \
+        int64_t sum = 0, inside = 0;                                                                   \
+        for (int u = 0; u < 256 && (double)u <= cut; u++) {                                           \
+            int64_t n = (int64_t)count[0][u] + count[1][u] + count[2][u] + count[3][u];                \
+            sum += n * u * u; inside += n;                                                             \
+        }                                                                                              \
+        double noise = sqrt(0.5 * ((double)sum / (double)(inside > 1 ? inside : 1)));                  \
+        double level = roi->snr * noise;                                                               \
+        return (float)(level > roi->floor ? level : roi->floor);                                       \
+    }                                                                                                  \
     int m = 0;                                                                                         \
     for (int p = 0; p < NOISE_PAIRS; p++) {                                                            \
         const T *a = img + (size_t)roi->noise_rows[p] * stride, *b = a + stride;                       \
