@@ -264,7 +264,7 @@ BREAKDOWN = {
     "paired -> profile": ("paired", "profile"),
     "profile -> outline closed": ("profile", "closed"),
     "closed -> cut done (map, segment, measure, classify)": ("closed", "cut"),
-    "cut -> reject scheduled": ("cut", "reject"),
+    "cut -> reject scheduled": ("cut", "reject"),      # a failing part's: a command answered by the MCU
     "reject -> stored": ("reject", "stored"),
     "stored -> published": ("stored", "published"),
     "published -> subscriber": ("published", "received_sub"),
@@ -273,12 +273,16 @@ BREAKDOWN = {
 LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
 
 
-def add_stages(stages: dict, marks: dict) -> None:
-    """One part's stages (wall ms, and the processing thread's CPU ms where both ends are on it)."""
+def add_stages(stages: dict, marks: dict, decision: str | None = None) -> None:
+    """One part's stages (wall ms, and the processing thread's CPU ms where both ends are on it). A failing
+    part's reject is a command to the MCU, answered over the UART before the part is stored: its own line."""
     for name, (a, b) in BREAKDOWN.items():
         if a in marks and b in marks:
             cpu = marks.get("cpu:" + b, np.nan) - marks.get("cpu:" + a, np.nan)
             stages[name].append(((marks[b] - marks[a]) * 1e3, cpu * 1e3))
+            if b == "reject":
+                key = f"  of it: {'failing' if decision != 'pass' else 'passing'} parts"
+                stages[key].append(stages[name][-1])
 
 
 def print_stages(section: str, stages: dict) -> None:
@@ -286,7 +290,13 @@ def print_stages(section: str, stages: dict) -> None:
         return
     print(f"{section}: where the time goes, per part, from its closing frame (wall ms median / p95 / max; "
           f"CPU ms of the processing thread median / max, where the stage is on it):")
-    for name, values in stages.items():
+    subs = [k for k in stages if k.startswith("  of it")]
+    order = [k for k in stages if k not in subs]
+    if subs and "cut -> reject scheduled" in order:
+        at = order.index("cut -> reject scheduled") + 1
+        order[at:at] = sorted(subs)
+    for name in order:
+        values = stages[name]
         wall, cpu = np.array([w for w, _ in values]), np.array([c for _, c in values])
         line = f"{section}:   {name:<58s} {np.median(wall):6.1f} {np.percentile(wall, 95):6.1f} {wall.max():6.1f}"
         if np.isfinite(cpu).all():
@@ -342,7 +352,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
                     number = marks["index"] + (probe.daemon.counts.triggers._offset or 0)
                     if number in probe.report:
                         marks["report"] = probe.report[number]
-                    add_stages(stages, marks)
+                    add_stages(stages, marks, rec.get("decision"))
             if x_log.size and t_log[0] <= t_recv <= t_log[-1]:
                 # belt still to run, when the result arrived, before this part's centre is at the diverter
                 past_laser = float(np.interp(t_recv, t_log, x_log)) - scene.specs[i].y_mm
@@ -456,7 +466,7 @@ def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
         belt.append(closing * 1e3)
         daemon.append((t_recv - marks["received"]) * 1e3)
         whole.append(belt[-1] + daemon[-1])
-        add_stages(stages, dict(marks, received_sub=t_recv))
+        add_stages(stages, dict(marks, received_sub=t_recv), rec.get("decision"))
     load = os.getloadavg()[0]
     print(f"alone: machine load average {load:.1f} on {os.cpu_count()} cores; baseline now: plain numpy CoG "
           f"{_cog_rate():,.0f} profiles/s at 752x480 per CPU s; {len(got)} parts of {n_parts} on Zenoh")
