@@ -350,7 +350,7 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
                  const uint16_t *__restrict first, const uint16_t *__restrict last,                    \
                  const uint16_t *__restrict cols, int ncols, float *__restrict pos, float *__restrict quality, \
                  uint16_t *__restrict rival, uint16_t *__restrict rival_row, uint16_t *__restrict tiles, \
-                 float *__restrict fwork,                                                               \
+                 uint16_t *__restrict blockmax, float *__restrict fwork,                                \
                  int64_t *__restrict touched) {                                                        \
     int k = q->k, nb = (h + BLOCK - 1) / BLOCK;                                                        \
     /* tiles of TILE columns as one vector each (GCC vector extensions: the compiler's own SIMD width); \
@@ -372,11 +372,14 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
     for (int t0 = 0, t = 0; t0 < w; t0 += TILE, t++) {                                                 \
         int c0 = t0 + TILE <= w ? t0 : w - TILE, r0 = tiles[2 * t], r1 = tiles[2 * t + 1];            \
         if (r1 <= r0) continue;                                                                        \
+        int b0 = r0 / BLOCK;                                                                           \
         *touched += (int64_t)(r1 - r0) * (c0 + TILE - t0);                                             \
         vu16 fi, la, x;                                                                                \
         memcpy(&fi, first + c0, sizeof fi); memcpy(&la, last + c0, sizeof la);                         \
         vu16 m = fi ^ fi, fr = fi * BLOCK, lr = fr;                                                    \
-        /* the window's maximum: its first row, and the last equal row of that row's block */         \
+        /* the window's maximum: its first row, and the last equal row of that row's block; and each   \
+           block's maximum (0 outside a column's window), for the rival */                             \
+        vu16 bm = fi ^ fi;                                                                             \
         for (int r = r0; r < r1; r++) {                                                                \
             uint16_t rb = (uint16_t)(r / BLOCK), rr = (uint16_t)r;                                     \
             { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
@@ -385,6 +388,12 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
             fr = (gt & rr) | (~gt & fr);                                                               \
             lr = (ge & rr) | (~ge & lr);                                                               \
             m = (gt & v) | (~gt & m);                                                                  \
+            vu16 up = (vu16)(v > bm);                                                                  \
+            bm = (up & v) | (~up & bm);                                                                \
+            if (r % BLOCK == BLOCK - 1 || r == r1 - 1) {                                               \
+                memcpy(blockmax + (size_t)(rb - b0) * TILE, &bm, sizeof bm);                           \
+                bm = fi ^ fi;                                                                          \
+            }                                                                                          \
         }                                                                                              \
         /* the peak row, and the blocks round it that are the stripe itself (into fr / lr) */          \
         uint16_t fa[TILE], lb_[TILE];                                                                  \
@@ -399,14 +408,14 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
             lb_[j] = (uint16_t)((p + k + q->guard) / BLOCK);                                           \
         }                                                                                              \
         memcpy(&fr, fa, sizeof fa); memcpy(&lr, lb_, sizeof lb_);                                      \
-        /* the rival: brightest in-window row outside those blocks (its block: the first with it) */   \
+        /* the rival: brightest in-window block outside those blocks (the first with it; rw: its row 0) */ \
         vu16 rv = fi ^ fi, rw = rv;                                                                    \
-        for (int r = r0; r < r1; r++) {                                                                \
-            uint16_t rb = (uint16_t)(r / BLOCK), rr = (uint16_t)r;                                     \
-            { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
-            vu16 v = x & (vu16)((fi <= rb) & (la >= rb) & ((fr > rb) | (lr < rb)));                    \
+        for (int b = r0 / BLOCK; b * BLOCK < r1; b++) {                                                \
+            uint16_t bb = (uint16_t)b, br = (uint16_t)(b * BLOCK);                                     \
+            memcpy(&x, blockmax + (size_t)(b - b0) * TILE, sizeof x);                                  \
+            vu16 v = x & (vu16)((fr > bb) | (lr < bb));                                                \
             vu16 better = (vu16)(v > rv);                                                              \
-            rw = (better & rr) | (~better & rw);                                                       \
+            rw = (better & br) | (~better & rw);                                                       \
             rv = (better & v) | (~better & rv);                                                        \
         }                                                                                              \
         memcpy(rival + c0, &rv, sizeof rv); memcpy(rival_row + c0, &rw, sizeof rw);                    \
@@ -553,7 +562,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
             }                                                                                              \
             for (int c = 0; c < w; c++) cols[c] = (uint16_t)c;                                         \
             WINDOW(f, h, w, stride, &frame_q, first, last, cols, w, P, Q, rival, rival_block, colmax,  \
-                   fwork,                                                                              \
+                   blocks, fwork,                                                                      \
                    &stats[5]);                                                                         \
             /* columns to search again in full: a stripe lost from its window, a peak at its end */   \
             int nres = 0;                                                                              \
@@ -572,7 +581,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                 for (int c = 0; c < w; c++) { first[c] = INACTIVE; last[c] = 0; }                      \
                 for (int j = 0; j < nres; j++) { first[cols[j]] = 0; last[cols[j]] = (uint16_t)(nb - 1); hi[cols[j]] = 1; } \
                 WINDOW(f, h, w, stride, &frame_q, first, last, cols, nres, P, Q, rival, rival_block,   \
-                       colmax, fwork, &stats[5]);                                                      \
+                       colmax, blocks, fwork, &stats[5]);                                              \
                 stats[4] += nres;                                                                      \
             }                                                                                          \
             /* a stripe that moved (new in its column, or more than margin rows from the previous one) may \
@@ -605,7 +614,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                 for (int c = 0; c < w; c++) hi[c] &= 1;                                                \
                 if (!n) break;                                                                         \
                 WINDOW(f, h, w, stride, &frame_q, first, last, cols, n, P, Q, rival, rival_block,      \
-                       colmax, fwork, &stats[5]);                                                      \
+                       colmax, blocks, fwork, &stats[5]);                                              \
                 stats[8] += n;                                                                         \
                 for (int j = 0; j < n; j++) {                                                          \
                     int d = cols[j];                                                                   \
