@@ -312,7 +312,6 @@ class ScanBuilder:
         # order, so the same bits) without their per-call overhead, which was most of a profile's cost.
         t0, t1, t2 = dx, dy_eff, dz_eff
         norm_t = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-        ray = np.array([0.0, self.sheet_s, 1.0]) / np.hypot(self.sheet_s, 1.0)
         v0, v1, v2 = self._camera_view(0.5 * (x_a + x_b), 0.5 * (y_a + y_b), 0.5 * (z_a + z_b))
         v_norm = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         v0, v1, v2 = v0 / v_norm, v1 / v_norm, v2 / v_norm
@@ -323,8 +322,7 @@ class ScanBuilder:
             return np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
 
         with np.errstate(invalid="ignore", divide="ignore"):
-            to_light = np.minimum(cross_norm(*ray) / norm_t, self._to_fan(t0 / norm_t, t1 / norm_t, t2 / norm_t,
-                                                                         0.5 * (x_a + x_b), 0.5 * (z_a + z_b)))
+            to_light = self._to_fan(t0 / norm_t, t1 / norm_t, t2 / norm_t, 0.5 * (x_a + x_b), 0.5 * (z_a + z_b))
             to_camera = cross_norm(v0, v1, v2) / norm_t
         return ((to_light >= sin_min) & (to_camera >= sin_min)) | (norm_t <= 1e-9)
 
@@ -358,7 +356,10 @@ class ScanBuilder:
         between = (cw > 1e-12) & (pw >= 0) & (pw * cu <= cw * pu)
         c0, c1, c2 = t1 * a2 - t2 * a1, t2 * a0 - t0 * a2, t0 * a1 - t1 * a0
         to_leaning = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        return np.where(between, off_plane, to_leaning)
+        d0, d1, d2 = t1 * r0[2] - t2 * r0[1], -t0 * r0[2], t0 * r0[1]  # t x r0
+        to_plain = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        # inside the fan's arc the least angle is to the rays' plane, else to the nearer end ray
+        return np.where(between, off_plane, np.minimum(to_plain, to_leaning))
 
     # ---- per frame ---------------------------------------------------------------------------
 
