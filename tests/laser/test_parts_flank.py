@@ -13,7 +13,7 @@ import pytest
 
 from stripeline.edge.calibration import Calibration
 from stripeline.edge.learn.classifier import build_classifier
-from stripeline.edge.parts.flank import fit_circle, fit_sphere, sphere_height
+from stripeline.edge.parts.flank import fit_sphere, rim_circle, sphere_height
 from stripeline.edge.parts.inspect import inspect_frames
 from stripeline.edge.parts.measure import measure
 from stripeline.edge.parts.recipe import Recipe
@@ -22,7 +22,7 @@ from stripeline.sim.envelope.compare import PipelineResult, compare_parts
 from stripeline.sim.envelope.scene import EnvelopePart
 
 
-def test_sphere_and_circle_fits_recover_known_shapes_through_noise_and_outliers():
+def test_sphere_fit_and_rim_circle_recover_known_shapes_through_noise_and_outliers():
     rng = np.random.default_rng(3)
     x, y = rng.uniform(-8, 8, 600), rng.uniform(-8, 8, 600)
     sphere = (1.5, -2.0, -6.0, 15.0)
@@ -31,11 +31,18 @@ def test_sphere_and_circle_fits_recover_known_shapes_through_noise_and_outliers(
     (cx, cy, cz, r), inliers, rms = fit_sphere(x, y, z)
     assert (cx, cy, cz, r) == pytest.approx(sphere, abs=0.15)
     assert 0.9 < inliers < 0.99 and rms < 0.07
-    a = rng.uniform(0.3, 2.6, 300)  # a seen arc, not the whole circle
-    px, py = 4.0 + 12.0 * np.cos(a) + rng.normal(0, 0.05, 300), -3.0 + 12.0 * np.sin(a) + rng.normal(0, 0.05, 300)
-    (ox, oy, o_r), o_rms = fit_circle(px, py)
-    assert (ox, oy, o_r) == pytest.approx((4.0, -3.0, 12.0), abs=0.1)
-    assert o_rms < 0.07
+    # the seen rim's circle about the sphere's axis: a disc of radius 12 with a one-cell halo along its lit side
+    # and its far side hidden; the halo does not pull it, the hidden side does not count
+    pitch = 0.2
+    g = (np.arange(160) - 80) * pitch
+    xx, yy = np.meshgrid(g, g)
+    r = np.hypot(xx - 1.0, yy + 0.5)
+    mask = r <= 12.0
+    mask |= (r <= 12.0 + pitch) & (yy < -8.0)
+    hidden = (r > 12.0) & (r < 15.0) & (yy > 6.0)
+    cx, cy, radius = rim_circle(mask, hidden, xx, yy, (1.0, -0.5), pitch_mm=pitch)
+    assert (cx, cy) == (1.0, -0.5) and abs(radius - 12.0) < 0.5 * pitch
+    assert rim_circle(np.abs(xx) + np.abs(yy) < 10.0, np.zeros_like(mask), xx, yy, (0.0, 0.0), pitch_mm=pitch) is None
 
 
 def _scene(parts):

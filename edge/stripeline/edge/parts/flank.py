@@ -30,11 +30,11 @@ SPHERE_RMS_MM = 0.15
 SPHERE_INLIERS = 0.85
 MIN_TOP_CELLS = 60
 SPHERE_CELLS = 3000  # at most about this many of the top's cells go into the sphere's fit
-# ... and only inside the outline the seen rim draws: a circle through the footprint's edge cells that border
-# seen belt, explaining them to within this many cells (RMS). Beyond a terminator a sphere may still stand
+# ... and only inside the outline the seen rim draws: a circle about the sphere's axis through the footprint's
+# edge cells that border seen belt, explaining them to within this many cells (robust spread). Beyond a terminator a sphere may still stand
 # under the light (a dome's wall top already steeper than the sheet): only the rest of the outline says where
 # the wall is. A top whose seen rim is no circle gets no flank.
-OUTLINE_RMS_CELLS = 1.0
+OUTLINE_RMS_CELLS = 1.5
 MIN_OUTLINE_CELLS = 40
 
 
@@ -49,7 +49,7 @@ class Flank:
     area_sd_mm2: float
     sphere: tuple[float, float, float, float]  # (cx, cy, cz, radius) mm
     rms_mm: float
-    outline: tuple[float, float, float]  # (cx, cy, radius) mm of the seen rim's circle
+    outline: tuple[float, float, float]  # (cx, cy, radius) mm of the seen rim's circle (about the sphere's axis)
 
 
 def fit_sphere(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
@@ -87,31 +87,6 @@ def fit_sphere(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
     return sphere, float(keep.mean()), float(np.sqrt(np.mean(residual ** 2)))
 
 
-def fit_circle(x: np.ndarray, y: np.ndarray, *, rounds: int = 3):
-    """Robust circle through points: ((cx, cy, radius), RMS of the radial residual) or None (Kasa fit, 3 sigma)."""
-    x0, y0 = float(x.mean()), float(y.mean())
-    u, v = x - x0, y - y0
-    design = np.column_stack([2 * u, 2 * v, np.ones(len(u))])
-    rhs = u * u + v * v
-    keep = np.ones(len(u), bool)
-    circle, residual = None, None
-    for _ in range(rounds + 1):
-        if keep.sum() < 10:
-            return None
-        (a, b, d), *_ = np.linalg.lstsq(design[keep], rhs[keep], rcond=None)
-        r2 = d + a * a + b * b
-        if not (np.isfinite(r2) and r2 > 0):
-            return None
-        circle = (a + x0, b + y0, math.sqrt(r2))
-        residual = np.hypot(x - circle[0], y - circle[1]) - circle[2]
-        sigma = 1.4826 * float(np.median(np.abs(residual[keep])))
-        new = np.abs(residual) <= 3.0 * max(sigma, 1e-3)
-        if np.array_equal(new, keep):
-            break
-        keep = new
-    return circle, float(np.sqrt(np.mean(residual[keep] ** 2)))
-
-
 def sphere_height(sphere, x, y) -> np.ndarray:
     """The sphere's upper sheet at map (x, y); NaN outside its equator."""
     cx, cy, cz, r = sphere
@@ -138,8 +113,8 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
     if not len(rows_y):
         return hidden, nothing, ceiling
     c0, c1 = cols.start, cols.stop
-    Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64)
-    Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64)
+    Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64, copy=False)
+    Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64, copy=False)
     n_cols = c1 - c0
     ok = np.isfinite(Y) & np.isfinite(Z)
     lo, hi = float(ys[0]), float(ys[-1])
@@ -211,7 +186,7 @@ def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarra
     sphere, inliers, rms = fit
     if rms > SPHERE_RMS_MM or inliers < SPHERE_INLIERS:
         return None
-    circle = rim_circle(mask, hidden, xx, yy, pitch_mm=pitch_mm)
+    circle = rim_circle(mask, hidden, xx, yy, sphere[:2], pitch_mm=pitch_mm)
     if circle is None:
         return None
     ox, oy, o_r = circle
@@ -226,19 +201,24 @@ def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarra
                  (float(ox), float(oy), float(o_r)))
 
 
-def rim_circle(mask: np.ndarray, hidden: np.ndarray, xx: np.ndarray, yy: np.ndarray, *, pitch_mm: float):
-    """(cx, cy, radius) of the circle the seen rim draws (footprint cells next to cells seen as belt, not next to
-    hidden ones), or None where that rim is too short or no circle (OUTLINE_RMS_CELLS)."""
+def rim_circle(mask: np.ndarray, hidden: np.ndarray, xx: np.ndarray, yy: np.ndarray, centre, *, pitch_mm: float):
+    """(cx, cy, radius) of the circle about `centre` (the sphere's axis: a cap or dome is a solid of revolution)
+    that the seen rim draws (footprint cells next to cells seen as belt, not next to hidden ones): the median
+    distance of those cells, or None where that rim is too short or no such circle (robust spread of the
+    distances above OUTLINE_RMS_CELLS). A free circle fit would follow the rim's one-cell halo on the lit side."""
     ring = np.ones((3, 3), bool)
     edge = mask & ~ndimage.binary_erosion(mask, structure=ring, border_value=1)
     belt = ~mask & ~hidden
     real = edge & ndimage.binary_dilation(belt, structure=ring) & ~ndimage.binary_dilation(hidden & ~mask, structure=ring)
     if real.sum() < MIN_OUTLINE_CELLS:
         return None
-    circle = fit_circle(xx[real], yy[real])
-    if circle is None or circle[1] > OUTLINE_RMS_CELLS * pitch_mm:
+    cx, cy = float(centre[0]), float(centre[1])
+    d = np.hypot(xx[real] - cx, yy[real] - cy)
+    radius = float(np.median(d))
+    spread = 1.4826 * float(np.median(np.abs(d - radius)))
+    if spread > OUTLINE_RMS_CELLS * pitch_mm:
         return None
-    return circle[0]
+    return cx, cy, radius
 
 
 def carry(h: np.ndarray, mask: np.ndarray, hidden: np.ndarray, ceiling: np.ndarray, *, rms: float, edge_mm: float,

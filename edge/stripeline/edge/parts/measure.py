@@ -148,16 +148,29 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         if apex is not None:
             max_height, max_sd = apex
         # a curved top's far flank past the terminator: the top's sphere carried down to the rim (flank.py)
+        # over a box grown by FLANK_REACH_MM (the region's own padding is a couple of millimetres)
         if profiles is not None and sheet_s is not None:
-            hidden, _, ceiling = unseen(z, rows, region.cols, profiles, edge_mm=edge_mm, pitch_y=py, sheet_s=sheet_s,
-                                        where=~mask)
-            flank = extend_flank(z, mask, top, xx, yy, hidden, ceiling, edge_mm=edge_mm, cell_mm2=cell,
+            grown = _grown(heightmap, region, FLANK_REACH_MM)
+            r0, c0 = region.rows.start - grown.rows.start, region.cols.start - grown.cols.start
+            inner = (slice(r0, r0 + mask.shape[0]), slice(c0, c0 + mask.shape[1]))
+            gz = grown.patch(heightmap).astype(np.float64)
+            g_top = np.zeros(grown.mask.shape, bool)
+            g_top[inner] = top
+            g_rows, g_cols = heightmap.ys[grown.rows], heightmap.xs[grown.cols]
+            gyy, gxx = np.meshgrid(g_rows, g_cols, indexing="ij")
+            hidden, _, ceiling = unseen(gz, g_rows, grown.cols, profiles, edge_mm=edge_mm, pitch_y=py, sheet_s=sheet_s,
+                                        where=~grown.mask)
+            flank = extend_flank(gz, grown.mask, g_top, gxx, gyy, hidden, ceiling, edge_mm=edge_mm, cell_mm2=cell,
                                  pitch_mm=min(px, py))
     if flank is not None:
         footprint += flank.area_mm2
         volume += flank.volume_mm3
 
-    whole = mask if flank is None else mask | flank.added
+    n_cells = int(mask.sum())
+    centroid = [float(xx[mask].sum()), float(yy[mask].sum())]
+    if flank is not None:
+        n_cells += int(flank.added.sum())
+        centroid = [centroid[0] + float(gxx[flank.added].sum()), centroid[1] + float(gyy[flank.added].sum())]
     return {
         "max_height_mm": max_height,
         "mean_height_mm": volume / footprint if footprint else 0.0,
@@ -165,7 +178,7 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         "slope_deg": slope,
         "volume_mm3": volume,
         "footprint_mm2": footprint,
-        "centroid_mm": [float(xx[whole].mean()), float(yy[whole].mean())],
+        "centroid_mm": [centroid[0] / max(n_cells, 1), centroid[1] / max(n_cells, 1)],
         # how the top was measured (scan.json carries these beside the published fields)
         "top_model": model,
         "max_height_sd_mm": float(max_sd),
@@ -177,6 +190,24 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         "flank_volume_mm3": 0.0 if flank is None else flank.volume_mm3,
         "flank_area_sd_mm2": 0.0 if flank is None else flank.area_sd_mm2,
     }
+
+
+# How far past the region's box a curved top's flank may reach: a sphere's terminator under the 40 deg sheet lies
+# at sin(50 deg) = 0.77 of its radius, its foot at most at the radius: 0.23 x 35 mm for the largest domes.
+FLANK_REACH_MM = 8.0
+
+
+def _grown(heightmap: HeightMap, region: Region, reach_mm: float) -> Region:
+    """The region in a box grown by reach_mm each way (clipped to the map), its mask embedded."""
+    px, py = heightmap.pitch
+    dr, dc = int(math.ceil(reach_mm / py)), int(math.ceil(reach_mm / px))
+    n_r, n_c = heightmap.z.shape
+    r0, r1 = max(0, region.rows.start - dr), min(n_r, region.rows.stop + dr)
+    c0, c1 = max(0, region.cols.start - dc), min(n_c, region.cols.stop + dc)
+    mask = np.zeros((r1 - r0, c1 - c0), bool)
+    a, b = region.rows.start - r0, region.cols.start - c0
+    mask[a:a + region.mask.shape[0], b:b + region.mask.shape[1]] = region.mask
+    return Region(slice(r0, r1), slice(c0, c1), mask)
 
 
 APEX_DROP_MM = 1.0  # the apex fit takes the top's cells within this of its highest 3x3 mean

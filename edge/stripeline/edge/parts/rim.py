@@ -34,8 +34,8 @@ def wall_points(plane, cols: slice, xs: np.ndarray, ys: np.ndarray, mask: np.nda
         return empty
     _, rows_y, rows_z = profiles
     c0, c1 = cols.start, cols.stop
-    Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64)
-    Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64)
+    Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64, copy=False)
+    Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64, copy=False)
     pitch_y = float(ys[1] - ys[0])
     with np.errstate(invalid="ignore"):
         row = np.rint((Y - ys[0]) / pitch_y)
