@@ -599,8 +599,10 @@ class ScanBuilder:
         # sample's joined neighbour beyond: one noisy or mixed sample does not lift a whole shadow.
         z_prev = np.concatenate([[np.nan], np.where(joined[:-1], z[:-2], np.nan)])  # left sample's left neighbour
         z_next = np.concatenate([np.where(joined[1:], z[2:], np.nan), [np.nan]])  # right sample's right neighbour
-        base_left = np.where(left_high, z[:-1], np.fmin(z[:-1], z_prev))
-        base_right = np.where(left_high, np.fmin(z[1:], z_next), z[1:])
+        # The higher side likewise: the last frames on a top see only part of the sheet's thickness and
+        # triangulate high, so its last sample alone does not set the rim's height either.
+        base_left = np.fmin(z[:-1], z_prev)
+        base_right = np.fmin(z[1:], z_next)
         reach = np.where(seen_between, np.inf, pitch)
         # queries column by column (the samples' order: the searches walk them in cache order), then transposed
         q0, q1 = (0, n_x) if a is None else (k0, k1)
