@@ -48,6 +48,7 @@ PLAN = (("line_noise", 0.10, 0.10), ("disk_full", 0.20, 0.10), ("mcu_silent", 0.
         ("subscriber_stall", 0.40, 5.0), ("daemon_restart", 0.75, 0.0))
 WRAP_FIRMWARE = Path(__file__).resolve().parents[3] / "mcu" / "build" / "wrap" / "conveyor.ihx"
 RSS_EVERY_S = 2.0
+END_MARGIN_MM = 10.0     # past the laser at the end: beyond it a part's window can have closed (its padding is ~2 mm)
 # A daemon's RSS climbs for its first minutes (glibc's arenas reaching their working size in each thread, Python's
 # and SQLite's caches, the bounded lists filling) and is then flat (docs/station.md: a 25-minute life measured):
 # the within-life slope is given after this warm-up, for lives with RSS_STEADY_MIN_S of samples after it
@@ -651,8 +652,16 @@ class Soak:
     def _report(self, snap: dict) -> dict:
         g = self.scene.geometry
         belt = snap["belt_mm"]
-        passed = [i for i, (f0, p) in enumerate(zip(self.scene.fronts0, self.scene.scenario.parts))
-                  if f0 - p.length_mm + belt > g.laser_mm]
+        # a part whose tail the belt stopped on within END_MARGIN_MM past the laser at the end is still on its way
+        # (its window closes once the laser sees clear belt past it: the last daemon's journal keeps it for the
+        # next start), so it is not yet one that passed: counted apart, beside the journal's entries
+        tails = [f0 - p.length_mm + belt - g.laser_mm for f0, p in zip(self.scene.fronts0, self.scene.scenario.parts)]
+        passed = [i for i, tail in enumerate(tails) if tail > END_MARGIN_MM]
+        at_end = [i for i, tail in enumerate(tails) if 0.0 < tail <= END_MARGIN_MM]
+        try:
+            journal = json.loads((self.workdir / "soak.sqlite.journal.json").read_text()).get("entries") or []
+        except (OSError, ValueError, AttributeError):
+            journal = []
         past_diverter = [i for i, (f0, p) in enumerate(zip(self.scene.fronts0, self.scene.scenario.parts))
                          if f0 - p.length_mm + belt > g.diverter_mm]
         # the demo's defective parts: pressed far too thin (random_parts), failing the recipe's minimum height
@@ -668,7 +677,8 @@ class Soak:
         return {
             "duration_s": round(time.monotonic() - self.t0, 1), "sim_s": round(snap["t"], 1),
             "belt_mm": round(belt, 1),
-            "parts_passed": len(passed), "parts_measured": acc["measured"],
+            "parts_passed": len(passed), "parts_on_the_way_at_end": len(at_end), "journal_entries_at_end": len(journal),
+            "parts_measured": acc["measured"],
             "parts_not_measured": len(acc["not_measured"]), "parts_lost": len(acc["lost"]),
             "parts_duplicated": len(acc["duplicates"]), "records_on_no_part": len(acc["phantoms"]),
             "records": len(self.records),
