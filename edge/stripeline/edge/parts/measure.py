@@ -115,8 +115,13 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
             def plane_at(x, y):
                 return coef[0] + gx * (x - tx.mean()) + gy * (y - ty.mean())
 
+            # only columns whose outline comes within WALL_REACH_MM x the slope of the highest rim can hold it
+            col_top = np.full(mask.shape[1], -np.inf)
+            np.maximum.at(col_top, np.nonzero(mask)[1], at)
+            near = np.flatnonzero(col_top >= max_height - WALL_REACH_MM * abs(gy) - 2 * half)
             wx, wy = wall_points(plane_at, region.cols, cols, rows, mask, profiles, edge_mm=edge_mm,
-                                 below_mm=max(3.0 * rms, 0.3))
+                                 below_mm=max(3.0 * rms, 0.3),
+                                 within=(int(near[0]), int(near[-1]) + 1) if near.size else (0, 0))
             if len(wx):
                 w_at = plane_at(wx, wy)
                 k = int(np.argmax(w_at))
@@ -192,6 +197,9 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
     }
 
 
+# The most a frame's sweep can leave between a lit wall and the first profile on the top (a top facing the light
+# at 35 deg is swept 2.4x faster than the belt: 1.5 mm a frame at 60 mm/s and 40 fps, 3.6 mm on it).
+WALL_REACH_MM = 4.0
 # How far past the region's box a curved top's flank may reach: a sphere's terminator under the 40 deg sheet lies
 # at sin(50 deg) = 0.77 of its radius, its foot at most at the radius: 0.23 x 35 mm for the largest domes.
 FLANK_REACH_MM = 8.0

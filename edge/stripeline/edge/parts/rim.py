@@ -23,15 +23,21 @@ SMOOTH_COLUMNS = 5  # running median of the wall's y along the outline
 
 
 def wall_points(plane, cols: slice, xs: np.ndarray, ys: np.ndarray, mask: np.ndarray, profiles, *, edge_mm: float,
-                below_mm: float) -> tuple[np.ndarray, np.ndarray]:
+                below_mm: float, within: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(x, y) of the lit wall under the rim, in the box's columns that saw one (empty arrays: none).
 
     plane(x, y): the fitted top's height; xs, ys: the box's column x and row y; mask: its footprint. A wall
     sample stands above edge_mm and at least below_mm under the plane, in a footprint cell or next to one.
+    within: only the box's columns [a, b) are looked at (where a rim could matter).
     """
     empty = np.zeros(0), np.zeros(0)
     if profiles is None or not len(profiles[1]) or len(ys) < 2:
         return empty
+    if within is not None:
+        a, b = max(0, int(within[0])), min(len(xs), int(within[1]))
+        if b <= a:
+            return empty
+        cols, xs, mask = slice(cols.start + a, cols.start + b), xs[a:b], mask[:, a:b]
     _, rows_y, rows_z = profiles
     c0, c1 = cols.start, cols.stop
     Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64, copy=False)
