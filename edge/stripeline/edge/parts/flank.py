@@ -171,12 +171,13 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
     return hidden, shadow, ceiling
 
 
-def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray, hidden: np.ndarray,
-                 ceiling: np.ndarray, *, edge_mm: float, cell_mm2: float, pitch_mm: float) -> Flank | None:
-    """The sphere of the seen top carried over the hidden cells next to the footprint, where it stays under the
-    light that passed there (`ceiling`: a sphere above it is no surface there; the top ended before, in a step
-    such as a dome's wall) and inside the circle the seen rim draws; None where no sphere fits the top."""
-    if top.sum() < MIN_TOP_CELLS or not (hidden & ~mask).any():
+def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray, cols: slice,
+                 profiles, *, sheet_s: float, edge_mm: float, cell_mm2: float, pitch_mm: float) -> Flank | None:
+    """The sphere of the seen top carried over the cells next to the footprint no profile saw (unseen: the box is
+    xx, yy over the map's columns `cols`), where it stays under the light that passed there (a sphere above it
+    is no surface there; the top ended before, in a step such as a dome's wall) and inside the circle the seen
+    rim draws; None where no sphere fits the top or nothing is added."""
+    if top.sum() < MIN_TOP_CELLS:
         return None
     # a sphere has 4 unknowns: a few thousand cells spread over the top fix it as well as all of them
     step = max(1, int(top.sum()) // SPHERE_CELLS)
@@ -186,13 +187,20 @@ def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarra
     sphere, inliers, rms = fit
     if rms > SPHERE_RMS_MM or inliers < SPHERE_INLIERS:
         return None
+    h = sphere_height(sphere, xx, yy)
+    # which cells were seen matters where the sphere could add one, and beside the footprint (its seen rim)
+    with np.errstate(invalid="ignore"):
+        look = ~mask & ((h > edge_mm) | ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool)))
+    hidden, _, ceiling = unseen(z, yy[:, 0], cols, profiles, edge_mm=edge_mm, pitch_y=float(yy[1, 0] - yy[0, 0]),
+                                sheet_s=sheet_s, where=look)
+    if not (hidden & ~mask).any():
+        return None
     circle = rim_circle(mask, hidden, xx, yy, sphere[:2], pitch_mm=pitch_mm)
     if circle is None:
         return None
     ox, oy, o_r = circle
     # edge cells' centres lie 0 to 1 cell inside the rim: half a cell on average
     inside = np.hypot(xx - ox, yy - oy) <= o_r + 0.5 * pitch_mm
-    h = sphere_height(sphere, xx, yy)
     out = carry(h, mask, hidden & inside, ceiling, rms=rms, edge_mm=edge_mm, cell_mm2=cell_mm2, pitch_mm=pitch_mm)
     if out is None:
         return None

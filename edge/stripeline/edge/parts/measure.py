@@ -23,7 +23,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..laser.scan import HeightMap
-from .flank import extend_flank, unseen
+from .flank import extend_flank
 from .rim import wall_points
 from .segment import Region, SegmentParams
 
@@ -163,10 +163,8 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
             g_top[inner] = top
             g_rows, g_cols = heightmap.ys[grown.rows], heightmap.xs[grown.cols]
             gyy, gxx = np.meshgrid(g_rows, g_cols, indexing="ij")
-            hidden, _, ceiling = unseen(gz, g_rows, grown.cols, profiles, edge_mm=edge_mm, pitch_y=py, sheet_s=sheet_s,
-                                        where=~grown.mask)
-            flank = extend_flank(gz, grown.mask, g_top, gxx, gyy, hidden, ceiling, edge_mm=edge_mm, cell_mm2=cell,
-                                 pitch_mm=min(px, py))
+            flank = extend_flank(gz, grown.mask, g_top, gxx, gyy, grown.cols, profiles, sheet_s=sheet_s,
+                                 edge_mm=edge_mm, cell_mm2=cell, pitch_mm=min(px, py))
     if flank is not None:
         footprint += flank.area_mm2
         volume += flank.volume_mm3
