@@ -31,10 +31,11 @@ SPHERE_INLIERS = 0.85
 MIN_TOP_CELLS = 60
 SPHERE_CELLS = 3000  # at most about this many of the top's cells go into the sphere's fit
 # ... and only inside the outline the seen rim draws: a circle about the sphere's axis through the footprint's
-# edge cells that border seen belt, explaining them to within this many cells (robust spread). Beyond a terminator a sphere may still stand
-# under the light (a dome's wall top already steeper than the sheet): only the rest of the outline says where
-# the wall is. A top whose seen rim is no circle gets no flank.
-OUTLINE_RMS_CELLS = 1.5
+# edge cells that border seen belt, explaining them to within this many cells (robust spread: a rim's lattice
+# and its one-cell halo spread 1-1.5 cells; an outline that is no circle, millimetres). Beyond a terminator a
+# sphere may still stand under the light (a dome's wall top already steeper than the sheet): only the rest of
+# the outline says where the wall is. A top whose seen rim is no circle gets no flank.
+OUTLINE_RMS_CELLS = 2.0
 MIN_OUTLINE_CELLS = 40
 
 
