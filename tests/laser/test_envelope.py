@@ -19,15 +19,14 @@ from stripeline.sim.envelope.compare import (cells_above_truth, compare_parts, d
 
 SEEDS = list(range(30))
 
-# The seeds today's pipeline fails (issue 10: fast sweeps on tops facing the light, noise cells in laser shadow,
-# percentile top ranges, the rim halo, mirror stripes); "laser" removes them as the fixes land. The others are
-# plain tests: a pipeline change that breaks one of them is a regression.
-PARTS_FAIL_TODAY = set(SEEDS) - {0, 1, 3, 4, 5, 7, 11, 13, 14, 15, 16, 17, 18, 19, 20, 22, 23, 24, 25, 28, 29}
-# seed 20 passed the map check until the +-4 peak window (laser, issue 10): one cell 1.03 mm above the belt at
-# x = -58.5 mm, beside the unseen region of its 35 mm cylinder; the window made 7 more seeds' parts pass
-CELLS_FAIL_TODAY = set(SEEDS) - {0, 3, 4, 5, 6, 9, 10, 13, 16, 17, 21, 22, 25, 26, 28}
-PENDING_PARTS = pytest.mark.xfail(strict=False, reason="issue 10: pipeline measurements outside the envelope (laser's fixes pending)")
-PENDING_CELLS = pytest.mark.xfail(strict=False, reason="issue 10: noise cells and unjoined profiles in the height map (laser's fixes pending)")
+# The seeds today's pipeline fails (issue 10): parts on seeds 2, 8, 10, 12, 27 (bright tops read 0.14-0.21 mm low,
+# the shadowed rim carried too far in off-centre columns, a box's max 0.28 mm low); map cells on seeds 2, 23, 24 (one
+# cell each at 1.01-1.34 mm: a stripe at a lit wall's foot or a box's corner). The others are plain tests: a pipeline
+# change that breaks one of them is a regression.
+PARTS_FAIL_TODAY = {2, 8, 10, 12, 27}
+CELLS_FAIL_TODAY = {2, 23, 24}
+PENDING_PARTS = pytest.mark.xfail(strict=False, reason="issue 10: pipeline measurements outside the envelope on this seed")
+PENDING_CELLS = pytest.mark.xfail(strict=False, reason="issue 10: a map cell above the true surface on this seed")
 
 
 def seeds(failing: set, mark) -> list:
