@@ -59,9 +59,7 @@ def test_cli_refuses_a_bad_number_naming_the_option(argv, option, words, capsys)
 
 
 # Options that still parse a bare float/int (sim/soak.py: being changed elsewhere; to be given ranges).
-NOT_YET = {
-    ("sim/stripeline/sim/soak.py", "--duration"), ("sim/stripeline/sim/soak.py", "--seed"),
-}
+NOT_YET: set = set()   # every number option goes through stripeline.proto.argtypes
 BARE = re.compile(r"add_argument\(\s*\"([\w-]+)\"[^)]*?type=(?:float|int)\b", re.S)
 
 

@@ -40,6 +40,8 @@ import threading
 import time
 from pathlib import Path
 
+from stripeline.proto.argtypes import finite_float, int_range
+
 # when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
 # The restart late, so the first daemon life is long enough for an RSS slope after its warm-up (RSS_WARMUP_S,
 # 0.40 of a 10-minute run), and the full disk (its held parts are freed when it ends) within that warm-up: a
@@ -720,13 +722,15 @@ def _jsonable(obj):
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m stripeline.sim.soak", description=__doc__.split("\n")[0])
-    p.add_argument("--duration", type=float, default=600.0, help="wall seconds (default 600; hours: 3600*h)")
-    p.add_argument("--seed", type=int, default=1, help="the parts' random order")
+    p.add_argument("--duration", type=finite_float(10.0, 7 * 86400.0, "s"), default=600.0,
+                   help="wall seconds, 10 s .. 7 days (default 600; hours: 3600*h)")
+    p.add_argument("--seed", type=int_range(0, 10**9), default=1, help="the parts' random order")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--one-life", action="store_true", help="no daemon restart: one daemon life for the whole run")
     p.add_argument("--probe", metavar="JSONL", default=None,
                    help="each daemon reports what it holds (native memory, containers) every --probe-every s here")
-    p.add_argument("--probe-every", type=float, default=10.0, help="seconds between probes (default 10)")
+    p.add_argument("--probe-every", type=finite_float(1.0, 3600.0, "s"), default=10.0,
+                   help="seconds between probes, 1 .. 3600 (default 10)")
     p.add_argument("--subscriber", nargs=2, metavar=("ENDPOINT", "STATION"), help=argparse.SUPPRESS)
     p.add_argument("--daemon", metavar="JSON", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -734,10 +738,6 @@ def main(argv=None) -> int:
         return daemon_main(json.loads(args.daemon))
     if args.subscriber:
         return subscriber_main(*args.subscriber)
-    if not (args.duration == args.duration and 10.0 <= args.duration <= 7 * 86400):
-        p.error(f"--duration must be 10 s .. 7 days, not {args.duration}")
-    if not (args.probe_every == args.probe_every and 1.0 <= args.probe_every <= 3600.0):
-        p.error(f"--probe-every must be 1 .. 3600 s, not {args.probe_every}")
     workdir = Path(tempfile.mkdtemp(prefix="stripeline-soak-"))
     try:
         report = Soak(args.duration, seed=args.seed, workdir=workdir, one_life=args.one_life,
