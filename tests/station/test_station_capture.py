@@ -8,7 +8,8 @@ import numpy as np
 from stripeline.edge.camera.memory import MemorySource
 from stripeline.edge.camera.replay import RecordingSource
 from stripeline.edge.daemon.capture import Capture
-from stripeline.edge.daemon.health import Counters, Faults
+from stripeline.edge.daemon.faults import Faults
+from stripeline.edge.daemon.health import Counters
 from stripeline.edge.recording import RecordingWriter
 
 N = 40

@@ -9,7 +9,8 @@ import time
 
 from ..camera.base import Frame
 from ..errors import StripelineError
-from .health import Counters, Faults
+from .faults import Faults
+from .health import Counters
 from .ports import Camera
 
 log = logging.getLogger(__name__)

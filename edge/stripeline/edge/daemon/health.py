@@ -1,4 +1,4 @@
-"""A running station's health: its counters, its fault list, and the belt's speed and newest count."""
+"""A running station's health: its counters, and the belt's speed and newest count (the fault list is faults.py)."""
 
 from __future__ import annotations
 
@@ -31,32 +31,6 @@ class Counters:
     rss_mib: float = 0.0           # the daemon process's resident memory, MiB (edge-memory thread, every MEMORY_EVERY_S)
     memory_trimmed: int = 0        # times glibc gave free heap pages back (memory.trim) in that thread
     memory_trim_max_ms: float = 0.0   # the longest such trim (the arenas are locked meanwhile, one at a time)
-
-
-class Faults:
-    """What is wrong, as text for the dashboard: each distinct fault once, the newest `keep` of them (a fault
-    naming a part or a count is distinct each time, so the list would grow for ever). Thread-safe: the
-    capture, processing, MCU and command threads all add to it."""
-
-    def __init__(self, keep: int = 32) -> None:
-        self._texts: collections.deque[str] = collections.deque(maxlen=keep)
-        self._lock = threading.Lock()
-
-    def add(self, text: str) -> bool:
-        """Note a fault; True if it is not already listed."""
-        with self._lock:
-            if text in self._texts:
-                return False
-            self._texts.append(text)
-            return True
-
-    def clear(self) -> None:
-        with self._lock:
-            self._texts.clear()
-
-    def __iter__(self):
-        with self._lock:
-            return iter(list(self._texts))
 
 
 class Belt:
