@@ -116,11 +116,16 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
             colmax[c] = v > m ? v : m;                                                                  \
         }                                                                                               \
     }                                                                                                   \
-    /* the peak row inside that block (middle of equal maxima), and the window's blocks */             \
+    /* the peak row: middle of the first maximum (in that block) and the end of the unbroken run of    \
+       equal rows from it, at most 2k on (a saturated run across blocks), and the window's blocks */  \
     for (int c = 0; c < w; c++) {                                                                       \
         int r0 = best[c] * BLOCK, f = -1, l = -1;                                                       \
         for (int r = r0; r < r0 + BLOCK && r < h; r++) {                                                \
-            if (img[(size_t)r * stride + c] == colmax[c]) { if (f < 0) f = r; l = r; }                  \
+            if (img[(size_t)r * stride + c] == colmax[c]) { f = r; break; }                             \
+        }                                                                                               \
+        for (int r = f; f >= 0 && r <= f + 2 * k && r < h; r++) {                                      \
+            if (img[(size_t)r * stride + c] != colmax[c]) break;                                        \
+            l = r;                                                                                      \
         }                                                                                               \
         int p = f < 0 ? r0 : (f + l) / 2;                                                               \
         if (p < k) p = k;                                                                               \
@@ -377,14 +382,15 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         vu16 fi, la, x;                                                                                \
         memcpy(&fi, first + c0, sizeof fi); memcpy(&la, last + c0, sizeof la);                         \
         vu16 m = fi ^ fi, fr = fi * BLOCK, lr = fr;                                                    \
-        /* the window's maximum: its first row, and the last equal row of that row's block; and each   \
+        uint16_t span = (uint16_t)(2 * k);                                                             \
+        /* the window's maximum: its first row, and the end of the unbroken equal run (<= 2k on); each \
            block's maximum (0 outside a column's window), for the rival */                             \
         vu16 bm = fi ^ fi;                                                                             \
         for (int r = r0; r < r1; r++) {                                                                \
             uint16_t rb = (uint16_t)(r / BLOCK), rr = (uint16_t)r;                                     \
             { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
             vu16 v = x & (vu16)((fi <= rb) & (la >= rb));                                              \
-            vu16 gt = (vu16)(v > m), ge = gt | (vu16)((v == m) & ((fr / BLOCK) == rb));                \
+            vu16 gt = (vu16)(v > m), ge = gt | (vu16)((v == m) & (fi <= rb) & (la >= rb) & (rr == lr + 1) & (rr <= fr + span)); \
             fr = (gt & rr) | (~gt & fr);                                                               \
             lr = (ge & rr) | (~ge & lr);                                                               \
             m = (gt & v) | (~gt & m);                                                                  \

@@ -140,6 +140,9 @@ class PeakExtractor:
                 map_x_window=np.ascontiguousarray(np.broadcast_to(cols, (2 * k + 1, n, width))).reshape(2 * k + 1, n * width),
                 block_offsets=(np.arange(BLOCK, dtype=np.float32)[:, None, None] + frame_row0[None]),
                 window_offsets=np.arange(-k, k + 1, dtype=np.float32),
+                run_offsets=np.arange(2 * k + 1, dtype=np.float32),
+                run_index=np.arange(2 * k + 1, dtype=self.dtype)[:, None, None],
+                map_x_run=np.ascontiguousarray(np.broadcast_to(cols, (2 * k + 1, n, width))).reshape(2 * k + 1, n * width),
                 frame_row0=frame_row0,
                 flat_base=(np.arange(n)[:, None] * (self.n_blocks * width) + np.arange(width)[None, :]),
             )
@@ -199,11 +202,20 @@ class PeakExtractor:
         if height % BLOCK:  # a short last block must not read the next frame's first rows
             np.minimum(block_rows, a["frame_row0"] + (height - 1), out=block_rows)
         inside = cv2.remap(stacked, a["map_x_block"], block_rows.reshape(BLOCK, n * width), cv2.INTER_NEAREST)
-        # The middle of the rows equal to the maximum (a saturated run), from its first and last row.
+        # The middle of the rows equal to the maximum (a saturated run): its first row and the end of the
+        # unbroken run from there (at most 2k rows on). A bright top's clipped stripe runs over 6-9 rows, across
+        # blocks; the middle of its first block's share put the window 0.5-1.1 px off-centre, towards lower
+        # rows (issue 10: bright tops read 0.14-0.3 mm low).
         hits = (inside.reshape(BLOCK, n, width) == peak_value).view(np.uint8)
-        last = (hits * a["row_in_block"]).max(axis=0).astype(np.int32)
         first = (BLOCK - 1) - (hits * a["row_in_block_rev"]).max(axis=0).astype(np.int32)
-        peak_row = best_block * BLOCK + (first + last) // 2
+        first_row = best_block * BLOCK + first
+        run_rows = np.minimum(first_row.astype(np.float32) + a["frame_row0"] + a["run_offsets"][:, None, None],
+                              a["frame_row0"] + (height - 1))
+        run = cv2.remap(stacked, a["map_x_run"], run_rows.reshape(2 * k + 1, n * width), cv2.INTER_NEAREST)
+        run_hits = (run.reshape(2 * k + 1, n, width) == peak_value).view(np.uint8)
+        run = _run(run_hits.astype(bool))
+        last_row = np.minimum(first_row + (run * a["run_index"]).max(axis=0).astype(np.int32), height - 1)
+        peak_row = (first_row + last_row) // 2
         np.maximum(peak_row, k, out=peak_row)
         np.minimum(peak_row, height - 1 - k, out=peak_row)
 
@@ -231,8 +243,8 @@ class PeakExtractor:
     def windows(self, frame: np.ndarray, first: np.ndarray, last: np.ndarray, cols: np.ndarray, level: float):
         """numpy twin of _peaks.c's window search: (position, quality) of columns `cols` of one frame, column c
         searched only in its blocks first[c]..last[c] (inclusive, BLOCK rows each) with the full search's
-        rules: the first block holding the window's maximum and the middle of its equal rows, a rival only
-        from the window, the fit on the frame's own rows. `level`: the least accepted contrast (grey units)."""
+        rules: the window's maximum, the middle of its first row and the end of the unbroken equal run (<= 2k
+        on), a rival only from the window, the fit on the frame's own rows. `level`: the least accepted contrast (grey units)."""
         height, k = self.shape[0], self.k
         cols = np.asarray(cols, dtype=np.intp)
         f, l = first[cols].astype(np.int64), last[cols].astype(np.int64)
@@ -244,8 +256,10 @@ class PeakExtractor:
         values = np.where(inside, band, 0)
         peak_value = values.max(axis=0)
         top = np.where(peak_value > 0, values.argmax(axis=0) + r0, f * BLOCK)   # C: no rise above 0, the window's top
-        same = (values == peak_value) & (rb == top // BLOCK)
-        bottom = np.where(same, rows[:, None], top).max(axis=0)
+        # the end of the unbroken run of equal rows from the first (at most 2k on, in the window)
+        same = (values == peak_value) & inside & (rows[:, None] >= top) & (rows[:, None] <= top + 2 * k)
+        run = _run(same | (rows[:, None] < top)) & (rows[:, None] >= top)
+        bottom = np.where(run, rows[:, None], top).max(axis=0)
         peak_row = np.clip((top + bottom) // 2, k, height - 1 - k)
         g0, g1 = np.maximum(peak_row - k - self.guard, 0) // BLOCK, (peak_row + k + self.guard) // BLOCK
         rivals = np.where(inside & ((rb < g0) | (rb > g1)), band, 0)
@@ -366,6 +380,16 @@ def frame_noise(frames: np.ndarray) -> np.ndarray:
     inside = a <= cut
     a = a.astype(np.float64)
     return np.sqrt(0.5 * (np.where(inside, a * a, 0.0).sum(axis=1) / np.maximum(inside.sum(axis=1), 1)))
+
+
+def _run(hits: np.ndarray) -> np.ndarray:
+    """The unbroken run (rows, ...) of hits from row 0 on (as _peaks.c: each equal row right after the last).
+
+    Unbroken, not bridging a one-row speckle dip: bridging centred seed 12's clipped top stripe better (-0.04
+    instead of -0.1 px) but carried more cells past envelope seed 29's box's trailing rim (footprint +2.3 ->
+    +3.1 %, limit 3 %); unbroken, the bright tops of seeds 8, 12, 27 read within 0.04 mm of their height.
+    """
+    return np.cumprod(hits, axis=0, dtype=np.uint8).astype(bool)
 
 
 def _too_narrow(three: np.ndarray, p: PeakParams) -> np.ndarray:
