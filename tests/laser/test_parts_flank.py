@@ -13,7 +13,9 @@ import pytest
 
 from stripeline.edge.calibration import Calibration
 from stripeline.edge.learn.classifier import build_classifier
-from stripeline.edge.parts.flank import fit_sphere, rim_circle, sphere_height
+from scipy import ndimage
+
+from stripeline.edge.parts.flank import dilate3, fit_sphere, gradient_at, rim_circle, sphere_height, unseen
 from stripeline.edge.parts.inspect import inspect_frames
 from stripeline.edge.parts.measure import measure
 from stripeline.edge.parts.recipe import Recipe
@@ -43,6 +45,49 @@ def test_sphere_fit_and_rim_circle_recover_known_shapes_through_noise_and_outlie
     cx, cy, radius = rim_circle(mask, hidden, xx, yy, (1.0, -0.5), pitch_mm=pitch)
     assert (cx, cy) == (1.0, -0.5) and abs(radius - 12.0) < 0.5 * pitch
     assert rim_circle(np.abs(xx) + np.abs(yy) < 10.0, np.zeros_like(mask), xx, yy, (0.0, 0.0), pitch_mm=pitch) is None
+
+
+def test_the_fast_neighbourhood_helpers_equal_ndimage_and_numpy_to_the_bit():
+    rng = np.random.default_rng(7)
+    ring = np.ones((3, 3), bool)
+    for shape, share in (((40, 57), 0.1), ((3, 9), 0.5), ((25, 2), 0.9), ((1, 6), 0.5)):
+        a = rng.random(shape) < share
+        assert np.array_equal(dilate3(a), ndimage.binary_dilation(a, structure=ring))
+        # an erosion with the box's outside counting as set (border 1) or not (border 0)
+        assert np.array_equal(~dilate3(~a), ndimage.binary_erosion(a, structure=ring, border_value=1))
+        assert np.array_equal(~dilate3(~a, border=True), ndimage.binary_erosion(a, structure=ring))
+        if min(shape) >= 2:
+            f = rng.normal(0, 3, shape)
+            gy, gx = np.gradient(f, 0.2)
+            ry, rx = gradient_at(f, a, 0.2)
+            assert np.array_equal(ry, gy[a]) and np.array_equal(rx, gx[a])
+
+
+def test_which_cells_were_unseen_does_not_depend_on_which_others_are_asked():
+    # a box on a stripe scan: a 4 mm step whose shadow the sheet (y = Y + s z) leaves behind it in some columns
+    rng = np.random.default_rng(11)
+    pitch, s = 0.2, 0.8
+    ys = 10.0 + np.arange(80) * pitch
+    n_cols = 30
+    rows_y, rows_z = [], []
+    for k in range(60):
+        y = 5.0 + 0.31 * k + rng.normal(0, 0.01, n_cols)
+        on = (y > 14.0) & (y < 20.0) & (np.arange(n_cols) > 8)
+        zk = np.where(on, 4.0, 0.0)
+        yk = np.where(on, y + s * zk, y)
+        yk[rng.random(n_cols) < 0.05] = np.nan  # dropped samples
+        rows_y.append(np.r_[np.full(3, np.nan), yk])
+        rows_z.append(np.r_[np.full(3, np.nan), zk])
+    profiles = (None, rows_y, rows_z)
+    z = np.zeros((len(ys), n_cols))
+    z[rng.random(z.shape) < 0.03] = np.nan
+    kw = dict(edge_mm=0.25, pitch_y=pitch, sheet_s=s)
+    hidden, shadow, ceiling = unseen(z, ys, slice(3, 3 + n_cols), profiles, **kw)
+    assert shadow.sum() > 50 and np.isfinite(ceiling).sum() > 1000  # the test can fail: a shadow is there
+    where = rng.random(z.shape) < 0.3
+    h2, s2, c2 = unseen(z, ys, slice(3, 3 + n_cols), profiles, where=where, **kw)
+    assert np.array_equal(s2, shadow & where) and np.array_equal(c2[where], ceiling[where])
+    assert np.array_equal(h2, ~np.isfinite(z) | (shadow & where)) and np.isinf(c2[~where]).all()
 
 
 def _scene(parts):

@@ -105,45 +105,66 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
 
     sheet_s: the sheet's dy/dz in the map (ScanBuilder.sheet_s: the sheet at a fixed x is y = Y + s z);
     where: the cells to look at (default all; the others come back as the map has them: hidden where NaN)."""
-    hidden = ~np.isfinite(z)
-    ceiling = np.full(z.shape, np.inf)
-    nothing = np.zeros(z.shape, bool)
+    shadow, ceiling = shadows(column_samples(ys, cols, profiles), ys, z.shape, edge_mm=edge_mm, pitch_y=pitch_y,
+                              sheet_s=sheet_s, where=where)
+    return ~np.isfinite(z) | shadow, shadow, ceiling
+
+
+def column_samples(ys: np.ndarray, cols: slice, profiles):
+    """The profiles' samples over map columns `cols` near a box whose rows lie at ys, each column's in y order and
+    laid end to end as one sorted key (column * span + y), with each column's typical sample spacing: what
+    shadows() asks, made once for a box; None without samples there."""
     if profiles is None:
-        return hidden, nothing, ceiling
+        return None
     _, rows_y, rows_z = profiles
     if not len(rows_y):
-        return hidden, nothing, ceiling
+        return None
     c0, c1 = cols.start, cols.stop
     Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64, copy=False)
     Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64, copy=False)
     n_cols = c1 - c0
     ok = np.isfinite(Y) & np.isfinite(Z)
     lo, hi = float(ys[0]), float(ys[-1])
-    # samples of each column in y order, as one sorted key: column * span + y; a shadow's far sample may lie
-    # well beyond the box (a 60 mm part's shadow is 50 mm long), further ones do not matter
+    # a shadow's far sample may lie well beyond the box (a 60 mm part's shadow is 50 mm long), further ones do
+    # not matter
     reach = 100.0
     with np.errstate(invalid="ignore"):
         ok &= (Y >= lo - reach) & (Y <= hi + reach)
     if not ok.any():
-        return hidden, nothing, ceiling
+        return None
     span = (hi - lo) + 2.0 * reach + 1.0
-    col = np.broadcast_to(np.arange(n_cols, dtype=np.float64)[None, :], Y.shape)[ok]
-    key = col * span + (Y[ok] - lo + reach)
-    order = np.argsort(key, kind="stable")
-    key, zs, col = key[order], Z[ok][order], col[order]
-    y_s = key - col * span - reach
+    # sorted column by column (each column's frames come nearly in y order: a short stable sort per column, not
+    # one over all samples), then laid end to end
+    y_t = np.where(ok, Y, np.inf).T
+    order = np.argsort(y_t, axis=1, kind="stable")
+    y_t = np.take_along_axis(y_t, order, axis=1)
+    z_t = np.take_along_axis(Z.T, order, axis=1)
+    kept = np.isfinite(y_t)
+    col = np.broadcast_to(np.arange(n_cols, dtype=np.float64)[:, None], y_t.shape)[kept]
+    y_s = y_t[kept] - lo
+    key = col * span + (y_s + reach)
     # each column's typical spacing between neighbouring samples (its median gap)
     with np.errstate(invalid="ignore"):
-        ordered = np.sort(np.where(ok, Y, np.nan), axis=0)  # NaN last
-        gaps = np.diff(ordered, axis=0)
-        gaps = np.sort(gaps, axis=0)  # NaN last again
-    count = np.isfinite(gaps).sum(axis=0)
+        gaps = np.sort(np.diff(np.where(kept, y_t, np.nan), axis=1), axis=1)  # NaN last
+    count = np.isfinite(gaps).sum(axis=1)
     spacing = np.full(n_cols, np.inf)
     has = count > 0
     if has.any():
-        spacing[has] = np.take_along_axis(gaps, ((count - 1) // 2)[None, :], axis=0)[0][has]
+        spacing[has] = np.take_along_axis(gaps, ((count - 1) // 2)[:, None], axis=1)[:, 0][has]
+    return key, z_t[kept], y_s, col, spacing, (lo, span, reach)
+
+
+def shadows(samples, ys: np.ndarray, shape: tuple, *, edge_mm: float, pitch_y: float, sheet_s: float | None = None,
+            where: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(shadow, ceiling) of unseen() over a box of `shape` (rows at ys) from its column_samples(), at the cells
+    `where` (default all; elsewhere no shadow, ceiling +inf): each cell needs only its own column's samples."""
+    ceiling = np.full(shape, np.inf)
+    shadow = np.zeros(shape, bool)
+    if samples is None:
+        return shadow, ceiling
+    key, zs, y_s, col, spacing, (lo, span, reach) = samples
     # the two samples bracketing each cell in its column
-    q_r, q_c = np.nonzero(np.ones(z.shape, bool) if where is None else where)
+    q_r, q_c = np.nonzero(np.ones(shape, bool) if where is None else where)
     qc = q_c.astype(np.float64)
     qy = ys[q_r] - lo
     b = np.searchsorted(key, qc * span + qy + reach)
@@ -159,9 +180,7 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
     # not within half a cell of the belt-side sample (that one saw belt there)
     belt_y = np.where(za > edge_mm, yb, ya)
     off_belt = np.abs(qy - belt_y) > 0.5 * pitch_y
-    shadow = np.zeros(z.shape, bool)
     shadow[q_r, q_c] = has_a & has_b & one_on_part & long_gap & off_belt
-    hidden |= shadow
     if sheet_s is not None and sheet_s != 0.0:
         # a sample's light came down its sheet, y = y_k + s (z - z_k) for z above z_k: air all the way
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -169,7 +188,7 @@ def unseen(z: np.ndarray, ys: np.ndarray, cols: slice, profiles, *, edge_mm: flo
                 ray = zk + (qy - yk) / sheet_s
                 bound = np.where(has & (ray >= zk), ray, np.inf)
                 ceiling[q_r, q_c] = np.minimum(ceiling[q_r, q_c], bound)
-    return hidden, shadow, ceiling
+    return shadow, ceiling
 
 
 def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray, cols: slice,
@@ -189,23 +208,50 @@ def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarra
     if rms > SPHERE_RMS_MM or inliers < SPHERE_INLIERS:
         return None
     h = sphere_height(sphere, xx, yy)
-    # which cells were seen matters where the sphere could add one, and beside the footprint (its seen rim)
+    # everything below happens where the sphere stands above the rim or the footprint lies, and two cells around
+    # (a 3x3 neighbour and the gradient's central difference see the same cells as on the whole box)
     with np.errstate(invalid="ignore"):
-        look = ~mask & ((h > edge_mm) | ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool)))
-    hidden, _, ceiling = unseen(z, yy[:, 0], cols, profiles, edge_mm=edge_mm, pitch_y=float(yy[1, 0] - yy[0, 0]),
-                                sheet_s=sheet_s, where=look)
-    if not (hidden & ~mask).any():
+        there = mask | (h > edge_mm)
+    rows, cs = np.flatnonzero(there.any(axis=1)), np.flatnonzero(there.any(axis=0))
+    if not len(rows):
         return None
-    circle = rim_circle(mask, hidden, xx, yy, sphere[:2], pitch_mm=pitch_mm)
+    r0, r1 = max(0, int(rows[0]) - 2), min(mask.shape[0], int(rows[-1]) + 3)
+    c0, c1 = max(0, int(cs[0]) - 2), min(mask.shape[1], int(cs[-1]) + 3)
+    win = np.s_[r0:r1, c0:c1]
+    m, hw, xw, yw = mask[win], h[win], xx[win], yy[win]
+    # which cells were seen matters beside the footprint (its seen rim draws the outline) and, inside that
+    # outline, where the sphere could add one: asked in that order, each cell of its own column's samples
+    samples = column_samples(yy[:, 0], slice(cols.start + c0, cols.start + c1), profiles)
+    rows_y, pitch_y = yy[:, 0], float(yy[1, 0] - yy[0, 0])  # shadows() works on whole columns (the box's y span)
+    whole = (mask.shape[0], c1 - c0)
+    ring = ~m & dilate3(m)
+    look = np.zeros(whole, bool)
+    look[r0:r1] = ring
+    shadow, ceiling = shadows(samples, rows_y, whole, edge_mm=edge_mm, pitch_y=pitch_y, sheet_s=sheet_s, where=look)
+    shadow, ceiling = shadow[r0:r1], ceiling[r0:r1]
+    nan = ~np.isfinite(z[win])
+    circle = rim_circle(m, nan | shadow, xw, yw, sphere[:2], pitch_mm=pitch_mm)
     if circle is None:
         return None
     ox, oy, o_r = circle
     # edge cells' centres lie 0 to 1 cell inside the rim: half a cell on average
-    inside = np.hypot(xx - ox, yy - oy) <= o_r + 0.5 * pitch_mm
-    out = carry(h, mask, hidden & inside, ceiling, rms=rms, edge_mm=edge_mm, cell_mm2=cell_mm2, pitch_mm=pitch_mm)
+    inside = np.hypot(xw - ox, yw - oy) <= o_r + 0.5 * pitch_mm
+    look[:] = False
+    with np.errstate(invalid="ignore"):
+        look[r0:r1] = ~m & ~ring & inside & (hw > edge_mm)
+    if look.any():
+        more, high = shadows(samples, rows_y, whole, edge_mm=edge_mm, pitch_y=pitch_y, sheet_s=sheet_s, where=look)
+        shadow |= more[r0:r1]
+        ceiling = np.minimum(ceiling, high[r0:r1])
+    hidden = nan | shadow
+    if not (hidden & ~m).any():
+        return None
+    out = carry(hw, m, hidden & inside, ceiling, rms=rms, edge_mm=edge_mm, cell_mm2=cell_mm2, pitch_mm=pitch_mm)
     if out is None:
         return None
-    added, area, volume, area_sd = out
+    added_w, area, volume, area_sd = out
+    added = np.zeros(mask.shape, bool)
+    added[win] = added_w
     return Flank(added, h, area, volume, area_sd, tuple(float(v) for v in sphere), rms,
                  (float(ox), float(oy), float(o_r)))
 
@@ -215,10 +261,9 @@ def rim_circle(mask: np.ndarray, hidden: np.ndarray, xx: np.ndarray, yy: np.ndar
     that the seen rim draws (footprint cells next to cells seen as belt, not next to hidden ones): the median
     distance of those cells, or None where that rim is too short or no such circle (robust spread of the
     distances above OUTLINE_RMS_CELLS). A free circle fit would follow the rim's one-cell halo on the lit side."""
-    ring = np.ones((3, 3), bool)
-    edge = mask & ~ndimage.binary_erosion(mask, structure=ring, border_value=1)
+    edge = mask & dilate3(~mask)  # beyond the box counts as footprint, as a 3x3 erosion with border 1
     belt = ~mask & ~hidden
-    real = edge & ndimage.binary_dilation(belt, structure=ring) & ~ndimage.binary_dilation(hidden & ~mask, structure=ring)
+    real = edge & dilate3(belt) & ~dilate3(hidden & ~mask)
     if real.sum() < MIN_OUTLINE_CELLS:
         return None
     cx, cy = float(centre[0]), float(centre[1])
@@ -247,8 +292,35 @@ def carry(h: np.ndarray, mask: np.ndarray, hidden: np.ndarray, ceiling: np.ndarr
     area = float(added.sum() * cell_mm2)
     volume = float(np.clip(h[added], 0.0, None).sum() * cell_mm2)
     # the new rim's position: the fit's height error over the slope there, along the added rim's length
-    outer = added & ~ndimage.binary_erosion(added | mask, structure=np.ones((3, 3), bool))
-    gy, gx = np.gradient(np.where(np.isfinite(h), h, 0.0), pitch_mm)
-    slope = np.hypot(gx, gy)[outer]
+    outer = added & dilate3(~(added | mask), border=True)
+    slope = np.hypot(*gradient_at(np.where(np.isfinite(h), h, 0.0), outer, pitch_mm))
     radial = rms / np.maximum(slope, 0.2) if slope.size else np.zeros(0)
     return added, area, volume, float(np.sum(radial) * pitch_mm)
+
+
+def dilate3(a: np.ndarray, *, border: bool = False) -> np.ndarray:
+    """a's 3x3 binary dilation (ndimage.binary_dilation with a 3x3 square, cells beyond the array `border`), as two
+    shifted passes: a tenth of ndimage's cost on these boxes."""
+    if border:
+        return dilate3(np.pad(a, 1, constant_values=True))[1:-1, 1:-1]
+    out = a.copy()
+    out[1:] |= a[:-1]
+    out[:-1] |= a[1:]
+    rows = out.copy()
+    out[:, 1:] |= rows[:, :-1]
+    out[:, :-1] |= rows[:, 1:]
+    return out
+
+
+def gradient_at(f: np.ndarray, where: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """np.gradient(f, spacing) (d/drow, d/dcolumn) at the cells `where` only: central differences inside, one-sided
+    at the array's edges, the same arithmetic."""
+    r, c = np.nonzero(where)
+    out = []
+    for i, n, idx in ((0, f.shape[0], r), (1, f.shape[1], c)):
+        lo, hi = np.maximum(idx - 1, 0), np.minimum(idx + 1, n - 1)
+        a = (r, lo) if i else (lo, c)
+        b = (r, hi) if i else (hi, c)
+        inner = (idx > 0) & (idx < n - 1)
+        out.append(np.where(inner, (f[b] - f[a]) / (2.0 * spacing), (f[b] - f[a]) / spacing))
+    return out[0], out[1]
