@@ -113,6 +113,10 @@ def test_bench_laser_json(recording, capsys):
     # the plain numpy CoG baseline, timed in the same run, and the ratio to it (a figure, not asserted)
     assert result["numpy_cog_profiles_per_s"] > 0
     assert result["ratio_to_numpy_cog"] == pytest.approx(result["profiles_per_s"] / result["numpy_cog_profiles_per_s"])
+    # the pipeline's search (ROI) is the figure, the full search beside it
+    assert result["search"] == "roi" and result["full_search"]["profiles_per_s"] > 0
+    assert result["full_search"]["ratio_to_numpy_cog"] == pytest.approx(
+        result["full_search"]["profiles_per_s"] / result["numpy_cog_profiles_per_s"])
 
 
 @pytest.mark.parametrize("layout", ["16-bit", "colour"])

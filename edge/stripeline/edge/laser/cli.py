@@ -88,17 +88,20 @@ def load_bench_frames(folder: Path, limit: int) -> np.ndarray:
     return np.stack(frames)
 
 
-def time_extraction(frames: np.ndarray, seconds: float = 2.0, batch: int = 8) -> dict:
-    """Profiles per second of PeakExtractor.batch on one core over frames in memory.
+def time_extraction(frames: np.ndarray, seconds: float = 2.0, batch: int = 8, *, roi: bool = False) -> dict:
+    """Profiles per second of the peak search on one core over frames in memory, in their order: the full
+    search (PeakExtractor.batch) or, with `roi`, what the pipeline runs (RoiPeaks: windows round the previous
+    frame's stripe; ScanBuilder's default).
 
     `profiles_per_s` is wall-clock over the whole run; on a shared machine the process also waits for
     the CPU, so `cpu_profiles_per_s` (process CPU time) and `best_profiles_per_s` (the fastest pass over
     the frames) say what one core does when it is ours.
     """
     from .peaks import PeakExtractor
+    from .roi import RoiPeaks
 
     cv2.setNumThreads(1)
-    extractor = PeakExtractor(frames.shape[1:], frames.dtype)
+    extractor = (RoiPeaks if roi else PeakExtractor)(frames.shape[1:], frames.dtype)
     extractor.batch(frames[:batch])  # warm-up: index arrays, caches
     done, best = 0, 0.0
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -144,16 +147,24 @@ def _bench(args) -> int:
     if args.max_frames < 1:
         raise StripelineError("--max-frames must be at least 1")
     # the baseline is timed in the same run, before and after, so a loaded machine shows in both
+    # The pipeline's search (the ROI) is the figure; the full search beside it (what a frame costs when the
+    # stripe is lost everywhere). Frames are taken in their recorded order: the ROI follows the stripe.
     cog_before = time_numpy_cog(frames, args.seconds / 4)
-    result = time_extraction(frames, args.seconds)
+    result = time_extraction(frames, args.seconds / 2, roi=True)
+    full = time_extraction(frames, args.seconds / 2)
     cog = 0.5 * (cog_before + time_numpy_cog(frames, args.seconds / 4))
+    result["search"] = "roi"
     result["numpy_cog_profiles_per_s"] = cog
     result["ratio_to_numpy_cog"] = result["profiles_per_s"] / cog
+    result["full_search"] = {k: full[k] for k in ("profiles_per_s", "cpu_profiles_per_s", "best_profiles_per_s")}
+    result["full_search"]["ratio_to_numpy_cog"] = full["profiles_per_s"] / cog
     if args.json:
         print(json.dumps(result))
     else:
         print(f"{result['profiles_per_s']:.0f} profiles/s on {result['frame_shape'][1]}x{result['frame_shape'][0]} frames "
-              f"(one core, {result['backend']}, batches of {result['batch']}; per CPU second "
-              f"{result['cpu_profiles_per_s']:.0f}, best pass {result['best_profiles_per_s']:.0f}); plain numpy CoG "
-              f"{cog:.0f} profiles/s in the same run: {result['ratio_to_numpy_cog']:.1f}x (budget >= 5x)")
+              f"(the pipeline's ROI search, one core, {result['backend']}, batches of {result['batch']}; per CPU second "
+              f"{result['cpu_profiles_per_s']:.0f}, best pass {result['best_profiles_per_s']:.0f}); full search "
+              f"{full['profiles_per_s']:.0f}; plain numpy CoG {cog:.0f} profiles/s in the same run: ROI "
+              f"{result['ratio_to_numpy_cog']:.1f}x, full search {result['full_search']['ratio_to_numpy_cog']:.1f}x "
+              f"(budget >= 5x)")
     return 0
