@@ -84,7 +84,10 @@ def test_a_restarted_daemon_takes_or_names_every_part_that_entered_while_it_was_
     sc = Scenario(parts=[Part(20.0, 40.0, i) for i in range(12)], start_mm=30.0, gate_a_mm=40.0,
                   gate_b_mm=2000.0, seed=33)
     g2l = int(round(95.0 * sc.counts_per_mm))
-    with EmulatedMcu(sc) as st:
+    # paced to the wall clock: the host's heartbeats, commands and frames run by it. Unpaced, an idle machine
+    # ran the plant several times faster than real time and the host fell behind it: fewer parts and frames
+    # in the test's span than it counts on (CI on a quiet machine)
+    with EmulatedMcu(sc, realtime=True) as st:
         cfg = config(st.url, duty=160, trigger_interval=8, gate_to_laser=g2l, heartbeat_s=0.1)
         ad1 = McuAdapter.open(st.url, cfg)
         d1 = Daemon()

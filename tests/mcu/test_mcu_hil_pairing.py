@@ -47,7 +47,10 @@ def test_frames_pair_with_their_true_counts_after_the_mcu_is_power_cycled():
             frames.append((index, time.monotonic_ns() // 1000, count))
 
     sc = Scenario(parts=[Part(20.0, 40.0, i) for i in range(6)], start_mm=30.0, seed=41)
-    with EmulatedMcu(sc, on_trigger=expose) as st:
+    # paced to the wall clock: the host's heartbeats, commands and frames run by it. Unpaced, an idle machine
+    # ran the plant several times faster than real time and the host fell behind it: fewer parts and frames
+    # in the test's span than it counts on (CI on a quiet machine)
+    with EmulatedMcu(sc, on_trigger=expose, realtime=True) as st:
         ad = McuAdapter.open(st.url, config(st.url, duty=255, trigger_interval=6))
         try:
             d = PairingDaemon()
