@@ -67,10 +67,14 @@ _FRAGMENT = r"""
 import json, threading
 from stripeline.edge.daemon import memory
 keep = []
+together = threading.Barrier(4)
 def work():
     # 64 KiB blocks (below glibc's mmap threshold: they come from the thread's arena), every 16th kept: the
     # arena's pages between the kept ones are free but stay resident
     blocks = [bytearray(65536) for _ in range(800)]
+    # all four alive with their blocks at once, so each has an arena of its own: on a loaded machine a thread
+    # could end before the next began, which then reused its arena and its free pages (CI read 138 of 187 MiB)
+    together.wait()
     keep.extend(blocks[::16])
 threads = [threading.Thread(target=work) for _ in range(4)]
 [t.start() for t in threads]
