@@ -69,3 +69,17 @@ def close_all(*things):
             first = first or exc
     if first is not None:
         raise first
+
+
+class SpanPipeline:
+    """A stand-in laser pipeline for the part-end tests: a profile is the list of count spans it sees high (empty:
+    clear belt, all of it seen)."""
+
+    def part_spans(self, profile, gap):
+        return list(profile)
+
+    def clear_of(self, profile, a, b):
+        return not any(lo <= b and hi >= a for lo, hi in profile)
+
+    def live(self, profile):
+        return [0.0] * 10

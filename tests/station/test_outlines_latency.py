@@ -13,19 +13,7 @@ from stripeline.edge.daemon.core import EdgeDaemon
 from stripeline.edge.daemon.outlines import Outlines
 from stripeline.edge.store import PartStore
 
-from station_util import wait_for
-
-class Stub:
-    """A profile is the list of count spans it sees high (empty: clear belt, all of it seen)."""
-
-    def part_spans(self, profile, gap):
-        return list(profile)
-
-    def clear_of(self, profile, a, b):
-        return not any(lo <= b and hi >= a for lo, hi in profile)
-
-    def live(self, profile):
-        return [0.0] * 10
+from station_util import SpanPipeline, wait_for
 
 
 def feed(outlines, last_high, step=6):
@@ -39,11 +27,11 @@ def feed(outlines, last_high, step=6):
 
 def test_an_outline_closes_at_the_first_clear_profile_at_its_last_high_point():
     for last_high in (200, 203, 205):
-        closed = feed(Outlines(Stub(), merge_counts=8), last_high)
+        closed = feed(Outlines(SpanPipeline(), merge_counts=8), last_high)
         at = [c for c, got in closed.items() if got]
         assert len(at) == 1 and closed[at[0]][0].last == last_high
         assert at[0] == min(c for c in closed if c >= last_high)      # the first profile there, no row later
-        later = feed(Outlines(Stub(), merge_counts=8, past=3), last_high)
+        later = feed(Outlines(SpanPipeline(), merge_counts=8, past=3), last_high)
         assert min(c for c, got in later.items() if got) == min(c for c in later if c >= last_high + 3)
 
 

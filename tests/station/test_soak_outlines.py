@@ -4,22 +4,11 @@ again, and the daemon measured nothing until it was restarted)."""
 
 from stripeline.edge.daemon.outlines import Outlines
 
-
-class Stub:
-    """A profile is the list of count spans it sees high (empty: clear belt, all of it seen)."""
-
-    def part_spans(self, profile, gap):
-        return list(profile)
-
-    def clear_of(self, profile, a, b):
-        return not any(lo <= b and hi >= a for lo, hi in profile)
-
-    def live(self, profile):
-        return [0.0] * 10
+from station_util import SpanPipeline
 
 
 def run(steps_after_reset):
-    o = Outlines(Stub(), merge_counts=10, past=3)
+    o = Outlines(SpanPipeline(), merge_counts=10, past=3)
     closed, c = [], 0
     for _ in range(20):                       # clear belt every 6 counts
         c += 6
@@ -42,7 +31,7 @@ def test_a_short_step_after_a_reset_does_not_stop_parts_closing():
 
 
 def test_a_real_frame_gap_is_still_unseen_belt():
-    o = Outlines(Stub(), merge_counts=10, past=3)
+    o = Outlines(SpanPipeline(), merge_counts=10, past=3)
     c = 0
     for _ in range(10):
         c += 6
