@@ -87,6 +87,58 @@ static int NAME(const T *img, int h, int stride, int c, int p, const sl_params *
            !too_narrow(sa, sc, denom, q->min_sigma);                                                     \
 }
 
+/* The window fit of pass 4 on windows already gathered into rows (win: n_win rows of w floats, column i of
+   row j = row pos - k + j of the i-th column fitted): background, CoG, log-parabola, widths, quality. One
+   home for the rule, used by the full search (every column) and the ROI (the listed ones). Leaves per
+   column i: bgv = the offset to add to its peak row (NaN: no clean stripe), mo1 = quality, tot = 1 for a
+   double stripe (the caller's second pass), mo2 = its contrast; `doubles` says whether there is any. RIVAL_AT:
+   the brightest rival's value for column i (an expression in i). */
+#define FIT_GATHERED(N, RIVAL_AT)                                                                             \
+    for (int i = 0; i < (N); i++) {                                                                           \
+        float a = win[i], b = win[(size_t)(n_win - 1) * w + i];                                               \
+        bgv[i] = a < b ? a : b; tot[i] = 0.f; mo1[i] = 0.f; mo2[i] = 0.f; top[i] = 0.f;                       \
+    }                                                                                                         \
+    for (int j = 0; j < n_win; j++) {                                                                         \
+        const float *__restrict wj = win + (size_t)j * w;                                                     \
+        float o = (float)(j - k);                                                                             \
+        for (int i = 0; i < (N); i++) {                                                                       \
+            float v = wj[i], sg = v - bgv[i];                                                                 \
+            sg = sg > 0.f ? sg : 0.f;                                                                         \
+            tot[i] += sg; mo1[i] += sg * o; mo2[i] += sg * o * o;                                             \
+            top[i] = v > top[i] ? v : top[i];                                                                 \
+        }                                                                                                     \
+    }                                                                                                         \
+    const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;             \
+    const float *__restrict wc = win + (size_t)(k + 1) * w;                                                   \
+    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;               \
+    int doubles = 0;                                                                                          \
+    for (int i = 0; i < (N); i++) {                                                                           \
+        float bg = bgv[i], total = tot[i];                                                                    \
+        float cog = total > 0.f ? mo1[i] / total : 0.f;                                                       \
+        float sigma2 = total > 0.f ? mo2[i] / total - cog * cog : 0.f;                                        \
+        float sa = wa[i] - bg, sb = wb[i] - bg, sc = wc[i] - bg;                                              \
+        float la = log_signal(sa), lb = log_signal(sb), lc = log_signal(sc);                                  \
+        float denom = la - 2.f * lb + lc;                                                                     \
+        float gauss = denom != 0.f ? 0.5f * (la - lc) / denom : 0.f;                                          \
+        float raw_denom = log_raw(wa[i]) - 2.f * log_raw(wb[i]) + log_raw(wc[i]);                             \
+        float width2 = raw_denom < 0.f ? -1.f / raw_denom : sigma2;                                           \
+        int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[i] < q->saturation && sa > 0.f &&            \
+                        sc > 0.f && sigma2 <= gmax2;                                                          \
+        float contrast = top[i] - bg;                                                                         \
+        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2 &&                             \
+                    !too_narrow(sa, sc, denom, q->min_sigma);                                                 \
+        float ratio = contrast > 0.f ? ((float)(RIVAL_AT) - bg) / contrast : 1.f;                          \
+        ratio = ratio < 0.f ? 0.f : ratio;                                                                    \
+        float strength = contrast / (4.f * q->min_level);                                                     \
+        strength = strength > 1.f ? 1.f : strength;                                                           \
+        int single = clean && ratio <= q->reflection_ratio;                                                   \
+        doubles |= clean && !single;                                                                          \
+        bgv[i] = clean ? (use_gauss ? gauss : cog) : NAN;  /* the offset, NaN where not clean */              \
+        mo1[i] = single ? (1.f - ratio) * strength : 0.f;                                                     \
+        tot[i] = clean && !single ? 1.f : 0.f;            /* a double stripe */                               \
+        mo2[i] = contrast;                                                                                    \
+    }
+
 #define DEFINE_PEAKS(NAME, FIT, T)                                                                    \
 int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, float *__restrict pos,  \
          float *__restrict quality, uint16_t *__restrict colmax, uint16_t *__restrict best,              \
@@ -157,49 +209,10 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
         float *__restrict wj = win + (size_t)j * w;                                                     \
         for (int c = 0; c < w; c++) wj[c] = (float)img[(size_t)((int)pos[c] - k + j) * stride + c];     \
     }                                                                                                   \
+    FIT_GATHERED(w, rival[i]);                                                                          \
     for (int c = 0; c < w; c++) {                                                                       \
-        float a = win[c], b = win[(size_t)(n_win - 1) * w + c];                                         \
-        bgv[c] = a < b ? a : b; tot[c] = 0.f; mo1[c] = 0.f; mo2[c] = 0.f; top[c] = 0.f;                 \
-    }                                                                                                   \
-    for (int j = 0; j < n_win; j++) {                                                                   \
-        const float *__restrict wj = win + (size_t)j * w;                                               \
-        float o = (float)(j - k);                                                                       \
-        for (int c = 0; c < w; c++) {                                                                   \
-            float v = wj[c], sg = v - bgv[c];                                                           \
-            sg = sg > 0.f ? sg : 0.f;                                                                   \
-            tot[c] += sg; mo1[c] += sg * o; mo2[c] += sg * o * o;                                       \
-            top[c] = v > top[c] ? v : top[c];                                                           \
-        }                                                                                               \
-    }                                                                                                   \
-    const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;       \
-    const float *__restrict wc = win + (size_t)(k + 1) * w;                                             \
-    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;         \
-    int doubles = 0;                                                                                    \
-    for (int c = 0; c < w; c++) {                                                                       \
-        float bg = bgv[c], total = tot[c];                                                              \
-        float cog = total > 0.f ? mo1[c] / total : 0.f;                                                 \
-        float sigma2 = total > 0.f ? mo2[c] / total - cog * cog : 0.f;                                  \
-        float sa = wa[c] - bg, sb = wb[c] - bg, sc = wc[c] - bg;                                        \
-        float la = log_signal(sa), lb = log_signal(sb), lc = log_signal(sc);                            \
-        float denom = la - 2.f * lb + lc;                                                               \
-        float gauss = denom != 0.f ? 0.5f * (la - lc) / denom : 0.f;                                    \
-        float raw_denom = log_raw(wa[c]) - 2.f * log_raw(wb[c]) + log_raw(wc[c]);                       \
-        float width2 = raw_denom < 0.f ? -1.f / raw_denom : sigma2;                                     \
-        int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[c] < q->saturation && sa > 0.f &&     \
-                        sc > 0.f && sigma2 <= gmax2;                                                    \
-        float contrast = top[c] - bg;                                                                   \
-        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2 &&                       \
-                    !too_narrow(sa, sc, denom, q->min_sigma);                                           \
-        float ratio = contrast > 0.f ? ((float)rival[c] - bg) / contrast : 1.f;                         \
-        ratio = ratio < 0.f ? 0.f : ratio;                                                              \
-        float strength = contrast / (4.f * q->min_level);                                               \
-        strength = strength > 1.f ? 1.f : strength;                                                     \
-        int single = clean && ratio <= q->reflection_ratio;                                             \
-        doubles |= clean && !single;                                                                    \
-        tot[c] = clean && !single ? 1.f : 0.f;  /* reuse: marks a double stripe */                      \
-        pos[c] = single ? pos[c] + (use_gauss ? gauss : cog) : (clean ? pos[c] + (use_gauss ? gauss : cog) : NAN); \
-        quality[c] = single ? (1.f - ratio) * strength : 0.f;                                           \
-        mo2[c] = contrast;  /* reuse: kept for the double stripes */                                    \
+        pos[c] += bgv[c];                                                                               \
+        quality[c] = mo1[c];                                                                            \
     }                                                                                                   \
     /* double stripes (few columns): reject, or fit the rival too and keep the requested side */       \
     for (int c = 0; doubles && c < w; c++) {                                                            \
@@ -438,50 +451,7 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
             wj[i] = (float)img[(size_t)((int)pos[c] - k + j) * stride + c];                            \
         }                                                                                              \
     }                                                                                                  \
-    for (int i = 0; i < ncols; i++) {                                                                  \
-        float a = win[i], b = win[(size_t)(n_win - 1) * w + i];                                        \
-        bgv[i] = a < b ? a : b; tot[i] = 0.f; mo1[i] = 0.f; mo2[i] = 0.f; top[i] = 0.f;                \
-    }                                                                                                  \
-    for (int j = 0; j < n_win; j++) {                                                                  \
-        const float *__restrict wj = win + (size_t)j * w;                                              \
-        float o = (float)(j - k);                                                                      \
-        for (int i = 0; i < ncols; i++) {                                                              \
-            float v = wj[i], sg = v - bgv[i];                                                          \
-            sg = sg > 0.f ? sg : 0.f;                                                                  \
-            tot[i] += sg; mo1[i] += sg * o; mo2[i] += sg * o * o;                                      \
-            top[i] = v > top[i] ? v : top[i];                                                          \
-        }                                                                                              \
-    }                                                                                                  \
-    const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;      \
-    const float *__restrict wc = win + (size_t)(k + 1) * w;                                            \
-    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;        \
-    int doubles = 0;                                                                                   \
-    for (int i = 0; i < ncols; i++) {                                                                  \
-        float bg = bgv[i], total = tot[i];                                                             \
-        float cog = total > 0.f ? mo1[i] / total : 0.f;                                                \
-        float sigma2 = total > 0.f ? mo2[i] / total - cog * cog : 0.f;                                 \
-        float sa = wa[i] - bg, sb = wb[i] - bg, sc = wc[i] - bg;                                       \
-        float la = log_signal(sa), lb = log_signal(sb), lc = log_signal(sc);                           \
-        float denom = la - 2.f * lb + lc;                                                              \
-        float gauss = denom != 0.f ? 0.5f * (la - lc) / denom : 0.f;                                   \
-        float raw_denom = log_raw(wa[i]) - 2.f * log_raw(wb[i]) + log_raw(wc[i]);                      \
-        float width2 = raw_denom < 0.f ? -1.f / raw_denom : sigma2;                                    \
-        int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[i] < q->saturation && sa > 0.f &&    \
-                        sc > 0.f && sigma2 <= gmax2;                                                   \
-        float contrast = top[i] - bg;                                                                  \
-        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2 &&                      \
-                    !too_narrow(sa, sc, denom, q->min_sigma);                                          \
-        float ratio = contrast > 0.f ? ((float)rival[cols[i]] - bg) / contrast : 1.f;                  \
-        ratio = ratio < 0.f ? 0.f : ratio;                                                             \
-        float strength = contrast / (4.f * q->min_level);                                              \
-        strength = strength > 1.f ? 1.f : strength;                                                    \
-        int single = clean && ratio <= q->reflection_ratio;                                            \
-        doubles |= clean && !single;                                                                   \
-        bgv[i] = clean ? (use_gauss ? gauss : cog) : NAN;  /* results in the listed order: vectorises */ \
-        mo1[i] = single ? (1.f - ratio) * strength : 0.f;                                              \
-        tot[i] = clean && !single ? 1.f : 0.f;            /* a double stripe */                       \
-        mo2[i] = contrast;                                                                             \
-    }                                                                                                  \
+    FIT_GATHERED(ncols, rival[cols[i]]);                                                               \
     for (int i = 0; i < ncols; i++) {                                                                  \
         int c = cols[i];                                                                               \
         pos[c] += bgv[i];                                                                              \
