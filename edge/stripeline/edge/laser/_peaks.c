@@ -87,6 +87,20 @@ static int NAME(const T *img, int h, int stride, int c, int p, const sl_params *
            !too_narrow(sa, sc, denom, q->min_sigma);                                                     \
 }
 
+/* One gathered window row (row offset o from the peak) into each column's sums: a function of its own so that
+   the restrict qualifiers hold and gcc vectorises it (inside the caller's loop nest it does not: "complicated
+   access pattern"); the per-column arithmetic and its order are unchanged, so the results are too. */
+static inline void accumulate_row(const float *__restrict wj, float o, int n, const float *__restrict bgv,
+                                  float *__restrict tot, float *__restrict mo1, float *__restrict mo2,
+                                  float *__restrict top) {
+    for (int i = 0; i < n; i++) {
+        float v = wj[i], sg = v - bgv[i];
+        sg = sg > 0.f ? sg : 0.f;
+        tot[i] += sg; mo1[i] += sg * o; mo2[i] += sg * o * o;
+        top[i] = v > top[i] ? v : top[i];
+    }
+}
+
 /* The window fit of pass 4 on windows already gathered into rows (win: n_win rows of w floats, column i of
    row j = row pos - k + j of the i-th column fitted): background, CoG, log-parabola, widths, quality. One
    home for the rule, used by the full search (every column) and the ROI (the listed ones). Leaves per
@@ -98,16 +112,8 @@ static int NAME(const T *img, int h, int stride, int c, int p, const sl_params *
         float a = win[i], b = win[(size_t)(n_win - 1) * w + i];                                               \
         bgv[i] = a < b ? a : b; tot[i] = 0.f; mo1[i] = 0.f; mo2[i] = 0.f; top[i] = 0.f;                       \
     }                                                                                                         \
-    for (int j = 0; j < n_win; j++) {                                                                         \
-        const float *__restrict wj = win + (size_t)j * w;                                                     \
-        float o = (float)(j - k);                                                                             \
-        for (int i = 0; i < (N); i++) {                                                                       \
-            float v = wj[i], sg = v - bgv[i];                                                                 \
-            sg = sg > 0.f ? sg : 0.f;                                                                         \
-            tot[i] += sg; mo1[i] += sg * o; mo2[i] += sg * o * o;                                             \
-            top[i] = v > top[i] ? v : top[i];                                                                 \
-        }                                                                                                     \
-    }                                                                                                         \
+    for (int j = 0; j < n_win; j++)                                                                           \
+        accumulate_row(win + (size_t)j * w, (float)(j - k), (N), bgv, tot, mo1, mo2, top);                   \
     const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;             \
     const float *__restrict wc = win + (size_t)(k + 1) * w;                                                   \
     float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;               \
@@ -241,27 +247,6 @@ DEFINE_FIT(fit_u16, uint16_t)
 DEFINE_PEAKS(sl_peaks_u8, fit_u8, uint8_t)
 DEFINE_PEAKS(sl_peaks_u16, fit_u16, uint16_t)
 
-/* n frames of one stack in one call (frame_stride elements apart): pos and quality are (n, w); levels[i]
-   is frame i's least accepted contrast (peaks.py: snr x the frame's noise, floored) */
-#define DEFINE_BATCH(NAME, ONE, T)                                                                    \
-int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
-         const float *levels, float *pos, float *quality, uint16_t *colmax, uint16_t *best,            \
-         uint16_t *lo, uint16_t *hi, uint16_t *blocks, uint16_t *rival, uint16_t *rival_block,         \
-         float *fwork) {                                                                              \
-    sl_params frame_q = *q;                                                                           \
-    for (int i = 0; i < n; i++) {                                                                     \
-        frame_q.min_level = levels[i];                                                                \
-        int status = ONE(img + (size_t)i * frame_stride, h, w, stride, &frame_q, pos + (size_t)i * w, \
-                         quality + (size_t)i * w, colmax, best, lo, hi, blocks, rival, rival_block,   \
-                         fwork);                                                                      \
-        if (status != 0) return status;                                                               \
-    }                                                                                                 \
-    return 0;                                                                                         \
-}
-
-DEFINE_BATCH(sl_peaks_batch_u8, sl_peaks_u8, uint8_t)
-DEFINE_BATCH(sl_peaks_batch_u16, sl_peaks_u16, uint16_t)
-
 /* ---- region of interest: per-column row windows that follow the stripe (roi.py) ----------------------
  *
  * sl_window_* searches column c only in its blocks first[c]..last[c] (inclusive, 4-row grid; first > last:
@@ -358,6 +343,35 @@ static float NAME(const T *img, int w, int stride, const sl_roi *roi, int32_t *w
 
 DEFINE_LEVEL(level_u8, uint8_t)
 DEFINE_LEVEL(level_u16, uint16_t)
+
+/* n frames of one stack in one call (frame_stride elements apart): pos and quality are (n, w); levels[i]
+   is frame i's least accepted contrast (peaks.py: snr x the frame's noise, floored), or levels NULL: measured
+   here on each frame (as the ROI does, from `noise`'s rows, snr, floor and scale: peaks.frame_noise's
+   arithmetic; in numpy it cost a third of the full search at 752x480) */
+#define DEFINE_BATCH(NAME, ONE, LEVEL, T)                                                             \
+int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
+         const float *levels, const sl_roi *noise, float *pos, float *quality, uint16_t *colmax,       \
+         uint16_t *best, uint16_t *lo, uint16_t *hi, uint16_t *blocks, uint16_t *rival,                \
+         uint16_t *rival_block, float *fwork) {                                                       \
+    if (!levels) {                                                                                    \
+        if (!noise) return -2;                                                                        \
+        for (int j = 0; j < NOISE_PAIRS; j++)                                                         \
+            if (noise->noise_rows[j] < 0 || noise->noise_rows[j] > h - 2) return -2;                  \
+    }                                                                                                 \
+    sl_params frame_q = *q;                                                                           \
+    for (int i = 0; i < n; i++) {                                                                     \
+        const T *f = img + (size_t)i * frame_stride;                                                  \
+        frame_q.min_level = levels ? levels[i] : LEVEL(f, w, stride, noise, (int32_t *)fwork);        \
+        int status = ONE(f, h, w, stride, &frame_q, pos + (size_t)i * w,                              \
+                         quality + (size_t)i * w, colmax, best, lo, hi, blocks, rival, rival_block,   \
+                         fwork);                                                                      \
+        if (status != 0) return status;                                                               \
+    }                                                                                                 \
+    return 0;                                                                                         \
+}
+
+DEFINE_BATCH(sl_peaks_batch_u8, sl_peaks_u8, level_u8, uint8_t)
+DEFINE_BATCH(sl_peaks_batch_u16, sl_peaks_u16, level_u16, uint16_t)
 
 /* stats (int64): 0 frames, 1 full searches, 2 of them periodic, 3 of them for too many lost columns,
    4 columns searched again in full, 5 column-rows read (sum over columns), 6 frames since the last full

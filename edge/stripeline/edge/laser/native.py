@@ -98,7 +98,7 @@ def load():
                 for name in ("sl_peaks_batch_u8", "sl_peaks_batch_u16"):
                     func = getattr(lib, name)
                     func.restype = ci
-                    func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp] + [vp] * 8
+                    func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp, vp] + [vp] * 8
                 for name in ("sl_peaks_roi_u8", "sl_peaks_roi_u16"):
                     func = getattr(lib, name)
                     func.restype = ci
@@ -112,7 +112,7 @@ def load():
 class NativePeaks:
     """Per-frame calls into the kernel with work buffers allocated once."""
 
-    def __init__(self, lib, shape, dtype, params, saturation: float, scale: float) -> None:
+    def __init__(self, lib, shape, dtype, params, saturation: float, scale: float, *, noise_rows) -> None:
         height, width = shape
         self.shape = shape
         self.dtype = np.dtype(dtype)
@@ -128,24 +128,32 @@ class NativePeaks:
             + [np.empty((2 * int(params.half_window) + 1 + 5) * width, np.float32)]  # the window fits' rows
         self._work = [a.ctypes.data for a in self._buffers]
         self._params_ptr = ctypes.addressof(self.params)
+        # each frame's acceptance level, measured in C when batch() is given none (peaks.frame_noise's rows and
+        # arithmetic; only the noise fields of the ROI's settings are read)
+        self.noise = _Roi(1, 0, 1, 0, (ctypes.c_int * len(noise_rows))(*(int(r) for r in noise_rows)),
+                          float(params.snr), float(params.min_level * scale), float(scale))
+        self._noise_ptr = ctypes.addressof(self.noise)
         self._roi_func = lib.sl_peaks_roi_u8 if self.dtype == np.uint8 else lib.sl_peaks_roi_u16
         self._roi_buffers = None   # each column's window (first, last block) and the columns to fit: made when used
 
-    def batch(self, frames: np.ndarray, levels: np.ndarray):
-        """Frames (N, H, W), C-contiguous rows, and each frame's least accepted contrast (N,) ->
-        (position (N, W), quality (N, W)) float32, one call."""
+    def batch(self, frames: np.ndarray, levels: np.ndarray | None = None):
+        """Frames (N, H, W), C-contiguous rows, and each frame's least accepted contrast (N,) (None: measured on
+        each frame in C, as PeakExtractor.levels) -> (position (N, W), quality (N, W)) float32, one call."""
         n = len(frames)
         height, width = self.shape
         position = np.empty((n, width), np.float32)
         quality = np.empty((n, width), np.float32)
-        levels = np.ascontiguousarray(levels, dtype=np.float32)
-        if levels.shape != (n,):
-            raise ValueError(f"one acceptance level per frame: {levels.shape} for {n} frames")
+        if levels is not None:
+            levels = np.ascontiguousarray(levels, dtype=np.float32)
+            if levels.shape != (n,):
+                raise ValueError(f"one acceptance level per frame: {levels.shape} for {n} frames")
         item = frames.itemsize
         status = self.func(frames.ctypes.data, n, height, width, frames.strides[1] // item, frames.strides[0] // item,
-                           self._params_ptr, levels.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._work)
+                           self._params_ptr, None if levels is None else levels.ctypes.data, self._noise_ptr,
+                           position.ctypes.data, quality.ctypes.data, *self._work)
         if status != 0:
-            raise ValueError("peak kernel refused the frames (window larger than the image)")
+            raise ValueError(f"peak kernel refused the frames (status {status}: window larger than the image, "
+                             f"or noise rows outside it)")
         return position, quality
 
 

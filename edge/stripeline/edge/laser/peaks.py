@@ -120,7 +120,8 @@ class PeakExtractor:
             if lib is None:
                 _note_fallback(why)
             else:
-                self.native = native.NativePeaks(lib, self.shape, self.dtype, params, self.saturation, self.scale)
+                self.native = native.NativePeaks(lib, self.shape, self.dtype, params, self.saturation, self.scale,
+                                                 noise_rows=noise_rows(height))
         self.backend = "native" if self.native is not None else "numpy"
 
     def _arrays(self, n: int):
@@ -167,7 +168,7 @@ class PeakExtractor:
             if levels.shape != (len(frames),) or not np.isfinite(levels).all() or (levels < 0).any():
                 raise ValueError(f"levels: one finite level >= 0 per frame, got shape {levels.shape} for {len(frames)} frames")
         if self.native is not None:
-            return self.native.batch(frames, self.levels(frames) if levels is None else levels)
+            return self.native.batch(frames, levels)   # levels None: measured in C (numpy's frame_noise cost a third)
         if len(frames) > self.max_batch:
             parts = [self.batch(frames[i:i + self.max_batch], levels=None if levels is None else levels[i:i + self.max_batch])
                      for i in range(0, len(frames), self.max_batch)]
@@ -358,6 +359,11 @@ class PeakExtractor:
 NOISE_ROW_PAIRS = 4  # pairs of neighbouring rows, spread down the frame, whose differences measure its noise
 
 
+def noise_rows(height: int) -> np.ndarray:
+    """The first rows of frame_noise's NOISE_ROW_PAIRS pairs in a frame of `height` rows (the C kernel's too)."""
+    return np.linspace(1, height - 3, NOISE_ROW_PAIRS).astype(np.intp)
+
+
 def frame_noise(frames: np.ndarray) -> np.ndarray:
     """Per frame (N, H, W): the camera noise sigma in grey units, robustly, from the frame itself.
 
@@ -369,7 +375,7 @@ def frame_noise(frames: np.ndarray) -> np.ndarray:
     """
     frames = np.asarray(frames)
     n, h, w = frames.shape
-    rows = np.linspace(1, h - 3, NOISE_ROW_PAIRS).astype(np.intp)
+    rows = noise_rows(h)
     wide = np.int32 if frames.dtype == np.uint16 else np.int16
     d = (frames[:, rows + 1, :].astype(wide) - frames[:, rows, :]).reshape(n, -1)
     a = np.abs(d)

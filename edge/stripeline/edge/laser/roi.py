@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import native
-from .peaks import BLOCK, NOISE_ROW_PAIRS, PeakExtractor, PeakParams
+from .peaks import BLOCK, NOISE_ROW_PAIRS, PeakExtractor, PeakParams, noise_rows
 
 TILE = 32              # columns whose windows are searched together (as _peaks.c's TILE)
 GROUP = 8              # columns whose previous windows are pooled (as _peaks.c's GROUP)
@@ -90,7 +90,7 @@ class RoiPeaks:
                 raise ValueError(f"RoiPeaks {name} must be a whole number >= {low}, got {value!r}")
         self.margin, self.refresh_frames = int(margin_px), int(refresh_frames)
         self.max_research = int(max_research)
-        rows = np.linspace(1, height - 3, NOISE_ROW_PAIRS).astype(np.intp)     # peaks.frame_noise's rows
+        rows = noise_rows(height)     # peaks.frame_noise's rows
         self._roi = native._Roi(self.margin, self.edge, self.refresh_frames, self.max_research,
                                 (ctypes.c_int * NOISE_ROW_PAIRS)(*(int(r) for r in rows)), float(params.snr),
                                 float(params.min_level * self.full.scale), float(self.full.scale))
