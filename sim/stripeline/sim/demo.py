@@ -69,6 +69,8 @@ class DemoScene:
         from .plant import Part, Plant, Scenario
 
         self.geometry = g = geometry
+        # what a camera process needs to build the same scene in its own interpreter (camera_process.py)
+        self.seed, self.n_parts, self.custom_specs = seed, n_parts, specs is not None
         rng = random.Random(seed)
         specs = list(specs) if specs is not None else random_parts(n_parts, rng)
         parts, self.truth = [], []
@@ -185,11 +187,16 @@ class DemoRun:
 
     `realtime=False` lets the simulation run as fast as s51 and the renderer allow: the trigger callback then
     waits for the camera instead of dropping exposures (simulated time simply runs slower); `wait_for_camera`
-    asks for that waiting in real-time runs too."""
+    asks for that waiting in real-time runs too.
+
+    `camera_process=True` runs the MCU, plant and renderers in their own process (camera_process.py), as a
+    real station's camera and MCU are outside the daemon's: the daemon opens the MCU's pty by its path and reads
+    the cameras' frames from their stream sockets. `mcu` is then None; `camera` is that process's handle and
+    `camera_summary` its report (belt log, drops) once the run is over."""
 
     def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
                  connect=(), mode="peer", on_part=None, record_to=None, wait_for_camera: bool | None = None,
-                 zenoh_options: dict | None = None) -> None:
+                 zenoh_options: dict | None = None, camera_process: bool = False) -> None:
         self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
         # the plant waits for the camera (simulated time slows) instead of losing exposures: always off the
         # wall clock, and in tests on a loaded machine, where drops would test the machine, not the station
@@ -197,8 +204,15 @@ class DemoRun:
         self.listen, self.connect, self.mode, self.on_part = listen, connect, mode, on_part
         self.record_to = record_to
         self.zenoh_options = dict(zenoh_options or {})   # open_session's config_file/settings (-c, --cfg)
+        self.camera_process = camera_process
+        self.camera = self.camera_summary = None
+        if camera_process and (scene.custom_specs or scene.geometry != DemoGeometry(speed_mm_s=scene.geometry.speed_mm_s)):
+            raise ValueError("camera_process=True rebuilds the scene from its seed, part count and speed: a scene "
+                             "with its own specs or geometry runs in-process (camera_process=False)")
 
     def __enter__(self) -> "DemoRun":
+        if self.camera_process:
+            return self._enter_split()
         from stripeline.edge.camera.rendered import RenderedSource
         from stripeline.edge.daemon.station import Station
         from .hil import EmulatedMcu
@@ -224,11 +238,35 @@ class DemoRun:
             raise
         return self
 
+    def _enter_split(self) -> "DemoRun":
+        from stripeline.edge.camera.stream import StreamSource
+        from stripeline.edge.daemon.station import Station
+        from .camera_handle import CameraProcess
+
+        self.mcu = None
+        self.camera = CameraProcess(self.workdir / "camera", seed=self.scene.seed, n_parts=self.scene.n_parts,
+                                    speed_mm_s=self.scene.geometry.speed_mm_s, colour=self.scene.colour,
+                                    wait_for_camera=self.wait_for_camera, realtime=self.realtime)
+        try:
+            self.source = StreamSource(self.camera.laser_socket)
+            self.colour_source = StreamSource(self.camera.colour_socket) if self.camera.colour_socket else None
+            config = self.scene.station_config(self.workdir, self.camera.mcu_url, self.listen, self.connect, self.mode)
+            config.zenoh_options = self.zenoh_options
+            self.station = Station(config, source=self.source, on_part=self.on_part,
+                                   record_to=self.record_to, colour_source=self.colour_source).__enter__()
+        except BaseException:
+            self.camera.stop()
+            raise
+        return self
+
     def __exit__(self, *exc) -> None:
         try:
             self.station.close()
         finally:
-            self.mcu.stop()
+            if self.camera is not None:
+                self.camera_summary = self.camera.stop()
+            else:
+                self.mcu.stop()
 
 
 def register(subparsers) -> None:
