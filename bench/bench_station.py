@@ -7,7 +7,10 @@ and CPU use of the daemon's own threads (one core: cv2.setNumThreads(1)).
    for --live-s seconds: parts per minute at the demo's rate, latency from the part's tail crossing the
    laser line (plant truth) to its `part` sample arriving at a subscriber, and CPU per thread group; with
    each part's latency split stage by stage (Probe: wall time, and the processing thread's CPU time where
-   the stage runs on it). The simulation (renderer, plant lock-step, MCU link) runs in the daemon's process.
+   the stage runs on it). Twice: "live split" with the camera (renderer) and the MCU (s51, the plant's lock-step)
+   in their own process (sim/camera_process.py), reaching the daemon through the MCU's pty and the camera's
+   stream socket as a real station's do: the budget applies to this one; "live in-process" with the simulation in
+   the daemon's process (sharing its interpreter: the old figure, kept beside it).
 3. alone: the daemon without the simulation in its process: the demo rig's parts rendered beforehand into a
    recording, replayed at its own pace (no MCU: the laser's outlines alone), latency split the same way.
 """
@@ -304,11 +307,15 @@ def print_stages(section: str, stages: dict) -> None:
         print(line)
 
 
-def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
+def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = True) -> None:
+    """`split`: the camera (renderer) and the MCU (s51 with the plant's lock-step) in their own process, talking
+    to the daemon over the MCU's pty and the camera's stream socket, as a real station's are (the budget's case);
+    else all in the daemon's process (the old figure: the renderer and the plant share the daemon's GIL)."""
     import tomllib
 
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
+    section = "live split" if split else "live in-process"
     scene = DemoScene(seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s))
     example = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "station.toml").read_text())
     diverters = {"demo": scene.reject_offset / scene.counts_per_mm,
@@ -319,20 +326,28 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
     sub = host.declare_subscriber("stripeline/demo1/part",
                                   lambda s: got.setdefault(len(got), (time.monotonic(), json.loads(s.payload.to_string()))))
     try:
-        with tempfile.TemporaryDirectory() as tmp, DemoRun(scene, Path(tmp), realtime=True,
-                                                           listen=[f"tcp/127.0.0.1:{port}"]) as demo:
-            probe = Probe(demo.station)
-            original = demo.mcu.on_trigger
-            demo.mcu.on_trigger = lambda k, count, belt_mm: (belt_log.append((time.monotonic(), belt_mm)),
-                                                              original(k, count, belt_mm))
-            before = thread_cpu()
-            t0 = time.monotonic()
-            time.sleep(seconds)
-            cpu = group_cpu(diff(thread_cpu(), before))
-            wall = time.monotonic() - t0
-            c = demo.station.daemon.counters
-            snap = demo.mcu.snapshot()
-            in_daemon = [r.latency_ms for r in demo.station.daemon.results if r.latency_ms > 0]
+        with tempfile.TemporaryDirectory() as tmp:
+            with DemoRun(scene, Path(tmp), realtime=True, listen=[f"tcp/127.0.0.1:{port}"],
+                         camera_process=split) as demo:
+                probe = Probe(demo.station)
+                if not split:
+                    original = demo.mcu.on_trigger
+                    demo.mcu.on_trigger = lambda k, count, belt_mm: (belt_log.append((time.monotonic(), belt_mm)),
+                                                                      original(k, count, belt_mm))
+                before = thread_cpu()
+                t0 = time.monotonic()
+                time.sleep(seconds)
+                cpu = group_cpu(diff(thread_cpu(), before))
+                wall = time.monotonic() - t0
+                c = demo.station.daemon.counters
+                snap = demo.mcu.snapshot() if not split else None
+                in_daemon = [r.latency_ms for r in demo.station.daemon.results if r.latency_ms > 0]
+            if split:
+                summary = demo.camera_summary or {}
+                belt_log = [tuple(x) for x in summary.get("belt_log", [])]
+                camera = summary.get("heads", {}).get("laser", {})
+                cpu["camera process: renderer"] = camera.get("render_cpu_s", 0.0)
+                cpu["camera process: plant lock-step, rest"] = summary.get("process_cpu_s", 0.0) - camera.get("render_cpu_s", 0.0)
         t_log = np.array([t for t, _ in belt_log])
         x_log = np.array([x for _, x in belt_log])
         latencies, right, slack, past_tail = [], 0, [], []
@@ -362,38 +377,50 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0) -> None:
         # the belt's real mean speed (the demo's duty is open loop: the firmware's PWM makes it faster than asked)
         speed = float((x_log[-1] - x_log[0]) / (t_log[-1] - t_log[0])) if x_log.size > 1 else speed_mm_s
         load = os.getloadavg()[0]
-        print(f"live: machine load average {load:.1f} on {os.cpu_count()} cores during the run; baseline now: plain numpy "
+        print(f"{section}: machine load average {load:.1f} on {os.cpu_count()} cores during the run; baseline now: plain numpy "
               f"CoG {_cog_rate():,.0f} profiles/s at 752x480 per CPU s")
-        print(f"live: {len(got)} parts in {wall:.0f} s = {len(got) / wall * 60:.1f} parts/min at "
-              f"{snap['speed_mm_s']:.0f} mm/s ({right} right class); frames {c.frames_captured}, dropped "
+        print(f"{section}: {len(got)} parts in {wall:.0f} s = {len(got) / wall * 60:.1f} parts/min at "
+              f"{speed:.0f} mm/s ({right} right class); frames {c.frames_captured}, dropped "
               f"{c.dropped_capture}/{c.dropped_processing}, rejects {c.rejects_scheduled}, late {c.rejects_late}")
         if lat.size:
             p95 = np.percentile(lat, 95)
-            print(f"live: latency part tail leaves the laser line -> part on Zenoh at {speed:.0f} mm/s (asked "
+            print(f"{section}: latency part tail leaves the laser line -> part on Zenoh at {speed:.0f} mm/s (asked "
                   f"{speed_mm_s:.0f}): median "
                   f"{np.median(lat):.0f} ms, p95 {p95:.0f} ms, max {lat.max():.0f} ms [budget p95 <= "
                   f"{LATENCY_P95_BUDGET_MS:.0f} ms: {'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}] (the first "
-                  f"clear profile at the tail, its trigger report over the emulated UART, cut, store, Zenoh); "
+                  f"clear profile at the tail, its trigger report over the emulated UART, cut, store, Zenoh; "
+                  f"{'camera and MCU in their own process' if split else 'renderer and plant in the daemon process'}); "
                   f"daemon frame->stored max {c.max_latency_ms:.0f} ms")
             if in_daemon:
-                print(f"live: of which in the daemon (the closing frame taken -> part cut, measured, stored): median "
+                print(f"{section}: of which in the daemon (the closing frame taken -> part cut, measured, stored): median "
                       f"{np.median(in_daemon):.0f} ms, p95 {np.percentile(in_daemon, 95):.0f} ms; the rest is the belt "
                       f"to the next profile, rendering it, and its trigger report over the emulated UART")
-        print_stages("live", stages)
+        print_stages(section, stages)
         if past_tail:
-            print(f"live: the same in belt travel (what the reject needs; free of the sim's lag behind real time): "
+            print(f"{section}: the same in belt travel (what the reject needs; free of the sim's lag behind real time): "
                   f"the result arrives a median {np.median(past_tail):.1f} mm, p95 {np.percentile(past_tail, 95):.1f} mm "
                   f"past the part's tail (budget: 50 ms at 45 mm/s = 2.2 mm)")
         if slack:
             worst = max(slack)
             for name, distance in diverters.items():
-                print(f"live: reject slack at the {name} diverter ({distance:.0f} mm past the laser): at least "
+                print(f"{section}: reject slack at the {name} diverter ({distance:.0f} mm past the laser): at least "
                       f"{distance - worst:.0f} mm = {(distance - worst) / speed:.2f} s of belt between the "
                       f"result and the part's centre reaching it (worst part)")
-        print(f"live: daemon processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core; "
-              f"MCU link {cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "
-              f"simulation: renderer {c.cpu_capture_s / wall * 100:.1f} %, "
-              f"plant lock-step {cpu['plant lock-step'] / wall * 100:.1f} % (s51 is a separate process)")
+        if split:
+            print(f"{section}: daemon process: processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core, "
+                  f"capture thread (reading the stream) {c.cpu_capture_s / wall * 100:.1f} %, MCU link "
+                  f"{cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "
+                  f"camera process (pid {demo.camera.pid}): renderer {cpu['camera process: renderer'] / wall * 100:.1f} %, "
+                  f"plant lock-step and the rest {cpu['camera process: plant lock-step, rest'] / wall * 100:.1f} % "
+                  f"(s51 its own process); camera frames lost {camera.get('dropped', 0)} rendering, "
+                  f"{demo.source.dropped} on the stream")
+        else:
+            print(f"{section}: daemon processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core; "
+                  f"MCU link {cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "
+                  f"simulation: renderer {c.cpu_capture_s / wall * 100:.1f} %, "
+                  f"plant lock-step {cpu['plant lock-step'] / wall * 100:.1f} % (s51 is a separate process)")
+        return {"median": float(np.median(lat)), "p95": float(np.percentile(lat, 95)), "parts": int(lat.size),
+                "load": load} if lat.size else None
     finally:
         sub.undeclare()
         close_session(host)
@@ -492,6 +519,9 @@ def main() -> int:
     ap.add_argument("--skip-live", action="store_true")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-alone", action="store_true")
+    ap.add_argument("--skip-split", action="store_true", help="no live run with the camera and MCU in their own process")
+    ap.add_argument("--skip-in-process", action="store_true",
+                    help="no live run with the renderer and plant in the daemon's process (the old figure)")
     ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
     ap.add_argument("--nice-processing", type=int, default=None,
                     help="an experiment: this nice value for the daemon's processing thread (below 0 needs the "
@@ -509,7 +539,20 @@ def main() -> int:
     if not args.skip_alone:
         alone(args.alone_parts, args.port + 2, args.speed)
     if not args.skip_live:
-        live(args.live_s, args.port + 1, args.speed)
+        figures = {}
+        if not args.skip_split:
+            figures["split"] = live(args.live_s, args.port + 1, args.speed, split=True)
+        if not args.skip_in_process:
+            figures["in-process"] = live(args.live_s, args.port + 3, args.speed, split=False)
+        for name, f in figures.items():
+            if f:
+                applies = ("the budget's figure: a station's camera and MCU are outside the daemon's process"
+                           if name == "split" else "the old figure: renderer and plant lock-step share the daemon's "
+                           "interpreter (GIL), which no real station does")
+                print(f"live summary, {name}: tail -> part on Zenoh median {f['median']:.0f} ms, p95 {f['p95']:.0f} ms "
+                      f"over {f['parts']} parts at load {f['load']:.1f} [{applies}]"
+                      + (f" [budget p95 <= {LATENCY_P95_BUDGET_MS:.0f} ms: "
+                         f"{'met' if f['p95'] <= LATENCY_P95_BUDGET_MS else 'MISSED'}]" if name == "split" else ""))
     return 0
 
 
