@@ -7,6 +7,7 @@ or, with --replay, through write_recording and replay itself (PNG writing and re
 """
 
 import argparse
+import math
 import sys
 import tempfile
 import time
@@ -14,10 +15,34 @@ import time
 import numpy as np
 
 from stripeline.sim.envelope import random_scene, render_scan
-from stripeline.sim.envelope.compare import (CLASS_MARGIN_MM, RELATIVE, TARGETS, cells_above_truth, compare_parts,
-                                             part_failures, replay_recording, run_pipeline)
+from stripeline.sim.envelope.compare import (CLASS_MARGIN_MM, PAIR_WITHIN_MM, RELATIVE, TARGETS, cells_above_truth,
+                                             compare_parts, part_failures, replay_recording, run_pipeline)
 
 FIRST_SEED = 1000
+
+
+def out_of_target(row: dict) -> list[tuple[str, float, float]]:
+    """(target, error, limit) of each target a compared part misses (the same rules as compare.part_failures)."""
+    out = []
+    for key, tol in TARGETS.items():
+        if key == "top_range_mm" and not row["truth"]["planar_top"]:
+            continue
+        if abs(row["errors"][key]) > tol:
+            out.append((key, row["errors"][key], tol))
+    if row["class_checked"] and not row["class_ok"]:
+        out.append((f"class {row['measured']['class']} for {row['truth']['class']}", row["errors"]["top_range_mm"],
+                    row["truth"]["border_mm"]))
+    return out
+
+
+def shown(key: str, error: float, limit: float) -> str:
+    if key == "not found":
+        return f"not found within {limit:g} mm"
+    if key.startswith("class"):
+        return f"{key} (top range error {error:+.3f} mm, {limit:.2f} mm from a border)"
+    if key in RELATIVE:
+        return f"{key} {error * 100:+.2f} % (limit {limit * 100:g} %)"
+    return f"{key} {error:+.3f} mm (limit {limit:g} mm)"
 
 
 def main() -> None:
@@ -33,6 +58,7 @@ def main() -> None:
     planar_top_range = []
     class_checked = class_right = missed = extra = 0
     failing_parts = parts_total = 0
+    failures = []  # (seed, part id, kind, [(target, error, limit)]) of each part outside a target
     cells_bad_scenes = 0
     worst = {k: (0.0, None) for k in TARGETS}
     render_s = pipeline_s = 0.0
@@ -58,8 +84,11 @@ def main() -> None:
             if row["measured"] is None:
                 missed += 1
                 failing_parts += 1
+                failures.append((seed, row["id"], row["kind"], [("not found", math.nan, PAIR_WITHIN_MM)]))
                 continue
-            failing_parts += bool(part_failures(row))
+            if part_failures(row):
+                failing_parts += 1
+                failures.append((seed, row["id"], row["kind"], out_of_target(row)))
             for key in TARGETS:
                 e = row["errors"][key]
                 if key == "top_range_mm" and not row["truth"]["planar_top"]:
@@ -92,6 +121,10 @@ def main() -> None:
     accuracy = class_right / class_checked * 100 if class_checked else 0.0
     print(f"class accuracy: {accuracy:.1f} % of {class_checked} parts at least {CLASS_MARGIN_MM} mm from a border")
     print(f"parts within every target: {parts_total - failing_parts}/{parts_total}; not found: {missed}; extra parts: {extra}")
+    if failures:
+        print(f"parts outside a target ({len(failures)}): seed, part, kind: target error (limit) ...")
+        for seed, pid, kind, what in failures:
+            print(f"  seed {seed} part {pid} {kind:<8} " + "; ".join(shown(*w) for w in what))
     print(f"scenes with a map cell > 1 mm above the true surface (outside the step band): {cells_bad_scenes}/{args.scenes}")
     print(f"cpu: render {render_s / max(frames_total, 1) * 1000:.1f} ms/frame, pipeline "
           f"{pipeline_s / max(frames_total, 1) * 1000:.1f} ms/frame (the pipeline's own bench: stripeline bench laser)")

@@ -2,7 +2,8 @@
 
 The top surface is the footprint eroded by TOP_INSET_MM (edge cells mix wall, belt and top); a plane is
 fitted to it robustly (least squares, cells further than 3 robust sigmas from the plane dropped, refitted).
-A top whose robust residual stays below PLANAR_RMS_MM is planar ("top_model": "plane"): its maximum height
+A top a quadratic departs from by less than PLANAR_RMS_MM (curvature(): its shape beyond the plane, the noise
+averaged out) is planar ("top_model": "plane"): its maximum height
 and its range are the plane's over the footprint's outline, the true rim (the outermost footprint cells on
 the plane, a quarter cell further out along the tilt), each with a standard uncertainty from the
 fit's covariance and the outline's half-cell quantisation; where the profiles saw a wall facing the light
@@ -38,7 +39,7 @@ TOP_INSET_MM = 0.6
 #   spread it takes from that plane is the plane's over the whole footprint, so a wider inset only leaves
 #   fewer cells to fit.
 SHAPE_TOP_INSET_MM = 1.5
-PLANAR_RMS_MM = 0.12
+PLANAR_RMS_MM = 0.12  # most a quadratic may depart from a planar top's plane (curvature(): a cap of sagitta 0.4 mm)
 PLANAR_INLIERS = 0.9  # share of the top's cells the robust plane keeps
 
 
@@ -80,8 +81,10 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
     coef, inliers, rms, cov = fit_plane(tx, ty, tz)
     slope = math.degrees(math.atan(math.hypot(coef[1], coef[2])))
 
-    # planar: the plane explains the top to noise level, bar a few stray cells
-    if rms <= PLANAR_RMS_MM and inliers >= PLANAR_INLIERS:
+    # planar: what a curved surface would add to the plane (the quadratic's departure from it, curvature()) stays
+    # within PLANAR_RMS_MM, bar a few stray cells. Not the residual's RMS itself: that is the top's noise too, and a
+    # dark, noisy planar top (seed 1026's wedge: RMS 0.137 mm, a quadratic adds 0.005 mm) read as curved
+    if curvature(tx, ty, tz, coef) <= PLANAR_RMS_MM and inliers >= PLANAR_INLIERS:
         model = "plane"
         gx, gy = coef[1], coef[2]
         plane_rows = np.column_stack([np.ones(mask.sum()), xx[mask] - tx.mean(), yy[mask] - ty.mean()])
@@ -245,6 +248,24 @@ def fit_apex(xx: np.ndarray, yy: np.ndarray, z: np.ndarray, top: np.ndarray, hig
     except np.linalg.LinAlgError:
         return None
     return float(row @ coef), math.sqrt(max(float(row @ cov @ row), 0.0))
+
+
+def curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray, coef: np.ndarray) -> float:
+    """RMS over the cells of a quadratic's departure from the plane coef (fit_plane's), both fitted to the
+    cells within 3 x the plane's robust sigma (its inliers): the shape beyond a plane with the noise averaged
+    out (a noise-free plane gives 0; a spherical cap of sagitta h over a disc about 0.29 h)."""
+    ok = np.isfinite(z)
+    u, v = x[ok] - x.mean(), y[ok] - y.mean()
+    design = np.column_stack([np.ones(len(u)), u, v, u * u, u * v, v * v])
+    h = z[ok]
+    residual = h - design[:, :3] @ coef
+    sigma = 1.4826 * float(np.median(np.abs(residual))) if len(h) else 0.0
+    keep = np.abs(residual) <= 3.0 * max(sigma, 0.02)
+    if keep.sum() < 12:
+        return 0.0
+    quad, *_ = np.linalg.lstsq(design[keep], h[keep], rcond=None)
+    flat, *_ = np.linalg.lstsq(design[keep, :3], h[keep], rcond=None)
+    return float(np.sqrt(np.mean((design[keep] @ quad - design[keep, :3] @ flat) ** 2)))
 
 
 def fit_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
