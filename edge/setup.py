@@ -9,6 +9,7 @@ before loading it. Everything else about the distribution is in pyproject.toml.
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 
 from setuptools import Extension, setup
@@ -49,7 +50,17 @@ class BuildKernel(build_ext):
         library.with_name(STAMP).write_text(json.dumps(stamp, indent=1) + "\n")
 
     def build_extension(self, ext):
-        super().build_extension(ext)            # raises on failure; build_ext only warns for an optional one
+        try:
+            super().build_extension(ext)        # raises on failure; build_ext only warns for an optional one
+        except Exception as exc:
+            # Optional means "no C compiler here": then the package installs and runs its peaks on numpy (saying
+            # so). A compiler that is there and fails is a broken _peaks.c or toolchain: fail the install loudly
+            # (it used to report success and leave the old library, which the runtime then called stale).
+            compiler = getattr(getattr(self, "compiler", None), "compiler_so", None) or ["cc"]
+            if shutil.which(compiler[0]) is None or os.environ.get("STRIPELINE_KERNEL") == "optional":
+                raise
+            raise SystemExit(f"error: the C peak kernel {SOURCE} failed to build with {compiler[0]} ({exc}); fix it, "
+                             f"or set STRIPELINE_KERNEL=optional to install without it (peaks then run on numpy)") from exc
         self.write_stamp(Path(self.get_ext_fullpath(ext.name)))
         self.built = getattr(self, "built", set()) | {ext.name}
 
@@ -61,7 +72,8 @@ class BuildKernel(build_ext):
 
 
 setup(
-    # optional: without a C compiler the package installs all the same, and runs its peaks on numpy (saying so)
+    # optional: without a C compiler the package installs all the same, and runs its peaks on numpy (saying so);
+    # with one, a failed build fails the install (BuildKernel.build_extension)
     ext_modules=[Extension(NAME, sources=[SOURCE], extra_compile_args=CFLAGS, libraries=["m"], optional=True)],
     cmdclass={"build_ext": BuildKernel},
 )
