@@ -63,7 +63,7 @@ class EdgeDaemon:
             self.joiner = self._joiner(config, pipeline, mcu, mm_per_count)
         self.finisher = PartFinisher(pipeline, store, publisher, mcu, config.reject_offset, self.counters,
                                      self.faults, self.belt, on_part, keep=self.RESULTS_KEEP, colour=colour,
-                                     joiner=self.joiner)
+                                     joiner=self.joiner, reject_async=True)
         self.processor = Processor(self.capture.frames, self.counts, pipeline, self.windows, self.finisher,
                                    self.counters, self.faults, publisher, recorder,
                                    source_dropped=lambda: source.dropped,

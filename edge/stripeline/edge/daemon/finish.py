@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import collections
+import logging
+import queue
+import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
@@ -18,6 +21,8 @@ if TYPE_CHECKING:
     from .colour_head import ColourHead, ColourShot
     from .heads import HeadJoiner, Joined
 
+log = logging.getLogger(__name__)
+
 
 @dataclass
 class PartResult:
@@ -31,6 +36,76 @@ class PartResult:
 OnPart = Callable[[PartResult], None]
 
 
+class RejectSender:
+    """The MCU's reject commands on a thread of their own, in the order given. A command waits for the MCU's
+    answer (measured 15-25 ms on the emulated UART, up to the link's retries on a noisy line): handed over
+    here, a failing part is stored and published without waiting for it, and the processing thread goes on with
+    the next frames. Bounded: with `keep` waiting, a command is sent on the caller's thread instead (`inline`,
+    counted; the MCU holds 4 pending rejects, so this is a stuck link, not a busy one). The thread ends itself
+    after IDLE_S with nothing to send and starts again with the next reject (no lifetime to manage)."""
+
+    IDLE_S = 2.0
+
+    def __init__(self, mcu: Mcu, faults: Faults, *, keep: int = 64) -> None:
+        self.mcu = mcu
+        self.faults = faults
+        self._queue: queue.Queue[int] = queue.Queue(maxsize=keep)
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._busy = 0              # handed over and not yet answered
+        self.sent = 0
+        self.inline = 0
+
+    def send(self, count: int) -> None:
+        with self._lock:
+            try:
+                self._queue.put_nowait(int(count))
+            except queue.Full:
+                self.inline += 1
+                queued = False
+            else:
+                self._busy += 1
+                queued = True
+                if self._thread is None:
+                    self._thread = threading.Thread(target=self._run, name="edge-rejects", daemon=True)
+                    self._thread.start()
+        if not queued:
+            self.mcu.schedule_reject(count)
+
+    def pending(self) -> int:
+        """Rejects handed over whose command has not been answered yet."""
+        with self._lock:
+            return self._busy
+
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Wait (bounded) until every reject handed over has been sent; True if they all were."""
+        end = time.monotonic() + timeout
+        while self.pending():
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.002)
+        return True
+
+    def _run(self) -> None:
+        while True:
+            try:
+                count = self._queue.get(timeout=self.IDLE_S)
+            except queue.Empty:
+                with self._lock:
+                    if self._queue.empty():
+                        self._thread = None
+                        return
+                continue
+            try:
+                self.mcu.schedule_reject(count)    # (the MCU adapter says when the MCU refuses: a fault)
+            except Exception as exc:  # a bug must not end the thread and leave the rejects behind it unsent
+                if self.faults.add(f"reject at count {count} not sent: {exc!r}"):
+                    log.exception("reject failed")
+            with self._lock:
+                self._busy -= 1
+                self.sent += 1
+
+
 class PartFinisher:
     """`finish(window, closed_t_us)` measures every part the laser saw in the window. A failing part is
     rejected at its own centre plus `reject_offset` (several parts may share one gate window), unless that
@@ -38,7 +113,9 @@ class PartFinisher:
     part is stored, so a full disk never delays a diverter; a part the store refuses is held in memory and
     published anyway (`store_failures`, a fault), and `tick` writes it once there is room and applies the
     store's retention. `publisher`, `mcu`, `on_part` are None when absent (no Zenoh in a test, no MCU in a
-    replay); `results` keeps the newest `keep` results."""
+    replay); `results` keeps the newest `keep` results. `reject_async`: the MCU's reject commands go out on
+    their own thread (RejectSender), handed over before the part is stored: the part's publication does not wait
+    for the MCU's answer (the daemon's choice; the default sends them on the caller's thread)."""
 
     RETRY_EVERY_S = 1.0     # a refused part is written again this often
     PRUNE_EVERY_S = 60.0    # the store's retention runs this often
@@ -48,7 +125,7 @@ class PartFinisher:
     def __init__(self, pipeline: Pipeline, store: Store, publisher: PartSink | None, mcu: Mcu | None,
                  reject_offset: int, counters: Counters, faults: Faults, belt: Belt,
                  on_part: OnPart | None = None, keep: int = 1000, colour: "ColourHead | None" = None,
-                 joiner: "HeadJoiner | None" = None) -> None:
+                 joiner: "HeadJoiner | None" = None, reject_async: bool = False) -> None:
         # a station with a colour head: each laser part waits (bounded: heads.HeadJoiner) for its colour shot
         self.colour = colour
         self.joiner = joiner
@@ -56,6 +133,7 @@ class PartFinisher:
         self.store = store
         self.publisher = publisher
         self.mcu = mcu
+        self.rejects = RejectSender(mcu, faults) if (reject_async and mcu is not None) else None
         self.reject_offset = reject_offset
         self.counters = counters
         self.faults = faults
@@ -66,6 +144,10 @@ class PartFinisher:
         self._next_retry = 0.0
         self._lost_seen = 0
         self._next_prune = 0.0
+
+    def flush_rejects(self, timeout: float = 5.0) -> bool:
+        """Every reject handed to the MCU sent (bounded wait): before the station stops."""
+        return self.rejects is None or self.rejects.flush(timeout)
 
     def tallies(self) -> dict:
         """The finisher's counters for status (beside health.Counters)."""
@@ -187,7 +269,10 @@ class PartFinisher:
                     self.faults.add("a failing part's reject came too late (its count had already passed the "
                                     "diverter); increase mcu.reject_offset or move the diverter downstream")
                 else:
-                    self.mcu.schedule_reject(reject_at)
+                    if self.rejects is not None:
+                        self.rejects.send(reject_at)
+                    else:
+                        self.mcu.schedule_reject(reject_at)
                     c.rejects_scheduled += 1
         return reject_at
 

@@ -95,6 +95,7 @@ class Processor:
             # the source ran out (a recording's end): nothing more will come, so cut what was seen whole
             self._finish(self._whole(self.windows.close_all()), None)
             self.finisher.end()      # and the colour head's last shots joined (a station with one)
+        self.finisher.flush_rejects()   # the diverter's last commands out before the MCU link closes
 
     def wake(self) -> None:
         """A trigger report came (the MCU link's thread): a frame waiting for its count is paired now, not at
