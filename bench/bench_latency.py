@@ -19,8 +19,12 @@ import os
 import sys
 import time
 
-import cv2
-import numpy as np
+# as the `stripeline` command does before numpy loads (proto/cli.py): one BLAS thread (its workers spinning on
+# the second core doubled the cut's CPU)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 from stripeline.edge.calibration import Calibration
 from stripeline.edge.daemon.pipeline import CUT_ABOVE_MM, CUT_MARGIN_MM, LaserPipeline, fill_frame_gaps

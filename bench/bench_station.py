@@ -27,8 +27,12 @@ import threading
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
+# as the `stripeline` command does before numpy loads (proto/cli.py): one BLAS thread. OpenBLAS's workers spinning
+# on the second core made the cut take 2-3x the CPU and the wall time (load 8: 35 -> 15 ms CPU, 125 -> 52 ms wall)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

@@ -22,6 +22,10 @@ import time
 from collections import deque
 from pathlib import Path
 
+# before numpy loads (as the `stripeline` command does, proto/cli.py): OpenBLAS's workers would spin on the core
+# the daemon needs
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 BELT_LOG_KEEP = 200_000     # (time, belt mm) at the newest triggers: 80 min at the demo's 40 fps
 
 
