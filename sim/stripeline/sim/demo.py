@@ -280,6 +280,9 @@ def register(subparsers) -> None:
     p.add_argument("--speed", type=finite_float(1.0, 200.0, "mm/s"), default=DemoGeometry.speed_mm_s, help="belt speed, mm/s (default 45; the firmware's PWM gives steps of 22 mm/s)")
     p.add_argument("--no-colour", action="store_true",
                    help="the laser head only (default: the colour head measures every part too, issue 14)")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the emulated MCU, plant and renderers inside the daemon's process (default: their own "
+                        "process, reached over the MCU's pty and the cameras' stream sockets, as on a real station)")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="also save the session as a scan recording (replay it with `edge run`, camera source recording)")
     add_zenoh_args(p, listen=[DEMO_ENDPOINT])
@@ -307,8 +310,11 @@ def run(args) -> int:
     t0 = time.monotonic()
     try:
         with DemoRun(scene, workdir, realtime=True, listen=listen, connect=connect, mode=mode, on_part=on_part,
-                     record_to=args.record, zenoh_options=session_options(args)) as demo:
-            print(f"demo: firmware in s51 ({demo.mcu.url}), edge 'demo1' on {listen}, token {DEMO_TOKEN!r}", flush=True)
+                     record_to=args.record, zenoh_options=session_options(args),
+                     camera_process=not args.in_process) as demo:
+            where = (f"{demo.mcu.url}" if demo.mcu is not None else
+                     f"{demo.camera.mcu_url}; camera and MCU in process {demo.camera.pid}")
+            print(f"demo: firmware in s51 ({where}), edge 'demo1' on {listen}, token {DEMO_TOKEN!r}", flush=True)
             if args.headless:
                 wait_until_stopped(args.duration)
             else:
