@@ -382,9 +382,18 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
                  const uint16_t *__restrict first, const uint16_t *__restrict last,                    \
                  const uint16_t *__restrict cols, int ncols, float *__restrict pos, float *__restrict quality, \
                  uint16_t *__restrict rival, uint16_t *__restrict rival_row, uint16_t *__restrict tiles, \
-                 uint16_t *__restrict blockmax, float *__restrict fwork,                                \
+                 uint16_t *__restrict blockmax, float *__restrict fwork, uint16_t *__restrict slot,     \
                  int64_t *__restrict touched) {                                                        \
     int k = q->k, nb = (h + BLOCK - 1) / BLOCK;                                                        \
+    /* the fits' rows (win: row j of the i-th listed column's window at j * w + i), gathered tile by tile \
+       right after its pass, while its rows are in the cache (slot: a column's i; INACTIVE: not listed).   \
+       Every caller lists exactly the columns it gives a window (first <= last), so each is gathered. */   \
+    int n_win = 2 * k + 1;                                                                             \
+    float *__restrict win = fwork, *__restrict bgv = fwork + (size_t)n_win * w;                        \
+    float *__restrict tot = bgv + w, *__restrict mo1 = tot + w, *__restrict mo2 = mo1 + w;             \
+    float *__restrict top = mo2 + w;                                                                   \
+    for (int c = 0; c < w; c++) slot[c] = INACTIVE;                                                    \
+    for (int i = 0; i < ncols; i++) slot[cols[i]] = (uint16_t)i;                                       \
     /* tiles of TILE columns as one vector each (GCC vector extensions: the compiler's own SIMD width); \
        the last tile ends at the frame's edge, overlapping the one before (a column's result depends on  \
        its own window only) */                                                                         \
@@ -412,21 +421,27 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         uint16_t span = (uint16_t)(2 * k);                                                             \
         /* the window's maximum: its first row, and the end of the unbroken equal run (<= 2k on); each \
            block's maximum (0 outside a column's window), for the rival */                             \
-        vu16 bm = fi ^ fi;                                                                             \
-        for (int r = r0; r < r1; r++) {                                                                \
-            uint16_t rb = (uint16_t)(r / BLOCK), rr = (uint16_t)r;                                     \
-            { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
-            vu16 v = x & (vu16)((fi <= rb) & (la >= rb));                                              \
-            vu16 gt = (vu16)(v > m), ge = gt | (vu16)((v == m) & (fi <= rb) & (la >= rb) & (rr == lr + 1) & (rr <= fr + span)); \
-            fr = (gt & rr) | (~gt & fr);                                                               \
-            lr = (ge & rr) | (~ge & lr);                                                               \
-            m = (gt & v) | (~gt & m);                                                                  \
-            vu16 up = (vu16)(v > bm);                                                                  \
-            bm = (up & v) | (~up & bm);                                                                \
-            if (r % BLOCK == BLOCK - 1 || r == r1 - 1) {                                               \
-                memcpy(blockmax + (size_t)(rb - b0) * TILE, &bm, sizeof bm);                           \
-                bm = fi ^ fi;                                                                          \
+        /* block by block: a block's in-window lanes are one mask, and a block in no column's window (between   \
+           two columns' windows) holds nothing: its rows are not read (v would be 0 in every lane) */            \
+        for (int b = b0; b * BLOCK < r1; b++) {                                                        \
+            uint16_t bb = (uint16_t)b;                                                                 \
+            vu16 in = (vu16)((fi <= bb) & (la >= bb)), bm = fi ^ fi;                                   \
+            uint16_t any[TILE]; memcpy(any, &in, sizeof any);                                          \
+            int live = 0;                                                                              \
+            for (int j = 0; j < TILE; j++) live |= any[j];                                             \
+            int re = (b + 1) * BLOCK < r1 ? (b + 1) * BLOCK : r1;                                      \
+            for (int r = b * BLOCK; live && r < re; r++) {                                             \
+                uint16_t rr = (uint16_t)r;                                                             \
+                { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
+                vu16 v = x & in;                                                                       \
+                vu16 gt = (vu16)(v > m), ge = gt | ((vu16)((v == m) & (rr == lr + 1) & (rr <= fr + span)) & in); \
+                fr = (gt & rr) | (~gt & fr);                                                           \
+                lr = (ge & rr) | (~ge & lr);                                                           \
+                m = (gt & v) | (~gt & m);                                                              \
+                vu16 up = (vu16)(v > bm);                                                              \
+                bm = (up & v) | (~up & bm);                                                            \
             }                                                                                          \
+            memcpy(blockmax + (size_t)(b - b0) * TILE, &bm, sizeof bm);                                \
         }                                                                                              \
         /* the peak row, and the blocks round it that are the stripe itself (into fr / lr) */          \
         uint16_t fa[TILE], lb_[TILE];                                                                  \
@@ -441,6 +456,12 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
             lb_[j] = (uint16_t)((p + k + q->guard) / BLOCK);                                           \
         }                                                                                              \
         memcpy(&fr, fa, sizeof fa); memcpy(&lr, lb_, sizeof lb_);                                      \
+        for (int j = 0; j < TILE; j++) {                                                               \
+            int c = c0 + j, i = slot[c];                                                               \
+            if (i == INACTIVE || first[c] > last[c]) continue;                                         \
+            const T *col = img + (size_t)((int)pos[c] - k) * stride + c;                               \
+            for (int jj = 0; jj < n_win; jj++) win[(size_t)jj * w + i] = (float)col[(size_t)jj * stride]; \
+        }                                                                                              \
         /* the rival: brightest in-window block outside those blocks (the first with it; rw: its row 0) */ \
         vu16 rv = fi ^ fi, rw = rv;                                                                    \
         for (int b = r0 / BLOCK; b * BLOCK < r1; b++) {                                                \
@@ -454,17 +475,6 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         memcpy(rival + c0, &rv, sizeof rv); memcpy(rival_row + c0, &rw, sizeof rw);                    \
     }                                                                                                  \
     /* the fits of the listed columns, column-parallel (as the full search's pass 4) */               \
-    int n_win = 2 * k + 1;                                                                             \
-    float *__restrict win = fwork, *__restrict bgv = fwork + (size_t)n_win * w;                        \
-    float *__restrict tot = bgv + w, *__restrict mo1 = tot + w, *__restrict mo2 = mo1 + w;             \
-    float *__restrict top = mo2 + w;                                                                   \
-    for (int j = 0; j < n_win; j++) {                                                                  \
-        float *__restrict wj = win + (size_t)j * w;                                                    \
-        for (int i = 0; i < ncols; i++) {                                                              \
-            int c = cols[i];                                                                           \
-            wj[i] = (float)img[(size_t)((int)pos[c] - k + j) * stride + c];                            \
-        }                                                                                              \
-    }                                                                                                  \
     FIT_GATHERED(ncols, rival[cols[i]]);                                                               \
     for (int i = 0; i < ncols; i++) {                                                                  \
         int c = cols[i];                                                                               \
@@ -500,7 +510,8 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
 int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const sl_params *q,        \
          const float *levels, const sl_roi *roi, float *prev, int64_t *stats, float *pos, float *quality, \
          uint16_t *colmax, uint16_t *best, uint16_t *lo, uint16_t *hi, uint16_t *blocks, uint16_t *rival, \
-         uint16_t *rival_block, float *fwork, uint16_t *first, uint16_t *last, uint16_t *cols) {       \
+         uint16_t *rival_block, float *fwork, uint16_t *first, uint16_t *last, uint16_t *cols,      \
+         uint16_t *slot) {       \
     int nb = (h + BLOCK - 1) / BLOCK, k = q->k;                                                       \
     if (k < 1 || 2 * k + 1 > 64 || h < 2 * k + 3 || h > 65535 - 2 * BLOCK || w < TILE) return -1;    \
     if (roi->margin < 1 || roi->refresh < 1) return -2;                                              \
@@ -552,7 +563,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
             }                                                                                              \
             for (int c = 0; c < w; c++) cols[c] = (uint16_t)c;                                         \
             WINDOW(f, h, w, stride, &frame_q, first, last, cols, w, P, Q, rival, rival_block, colmax,  \
-                   blocks, fwork,                                                                      \
+                   blocks, fwork, slot,                                                                \
                    &stats[5]);                                                                         \
             /* columns to search again in full: a stripe lost from its window, a peak at its end */   \
             int nres = 0;                                                                              \
@@ -571,7 +582,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                 for (int c = 0; c < w; c++) { first[c] = INACTIVE; last[c] = 0; }                      \
                 for (int j = 0; j < nres; j++) { first[cols[j]] = 0; last[cols[j]] = (uint16_t)(nb - 1); hi[cols[j]] = 1; } \
                 WINDOW(f, h, w, stride, &frame_q, first, last, cols, nres, P, Q, rival, rival_block,   \
-                       colmax, blocks, fwork, &stats[5]);                                              \
+                       colmax, blocks, fwork, slot, &stats[5]);                                              \
                 stats[4] += nres;                                                                      \
             }                                                                                          \
             /* a stripe that moved (new in its column, or more than margin rows from the previous one) may \
@@ -604,7 +615,7 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                 for (int c = 0; c < w; c++) hi[c] &= 1;                                                \
                 if (!n) break;                                                                         \
                 WINDOW(f, h, w, stride, &frame_q, first, last, cols, n, P, Q, rival, rival_block,      \
-                       colmax, blocks, fwork, &stats[5]);                                              \
+                       colmax, blocks, fwork, slot, &stats[5]);                                              \
                 stats[8] += n;                                                                         \
                 for (int j = 0; j < n; j++) {                                                          \
                     int d = cols[j];                                                                   \

@@ -102,7 +102,7 @@ def load():
                 for name in ("sl_peaks_roi_u8", "sl_peaks_roi_u16"):
                     func = getattr(lib, name)
                     func.restype = ci
-                    func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp, vp, vp, vp] + [vp] * 11
+                    func.argtypes = [vp, ci, ci, ci, ci, ctypes.c_long, vp, vp, vp, vp, vp, vp, vp] + [vp] * 12
             except (OSError, AttributeError) as exc:
                 lib, why = None, f"the C peak kernel {path} does not load ({exc}): {REBUILD}"
     _LOADED["lib"], _LOADED["why"] = lib, why
@@ -134,7 +134,7 @@ class NativePeaks:
                           float(params.snr), float(params.min_level * scale), float(scale))
         self._noise_ptr = ctypes.addressof(self.noise)
         self._roi_func = lib.sl_peaks_roi_u8 if self.dtype == np.uint8 else lib.sl_peaks_roi_u16
-        self._roi_buffers = None   # each column's window (first, last block) and the columns to fit: made when used
+        self._roi_buffers = None   # each column's window (first, last block), the columns to fit, their slots: made when used
 
     def batch(self, frames: np.ndarray, levels: np.ndarray | None = None):
         """Frames (N, H, W), C-contiguous rows, and each frame's least accepted contrast (N,) (None: measured on
@@ -164,7 +164,7 @@ class NativePeaks:
         n = len(frames)
         height, width = self.shape
         if self._roi_buffers is None:
-            self._roi_buffers = [np.empty(width, np.uint16) for _ in range(3)]
+            self._roi_buffers = [np.empty(width, np.uint16) for _ in range(4)]   # first, last, cols, slot
         position = np.empty((n, width), np.float32)
         quality = np.empty((n, width), np.float32)
         if levels is not None:
