@@ -28,10 +28,12 @@ class SlowMcu:
         self.answer = threading.Event()
         self.sent = []
         self.threads = set()
+        self.begun = []
         self.fail_on = set(fail_on)
 
     def schedule_reject(self, count):
         self.threads.add(threading.current_thread().name)
+        self.begun.append(count)
         assert self.answer.wait(10)
         if count in self.fail_on:
             raise RuntimeError("link bug")
@@ -50,11 +52,20 @@ def wait_for(cond, timeout=10.0):
 def test_parts_are_published_without_waiting_for_the_mcu_and_rejects_go_in_order():
     mcu, faults, counters = SlowMcu(), Faults(), Counters()
     published = []
-    store = PartStore(":memory:", "r1")
+    begun_at_store = []
+
+    class Store(PartStore):
+        def add(self, *a, **k):
+            begun_at_store.append(len(mcu.begun))      # commands the MCU had begun when the part was stored
+            return super().add(*a, **k)
+    store = Store(":memory:", "r1")
     finisher = PartFinisher(FailingPart(), store, None, mcu, 400, counters, faults, Belt(1.0),
                             on_part=lambda r: published.append(r.record["reject_at"]), reject_async=True)
     for i in range(5):
         finisher.finish(PartWindow(100 * i, 100 * i + 50, 100 * i, 100 * i + 50), None)
+        if i == 0:
+            # handed over and begun on the MCU before the part was stored (its bytes on their way, as before)
+            assert mcu.threads == {"edge-rejects"} and published == [425] and begun_at_store == [1]
     # all five stored and published while the MCU has not answered one command
     expected = [100 * i + 25 + 400 for i in range(5)]
     assert published == expected and mcu.sent == [] and finisher.rejects.pending() == 5

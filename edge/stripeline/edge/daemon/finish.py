@@ -42,17 +42,27 @@ class RejectSender:
     here, a failing part is stored and published without waiting for it, and the processing thread goes on with
     the next frames. Bounded: with `keep` waiting, a command is sent on the caller's thread instead (`inline`,
     counted; the MCU holds 4 pending rejects, so this is a stuck link, not a busy one). The thread ends itself
-    after IDLE_S with nothing to send and starts again with the next reject (no lifetime to manage)."""
+    after IDLE_S with nothing to send and starts again with the next reject (no lifetime to manage).
+
+    `send` returns once the thread has begun that command (at most START_WAIT_S): the command's bytes are then
+    on their way before the part is stored (as a rule: the thread holds the interpreter until it waits for the
+    answer, or for the switch interval), so
+    a daemon killed right after the store's commit has still handed the MCU the reject of a stored part, as
+    when the command was sent on the caller's thread; only the answer is no longer waited for."""
 
     IDLE_S = 2.0
+    START_WAIT_S = 0.05
 
     def __init__(self, mcu: Mcu, faults: Faults, *, keep: int = 64) -> None:
         self.mcu = mcu
         self.faults = faults
         self._queue: queue.Queue[int] = queue.Queue(maxsize=keep)
         self._lock = threading.Lock()
+        self._begun = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None
         self._busy = 0              # handed over and not yet answered
+        self._tickets = 0           # commands handed over so far
+        self._started = 0           # of them, begun by the thread
         self.sent = 0
         self.inline = 0
 
@@ -65,10 +75,14 @@ class RejectSender:
                 queued = False
             else:
                 self._busy += 1
+                self._tickets += 1
+                ticket = self._tickets
                 queued = True
                 if self._thread is None:
                     self._thread = threading.Thread(target=self._run, name="edge-rejects", daemon=True)
                     self._thread.start()
+                # (behind an older command still waiting for its answer it is not begun yet: then go on)
+                self._begun.wait_for(lambda: self._started >= ticket, timeout=self.START_WAIT_S)
         if not queued:
             self.mcu.schedule_reject(count)
 
@@ -96,6 +110,9 @@ class RejectSender:
                         self._thread = None
                         return
                 continue
+            with self._lock:
+                self._started += 1
+                self._begun.notify_all()
             try:
                 self.mcu.schedule_reject(count)    # (the MCU adapter says when the MCU refuses: a fault)
             except Exception as exc:  # a bug must not end the thread and leave the rejects behind it unsent
