@@ -8,45 +8,87 @@ import numpy as np
 import pytest
 
 from stripeline.edge.daemon import memory
-from stripeline.sim.soak import RSS_STEADY_MIN_S, RSS_WARMUP_S, _longest_life, _slope, life_rss
+from stripeline.sim.soak import RSS_STEADY_MIN_S, RSS_WARMUP_MIN_S, _longest_life, _slope, life_rss, rss_fit
 
 
-def _life(seconds: float, *, t0: float = 100.0, ramp_mib: float = 12.0, leak_mib_per_h: float = 0.0):
-    """RSS every 2 s: a warm-up that climbs ramp_mib over its first 180 s and levels off, plus a steady leak."""
-    out = []
+def _life(seconds: float, *, t0: float = 100.0, ramp_mib: float = 12.0, leak_mib_per_h: float = 0.0,
+          noise_mib: float = 0.0, seed: int = 0):
+    """RSS every 2 s: a warm-up that climbs ramp_mib over its first 180 s and levels off, plus a steady leak,
+    plus noise that lasts (a random walk's steps smoothed: each sample near its neighbours, as RSS is)."""
+    rng = np.random.default_rng(seed)
+    out, wander = [], 0.0
     for k in range(int(seconds / 2) + 1):
         t = 2.0 * k
-        out.append((t0 + t, 130.0 + ramp_mib * min(1.0, t / 180.0) + leak_mib_per_h * t / 3600.0))
+        wander = 0.9 * wander + noise_mib * rng.standard_normal()
+        out.append((t0 + t, 130.0 + ramp_mib * min(1.0, t / 180.0) + leak_mib_per_h * t / 3600.0 + wander))
     return out
 
 
 def test_a_warm_up_that_levels_off_is_not_reported_as_a_leak():
-    f = life_rss(_life(900))
+    f = life_rss(_life(900), warmup_s=200.0)
     # the first 30 s on: the warm-up's climb reads as a creep of tens of MiB/h
     assert f["rss_slope_after_30s_mib_per_h"] > 15.0
     assert f["rss_slope_after_warmup_mib_per_h"] == pytest.approx(0.0, abs=0.05)
     assert f["rss_first_warm_last_mib"] == [130.0, 142.0, 142.0]
     assert f["life_s"] == 900.0 and f["peak_rss_mib"] == 142.0
+    assert f["rss_warmup_s"] == 200.0 and f["rss_rise_after_warmup_mib"] == 0.0
+    assert f["rss_after_warmup"]["samples"] == 351
+
+
+def test_the_warm_up_is_the_lifes_own_and_never_shorter_than_the_minimum():
+    # a warm-up taken too early (the climb still going) reads as growth: the life's measured one does not
+    early = life_rss(_life(900), warmup_s=RSS_WARMUP_MIN_S)
+    assert early["rss_slope_after_warmup_mib_per_h"] > 3.0
+    assert life_rss(_life(900), warmup_s=10.0)["rss_warmup_s"] == RSS_WARMUP_MIN_S
+    never = life_rss(_life(900), warmup_s=None)          # its bounded containers never all filled
+    assert never["rss_slope_after_warmup_mib_per_h"] is None and never["rss_after_warmup"] is None
+    assert never["rss_slope_after_30s_mib_per_h"] > 0
 
 
 def test_a_leak_after_the_warm_up_is_its_slope():
-    f = life_rss(_life(1500, leak_mib_per_h=30.0))
+    f = life_rss(_life(1500, leak_mib_per_h=30.0), warmup_s=200.0)
     assert f["rss_slope_after_warmup_mib_per_h"] == pytest.approx(30.0, abs=0.1)
+    assert f["rss_rise_after_warmup_mib"] == pytest.approx(30.0 * (1300 - 60) / 3600, abs=0.3)
+
+
+def test_the_error_is_widened_for_samples_that_are_not_independent():
+    # a flat life whose RSS wanders (each sample near the last): a 4-minute fit reads tens of MiB/h, and its
+    # error must say so (a naive one, as if the 120 samples were independent, is ~3x too small)
+    wrong = 0
+    slopes = []
+    for seed in range(40):
+        fit = life_rss(_life(460, noise_mib=0.3, seed=seed), warmup_s=220.0)["rss_after_warmup"]
+        slopes.append(fit["mib_per_h"])
+        assert fit["independent_samples"] < fit["samples"] / 3
+        wrong += abs(fit["mib_per_h"]) > 2.0 * fit["se_mib_per_h"]
+    assert np.std(slopes) > 5.0
+    assert wrong <= 6               # ~5 % expected beyond two errors (naive errors: 22 of the 40)
 
 
 def test_a_life_too_short_for_a_slope_after_its_warm_up_says_none():
-    short = life_rss(_life(RSS_WARMUP_S + RSS_STEADY_MIN_S - 10))
-    assert short["rss_slope_after_warmup_mib_per_h"] is None
+    short = life_rss(_life(200.0 + RSS_STEADY_MIN_S - 10), warmup_s=200.0)
+    assert short["rss_slope_after_warmup_mib_per_h"] is None and short["rss_after_warmup"] is None
     assert short["rss_slope_after_30s_mib_per_h"] > 0
-    assert life_rss([])["rss_slope_after_warmup_mib_per_h"] is None
+    assert life_rss([], warmup_s=None)["rss_slope_after_warmup_mib_per_h"] is None
 
 
 def test_the_longest_life_is_named():
-    lives = [life_rss(_life(500, leak_mib_per_h=60.0)), life_rss(_life(120, t0=700.0))]
+    lives = [life_rss(_life(500, leak_mib_per_h=60.0), warmup_s=200.0), life_rss(_life(120, t0=700.0), warmup_s=None)]
     out = _longest_life(lives)
     assert out["rss_longest_life"] == 0 and out["rss_longest_life_s"] == 500.0
     assert out["rss_slope_longest_life_after_warmup_mib_per_h"] == pytest.approx(60.0, abs=0.1)
+    assert out["rss_longest_life_warmup_s"] == 200.0
+    assert out["rss_slope_longest_life_after_warmup_samples"] == 151
     assert _longest_life([]) == {}
+
+
+def test_lives_pooled_each_at_its_own_level():
+    a = [(t, 100.0 + 10.0 * t / 3600) for t in range(0, 600, 2)]
+    b = [(t, 140.0 + 10.0 * t / 3600) for t in range(700, 1000, 2)]    # a fresh process, 40 MiB higher
+    fit = rss_fit([a, b])
+    assert fit["mib_per_h"] == pytest.approx(10.0, abs=0.05) and fit["samples"] == len(a) + len(b)
+    assert rss_fit([a + b])["mib_per_h"] > 50.0        # one line through both: the step read as growth
+    assert rss_fit([[(0.0, 1.0)], [(5.0, 2.0)]]) is None
 
 
 def test_slope_is_per_hour_least_squares():

@@ -21,7 +21,8 @@ The oracle (`account`) names what became of every part the plant passed: measure
 measured with the daemon's reason, or lost (no record at all; the JSON lists each with the injection active
 when it passed), and counts parts with two records and records on no part.
 What cannot be injected is listed, with why, in the JSON's "not_injected". The daemon's RSS is sampled every
-2 s: its slope over the run, and within each life after its first 30 s and after its warm-up (RSS_WARMUP_S).
+2 s: its slope over the run, and within each life after its first 30 s and after its warm-up (the time its
+bounded containers were all full, measured in each life: see RSS_WARMUP_MIN_S), with its error.
 `--probe` has each daemon write what it holds (native memory, threads, fds, its containers' sizes: `probe`).
 """
 
@@ -43,18 +44,25 @@ from pathlib import Path
 from stripeline.proto.argtypes import finite_float, int_range
 
 # when each injection starts, as a fraction of the run, and how long it lasts (fraction, or seconds if > 1)
-# The restart late, so the first daemon life is long enough for an RSS slope after its warm-up (RSS_WARMUP_S,
-# 0.40 of a 10-minute run), and the full disk (its held parts are freed when it ends) within that warm-up: a
-# burst a minute before the life's end would read as a slope of tens of MiB/h over so short a span
+# The restart late (RESTART_LAST_S before the end, or at 0.75 of a short run), so the first daemon life is long
+# enough for an RSS slope after its warm-up, and the full disk (its held parts are freed when it ends) within that
+# warm-up: a burst a minute before the life's end would read as a slope of tens of MiB/h over so short a span
 PLAN = (("line_noise", 0.10, 0.10), ("disk_full", 0.20, 0.10), ("mcu_silent", 0.32, 2.5),
         ("subscriber_stall", 0.40, 5.0), ("daemon_restart", 0.75, 0.0))
+RESTART_LAST_S = 90.0    # the second life: enough for the journal's parts and new ones measured by the new daemon
 WRAP_FIRMWARE = Path(__file__).resolve().parents[3] / "mcu" / "build" / "wrap" / "conveyor.ihx"
 RSS_EVERY_S = 2.0
 END_MARGIN_MM = 10.0     # past the laser at the end: beyond it a part's window can have closed (its padding is ~2 mm)
 # A daemon's RSS climbs for its first minutes (glibc's arenas reaching their working size in each thread, Python's
-# and SQLite's caches, the bounded lists filling) and is then flat (docs/station.md: a 25-minute life measured):
-# the within-life slope is given after this warm-up, for lives with RSS_STEADY_MIN_S of samples after it
-RSS_WARMUP_S = 240.0
+# and SQLite's caches, the bounded lists filling) and is then flat (docs/station.md, "Memory": a 25-minute life
+# probed every 15 s). Its warm-up is measured in each life: the time its bounded containers that fill at the
+# station's rates are all full (`bounded_full`: the trigger counts 4096, the timed counts 2048 statuses, the kept
+# results 100; full at 216, 353 and 292 s in that life, its anonymous memory flat from 322 s, its Python blocks
+# from ~440 s), never less than RSS_WARMUP_MIN_S. The slope after it is given for lives with RSS_STEADY_MIN_S of
+# samples after it, with its standard error: the 2-s samples are far from independent (a burst of frames, a trim,
+# a full disk's held parts freed), so the error counts the independent samples the residuals' lag-1
+# autocorrelation leaves (n (1 - r) / (1 + r)), and a slope is ~0 when it is within about two errors of 0
+RSS_WARMUP_MIN_S = 120.0
 RSS_STEADY_MIN_S = 120.0
 
 
@@ -71,30 +79,80 @@ def _rss_mib(pid: int | str = "self") -> float:
 
 def _slope(samples: list[tuple[float, float]]) -> float:
     """Least-squares slope of (t_s, value), per hour; 0 with fewer than 3 samples."""
-    if len(samples) < 3:
-        return 0.0
-    n = len(samples)
-    mt = sum(t for t, _ in samples) / n
-    mv = sum(v for _, v in samples) / n
-    var = sum((t - mt) ** 2 for t, _ in samples)
-    return 3600.0 * sum((t - mt) * (v - mv) for t, v in samples) / var if var else 0.0
+    fit = rss_fit([list(samples)])
+    return fit["mib_per_h"] if fit else 0.0
 
 
-def life_rss(rss: list[tuple[float, float]]) -> dict:
-    """One daemon life's RSS figures from its (t_s, MiB) samples: peak, first/after warm-up/last, and the slope
-    after its first 30 s (its imports and first parts) and after RSS_WARMUP_S (None when fewer than
-    RSS_STEADY_MIN_S of samples follow the warm-up: too short a span for a slope to mean anything)."""
+def rss_fit(lives: list[list[tuple[float, float]]]) -> dict | None:
+    """One least-squares slope through several runs of (t_s, MiB) samples, each with its own level (a fresh
+    process starts elsewhere), per hour, with its standard error from the residuals, widened for their
+    autocorrelation (lag 1, within each run: `independent_samples` = n (1 - r) / (1 + r), r >= 0).
+    None with fewer than 3 samples in all (or no spread in time)."""
+    runs = [r for r in lives if len(r) >= 2]
+    n = sum(len(r) for r in runs)
+    if n < 3:
+        return None
+    sxx = sxy = 0.0
+    centred = []
+    for r in runs:
+        mt = sum(t for t, _ in r) / len(r)
+        mv = sum(v for _, v in r) / len(r)
+        c = [(t - mt, v - mv) for t, v in r]
+        sxx += sum(t * t for t, _ in c)
+        sxy += sum(t * v for t, v in c)
+        centred.append(c)
+    if sxx <= 0.0:
+        return None
+    b = sxy / sxx
+    res = [[v - b * t for t, v in c] for c in centred]
+    sse = sum(e * e for rr in res for e in rr)
+    dof = n - len(runs) - 1
+    lag = sum(rr[k] * rr[k - 1] for rr in res for k in range(1, len(rr)))
+    r1 = min(0.95, max(0.0, lag / sse)) if sse > 0 else 0.0
+    n_eff = max(3.0, n * (1.0 - r1) / (1.0 + r1))
+    se = (sse / dof / sxx) ** 0.5 * (n / n_eff) ** 0.5 if dof > 0 else float("inf")
+    return {"mib_per_h": round(3600.0 * b, 1), "se_mib_per_h": round(3600.0 * se, 1), "samples": n,
+            "independent_samples": round(n_eff, 1), "lag1_autocorrelation": round(r1, 2),
+            "span_s": round(sum(r[-1][0] - r[0][0] for r in runs), 1)}
+
+
+def life_rss(rss: list[tuple[float, float]], *, warmup_s: float | None) -> dict:
+    """One daemon life's RSS figures from its (t_s, MiB) samples: peak, first/after warm-up/last, the slope after
+    its first 30 s (its imports and first parts) and after its warm-up (`warmup_s` from its start, at least
+    RSS_WARMUP_MIN_S; None: its bounded containers never all filled) with the fit's error and sample counts.
+    The figures after the warm-up are None when fewer than RSS_STEADY_MIN_S of samples follow it: too short a
+    span for a slope to mean anything. `rss_rise_after_warmup_mib`: the last minute's median less the first
+    minute's after the warm-up (what the memory did, whatever the fit)."""
+    empty = {"life_s": 0.0, "peak_rss_mib": 0.0, "rss_first_warm_last_mib": None, "rss_warmup_s": warmup_s,
+             "rss_slope_after_30s_mib_per_h": None, "rss_slope_after_warmup_mib_per_h": None,
+             "rss_after_warmup": None, "rss_rise_after_warmup_mib": None}
     if not rss:
-        return {"life_s": 0.0, "peak_rss_mib": 0.0, "rss_first_warm_last_mib": None,
-                "rss_slope_after_30s_mib_per_h": None, "rss_slope_after_warmup_mib_per_h": None}
+        return empty
     t0 = rss[0][0]
-    warm = [x for x in rss if x[0] >= t0 + RSS_WARMUP_S]
+    warm_from = None if warmup_s is None else max(float(warmup_s), RSS_WARMUP_MIN_S)
+    warm = [] if warm_from is None else [x for x in rss if x[0] >= t0 + warm_from]
     long_enough = bool(warm) and warm[-1][0] - warm[0][0] >= RSS_STEADY_MIN_S
-    return {"life_s": round(rss[-1][0] - t0, 1), "peak_rss_mib": round(max(v for _, v in rss), 1),
+    fit = rss_fit([warm]) if long_enough else None
+    rise = None
+    if long_enough:
+        import statistics
+        first = [v for t, v in warm if t <= warm[0][0] + 60.0]
+        last = [v for t, v in warm if t >= warm[-1][0] - 60.0]
+        rise = round(statistics.median(last) - statistics.median(first), 1)
+    return {**empty, "life_s": round(rss[-1][0] - t0, 1), "peak_rss_mib": round(max(v for _, v in rss), 1),
             "rss_first_warm_last_mib": [round(rss[0][1], 1), round(warm[0][1], 1) if warm else None,
                                         round(rss[-1][1], 1)],
+            "rss_warmup_s": None if warm_from is None else round(warm_from, 1),
             "rss_slope_after_30s_mib_per_h": round(_slope([x for x in rss if x[0] >= t0 + 30.0]), 1),
-            "rss_slope_after_warmup_mib_per_h": round(_slope(warm), 1) if long_enough else None}
+            "rss_slope_after_warmup_mib_per_h": fit["mib_per_h"] if fit else None,
+            "rss_after_warmup": fit, "rss_rise_after_warmup_mib": rise}
+
+
+def warm_samples(rss: list[tuple[float, float]], warmup_s: float | None) -> list[tuple[float, float]]:
+    """A life's samples after its warm-up (as life_rss takes them); [] when its warm-up never ended."""
+    if not rss or warmup_s is None:
+        return []
+    return [x for x in rss if x[0] >= rss[0][0] + max(float(warmup_s), RSS_WARMUP_MIN_S)]
 
 
 def _longest_life(lives: list[dict]) -> dict:
@@ -103,10 +161,16 @@ def _longest_life(lives: list[dict]) -> dict:
         return {}
     i = max(range(len(lives)), key=lambda k: lives[k].get("life_s", 0.0))
     life = lives[i]
+    fit = life.get("rss_after_warmup") or {}
     return {"rss_longest_life": i, "rss_longest_life_s": life.get("life_s"),
+            "rss_longest_life_warmup_s": life.get("rss_warmup_s"),
             "rss_longest_life_first_warm_last_mib": life.get("rss_first_warm_last_mib"),
             "rss_slope_longest_life_after_30s_mib_per_h": life.get("rss_slope_after_30s_mib_per_h"),
-            "rss_slope_longest_life_after_warmup_mib_per_h": life.get("rss_slope_after_warmup_mib_per_h")}
+            "rss_slope_longest_life_after_warmup_mib_per_h": life.get("rss_slope_after_warmup_mib_per_h"),
+            "rss_slope_longest_life_after_warmup_se_mib_per_h": fit.get("se_mib_per_h"),
+            "rss_slope_longest_life_after_warmup_samples": fit.get("samples"),
+            "rss_slope_longest_life_after_warmup_independent_samples": fit.get("independent_samples"),
+            "rss_rise_longest_life_after_warmup_mib": life.get("rss_rise_after_warmup_mib")}
 
 
 def account(centres_mm: list[float], lengths_mm: list[float], passed: list[int], records, count_map,
@@ -340,7 +404,10 @@ def daemon_main(args: list) -> int:
         if centre is None:
             centre = (r.get("encoder_start", 0) + r.get("encoder_end", 0)) / 2
         say({"part": {"uid": r.get("uid") or f"{r.get('boot_id')}:{r.get('seq')}", "centre": centre,
-                      "not_measured": r.get("not_measured"), "reject": r.get("reject_at") is not None}})
+                      "not_measured": r.get("not_measured"), "reject": r.get("reject_at") is not None,
+                      # (for a person tracing a lost or doubled part: the window and the gate's counts)
+                      "span": [r.get("encoder_start"), r.get("encoder_end")],
+                      "gate": [r.get("gate_in"), r.get("gate_out")], "review": (r.get("review") or "")[:80]}})
 
     source = RenderedSource(scene.render, queue_size=32, block=True)
     config = scene.station_config(workdir, mcu_url, [endpoint], (), "peer", store=workdir / "soak.sqlite")
@@ -364,8 +431,14 @@ def daemon_main(args: list) -> int:
 
         d.counts.count_of = noting_count_of
 
+        def bounded() -> list:
+            # the bounded containers that fill at the station's rates (the warm-up's end: RSS_WARMUP_MIN_S)
+            return [[len(d.counts.triggers._counts), d.counts.triggers._keep],
+                    [len(d.counts.times._t), d.counts.times._t.maxlen],
+                    [len(d.finisher.results), d.finisher.results.maxlen]]
+
         def figures() -> dict:
-            return {"parts": d.counters.parts, "published": st.publisher.published,
+            return {"parts": d.counters.parts, "bounded": bounded(), "published": st.publisher.published,
                     "rejects_scheduled": d.counters.rejects_scheduled,
                     "counters": {k: v for k, v in dataclasses.asdict(d.counters).items()
                                  if k in ("dropped_capture", "dropped_processing", "trigger_gaps", "triggers_inferred",
@@ -489,6 +562,9 @@ class Soak:
         self.life: DaemonLife | None = None
         self._life_info: dict = {}
         self._life_rss: list[tuple[float, float]] = []
+        self._life_t0 = 0.0
+        self._life_full_s: float | None = None
+        self._warm_rss: list[list[tuple[float, float]]] = []   # each life's samples after its warm-up
         self.trigger_base = 0            # plant pulses before the current daemon's camera opened
         self.lives: list[dict] = []      # per daemon life: its counters and faults when it ended
         # every record the daemons handed on, compact: (life, centre count, uid, why not measured or None)
@@ -526,6 +602,9 @@ class Soak:
                 self.count_map.append((life_index, int(count), float(belt_mm)))
         elif "life" in msg:
             self._life_info = msg["life"]
+            full = msg["life"].get("bounded")
+            if self._life_full_s is None and full and all(n >= bound for n, bound in full):
+                self._life_full_s = round(time.monotonic() - self._life_t0, 1)
         elif "mem" in msg and self.probe_out is not None:
             with self._lock, open(self.probe_out, "a") as f:
                 f.write(json.dumps({"life": life_index, "at_s": round(time.monotonic() - self.t0, 1), **msg["mem"]})
@@ -539,6 +618,8 @@ class Soak:
                                 self.probe_every_s],
                                on_message=lambda msg: self._on_message(index, msg))
         self._life_rss: list[tuple[float, float]] = []
+        self._life_t0 = time.monotonic()
+        self._life_full_s: float | None = None    # when its bounded containers were all full (its warm-up)
 
     def _end_daemon(self, *, kill: bool) -> None:
         life, self.life = self.life, None
@@ -549,8 +630,11 @@ class Soak:
         else:
             life.end()
         info = dict(self._life_info)
-        info.update(killed=kill, exit_code=life.proc.returncode, **life_rss(self._life_rss))
+        info.pop("bounded", None)
+        info.update(killed=kill, exit_code=life.proc.returncode, bounded_full_s=self._life_full_s,
+                    **life_rss(self._life_rss, warmup_s=self._life_full_s))
         self.lives.append(info)
+        self._warm_rss.append(warm_samples(self._life_rss, self._life_full_s))
 
     # ---- injections ----
 
@@ -631,7 +715,10 @@ class Soak:
             self.subscriber = Subscriber(self.endpoint, "demo1")
             try:
                 for name, at, length in PLAN:
-                    self._sleep(max(0.0, self.t0 + at * self.duration - time.monotonic()))
+                    at_s = at * self.duration
+                    if name == "daemon_restart":
+                        at_s = max(at_s, self.duration - RESTART_LAST_S)
+                    self._sleep(max(0.0, self.t0 + at_s - time.monotonic()))
                     if name == "daemon_restart" and self.one_life:
                         self.not_injected.append({"what": name, "why": "--one-life: one daemon for the whole run"})
                         continue
@@ -699,9 +786,15 @@ class Soak:
             # within each life (each a fresh process): after its first 30 s, and after its warm-up (None: the
             # life too short for one), and the longest life's curve
             "rss_slope_per_life_after_30s_mib_per_h": [life.get("rss_slope_after_30s_mib_per_h") for life in self.lives],
-            "rss_warmup_s": RSS_WARMUP_S,
+            # the warm-up measured in each life (its bounded containers all full; None: never), the slope after
+            # it with its standard error (a slope within ~2 errors of 0 is ~0), and all lives' samples after
+            # their warm-ups in one fit (each life its own level)
+            "rss_warmup_s_per_life": [life.get("rss_warmup_s") for life in self.lives],
             "rss_slope_per_life_after_warmup_mib_per_h": [life.get("rss_slope_after_warmup_mib_per_h")
                                                           for life in self.lives],
+            "rss_slope_per_life_after_warmup_se_mib_per_h": [(life.get("rss_after_warmup") or {}).get("se_mib_per_h")
+                                                             for life in self.lives],
+            "rss_slope_lives_pooled_after_warmup": rss_fit([w for w in self._warm_rss if len(w) >= 10]),
             **_longest_life(self.lives),
             "rss_mib_trace": [[round(t), round(v, 1)] for t, v in list(self.rss)[::max(1, len(self.rss) // 12)]],
             # the soak's own process (the plant, the MCU emulator's lock-step and logs, the oracle's maps)

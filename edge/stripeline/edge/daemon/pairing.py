@@ -24,6 +24,9 @@ class TriggerPairer:
     sets its trigger interval again, after the reset is told: the first frame taken after `resync` is the new
     life's first trigger. Frames before that one keep the old offset.
 
+    Reports may come out of order (the link delivers each as it arrives, and one the line damaged when the
+    link has asked for it again): each is kept by its number, whenever it comes.
+
     A trigger whose report was lost (line noise beyond the MCU's repair reach) is inferred from its
     neighbours: the MCU fires every `trigger_interval` counts (mcu/conveyor.c keeps a nominal schedule), so
     when the reported triggers either side of the gap are evenly spaced, and the spacing just before the gap
@@ -68,6 +71,10 @@ class TriggerPairer:
                 self._recent.clear()
             if self._last_trigger is not None and number > self._last_trigger + 1:
                 self.trigger_gaps += number - self._last_trigger - 1
+            elif self._last_trigger is not None and number < self._last_trigger and number not in self._counts:
+                # a gap's report, late (the link delivers each trigger as it comes, a repaired one after
+                # newer ones): the gap it was counted in is filled
+                self.trigger_gaps = max(0, self.trigger_gaps - 1)
             self._last_trigger = number if self._last_trigger is None else max(number, self._last_trigger)
             self._counts[number] = int(encoder)
             self._recent[number] = int(encoder)

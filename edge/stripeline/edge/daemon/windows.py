@@ -34,7 +34,7 @@ class PartWindows:
         self.outlines = Outlines(pipeline, merge_counts=self.padding)
         self.incremental = not pipeline.tops_lit_later
         self.faults = faults
-        self.disagreements = {"laser_only": 0, "gate_only": 0}
+        self.disagreements = {"laser_only": 0, "gate_only": 0, "outline_split": 0}
         self._lock = threading.Lock()
         # a previous daemon's parts on their way (journal.py): released once the laser is past them, unless
         # a window this daemon cut covers them (it measured the part after all)
@@ -57,7 +57,7 @@ class PartWindows:
                         self._laser_window(o)
                 ready = self._hard_bound(encoder)
                 return ready + self._release(encoder, ready)
-            ready = [self._window(o) for o in closed]
+            ready = [w for o in closed for w in self._windows(o)]
             ready += self._gate_only(encoder)
             ready += self._release(encoder, ready)
         return ready
@@ -73,7 +73,7 @@ class PartWindows:
         closed = self.outlines.close_all()
         with self._lock:
             if self.incremental:
-                ready = [self._window(o) for o in closed]
+                ready = [w for o in closed for w in self._windows(o)]
                 ready += self._gate_only(10**15 + self.ready_delay)
                 return ready + self._release(10**15 + self.ready_delay, ready)
             if self.virtual:
@@ -91,6 +91,30 @@ class PartWindows:
         return min(starts + [encoder - self.padding - self.tracker.gate_to_laser])
 
     # ---- under self._lock ----
+
+    def _windows(self, o: Outline) -> list[PartWindow]:
+        """The windows to cut for a closed outline: its own (`_window`), or, when the entry gate saw two or
+        more parts within it, one per gate window. A frame gap is unseen belt, not clear belt (outlines.py), so
+        frames missing over the belt between two parts (a starved CPU, a line's lost trigger reports) ran one
+        outline on over both: cut as one, its record's centre lay between them, one part had two records and
+        its neighbour none (issue 12's soak under load). The gate's windows are where those parts are."""
+        if self.virtual:
+            return [self._window(o)]
+        # a gate window's own span (without its padding) inside the outline: one part the gate saw there
+        inside = [w for w in self.tracker.waiting
+                  if w.start + self.padding <= o.last and w.end - self.padding >= o.first]
+        if len(inside) < 2:
+            return [self._window(o)]
+        self.disagreements["outline_split"] += 1
+        text = (f"the laser's outline at counts {o.first}..{o.last} spanned {len(inside)} parts the entry gate saw "
+                f"(frames missing between them?): cut at the gate's windows")
+        if self.faults is not None:
+            self.faults.add(f"gate/laser disagreement: {text}")
+        out = []
+        for w in inside:
+            self.tracker.take(w)
+            out.append(dataclasses.replace(w, review=f"gate/laser disagreement: {text}"))
+        return out
 
     def _window(self, o: Outline) -> PartWindow:
         """The window to cut for a closed outline: its span plus the patch padding each side (the rows past

@@ -25,12 +25,19 @@ TRIGGER_AHEAD_MAX = 1024
 class Resequencer:
     """Delivers a sequence-numbered stream in order, noting the gaps to be asked for again. `reach` bounds the
     gap that is asked for (older seqs are given up), `ahead_max` how far past the sender's known head
-    (`note_head`) a seq is believed."""
+    (`note_head`) a seq is believed.
 
-    def __init__(self, modulo: int, *, reach: int, ahead_max: int):
+    `in_order=False` (the trigger reports): each item is delivered as it arrives, a gap's items when they come
+    (asked again, or merely late), each once; the gaps are noted and asked for the same way. For a stream
+    whose items carry their own number and are looked up by it (a trigger's count), holding every later one
+    back behind a gap only delays them all: under line noise on a starved CPU the repairs fall behind the
+    losses and the whole stream stood still for seconds (frames waiting past their pairing time, dropped)."""
+
+    def __init__(self, modulo: int, *, reach: int, ahead_max: int, in_order: bool = True):
         self.mod = modulo
         self.reach = reach
         self.ahead_max = ahead_max
+        self.in_order = in_order
         self.expected = None
         self.head = None                       # the sender's next seq as its newest status said
         self.held = {}                         # seq -> item, or None for a seq given up (< modulo/2 of them)
@@ -50,11 +57,16 @@ class Resequencer:
             self.expected = seq
         ahead = (seq - self.expected) % self.mod
         if ahead >= self.mod // 2:
+            if not self.in_order and seq in self.missing:
+                self.missing.discard(seq)
+                return [item], [], [], False    # a gap's item, late or asked again: delivered now
             self.duplicates += 1
             return [], [], [], False            # a duplicate of something delivered (or a stale replay)
         if ahead > self._limit():
             self.refused += 1
             return [], [], [], True
+        if not self.in_order:
+            return self._push_now(seq, item)
         self.held[seq] = item
         self.missing.discard(seq)
         skipped = self._skip_beyond_reach(seq)
@@ -71,6 +83,9 @@ class Resequencer:
         if ahead >= self.mod // 2:
             return [], [], []                   # an old status (or a stream restarted since)
         self.head = head
+        if not self.in_order:
+            skipped = self._skip_old(head)
+            return self._mark_missing(self._before(head)), skipped, []
         skipped = self._skip_beyond_reach(head)
         ready = self._drain() if skipped else []
         if self.held:
@@ -82,8 +97,43 @@ class Resequencer:
         if seq not in self.missing:
             return [], False                    # it arrived meanwhile, or the stream was restarted
         self.missing.discard(seq)
+        if not self.in_order:
+            if (seq - self.expected) % self.mod < self.mod // 2:
+                self.held[seq] = None           # (not yet passed: skipped when the stream gets there)
+            return [], True
         self.held[seq] = None
         return self._drain(), True
+
+    # ---- in_order=False ----
+
+    def _push_now(self, seq, item):
+        """`seq` at or past the next expected one: delivered now; the seqs between noted missing (those given
+        up already are passed over), the newest `reach` only (older ones skipped)."""
+        skipped = self._skip_old(seq)
+        missing = self._mark_missing(self._before(seq))
+        for i in range(self._before(seq)):
+            self.held.pop((self.expected + i) % self.mod, None)
+        self.held.pop(seq, None)
+        self.missing.discard(seq)
+        self.expected = (seq + 1) % self.mod
+        return [item], missing, skipped, False
+
+    def _skip_old(self, newest):
+        """Seqs missing (or not yet seen) more than `reach` before `newest`: the sender no longer has them.
+        The stream's next expected seq moves up to `newest - reach` if it was further back."""
+        skipped = []
+        behind = self._before(newest)
+        for s in [s for s in self.missing if (newest - 1 - s) % self.mod >= self.reach]:
+            self.missing.discard(s)
+            skipped.append(s)
+        seen = set(skipped)
+        for i in range(max(0, behind - self.reach)):
+            s = (self.expected + i) % self.mod
+            if self.held.pop(s, 0) == 0 and s not in seen:   # (one given up already was counted then)
+                skipped.append(s)
+        if behind > self.reach:
+            self.expected = (newest - self.reach) % self.mod
+        return skipped
 
     def _before(self, seq):
         """How many seqs from the expected one up to `seq` (0 if `seq` is not ahead)."""
@@ -144,7 +194,8 @@ class EventStream:
         self._repairs = repairs
         self._sink = sink
         self._events = Resequencer(256, reach=EVENT_REACH, ahead_max=EVENT_AHEAD_MAX)
-        self._triggers = Resequencer(65536, reach=TRIGGER_REACH, ahead_max=TRIGGER_AHEAD_MAX)
+        # (triggers are looked up by number, not replayed in order: each delivered as it comes, see Resequencer)
+        self._triggers = Resequencer(65536, reach=TRIGGER_REACH, ahead_max=TRIGGER_AHEAD_MAX, in_order=False)
         self._trig_heads = False               # statuses' trigger k describe the current run (after its ACK)
         self._trig_index = 0                   # every pulse since the link opened
         self._trig_last_k = 0
@@ -327,8 +378,11 @@ class EventStream:
         return item
 
     def _pulse(self, tr: P.Trigger) -> TriggerPulse:
-        """Called with the lock held. The index steps by k's step, so pulses given up still take their numbers."""
+        """Called with the lock held. The index steps by k's step, so pulses given up still take their numbers;
+        a pulse behind the newest (a gap's, delivered late) takes the number that far back."""
         step = (tr.k - self._trig_last_k) % 65536
+        if step >= 32768:
+            return TriggerPulse(self._trig_index - (65536 - step), tr.k, self._clock.edge_count(tr.count))
         self._trig_last_k = tr.k
         self._trig_index += step if step else 1
         return TriggerPulse(self._trig_index, tr.k, self._clock.edge_count(tr.count))
