@@ -6,7 +6,8 @@ A top a quadratic departs from by less than PLANAR_RMS_MM (curvature(): its shap
 averaged out) is planar ("top_model": "plane"): its maximum height
 and its range are the plane's over the footprint's outline, the true rim (the outermost footprint cells on
 the plane, a quarter cell further out along the tilt), each with a standard uncertainty from the
-fit's covariance and the outline's half-cell quantisation; where the profiles saw a wall facing the light
+fit's covariance and the outline's half-cell quantisation; at a corner of straight edges (rim.corner), the
+plane where they meet; where the profiles saw a wall facing the light
 below the top (rim.py), the plane at that wall's y, where the outline stops short of it. Any other top ("top_model": "robust", domes)
 keeps robust statistics: the 1st-99th percentile range of the top, and as maximum the apex of a quadratic
 fitted to the top's highest millimetre (fit_apex; the maximum after a 3x3 mean where that is no cap: the
@@ -25,7 +26,7 @@ from scipy import ndimage
 
 from ..laser.scan import HeightMap
 from .flank import extend_flank
-from .rim import wall_points
+from .rim import corner, wall_points
 from .segment import Region, SegmentParams
 
 # A part's top surface is its footprint shrunk by an inset, so edge cells (a mix of wall, belt and top, and
@@ -103,6 +104,26 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         hi_i, lo_i = int(pool[np.argmax(at[pool])]), int(pool[np.argmin(at[pool])])
         max_height = float(at[hi_i] + half)
         top_range = float(at[hi_i] - at[lo_i] + 2 * half)
+        # At a corner the outermost cell lies further in than that (up to a cell diagonal, more where corner cells
+        # mix two walls and leave the plane): where the outline's edges either side are straight, the plane at
+        # the point where they meet (rim.corner). The edges are those of the cells on the plane (a cell the map
+        # carried past a rim, below or above the plane, would move its line out).
+        flat = np.zeros(mask.shape, bool)
+        rr, cc = np.nonzero(mask)
+        flat[rr[pool], cc[pool]] = True
+        edge = flat & ~ndimage.binary_erosion(flat)
+        bx, by = xx[edge], yy[edge]
+        mx, my = xx[rr, cc], yy[rr, cc]
+        low = max_height - top_range
+        for sign, i in ((1.0, hi_i), (-1.0, lo_i)):
+            c = corner(float(mx[i]), float(my[i]), (sign * gx, sign * gy), bx, by, (px, py))
+            if c is not None:
+                h_c = float(coef[0] + gx * (c[0] - tx.mean()) + gy * (c[1] - ty.mean()))
+                if sign > 0:
+                    max_height = max(max_height, h_c)
+                else:
+                    low = min(low, h_c)
+        top_range = max_height - low
         # uncertainty: the fit's prediction at the rim point, and the outline's quantisation (uniform over
         # one cell along the tilt: sd = cell / sqrt(12), times the slope)
         quant = 2 * half / math.sqrt(12.0)

@@ -15,6 +15,8 @@ column whose wall is a corner's or a reflection's. On the envelope oracle the li
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy import ndimage
 
@@ -86,3 +88,99 @@ def wall_points(plane, cols: slice, xs: np.ndarray, ys: np.ndarray, mask: np.nda
     if not out_x:
         return empty
     return np.concatenate(out_x), np.concatenate(out_y)
+
+
+# A straight rim's cells within this of the outline's extreme fix its line; a round rim of radius r departs from
+# a line by reach^2 / (2 r) there (0.3 mm at r = 15 mm: several cells' worth of curvature, which straight() sees).
+CORNER_REACH_MM = 3.0
+MIN_EDGE_CELLS = 8
+MIN_TURN_DEG = 45.0
+
+
+def corner(ex: float, ey: float, direction: tuple[float, float], bx: np.ndarray, by: np.ndarray,
+           pitch: tuple[float, float]) -> tuple[float, float] | None:
+    """Where the outline's two straight edges meet beyond its extreme cell (ex, ey) along `direction`, or None.
+
+    bx, by: the footprint's edge cells (centres). A cell belongs to the footprint when its centre lies on the part,
+    so at a corner the outermost cell can lie a cell diagonal or more inside: the edges either side of the extreme
+    (cells within CORNER_REACH_MM, each side of the line along `direction` through it) are fitted as lines, each
+    moved out by half the depth its edge cells spread over, and intersected. None
+    where a side is no straight line (a round rim: its extreme cell is already within a cell of the rim), the two
+    lines are too near parallel to meet within reach, or they meet behind the extreme.
+    """
+    u = np.asarray(direction, float)
+    norm = math.hypot(u[0], u[1])
+    if norm == 0.0:
+        return None
+    u = u / norm
+    w = np.array([-u[1], u[0]])
+    dx, dy = bx - ex, by - ey
+    along, across = dx * u[0] + dy * u[1], dx * w[0] + dy * w[1]
+    near = (np.hypot(dx, dy) <= CORNER_REACH_MM) & (along <= 0.5 * min(pitch))
+    cell = math.hypot(*pitch)
+    lines = []
+    for side in (1.0, -1.0):
+        pick = near & (side * across > cell)
+        if pick.sum() < MIN_EDGE_CELLS:
+            return None
+        line = straight(bx[pick], by[pick], pitch)
+        if line is None:
+            return None
+        (px, py), (nx, ny) = line
+        if nx * u[0] + ny * u[1] < 0:  # the normal pointing out of the part, along the extreme's direction
+            nx, ny = -nx, -ny
+        # an edge cell is one with a 4-neighbour off the footprint: its centre lies 0 to max(|nx| px, |ny| py)
+        # inside the edge, uniformly
+        shift = 0.5 * max(abs(nx) * pitch[0], abs(ny) * pitch[1])
+        lines.append((nx, ny, nx * px + ny * py + shift))
+    (n1x, n1y, c1), (n2x, n2y, c2) = lines
+    # a corner turns the outline by at least MIN_TURN_DEG between its edges; a round rim's lines within the reach
+    # turn by reach / radius (less for any radius above reach / 45 deg = 3.8 mm)
+    det = n1x * n2y - n1y * n2x
+    if abs(det) < math.sin(math.radians(MIN_TURN_DEG)):
+        return None
+    cx, cy = (c1 * n2y - c2 * n1y) / det, (n1x * c2 - n2x * c1) / det
+    ahead = (cx - ex) * u[0] + (cy - ey) * u[1]
+    if not (0.0 <= ahead and math.hypot(cx - ex, cy - ey) <= CORNER_REACH_MM):
+        return None
+    return float(cx), float(cy)
+
+
+def straight(x: np.ndarray, y: np.ndarray, pitch: tuple[float, float]):
+    """((x, y) on it, unit normal) of the line through edge cells, or None where they curve: a parabola across the
+    line explains them better than the line by more than 3 sd of its curvature (the cells' scatter about a straight
+    edge is their lattice's: uniform over a cell)."""
+    # cells of the other edge near the corner (or a stray cell past the rim) lie off the line by more than a
+    # cell's lattice allows: dropped, the line refitted
+    keep = np.ones(len(x), bool)
+    for _ in range(4):
+        if keep.sum() < MIN_EDGE_CELLS:
+            return None
+        mx, my = float(x[keep].mean()), float(y[keep].mean())
+        _, _, vt = np.linalg.svd(np.column_stack([x[keep] - mx, y[keep] - my]), full_matrices=False)
+        t_dir, n_dir = vt[0], vt[1]
+        new = np.abs((x - mx) * n_dir[0] + (y - my) * n_dir[1]) <= math.hypot(*pitch)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    x, y = x[keep], y[keep]
+    if len(x) < MIN_EDGE_CELLS:
+        return None
+    X = np.column_stack([x - mx, y - my])
+    t, d = X @ t_dir, X @ n_dir
+    if np.ptp(t) < 4 * min(pitch):
+        return None
+    design = np.column_stack([np.ones(len(t)), t, t * t])
+    coef, *_ = np.linalg.lstsq(design, d, rcond=None)
+    residual = d - design @ coef
+    dof = max(len(t) - 3, 1)
+    try:
+        cov = np.linalg.inv(design.T @ design) * max(float(residual @ residual) / dof, (min(pitch) ** 2) / 12.0)
+    except np.linalg.LinAlgError:
+        return None
+    if abs(coef[2]) > 3.0 * math.sqrt(max(cov[2, 2], 0.0)):
+        return None
+    # cells from more than one edge (a part narrower than the reach) scatter wider than one cell's lattice
+    if math.sqrt(float(np.mean(residual ** 2))) > 0.5 * math.hypot(*pitch):
+        return None
+    return (mx, my), (float(n_dir[0]), float(n_dir[1]))
