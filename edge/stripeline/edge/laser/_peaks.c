@@ -101,6 +101,74 @@ static inline void accumulate_row(const float *__restrict wj, float o, int n, co
     }
 }
 
+/* The fit's rules per column from its sums and its window's three middle rows (wa, wb, wc: rows k-1, k, k+1),
+   its brightest value (top) and its rival's (rv): background-free log-parabola, widths, contrast, quality; in
+   bgv the offset to add to the peak row (NaN: no clean stripe), mo1 the quality, tot 1 for a double stripe,
+   mo2 the contrast. Returns whether any column holds a double stripe. Written for gcc to vectorise it (8-16
+   columns an instruction, the log table read with gathers): a function of its own (restrict parameters),
+   every quotient computed and then selected, the rules' conditions as chains of selects (gcc 12 gives up on
+   && and on AND-ed comparisons of mixed masks here); the same arithmetic on the same values, so the same result. */
+__attribute__((noinline))
+static int fit_columns(int n, const float *__restrict wa, const float *__restrict wb, const float *__restrict wc,
+                       const float *__restrict rv, const float *__restrict top, const sl_params *q,
+                       float *__restrict bgv, float *__restrict tot, float *__restrict mo1, float *__restrict mo2) {
+    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;
+    float min_level = q->min_level, saturation = q->saturation, reflection = q->reflection_ratio;
+    float min_sigma2 = q->min_sigma * q->min_sigma;
+    for (int i = 0; i < n; i++) {
+        float bg = bgv[i], total = tot[i];
+        float c0 = mo1[i] / total;
+        float cog = total > 0.f ? c0 : 0.f;
+        float s0 = mo2[i] / total - cog * cog;
+        float sigma2 = total > 0.f ? s0 : 0.f;
+        float sa = wa[i] - bg, sb = wb[i] - bg, sc = wc[i] - bg;
+        /* log_signal and log_raw (window values are whole numbers, |s| < 65536; LOG_TABLE[1] = log 1 = 0) */
+        int ia = (int)sa, ib = (int)sb, ic = (int)sc;
+        ia = ia > 0 ? ia : 0; ib = ib > 0 ? ib : 0; ic = ic > 0 ? ic : 0;
+        float la = LOG_TABLE[ia], lb = LOG_TABLE[ib], lc = LOG_TABLE[ic];
+        float denom = la - 2.f * lb + lc;
+        float g0 = 0.5f * (la - lc) / denom;
+        float gauss = denom != 0.f ? g0 : 0.f;
+        int ra = (int)wa[i], rb = (int)wb[i], rc = (int)wc[i];
+        ra = ra > 1 ? ra : 1; rb = rb > 1 ? rb : 1; rc = rc > 1 ? rc : 1;
+        float raw_denom = LOG_TABLE[ra] - 2.f * LOG_TABLE[rb] + LOG_TABLE[rc];
+        float w0 = -1.f / raw_denom;
+        float width2 = raw_denom < 0.f ? w0 : sigma2;
+        /* the log-parabola where its three samples carry it, else the CoG */
+        float offset = gauss;
+        offset = denom < 0.f ? offset : cog;
+        offset = fabsf(gauss) <= 1.f ? offset : cog;
+        offset = wb[i] < saturation ? offset : cog;
+        offset = sa > 0.f ? offset : cog;
+        offset = sc > 0.f ? offset : cog;
+        offset = sigma2 <= gmax2 ? offset : cog;
+        float contrast = top[i] - bg;
+        /* clean: signal, contrast, not too wide, not too narrow (too_narrow(): a lone pixel, a narrow parabola) */
+        float ok = total > 0.f ? 1.f : 0.f;
+        ok = contrast >= min_level ? ok : 0.f;
+        ok = width2 <= smax2 ? ok : 0.f;
+        ok = sa > 0.f ? ok : (sc > 0.f ? ok : 0.f);
+        float n0 = -1.f / denom, narrow = n0 < min_sigma2 ? 0.f : ok;
+        narrow = denom < 0.f ? narrow : ok;
+        narrow = sc > 0.f ? narrow : ok;
+        ok = sa > 0.f ? narrow : ok;
+        float r0 = (rv[i] - bg) / contrast;
+        float ratio = contrast > 0.f ? r0 : 1.f;
+        ratio = ratio < 0.f ? 0.f : ratio;
+        float strength = contrast / (4.f * min_level);
+        strength = strength > 1.f ? 1.f : strength;
+        float single = ratio <= reflection ? ok : 0.f;   /* 1: one clean stripe */
+        float quality = (1.f - ratio) * strength;
+        bgv[i] = ok != 0.f ? offset : NAN;  /* the offset, NaN where not clean */
+        mo1[i] = single != 0.f ? quality : 0.f;
+        tot[i] = ok - single;               /* 1: a double stripe (clean, a rival too bright) */
+        mo2[i] = contrast;
+    }
+    for (int i = 0; i < n; i++)
+        if (tot[i] != 0.f) return 1;
+    return 0;
+}
+
 /* The window fit of pass 4 on windows already gathered into rows (win: n_win rows of w floats, column i of
    row j = row pos - k + j of the i-th column fitted): background, CoG, log-parabola, widths, quality. One
    home for the rule, used by the full search (every column) and the ROI (the listed ones). Leaves per
@@ -114,36 +182,10 @@ static inline void accumulate_row(const float *__restrict wj, float o, int n, co
     }                                                                                                         \
     for (int j = 0; j < n_win; j++)                                                                           \
         accumulate_row(win + (size_t)j * w, (float)(j - k), (N), bgv, tot, mo1, mo2, top);                   \
-    const float *__restrict wa = win + (size_t)(k - 1) * w, *__restrict wb = win + (size_t)k * w;             \
-    const float *__restrict wc = win + (size_t)(k + 1) * w;                                                   \
-    float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;               \
-    int doubles = 0;                                                                                          \
-    for (int i = 0; i < (N); i++) {                                                                           \
-        float bg = bgv[i], total = tot[i];                                                                    \
-        float cog = total > 0.f ? mo1[i] / total : 0.f;                                                       \
-        float sigma2 = total > 0.f ? mo2[i] / total - cog * cog : 0.f;                                        \
-        float sa = wa[i] - bg, sb = wb[i] - bg, sc = wc[i] - bg;                                              \
-        float la = log_signal(sa), lb = log_signal(sb), lc = log_signal(sc);                                  \
-        float denom = la - 2.f * lb + lc;                                                                     \
-        float gauss = denom != 0.f ? 0.5f * (la - lc) / denom : 0.f;                                          \
-        float raw_denom = log_raw(wa[i]) - 2.f * log_raw(wb[i]) + log_raw(wc[i]);                             \
-        float width2 = raw_denom < 0.f ? -1.f / raw_denom : sigma2;                                           \
-        int use_gauss = denom < 0.f && fabsf(gauss) <= 1.f && wb[i] < q->saturation && sa > 0.f &&            \
-                        sc > 0.f && sigma2 <= gmax2;                                                          \
-        float contrast = top[i] - bg;                                                                         \
-        int clean = total > 0.f && contrast >= q->min_level && width2 <= smax2 &&                             \
-                    !too_narrow(sa, sc, denom, q->min_sigma);                                                 \
-        float ratio = contrast > 0.f ? ((float)(RIVAL_AT) - bg) / contrast : 1.f;                          \
-        ratio = ratio < 0.f ? 0.f : ratio;                                                                    \
-        float strength = contrast / (4.f * q->min_level);                                                     \
-        strength = strength > 1.f ? 1.f : strength;                                                           \
-        int single = clean && ratio <= q->reflection_ratio;                                                   \
-        doubles |= clean && !single;                                                                          \
-        bgv[i] = clean ? (use_gauss ? gauss : cog) : NAN;  /* the offset, NaN where not clean */              \
-        mo1[i] = single ? (1.f - ratio) * strength : 0.f;                                                     \
-        tot[i] = clean && !single ? 1.f : 0.f;            /* a double stripe */                               \
-        mo2[i] = contrast;                                                                                    \
-    }
+    float *__restrict rv = top + w;   /* the rivals' values, in the fits' order */                             \
+    for (int i = 0; i < (N); i++) rv[i] = (float)(RIVAL_AT);                                                  \
+    int doubles = fit_columns((N), win + (size_t)(k - 1) * w, win + (size_t)k * w, win + (size_t)(k + 1) * w,  \
+                              rv, top, q, bgv, tot, mo1, mo2);
 
 #define DEFINE_PEAKS(NAME, FIT, T)                                                                    \
 int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, float *__restrict pos,  \

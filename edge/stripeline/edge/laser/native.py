@@ -125,7 +125,7 @@ class NativePeaks:
         # work buffers: column max, best block, window's first/last block, block maxima, rival, its block
         self._buffers = [np.empty(width, np.uint16) for _ in range(4)] + [np.empty((n_blocks, width), np.uint16)] \
             + [np.empty(width, np.uint16) for _ in range(2)] \
-            + [np.empty((2 * int(params.half_window) + 1 + 5) * width, np.float32)]  # the window fits' rows
+            + [np.empty((2 * int(params.half_window) + 1 + 6) * width, np.float32)]  # the window fits' rows, 6 sums
         self._work = [a.ctypes.data for a in self._buffers]
         self._params_ptr = ctypes.addressof(self.params)
         # each frame's acceptance level, measured in C when batch() is given none (peaks.frame_noise's rows and
