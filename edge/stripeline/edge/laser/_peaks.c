@@ -12,6 +12,9 @@
 #include <string.h>
 
 #define BLOCK 4
+/* pass 1 asks for the rows this many blocks ahead: the four-row loads alone leave the memory idle part of the time
+   (+9 % at 752x480 out of cache; 1 and 4 gain less, 8 nothing) */
+#define PF_BLOCKS 2
 
 /* log of every grey level: window values are whole numbers, so the fits need no logf calls */
 static float LOG_TABLE[65536];
@@ -206,6 +209,12 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
         const T *__restrict r3 = img + (size_t)(r + 3 < h ? r + 3 : h - 1) * stride;                    \
         uint16_t *__restrict blk = blocks + (size_t)b * w;                                              \
         uint16_t bb = (uint16_t)b;                                                                      \
+        if (b + PF_BLOCKS < nb) {  /* the block PF_BLOCKS on: asked of the memory before it is needed */     \
+            const char *ahead = (const char *)(img + (size_t)(r + PF_BLOCKS * BLOCK) * stride);          \
+            size_t bytes = (size_t)BLOCK * stride * sizeof(T);                                          \
+            if (r + (PF_BLOCKS + 1) * BLOCK > h) bytes = (size_t)(h - r - PF_BLOCKS * BLOCK) * stride * sizeof(T); \
+            for (size_t o = 0; o < bytes; o += 64) __builtin_prefetch(ahead + o);                      \
+        }                                                                                               \
         for (int c = 0; c < w; c++) {                                                                   \
             T a = r0[c] > r1[c] ? r0[c] : r1[c];                                                        \
             T d = r2[c] > r3[c] ? r2[c] : r3[c];                                                        \
