@@ -15,6 +15,9 @@
 /* pass 1 asks for the rows this many blocks ahead: the four-row loads alone leave the memory idle part of the time
    (+9 % at 752x480 out of cache; 1 and 4 gain less, 8 nothing) */
 #define PF_BLOCKS 2
+/* the ROI's tiles ask for the rows of the tile this many on (2-8 gain alike, +4-5 %; all at once: the
+   prefetches queue up and the tiles wait for the whole frame's worth) */
+#define TILES_AHEAD 4
 
 /* log of every grey level: window values are whole numbers, so the fits need no logf calls */
 static float LOG_TABLE[65536];
@@ -448,8 +451,8 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
     /* tiles of TILE columns as one vector each (GCC vector extensions: the compiler's own SIMD width); \
        the last tile ends at the frame's edge, overlapping the one before (a column's result depends on  \
        its own window only) */                                                                         \
-    /* each tile's rows first, and all of them asked of the memory at once: a window is a few short     \
-       pieces of many rows, which the hardware's prefetchers do not foresee (each its own miss, in turn) */ \
+    /* each tile's rows first, asked of the memory TILES_AHEAD tiles before they are searched: a window is \
+       a few short pieces of many rows, which the hardware's prefetchers do not foresee (each its own miss) */ \
     for (int t0 = 0, t = 0; t0 < w; t0 += TILE, t++) {                                                 \
         int c0 = t0 + TILE <= w ? t0 : w - TILE, b0 = nb, b1 = -1;                                     \
         for (int c = c0; c < c0 + TILE; c++) {                                                         \
@@ -459,10 +462,15 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         }                                                                                              \
         int r0 = b1 < b0 ? 0 : b0 * BLOCK, r1 = b1 < b0 ? 0 : (b1 + 1) * BLOCK < h ? (b1 + 1) * BLOCK : h; \
         tiles[2 * t] = (uint16_t)r0; tiles[2 * t + 1] = (uint16_t)r1;                                  \
-        for (int r = r0; r < r1; r++) __builtin_prefetch(img + (size_t)r * stride + c0);               \
+        for (int r = r0; t < TILES_AHEAD && r < r1; r++) __builtin_prefetch(img + (size_t)r * stride + c0); \
     }                                                                                                  \
+    int n_tiles = (w + TILE - 1) / TILE;                                                               \
     for (int t0 = 0, t = 0; t0 < w; t0 += TILE, t++) {                                                 \
         int c0 = t0 + TILE <= w ? t0 : w - TILE, r0 = tiles[2 * t], r1 = tiles[2 * t + 1];            \
+        if (t + TILES_AHEAD < n_tiles) {                                                               \
+            int ta = t + TILES_AHEAD, ca = ta * TILE + TILE <= w ? ta * TILE : w - TILE;               \
+            for (int r = tiles[2 * ta]; r < tiles[2 * ta + 1]; r++) __builtin_prefetch(img + (size_t)r * stride + ca); \
+        }                                                                                              \
         if (r1 <= r0) continue;                                                                        \
         int b0 = r0 / BLOCK;                                                                           \
         *touched += (int64_t)(r1 - r0) * (c0 + TILE - t0);                                             \
