@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -130,14 +131,38 @@ def numpy_cog(frame: np.ndarray) -> np.ndarray:
         return (f * rows).sum(axis=0) / f.sum(axis=0)
 
 
-def time_numpy_cog(frames: np.ndarray, seconds: float) -> float:
-    """Profiles per second of numpy_cog over the same frames (one core, wall clock)."""
-    done, start = 0, time.perf_counter()
+def time_interleaved(frames: np.ndarray, seconds: float, batch: int = 8) -> dict:
+    """The plain numpy CoG, the pipeline's ROI search and the full search over the same frames, in interleaved
+    rounds (one pass over the frames each, in turn) until `seconds` have passed: a loaded machine's share of
+    the CPU changes within a run, and each round gives it to all three alike. Per way: frames timed, wall
+    and process CPU seconds, the fastest pass (profiles/s)."""
+    from .peaks import PeakExtractor
+    from .roi import RoiPeaks
+
+    cv2.setNumThreads(1)
+    roi = RoiPeaks(frames.shape[1:], frames.dtype)
+    full = PeakExtractor(frames.shape[1:], frames.dtype)
+    ways = {"cog": lambda part: [numpy_cog(f) for f in part], "roi": roi.batch, "full": full.batch}
+    for run in ways.values():
+        run(frames[:batch])  # warm-up: index arrays, caches
+    roi.reset()
+    timed = {name: {"frames": 0, "wall": 0.0, "cpu": 0.0, "best": 0.0} for name in ways}
+    start = time.perf_counter()
     while True:
-        numpy_cog(frames[done % len(frames)])
-        done += 1
+        for name, run in ways.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            for i in range(0, len(frames), batch):
+                run(frames[i:i + batch])
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            t = timed[name]
+            t["frames"] += len(frames)
+            t["wall"] += wall
+            t["cpu"] += cpu
+            t["best"] = max(t["best"], len(frames) / max(wall, 1e-9))
         if time.perf_counter() - start >= seconds:
-            return done / (time.perf_counter() - start)
+            break
+    timed["backend"] = full.backend
+    return timed
 
 
 def _bench(args) -> int:
@@ -146,25 +171,33 @@ def _bench(args) -> int:
         raise StripelineError("--duration must be a positive number of seconds")
     if args.max_frames < 1:
         raise StripelineError("--max-frames must be at least 1")
-    # the baseline is timed in the same run, before and after, so a loaded machine shows in both
     # The pipeline's search (the ROI) is the figure; the full search beside it (what a frame costs when the
-    # stripe is lost everywhere). Frames are taken in their recorded order: the ROI follows the stripe.
-    cog_before = time_numpy_cog(frames, args.seconds / 4)
-    result = time_extraction(frames, args.seconds / 2, roi=True)
-    full = time_extraction(frames, args.seconds / 2)
-    cog = 0.5 * (cog_before + time_numpy_cog(frames, args.seconds / 4))
-    result["search"] = "roi"
-    result["numpy_cog_profiles_per_s"] = cog
-    result["ratio_to_numpy_cog"] = result["profiles_per_s"] / cog
-    result["full_search"] = {k: full[k] for k in ("profiles_per_s", "cpu_profiles_per_s", "best_profiles_per_s")}
-    result["full_search"]["ratio_to_numpy_cog"] = full["profiles_per_s"] / cog
+    # stripe is lost everywhere); the plain numpy CoG is the baseline. All three in interleaved rounds, so a
+    # loaded machine shows in each alike; the ratios per CPU second (this process's) beside the wall-clock ones.
+    # Frames are taken in their recorded order: the ROI follows the stripe.
+    t = time_interleaved(frames, args.seconds)
+
+    def rates(name):
+        w = t[name]
+        return {"profiles_per_s": w["frames"] / max(w["wall"], 1e-9), "cpu_profiles_per_s": w["frames"] / max(w["cpu"], 1e-9),
+                "best_profiles_per_s": w["best"]}
+
+    cog, roi, full = rates("cog"), rates("roi"), rates("full")
+    result = {**roi, "frame_shape": list(frames.shape[1:]), "frames_timed": t["roi"]["frames"], "batch": 8, "threads": 1,
+              "backend": t["backend"], "search": "roi", "load_average": round(os.getloadavg()[0], 2),
+              "numpy_cog_profiles_per_s": cog["profiles_per_s"], "numpy_cog_cpu_profiles_per_s": cog["cpu_profiles_per_s"]}
+    result["ratio_to_numpy_cog"] = roi["profiles_per_s"] / cog["profiles_per_s"]
+    result["cpu_ratio_to_numpy_cog"] = roi["cpu_profiles_per_s"] / cog["cpu_profiles_per_s"]
+    result["full_search"] = {**full, "ratio_to_numpy_cog": full["profiles_per_s"] / cog["profiles_per_s"],
+                             "cpu_ratio_to_numpy_cog": full["cpu_profiles_per_s"] / cog["cpu_profiles_per_s"]}
     if args.json:
         print(json.dumps(result))
     else:
         print(f"{result['profiles_per_s']:.0f} profiles/s on {result['frame_shape'][1]}x{result['frame_shape'][0]} frames "
               f"(the pipeline's ROI search, one core, {result['backend']}, batches of {result['batch']}; per CPU second "
               f"{result['cpu_profiles_per_s']:.0f}, best pass {result['best_profiles_per_s']:.0f}); full search "
-              f"{full['profiles_per_s']:.0f}; plain numpy CoG {cog:.0f} profiles/s in the same run: ROI "
+              f"{full['profiles_per_s']:.0f}; plain numpy CoG {cog['profiles_per_s']:.0f} profiles/s in the same rounds: ROI "
               f"{result['ratio_to_numpy_cog']:.1f}x, full search {result['full_search']['ratio_to_numpy_cog']:.1f}x "
-              f"(budget >= 5x)")
+              f"(per CPU second {result['cpu_ratio_to_numpy_cog']:.1f}x and {result['full_search']['cpu_ratio_to_numpy_cog']:.1f}x; "
+              f"budget >= 5x; load average {result['load_average']:.1f})")
     return 0
