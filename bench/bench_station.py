@@ -278,6 +278,8 @@ BREAKDOWN = {
     "tail -> subscriber (the whole)": ("tail", "received_sub"),
 }
 LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
+DEMO_TRIGGER_INTERVAL = 6        # the demo's camera: a frame every 6 counts (40 fps at 45 mm/s: its renderer's cost);
+                                 # 3 is the issue's 81 fps camera (--trigger-interval 3: the renderer must keep up)
 
 
 def add_stages(stages: dict, marks: dict, decision: str | None = None) -> None:
@@ -311,7 +313,8 @@ def print_stages(section: str, stages: dict) -> None:
         print(line)
 
 
-def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = True) -> None:
+def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = True,
+         trigger_interval: int = DEMO_TRIGGER_INTERVAL) -> dict | None:
     """`split`: the camera (renderer) and the MCU (s51 with the plant's lock-step) in their own process, talking
     to the daemon over the MCU's pty and the camera's stream socket, as a real station's are (the budget's case);
     else all in the daemon's process (the old figure: the renderer and the plant share the daemon's GIL)."""
@@ -320,7 +323,9 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
     from stripeline.sim.demo import DemoGeometry, DemoRun, DemoScene
 
     section = "live split" if split else "live in-process"
-    scene = DemoScene(seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s))
+    scene = DemoScene(seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s, trigger_interval=trigger_interval))
+    fps = speed_mm_s * scene.counts_per_mm / trigger_interval
+    section += f" {fps:.0f} fps"
     example = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "station.toml").read_text())
     diverters = {"demo": scene.reject_offset / scene.counts_per_mm,
                  "examples/station.toml": example["mcu"]["reject_offset"] / scene.counts_per_mm}
@@ -523,7 +528,12 @@ def main() -> int:
     ap.add_argument("--skip-live", action="store_true")
     ap.add_argument("--skip-capacity", action="store_true")
     ap.add_argument("--skip-alone", action="store_true")
-    ap.add_argument("--skip-split", action="store_true", help="no live run with the camera and MCU in their own process")
+    ap.add_argument("--skip-split", action="store_true", help="no live runs with the camera and MCU in their own process")
+    from stripeline.proto.argtypes import int_range
+
+    ap.add_argument("--trigger-interval", type=int_range(1, 32_767), default=DEMO_TRIGGER_INTERVAL,
+                    help="encoder counts between camera triggers in the live runs (6: the demo's 40 fps at 45 mm/s; "
+                         "3: the issue's 81 fps camera, if the renderer keeps up)")
     ap.add_argument("--skip-in-process", action="store_true",
                     help="no live run with the renderer and plant in the daemon's process (the old figure)")
     ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
@@ -545,9 +555,11 @@ def main() -> int:
     if not args.skip_live:
         figures = {}
         if not args.skip_split:
-            figures["split"] = live(args.live_s, args.port + 1, args.speed, split=True)
+            figures["split"] = live(args.live_s, args.port + 1, args.speed, split=True,
+                                    trigger_interval=args.trigger_interval)
         if not args.skip_in_process:
-            figures["in-process"] = live(args.live_s, args.port + 3, args.speed, split=False)
+            figures["in-process"] = live(args.live_s, args.port + 3, args.speed, split=False,
+                                         trigger_interval=args.trigger_interval)
         for name, f in figures.items():
             if f:
                 applies = ("the budget's figure: a station's camera and MCU are outside the daemon's process"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import json
 import random
 import shutil
@@ -206,7 +207,10 @@ class DemoRun:
         self.zenoh_options = dict(zenoh_options or {})   # open_session's config_file/settings (-c, --cfg)
         self.camera_process = camera_process
         self.camera = self.camera_summary = None
-        if camera_process and (scene.custom_specs or scene.geometry != DemoGeometry(speed_mm_s=scene.geometry.speed_mm_s)):
+        # (the trigger interval is the daemon's to set on the MCU: the camera process need not know it)
+        same = dataclasses.replace(scene.geometry, speed_mm_s=DemoGeometry.speed_mm_s,
+                                   trigger_interval=DemoGeometry.trigger_interval) == DemoGeometry()
+        if camera_process and (scene.custom_specs or not same):
             raise ValueError("camera_process=True rebuilds the scene from its seed, part count and speed: a scene "
                              "with its own specs or geometry runs in-process (camera_process=False)")
 
