@@ -51,13 +51,14 @@ def chord_joins(dy, dz, view_y, view_z, *, sheet_s: float, min_incidence_deg: fl
     return ok | (length <= 1e-9)
 
 
-def step_split(y_a, z_a, y_b, z_b, *, sheet_s: float, slope_high=0.0, frames_apart=1) -> np.ndarray:
+def step_split(y_a, z_a, y_b, z_b, *, sheet_s: float, slope_high=0.0, frames_apart=1, sweep=None) -> np.ndarray:
     """Where a step between A (smaller y) and B lies: cells before it take A's side, after it B's.
 
-    The frame next to the higher sample (towards the lower one) did not see the higher surface here: its
-    sheet passed through air, so the higher surface (through its sample, with its own side's slope
-    `slope_high`, dz/dy) ends before that sheet meets it. With `frames_apart` > 1 (frames between saw
-    nothing in this line) the sheets are taken evenly spaced between the two samples' frames. The step is
+    The first frame from the higher sample towards the lower one whose light passed through air at the
+    higher side's height (`sweep`: where that frame's sheet meets the belt in this line) bounds the higher
+    surface (through its sample, with its own side's slope `slope_high`, dz/dy): it ends before that sheet
+    meets it. Without `sweep` that is the frame next to the higher sample, the frames between the two
+    samples' taken evenly spaced (`frames_apart` > 1: frames between saw nothing in this line). The step is
     half way from the higher sample to that limit (clipped to the gap).
     """
     y_a, z_a, y_b, z_b, m, k = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64)
@@ -66,7 +67,10 @@ def step_split(y_a, z_a, y_b, z_b, *, sheet_s: float, slope_high=0.0, frames_apa
     y_hi, z_hi = np.where(a_high, y_a, y_b), np.where(a_high, z_a, z_b)
     y_lo, z_lo = np.where(a_high, y_b, y_a), np.where(a_high, z_b, z_a)
     sweep_lo, sweep_hi = y_lo - sheet_s * z_lo, y_hi - sheet_s * z_hi  # where each sample's sheet meets the belt
-    sweep = sweep_hi + (sweep_lo - sweep_hi) / np.maximum(k, 1.0)  # the frame next to the higher sample
+    if sweep is None:
+        sweep = sweep_hi + (sweep_lo - sweep_hi) / np.maximum(k, 1.0)  # the frame next to the higher sample
+    else:
+        sweep = np.broadcast_to(np.asarray(sweep, dtype=np.float64), y_a.shape)
     # that sheet (y = sweep + s z) meets the plane z = z_hi + m (y - y_hi) at
     den = 1.0 - sheet_s * m
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -30,6 +30,8 @@ from .triangulate import Triangulator
 SOURCE_HEIGHT_SHARE = 0.5
 # The light check looks at most this many columns aside for the fan's spread (_not_under_light's `spread`).
 SPREAD_COLUMNS = 60
+# A step's rim is looked for at most this many frames past its higher sample (_air_sweep): beyond, the frame next to it.
+MAX_PROOF_FRAMES = 64
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,11 @@ class ScanParams:
     double: str = "auto"
     # isolated detections: a run along the profile shorter than this many columns is noise (peaks.py)
     min_run: int = 3
+    # The line generator's height above the belt (mm), if the rig's drawing gives it (the calibration knows the
+    # sheet's plane, not where along it the fan's rays start). With it, a step's rim is bounded by the first
+    # frame whose fan ray through the rim's height in that column went on down (ScanBuilder._air_sweep);
+    # None: by the frame next to the higher sample.
+    source_height_mm: float | None = None
 
 
 @dataclass
@@ -254,6 +261,11 @@ class ScanBuilder:
             raise ValueError(f"ScanParams.min_incidence_deg must be between 0 and 90 degrees, got {params.min_incidence_deg}")
         if int(params.max_missing_frames) < 0 or int(params.min_run) < 1:
             raise ValueError("ScanParams.max_missing_frames must be >= 0 and min_run >= 1")
+        if params.source_height_mm is not None and not (isinstance(params.source_height_mm, (int, float))
+                                                        and np.isfinite(params.source_height_mm)
+                                                        and params.source_height_mm > 0):
+            raise ValueError(f"ScanParams.source_height_mm must be the line generator's height above the belt in mm "
+                             f"(a positive number) or None, got {params.source_height_mm!r}")
         # What the join rule needs to know of the rig, in map coordinates (join.py):
         belt_map = self.triangulator.belt_map
         normal = belt_map.vector_to_map(calibration.laser_plane.normal[None])[0]
@@ -525,7 +537,10 @@ class ScanBuilder:
             with np.errstate(invalid="ignore"):
                 z_top = max(float(np.nanmax(Z[:, k0:k1], initial=0.0)), 0.0)
             off = float(np.max(np.abs(self.grid_x[[k0, k1 - 1]] - self._camera0[0])))
-            aside = min(int(np.ceil(off * z_top / (SOURCE_HEIGHT_SHARE * self._camera0[2] * pitch))), SPREAD_COLUMNS) + 2
+            source = SOURCE_HEIGHT_SHARE * self._camera0[2]
+            if self.params.source_height_mm is not None:  # _air_sweep's rays land up to this far aside too
+                source = min(source, max(float(self.params.source_height_mm) - z_top, 1.0))
+            aside = min(int(np.ceil(off * z_top / (source * pitch))), SPREAD_COLUMNS) + 2
             a, b = max(0, k0 - aside), min(n_x, k1 + aside)
             Y, Z, F, G, H_lo, H_hi = Y[:, a:b], Z[:, a:b], F[:, a:b], G[:, a:b], H_lo[:, a:b], H_hi[:, a:b]
         col = np.broadcast_to(np.arange(n_x) if a is None else np.arange(a, b), Y.shape)
@@ -588,8 +603,11 @@ class ScanBuilder:
         slope_after = np.concatenate([slope[1:], [np.nan]])
         left_high = z[:-1] >= z[1:]
         slope_high = np.nan_to_num(np.where(left_high, slope_before, slope_after))
+        # with the fan's origin known: the first frame from the higher sample on whose ray through it went on down
+        sweep = (None if self.params.source_height_mm is None else
+                 self._air_sweep(g, key, z, frame, joined, Z, travel, f_first, 0 if a is None else a))
         split = step_split(key[:-1], z[:-1], key[1:], z[1:], sheet_s=self.sheet_s, slope_high=slope_high,
-                           frames_apart=np.abs(frame[1:] - frame[:-1]))
+                           frames_apart=np.abs(frame[1:] - frame[:-1]), sweep=sweep)
         # ... but never rising past its last sample: the last frames before a sheet leaves a top see only the
         # part of the sheet's thickness still on it, and that stripe triangulates high (it lies behind the
         # sheet's centre plane), so a rise into a step is not extrapolated
@@ -617,6 +635,65 @@ class ScanBuilder:
         else:
             z_map[:, q0:q1] = zi.reshape(q1 - q0, n_y).T
         return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
+
+    def _air_sweep(self, g, key, z, frame, joined, rows_z, travel, f_first, c_first) -> np.ndarray:
+        """Per neighbour pair of a column: where the sheet meets the belt of the first frame, from the higher
+        sample on towards the lower, whose light proved air at P, the higher side's height in that column
+        (join.step_split bounds the higher surface by that sheet); the frame next to the higher sample when
+        none did within MAX_PROOF_FRAMES.
+
+        The fan's ray through P comes from the line generator (params.source_height_mm above the belt, over the
+        camera's x, as _not_under_light assumes) and, had P been air, went on outwards to the lower side's height
+        `offset` columns away: the frame proves air at P when its profile there (or a column beside) is nearer
+        the lower side than the higher. A lower sample in P's own column is no proof: its ray crossed P's height
+        nearer the camera's x, past the end of the top's chord on that sheet, while the top went on at P unseen
+        (a grazing, dark top's stripe lost, the belt's beyond kept). A frame that saw the higher side in P's
+        column ends the search (the surface went on to its sheet): the frame next to the higher sample, as
+        without the generator's height.
+        """
+        x = self.grid_x[g.astype(np.intp)]
+        foot = key - self.sheet_s * z  # where each sample's sheet meets the belt
+        a_high = z[:-1] >= z[1:]
+        apart = frame[1:] - frame[:-1]
+        foot_hi, foot_lo = np.where(a_high, foot[:-1], foot[1:]), np.where(a_high, foot[1:], foot[:-1])
+        sweep = foot_hi + (foot_lo - foot_hi) / np.maximum(np.abs(apart), 1.0)  # as join.step_split's default
+        cand = np.flatnonzero(~joined & (g[1:] == g[:-1]) & (apart != 0) & (np.abs(np.diff(z)) > 3.0 * self.noise_z))
+        if not cand.size:
+            return sweep
+        hi = np.where(a_high[cand], cand, cand + 1)
+        f_h = frame[hi].astype(np.intp)
+        step = np.where(a_high[cand], 1, -1) * np.sign(apart[cand]).astype(np.intp)  # from the higher towards the lower
+        z_hi, z_lo = z[hi], np.minimum(z[cand], z[cand + 1])
+        col = g[cand].astype(np.intp) - c_first
+        height = float(self.params.source_height_mm)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            offset = (x[cand] - self._camera0[0]) * (z_hi - z_lo) / (np.maximum(height - z_hi, 1.0) * self.pitch)
+        land = col + np.rint(np.clip(offset, -SPREAD_COLUMNS, SPREAD_COLUMNS)).astype(np.intp)
+        middle = 0.5 * (z_hi + z_lo)  # nearer the lower side than this: the ray reached it
+        n_rows, n_cols = rows_z.shape
+        y0 = self._sheet_y0(x[cand])
+        found = np.zeros(len(cand), dtype=bool)
+        for d in range(1, MAX_PROOF_FRAMES + 1):
+            live = np.flatnonzero(~found)
+            if not live.size:
+                break
+            r = f_h[live] + d * step[live] - f_first
+            inside = (r >= 0) & (r < n_rows)
+            found[live[~inside]] = True  # past the frames at hand: the frame next to the higher sample
+            live, r = live[inside], r[inside]
+            with np.errstate(invalid="ignore"):
+                went_on = rows_z[r, col[live]] >= middle[live]
+            found[live[went_on]] = True
+            live, r = live[~went_on], r[~went_on]
+            reached = np.zeros(len(live), dtype=bool)
+            for side in (-1, 0, 1):
+                c = land[live] + side
+                ok = (c >= 0) & (c < n_cols)
+                with np.errstate(invalid="ignore"):
+                    reached[ok] |= rows_z[r[ok], c[ok]] < middle[live[ok]]
+            found[live[reached]] = True
+            sweep[cand[live[reached]]] = y0[live[reached]] + travel[r[reached]]
+        return sweep
 
     def _between_agree(self, g, key, z, frame, joined, h_lo, h_hi, travel, f_first, c_first) -> np.ndarray:
         """Per neighbour pair of a column: False where a frame between them saw something in that column (a
