@@ -183,3 +183,20 @@ def test_the_station_with_its_camera_and_mcu_in_another_process(tmp_path):
     for rec in got:
         i = int(np.argmin([abs(s.y_mm - rec["centre_count"] / scene.counts_per_mm) for s in scene.specs]))
         assert rec["class"] == scene.truth[i]["class"], (rec, scene.truth[i])
+
+
+def test_a_station_config_names_a_stream_camera(tmp_path):
+    """`[camera] source = "stream"` (and the colour head's) opens the camera process's socket; without its path
+    the message says what is missing."""
+    from stripeline.edge.camera import open_colour_source, open_source
+    from stripeline.edge.daemon.config import StationConfig
+
+    cfg = StationConfig.from_dict({"station": "s1", "zenoh": {"token": "0123456789abcdef"},
+                                   "camera": {"source": "stream", "path": str(tmp_path / "laser.sock")}})
+    source = open_source(cfg.camera)
+    assert isinstance(source, StreamSource) and source.path == str(tmp_path / "laser.sock") and source.hardware_triggered
+    assert isinstance(open_colour_source({"source": "stream", "path": str(tmp_path / "c.sock")}), StreamSource)
+    with pytest.raises(CameraError, match=r'camera.source = "stream" needs camera.path'):
+        open_source({"source": "stream"})
+    with pytest.raises(CameraError, match="CAPTURE"):
+        open_colour_source({"source": "stream", "path": "x", "hardware_triggered": False})

@@ -1,4 +1,5 @@
-"""Camera sources behind one interface: an OpenCV device, a scan recording, the live renderer (see base.py)."""
+"""Camera sources behind one interface: an OpenCV device, a scan recording, a camera process's stream, the live
+renderer (see base.py)."""
 
 from .base import CameraError, CameraSource, Frame
 
@@ -15,10 +16,20 @@ def open_source(camera: dict) -> CameraSource:
     if kind == "recording":
         from .replay import RecordingSource
         return RecordingSource(camera["path"], pace=camera.get("pace", "realtime"))
+    if kind == "stream":
+        return _stream(camera, "camera")
     if kind == "renderer":
         raise CameraError("camera source 'renderer' draws the simulated plant's parts: it runs inside "
-                          "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
-    raise CameraError(f"unknown camera source {kind!r}; use device, recording or renderer")
+                          "`stripeline demo`; for `edge run` use source = \"device\", \"recording\" or \"stream\"")
+    raise CameraError(f"unknown camera source {kind!r}; use device, recording, stream or renderer")
+
+
+def _stream(table: dict, name: str) -> CameraSource:
+    """A camera process's stream socket (stream.py) at the table's `path`."""
+    from .stream import StreamSource
+    if not table.get("path"):
+        raise CameraError(f"{name}.source = \"stream\" needs {name}.path: the camera process's socket")
+    return StreamSource(table["path"], hardware_triggered=bool(table.get("hardware_triggered", True)))
 
 
 def open_colour_source(colour: dict) -> CameraSource:
@@ -35,7 +46,12 @@ def open_colour_source(colour: dict) -> CameraSource:
     if kind == "recording":
         from .replay import ColourRecordingSource
         return ColourRecordingSource(colour["path"], pace=colour.get("pace", "realtime"))
+    if kind == "stream":
+        if not colour.get("hardware_triggered", True):
+            raise CameraError("colour.hardware_triggered = false: the colour head's shots are paired by their CAPTURE "
+                              "count; a stream's camera must be triggered by the MCU's CAPTURE output")
+        return _stream(colour, "colour")
     if kind == "renderer":
         raise CameraError("colour source 'renderer' draws the simulated plant's parts: it runs inside "
-                          "`stripeline demo`; for `edge run` use source = \"device\" or \"recording\"")
-    raise CameraError(f"unknown colour camera source {kind!r}; use device, recording or renderer")
+                          "`stripeline demo`; for `edge run` use source = \"device\", \"recording\" or \"stream\"")
+    raise CameraError(f"unknown colour camera source {kind!r}; use device, recording, stream or renderer")

@@ -24,7 +24,7 @@ class ConfigError(StripelineError):
     """station.toml is missing, unreadable or has a bad value; the message names the key."""
 
 
-CAMERA_SOURCES = ("device", "recording", "renderer")
+CAMERA_SOURCES = ("device", "recording", "renderer", "stream")
 
 
 @dataclass
