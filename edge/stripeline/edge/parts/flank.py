@@ -191,12 +191,9 @@ def shadows(samples, ys: np.ndarray, shape: tuple, *, edge_mm: float, pitch_y: f
     return shadow, ceiling
 
 
-def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray, cols: slice,
-                 profiles, *, sheet_s: float, edge_mm: float, cell_mm2: float, pitch_mm: float) -> Flank | None:
-    """The sphere of the seen top carried over the cells next to the footprint no profile saw (unseen: the box is
-    xx, yy over the map's columns `cols`), where it stays under the light that passed there (a sphere above it
-    is no surface there; the top ended before, in a step such as a dome's wall) and inside the circle the seen
-    rim draws; None where no sphere fits the top or nothing is added."""
+def top_sphere(z: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray):
+    """(sphere, inlier share, RMS) fitted to a top's cells where a sphere explains it (SPHERE_RMS_MM, SPHERE_INLIERS),
+    else None."""
     if top.sum() < MIN_TOP_CELLS:
         return None
     # a sphere has 4 unknowns: a few thousand cells spread over the top fix it as well as all of them
@@ -204,9 +201,25 @@ def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarra
     fit = fit_sphere(xx[top][::step], yy[top][::step], z[top][::step])
     if fit is None:
         return None
-    sphere, inliers, rms = fit
+    _, inliers, rms = fit
     if rms > SPHERE_RMS_MM or inliers < SPHERE_INLIERS:
         return None
+    return fit
+
+
+def extend_flank(z: np.ndarray, mask: np.ndarray, top: np.ndarray, xx: np.ndarray, yy: np.ndarray, cols: slice,
+                 profiles, *, sheet_s: float, edge_mm: float, cell_mm2: float, pitch_mm: float,
+                 fit=False) -> Flank | None:
+    """The sphere of the seen top carried over the cells next to the footprint no profile saw (unseen: the box is
+    xx, yy over the map's columns `cols`), where it stays under the light that passed there (a sphere above it
+    is no surface there; the top ended before, in a step such as a dome's wall) and inside the circle the seen
+    rim draws; None where no sphere fits the top or nothing is added. fit: top_sphere() of the same top where the
+    caller has it already (None: no sphere fits), else it is fitted here."""
+    if fit is False:
+        fit = top_sphere(z, top, xx, yy)
+    if fit is None:
+        return None
+    sphere, inliers, rms = fit
     h = sphere_height(sphere, xx, yy)
     # everything below happens where the sphere stands above the rim or the footprint lies, and two cells around
     # (a 3x3 neighbour and the gradient's central difference see the same cells as on the whole box)

@@ -9,7 +9,8 @@ the plane, a quarter cell further out along the tilt), each with a standard unce
 fit's covariance and the outline's half-cell quantisation; at a corner of straight edges (rim.corner), the
 plane where they meet; where the profiles saw a wall facing the light
 below the top (rim.py), the plane at that wall's y, where the outline stops short of it. Any other top ("top_model": "robust", domes)
-keeps robust statistics: the 1st-99th percentile range of the top, and as maximum the apex of a quadratic
+keeps robust statistics: as range, where a sphere explains the top, the maximum less the sphere's height on the
+outline of the cells on it (a dome's wall top, a cap's rim), else the 1st-99th percentile range of the top; as maximum the apex of a quadratic
 fitted to the top's highest millimetre (fit_apex; the maximum after a 3x3 mean where that is no cap: the
 largest of many noisy means reads high); their uncertainties are the fit's and the top's noise. A curved top's flank past the terminator (laser shadow,
 camera occlusion: no profile saw it) is carried over by its fitted sphere down to the rim, inside the circle its
@@ -25,7 +26,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..laser.scan import HeightMap
-from .flank import extend_flank
+from .flank import extend_flank, sphere_height, top_sphere
 from .rim import corner, wall_points
 from .segment import Region, SegmentParams
 
@@ -178,6 +179,11 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
             max_height, max_sd = apex
         # a curved top's far flank past the terminator: the top's sphere carried down to the rim (flank.py)
         # over a box grown by FLANK_REACH_MM (the region's own padding is a couple of millimetres)
+        sphere = top_sphere(z, top, xx, yy)
+        if sphere is not None:
+            with np.errstate(invalid="ignore"):
+                on_sphere = mask & (np.abs(z - sphere_height(sphere[0], xx, yy)) <= 3.0 * max(sphere[2], 0.02))
+            outline = (on_sphere, xx, yy)
         if profiles is not None and sheet_s is not None:
             grown = _grown(heightmap, region, FLANK_REACH_MM)
             r0, c0 = region.rows.start - grown.rows.start, region.cols.start - grown.cols.start
@@ -188,7 +194,22 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
             g_rows, g_cols = heightmap.ys[grown.rows], heightmap.xs[grown.cols]
             gyy, gxx = np.meshgrid(g_rows, g_cols, indexing="ij")
             flank = extend_flank(gz, grown.mask, g_top, gxx, gyy, grown.cols, profiles, sheet_s=sheet_s,
-                                 edge_mm=edge_mm, cell_mm2=cell, pitch_mm=min(px, py))
+                                 edge_mm=edge_mm, cell_mm2=cell, pitch_mm=min(px, py), fit=sphere)
+            if flank is not None and sphere is not None:
+                g_on = flank.added.copy()
+                g_on[inner] |= on_sphere
+                outline = (g_on, gxx, gyy)
+        # A top's range is over the whole footprint: a curved top falls towards its rim past where the inset top
+        # ends, so where a sphere explains the top its range ends at the sphere's height on the outline of the
+        # cells on it (and of the flank it was carried over): a dome's wall top (past it the map's cells leave the
+        # sphere), a cap's edge_mm rim; the 1st percentile, as a seen top's low end (its terminator's side stays high)
+        if sphere is not None:
+            fp, ox, oy = outline
+            rim = fp & ~ndimage.binary_erosion(fp)
+            h_rim = sphere_height(sphere[0], ox[rim], oy[rim])
+            h_rim = h_rim[np.isfinite(h_rim)]
+            if len(h_rim):
+                top_range = max_height - max(float(np.percentile(h_rim, 1)), edge_mm)
     if flank is not None:
         footprint += flank.area_mm2
         volume += flank.volume_mm3

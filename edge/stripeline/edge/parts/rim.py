@@ -20,7 +20,9 @@ import math
 import numpy as np
 from scipy import ndimage
 
-MIN_WALL_SAMPLES = 3  # a column's wall is the median of at least this many samples below the top
+# a column's wall is the median of at least this many samples below the top: the camera sees a lit wall nearly
+# edge-on (3 deg off its plane on bench seed 1086's wedge: 2 samples a column), strays are the running median's
+MIN_WALL_SAMPLES = 2
 SMOOTH_COLUMNS = 5  # running median of the wall's y along the outline
 
 
