@@ -127,3 +127,13 @@ def test_frames_are_paired_while_a_damaged_report_waits_for_its_repair():
     assert pairer.trigger_gaps == 1
     stream.trigger(_trigger(40))                           # its repair
     assert pairer.encoder_for(40) == 40 * 7 and pairer.trigger_gaps == 0
+
+
+def test_a_report_far_past_the_newest_is_refused_also_after_the_stream_ran_past_the_status_head():
+    r = Resequencer(65536, reach=255, ahead_max=1024, in_order=False)
+    r.reset(1)
+    r.note_head(1)
+    for k in range(1, 100):                    # the reports run on past the last status's head
+        assert r.push(k, k)[0] == [k]
+    assert r.push(100 + 1025, "bogus") == ([], [], [], True)   # a corrupted k whose CRC matched: refused
+    assert r.push(100, 100)[0] == [100]

@@ -91,8 +91,8 @@ class TriggerPairer:
             return None if number is None else self._count_of(number)
 
     def estimate_for(self, frame_index: int, t_us: int | None = None) -> int | None:
-        """For a frame whose trigger report is late (the line's repairs hold the MCU's later reports back, in
-        order): its count from the newest reported trigger before it, on the MCU's nominal schedule (it fires
+        """For a frame whose trigger report is late (damaged on the line with its neighbours, no closed gap to
+        infer it across, its repair not answered yet; or the link's reader starved): its count from the newest reported trigger before it, on the MCU's nominal schedule (it fires
         every `trigger_interval` counts: the spacing of the reports before that one, which must agree within
         a count). None when that spacing is uneven, the frame is more than MAX_ESTIMATE_AHEAD triggers on, or
         its trigger is an old life's pulse whose report died with it. Counted in `triggers_estimated`."""
@@ -194,8 +194,8 @@ class FrameCounts:
     """A frame's encoder count, whichever way it is known: its own (a recording), its MCU trigger's (a
     hardware-triggered camera) or interpolated at its timestamp (a free-running one); None while unknown."""
 
-    # a frame whose trigger report has not come this long after it was taken (a line error's repairs hold the
-    # MCU's reports back, up to ~1.5 s) gets the count the MCU's schedule gives it (TriggerPairer.estimate_for)
+    # a frame whose trigger report has not come this long after it was taken (damaged, its repair taking up to
+    # ~1.5 s, and no later report yet to infer it from) gets the count the MCU's schedule gives it (TriggerPairer.estimate_for)
     # rather than be dropped at processing's PAIRING_WAIT_S (2 s)
     ESTIMATE_AFTER_US = 1_200_000
 

@@ -143,7 +143,10 @@ class Resequencer:
     def _limit(self):
         if self.head is None:
             return self.ahead_max
-        return (self.head - self.expected) % self.mod + self.ahead_max
+        d = (self.head - self.expected) % self.mod
+        if not self.in_order and d >= self.mod // 2:
+            return self.ahead_max               # delivered past the last status's head: from the newest on
+        return d + self.ahead_max
 
     def _skip_beyond_reach(self, newest):
         """Seqs more than `reach` before `newest` that are not here: the sender no longer has them (given up
