@@ -25,7 +25,8 @@ class McuLink:
 
     Commands block until ACKed (retried with the same seq, which the MCU executes once) and
     are safe from any thread. Events (GateEdge, TriggerPulse, CaptureEvent, CaptureMissed, FaultEvent,
-    McuReset, LostEvent) go in order to `on_event` if given, else to `events` (a bounded queue.Queue);
+    McuReset, LostEvent) go to `on_event` if given, else to `events` (a bounded queue.Queue): events in order,
+    trigger pulses as their reports come (a damaged one's when its repair answers, after newer ones);
     gaps are detected by sequence number and asked for again (at most as far back as the MCU
     can answer). A heartbeat is sent every `heartbeat_s` while `auto_heartbeat` is set: without
     it the MCU stops the motor. Nothing from the MCU for `silent_s` raises LinkFault("silent")

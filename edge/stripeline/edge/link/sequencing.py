@@ -1,4 +1,4 @@
-"""The MCU's numbered event and trigger streams, delivered in order as edge events; gaps asked for again."""
+"""The MCU's numbered event and trigger streams as edge events (events in order, triggers as they come); gaps asked for again."""
 
 from __future__ import annotations
 
@@ -181,7 +181,7 @@ class Resequencer:
 
 
 class EventStream:
-    """Gate and fault events (seq mod 256) and trigger reports (k mod 65536) to `sink`, each stream in order,
+    """Gate and fault events (seq mod 256, in order) and trigger reports (k mod 65536, each as it comes) to `sink`,
     counts and times made continuous by `clock`. A gap becomes a Repair job (at most the MCU's reach of them);
     a seq the MCU no longer has is skipped with a LostEvent. Everything reaches `sink` from the reader thread:
     the service thread's give-ups wait in a small inbox until the reader's next turn (`flush`)."""
