@@ -77,7 +77,7 @@ def test_a_part_is_ready_one_clear_profile_after_its_tail_and_before_the_diverte
         # the window holds that part, whole (its centroid within 1.5 mm: the measuring is the laser's tests')
         assert len(cuts) == 1 and abs(cuts[0][0]["centre_count"] - centre) <= 1.5 * CPM
         assert window.gate_in > 0                     # the gate's window was matched (the cross-check)
-    assert windows.disagreements == {"laser_only": 0, "gate_only": 0}
+    assert windows.disagreements == {"laser_only": 0, "gate_only": 0, "outline_split": 0}
 
 
 def test_a_missing_gate_is_a_counted_disagreement_not_a_missing_part(scan):
