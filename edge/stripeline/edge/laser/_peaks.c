@@ -476,35 +476,51 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         *touched += (int64_t)(r1 - r0) * (c0 + TILE - t0);                                             \
         vu16 fi, la, x;                                                                                \
         memcpy(&fi, first + c0, sizeof fi); memcpy(&la, last + c0, sizeof la);                         \
-        vu16 m = fi ^ fi, fr = fi * BLOCK, lr = fr;                                                    \
-        uint16_t span = (uint16_t)(2 * k);                                                             \
-        /* the window's maximum: its first row, and the end of the unbroken equal run (<= 2k on); each \
-           block's maximum (0 outside a column's window), for the rival */                             \
-        /* block by block: a block's in-window lanes are one mask, and a block in no column's window (between   \
-           two columns' windows) holds nothing: its rows are not read (v would be 0 in every lane) */            \
+        vu16 fr, lr, zero = fi ^ fi;                                                                   \
+        /* each block's maximum (0 outside a column's window: for the rival too), block by block: a block's \
+           in-window lanes are one mask, and a block in no column's window (between two columns' windows)   \
+           holds nothing: its rows are not read (v would be 0 in every lane) */                              \
         for (int b = b0; b * BLOCK < r1; b++) {                                                        \
             uint16_t bb = (uint16_t)b;                                                                 \
-            vu16 in = (vu16)((fi <= bb) & (la >= bb)), bm = fi ^ fi;                                   \
+            vu16 in = (vu16)((fi <= bb) & (la >= bb)), bm = zero;                                      \
             uint16_t any[TILE]; memcpy(any, &in, sizeof any);                                          \
             int live = 0;                                                                              \
             for (int j = 0; j < TILE; j++) live |= any[j];                                             \
             int re = (b + 1) * BLOCK < r1 ? (b + 1) * BLOCK : r1;                                      \
             for (int r = b * BLOCK; live && r < re; r++) {                                             \
-                uint16_t rr = (uint16_t)r;                                                             \
                 { VT raw; memcpy(&raw, img + (size_t)r * stride + c0, sizeof raw); x = __builtin_convertvector(raw, vu16); } \
                 vu16 v = x & in;                                                                       \
-                vu16 gt = (vu16)(v > m), ge = gt | ((vu16)((v == m) & (rr == lr + 1) & (rr <= fr + span)) & in); \
-                fr = (gt & rr) | (~gt & fr);                                                           \
-                lr = (ge & rr) | (~ge & lr);                                                           \
-                m = (gt & v) | (~gt & m);                                                              \
                 vu16 up = (vu16)(v > bm);                                                              \
                 bm = (up & v) | (~up & bm);                                                            \
             }                                                                                          \
             memcpy(blockmax + (size_t)(b - b0) * TILE, &bm, sizeof bm);                                \
         }                                                                                              \
+        /* the window's maximum and the first block holding it (a dark window: its first block) */    \
+        vu16 m = zero, fb = fi;                                                                        \
+        for (int b = b0; b * BLOCK < r1; b++) {                                                        \
+            memcpy(&x, blockmax + (size_t)(b - b0) * TILE, sizeof x);                                  \
+            vu16 gt = (vu16)(x > m);                                                                   \
+            fb = (gt & (uint16_t)b) | (~gt & fb);                                                      \
+            m = (gt & x) | (~gt & m);                                                                  \
+        }                                                                                              \
+        /* in that block (its rows just read): the first row equal to the maximum, and the end of the      \
+           unbroken run of equal rows from it, at most 2k on and inside the column's window */              \
+        uint16_t fa[TILE], lb_[TILE], mx[TILE], fbl[TILE];                                             \
+        memcpy(mx, &m, sizeof mx); memcpy(fbl, &fb, sizeof fbl);                                       \
+        for (int j = 0; j < TILE; j++) {                                                               \
+            int c = c0 + j;                                                                            \
+            if (first[c] > last[c]) { fa[j] = lb_[j] = 0; continue; }                                  \
+            int r = fbl[j] * BLOCK, end = r + BLOCK < h ? r + BLOCK : h, f = r;                        \
+            for (; r < end; r++) if (img[(size_t)r * stride + c] == mx[j]) { f = r; break; }           \
+            int l = f, lim = f + 2 * k;                                                                \
+            if (lim > 65535) lim = f;   /* (as the 16-bit row arithmetic this replaced: no run) */    \
+            for (r = f + 1; r <= lim && r < h && r / BLOCK <= last[c]; r++) {                          \
+                if (img[(size_t)r * stride + c] != mx[j]) break;                                       \
+                l = r;                                                                                 \
+            }                                                                                          \
+            fa[j] = (uint16_t)f; lb_[j] = (uint16_t)l;                                                 \
+        }                                                                                              \
         /* the peak row, and the blocks round it that are the stripe itself (into fr / lr) */          \
-        uint16_t fa[TILE], lb_[TILE];                                                                  \
-        memcpy(fa, &fr, sizeof fa); memcpy(lb_, &lr, sizeof lb_);                                      \
         for (int j = 0; j < TILE; j++) {                                                               \
             int c = c0 + j, p = (fa[j] + lb_[j]) / 2;                                                  \
             if (p < k) p = k;                                                                          \
