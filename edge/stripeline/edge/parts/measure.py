@@ -43,6 +43,7 @@ TOP_INSET_MM = 0.6
 SHAPE_TOP_INSET_MM = 1.5
 PLANAR_RMS_MM = 0.12  # most a quadratic may depart from a planar top's plane (curvature(): a cap of sagitta 0.4 mm)
 PLANAR_INLIERS = 0.9  # share of the top's cells the robust plane keeps
+CURVATURE_CELLS = 3000
 
 
 def _filled(z: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -298,16 +299,24 @@ def curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray, coef: np.ndarray) -> 
     out (a noise-free plane gives 0; a spherical cap of sagitta h over a disc about 0.29 h)."""
     ok = np.isfinite(z)
     u, v = x[ok] - x.mean(), y[ok] - y.mean()
-    design = np.column_stack([np.ones(len(u)), u, v, u * u, u * v, v * v])
     h = z[ok]
+    # six unknowns: a few thousand cells spread over the top fix them as well as all of them (issue 16's cut)
+    step = max(1, len(h) // CURVATURE_CELLS)
+    u, v, h = u[::step], v[::step], h[::step]
+    design = np.column_stack([np.ones(len(u)), u, v, u * u, u * v, v * v])
     residual = h - design[:, :3] @ coef
     sigma = 1.4826 * float(np.median(np.abs(residual))) if len(h) else 0.0
     keep = np.abs(residual) <= 3.0 * max(sigma, 0.02)
     if keep.sum() < 12:
         return 0.0
-    quad, *_ = np.linalg.lstsq(design[keep], h[keep], rcond=None)
-    flat, *_ = np.linalg.lstsq(design[keep, :3], h[keep], rcond=None)
-    return float(np.sqrt(np.mean((design[keep] @ quad - design[keep, :3] @ flat) ** 2)))
+    a, b = design[keep], h[keep]
+    normal, rhs = a.T @ a, a.T @ b  # normal equations: centred mm coordinates keep them well conditioned
+    try:
+        quad = np.linalg.solve(normal, rhs)
+        flat = np.linalg.solve(normal[:3, :3], rhs[:3])
+    except np.linalg.LinAlgError:  # the cells on one line: no surface to bend
+        return 0.0
+    return float(np.sqrt(np.mean((a @ quad - a[:, :3] @ flat) ** 2)))
 
 
 def fit_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):

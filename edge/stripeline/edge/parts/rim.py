@@ -159,8 +159,10 @@ def straight(x: np.ndarray, y: np.ndarray, pitch: tuple[float, float]):
         if keep.sum() < MIN_EDGE_CELLS:
             return None
         mx, my = float(x[keep].mean()), float(y[keep].mean())
-        _, _, vt = np.linalg.svd(np.column_stack([x[keep] - mx, y[keep] - my]), full_matrices=False)
-        t_dir, n_dir = vt[0], vt[1]
+        dx, dy = x[keep] - mx, y[keep] - my
+        # the principal axis of the cells (closed form: a 2 x 2 scatter's eigenvector)
+        angle = 0.5 * math.atan2(2.0 * float(dx @ dy), float(dx @ dx) - float(dy @ dy))
+        t_dir, n_dir = (math.cos(angle), math.sin(angle)), (-math.sin(angle), math.cos(angle))
         new = np.abs((x - mx) * n_dir[0] + (y - my) * n_dir[1]) <= math.hypot(*pitch)
         if np.array_equal(new, keep):
             break
@@ -168,19 +170,21 @@ def straight(x: np.ndarray, y: np.ndarray, pitch: tuple[float, float]):
     x, y = x[keep], y[keep]
     if len(x) < MIN_EDGE_CELLS:
         return None
-    X = np.column_stack([x - mx, y - my])
-    t, d = X @ t_dir, X @ n_dir
+    t = (x - mx) * t_dir[0] + (y - my) * t_dir[1]
+    d = (x - mx) * n_dir[0] + (y - my) * n_dir[1]
     if np.ptp(t) < 4 * min(pitch):
         return None
     design = np.column_stack([np.ones(len(t)), t, t * t])
-    coef, *_ = np.linalg.lstsq(design, d, rcond=None)
-    residual = d - design @ coef
-    dof = max(len(t) - 3, 1)
+    normal = design.T @ design
     try:
-        cov = np.linalg.inv(design.T @ design) * max(float(residual @ residual) / dof, (min(pitch) ** 2) / 12.0)
+        coef = np.linalg.solve(normal, design.T @ d)
+        inv22 = float(np.linalg.solve(normal, np.array([0.0, 0.0, 1.0]))[2])
     except np.linalg.LinAlgError:
         return None
-    if abs(coef[2]) > 3.0 * math.sqrt(max(cov[2, 2], 0.0)):
+    residual = d - design @ coef
+    dof = max(len(t) - 3, 1)
+    var2 = inv22 * max(float(residual @ residual) / dof, (min(pitch) ** 2) / 12.0)
+    if abs(coef[2]) > 3.0 * math.sqrt(max(var2, 0.0)):
         return None
     # cells from more than one edge (a part narrower than the reach) scatter wider than one cell's lattice
     if math.sqrt(float(np.mean(residual ** 2))) > 0.5 * math.hypot(*pitch):
