@@ -314,7 +314,7 @@ def print_stages(section: str, stages: dict) -> None:
 
 
 def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = True,
-         trigger_interval: int = DEMO_TRIGGER_INTERVAL) -> dict | None:
+         trigger_interval: int = DEMO_TRIGGER_INTERVAL, camera_nice: int | None = None) -> dict | None:
     """`split`: the camera (renderer) and the MCU (s51 with the plant's lock-step) in their own process, talking
     to the daemon over the MCU's pty and the camera's stream socket, as a real station's are (the budget's case);
     else all in the daemon's process (the old figure: the renderer and the plant share the daemon's GIL)."""
@@ -325,7 +325,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
     section = "live split" if split else "live in-process"
     scene = DemoScene(seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s, trigger_interval=trigger_interval))
     fps = speed_mm_s * scene.counts_per_mm / trigger_interval
-    section += f" {fps:.0f} fps"
+    section += f" {fps:.0f} fps" + (f" camera nice {camera_nice}" if split and camera_nice is not None else "")
     example = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "station.toml").read_text())
     diverters = {"demo": scene.reject_offset / scene.counts_per_mm,
                  "examples/station.toml": example["mcu"]["reject_offset"] / scene.counts_per_mm}
@@ -337,7 +337,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
     try:
         with tempfile.TemporaryDirectory() as tmp:
             with DemoRun(scene, Path(tmp), realtime=True, listen=[f"tcp/127.0.0.1:{port}"],
-                         camera_process=split) as demo:
+                         camera_process=split, camera_nice=camera_nice if split else None) as demo:
                 probe = Probe(demo.station)
                 if not split:
                     original = demo.mcu.on_trigger
@@ -534,6 +534,9 @@ def main() -> int:
     ap.add_argument("--trigger-interval", type=int_range(1, 32_767), default=DEMO_TRIGGER_INTERVAL,
                     help="encoder counts between camera triggers in the live runs (6: the demo's 40 fps at 45 mm/s; "
                          "3: the issue's 81 fps camera, if the renderer keeps up)")
+    ap.add_argument("--camera-nice", type=int_range(-20, 19), default=None,
+                    help="an experiment: the split run's camera process (renderer, plant, s51) at this nice value, "
+                         "as a station's camera is a device that is never late (below 0 needs the privilege)")
     ap.add_argument("--skip-in-process", action="store_true",
                     help="no live run with the renderer and plant in the daemon's process (the old figure)")
     ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
@@ -556,7 +559,7 @@ def main() -> int:
         figures = {}
         if not args.skip_split:
             figures["split"] = live(args.live_s, args.port + 1, args.speed, split=True,
-                                    trigger_interval=args.trigger_interval)
+                                    trigger_interval=args.trigger_interval, camera_nice=args.camera_nice)
         if not args.skip_in_process:
             figures["in-process"] = live(args.live_s, args.port + 3, args.speed, split=False,
                                          trigger_interval=args.trigger_interval)

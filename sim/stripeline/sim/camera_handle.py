@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -22,7 +23,9 @@ class CameraProcess:
     `alive` says whether it still runs; `kill()` is the process dying (a fault the daemon must raise)."""
 
     def __init__(self, workdir, *, seed: int = 1, n_parts: int = 2000, speed_mm_s: float = 45.0, colour: bool = False,
-                 wait_for_camera: bool = False, realtime: bool = True) -> None:
+                 wait_for_camera: bool = False, realtime: bool = True, nice: int | None = None) -> None:
+        """`nice`: the camera process's nice value (an experiment: a station's camera is a device, never late;
+        below 0 needs the privilege to raise priority). Its s51 inherits it."""
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "stripeline.sim.camera_process", "--workdir", str(self.workdir),
@@ -34,8 +37,11 @@ class CameraProcess:
         if not realtime:
             cmd.append("--fast")
         from .hil import _die_with_parent
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                     preexec_fn=_die_with_parent)
+        def start():
+            _die_with_parent()
+            if nice is not None:
+                os.setpriority(os.PRIO_PROCESS, 0, int(nice))
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=start)
         self.summary: dict | None = None
         line = self._read_line(READY_TIMEOUT_S)
         try:

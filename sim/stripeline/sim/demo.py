@@ -197,7 +197,8 @@ class DemoRun:
 
     def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
                  connect=(), mode="peer", on_part=None, record_to=None, wait_for_camera: bool | None = None,
-                 zenoh_options: dict | None = None, camera_process: bool = False) -> None:
+                 zenoh_options: dict | None = None, camera_process: bool = False,
+                 camera_nice: int | None = None) -> None:
         self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
         # the plant waits for the camera (simulated time slows) instead of losing exposures: always off the
         # wall clock, and in tests on a loaded machine, where drops would test the machine, not the station
@@ -206,6 +207,7 @@ class DemoRun:
         self.record_to = record_to
         self.zenoh_options = dict(zenoh_options or {})   # open_session's config_file/settings (-c, --cfg)
         self.camera_process = camera_process
+        self.camera_nice = camera_nice       # the camera process's nice value (camera_handle.CameraProcess)
         self.camera = self.camera_summary = None
         # (the trigger interval is the daemon's to set on the MCU: the camera process need not know it)
         same = dataclasses.replace(scene.geometry, speed_mm_s=DemoGeometry.speed_mm_s,
@@ -250,7 +252,8 @@ class DemoRun:
         self.mcu = None
         self.camera = CameraProcess(self.workdir / "camera", seed=self.scene.seed, n_parts=self.scene.n_parts,
                                     speed_mm_s=self.scene.geometry.speed_mm_s, colour=self.scene.colour,
-                                    wait_for_camera=self.wait_for_camera, realtime=self.realtime)
+                                    wait_for_camera=self.wait_for_camera, realtime=self.realtime,
+                                    nice=self.camera_nice)
         try:
             self.source = StreamSource(self.camera.laser_socket)
             self.colour_source = StreamSource(self.camera.colour_socket) if self.camera.colour_socket else None
