@@ -56,16 +56,17 @@ def test_without_a_compiler_the_build_goes_on_without_the_kernel(tmp_path):
 
 
 @pytest.mark.skipif(native.load()[0] is None, reason="the C peak kernel is not built")
-@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
-def test_the_kernels_acceptance_level_is_numpys(dtype):
-    """levels=None: the kernel measures each frame's noise itself; the peaks are those of numpy's levels, exactly."""
+@pytest.mark.parametrize("dtype, width", [(np.uint8, 200), (np.uint16, 200), (np.uint8, 8300)])
+def test_the_kernels_acceptance_level_is_numpys(dtype, width):
+    """levels=None: the kernel measures each frame's noise itself; the peaks are those of numpy's levels, exactly.
+    (8300 columns: the 8-bit counts' byte counters are emptied mid-row.)"""
     rng = np.random.default_rng(4)
     scale = 257 if dtype == np.uint16 else 1
     frames = []
     for sigma in (0.0, 0.6, 2.5, 9.0):      # quiet (the floor), quantisation, camera noise, a noisy frame
-        frame = 30 * scale + rng.normal(0, sigma * scale, (96, 200))
-        frame[40:44, 20:180] += 120 * scale                    # a stripe
-        frame[rng.integers(0, 96, 40), rng.integers(0, 200, 40)] = 250 * scale   # hot pixels (the robust cut)
+        frame = 30 * scale + rng.normal(0, sigma * scale, (96, width))
+        frame[40:44, 20:180] += 40 * scale     # a stripe (its quality follows the level: 40 / (4 x level))
+        frame[rng.integers(0, 96, 40), rng.integers(0, width, 40)] = 250 * scale   # hot pixels (the robust cut)
         frames.append(np.clip(np.round(frame), 0, 255 * scale).astype(dtype))
     frames = np.stack(frames)
     extractor = PeakExtractor(frames.shape[1:], dtype, backend="native")

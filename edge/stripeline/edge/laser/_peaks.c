@@ -351,20 +351,56 @@ static int32_t select_kth(const int32_t *a, int n, int k) {
     return (int32_t)(high << 8 | low);
 }
 
+/* counts of |b[c] - a[c]| (8-bit rows, w columns) added to count[256]. A camera's noise makes most differences
+   small, so values under SMALL_DIFF are counted 32 columns at a time (a byte counter per value and lane, emptied
+   before it can wrap), the rare larger ones one by one: the same counts as a plain tally, several times faster
+   (a tally's increments of the few common values wait on one another). */
+#define SMALL_DIFF 16
+typedef uint8_t vb32 __attribute__((vector_size(32)));
+static void count_abs_diff_u8(const uint8_t *a, const uint8_t *b, int w, uint32_t *count) {
+    vb32 acc[SMALL_DIFF];
+    memset(acc, 0, sizeof acc);
+    int c = 0, chunks = 0;
+    for (; c + 32 <= w; c += 32) {
+        vb32 x, y;
+        memcpy(&x, a + c, sizeof x); memcpy(&y, b + c, sizeof y);
+        vb32 gt = (vb32)(x > y), d = (gt & (x - y)) | (~gt & (y - x));
+        for (int v = 0; v < SMALL_DIFF; v++) acc[v] -= (vb32)(d == (uint8_t)v);
+        vb32 big = (vb32)(d >= (uint8_t)SMALL_DIFF);
+        uint64_t any[4];
+        memcpy(any, &big, sizeof any);
+        if (any[0] | any[1] | any[2] | any[3]) {
+            uint8_t lanes[32];
+            memcpy(lanes, &d, sizeof lanes);
+            for (int j = 0; j < 32; j++) if (lanes[j] >= SMALL_DIFF) count[lanes[j]]++;
+        }
+        if (++chunks == 255 || c + 64 > w) {   /* before a byte counter can wrap, and at the end */
+            for (int v = 0; v < SMALL_DIFF; v++) {
+                uint8_t lanes[32];
+                memcpy(lanes, &acc[v], sizeof lanes);
+                for (int j = 0; j < 32; j++) count[v] += lanes[j];
+            }
+            memset(acc, 0, sizeof acc);
+            chunks = 0;
+        }
+    }
+    for (; c < w; c++) { int d = (int)b[c] - (int)a[c]; count[d < 0 ? -d : d]++; }
+}
+
 /* peaks.py's frame_noise and PeakExtractor.levels for one frame, the same arithmetic (integers exact in
    double): the robust RMS of neighbouring rows' differences, over sqrt 2; the least accepted contrast */
 #define DEFINE_LEVEL(NAME, T)                                                                         \
 static float NAME(const T *img, int w, int stride, const sl_roi *roi, int32_t *work) {                \
     if (sizeof(T) == 1) {  /* 8-bit: differences 0..255, so one pass into counts gives median and sums */ \
-        uint32_t count[4][256];                                                                        \
+        uint32_t count[256];                                                                           \
         memset(count, 0, sizeof count);                                                                \
         for (int p = 0; p < NOISE_PAIRS; p++) {                                                        \
-            const T *a = img + (size_t)roi->noise_rows[p] * stride, *b = a + stride;                   \
-            for (int c = 0; c < w; c++) { int d = (int)b[c] - (int)a[c]; count[c & 3][d < 0 ? -d : d]++; } \
+            const uint8_t *a = (const uint8_t *)(img + (size_t)roi->noise_rows[p] * stride);           \
+            count_abs_diff_u8(a, a + stride * sizeof(T), w, count);                                    \
         }                                                                                              \
         int m = NOISE_PAIRS * w, k = m / 2, v = 0;                                                     \
         for (;; v++) {                                                                                 \
-            int n = (int)(count[0][v] + count[1][v] + count[2][v] + count[3][v]);                      \
+            int n = (int)count[v];                                                                     \
             if (v == 255 || k < n) break;                                                              \
             k -= n;                                                                                    \
         }                                                                                              \
@@ -372,7 +408,7 @@ static float NAME(const T *img, int w, int stride, const sl_roi *roi, int32_t *w
         if (cut < 3.0 * roi->scale) cut = 3.0 * roi->scale;                                            \
         int64_t sum = 0, inside = 0;                                                                   \
         for (int u = 0; u < 256 && (double)u <= cut; u++) {                                           \
-            int64_t n = (int64_t)count[0][u] + count[1][u] + count[2][u] + count[3][u];                \
+            int64_t n = (int64_t)count[u];                                                             \
             sum += n * u * u; inside += n;                                                             \
         }                                                                                              \
         double noise = sqrt(0.5 * ((double)sum / (double)(inside > 1 ? inside : 1)));                  \
