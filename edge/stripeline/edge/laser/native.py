@@ -165,6 +165,7 @@ class NativePeaks:
         height, width = self.shape
         if self._roi_buffers is None:
             self._roi_buffers = [np.empty(width, np.uint16) for _ in range(4)]   # first, last, cols, slot
+            self._roi_work = self._work + [b.ctypes.data for b in self._roi_buffers]   # (each .ctypes costs ~1 us a call)
         position = np.empty((n, width), np.float32)
         quality = np.empty((n, width), np.float32)
         if levels is not None:
@@ -175,8 +176,7 @@ class NativePeaks:
         item = frames.itemsize
         status = self._roi_func(frames.ctypes.data, n, height, width, frames.strides[1] // item, frames.strides[0] // item,
                                 self._params_ptr, None if levels is None else levels.ctypes.data, ctypes.addressof(roi), prev.ctypes.data,
-                                stats.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._work,
-                                *(b.ctypes.data for b in self._roi_buffers))
+                                stats.ctypes.data, position.ctypes.data, quality.ctypes.data, *self._roi_work)
         if status != 0:
             raise ValueError(f"peak kernel refused the ROI search (status {status}: window larger than the image, "
                              f"or an image over 65,000 rows)")
