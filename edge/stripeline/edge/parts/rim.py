@@ -1,4 +1,4 @@
-"""A planar top's rim on its lit wall: where the profiles saw the wall below the top, per map column.
+"""A planar top's rim: on its lit wall, where the profiles saw the wall below the top, per map column; at corners.
 
 A wall facing the light is swept from its foot to the top's rim by successive frames, each seeing it at one
 height in each column: a run of samples at (nearly) one y, below the top. The top's rim stands right above
@@ -11,6 +11,9 @@ MIN_WALL_SAMPLES, their quartiles within a cell: a side wall along the belt spre
 outline, a running median over SMOOTH_COLUMNS neighbouring columns drops the odd
 column whose wall is a corner's or a reflection's. On the envelope oracle the lit wall's y lands within
 0.03 mm (5th-95th percentile, after the map frame's half-count offset) of the true wall.
+
+corner(): the rim at a corner of the outline, where its straight edges either side of the extreme cell meet (the
+outermost cell of a lattice lies up to a cell diagonal inside a corner).
 """
 
 from __future__ import annotations
