@@ -41,7 +41,10 @@ class CameraProcess:
             _die_with_parent()
             if nice is not None:
                 os.setpriority(os.PRIO_PROCESS, 0, int(nice))
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=start)
+        # its own session (as s51's, hil.py): a Ctrl-C on the terminal reaches the daemon, which stops the belt over
+        # the MCU's link and then stops this process, instead of the MCU vanishing under a running daemon
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=start,
+                                     start_new_session=True)
         self.summary: dict | None = None
         line = self._read_line(READY_TIMEOUT_S)
         try:
