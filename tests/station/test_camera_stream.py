@@ -3,6 +3,7 @@ pixels, index, time and encoder exactly and in order; a clean end ends the frame
 goes silent, a message out of step and an index going back are camera faults with a message, never a silent end;
 and the whole simulated station with its camera and MCU in another process measures the plant's parts."""
 
+import os
 import shutil
 import subprocess
 import sys
@@ -166,7 +167,9 @@ def test_the_station_with_its_camera_and_mcu_in_another_process(tmp_path):
     got = []
     with DemoRun(scene, tmp_path, realtime=True, listen=["tcp/127.0.0.1:17511"], camera_process=True,
                  wait_for_camera=True, on_part=lambda r: got.append(r.record)) as demo:
-        assert demo.mcu is None and demo.camera.alive and demo.camera.pid != __import__("os").getpid()
+        assert demo.mcu is None and demo.camera.alive and demo.camera.pid != os.getpid()
+        # its own session: a terminal's Ctrl-C reaches the daemon (which stops the belt), not the camera process
+        assert os.getsid(demo.camera.pid) != os.getsid(0)
         deadline = time.monotonic() + 90
         while len(got) < 4 and time.monotonic() < deadline:
             time.sleep(0.2)
