@@ -307,8 +307,8 @@ def curvature(x: np.ndarray, y: np.ndarray, z: np.ndarray, coef: np.ndarray) -> 
     residual = h - design[:, :3] @ coef
     sigma = 1.4826 * float(np.median(np.abs(residual))) if len(h) else 0.0
     keep = np.abs(residual) <= 3.0 * max(sigma, 0.02)
-    if keep.sum() < 12:
-        return 0.0
+    if keep.sum() < 12:  # too few cells to tell a bend from noise: the residual itself bounds it
+        return float(np.sqrt(np.mean(residual[keep] ** 2))) if keep.any() else 0.0
     a, b = design[keep], h[keep]
     normal, rhs = a.T @ a, a.T @ b  # normal equations: centred mm coordinates keep them well conditioned
     try:
