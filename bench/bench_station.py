@@ -356,7 +356,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
                 belt_log = [tuple(x) for x in summary.get("belt_log", [])]
                 camera = summary.get("heads", {}).get("laser", {})
                 cpu["camera process: renderer"] = camera.get("render_cpu_s", 0.0)
-                cpu["camera process: plant lock-step, rest"] = summary.get("process_cpu_s", 0.0) - camera.get("render_cpu_s", 0.0)
+                cpu["camera process: plant lock-step, rest"] = summary.get("process_cpu_s", 0.0)   # (renderers apart)
         t_log = np.array([t for t, _ in belt_log])
         x_log = np.array([x for _, x in belt_log])
         latencies, right, slack, past_tail = [], 0, [], []
@@ -419,7 +419,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
             print(f"{section}: daemon process: processing thread {c.cpu_processing_s / wall * 100:.1f} % of one core, "
                   f"capture thread (reading the stream) {c.cpu_capture_s / wall * 100:.1f} %, MCU link "
                   f"{cpu['MCU link'] / wall * 100:.1f} %, publisher {cpu['publisher/zenoh-python'] / wall * 100:.1f} %; "
-                  f"camera process (pid {demo.camera.pid}): renderer {cpu['camera process: renderer'] / wall * 100:.1f} %, "
+                  f"camera processes (pid {demo.camera.pid} and its renderer's): renderer {cpu['camera process: renderer'] / wall * 100:.1f} %, "
                   f"plant lock-step and the rest {cpu['camera process: plant lock-step, rest'] / wall * 100:.1f} % "
                   f"(s51 its own process); camera frames lost {camera.get('dropped', 0)} rendering, "
                   f"{demo.source.dropped} on the stream")

@@ -168,8 +168,9 @@ def test_the_station_with_its_camera_and_mcu_in_another_process(tmp_path):
     with DemoRun(scene, tmp_path, realtime=True, listen=["tcp/127.0.0.1:17511"], camera_process=True,
                  wait_for_camera=True, on_part=lambda r: got.append(r.record)) as demo:
         assert demo.mcu is None and demo.camera.alive and demo.camera.pid != os.getpid()
-        # its own session: a terminal's Ctrl-C reaches the daemon (which stops the belt), not the camera process
-        assert os.getsid(demo.camera.pid) != os.getsid(0)
+        # a terminal's Ctrl-C is the daemon's (it stops the belt), not the camera process's: ignored there
+        ignored = int(Path(f"/proc/{demo.camera.pid}/status").read_text().split("SigIgn:")[1].split()[0], 16)
+        assert ignored & (1 << (2 - 1))           # SIGINT = 2
         deadline = time.monotonic() + 90
         while len(got) < 4 and time.monotonic() < deadline:
             time.sleep(0.2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -39,12 +40,13 @@ class CameraProcess:
         from .hil import _die_with_parent
         def start():
             _die_with_parent()
+            # a Ctrl-C on the terminal is the daemon's: it stops the belt over the MCU's link and then stops this
+            # process (which would otherwise vanish under the running daemon). Ignored, not a session of its own:
+            # a session is its own scheduling group (autogroup), and the renderer ran half as fast in one
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
             if nice is not None:
                 os.setpriority(os.PRIO_PROCESS, 0, int(nice))
-        # its own session (as s51's, hil.py): a Ctrl-C on the terminal reaches the daemon, which stops the belt over
-        # the MCU's link and then stops this process, instead of the MCU vanishing under a running daemon
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=start,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=start)
         self.summary: dict | None = None
         line = self._read_line(READY_TIMEOUT_S)
         try:

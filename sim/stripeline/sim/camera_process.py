@@ -1,4 +1,4 @@
-"""The simulated camera and conveyor in their own process: firmware in s51 with the plant, the live renderer.
+"""The simulated camera and conveyor in their own processes: firmware in s51 with the plant, the live renderers.
 
 A real station's camera and MCU are outside the daemon's process; so is this rig's: the daemon opens the MCU's
 pty by its path (`mcu.url`) and connects to the camera's stream socket (stripeline.edge.camera.stream), and
@@ -29,21 +29,52 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 BELT_LOG_KEEP = 200_000     # (time, belt mm) at the newest triggers: 80 min at the demo's 40 fps
 
 
+def _render_worker(render, path: str, exposures, results, stop) -> None:
+    """In a camera's own process: serve its stream socket, render each exposure and send it, in order."""
+    from stripeline.edge.camera.stream import StreamWriter
+    from .hil import _die_with_parent
+
+    _die_with_parent()
+    writer = StreamWriter(path)
+    rendered = 0
+    try:
+        # the first exposures wait in the queue for the daemon to connect (a frame sent to nobody is lost)
+        while not writer.wait_connected(0.1) and not stop.is_set():
+            pass
+        while not stop.is_set():
+            try:
+                index, belt_mm, t_us = exposures.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            writer.send(render(belt_mm), index, t_us)
+            rendered += 1
+    finally:
+        results.put({"rendered": rendered, "sent": writer.sent, "unsent": writer.unsent,
+                     "render_cpu_s": time.process_time()})
+        writer.close(end=True)
+
+
 class _Head:
-    """One camera of the rig: exposures queued by the plant's pulses, rendered on its own thread, sent in order."""
+    """One camera of the rig, in a process of its own (forked before the plant's threads start): the plant's pulses
+    queue exposures (bounded: a camera that cannot keep up loses them, counted in `dropped`), its process renders
+    them and sends them in order on its stream socket. Apart from the plant's lock-step, so the two do not share
+    an interpreter: in one process the lock-step's 1 ms quanta waited for the renderer's hold on it, and both fell
+    behind real time on a loaded machine."""
 
     def __init__(self, name: str, render, socket_path: Path, *, queue_size: int, block: bool) -> None:
-        from stripeline.edge.camera.stream import StreamWriter
+        import multiprocessing
 
-        self.name, self.render, self.block = name, render, block
-        self.writer = StreamWriter(socket_path)
-        self.exposures: queue.Queue = queue.Queue(maxsize=queue_size)
-        self.dropped = 0            # exposures lost because rendering fell behind (a camera that cannot keep up)
-        self.rendered = 0
-        self.render_s = 0.0         # CPU of its render thread
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, name=f"render-{name}", daemon=True)
-        self.thread.start()
+        ctx = multiprocessing.get_context("fork")     # (the scene and its renderer are inherited, not pickled)
+        self.name, self.block = name, block
+        self.path = str(socket_path)
+        self.exposures = ctx.Queue(maxsize=queue_size)
+        self._results = ctx.Queue()
+        self._stop = ctx.Event()
+        self.dropped = 0
+        self.proc = ctx.Process(target=_render_worker, name=f"render-{name}", daemon=True,
+                                args=(render, self.path, self.exposures, self._results, self._stop))
+        self.proc.start()
+        self._summary = None
 
     def trigger(self, index: int, belt_mm: float) -> None:
         item = (int(index), float(belt_mm), time.monotonic_ns() // 1000)
@@ -55,29 +86,22 @@ class _Head:
         except queue.Full:
             self.dropped += 1
 
-    def _run(self) -> None:
-        # the first exposures wait in the queue for the daemon to connect (a frame sent to nobody is lost)
-        while not self.writer.wait_connected(0.1):
-            if self._stop.is_set():
-                return
-        while not self._stop.is_set():
-            try:
-                index, belt_mm, t_us = self.exposures.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            image = self.render(belt_mm)
-            self.writer.send(image, index, t_us)
-            self.rendered += 1
-            self.render_s = time.thread_time()
-
     def close(self) -> None:
         self._stop.set()
-        self.thread.join(timeout=10)
-        self.writer.close(end=True)
+        try:
+            self._summary = self._results.get(timeout=10)
+        except queue.Empty:
+            self._summary = None
+        self.proc.join(timeout=10)
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.exposures.cancel_join_thread()     # what the plant queued last need not be flushed to a stopped camera
 
     def summary(self) -> dict:
-        return {"rendered": self.rendered, "sent": self.writer.sent, "unsent": self.writer.unsent,
-                "dropped": self.dropped, "render_cpu_s": self.render_s}
+        out = dict(self._summary or {"rendered": None, "sent": None, "unsent": None, "render_cpu_s": 0.0})
+        out["dropped"] = self.dropped
+        out["alive_to_the_end"] = self._summary is not None
+        return out
 
 
 class CameraRig:
@@ -105,18 +129,19 @@ class CameraRig:
         self.mcu.start()
 
     def ready(self) -> dict:
-        return {"mcu_url": self.mcu.url, "laser_socket": self.laser.writer.path,
-                "colour_socket": self.colour.writer.path if self.colour else None, "pid": os.getpid()}
+        return {"mcu_url": self.mcu.url, "laser_socket": self.laser.path,
+                "colour_socket": self.colour.path if self.colour else None, "pid": os.getpid(),
+                "render_pids": [h.proc.pid for h in (self.laser, self.colour) if h is not None]}
 
     def close(self) -> dict:
         """Stop the plant first (no more exposures), then the cameras (each ends its stream cleanly)."""
         snap = self.mcu.snapshot()
         self.mcu.stop()
-        heads = {"laser": self.laser.summary()}
         self.laser.close()
+        heads = {"laser": self.laser.summary()}
         if self.colour is not None:
-            heads["colour"] = self.colour.summary()
             self.colour.close()
+            heads["colour"] = self.colour.summary()
         lock_step = [t for t in threading.enumerate() if t.name == "hil-lockstep"]
         return {"belt_log": list(self.belt_log), "belt_log_lost": max(0, snap["triggers"] - len(self.belt_log)),
                 "snapshot": {k: v for k, v in snap.items() if k != "parts"}, "heads": heads,
