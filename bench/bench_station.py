@@ -7,10 +7,10 @@ and CPU use of the daemon's own threads (one core: cv2.setNumThreads(1)).
    for --live-s seconds: parts per minute at the demo's rate, latency from the part's tail crossing the
    laser line (plant truth) to its `part` sample arriving at a subscriber, and CPU per thread group; with
    each part's latency split stage by stage (Probe: wall time, and the processing thread's CPU time where
-   the stage runs on it). Twice: "live split" with the camera (renderer) and the MCU (s51, the plant's lock-step)
-   in their own process (sim/camera_process.py), reaching the daemon through the MCU's pty and the camera's
-   stream socket as a real station's do: the budget applies to this one; "live in-process" with the simulation in
-   the daemon's process (sharing its interpreter: the old figure, kept beside it).
+   the stage runs on it). Twice: "live split" with the camera (renderer, a process of its own) and the MCU (s51,
+   the plant's lock-step) outside the daemon's process (sim/camera_process.py), reaching the daemon through the
+   MCU's pty and the camera's stream socket as a real station's do: the budget applies to this one; "live
+   in-process" with the simulation in the daemon's process (sharing its interpreter: the old figure, beside it).
 3. alone: the daemon without the simulation in its process: the demo rig's parts rendered beforehand into a
    recording, replayed at its own pace (no MCU: the laser's outlines alone), latency split the same way.
 """
