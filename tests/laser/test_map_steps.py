@@ -158,12 +158,12 @@ def test_what_the_frames_between_saw_bounds_the_join(builder_args):
 
 
 
-def _chord_end_scan(calibration, *, source_height_mm, chord_goes_on: bool) -> tuple[ScanBuilder, int, float]:
+def _chord_end_scan(calibration, *, source_height_mm, chord_from) -> tuple[ScanBuilder, int, float]:
     """Column k, 40 mm off the camera's x, on the paper rig (its sheet leans so that a part's shadow falls on the
     side the sheet sweeps first): frames 0..2 see the belt everywhere, frames 5..10 a flat 10 mm top over k and 30
-    columns either side. Frames 3 and 4 see the belt at k and inwards; chord_goes_on: the top outwards of k (the
-    top's chord on their sheets ends at k, a curved rim: had the top been lit at k, the fan's ray through it would
-    have landed on that top), else the belt everywhere. Returns the builder, k and the first top sample's y."""
+    columns either side. Frames 3 and 4 see the belt at k and inwards, and the top from `chord_from` columns
+    outwards of k on (the top's chord on their sheets ends there, a curved rim; None: the belt everywhere).
+    Returns the builder, k and the first top sample's y."""
     b = ScanBuilder(calibration, ScanParams(source_height_mm=source_height_mm))
     assert b.sheet_s > 0  # the shadow is swept first: the frames before the top's first sample bound its rim
     n = len(b.grid_x)
@@ -172,25 +172,27 @@ def _chord_end_scan(calibration, *, source_height_mm, chord_goes_on: bool) -> tu
         z = np.zeros(n)
         if frame >= 5:
             z[k - 30:k + 31] = 10.0
-        elif frame >= 3 and chord_goes_on:
-            z[k + 1:k + 31] = 10.0
+        elif frame >= 3 and chord_from is not None:
+            z[k + chord_from:k + 31] = 10.0
         add_profile(b, frame, z, frame * 0.5)  # 0.5 mm of sheet travel a frame
     return b, k, float(b._rows_y[5][k])
 
 
 def test_with_the_generators_height_a_rim_is_bounded_by_the_ray_that_went_on(builder_args):
-    """Frames 3 and 4 saw the belt in column k, but the fan's ray through the top's height there (from a generator
-    250 mm up) would have landed on the top outwards: no proof of air, so the rim lies up to frame 2's sheet (half
-    way: 0.75 mm before the first top sample); without the generator's height, or when those frames saw the belt
-    where that ray lands too, frame 4's sheet bounds it (0.25 mm)."""
-    for height, goes_on, reach in ((250.0, True, 0.75), (None, True, 0.25), (250.0, False, 0.25)):
-        b, k, y_top = _chord_end_scan(builder_args, source_height_mm=height, chord_goes_on=goes_on)
+    """Frames 3 and 4 saw the belt in column k. The fan's ray through the top's height there (from a generator 250 mm
+    up) would land ~8 columns outwards: where the top's chord on their sheets goes on from the next column, that ray
+    would have met the top half way and at its landing column, no proof of air, so the rim lies up to frame 2's
+    sheet (half way: 0.75 mm before the first top sample). Frame 4's sheet bounds it (0.25 mm) without the
+    generator's height, when those frames saw the belt everywhere, and when the chord begins only at the landing
+    column (the ray passed over the belt half way: it met the chord's side, if anything)."""
+    for height, chord_from, reach in ((250.0, 1, 0.75), (None, 1, 0.25), (250.0, None, 0.25), (250.0, 7, 0.25)):
+        b, k, y_top = _chord_end_scan(builder_args, source_height_mm=height, chord_from=chord_from)
         hm = b.heightmap(y_top - 3.0, y_top + 2.0)
         col = hm.z[:, k]
         top = np.isfinite(col) & (col > 5.0)
         first = float(hm.ys[np.flatnonzero(top)[0]])
         # the flat top meets sheet f at y_top - (5 - f) * 0.5 mm: the split is half way to that limit
-        assert first == pytest.approx(y_top - reach, abs=hm.pitch[1]), (height, goes_on, first - y_top)
+        assert first == pytest.approx(y_top - reach, abs=hm.pitch[1]), (height, chord_from, first - y_top)
         assert np.all(col[np.isfinite(col) & ~top] < 0.5)  # belt level before the step, no ramp
         # a map of a few columns (a part end's cut) is the whole map's there: the rays' landing columns are taken in
         crop = b.heightmap(y_top - 3.0, y_top + 2.0, columns=(k - 3, k + 4)).z[:, k - 3:k + 4]

@@ -644,8 +644,9 @@ class ScanBuilder:
 
         The fan's ray through P comes from the line generator (params.source_height_mm above the belt, over the
         camera's x, as _not_under_light assumes) and, had P been air, went on outwards to the lower side's height
-        `offset` columns away: the frame proves air at P when its profile there (or a column beside) is nearer
-        the lower side than the higher. A lower sample in P's own column is no proof: its ray crossed P's height
+        `offset` columns away: the frame proves air at P when its profile half way there or there (or a column
+        beside) is nearer the lower side than the higher (half way: the ray may have met the side of a top whose
+        chord begins at its landing column). A lower sample in P's own column is no proof: its ray crossed P's height
         nearer the camera's x, past the end of the top's chord on that sheet, while the top went on at P unseen
         (a grazing, dark top's stripe lost, the belt's beyond kept). A frame that saw the higher side in P's
         column ends the search (the surface went on to its sheet): the frame next to the higher sample, as
@@ -686,8 +687,8 @@ class ScanBuilder:
             found[live[went_on]] = True
             live, r = live[~went_on], r[~went_on]
             reached = np.zeros(len(live), dtype=bool)
-            for side in (-1, 0, 1):
-                c = land[live] + side
+            for fraction, side in itertools.product((0.5, 1.0), (-1, 0, 1)):
+                c = col[live] + np.rint(fraction * (land[live] - col[live])).astype(np.intp) + side
                 ok = (c >= 0) & (c < n_cols)
                 with np.errstate(invalid="ignore"):
                     reached[ok] |= rows_z[r[ok], c[ok]] < middle[live[ok]]
