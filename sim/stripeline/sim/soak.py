@@ -455,12 +455,16 @@ def daemon_main(args: list) -> int:
             # a frame's count and belt travel often (the soak's map from counts to the plant), the figures now and then
             n = 0
             last = None
+            published = 0
             while not stop.wait(0.25):
                 if paired[0] is not None and paired[0] != last:
                     last = paired[0]
                     say({"pair": list(last)})
                 n += 1
-                if n % 8 == 0:
+                # also as soon as a part is published: a life ended by SIGKILL keeps only its last report, and
+                # its count of parts published must not miss the ones of its last seconds
+                if n % 8 == 0 or st.publisher.published != published:
+                    published = st.publisher.published
                     say({"life": figures()})
                 if probe_every and n % max(1, round(probe_every / 0.25)) == 0:
                     say({"mem": probe(st)})
