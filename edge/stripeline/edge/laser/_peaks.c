@@ -43,7 +43,30 @@ typedef struct {
     float saturation;
     float min_sigma;        /* narrower than this: a lone noisy pixel */
     int guard;              /* rows beyond the window that are still the stripe (no rival there) */
+    int side_cols;          /* side stripes (peaks.PeakParams.side_support_cols; 0 off): neighbours searched */
+    float side_px;          /* ... a neighbour's centre this near the side stripe's continues it */
+    float side_gap;         /* ... a side stripe at least this many rows from the column's own */
 } sl_params;
+
+/* the side stripes of peaks.py's side_supported: a column's side stripe (side[c]; NaN none) replaces its own
+   where a column within side_cols has its own stripe within side_px of it (the neighbours' own stripes are the
+   evidence, so the columns' order is moot: the decisions first, then the replacements) */
+static void side_pass(int w, const sl_params *q, float *pos, float *quality, float *side, const float *sideq) {
+    int n = q->side_cols;
+    float tol = q->side_px;
+    for (int c = 0; c < w; c++) {
+        float s = side[c];
+        if (s != s) continue;
+        int ok = 0;
+        for (int d = 1; d <= n && !ok; d++) {
+            if (c - d >= 0 && fabsf(pos[c - d] - s) <= tol) ok = 1;   /* (NaN: no stripe, never within) */
+            if (c + d < w && fabsf(pos[c + d] - s) <= tol) ok = 1;
+        }
+        if (!ok) side[c] = NAN;
+    }
+    for (int c = 0; c < w; c++)
+        if (side[c] == side[c]) { pos[c] = side[c]; quality[c] = sideq[c]; }
+}
 
 /* a lone pixel or a log-parabola sigma under min_sigma (background-free samples, as peaks.py) */
 static inline int too_narrow(float sa, float sc, float denom, float min_sigma) {
@@ -110,7 +133,8 @@ static inline void accumulate_row(const float *__restrict wj, float o, int n, co
 /* The fit's rules per column from its sums and its window's three middle rows (wa, wb, wc: rows k-1, k, k+1),
    its brightest value (top) and its rival's (rv): background-free log-parabola, widths, contrast, quality; in
    bgv the offset to add to the peak row (NaN: no clean stripe), mo1 the quality, tot 1 for a double stripe,
-   mo2 the contrast. Returns whether any column holds a double stripe. Written for gcc to vectorise it (8-16
+   mo2 the contrast (tot 2: one stripe and a rival over the acceptance level, with side stripes on). Returns
+   whether any column holds a double stripe or such a rival. Written for gcc to vectorise it (8-16
    columns an instruction, the log table read with gathers): a function of its own (restrict parameters),
    every quotient computed and then selected, the rules' conditions as chains of selects (gcc 12 gives up on
    && and on AND-ed comparisons of mixed masks here); the same arithmetic on the same values, so the same result. */
@@ -121,6 +145,7 @@ static int fit_columns(int n, const float *__restrict wa, const float *__restric
     float gmax2 = q->gauss_max_sigma * q->gauss_max_sigma, smax2 = q->max_sigma * q->max_sigma;
     float min_level = q->min_level, saturation = q->saturation, reflection = q->reflection_ratio;
     float min_sigma2 = q->min_sigma * q->min_sigma;
+    float side_on = q->side_cols > 0 && q->double_mode != 0 ? 1.f : 0.f;
     for (int i = 0; i < n; i++) {
         float bg = bgv[i], total = tot[i];
         float c0 = mo1[i] / total;
@@ -165,9 +190,12 @@ static int fit_columns(int n, const float *__restrict wa, const float *__restric
         strength = strength > 1.f ? 1.f : strength;
         float single = ratio <= reflection ? ok : 0.f;   /* 1: one clean stripe */
         float quality = (1.f - ratio) * strength;
+        /* with side stripes on: one clean stripe and a rival over the acceptance level (a side stripe maybe) */
+        float dim = rv[i] - bg >= min_level ? single : 0.f;
+        dim = side_on != 0.f ? dim : 0.f;
         bgv[i] = ok != 0.f ? offset : NAN;  /* the offset, NaN where not clean */
         mo1[i] = single != 0.f ? quality : 0.f;
-        tot[i] = ok - single;               /* 1: a double stripe (clean, a rival too bright) */
+        tot[i] = ok - single + 2.f * dim;   /* 1: a double stripe (clean, a rival too bright); 2: a dimmer rival */
         mo2[i] = contrast;
     }
     for (int i = 0; i < n; i++)
@@ -274,7 +302,11 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
         pos[c] += bgv[c];                                                                               \
         quality[c] = mo1[c];                                                                            \
     }                                                                                                   \
-    /* double stripes (few columns): reject, or fit the rival too and keep the requested side */       \
+    /* double stripes (few columns): reject, or fit the rival too and keep the requested side; with side     \
+       stripes on, a dimmer rival too (the side stripe, side_pass) */                                     \
+    float *__restrict side = fwork + (size_t)(n_win + 6) * w, *__restrict sideq = side + w;             \
+    int side_on = q->side_cols > 0 && q->double_mode != 0;                                              \
+    for (int c = 0; side_on && c < w; c++) side[c] = NAN;                                               \
     for (int c = 0; doubles && c < w; c++) {                                                            \
         if (tot[c] == 0.f) continue;                                                                    \
         if (q->double_mode == 0) { pos[c] = NAN; quality[c] = 0.f; continue; }                          \
@@ -290,9 +322,15 @@ int NAME(const T *__restrict img, int h, int w, int stride, const sl_params *q, 
         int take = oclean && (q->double_mode == 1 ? other < centre : other > centre);                  \
         float kept = take ? ocontrast : contrast;                                                       \
         float s2 = kept / (4.f * q->min_level);                                                         \
+        if (tot[c] == 2.f) {   /* a side stripe: kept aside for side_pass */                            \
+            float so = ocontrast / (4.f * q->min_level);                                                \
+            if (take && fabsf(other - centre) >= q->side_gap) { side[c] = other; sideq[c] = 0.5f * (so > 1.f ? 1.f : so); } \
+            continue;                                                                                   \
+        }                                                                                               \
         pos[c] = take ? other : centre;                                                                 \
         quality[c] = 0.5f * (s2 > 1.f ? 1.f : s2);                                                      \
     }                                                                                                   \
+    if (side_on) side_pass(w, q, pos, quality, side, sideq);                                            \
     return 0;                                                                                           \
 }
 
@@ -592,7 +630,11 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         pos[c] += bgv[i];                                                                              \
         quality[c] = mo1[i];                                                                           \
     }                                                                                                  \
-    /* double stripes (few columns): reject, or fit the rival too and keep the requested side */       \
+    /* double stripes (few columns): reject, or fit the rival too and keep the requested side; with side     \
+       stripes on, a dimmer rival too (each listed column's side stripe anew: side_pass runs on the frame) */ \
+    float *__restrict side = fwork + (size_t)(n_win + 6) * w, *__restrict sideq = side + w;            \
+    int side_on = q->side_cols > 0 && q->double_mode != 0;                                             \
+    for (int i = 0; side_on && i < ncols; i++) side[cols[i]] = NAN;                                    \
     for (int i = 0; doubles && i < ncols; i++) {                                                       \
         if (tot[i] == 0.f) continue;                                                                   \
         int c = cols[i];                                                                               \
@@ -609,6 +651,11 @@ static void NAME(const T *__restrict img, int h, int w, int stride, const sl_par
         int take = oclean && (q->double_mode == 1 ? other < centre : other > centre);                 \
         float kept = take ? ocontrast : contrast;                                                      \
         float s2 = kept / (4.f * q->min_level);                                                        \
+        if (tot[i] == 2.f) {   /* a side stripe: kept aside for side_pass */                           \
+            float so = ocontrast / (4.f * q->min_level);                                               \
+            if (take && fabsf(other - centre) >= q->side_gap) { side[c] = other; sideq[c] = 0.5f * (so > 1.f ? 1.f : so); } \
+            continue;                                                                                  \
+        }                                                                                              \
         pos[c] = take ? other : centre;                                                                \
         quality[c] = 0.5f * (s2 > 1.f ? 1.f : s2);                                                     \
     }                                                                                                  \
@@ -734,6 +781,9 @@ int NAME(const T *img, int n, int h, int w, int stride, long frame_stride, const
                     hi[d] = (uint16_t)(1 | ((p == p && (v != v || fabsf(p - v) > (float)roi->margin)) ? 2 : 0)); \
                 }                                                                                      \
             }                                                                                          \
+            /* side stripes last, on the frame's own stripes (as the full search's, peaks.side_supported) */ \
+            if (!full && q->side_cols > 0 && q->double_mode != 0)                                      \
+                side_pass(w, q, P, Q, fwork + (size_t)(2 * k + 1 + 6) * w, fwork + (size_t)(2 * k + 1 + 7) * w); \
             if (!full) stats[6] += 1;                                                                  \
         } else stats[2] += 1;                                                                          \
         if (full) {                                                                                    \

@@ -32,7 +32,8 @@ REBUILD = "reinstall stripeline-edge (`make setup` in a checkout, else `pip inst
 class _Params(ctypes.Structure):
     _fields_ = [("k", ctypes.c_int), ("min_level", ctypes.c_float), ("max_sigma", ctypes.c_float),
                 ("reflection_ratio", ctypes.c_float), ("gauss_max_sigma", ctypes.c_float),
-                ("double_mode", ctypes.c_int), ("saturation", ctypes.c_float), ("min_sigma", ctypes.c_float), ("guard", ctypes.c_int)]
+                ("double_mode", ctypes.c_int), ("saturation", ctypes.c_float), ("min_sigma", ctypes.c_float), ("guard", ctypes.c_int),
+                ("side_cols", ctypes.c_int), ("side_px", ctypes.c_float), ("side_gap", ctypes.c_float)]
 
 
 class _Roi(ctypes.Structure):
@@ -120,12 +121,13 @@ class NativePeaks:
         mode = {"reject": 0, "lower_row": 1, "higher_row": 2}[params.double]
         self.params = _Params(int(params.half_window), float(params.min_level * scale), float(params.max_sigma_px),
                               float(params.reflection_ratio), float(params.gauss_max_sigma_px), mode, float(saturation),
-                              float(params.min_sigma_px), int(params.rival_guard_px))
+                              float(params.min_sigma_px), int(params.rival_guard_px), int(params.side_support_cols),
+                              float(params.side_support_px), float(params.side_min_gap_px))
         n_blocks = (height + 3) // 4
         # work buffers: column max, best block, window's first/last block, block maxima, rival, its block
         self._buffers = [np.empty(width, np.uint16) for _ in range(4)] + [np.empty((n_blocks, width), np.uint16)] \
             + [np.empty(width, np.uint16) for _ in range(2)] \
-            + [np.empty((2 * int(params.half_window) + 1 + 6) * width, np.float32)]  # the window fits' rows, 6 sums
+            + [np.empty((2 * int(params.half_window) + 1 + 8) * width, np.float32)]  # the window fits' rows, 6 sums, side stripes
         self._work = [a.ctypes.data for a in self._buffers]
         self._params_ptr = ctypes.addressof(self.params)
         # each frame's acceptance level, measured in C when batch() is given none (peaks.frame_noise's rows and

@@ -57,6 +57,18 @@ class PeakParams:
     # Gaussian refinement where the stripe is narrow (sigma up to this, px): three samples then carry its
     # shape exactly; wider (speckled, defocused) stripes are better served by the window's CoG.
     gauss_max_sigma_px: float = 1.6
+    # Side stripes (issue 10), off by default: a dimmer clean stripe on the `double` side (its share of the
+    # brighter one at most reflection_ratio, at least side_min_gap_px rows from it) replaces the column's
+    # stripe when it continues the stripe of a column within side_support_cols on either side (centres within
+    # side_support_px). What it recovers: a dark top's stripe beside the belt's beyond the top's shadowed rim
+    # (the belt's is kept today and the rim's cells are lost). Continuity tells it from a noise maximum (those
+    # pass the contrast and width tests as often: 28k such columns on the 30 envelope seeds against 3k rims);
+    # the gap from a mirror's stripe landing beside the direct one (envelope seed 1). Not a default: most of the
+    # rim stripes it recovers are the part of the sheet that still hits the top, triangulated 0.5-1.1 mm high
+    # (docs/laser.md, "Side stripes"). 0 columns: off. Only with double = lower_row / higher_row.
+    side_support_cols: int = 0
+    side_support_px: float = 2.0
+    side_min_gap_px: float = 16.0
 
 
 _NOTED = []
@@ -108,6 +120,15 @@ class PeakExtractor:
         self._prepared = {}
         if params.double not in ("reject", "lower_row", "higher_row"):
             raise ValueError(f"PeakParams.double must be reject, lower_row or higher_row, got {params.double!r}")
+        n_side = params.side_support_cols
+        if isinstance(n_side, bool) or not isinstance(n_side, (int, np.integer)) or not 0 <= n_side <= 64:
+            raise ValueError(f"PeakParams.side_support_cols must be a whole number 0..64, got {n_side!r}")
+        for name in ("side_support_px", "side_min_gap_px"):
+            value = getattr(params, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+                    or not np.isfinite(value) or not 0 <= value <= 1000:
+                raise ValueError(f"PeakParams.{name} must be a number of pixels 0..1000, got {value!r}")
+        self.side = int(n_side) if params.double != "reject" else 0
         if backend not in ("auto", "native", "numpy"):
             raise ValueError(f"backend must be auto, native or numpy, got {backend!r}")
         self.native = None
@@ -235,14 +256,37 @@ class PeakExtractor:
         for j in range(self.span_blocks):
             flat[base + np.minimum(first_block + j, last_block) * width] = 0
         levels = self.levels(frames) if levels is None else levels
-        position, quality = self._fit(frames, window, peak_row.reshape(-1), peak_value.reshape(-1).astype(np.float32),
-                                      rivals.max(axis=1).reshape(-1).astype(np.float32), np.repeat(levels, width),
-                                      lambda at: (at // width, at % width, rivals[at // width, :, at % width].argmax(axis=1)),
-                                      levels)
-        return position.reshape(n, width), quality.reshape(n, width)
+        position, quality, side, side_quality = self._fit(
+            frames, window, peak_row.reshape(-1), peak_value.reshape(-1).astype(np.float32),
+            rivals.max(axis=1).reshape(-1).astype(np.float32), np.repeat(levels, width),
+            lambda at: (at // width, at % width, rivals[at // width, :, at % width].argmax(axis=1)), levels)
+        shape = (n, width)
+        return self.side_supported(position.reshape(shape), quality.reshape(shape), side.reshape(shape),
+                                   side_quality.reshape(shape))
+
+    def side_supported(self, position, quality, side, side_quality):
+        """Frames' (N, W) results with each column's side stripe (side, side_quality; NaN: none) taken where it
+        continues a stripe of a column within side_support_cols (centres within side_support_px); new arrays.
+
+        The neighbours' own stripes (`position`, before this) are the evidence: the columns' order is moot."""
+        n_side = self.side
+        if not n_side or not np.isfinite(side).any():
+            return position, quality
+        width = position.shape[1]
+        tol = np.float32(self.params.side_support_px)
+        pad = np.full((position.shape[0], n_side), np.nan, np.float32)
+        padded = np.concatenate([pad, position, pad], axis=1)
+        supported = np.zeros(position.shape, bool)
+        with np.errstate(invalid="ignore"):
+            for d in range(1, n_side + 1):
+                for at in (n_side - d, n_side + d):
+                    supported |= np.abs(padded[:, at:at + width] - side) <= tol
+        return (np.where(supported, side, position).astype(np.float32),
+                np.where(supported, side_quality, quality).astype(np.float32))
 
     def windows(self, frame: np.ndarray, first: np.ndarray, last: np.ndarray, cols: np.ndarray, level: float):
-        """numpy twin of _peaks.c's window search: (position, quality) of columns `cols` of one frame, column c
+        """numpy twin of _peaks.c's window search: (position, quality, side, side quality) of columns `cols` of one
+        frame (side: the dimmer stripe on the double side, for side_supported; NaN none), column c
         searched only in its blocks first[c]..last[c] (inclusive, BLOCK rows each) with the full search's
         rules: the window's maximum, the middle of its first row and the end of the unbroken equal run (<= 2k
         on), a rival only from the window, the fit on the frame's own rows. `level`: the least accepted contrast (grey units)."""
@@ -274,9 +318,10 @@ class PeakExtractor:
 
     def _fit(self, frames, window, peak_row, peak_value, rival, min_level, rival_block, levels):
         """Windows (2k+1, M) float32 round the peak rows (M,) of M places in `frames`, each place's maximum, its
-        brightest rival outside the window and its acceptance level -> (position, quality) (M,): the CoG /
-        log-parabola centre, contrast, width and reflection rules. rival_block(places) -> (frame, column, the
-        rival's block) of those places, for the double stripes (few); levels: per frame."""
+        brightest rival outside the window and its acceptance level -> (position, quality, side, side quality)
+        (M,): the CoG / log-parabola centre, contrast, width and reflection rules; side: a clean dimmer rival on
+        the double side (NaN: none), for side_supported. rival_block(places) -> (frame, column, the rival's
+        block) of those places, for the double stripes and side rivals (few); levels: per frame."""
         k, p = self.k, self.params
         offsets = np.arange(-k, k + 1, dtype=np.float32)
         # Local background (ambient light): the darker end of the window; min grey level above it.
@@ -309,22 +354,32 @@ class PeakExtractor:
             valid = clean & (ratio <= p.reflection_ratio)
             quality = (1.0 - np.maximum(ratio, 0.0)) * np.minimum(contrast / (4.0 * min_level), 1.0)
         position = peak_row + offset
+        side = np.full(len(position), np.nan, np.float32)
+        side_quality = np.zeros(len(position), np.float32)
         if p.double != "reject":
             double = np.flatnonzero(clean & (ratio > p.reflection_ratio))
-            if len(double):
+            # one clean stripe and a rival over the acceptance level: a dimmer stripe, a side stripe if on the side
+            dim = np.flatnonzero(valid & (rival - background >= min_level)) if self.side else double[:0]
+            places = np.concatenate([double, dim])
+            if len(places):
                 # The rival stripe's block, then its centre by plain fancy indexing (few columns).
-                f_idx, c_idx, block = rival_block(double)
+                f_idx, c_idx, block = rival_block(places)
                 other, other_ok, other_contrast = self._centre(frames, f_idx, c_idx, block, levels)
-                take_other = (other < position[double]) if p.double == "lower_row" else (other > position[double])
-                take_other &= other_ok
-                position[double] = np.where(take_other, other, position[double])
-                contrast_kept = np.where(take_other, other_contrast, contrast[double])
-                # a double stripe is never as trustworthy as a single one
-                quality[double] = 0.5 * np.minimum(contrast_kept / (4.0 * min_level[double]), 1.0)
+                here = position[places]
+                take_other = ((other < here) if p.double == "lower_row" else (other > here)) & other_ok
+                # a double (or side) stripe is never as trustworthy as a single one
+                strength = 0.5 * np.minimum(other_contrast / (4.0 * min_level[places]), 1.0)
+                nd = len(double)
+                position[double] = np.where(take_other[:nd], other[:nd], here[:nd])
+                quality[double] = np.where(take_other[:nd], strength[:nd],
+                                           0.5 * np.minimum(contrast[double] / (4.0 * min_level[double]), 1.0))
                 valid[double] = True
+                away = take_other[nd:] & (np.abs(other[nd:] - here[nd:]) >= p.side_min_gap_px)
+                side[dim] = np.where(away, other[nd:], np.nan)
+                side_quality[dim] = np.where(away, strength[nd:], 0.0)
         quality = np.where(valid, quality, 0.0).astype(np.float32)
         position = np.where(valid, position, np.nan).astype(np.float32)
-        return position, quality
+        return position, quality, side, side_quality
 
     def _centre(self, frames: np.ndarray, f_idx: np.ndarray, c_idx: np.ndarray, block: np.ndarray, levels: np.ndarray):
         """Stripe centre (CoG + Gaussian) in given (frame, column, block) places: (position, clean, contrast)."""

@@ -180,7 +180,7 @@ class RoiPeaks:
         with np.errstate(invalid="ignore"):
             return np.isfinite(position) & (~np.isfinite(self._prev) | (np.abs(position - self._prev) > np.float32(self.margin)))
 
-    def _grow(self, frame, level, position, quality, own_first, own_last, done) -> None:
+    def _grow(self, frame, level, position, quality, side, side_quality, own_first, own_last, done) -> None:
         """The columns within GROUP of a stripe that moved, searched again in their windows widened to take it
         in, wave after wave while stripes keep moving (as _peaks.c; in place)."""
         height, width = self.shape
@@ -206,7 +206,8 @@ class RoiPeaks:
             if not listed:
                 break
             listed = np.array(listed)
-            position[listed], quality[listed] = self.full.windows(frame, first, last, listed, level)
+            position[listed], quality[listed], side[listed], side_quality[listed] = self.full.windows(
+                frame, first, last, listed, level)
             s[5] += self._touched(first, last)
             s[8] += len(listed)
             flags[listed] = 1 | (self._moved(position)[listed] * 2).astype(np.uint8)
@@ -223,7 +224,7 @@ class RoiPeaks:
         else:
             first, last = windows
             cols = np.arange(width)
-            position, quality = self.full.windows(frame, first, last, cols, level)
+            position, quality, side, side_quality = self.full.windows(frame, first, last, cols, level)
             s[5] += self._touched(first, last)
             top, bottom = first * BLOCK, (last + 1) * BLOCK - 1
             with np.errstate(invalid="ignore"):
@@ -239,12 +240,16 @@ class RoiPeaks:
             elif len(again):
                 first, last = np.full(width, INACTIVE, np.int64), np.zeros(width, np.int64)
                 first[again], last[again] = 0, (height + BLOCK - 1) // BLOCK - 1
-                position[again], quality[again] = self.full.windows(frame, first, last, again, level)
+                position[again], quality[again], side[again], side_quality[again] = self.full.windows(
+                    frame, first, last, again, level)
                 s[5] += self._touched(first, last)
                 s[4] += len(again)
                 done[again] = True
             if not full:
-                self._grow(frame, level, position, quality, own_first, own_last, done)
+                self._grow(frame, level, position, quality, side, side_quality, own_first, own_last, done)
+                # side stripes last, on the frame's own stripes (PeakParams.side_support_cols; as _peaks.c)
+                position, quality = self.full.side_supported(position[None], quality[None], side[None], side_quality[None])
+                position, quality = position[0], quality[0]
                 s[6] += 1
         if full:
             position, quality = self.full._extract(frame[None], np.full(1, level, np.float32))
