@@ -117,22 +117,66 @@ class HeightMap:
         (out_dir / f"{stem}.json").write_text(json.dumps(self.meta(), indent=2) + "\n")
 
 
+def _by_column(values, group) -> np.ndarray:
+    """np.lexsort((values, group)), the same permutation, fast on samples laid out column by column.
+
+    One stable sort of a single key, column x (twice the values' range + 1) + value: it never orders two samples
+    against (group, value), but rounding may tie two of one column; the permutation is lexsort's when the sorted
+    groups never fall and the key strictly rises, or where it ties the values do not fall (stable: ties in
+    (group, value) keep their order, as lexsort's). Otherwise (or with non-finite values) lexsort itself.
+    Samples column by column come nearly sorted (a column's samples frame by frame): a near-linear sort.
+    """
+    values, group = np.asarray(values, dtype=np.float64), np.asarray(group, dtype=np.float64)
+    if len(values) < 2:
+        return np.arange(len(values))
+    lo, hi = float(values.min()), float(values.max())
+    if not (np.isfinite(lo) and np.isfinite(hi) and np.isfinite(group).all()):
+        return np.lexsort((values, group))
+    key = group * (2.0 * (hi - lo) + 1.0) + (values - lo)
+    order = np.argsort(key, kind="stable")
+    rise = np.diff(key[order])
+    ok = bool((np.diff(group[order]) >= 0).all())
+    if ok and not (rise > 0).all():
+        tie = np.flatnonzero(rise <= 0)
+        a, b = order[tie], order[tie + 1]
+        ok = bool(((group[a] == group[b]) & (values[a] <= values[b])).all())
+    return order if ok else np.lexsort((values, group))
+
+
+def _marked_between(marked, r_lo, r_hi, cols) -> np.ndarray:
+    """Per pair: how many rows strictly between rows r_lo and r_hi (r_lo <= r_hi) are marked in column `cols` of
+    `marked` (rows x columns, bool); r_lo = r_hi gives minus its own mark (as two searches of a sorted list of the
+    marks do: the rows before r_hi less those up to r_lo)."""
+    up = np.zeros((marked.shape[0] + 1, marked.shape[1]), dtype=np.intp)  # up[k, c]: marks in rows before k
+    np.cumsum(marked, axis=0, out=up[1:])
+    return up[r_hi, cols] - up[r_lo + 1, cols]
+
+
 def _under_envelope(group, key, z, joins, reach: float, max_shift: int = 12):
     """Mask of samples (sorted by group, key) kept: a sample with a higher one within `reach` along the key
     that no surface could join to it (a lit wall's points below the top) is dropped."""
     n = len(z)
     lower = np.zeros(n, dtype=bool)
+    # pairs `shift` apart within reach; sorted by (group, key), a pair within reach at a shift is one at every
+    # smaller shift too, so each shift looks only at the last one's pairs. All shifts' pairs are then asked
+    # of `joins` at once (one call, not one a shift).
+    idx, firsts, seconds = np.arange(n), [], []
     for shift in range(1, max_shift + 1):
         if shift >= n:
             break
-        same = (group[shift:] == group[:-shift]) & (key[shift:] - key[:-shift] <= reach)
-        if not same.any():
+        idx = idx[idx < n - shift]
+        idx = idx[(group[idx + shift] == group[idx]) & (key[idx + shift] - key[idx] <= reach)]
+        if not idx.size:
             break
-        idx = np.flatnonzero(same)
-        step = ~joins(idx, idx + shift)
-        hi_right = z[idx + shift] > z[idx]
-        lower[idx[step & hi_right]] = True
-        lower[idx[step & ~hi_right] + shift] = True
+        firsts.append(idx)
+        seconds.append(idx + shift)
+    if not firsts:
+        return ~lower
+    i, j = np.concatenate(firsts), np.concatenate(seconds)
+    step = ~joins(i, j)
+    hi_right = z[j] > z[i]
+    lower[i[step & hi_right]] = True
+    lower[j[step & ~hi_right]] = True
     return ~lower
 
 
@@ -144,20 +188,25 @@ def _not_seen_through(group, key, z, sight, reach: float, above: float, max_shif
     a point (in any frame), nothing stood there: that point is a reflection's or noise's, not a surface's.
     """
     n = len(z)
-    order = np.lexsort((sight, group))
+    order = _by_column(sight, group)
     gs, ss, zs, ks = group[order], sight[order], z[order], key[order]
     through = np.zeros(n, dtype=bool)
+    # pairs (i, i + shift) on one column within reach; sorted by (group, sight), such a pair at a shift is one
+    # at every smaller shift too, so each shift looks only at the last one's pairs
+    i = np.arange(n)
     for shift in range(1, max_shift + 1):
         if shift >= n:
             break
-        same = (gs[shift:] == gs[:-shift]) & (ss[shift:] - ss[:-shift] <= reach)
-        if not same.any():
+        i = i[i < n - shift]
+        i = i[(gs[i + shift] == gs[i]) & (ss[i + shift] - ss[i] <= reach)]
+        if not i.size:
             break
+        j = i + shift
         # points straight above one another are a wall the camera sees grazingly, not a line of sight
-        same &= np.abs(ks[shift:] - ks[:-shift]) >= 0.5 * reach
-        dz = zs[shift:] - zs[:-shift]
-        through[:-shift] |= same & (dz < -above)  # the earlier one stands above a seen lower one
-        through[shift:] |= same & (dz > above)
+        sight_line = np.abs(ks[j] - ks[i]) >= 0.5 * reach
+        dz = zs[j] - zs[i]
+        through[i[sight_line & (dz < -above)]] = True  # the earlier one stands above a seen lower one
+        through[j[sight_line & (dz > above)]] = True
     keep = np.ones(n, dtype=bool)
     keep[order[through]] = False
     return keep
@@ -192,13 +241,12 @@ def _not_under_light(group, y, z, *, sheet_s: float, above: float, beyond: float
     u = sign * np.asarray(y, dtype=np.float64)
     foot = u + a * np.asarray(z, dtype=np.float64)  # where each sample's sheet meets the belt, along u
     span = float(np.nanmax(np.abs(foot)) + np.nanmax(np.abs(u)) + 10.0) * 4.0
-    order = np.lexsort((foot, group))
+    order = _by_column(foot, group)
     key = group[order] * span + foot[order]
     # per column, the furthest u reached by any sheet whose foot is at or before each sample's
     reach = np.maximum.accumulate(group[order] * span + u[order]) - group[order] * span
     limit = foot - a * above  # sheets with their foot before this pass under P by more than `above`
     spread = np.zeros(n) if spread is None else np.asarray(spread, dtype=np.float64)
-    air = np.ones(n, dtype=bool)
     # Where each column's samples start in `key` (keys of column G lie within G * span +- span / 4, so the
     # search for (G - 1/2) * span lands in the gap before them): one search per column, not per sample.
     wide = int(np.ceil(np.max(np.abs(spread), initial=0.0))) + 2     # the farthest column checked
@@ -206,18 +254,76 @@ def _not_under_light(group, y, z, *, sheet_s: float, above: float, beyond: float
     starts = np.searchsorted(key, (np.arange(g_lo, int(group.max()) + wide + 1, dtype=np.float64) - 0.5) * span,
                              side="left")
     # the columns beside each checked one too: a cell next to a side carries the side's sample (the one
-    # wrong column of a step), while the light there reached the belt beyond it
+    # wrong column of a step), while the light there reached the belt beyond it. A sample is air only if every
+    # check says so: each check looks only at the samples all before it called air (most fail the first).
+    # They are taken in the keys' own order (near-sorted needles walk the keys in cache order): same indices.
+    live = order
     for fraction, side in itertools.product((0.0, 0.5, 1.0), (-1.0, 0.0, 1.0)):
-        g = group + np.rint(fraction * spread) + side
-        # searched in the keys' own order (near-sorted needles walk the keys in cache order): same indices
-        last = np.empty(n, dtype=np.intp)
-        last[order] = np.searchsorted(key, (g * span + limit)[order], side="left") - 1
+        if not live.size:
+            break
+        g = group[live] + np.rint(fraction * spread[live]) + side
+        last = np.searchsorted(key, g * span + limit[live], side="left") - 1
         first = starts[g.astype(np.intp) - g_lo]
-        has = last >= first
-        here = np.zeros(n, dtype=bool)
-        here[has] = reach[last[has]] > u[has] + beyond
-        air &= here
-    return ~air
+        here = last >= first
+        here[here] = reach[last[here]] > u[live[here]] + beyond
+        live = live[here]
+    kept = np.ones(n, dtype=bool)
+    kept[live] = False
+    return kept
+
+
+class _Rows:
+    """Per-profile rows in preallocated 2-D buffers, in frame order: a map's profiles are a slice, not a stack.
+
+    append writes one row past the end; drop_first advances the start. A full buffer is copied into a new one
+    (the same size when at most half of it is live, else twice the live rows), and one under a quarter full
+    into one twice its live rows: memory stays within twice the most rows ever kept (MIN_CAPACITY at least)
+    and copying amortised O(1) a row. A view handed out (read-only) never changes: rows are written only past
+    the live end, and a copy goes into a new array.
+    """
+
+    MIN_CAPACITY = 64
+
+    def __init__(self, fields: dict) -> None:
+        self._fields = fields  # name -> (row shape, dtype)
+        self._cap = self.MIN_CAPACITY
+        self._a = self._alloc(self._cap)
+        self.start = self.end = 0
+
+    def _alloc(self, capacity: int) -> dict:
+        return {k: np.empty((capacity, *shape), dtype) for k, (shape, dtype) in self._fields.items()}
+
+    def _move(self, capacity: int) -> None:
+        n = self.end - self.start
+        new = self._alloc(capacity)
+        for k, a in self._a.items():
+            new[k][:n] = a[self.start:self.end]
+        self._a, self._cap, self.start, self.end = new, capacity, 0, n
+
+    def __len__(self) -> int:
+        return self.end - self.start
+
+    def append(self, **row) -> None:
+        if self.end == self._cap:
+            n = self.end - self.start
+            self._move(self._cap if 2 * n <= self._cap else 2 * n)
+        i = self.end
+        for k, v in row.items():
+            self._a[k][i] = v
+        self.end += 1
+
+    def drop_first(self, count: int) -> None:
+        self.start += min(int(count), self.end - self.start)
+        if self._cap > self.MIN_CAPACITY and 4 * (self.end - self.start) < self._cap:
+            self._move(max(self.MIN_CAPACITY, 2 * (self.end - self.start)))
+
+    def view(self, name: str, lo: int = 0, hi: int | None = None) -> np.ndarray:
+        """Rows [lo, hi) of the live ones (read-only)."""
+        n = self.end - self.start
+        hi = n if hi is None else hi
+        v = self._a[name][self.start + lo:self.start + hi]
+        v.flags.writeable = False
+        return v
 
 
 class ScanBuilder:
@@ -282,15 +388,38 @@ class ScanBuilder:
         dz_row = np.abs(np.diff(lut_map[..., 2], axis=0))
         self.noise_z = 0.5 * float(np.nanmedian(np.where(np.isfinite(dz_row), dz_row, np.nan)))
         self._extractor: RoiPeaks | None = None
-        self.encoders: list[int] = []
-        self._frames: list[int] = []  # per profile: its frame number (counts on across drop_before)
         self._next_frame = 0
-        self._rows_y: list[np.ndarray] = []  # per profile: y of each x-grid cell (float64, NaN none)
-        self._rows_z: list[np.ndarray] = []
-        self._rows_gap: list[np.ndarray] = []  # per profile: the cells inside a step's gap across it (bool)
-        self._rows_hole: list[tuple[np.ndarray, np.ndarray]] = []  # per profile: heights round its dropouts
-        self._travel: list[float] = []  # per profile: its sheet's travel (foot = _sheet_y0(x) + travel)
-        self._spans: list[tuple[float, float]] = []  # per profile: (min y, max y), to pick profiles fast
+        n = len(self.grid_x)
+        # per profile (issue 16: rows in buffers, a cut's profiles a slice of them):
+        self._rows = _Rows({
+            "encoder": ((), np.int64),
+            "frame": ((), np.int64),      # its frame number (counts on across drop_before)
+            # y of each x-grid cell (NaN none). float64: y is belt travel in mm, 8e8 past an encoder's u32 wrap,
+            # where float32 steps by 64 mm and the cut of a part found an empty map (issue 12 soak)
+            "y": ((n,), np.float64),
+            "z": ((n,), np.float32),
+            "gap": ((n,), np.bool_),      # the cells inside a step's gap across it
+            "hole_lo": ((n,), np.float32),  # heights round its dropouts
+            "hole_hi": ((n,), np.float32),
+            "travel": ((), np.float64),   # its sheet's travel (foot = _sheet_y0(x) + travel)
+            "span": ((2,), np.float64),   # (min y, max y) of its finite cells, to pick profiles fast
+            "top": ((), np.float64),      # its highest y (NaN: none), for drop_before
+        })
+
+    @property
+    def encoders(self) -> list[int]:
+        """The kept profiles' encoder counts, in frame order."""
+        return self._rows.view("encoder").tolist()
+
+    @property
+    def _rows_y(self) -> np.ndarray:
+        """(profiles, x grid) y of each kept profile's cells (float64, NaN none; read-only)."""
+        return self._rows.view("y")
+
+    @property
+    def _rows_z(self) -> np.ndarray:
+        """(profiles, x grid) heights of each kept profile's cells (float32, NaN none; read-only)."""
+        return self._rows.view("z")
 
     def _sheet_y0(self, x) -> np.ndarray:
         """Y (sheet meets the belt) at encoder 0 for map x: the sheet's offset per column."""
@@ -442,26 +571,19 @@ class ScanBuilder:
             gap = np.zeros(n, dtype=bool)
             hole_lo = hole_hi = np.full(n, np.nan, np.float32)
             travel = np.nan
-        self.encoders.append(profile.encoder)
-        self._frames.append(self._next_frame)
-        self._next_frame += 1
-        self._rows_z.append(zi.astype(np.float32))
-        self._rows_gap.append(gap)
-        self._rows_hole.append((hole_lo, hole_hi))
-        self._travel.append(travel)
-        # float64: y is belt travel in mm, 8e8 past an encoder's u32 wrap, where float32 steps by 64 mm and the
-        # cut of a part found an empty map (issue 12 soak)
-        self._rows_y.append(yi.astype(np.float64))
         seen = np.isfinite(yi)
-        self._spans.append((float(yi[seen].min()), float(yi[seen].max())) if seen.any() else (np.inf, -np.inf))
+        span = (float(yi[seen].min()), float(yi[seen].max())) if seen.any() else (np.inf, -np.inf)
+        # the storing casts as astype does (z to float32)
+        self._rows.append(encoder=profile.encoder, frame=self._next_frame, y=yi, z=zi, gap=gap, hole_lo=hole_lo,
+                          hole_hi=hole_hi, travel=travel, span=span, top=np.fmax.reduce(yi))
+        self._next_frame += 1
 
     def drop_before(self, y_mm: float) -> int:
-        """Forget profiles entirely before map y (mm); returns how many were dropped."""
-        keep = 0
-        while keep < len(self._rows_y) and not np.any(self._rows_y[keep] >= y_mm):
-            keep += 1
-        del self.encoders[:keep], self._rows_y[:keep], self._rows_z[:keep], self._spans[:keep], self._frames[:keep]
-        del self._rows_gap[:keep], self._rows_hole[:keep], self._travel[:keep]
+        """Forget the profiles before the first one with a cell at or beyond map y (mm); returns how many were dropped."""
+        with np.errstate(invalid="ignore"):
+            beyond = np.flatnonzero(self._rows.view("top") >= y_mm)  # a NaN top (nothing seen) is never beyond
+        keep = int(beyond[0]) if beyond.size else len(self._rows)
+        self._rows.drop_first(keep)
         return keep
 
     # ---- height map --------------------------------------------------------------------------
@@ -470,25 +592,25 @@ class ScanBuilder:
         """Map y of belt material under the laser (at x = 0, belt level) at this count."""
         return float(encoder) * float(self.triangulator.belt_map.motion_belt[1])
 
-    def _use(self, lo_q: float, hi_q: float) -> list[int]:
-        """The profiles a map over [lo_q, hi_q] is made from."""
-        spans = np.asarray(self._spans, dtype=np.float64).reshape(-1, 2)
+    def _use(self, lo_q: float, hi_q: float) -> tuple[int, int]:
+        """The profiles [u0, u1) (consecutive, of the kept ones) a map over [lo_q, hi_q] is made from."""
+        spans = self._rows.view("span")
+        n = len(spans)
         inside = np.flatnonzero((spans[:, 1] >= lo_q) & (spans[:, 0] <= hi_q))
         if not inside.size:
-            return list(range(len(self._spans)))
+            return 0, n
         # a join spans consecutive frames, however far apart they land: take the frames round the range
         extra = int(self.params.max_missing_frames) + 2
-        return list(range(max(0, int(inside[0]) - extra), min(len(self._spans), int(inside[-1]) + extra + 1)))
+        return max(0, int(inside[0]) - extra), min(n, int(inside[-1]) + extra + 1)
 
     def part_columns(self, y_from: float, y_to: float, *, above_mm: float, margin_mm: float,
                      min_samples: int = 2) -> tuple[int, int] | None:
         """Map columns [c0, c1) a cut over [y_from, y_to] needs: those where at least `min_samples` profile
         samples on that stretch stand above `above_mm`, widened by `margin_mm` each way; None: nothing there."""
-        if not self._rows_y:
+        if not len(self._rows):
             return None
-        use = self._use(y_from - self.pitch, y_to + self.pitch)
-        Y = np.vstack([self._rows_y[i] for i in use])
-        Z = np.vstack([self._rows_z[i] for i in use])
+        u0, u1 = self._use(y_from - self.pitch, y_to + self.pitch)
+        Y, Z = self._rows.view("y", u0, u1), self._rows.view("z", u0, u1)
         with np.errstate(invalid="ignore"):
             high = (Z > above_mm) & (Y >= y_from - self.pitch) & (Y <= y_to + self.pitch)
         cols = np.flatnonzero(np.count_nonzero(high, axis=0) >= min_samples)
@@ -505,21 +627,21 @@ class ScanBuilder:
         map's bit for bit: every rule works along one column but the light check, which looks at most its
         fan's spread aside, and the columns that far beyond are taken in and then left out (issue 16: a part
         end maps the part's columns, not the belt's width)."""
-        if not self._rows_y:
+        if not len(self._rows):
             raise ValueError("no profiles yet: add frames before asking for a height map")
         pitch = self.pitch
         lo_q = -np.inf if y_from is None else y_from - pitch
         hi_q = np.inf if y_to is None else y_to + pitch
-        use = self._use(lo_q, hi_q)
-        Y = np.vstack([self._rows_y[i] for i in use]).astype(np.float64)
-        Z = np.vstack([self._rows_z[i] for i in use]).astype(np.float64)
-        F = np.broadcast_to(np.asarray([self._frames[i] for i in use], dtype=np.float64)[:, None], Y.shape)
-        G = np.vstack([self._rows_gap[i] for i in use])
-        H_lo = np.vstack([self._rows_hole[i][0] for i in use])
-        H_hi = np.vstack([self._rows_hole[i][1] for i in use])
-        travel = np.asarray([self._travel[i] for i in use], dtype=np.float64)
-        f_first = self._frames[use[0]]  # frames of `use` are consecutive: row = frame - f_first
-        if not np.isfinite(Y).any() and (y_from is None or y_to is None):
+        u0, u1 = self._use(lo_q, hi_q)
+        rows = self._rows
+        # slices of the buffers (read-only views); heights are widened to float64 once the columns are known
+        Y, Z32 = rows.view("y", u0, u1), rows.view("z", u0, u1)
+        frames = rows.view("frame", u0, u1)
+        F = np.broadcast_to(frames.astype(np.float64)[:, None], Y.shape)
+        G, H_lo, H_hi = rows.view("gap", u0, u1), rows.view("hole_lo", u0, u1), rows.view("hole_hi", u0, u1)
+        travel = rows.view("travel", u0, u1)
+        f_first = int(frames[0])  # frames of `use` are consecutive: row = frame - f_first
+        if (y_from is None or y_to is None) and not np.isfinite(Y).any():
             raise ValueError("no stripe was found in any frame yet: nothing to build a height map from")
         lo = np.nanmin(Y) if y_from is None else y_from
         hi = np.nanmax(Y) if y_to is None else y_to
@@ -534,18 +656,22 @@ class ScanBuilder:
                 return HeightMap(np.full((n_y, n_x), np.nan, np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
             # how far aside the light check looks from these columns (its spread, below, bounded by the
             # tallest sample there and the farthest column from the camera), and one more for its neighbours
-            with np.errstate(invalid="ignore"):
-                z_top = max(float(np.nanmax(Z[:, k0:k1], initial=0.0)), 0.0)
+            with np.errstate(invalid="ignore"):  # float32's maximum widened: float64's maximum
+                z_top = max(float(np.nanmax(Z32[:, k0:k1], initial=0.0)), 0.0)
             off = float(np.max(np.abs(self.grid_x[[k0, k1 - 1]] - self._camera0[0])))
             source = SOURCE_HEIGHT_SHARE * self._camera0[2]
             if self.params.source_height_mm is not None:  # _air_sweep's rays land up to this far aside too
                 source = min(source, max(float(self.params.source_height_mm) - z_top, 1.0))
             aside = min(int(np.ceil(off * z_top / (source * pitch))), SPREAD_COLUMNS) + 2
             a, b = max(0, k0 - aside), min(n_x, k1 + aside)
-            Y, Z, F, G, H_lo, H_hi = Y[:, a:b], Z[:, a:b], F[:, a:b], G[:, a:b], H_lo[:, a:b], H_hi[:, a:b]
-        col = np.broadcast_to(np.arange(n_x) if a is None else np.arange(a, b), Y.shape)
-        valid = np.isfinite(Y) & np.isfinite(Z)
-        g, key, z, frame = col[valid].astype(np.float64), Y[valid], Z[valid], F[valid]
+            Y, Z32, F, G, H_lo, H_hi = Y[:, a:b], Z32[:, a:b], F[:, a:b], G[:, a:b], H_lo[:, a:b], H_hi[:, a:b]
+        Z = Z32.astype(np.float64)
+        # the samples column by column, each column's frame by frame (the sorts below find them nearly in order;
+        # every rule sees a column's samples in frame order, as row by row)
+        valid = (np.isfinite(Y) & np.isfinite(Z)).T
+        g = np.repeat(np.arange(n_x if a is None else b - a, dtype=np.float64) + (0 if a is None else a),
+                      np.count_nonzero(valid, axis=1))
+        key, z, frame = Y.T[valid], Z.T[valid], F.T[valid]
         if len(key) < 2:
             return HeightMap(np.full((n_y, n_x), np.nan, np.float32), float(self.grid_x[0]), y0, (pitch, pitch))
         seen = _not_seen_through(g, key, z, key - self._view_slope(self.grid_x[g.astype(np.intp)]) * z,
@@ -557,7 +683,9 @@ class ScanBuilder:
         lit = _not_under_light(g, key, z, sheet_s=self.sheet_s, above=3.0 * self.noise_z, beyond=pitch,
                                spread=np.clip(spread, -SPREAD_COLUMNS, SPREAD_COLUMNS))
         g, key, z, frame = g[lit], key[lit], z[lit], frame[lit]
-        order = np.lexsort((frame, key, g))
+        # by column, then y, then frame: the samples come frame by frame (rows) and lexsort is stable, so
+        # (key, g) orders ties in y by frame
+        order = _by_column(key, g)
         g, key, z, frame = g[order], key[order], z[order], frame[order]
         xg = self.grid_x[g.astype(np.intp)]
 
@@ -567,23 +695,24 @@ class ScanBuilder:
         # A lit wall gives many points at one y, from the foot to the top; the surface there is the top.
         keep = _under_envelope(g, key, z, joins, 0.5 * pitch)
         # every frame that saw something in a column (a lit wall's points too, though dropped): what
-        # lies between two kept neighbours was seen unless frames between saw nothing there
-        span = float(frame.max() + 2)
-        seen_frames = np.unique(g * span + frame)
-        # every frame whose profile had a step's gap in a column (it saw a side cross that column there)
-        side_frames = np.unique(col[G].astype(np.float64) * span + F[G])
+        # lies between two kept neighbours was seen unless frames between saw nothing there (rows: frames
+        # from f_first, columns from c_first, as the slab's)
+        c_first = 0 if a is None else a
+        sampled = np.zeros(Y.shape, dtype=bool)
+        sampled[(frame - f_first).astype(np.intp), (g - c_first).astype(np.intp)] = True
         g, key, z, frame, xg = g[keep], key[keep], z[keep], frame[keep], xg[keep]
         i = np.arange(len(key) - 1)
         joined = joins(i, i + 1)
         # neighbours more frames apart than dropouts explain: what lies between was not seen
         f_lo, f_hi = np.minimum(frame[1:], frame[:-1]), np.maximum(frame[1:], frame[:-1])
-        between = (np.searchsorted(seen_frames, g[1:] * span + f_hi)
-                   - np.searchsorted(seen_frames, g[1:] * span + f_lo, side="right"))
+        r_lo, r_hi = (f_lo - f_first).astype(np.intp), (f_hi - f_first).astype(np.intp)
+        c_right = (g[1:] - c_first).astype(np.intp)  # the right sample's column (a pair across columns: no join)
+        between = _marked_between(sampled, r_lo, r_hi, c_right)
         seen_between = (f_hi - f_lo - 1 - between) <= int(self.params.max_missing_frames)
         # a frame between that saw a side cross this column (a step across its profile) makes the two a step
-        # here too: a column running along a part's curved rim, not a surface sloping from the top to the belt
-        sides_between = (np.searchsorted(side_frames, g[1:] * span + f_hi)
-                         - np.searchsorted(side_frames, g[1:] * span + f_lo, side="right"))
+        # here too: a column running along a part's curved rim, not a surface sloping from the top to the belt;
+        # G: every frame whose profile had a step's gap in a column (it saw a side cross that column there)
+        sides_between = _marked_between(G, r_lo, r_hi, c_right)
         joined &= seen_between & (sides_between == 0) & (g[1:] == g[:-1])
         # what a frame between saw in this column, or round it when it missed it: a sample, or the heights
         # either side of the dropout its profile had there
@@ -741,6 +870,8 @@ class ScanBuilder:
             ok[cand[i[bad]]] = False
         return ok
 
-    def profile_spans(self) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
-        """(encoders, per-profile y on the x grid, per-profile z on the x grid) for encoder spans of parts."""
-        return np.asarray(self.encoders), self._rows_y, self._rows_z
+    def profile_spans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(encoders, y on the x grid, z on the x grid), one row a profile (read-only views that never change),
+        for parts' encoder spans, rims and flanks."""
+        rows = self._rows
+        return rows.view("encoder"), rows.view("y"), rows.view("z")

@@ -54,8 +54,9 @@ def encoder_span(region: Region, heightmap: HeightMap, encoders, rows_y, rows_z,
     c0, c1 = region.cols.start, region.cols.stop
     if not len(rows_y):
         return [0, 0]
-    # all profiles at once (one stacked comparison, not a loop of small ones: issue 16's part end)
-    y, z = np.stack(rows_y)[:, c0:c1], np.stack(rows_z)[:, c0:c1]
+    # all profiles at once (one comparison over the region's columns, not a loop of small ones: issue 16's part
+    # end); ScanBuilder.profile_spans gives 2-D rows, so these are views
+    y, z = np.asarray(rows_y)[:, c0:c1], np.asarray(rows_z)[:, c0:c1]
     with np.errstate(invalid="ignore"):
         on = ((z > threshold_mm) & (y >= y_lo) & (y <= y_hi)).any(axis=1)
     hits = np.asarray(encoders)[on]

@@ -47,8 +47,9 @@ def wall_points(plane, cols: slice, xs: np.ndarray, ys: np.ndarray, mask: np.nda
         cols, xs, mask = slice(cols.start + a, cols.start + b), xs[a:b], mask[:, a:b]
     _, rows_y, rows_z = profiles
     c0, c1 = cols.start, cols.stop
-    Y = np.stack([r[c0:c1] for r in rows_y]).astype(np.float64, copy=False)
-    Z = np.stack([r[c0:c1] for r in rows_z]).astype(np.float64, copy=False)
+    # one row a profile (ScanBuilder.profile_spans: 2-D, so the columns are a view, not a stack)
+    Y = np.asarray(rows_y)[:, c0:c1].astype(np.float64, copy=False)
+    Z = np.asarray(rows_z)[:, c0:c1].astype(np.float64, copy=False)
     pitch_y = float(ys[1] - ys[0])
     with np.errstate(invalid="ignore"):
         row = np.rint((Y - ys[0]) / pitch_y)
