@@ -701,8 +701,7 @@ class ScanBuilder:
         sampled = np.zeros(Y.shape, dtype=bool)
         sampled[(frame - f_first).astype(np.intp), (g - c_first).astype(np.intp)] = True
         g, key, z, frame, xg = g[keep], key[keep], z[keep], frame[keep], xg[keep]
-        i = np.arange(len(key) - 1)
-        joined = joins(i, i + 1)
+        joined = self._joins_y(xg[:-1], key[:-1], z[:-1], key[1:], z[1:])  # joins(i, i + 1), on views
         # neighbours more frames apart than dropouts explain: what lies between was not seen
         f_lo, f_hi = np.minimum(frame[1:], frame[:-1]), np.maximum(frame[1:], frame[:-1])
         r_lo, r_hi = (f_lo - f_first).astype(np.intp), (f_hi - f_first).astype(np.intp)

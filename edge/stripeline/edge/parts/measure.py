@@ -46,6 +46,29 @@ PLANAR_INLIERS = 0.9  # share of the top's cells the robust plane keeps
 CURVATURE_CELLS = 3000
 
 
+def _eroded(a: np.ndarray, iterations: int = 1, *, square: bool = False) -> np.ndarray:
+    """scipy.ndimage.binary_erosion(a, iterations=iterations) (iterations >= 1) with its default cross (square: the
+    3 x 3 square) and border 0, by shifted views: the same cells, without its per-call cost (issue 16's cut)."""
+    out = np.asarray(a, dtype=bool)
+    if not out.size:
+        return out.copy()
+    for _ in range(iterations):
+        e = out.copy()
+        e[1:] &= out[:-1]
+        e[:-1] &= out[1:]
+        e[:, 1:] &= out[:, :-1]
+        e[:, :-1] &= out[:, 1:]
+        if square:
+            e[1:, 1:] &= out[:-1, :-1]
+            e[1:, :-1] &= out[:-1, 1:]
+            e[:-1, 1:] &= out[1:, :-1]
+            e[:-1, :-1] &= out[1:, 1:]
+        # beyond the border is 0: a cell on it always has a neighbour off
+        e[0], e[-1], e[:, 0], e[:, -1] = False, False, False, False
+        out = e
+    return out
+
+
 def _filled(z: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Heights on the footprint with unseen cells given their nearest seen neighbour's height."""
     seen = np.isfinite(z) & mask
@@ -77,7 +100,7 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
     flank = None
 
     inset = max(1, int(round(TOP_INSET_MM / min(px, py))))
-    top = ndimage.binary_erosion(mask, structure=np.ones((3, 3), bool), iterations=inset) & np.isfinite(z)
+    top = _eroded(mask, inset, square=True) & np.isfinite(z)
     if top.sum() < 6:  # a tiny part: use what there is
         top = mask & np.isfinite(z)
     tz, tx, ty = z[top], xx[top], yy[top]
@@ -113,7 +136,7 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         flat = np.zeros(mask.shape, bool)
         rr, cc = np.nonzero(mask)
         flat[rr[pool], cc[pool]] = True
-        edge = flat & ~ndimage.binary_erosion(flat)
+        edge = flat & ~_eroded(flat)
         bx, by = xx[edge], yy[edge]
         mx, my = xx[rr, cc], yy[rr, cc]
         low = max_height - top_range
@@ -206,7 +229,7 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
         # sphere), a cap's edge_mm rim; the 1st percentile, as a seen top's low end (its terminator's side stays high)
         if sphere is not None:
             fp, ox, oy = outline
-            rim = fp & ~ndimage.binary_erosion(fp)
+            rim = fp & ~_eroded(fp)
             h_rim = sphere_height(sphere[0], ox[rim], oy[rim])
             h_rim = h_rim[np.isfinite(h_rim)]
             if len(h_rim):
@@ -326,24 +349,31 @@ def fit_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
     3 robust sigmas (1.4826 MAD), at least 3 x 0.02 mm so a noise-free top keeps every cell.
     """
     design = np.column_stack([np.ones(len(x)), x - x.mean(), y - y.mean()])
-    keep = np.isfinite(z)
+    finite = np.isfinite(z)
+    keep = finite
     coef = np.zeros(3)
+    fitted = rows = residual_all = None  # the last fit's cells, their design rows and every cell's residual
     for _ in range(rounds + 1):
         if keep.sum() < 3:
             break
-        coef, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
-        residual = z - design @ coef
-        sigma = 1.4826 * float(np.median(np.abs(residual[keep])))
-        new = np.isfinite(z) & (np.abs(residual) <= 3.0 * max(sigma, 0.02))
+        fitted, rows = keep, design[keep]
+        coef, *_ = np.linalg.lstsq(rows, z[keep], rcond=None)
+        residual_all = z - design @ coef
+        sigma = 1.4826 * float(np.median(np.abs(residual_all[keep])))
+        new = finite & (np.abs(residual_all) <= 3.0 * max(sigma, 0.02))
         if np.array_equal(new, keep):
             break
         keep = new
-    residual = (z - design @ coef)[keep]
+    residual = (z - design @ coef if residual_all is None else residual_all)[keep]
     n = int(keep.sum())
     rms = float(np.sqrt(np.mean(residual ** 2))) if n else float("inf")
     dof = max(n - 3, 1)
+    if fitted is not keep:  # the cells changed after the last fit (or none was made)
+        rows = design[keep]
     try:
-        cov = np.linalg.inv(design[keep].T @ design[keep]) * float(residual @ residual) / dof
+        # two buffers, as two gathers were: numpy takes a product of an array with its own transpose as a
+        # symmetric one (BLAS syrk), which rounds differently
+        cov = np.linalg.inv(rows.T @ rows.copy()) * float(residual @ residual) / dof
     except np.linalg.LinAlgError:
         cov = np.full((3, 3), np.inf)
     return coef, n / max(len(z), 1), rms, cov
