@@ -32,7 +32,8 @@ bit (same block grid, same fit on the frame's own rows). What a window cannot se
 Its cost follows the scene: a column searched again in full reads the whole column (harsh envelope scenes with
 flickering shadowed columns read 300 of 480 rows a column; a rendered paper scan 70).
 Each frame's acceptance level (snr x the camera's noise) is the full search's (peaks.frame_noise, measured in
-C beside the windows on the native path).
+C beside the windows on the native path). Side stripes (PeakParams.side_support_cols) are decided once a frame's
+searches are done, from its columns' own stripes, as in the full search.
 """
 
 from __future__ import annotations
