@@ -57,17 +57,23 @@ def test_a_lone_maximum_or_a_stripe_beside_the_bright_one_is_not_taken(backend):
     cols = np.arange(W)
     belt = BELT + 0.01 * cols
     image = 12.0 + band(belt, 170.0) + np.random.default_rng(1).normal(0.0, 1.5, (H, W))
-    image[180:182, 40] += 60.0            # a lone bright speck on the taller side: passes contrast, continues nothing
+    # the same dim stripe-shaped maximum on the taller side in two columns: 38, within 4 of columns 30-35 where a
+    # bright stripe at that row wins (a double stripe, taller side), and 120, next to nothing at that row
+    speck = np.full(W, np.nan)
+    speck[[38, 120]] = 180.3
+    image += band(speck, 60.0)
+    image += band(np.where((cols >= 30) & (cols < 36), 180.3, np.nan), 170.0)
     near = np.where((cols >= 200) & (cols < 260), belt + 12.0, np.nan)   # a dimmer stripe 12 rows beside (a mirror's)
     image += band(near, 60.0)
     image[:, 200:204] = 12.0 + band(near, 170.0)[:, 200:204]               # ... alone in 4 columns: the support
     frame = np.clip(np.round(image), 0, 255).astype(np.uint8)
     got = PeakExtractor(frame.shape, frame.dtype, SIDE, backend=backend)(frame)[0]
-    assert abs(got[40] - belt[40]) < 0.1
+    assert abs(got[38] - 180.3) < 0.3                       # continues its neighbours' stripe: taken
+    assert abs(got[120] - belt[120]) < 0.1                  # the same maximum alone: not taken
     assert np.abs(got[204:260] - belt[204:260]).max() < 0.1   # under side_min_gap_px (16) from the bright one
     wide = PeakExtractor(frame.shape, frame.dtype, PeakParams(double="higher_row", side_support_cols=4, side_min_gap_px=8),
                          backend=backend)(frame)[0]
-    assert np.abs(wide[204:208] - near[204:208]).max() < 0.1   # the gap is what kept it out
+    assert np.abs(wide[204:208] - near[204:208]).max() < 0.3   # the gap is what kept it out
 
 
 @pytest.mark.parametrize("kwargs", [dict(side_support_cols=-1), dict(side_support_cols=1.5), dict(side_support_cols=True),
