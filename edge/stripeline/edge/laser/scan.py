@@ -160,12 +160,15 @@ def _under_envelope(group, key, z, joins, reach: float, max_shift: int = 12):
     # pairs `shift` apart within reach; sorted by (group, key), a pair within reach at a shift is one at every
     # smaller shift too, so each shift looks only at the last one's pairs. All shifts' pairs are then asked
     # of `joins` at once (one call, not one a shift).
-    idx, firsts, seconds = np.arange(n), [], []
+    idx, firsts, seconds = None, [], []
     for shift in range(1, max_shift + 1):
         if shift >= n:
             break
-        idx = idx[idx < n - shift]
-        idx = idx[(group[idx + shift] == group[idx]) & (key[idx + shift] - key[idx] <= reach)]
+        if idx is None:  # the first shift over every sample: slices, not gathers
+            idx = np.flatnonzero((group[shift:] == group[:-shift]) & (key[shift:] - key[:-shift] <= reach))
+        else:
+            idx = idx[idx < n - shift]
+            idx = idx[(group[idx + shift] == group[idx]) & (key[idx + shift] - key[idx] <= reach)]
         if not idx.size:
             break
         firsts.append(idx)
@@ -193,12 +196,15 @@ def _not_seen_through(group, key, z, sight, reach: float, above: float, max_shif
     through = np.zeros(n, dtype=bool)
     # pairs (i, i + shift) on one column within reach; sorted by (group, sight), such a pair at a shift is one
     # at every smaller shift too, so each shift looks only at the last one's pairs
-    i = np.arange(n)
+    i = None
     for shift in range(1, max_shift + 1):
         if shift >= n:
             break
-        i = i[i < n - shift]
-        i = i[(gs[i + shift] == gs[i]) & (ss[i + shift] - ss[i] <= reach)]
+        if i is None:  # the first shift over every sample: slices, not gathers
+            i = np.flatnonzero((gs[shift:] == gs[:-shift]) & (ss[shift:] - ss[:-shift] <= reach))
+        else:
+            i = i[i < n - shift]
+            i = i[(gs[i + shift] == gs[i]) & (ss[i + shift] - ss[i] <= reach)]
         if not i.size:
             break
         j = i + shift
