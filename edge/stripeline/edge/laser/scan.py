@@ -736,17 +736,23 @@ class ScanBuilder:
         slope_before = np.concatenate([[np.nan], slope[:-1]])  # the pair left of each pair
         slope_after = np.concatenate([slope[1:], [np.nan]])
         left_high = z[:-1] >= z[1:]
-        slope_high = np.nan_to_num(np.where(left_high, slope_before, slope_after))
+        # A step's split and its sides' slopes are made for the pairs not joined only: interpolate_line blends a
+        # joined pair and reads them across a step alone (the others keep a split at +inf and level sides).
+        st = np.flatnonzero(~joined)
+        lh = left_high[st]
+        slope_high = np.nan_to_num(np.where(lh, slope_before[st], slope_after[st]))
         # with the fan's origin known: the first frame from the higher sample on whose ray through it went on down
         sweep = (None if self.params.source_height_mm is None else
-                 self._air_sweep(g, key, z, frame, joined, Z, travel, f_first, 0 if a is None else a))
-        split = step_split(key[:-1], z[:-1], key[1:], z[1:], sheet_s=self.sheet_s, slope_high=slope_high,
-                           frames_apart=np.abs(frame[1:] - frame[:-1]), sweep=sweep)
+                 self._air_sweep(g, key, z, frame, joined, Z, travel, f_first, 0 if a is None else a)[st])
+        split = np.full(len(joined), np.inf)
+        split[st] = step_split(key[st], z[st], key[st + 1], z[st + 1], sheet_s=self.sheet_s, slope_high=slope_high,
+                               frames_apart=np.abs(frame[st + 1] - frame[st]), sweep=sweep)
         # ... but never rising past its last sample: the last frames before a sheet leaves a top see only the
         # part of the sheet's thickness still on it, and that stripe triangulates high (it lies behind the
         # sheet's centre plane), so a rise into a step is not extrapolated
-        slope_left = np.append(np.where(left_high, np.minimum(np.nan_to_num(slope_before), 0.0), 0.0), 0.0)
-        slope_right = np.append(np.where(left_high, 0.0, np.maximum(np.nan_to_num(slope_after), 0.0)), 0.0)
+        slope_left, slope_right = np.zeros(len(joined) + 1), np.zeros(len(joined) + 1)
+        slope_left[st] = np.where(lh, np.minimum(np.nan_to_num(slope_before[st]), 0.0), 0.0)
+        slope_right[st] = np.where(lh, 0.0, np.maximum(np.nan_to_num(slope_after[st]), 0.0))
         # The lower side fills a step's gap (a laser shadow) from the lower of its sample and that
         # sample's joined neighbour beyond: one noisy or mixed sample does not lift a whole shadow.
         z_prev = np.concatenate([[np.nan], np.where(joined[:-1], z[:-2], np.nan)])  # left sample's left neighbour
