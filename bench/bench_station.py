@@ -278,8 +278,29 @@ BREAKDOWN = {
     "tail -> subscriber (the whole)": ("tail", "received_sub"),
 }
 LATENCY_P95_BUDGET_MS = 50.0     # tail leaves the laser line -> part on Zenoh, at 45 mm/s (issue 16)
-DEMO_TRIGGER_INTERVAL = 6        # the demo's camera: a frame every 6 counts (40 fps at 45 mm/s: its renderer's cost);
-                                 # 3 is the issue's 81 fps camera (--trigger-interval 3: the renderer must keep up)
+
+
+def verdict(p95: float) -> str:
+    """The latency budget's bracket: met with how much to spare, or missed by how much."""
+    gap = LATENCY_P95_BUDGET_MS - p95
+    return (f"[budget p95 <= {LATENCY_P95_BUDGET_MS:.0f} ms: " +
+            (f"met, {gap:.0f} ms to spare]" if gap >= 0 else f"MISSED by {-gap:.0f} ms]"))
+
+
+def why_missed(section: str, stages: dict, p95: float) -> None:
+    """When the budget is missed, the stages with the largest p95 (where the time went), largest first."""
+    if p95 <= LATENCY_P95_BUDGET_MS or not stages:
+        return
+    top = sorted(((float(np.percentile([w for w, _ in v], 95)), k.strip()) for k, v in stages.items()
+                  if not k.startswith("  of it") and "(the whole)" not in k), reverse=True)[:3]
+    print(f"{section}: missed by {p95 - LATENCY_P95_BUDGET_MS:.0f} ms; the largest stages at their p95: "
+          + "; ".join(f"{name} {value:.1f} ms" for value, name in top))
+
+
+DEMO_TRIGGER_INTERVAL = 6        # the demo's camera: a frame every 6 counts (40 fps at 45 mm/s: its renderer's cost)
+# The live runs' default: paper 001's 81 fps camera, the one the budget is for (a frame every 3 counts at 45 mm/s;
+# the split renderer keeps up with it on ~40 % of a core, no frame lost). --trigger-interval 6 for the demo's.
+BUDGET_TRIGGER_INTERVAL = 3
 
 
 def add_stages(stages: dict, marks: dict, decision: str | None = None) -> None:
@@ -395,8 +416,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
             p95 = np.percentile(lat, 95)
             print(f"{section}: latency part tail leaves the laser line -> part on Zenoh at {speed:.0f} mm/s (asked "
                   f"{speed_mm_s:.0f}): median "
-                  f"{np.median(lat):.0f} ms, p95 {p95:.0f} ms, max {lat.max():.0f} ms [budget p95 <= "
-                  f"{LATENCY_P95_BUDGET_MS:.0f} ms: {'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}] (the first "
+                  f"{np.median(lat):.0f} ms, p95 {p95:.0f} ms, max {lat.max():.0f} ms {verdict(p95)} (the first "
                   f"clear profile at the tail, its trigger report over the emulated UART, cut, store, Zenoh; "
                   f"{'camera and MCU in their own process' if split else 'renderer and plant in the daemon process'}); "
                   f"daemon frame->stored max {c.max_latency_ms:.0f} ms")
@@ -405,6 +425,8 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
                       f"{np.median(in_daemon):.0f} ms, p95 {np.percentile(in_daemon, 95):.0f} ms; the rest is the belt "
                       f"to the next profile, rendering it, and its trigger report over the emulated UART")
         print_stages(section, stages)
+        if lat.size:
+            why_missed(section, stages, float(np.percentile(lat, 95)))
         if past_tail:
             print(f"{section}: the same in belt travel (what the reject needs; free of the sim's lag behind real time): "
                   f"the result arrives a median {np.median(past_tail):.1f} mm, p95 {np.percentile(past_tail, 95):.1f} mm "
@@ -435,9 +457,9 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
         close_session(host)
 
 
-def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
-    """The daemon alone: the demo rig's parts rendered beforehand into a recording (a frame every 6 counts, the
-    demo's trigger interval), replayed at its own pace through the whole edge (pipeline, store, Zenoh with a
+def alone(n_parts: int, port: int, speed_mm_s: float = 45.0, trigger_interval: int = DEMO_TRIGGER_INTERVAL) -> None:
+    """The daemon alone: the demo rig's parts rendered beforehand into a recording (a frame every
+    `trigger_interval` counts), replayed at its own pace through the whole edge (pipeline, store, Zenoh with a
     subscriber), no renderer, plant or MCU link in the process. The latency is the belt from the part's tail
     to its closing frame's exposure (the recording's clock) plus that frame taken -> the part at a subscriber."""
     import random
@@ -463,7 +485,7 @@ def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
         t0 = time.perf_counter()
         log = []
         with RecordingWriter(tmp / "rec", calibration=calib, meta={"laser_channel": "red"}, frame_format="stack") as rec:
-            fps = speed_mm_s * cpm / g.trigger_interval
+            fps = speed_mm_s * cpm / trigger_interval
             for t_us, encoder, frame, _ in scan_frames(calib, parts, BeltMotion(speed_mm_s=speed_mm_s, wobble=0.0),
                                                        fps=fps, start_count=start):
                 rec.write(frame, t_us, encoder)
@@ -510,8 +532,7 @@ def alone(n_parts: int, port: int, speed_mm_s: float = 45.0) -> None:
         w = np.array(whole)
         p95 = np.percentile(w, 95)
         print(f"alone: latency tail leaves the laser line -> part on Zenoh at {speed_mm_s:.0f} mm/s: median "
-              f"{np.median(w):.0f} ms, p95 {p95:.0f} ms, max {w.max():.0f} ms [budget p95 <= {LATENCY_P95_BUDGET_MS:.0f} ms: "
-              f"{'met' if p95 <= LATENCY_P95_BUDGET_MS else 'MISSED'}]; of it the belt to the closing frame median "
+              f"{np.median(w):.0f} ms, p95 {p95:.0f} ms, max {w.max():.0f} ms {verdict(p95)}; of it the belt to the closing frame median "
               f"{np.median(belt):.0f} ms, p95 {np.percentile(belt, 95):.0f} ms (a frame every "
               f"{1e3 / fps:.0f} ms), the daemon (frame taken -> subscriber) median {np.median(daemon):.1f} ms, "
               f"p95 {np.percentile(daemon, 95):.1f} ms, max {max(daemon):.1f} ms")
@@ -531,9 +552,9 @@ def main() -> int:
     ap.add_argument("--skip-split", action="store_true", help="no live runs with the camera and MCU in their own process")
     from stripeline.proto.argtypes import int_range
 
-    ap.add_argument("--trigger-interval", type=int_range(1, 32_767), default=DEMO_TRIGGER_INTERVAL,
-                    help="encoder counts between camera triggers in the live runs (6: the demo's 40 fps at 45 mm/s; "
-                         "3: the issue's 81 fps camera, if the renderer keeps up)")
+    ap.add_argument("--trigger-interval", type=int_range(1, 32_767), default=BUDGET_TRIGGER_INTERVAL,
+                    help="encoder counts between camera triggers in the live runs (3, the default: the issue's 81 fps "
+                         "camera at 45 mm/s; 6: the demo's 40 fps)")
     ap.add_argument("--camera-nice", type=int_range(-20, 19), default=None,
                     help="an experiment: the split run's camera process (renderer, plant, s51) at this nice value, "
                          "as a station's camera is a device that is never late (below 0 needs the privilege)")
@@ -554,7 +575,7 @@ def main() -> int:
     if not args.skip_capacity:
         capacity(args.parts, args.port)
     if not args.skip_alone:
-        alone(args.alone_parts, args.port + 2, args.speed)
+        alone(args.alone_parts, args.port + 2, args.speed, args.trigger_interval)
     if not args.skip_live:
         figures = {}
         if not args.skip_split:
@@ -570,8 +591,7 @@ def main() -> int:
                            "interpreter (GIL), which no real station does")
                 print(f"live summary, {name}: tail -> part on Zenoh median {f['median']:.0f} ms, p95 {f['p95']:.0f} ms "
                       f"over {f['parts']} parts at load {f['load']:.1f} [{applies}]"
-                      + (f" [budget p95 <= {LATENCY_P95_BUDGET_MS:.0f} ms: "
-                         f"{'met' if f['p95'] <= LATENCY_P95_BUDGET_MS else 'MISSED'}]" if name == "split" else ""))
+                      + (" " + verdict(f["p95"]) if name == "split" else ""))
     return 0
 
 
