@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import Calibration
+from . import partial
 from .join import chord_joins, interpolate_line, step_split
 from .peaks import PeakParams, continuity_filter
 from .roi import RoiPeaks
@@ -61,6 +62,9 @@ class ScanParams:
     # frame whose fan ray through the rim's height in that column went on down (ScanBuilder._air_sweep);
     # None: by the frame next to the higher sample.
     source_height_mm: float | None = None
+    # The light sheet's half thickness (mm, normal to it), if the rig's drawing gives it: a trailing rim's samples lit
+    # by part of the sheet are moved along their camera rays onto their top (laser/partial.py); None: off.
+    partial_sheet_mm: float | None = None
 
 
 @dataclass
@@ -378,6 +382,11 @@ class ScanBuilder:
                                                         and params.source_height_mm > 0):
             raise ValueError(f"ScanParams.source_height_mm must be the line generator's height above the belt in mm "
                              f"(a positive number) or None, got {params.source_height_mm!r}")
+        if params.partial_sheet_mm is not None and not (isinstance(params.partial_sheet_mm, (int, float))
+                                                        and np.isfinite(params.partial_sheet_mm)
+                                                        and params.partial_sheet_mm > 0):
+            raise ValueError(f"ScanParams.partial_sheet_mm must be the light sheet's half thickness in mm (a positive "
+                             f"number) or None, got {params.partial_sheet_mm!r}")
         # What the join rule needs to know of the rig, in map coordinates (join.py):
         belt_map = self.triangulator.belt_map
         normal = belt_map.vector_to_map(calibration.laser_plane.normal[None])[0]
@@ -708,6 +717,16 @@ class ScanBuilder:
         sampled[(frame - f_first).astype(np.intp), (g - c_first).astype(np.intp)] = True
         g, key, z, frame, xg = g[keep], key[keep], z[keep], frame[keep], xg[keep]
         joined = self._joins_y(xg[:-1], key[:-1], z[:-1], key[1:], z[1:])  # joins(i, i + 1), on views
+        rims = None
+        if self.params.partial_sheet_mm is not None:  # a rim's partial-sheet samples onto their top (partial.py)
+            half = float(self.params.partial_sheet_mm) / abs(float(self._sheet_n[1]))  # in sheet travel
+            rims = partial.rim_candidates(g, key, z, joined, noise_z=self.noise_z, sheet_s=self.sheet_s, max_travel_mm=half)
+            _, vy, vz = self._camera_view(xg[rims.sample], key[rims.sample], z[rims.sample])
+            key0, z0 = key, z
+            key, z, moved = partial.onto_surface(key, z, vy, vz, rims, sheet_s=self.sheet_s, max_travel_mm=half,
+                                                 noise_z=self.noise_z)
+            p = partial.rejoin_pairs(rims, moved)
+            joined[p] = self._joins_y(xg[p], key[p], z[p], key[p + 1], z[p + 1])
         # neighbours more frames apart than dropouts explain: what lies between was not seen
         f_lo, f_hi = np.minimum(frame[1:], frame[:-1]), np.maximum(frame[1:], frame[:-1])
         r_lo, r_hi = (f_lo - f_first).astype(np.intp), (f_hi - f_first).astype(np.intp)
@@ -747,6 +766,8 @@ class ScanBuilder:
         split = np.full(len(joined), np.inf)
         split[st] = step_split(key[st], z[st], key[st + 1], z[st + 1], sheet_s=self.sheet_s, slope_high=slope_high,
                                frames_apart=np.abs(frame[st + 1] - frame[st]), sweep=sweep)
+        if rims is not None:  # a moved rim's step: between its lit point and its sheet's plane on the top
+            split = partial.rim_splits(split, key, z, key0, z0, rims, moved, sheet_s=self.sheet_s)
         # ... but never rising past its last sample: the last frames before a sheet leaves a top see only the
         # part of the sheet's thickness still on it, and that stripe triangulates high (it lies behind the
         # sheet's centre plane), so a rise into a step is not extrapolated
