@@ -8,7 +8,7 @@ triangulator makes of it is where the camera's ray through that point meets the 
 import numpy as np
 import pytest
 
-from stripeline.edge.laser.partial import onto_surface, ray_onto_line, rim_candidates, rim_splits
+from stripeline.edge.laser.partial import onto_surface, ray_onto_line, rim_candidates, rim_splits, shadowed_side
 
 S = -0.84  # sheet: y = travel + S z (40 deg from vertical, leaning back as on the envelope's rig)
 CAMERA = np.array([-25.0, 360.0])  # (y, z) of the camera at travel 0; it moves with the sheet
@@ -66,9 +66,9 @@ def column(lit_offset_travel, *, trailing=True, h=20.0, m=-0.3, rim_travel=10.0)
     return y, z, joined, k, (lit_y, lit_z)
 
 
-def moved_column(y, z, joined, *, half=1.0, leading=True):
+def moved_column(y, z, joined, *, half=1.0, sides=(-1, 1)):
     g = np.zeros(len(y))
-    rims = rim_candidates(g, y, z, joined, noise_z=NOISE, sheet_s=S, max_travel_mm=half, leading=leading)
+    rims = rim_candidates(g, y, z, joined, noise_z=NOISE, sheet_s=S, max_travel_mm=half, sides=sides)
     vy, vz = view(y[rims.sample], z[rims.sample])
     y2, z2, moved = onto_surface(y, z, vy, vz, rims, sheet_s=S, max_travel_mm=half, noise_z=NOISE)
     out = np.zeros(len(y), dtype=bool)
@@ -130,9 +130,9 @@ def test_a_sample_on_its_surface_within_noise_stays():
     assert np.array_equal(y2, y) and np.array_equal(z2, z)
 
 
-def test_leading_rims_only_when_asked():
+def test_only_the_shadowed_rim_when_asked():
     y, z, joined, k, _ = column(0.9, trailing=False)
-    side, (_, _, moved), _ = moved_column(y, z, joined, leading=False)
+    side, (_, _, moved), _ = moved_column(y, z, joined, sides=(shadowed_side(S),))
     assert not side.any() and not moved.any()
 
 
@@ -155,7 +155,7 @@ def test_a_short_top_and_columns_apart_give_no_rims():
     y = np.arange(6.0)
     z = np.array([0.0, 5.0, 5.0, 5.0, 0.0, 0.0])
     joined = np.array([False, True, True, False, True])
-    rims = rim_candidates(np.zeros(6), y, z, joined, noise_z=NOISE, sheet_s=S, max_travel_mm=0.1, leading=True)
+    rims = rim_candidates(np.zeros(6), y, z, joined, noise_z=NOISE, sheet_s=S, max_travel_mm=0.1)
     assert not rims.sample.size
     # a rim whose surface runs into the next column
     y, z, joined, k, _ = column(-0.9)
@@ -189,3 +189,91 @@ def test_a_curved_top_is_followed_as_its_line_allows():
     side, (y2, z2, moved), _ = moved_column(y, z, joined, half=1.0)
     assert moved[5]
     assert abs(z2[5] - arc(ly)) < 0.25 * abs(z[5] - arc(ly))
+
+
+# ---- through ScanBuilder (the paper rig's calibration, profiles placed on their sheets as the triangulator does) ----
+
+@pytest.fixture(scope="module")
+def paper():
+    from stripeline.edge.calibration import Calibration
+    from stripeline.sim.laser_scene import paper_calibration
+
+    return Calibration.from_dict(paper_calibration())
+
+
+def _scan(calibration, params, *, height=10.0, rim_y=39.7, lit_off=0.6):
+    """A flat top (x -5..5) on the belt, its rim at rim_y on the side the sheet shadows (shadowed_side), swept by
+    frames 1 mm apart. In the frame whose sheet's centre plane meets the top's height within 0.5 mm outside the
+    rim, the sample is where the camera's ray through the lit point (on the top, `lit_off` mm of travel from that
+    plane, towards the top) meets the plane: the oracle's geometry, not partial.py's."""
+    from stripeline.edge.laser.scan import Profile, ScanBuilder
+
+    b = ScanBuilder(calibration, params)
+    d = shadowed_side(b.sheet_s)  # -1: the top lies before the rim (y < rim_y); +1: after it
+    x = b.grid_x
+    part = np.abs(x) <= 5.0
+    n = b._sheet_n
+    for frame, travel in enumerate(np.arange(0.0, 80.0, 1.0)):
+        foot = b._sheet_y0(x) + travel  # y where this sheet meets the belt, per column
+        y_top = foot + b.sheet_s * height  # where its centre plane meets the top's height
+        outside = d * (rim_y - y_top)  # > 0: past the rim, off the top
+        z = np.where(part & (outside <= 0), height, 0.0)
+        y = foot + b.sheet_s * z
+        partial_col = part & (outside > 0) & (outside < 0.5)
+        if partial_col.any():
+            lx = x[partial_col]
+            ly = y_top[partial_col] + d * lit_off  # on the top, the sheet's part still on it
+            cam = b._camera0 + np.array([0.0, travel, 0.0])
+            ray = np.stack([cam[0] - lx, cam[1] - ly, np.full(len(lx), cam[2] - height)])
+            # the sheet at this travel, n.p = k + n_y travel, along the ray p = lit + t ray
+            k = b._sheet_k + n[1] * travel
+            t = (k - (n[0] * lx + n[1] * ly + n[2] * height)) / (n @ ray)
+            z[partial_col] = height + t * ray[2]
+            y[partial_col] = ly + t * ray[1]
+        b._store(Profile(frame, x.copy(), y, z, np.ones(len(x))))
+    return b, d
+
+
+def test_scan_builder_takes_a_partial_sheet_sample_onto_its_lit_point(paper, monkeypatch):
+    """The hook's wiring: ScanBuilder's camera rays and sheet (map frame) move the partial-sheet samples onto the
+    oracle's lit points, and nothing else; off, the map is the map without the rule."""
+    from stripeline.edge.laser import partial
+    from stripeline.edge.laser.scan import ScanParams
+
+    seen = []
+    original = partial.onto_surface
+
+    def spy(y, z, vy, vz, rims, **kw):
+        out = original(y, z, vy, vz, rims, **kw)
+        seen.append((y.copy(), z.copy(), out, rims))
+        return out
+
+    monkeypatch.setattr(partial, "onto_surface", spy)
+    off, d = _scan(paper, ScanParams())
+    a = off.heightmap()
+    assert not seen  # off: the rule never runs
+    on, _ = _scan(paper, ScanParams(partial_sheet_mm=1.0))
+    b = on.heightmap()
+    (y, z, (y2, z2, moved), rims), = seen
+    k = rims.sample[moved]
+    assert k.size >= 20  # the part's columns' rim samples (about 10 mm of rim at a 0.2-0.3 mm pitch)
+    # the oracle's lit points: on the top (height 10), 0.6 mm of travel from the sample's centre plane
+    assert np.allclose(z2[k], 10.0, atol=2e-3)
+    assert np.all(np.abs(z[k] - 10.0) > 0.3)
+    travel_before = y[k] - on.sheet_s * z[k]
+    travel_after = y2[k] - on.sheet_s * z2[k]
+    assert np.allclose(travel_after - travel_before, d * 0.6, atol=5e-3)
+    # the map on the top stays the top, and away from the rim the map is the one without the rule
+    cols = np.flatnonzero(np.abs(a.xs) <= 4.0)
+    inside = (d * (a.ys - 39.7) > 0.3) & (d * (a.ys - 39.7) < 5.0)
+    assert np.all(np.abs(b.z[np.ix_(inside, cols)] - 10.0) < 0.05)
+    far = np.abs(a.ys - 39.7) > 3.0
+    assert np.array_equal(a.z[far], b.z[far], equal_nan=True)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), "1"])
+def test_the_sheets_half_thickness_is_checked(paper, bad):
+    from stripeline.edge.laser.scan import ScanBuilder, ScanParams
+
+    with pytest.raises(ValueError, match="partial_sheet_mm"):
+        ScanBuilder(paper, ScanParams(partial_sheet_mm=bad))

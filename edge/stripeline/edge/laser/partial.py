@@ -73,7 +73,16 @@ def _surface_lines(y, z, first, side, noise_z):
     return y0, z0, slope, sxx, straight
 
 
-def rim_candidates(g, y, z, joined, *, noise_z: float, sheet_s: float, max_travel_mm: float, leading: bool = False):
+def shadowed_side(sheet_s: float) -> int:
+    """The rim (-1 trailing, +1 leading) whose wall the sheet leaves in shadow: there a partial sheet's stripe is
+    the top's alone. The sheet's rays run down along y = Y + sheet_s z, towards +y when it leans back (sheet_s < 0),
+    lighting the walls that face -y (leading) and shadowing the trailing ones; the other way round otherwise. At
+    the lit wall's rim the stripe takes the wall's light too (a mixed stripe, not a partial sheet's: envelope seed
+    12, a leading sample moved onto its top landed 0.25 mm before the rim)."""
+    return -1 if sheet_s < 0 else 1
+
+
+def rim_candidates(g, y, z, joined, *, noise_z: float, sheet_s: float, max_travel_mm: float, sides=(-1, 1)):
     """A column's samples (sorted by y, g its column) that a rim's partial sheet may have lit, each with the
     nearer of the two samples that define its surface: (sample, ref, side, outer), one entry a sample.
 
@@ -86,7 +95,8 @@ def rim_candidates(g, y, z, joined, *, noise_z: float, sheet_s: float, max_trave
     within its noise (a straight surface there, not one noisy or mixed sample); every pair from the rim's sample
     to them is joined (one surface). A step: a neighbour pair of one column not joined
     (joined[k]: samples k and k + 1 are one surface, join.py) whose heights differ by more than three noise steps.
-    A sample that two rims would claim (a top one or two samples long) is left out.
+    A sample that two rims would claim (a top one or two samples long) is left out. sides: the rims looked at
+    (-1 trailing, +1 leading; see shadowed_side).
     """
     g, y, z = np.asarray(g), np.asarray(y, dtype=np.float64), np.asarray(z, dtype=np.float64)
     joined = np.asarray(joined, dtype=bool)
@@ -99,8 +109,9 @@ def rim_candidates(g, y, z, joined, *, noise_z: float, sheet_s: float, max_trave
     step = same & ~joined & (np.abs(np.diff(z)) > 3.0 * noise_z)
     down = np.flatnonzero(step & (z[:-1] > z[1:]))  # k higher, k + 1 beyond the trailing rim
     up = np.flatnonzero(step & (z[1:] > z[:-1])) + 1  # k higher, k - 1 before the leading rim
-    rim = np.concatenate([down, up] if leading else [down])
-    side = np.concatenate([np.full(len(down), -1), np.full(len(up) if leading else 0, 1)]).astype(np.intp)
+    down, up = (down if -1 in sides else down[:0]), (up if 1 in sides else up[:0])
+    rim = np.concatenate([down, up])
+    side = np.concatenate([np.full(len(down), -1), np.full(len(up), 1)]).astype(np.intp)
     travel = y - sheet_s * z
     ref = np.full(len(rim), -1, dtype=np.intp)
     live = np.arange(len(rim))

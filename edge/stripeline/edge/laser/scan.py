@@ -62,8 +62,8 @@ class ScanParams:
     # frame whose fan ray through the rim's height in that column went on down (ScanBuilder._air_sweep);
     # None: by the frame next to the higher sample.
     source_height_mm: float | None = None
-    # The light sheet's half thickness (mm, normal to it), if the rig's drawing gives it: a trailing rim's samples lit
-    # by part of the sheet are moved along their camera rays onto their top (laser/partial.py); None: off.
+    # The light sheet's half thickness (mm, normal to it), if the rig's drawing gives it: the laser-shadowed rim's samples
+    # lit by part of the sheet are moved along their camera rays onto their top (laser/partial.py); None: off.
     partial_sheet_mm: float | None = None
 
 
@@ -720,7 +720,8 @@ class ScanBuilder:
         rims = None
         if self.params.partial_sheet_mm is not None:  # a rim's partial-sheet samples onto their top (partial.py)
             half = float(self.params.partial_sheet_mm) / abs(float(self._sheet_n[1]))  # in sheet travel
-            rims = partial.rim_candidates(g, key, z, joined, noise_z=self.noise_z, sheet_s=self.sheet_s, max_travel_mm=half)
+            rims = partial.rim_candidates(g, key, z, joined, noise_z=self.noise_z, sheet_s=self.sheet_s, max_travel_mm=half,
+                                          sides=(partial.shadowed_side(self.sheet_s),))
             _, vy, vz = self._camera_view(xg[rims.sample], key[rims.sample], z[rims.sample])
             key0, z0 = key, z
             key, z, moved = partial.onto_surface(key, z, vy, vz, rims, sheet_s=self.sheet_s, max_travel_mm=half,
