@@ -4,8 +4,8 @@ The triangulator puts every stripe on the sheet's centre plane. Where the sheet 
 of its thickness still on the top lights it (the part behind the centre plane at a trailing rim, ahead of it at a
 leading one), so the lit point lies on the top and on the camera's ray through the stripe, but off the centre plane:
 it reads high or low, and too far along or short of the rim (issue 10: side stripes 0.5-1.1 mm high). Moving such a
-sample along its camera ray onto the surface its column's previous (or next) two samples define gives it the height
-and the place where the top was lit. The move is geometry, bounded by what a sheet's thickness can explain, and on the
+sample along its camera ray onto the surface its column's samples further in define (a least-squares line of those
+whose sheets lay wholly on the top) gives it the height and the place where the top was lit. The move is geometry, bounded by what a sheet's thickness can explain, and on the
 side of the centre plane the rim leaves lit; a sample the local surface cannot explain so is left as it was.
 
 All functions work on one map column's samples at a time (y along the motion, z up), arrays in, arrays out.
