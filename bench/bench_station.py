@@ -188,7 +188,6 @@ class Probe:
     -> paired -> profile -> outline closed -> cut -> reject scheduled -> stored -> published (after the store
     marks it delivered, so the subscriber may have it first)."""
 
-    nice = None      # --nice-processing: the processing thread's nice value (an experiment)
 
     def __init__(self, st: Station) -> None:
         self.report: dict[int, float] = {}      # MCU trigger number -> when its report reached the daemon
@@ -201,9 +200,6 @@ class Probe:
         orig_process = proc._process
 
         def process(frame, encoder):
-            if self.nice is not None and not getattr(self.local, "niced", False):
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)   # (this thread only)
-                self.local.niced = True
             self.local.cur = {"index": frame.index, "t_us": frame.t_us, "received": frame.received_us / 1e6,
                               "paired": now(), "cpu:paired": time.thread_time()}
             return orig_process(frame, encoder)
@@ -335,7 +331,8 @@ def print_stages(section: str, stages: dict) -> None:
 
 
 def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = True,
-         trigger_interval: int = DEMO_TRIGGER_INTERVAL, camera_nice: int | None = None) -> dict | None:
+         trigger_interval: int = DEMO_TRIGGER_INTERVAL, camera_nice: int | None = None,
+         processing_nice: int = 0) -> dict | None:
     """`split`: the camera (renderer) and the MCU (s51 with the plant's lock-step) in their own process, talking
     to the daemon over the MCU's pty and the camera's stream socket, as a real station's are (the budget's case);
     else all in the daemon's process (the old figure: the renderer and the plant share the daemon's GIL)."""
@@ -347,6 +344,7 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
     scene = DemoScene(seed=5, geometry=DemoGeometry(speed_mm_s=speed_mm_s, trigger_interval=trigger_interval))
     fps = speed_mm_s * scene.counts_per_mm / trigger_interval
     section += f" {fps:.0f} fps" + (f" camera nice {camera_nice}" if split and camera_nice is not None else "")
+    section += f" processing nice {processing_nice}" if processing_nice else ""
     example = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "station.toml").read_text())
     diverters = {"demo": scene.reject_offset / scene.counts_per_mm,
                  "examples/station.toml": example["mcu"]["reject_offset"] / scene.counts_per_mm}
@@ -358,7 +356,8 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
     try:
         with tempfile.TemporaryDirectory() as tmp:
             with DemoRun(scene, Path(tmp), realtime=True, listen=[f"tcp/127.0.0.1:{port}"],
-                         camera_process=split, camera_nice=camera_nice if split else None) as demo:
+                         camera_process=split, camera_nice=camera_nice if split else None,
+                         processing_nice=processing_nice) as demo:
                 probe = Probe(demo.station)
                 if not split:
                     original = demo.mcu.on_trigger
@@ -457,7 +456,8 @@ def live(seconds: float, port: int, speed_mm_s: float = 45.0, *, split: bool = T
         close_session(host)
 
 
-def alone(n_parts: int, port: int, speed_mm_s: float = 45.0, trigger_interval: int = DEMO_TRIGGER_INTERVAL) -> None:
+def alone(n_parts: int, port: int, speed_mm_s: float = 45.0, trigger_interval: int = DEMO_TRIGGER_INTERVAL,
+          processing_nice: int = 0) -> None:
     """The daemon alone: the demo rig's parts rendered beforehand into a recording (a frame every
     `trigger_interval` counts), replayed at its own pace through the whole edge (pipeline, store, Zenoh with a
     subscriber), no renderer, plant or MCU link in the process. The latency is the belt from the part's tail
@@ -495,6 +495,7 @@ def alone(n_parts: int, port: int, speed_mm_s: float = 45.0, trigger_interval: i
         cfg = StationConfig.from_dict({
             "station": "alone1", "calibration": str(tmp / "rec" / "calibration.json"), "store": str(tmp / "s.sqlite"),
             "camera": {"source": "recording", "path": str(tmp / "rec"), "pace": "realtime"},
+            "processing": {"nice": processing_nice},
             "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "token": TOKEN}})
         host = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         got = []
@@ -561,29 +562,33 @@ def main() -> int:
     ap.add_argument("--skip-in-process", action="store_true",
                     help="no live run with the renderer and plant in the daemon's process (the old figure)")
     ap.add_argument("--alone-parts", type=int, default=16, help="parts in the daemon-alone recording")
-    ap.add_argument("--nice-processing", type=int, default=None,
-                    help="an experiment: this nice value for the daemon's processing thread (below 0 needs the "
-                         "privilege to raise priority; a deployment's service settings would give it)")
+    ap.add_argument("--nice-processing", type=int_range(-20, 19), default=None,
+                    help="the daemon's processing thread's nice value (config processing.nice) in the live and alone "
+                         "runs; default: the demo's (sim.demo.station_nice: -10 where the process may, else 0)")
     ap.add_argument("--switch-interval", type=float, default=None,
                     help="the interpreter's thread switch interval, s (default: Python's, 0.005)")
     args = ap.parse_args()
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
-    Probe.nice = args.nice_processing
-    print(f"bench_station: thread switch interval {sys.getswitchinterval() * 1e3:.1f} ms; processing thread nice "
-          f"{'as the process (' + str(os.nice(0)) + ')' if args.nice_processing is None else args.nice_processing}")
+    from stripeline.sim.demo import station_nice
+
+    nice = station_nice() if args.nice_processing is None else args.nice_processing
+    print(f"bench_station: thread switch interval {sys.getswitchinterval() * 1e3:.1f} ms; the daemon's processing "
+          f"thread at nice {nice} (config processing.nice, as `stripeline demo` runs it; the process's own is "
+          f"{os.nice(0)}): the simulated camera and MCU, which a station's board does not run, share its two cores")
     if not args.skip_capacity:
         capacity(args.parts, args.port)
     if not args.skip_alone:
-        alone(args.alone_parts, args.port + 2, args.speed, args.trigger_interval)
+        alone(args.alone_parts, args.port + 2, args.speed, args.trigger_interval, nice)
     if not args.skip_live:
         figures = {}
         if not args.skip_split:
             figures["split"] = live(args.live_s, args.port + 1, args.speed, split=True,
-                                    trigger_interval=args.trigger_interval, camera_nice=args.camera_nice)
+                                    trigger_interval=args.trigger_interval, camera_nice=args.camera_nice,
+                                    processing_nice=nice)
         if not args.skip_in_process:
             figures["in-process"] = live(args.live_s, args.port + 3, args.speed, split=False,
-                                         trigger_interval=args.trigger_interval)
+                                         trigger_interval=args.trigger_interval, processing_nice=nice)
         for name, f in figures.items():
             if f:
                 applies = ("the budget's figure: a station's camera and MCU are outside the daemon's process"

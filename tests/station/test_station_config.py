@@ -67,6 +67,9 @@ def test_a_misspelt_key_is_refused_with_file_line_and_the_likely_key(tmp_path):
     ("height_threshold_mm = inf", "processing.height_threshold_mm"),
     ("height_threshold_mm = -1.0", "processing.height_threshold_mm"),
     ("height_threshold_mm = \"0.5\"", "processing.height_threshold_mm"),
+    ("nice = -21", "processing.nice"),
+    ("nice = 20", "processing.nice"),
+    ("nice = -5.0", "processing.nice"),
 ])
 def test_processing_values_are_checked(tmp_path, line, key):
     msg = refused(tmp_path, BASE.replace("queue_frames = 64", line))

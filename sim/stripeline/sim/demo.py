@@ -5,6 +5,7 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import json
+import os
 import random
 import shutil
 import tempfile
@@ -160,7 +161,7 @@ class DemoScene:
         return self.fronts0[index] + belt_mm - self.scenario.parts[index].length_mm / 2
 
     def station_config(self, workdir: Path, mcu_url: str, listen=(DEMO_ENDPOINT,), connect=(), mode="peer",
-                       store: Path | None = None):
+                       store: Path | None = None, processing_nice: int = 0):
         from stripeline.edge.daemon.config import StationConfig
 
         calib_path = workdir / "calibration.json"
@@ -173,7 +174,7 @@ class DemoScene:
                     "gate_to_laser": self.gate_to_laser, "reject_offset": self.reject_offset,
                     "padding": 10, "duty": self.duty},
             "camera": {"source": "renderer"},
-            "processing": {"queue_frames": 64},
+            "processing": {"queue_frames": 64, "nice": int(processing_nice)},
             "alarms": {"belt_speed_mm_s": round(self.belt_speed_mm_s, 1)},   # arms the speed rule (alarms.py)
             "zenoh": {"mode": mode, "listen": list(listen), "connect": list(connect), "token": DEMO_TOKEN},
             # the simulated colour camera renders a shot in about a second on a loaded machine: a part waits
@@ -181,6 +182,21 @@ class DemoScene:
             **({"colour": {"source": "renderer", "gate_to_head": self.scenario.colour_head_counts, "wait_s": 10.0}}
                if self.colour else {}),
         })
+
+
+# The demo's daemon gives its processing thread this nice value where it may (config processing.nice): a station's
+# service would (docs/station.md), and here the simulated camera and MCU, which a station's board does not run, share
+# its two cores. Without the privilege the demo asks for nothing (a refused nice value is a fault).
+STATION_NICE = -10
+
+
+def station_nice() -> int:
+    """STATION_NICE where this process may lower a nice value (root, or RLIMIT_NICE allows it), else 0."""
+    import resource
+
+    if os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20 - STATION_NICE:
+        return STATION_NICE
+    return 0
 
 
 class DemoRun:
@@ -198,7 +214,7 @@ class DemoRun:
     def __init__(self, scene: DemoScene, workdir: Path, realtime: bool = True, listen=(DEMO_ENDPOINT,),
                  connect=(), mode="peer", on_part=None, record_to=None, wait_for_camera: bool | None = None,
                  zenoh_options: dict | None = None, camera_process: bool = False,
-                 camera_nice: int | None = None) -> None:
+                 camera_nice: int | None = None, processing_nice: int = 0) -> None:
         self.scene, self.workdir, self.realtime = scene, Path(workdir), realtime
         # the plant waits for the camera (simulated time slows) instead of losing exposures: always off the
         # wall clock, and in tests on a loaded machine, where drops would test the machine, not the station
@@ -208,6 +224,7 @@ class DemoRun:
         self.zenoh_options = dict(zenoh_options or {})   # open_session's config_file/settings (-c, --cfg)
         self.camera_process = camera_process
         self.camera_nice = camera_nice       # the camera process's nice value (camera_handle.CameraProcess)
+        self.processing_nice = processing_nice   # the daemon's processing thread's (config processing.nice)
         self.camera = self.camera_summary = None
         # (the trigger interval is the daemon's to set on the MCU: the camera process need not know it)
         same = dataclasses.replace(scene.geometry, speed_mm_s=DemoGeometry.speed_mm_s,
@@ -235,7 +252,8 @@ class DemoRun:
                                on_trigger=lambda k, count, belt_mm: self.source.trigger(k, belt_mm, None))
         self.mcu.start()
         try:
-            config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode)
+            config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode,
+                                               processing_nice=self.processing_nice)
             config.zenoh_options = self.zenoh_options
             self.station = Station(config, source=self.source, on_part=self.on_part,
                                    record_to=self.record_to, colour_source=self.colour_source).__enter__()
@@ -257,7 +275,8 @@ class DemoRun:
         try:
             self.source = StreamSource(self.camera.laser_socket)
             self.colour_source = StreamSource(self.camera.colour_socket) if self.camera.colour_socket else None
-            config = self.scene.station_config(self.workdir, self.camera.mcu_url, self.listen, self.connect, self.mode)
+            config = self.scene.station_config(self.workdir, self.camera.mcu_url, self.listen, self.connect, self.mode,
+                                               processing_nice=self.processing_nice)
             config.zenoh_options = self.zenoh_options
             self.station = Station(config, source=self.source, on_part=self.on_part,
                                    record_to=self.record_to, colour_source=self.colour_source).__enter__()
@@ -318,7 +337,7 @@ def run(args) -> int:
     try:
         with DemoRun(scene, workdir, realtime=True, listen=listen, connect=connect, mode=mode, on_part=on_part,
                      record_to=args.record, zenoh_options=session_options(args),
-                     camera_process=not args.in_process) as demo:
+                     camera_process=not args.in_process, processing_nice=station_nice()) as demo:
             where = (f"{demo.mcu.url}" if demo.mcu is not None else
                      f"{demo.camera.mcu_url}; camera and MCU in process {demo.camera.pid}")
             print(f"demo: firmware in s51 ({where}), edge 'demo1' on {listen}, token {DEMO_TOKEN!r}", flush=True)

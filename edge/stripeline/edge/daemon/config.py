@@ -49,6 +49,9 @@ class StationConfig:
     duty: int = 128                    # motor PWM duty 1..255 when started
     autostart: bool = True             # start the belt when the daemon starts (else wait for cmd/start)
     queue_frames: int = 64
+    # the processing thread's nice value (0: the daemon's own). Below 0 the per-frame path and the part's cut go
+    # before the board's best-effort work; it needs CAP_SYS_NICE (root, or LimitNICE= in a systemd unit)
+    processing_nice: int = 0
     height_threshold_mm: float = 0.5
     max_part_mm: float = 500.0         # the longest part along the belt: a longer window is a blocked gate
     store_limits: StoreLimits = StoreLimits()   # [store] retention and budget (docs/station.md)
@@ -125,7 +128,7 @@ class StationConfig:
             gate_to_laser=mcu.get("gate_to_laser", 0), padding=mcu.get("padding", 0),
             heartbeat_s=float(mcu.get("heartbeat_s", 0.1)), auto_recover=mcu.get("auto_recover", True),
             duty=mcu.get("duty", 128), autostart=mcu.get("autostart", True),
-            queue_frames=proc.get("queue_frames", 64), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
+            queue_frames=proc.get("queue_frames", 64), processing_nice=proc.get("nice", 0), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
             max_part_mm=float(proc.get("max_part_mm", 500.0)), store_limits=limits, alarms=alarms, source=path, raw=data, colour=colour)
 
 
@@ -281,6 +284,7 @@ SCHEMA = {
     },
     "processing": {
         "queue_frames": Int(1, 100_000, " frames"),
+        "nice": Int(-20, 19, " (the processing thread's nice value; below 0 needs CAP_SYS_NICE)"),
         "height_threshold_mm": Num(0.01, 100.0, " mm"),
         "max_part_mm": Num(1.0, 100_000.0, " mm (the longest part along the belt)"),
     },

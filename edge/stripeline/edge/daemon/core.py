@@ -66,7 +66,7 @@ class EdgeDaemon:
                                      joiner=self.joiner, reject_async=True)
         self.processor = Processor(self.capture.frames, self.counts, pipeline, self.windows, self.finisher,
                                    self.counters, self.faults, publisher, recorder,
-                                   source_dropped=lambda: source.dropped,
+                                   source_dropped=lambda: source.dropped, nice=config.processing_nice,
                                    max_window_counts=int(config.max_part_mm / mm_per_count) + 2 * self.windows.padding)
         self.controls = Controls(mcu, pipeline, self.faults)
         self._stop = threading.Event()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import queue
 import threading
 import time
@@ -39,7 +40,8 @@ class Processor:
     def __init__(self, frames: queue.Queue, counts: FrameCounts, pipeline: Pipeline, windows: PartWindows,
                  finisher: PartFinisher, counters: Counters, faults: Faults,
                  publisher: PartSink | None = None, recorder: Recorder | None = None,
-                 source_dropped: Callable[[], int] = lambda: 0, max_window_counts: int = 10**9) -> None:
+                 source_dropped: Callable[[], int] = lambda: 0, max_window_counts: int = 10**9,
+                 nice: int = 0) -> None:
         self.frames = frames
         self.counts = counts
         self.pipeline = pipeline
@@ -51,6 +53,8 @@ class Processor:
         self.recorder = recorder
         self.source_dropped = source_dropped     # exposures the camera itself lost (its own queue was full)
         self.max_window_counts = max_window_counts   # profiles kept for one window at most (the longest part)
+        self.nice = int(nice)          # this thread's nice value (config processing.nice); applied in run()
+        self.nice_applied: int | None = None
         self._dropped_seen = 0
         self.beat = time.monotonic()
         self.unpaired_overflow = 0     # frames dropped because too many waited for their count
@@ -64,7 +68,21 @@ class Processor:
         return {"frames_unpaired_overflow": self.unpaired_overflow, "frames_unpaired": self.unpaired,
                 "parts_incomplete": self.incomplete}
 
+    def _apply_nice(self) -> None:
+        """This thread's priority (Linux: a thread's own nice value, by its id): the part's cut is the latency's
+        largest stage, and on a two-core board it shares the CPU with everything else the board runs."""
+        if self.nice == 0:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            self.nice_applied = self.nice
+        except OSError as exc:   # lowering a nice value needs CAP_SYS_NICE (or RLIMIT_NICE)
+            self.faults.add(f"processing.nice = {self.nice} not applied ({exc.strerror or exc}): the processing "
+                            f"thread runs at the daemon's priority; run the daemon with CAP_SYS_NICE (systemd: "
+                            f"LimitNICE={self.nice}) or set processing.nice = 0")
+
     def run(self, stop: threading.Event) -> None:
+        self._apply_nice()
         # frames whose count is not known yet, oldest first; bounded by PAIRING_WAIT_S of frames
         waiting: collections.deque[tuple[Frame, float]] = collections.deque()
         while True:
