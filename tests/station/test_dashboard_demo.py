@@ -119,8 +119,9 @@ def test_the_demo_page_shows_both_heads(tmp_path):
         # the colour head's map beside the laser's on one scale, their agreement, the colour head's hit rate
         assert wait_for(lambda: driver.execute_script(
             f"const i = document.querySelector('{CARD} img.map-colour'); return i.complete && i.naturalWidth > 0"), 60)
-        assert driver.execute_script(
-            f"const i = document.querySelector('{CARD} img.map'); return i.complete && i.naturalWidth > 0")
+        # (waited for too: a part that comes meanwhile gives the laser's map a new source, loading for a moment)
+        assert wait_for(lambda: driver.execute_script(
+            f"const i = document.querySelector('{CARD} img.map'); return i.complete && i.naturalWidth > 0"), 10)
         # read in one script: the page re-renders its rows as parts come, so element handles can go stale
         heads = lambda: driver.execute_script(
             f"return [...document.querySelectorAll('{CARD} table.parts tbody tr')]"
