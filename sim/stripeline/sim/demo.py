@@ -237,7 +237,6 @@ class DemoRun:
         if self.camera_process:
             return self._enter_split()
         from stripeline.edge.camera.rendered import RenderedSource
-        from stripeline.edge.daemon.station import Station
         from .hil import EmulatedMcu
 
         self.source = RenderedSource(self.scene.render, queue_size=32, block=self.wait_for_camera)
@@ -252,11 +251,7 @@ class DemoRun:
                                on_trigger=lambda k, count, belt_mm: self.source.trigger(k, belt_mm, None))
         self.mcu.start()
         try:
-            config = self.scene.station_config(self.workdir, self.mcu.url, self.listen, self.connect, self.mode,
-                                               processing_nice=self.processing_nice)
-            config.zenoh_options = self.zenoh_options
-            self.station = Station(config, source=self.source, on_part=self.on_part,
-                                   record_to=self.record_to, colour_source=self.colour_source).__enter__()
+            self._start_station(self.mcu.url)
         except BaseException:
             self.mcu.stop()
             raise
@@ -264,7 +259,6 @@ class DemoRun:
 
     def _enter_split(self) -> "DemoRun":
         from stripeline.edge.camera.stream import StreamSource
-        from stripeline.edge.daemon.station import Station
         from .camera_handle import CameraProcess
 
         self.mcu = None
@@ -275,15 +269,21 @@ class DemoRun:
         try:
             self.source = StreamSource(self.camera.laser_socket)
             self.colour_source = StreamSource(self.camera.colour_socket) if self.camera.colour_socket else None
-            config = self.scene.station_config(self.workdir, self.camera.mcu_url, self.listen, self.connect, self.mode,
-                                               processing_nice=self.processing_nice)
-            config.zenoh_options = self.zenoh_options
-            self.station = Station(config, source=self.source, on_part=self.on_part,
-                                   record_to=self.record_to, colour_source=self.colour_source).__enter__()
+            self._start_station(self.camera.mcu_url)
         except BaseException:
             self.camera.stop()
             raise
         return self
+
+    def _start_station(self, mcu_url: str) -> None:
+        """The edge daemon on the MCU at `mcu_url` and this run's camera sources (either way of running)."""
+        from stripeline.edge.daemon.station import Station
+
+        config = self.scene.station_config(self.workdir, mcu_url, self.listen, self.connect, self.mode,
+                                           processing_nice=self.processing_nice)
+        config.zenoh_options = self.zenoh_options
+        self.station = Station(config, source=self.source, on_part=self.on_part,
+                               record_to=self.record_to, colour_source=self.colour_source).__enter__()
 
     def __exit__(self, *exc) -> None:
         try:

@@ -128,7 +128,8 @@ class StationConfig:
             gate_to_laser=mcu.get("gate_to_laser", 0), padding=mcu.get("padding", 0),
             heartbeat_s=float(mcu.get("heartbeat_s", 0.1)), auto_recover=mcu.get("auto_recover", True),
             duty=mcu.get("duty", 128), autostart=mcu.get("autostart", True),
-            queue_frames=proc.get("queue_frames", 64), processing_nice=proc.get("nice", 0), height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
+            queue_frames=proc.get("queue_frames", 64), processing_nice=proc.get("nice", 0),
+            height_threshold_mm=float(proc.get("height_threshold_mm", 0.5)),
             max_part_mm=float(proc.get("max_part_mm", 500.0)), store_limits=limits, alarms=alarms, source=path, raw=data, colour=colour)
 
 

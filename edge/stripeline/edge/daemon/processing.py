@@ -54,7 +54,6 @@ class Processor:
         self.source_dropped = source_dropped     # exposures the camera itself lost (its own queue was full)
         self.max_window_counts = max_window_counts   # profiles kept for one window at most (the longest part)
         self.nice = int(nice)          # this thread's nice value (config processing.nice); applied in run()
-        self.nice_applied: int | None = None
         self._dropped_seen = 0
         self.beat = time.monotonic()
         self.unpaired_overflow = 0     # frames dropped because too many waited for their count
@@ -75,7 +74,6 @@ class Processor:
             return
         try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-            self.nice_applied = self.nice
         except OSError as exc:   # lowering a nice value needs CAP_SYS_NICE (or RLIMIT_NICE)
             self.faults.add(f"processing.nice = {self.nice} not applied ({exc.strerror or exc}): the processing "
                             f"thread runs at the daemon's priority; run the daemon with CAP_SYS_NICE (systemd: "
