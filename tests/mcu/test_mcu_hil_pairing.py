@@ -41,16 +41,25 @@ class PairingDaemon(Daemon):
 def test_frames_pair_with_their_true_counts_after_the_mcu_is_power_cycled():
     frames = []                                      # the camera: (index, t_us, plant's true count)
     lock = threading.Lock()
+    kill_at_next_pulse = threading.Event()
+    station = []
 
     def expose(index, count, belt_mm):
         with lock:
             frames.append((index, time.monotonic_ns() // 1000, count))
+        if kill_at_next_pulse.is_set():
+            # the MCU dies a quantum (1 ms) after this pulse, its report (several bytes on the UART) unsent: at
+            # least one pulse of the old life is never reported, whatever the machine's load (killed at a random
+            # instant, an idle machine had every report through and the check below had nothing to look at)
+            kill_at_next_pulse.clear()          # once: the new life runs on
+            station[0].kill_mcu()
 
     sc = Scenario(parts=[Part(20.0, 40.0, i) for i in range(6)], start_mm=30.0, seed=41)
     # paced to the wall clock: the host's heartbeats, commands and frames run by it. Unpaced, an idle machine
     # ran the plant several times faster than real time and the host fell behind it: fewer parts and frames
     # in the test's span than it counts on (CI on a quiet machine)
     with EmulatedMcu(sc, on_trigger=expose, realtime=True) as st:
+        station.append(st)
         ad = McuAdapter.open(st.url, config(st.url, duty=255, trigger_interval=6))
         try:
             d = PairingDaemon()
@@ -58,7 +67,8 @@ def test_frames_pair_with_their_true_counts_after_the_mcu_is_power_cycled():
             st.wait_until(1.2)
             # processing asks as frames come: the first frame fixes the offset (here, the old life's)
             assert wait_for(lambda: d.pairer.encoder_for(frames[0][0], frames[0][1]) is not None, 5.0)
-            st.kill_mcu()
+            kill_at_next_pulse.set()
+            assert wait_for(lambda: not st.mcu_alive, 5.0)
             st.wait_until(st.t + 0.6)                # the belt coasts; nothing is triggered
             st.wait_until(st.t + 0.6)
             stopped_at = st.plant.count              # the coasting belt has stopped: the new life counts from here
@@ -86,6 +96,6 @@ def test_frames_pair_with_their_true_counts_after_the_mcu_is_power_cycled():
     offset = int(re.search(r"counts continue from (\d+)", " ".join(d.faults)).group(1))
     wrong = [(p, offset + c - stopped_at) for p, c in new if p != offset + c - stopped_at]
     assert not wrong, (len(wrong), wrong[:5])
-    assert lost > 0          # (at this trigger rate the UART lags: the MCU dies with reports still queued)
+    assert lost > 0          # the killing pulse's report, at least, died with the MCU
     # and the old life's unreported pulses are left unpaired, not given the new life's counts
     assert all(paired[i] is None for i, _, _ in before[len(before) - lost:])
