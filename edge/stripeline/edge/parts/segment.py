@@ -3,7 +3,8 @@
 A part is seeded where it stands clearly above the belt (`threshold_mm`) and grown over connected cells
 still above `edge_mm`, so a dome's gently sloping rim counts in its footprint and volume. Parts closer
 than `gap_mm` are one part (a part split by a laser-shadow hole stays whole); unseen holes inside a
-footprint (laser shadow, dropouts) are filled.
+footprint (laser shadow, dropouts) are filled, and so are unseen cells it brackets along a row or a column
+(bracketed_unseen: lost stripes reaching the outline).
 """
 
 from __future__ import annotations
@@ -37,6 +38,24 @@ class Region:
         return heightmap.z[self.rows, self.cols]
 
 
+def bracketed_unseen(mask: np.ndarray, unseen: np.ndarray) -> np.ndarray:
+    """The footprint with the unseen cells it brackets along their row, then along their column.
+
+    A cell no frame saw (NaN) between two footprint cells of its row (across the belt, as a profile runs) or of
+    its column (along the belt, frame after frame) is the part's, as a hole the footprint encloses is: nothing
+    saw belt there either, and a run of lost stripes on a top (dark, grazing: issue 10's trailing rims) often
+    reaches the outline, so the hole is open to the belt beyond it and a 2-D fill leaves it out. A seen cell
+    below the footprint's edge (belt seen) is never added: a notch the camera saw stays a notch.
+    """
+    out = np.asarray(mask, dtype=bool)
+    unseen = np.asarray(unseen, dtype=bool)
+    for axis in (1, 0):
+        before = np.maximum.accumulate(out, axis=axis)  # a footprint cell at or before it on its line
+        after = np.flip(np.maximum.accumulate(np.flip(out, axis), axis=axis), axis)  # ... at or after it
+        out = out | (before & after & unseen)
+    return out
+
+
 def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> list[Region]:
     """Footprints of the parts, ordered by the row where they start (the order they reached the laser)."""
     z = heightmap.z
@@ -67,6 +86,7 @@ def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> li
         c0 = max(box[1].start - pad_c, 0)
         c1 = min(box[1].stop + pad_c, z.shape[1])
         mask = groups[r0:r1, c0:c1] == index
+        mask = bracketed_unseen(mask, ~seen[r0:r1, c0:c1])
         # fill holes: unseen cells (and any dip) enclosed by the footprint belong to it
         mask = ndimage.binary_fill_holes(mask)
         if mask.sum() * px * py < params.min_area_mm2:
