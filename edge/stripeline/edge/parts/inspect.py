@@ -79,7 +79,7 @@ def segment_seen(heightmap: HeightMap, params) -> list[Region]:
         return segment(heightmap, params)
     part = HeightMap(heightmap.z[:, c0:c1], heightmap.x0 + c0 * px, heightmap.y0, heightmap.pitch)
     regions = segment(part, params)
-    return [Region(r.rows, slice(r.cols.start + c0, r.cols.stop + c0), r.mask) for r in regions]
+    return [Region(r.rows, slice(r.cols.start + c0, r.cols.stop + c0), r.mask, r.carried) for r in regions]
 
 
 def inspect_heightmap(heightmap: HeightMap, recipe: Recipe, classifier, profiles=None, first_id: int = 1, *,

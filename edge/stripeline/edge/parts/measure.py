@@ -89,6 +89,8 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
     px, py = heightmap.pitch
     z = region.patch(heightmap).astype(np.float64)
     mask = region.mask
+    if region.carried is not None:  # the belt level a step's lower side gave them is not what stands there
+        z[region.carried] = np.nan
     rows = heightmap.ys[region.rows]
     cols = heightmap.xs[region.cols]
     yy, xx = np.meshgrid(rows, cols, indexing="ij")
@@ -213,6 +215,8 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
             r0, c0 = region.rows.start - grown.rows.start, region.cols.start - grown.cols.start
             inner = (slice(r0, r0 + mask.shape[0]), slice(c0, c0 + mask.shape[1]))
             gz = grown.patch(heightmap).astype(np.float64)
+            if region.carried is not None:
+                gz[inner][region.carried] = np.nan
             g_top = np.zeros(grown.mask.shape, bool)
             g_top[inner] = top
             g_rows, g_cols = heightmap.ys[grown.rows], heightmap.xs[grown.cols]

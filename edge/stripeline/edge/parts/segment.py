@@ -4,7 +4,8 @@ A part is seeded where it stands clearly above the belt (`threshold_mm`) and gro
 still above `edge_mm`, so a dome's gently sloping rim counts in its footprint and volume. Parts closer
 than `gap_mm` are one part (a part split by a laser-shadow hole stays whole); unseen holes inside a
 footprint (laser shadow, dropouts) are filled, and so are unseen cells it brackets along a row or a column
-(bracketed_unseen: lost stripes reaching the outline).
+(bracketed_unseen: lost stripes reaching the outline); a seen cell takes the side of its row neighbours where
+both disagree with it (row_majority: the rim is continuous across columns).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ class Region:
     rows: slice
     cols: slice
     mask: np.ndarray  # bool, shape of the box: True on the footprint
+    # footprint cells the map gives the belt's height that the outline's continuity took in (row_majority): their
+    # height is their seen neighbours' (parts.measure), not the belt level a step's lower side filled them with
+    carried: np.ndarray | None = None
 
     def patch(self, heightmap: HeightMap) -> np.ndarray:
         return heightmap.z[self.rows, self.cols]
@@ -50,10 +54,37 @@ def bracketed_unseen(mask: np.ndarray, unseen: np.ndarray) -> np.ndarray:
     out = np.asarray(mask, dtype=bool)
     unseen = np.asarray(unseen, dtype=bool)
     for axis in (1, 0):
-        before = np.maximum.accumulate(out, axis=axis)  # a footprint cell at or before it on its line
-        after = np.flip(np.maximum.accumulate(np.flip(out, axis), axis=axis), axis)  # ... at or after it
-        out = out | (before & after & unseen)
+        n = out.shape[axis]
+        if not n:
+            break
+        # each line's first and last footprint cell (argmax of a bool line: its first True); a line without one
+        # brackets nothing (its last is put before its first)
+        first = np.argmax(out, axis=axis)
+        last = np.where(out.any(axis=axis), n - 1 - np.argmax(np.flip(out, axis), axis=axis), -1)
+        at = np.arange(n)
+        if axis == 1:
+            inside = (at[None, :] >= first[:, None]) & (at[None, :] <= last[:, None])
+        else:
+            inside = (at[:, None] >= first[None, :]) & (at[:, None] <= last[None, :])
+        out = out | (inside & unseen)
     return out
+
+
+def row_majority(mask: np.ndarray, seen: np.ndarray, low: np.ndarray) -> np.ndarray:
+    """The footprint with each seen cell taking the side of the majority of itself and its two row neighbours.
+
+    The map resolves an outline to a column across the profile, and along a column a step's split lies half way
+    between a top's last sample and what the next frame's light proved, early or late by up to half a frame's
+    sweep on the top (join.step_split); a column whose top stripes were lost (dark, grazing tops: issue 10) ends
+    its top early. A rim is continuous across columns: a cell whose row neighbours are both off the footprint is
+    a column carried past its neighbours' rim, one whose neighbours are both on it a column stopped short. Only
+    cells at the belt's level (`low`, a step's lower side) are taken in; any seen cell may leave.
+    """
+    votes = mask.astype(np.int8)
+    votes[:, 1:] += mask[:, :-1]
+    votes[:, :-1] += mask[:, 1:]
+    majority = votes >= 2
+    return (mask & ~(seen & ~majority)) | (low & majority)
 
 
 def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> list[Region]:
@@ -86,11 +117,16 @@ def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> li
         c0 = max(box[1].start - pad_c, 0)
         c1 = min(box[1].stop + pad_c, z.shape[1])
         mask = groups[r0:r1, c0:c1] == index
-        mask = bracketed_unseen(mask, ~seen[r0:r1, c0:c1])
+        seen_box = seen[r0:r1, c0:c1]
+        mask = bracketed_unseen(mask, ~seen_box)
         # fill holes: unseen cells (and any dip) enclosed by the footprint belong to it
         mask = ndimage.binary_fill_holes(mask)
+        low = seen_box & ~grown[r0:r1, c0:c1]
+        continuous = row_majority(mask, seen_box, low)
+        carried = continuous & ~mask
+        mask = continuous
         if mask.sum() * px * py < params.min_area_mm2:
             continue
-        regions.append(Region(slice(r0, r1), slice(c0, c1), mask))
+        regions.append(Region(slice(r0, r1), slice(c0, c1), mask, carried if carried.any() else None))
     regions.sort(key=lambda r: (r.rows.start + np.argmax(r.mask.any(axis=1)), r.cols.start))
     return regions
