@@ -21,11 +21,11 @@ SEEDS = list(range(30))
 
 # The seeds today's pipeline fails (issue 10): parts on seeds 2 and 10, both cylinders (the shadowed rim carried too far
 # in off-centre columns: top range +0.44/+0.60 mm; map cells at the trailing rim left at belt level on the part:
-# volume -4.0/-6.2 %, footprint -2.7/-5.0 %; seed 2's box passes: max -0.09 mm); map cells on seeds 2, 23, 24 (one cell
-# each at 1.01-1.34 mm: a stripe at a lit wall's foot or a box's corner).
+# volume -4.0/-6.2 %, footprint -2.7/-5.0 %; seed 2's box passes: max -0.09 mm). No map cell test fails: seeds 2, 23, 24
+# had one cell each at 1.01-1.34 mm, stripes a part cut from the camera's view (laser/occlusion.py drops them).
 # The others are plain tests: a pipeline change that breaks one of them is a regression.
 PARTS_FAIL_TODAY = {2, 10}
-CELLS_FAIL_TODAY = {2, 23, 24}
+CELLS_FAIL_TODAY: set = set()
 PENDING_PARTS = pytest.mark.xfail(strict=False, reason="issue 10: pipeline measurements outside the envelope on this seed")
 PENDING_CELLS = pytest.mark.xfail(strict=False, reason="issue 10: a map cell above the true surface on this seed")
 

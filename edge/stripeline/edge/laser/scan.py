@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..calibration import Calibration
-from . import partial
+from . import occlusion, partial
 from .join import chord_joins, interpolate_line, step_split
 from .peaks import PeakParams, continuity_filter
 from .roi import RoiPeaks
@@ -65,6 +65,9 @@ class ScanParams:
     # The light sheet's half thickness (mm, normal to it), if the rig's drawing gives it: the laser-shadowed rim's samples
     # lit by part of the sheet are moved along their camera rays onto their top (laser/partial.py); None: off.
     partial_sheet_mm: float | None = None
+    # Cells at a camera shadow's edge, whose stripe a part partly hid from the camera (its centre moved to the sheet's
+    # edge: up to ~1 mm high), are left unseen, NaN (laser/occlusion.py); False: kept, as before.
+    camera_shadow_edges: bool = True
 
 
 @dataclass
@@ -402,6 +405,7 @@ class ScanBuilder:
         # on a noisy camera is well below it), a height change no step is made of.
         dz_row = np.abs(np.diff(lut_map[..., 2], axis=0))
         self.noise_z = 0.5 * float(np.nanmedian(np.where(np.isfinite(dz_row), dz_row, np.nan)))
+        self._shadow_band_mm = occlusion.window_band_mm(self.triangulator, self.peak_params.half_window)
         self._extractor: RoiPeaks | None = None
         self._next_frame = 0
         n = len(self.grid_x)
@@ -785,7 +789,7 @@ class ScanBuilder:
         base_right = np.fmin(z[1:], z_next)
         reach = np.where(seen_between, np.inf, pitch)
         # queries column by column (the samples' order: the searches walk them in cache order), then transposed
-        q0, q1 = (0, n_x) if a is None else (k0, k1)
+        q0, q1 = (0, n_x) if a is None else ((a, b) if self.params.camera_shadow_edges else (k0, k1))  # (occluders aside)
         q_col = np.broadcast_to(np.arange(q0, q1, dtype=np.float64)[:, None], (q1 - q0, n_y)).ravel()
         q_y = np.broadcast_to(grid_y[None, :], (q1 - q0, n_y)).ravel()
         (zi,) = interpolate_line(q_y, key, g, q_col, [z], np.append(joined, False), np.append(split, np.inf),
@@ -796,6 +800,11 @@ class ScanBuilder:
             z_map = np.ascontiguousarray(zi.reshape(n_x, n_y).T).astype(np.float32)
         else:
             z_map[:, q0:q1] = zi.reshape(q1 - q0, n_y).T
+        if self.params.camera_shadow_edges:  # stripes a part cut from the camera's view: unseen (laser/occlusion.py)
+            z_map[occlusion.shadow_edge(z_map, self.grid_x, grid_y, self._camera_view, band_mm=self._shadow_band_mm,
+                                        sheet_s=self.sheet_s, margin_mm=3.0 * self.noise_z)] = np.nan
+            if a is not None:
+                z_map[:, a:k0], z_map[:, k1:b] = np.nan, np.nan
         return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
 
     def _air_sweep(self, g, key, z, frame, joined, rows_z, travel, f_first, c_first) -> np.ndarray:
