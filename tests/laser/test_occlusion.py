@@ -160,3 +160,45 @@ def test_the_rule_only_ever_drops_cells_beside_parts(paper_scan):
     # beside a part: within the reach of a camera ray past a cell 3 mm up (3 x 80 / 360 mm) and the band
     near = ndimage.maximum_filter(np.where(np.isfinite(off.z), off.z, 0.0), size=2 * int(3.0 / on.pitch[0]) + 1)
     assert np.all(near[dropped] > 1.0)
+
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_growing_a_square_maximum_is_scipys_maximum_filter(d):
+    """_grow (three shifted copies an axis, the cheap way) against ndimage's filter, unseen (-inf) cells and edges."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(d)
+    a = rng.normal(size=(37, 23))
+    a[rng.random(a.shape) < 0.3] = -np.inf
+    h = 2  # squares of half-width 2 first (as the rings hold), then d wider each way (d <= h + 1)
+    square = ndimage.maximum_filter(a, size=2 * h + 1, mode="constant", cval=-np.inf)
+    want = ndimage.maximum_filter(a, size=2 * (h + d) + 1, mode="constant", cval=-np.inf)
+    assert np.array_equal(occlusion._grow(square, d), want)
+    assert np.array_equal(occlusion._grow(a, 1), ndimage.maximum_filter(a, size=3, mode="constant", cval=-np.inf))
+
+
+def test_no_occluder_beyond_the_reach_bound_hides_a_cell():
+    """reach_columns bounds how far aside (map columns) an occluder can stand and still hide a cell of a box: a wall
+    as tall as allowed just beyond the bound, between the box and the camera, hides nothing of it; at the bound's
+    edge and nearer it hides the belt behind it."""
+    camera = np.array([-40.0, 0.0, 80.0])  # low and to the side: lines of sight run towards -x, rising ~2 a mm
+
+    def side_view(x, y, z):
+        return camera[0] - x, camera[1] - y, camera[2] - z
+
+    xs = np.arange(0.0, 40.0, PITCH)
+    ys = np.arange(-5.0, 5.0, PITCH)
+    cols = (100, 150)        # the box of cells asked about: x 20..29.8, the whole y range, belt level
+    height = 6.0
+    near = occlusion.reach_columns(side_view, xs[[cols[0], cols[1] - 1]], ys[[0, -1]], 0.0, height, margin_mm=0.1,
+                                   pitch=PITCH)
+    assert near is not None and 1 <= near < cols[0]
+
+    def hidden_with_wall_at(column):
+        z = np.zeros((len(ys), len(xs)))
+        z[:, column] = height   # a wall along y, one column wide, on the camera's side of the box
+        return occlusion.hidden_from_camera(z, xs, ys, side_view, margin_mm=0.1)[:, cols[0]:cols[1]]
+
+    assert not hidden_with_wall_at(cols[0] - near - 1).any()
+    assert hidden_with_wall_at(cols[0] - 2).any()

@@ -17,7 +17,6 @@ stripe, and is dropped.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 
 def hidden_from_camera(z: np.ndarray, xs: np.ndarray, ys: np.ndarray, view, *, margin_mm: float,
@@ -42,14 +41,10 @@ def hidden_from_camera(z: np.ndarray, xs: np.ndarray, ys: np.ndarray, view, *, m
     occ = z if occluders is None else np.asarray(occluders, dtype=np.float64)
     filled = np.where(np.isfinite(occ), occ, -np.inf)
     top = float(filled.max())
-    # a bound below every ray's rise (the least height to the camera over the farthest run to it, both at the map's
-    # corners and its lowest and highest cells: the run is convex in x and z), to leave out, before any ray is
-    # looked at, the cells nothing round could stand above
+    # a bound below every ray's rise, to leave out, before any ray is looked at, the cells nothing round could
+    # stand above
     lo_z = float(np.nanmin(z))
-    cx, cy = np.meshgrid(xs[[0, -1]], ys[[0, -1]])
-    cz = np.concatenate([np.full(4, lo_z), np.full(4, max(top, lo_z))])
-    bx, by, bz = (np.asarray(v, dtype=np.float64) for v in view(np.tile(cx.ravel(), 2), np.tile(cy.ravel(), 2), cz))
-    rise_lo = float(np.min(bz) / max(float(np.max(np.hypot(bx, by))), 1e-12))
+    rise_lo = least_rise(view, xs[[0, -1]], ys[[0, -1]], lo_z, max(top, lo_z))
     if not rise_lo > 0:
         return out
     # Rings of cells at distances (r/2, r] cells, r = 1, 2, 4, ...: the highest cell of each ring's square (one cell
@@ -57,11 +52,11 @@ def hidden_from_camera(z: np.ndarray, xs: np.ndarray, ys: np.ndarray, view, *, m
     # highest cell it has not yet passed where the ring begins.
     r_max = max(1, int(np.ceil((top - margin_mm - lo_z) / (rise_lo * step))))
     squares, starts = [], []
-    near = ndimage.maximum_filter(filled, size=3, mode="constant", cval=-np.inf)
+    near = _grow(filled, 1)
     r, r_prev = 1, 0
     maybe = np.zeros(z.shape, dtype=bool)
     while r_prev < r_max:
-        near = ndimage.maximum_filter(near, size=2 * (r - r_prev) + 1, mode="constant", cval=-np.inf)
+        near = _grow(near, r - r_prev)
         squares.append(near)
         starts.append(r_prev)
         with np.errstate(invalid="ignore"):
@@ -98,6 +93,41 @@ def hidden_from_camera(z: np.ndarray, xs: np.ndarray, ys: np.ndarray, view, *, m
     return out
 
 
+def least_rise(view, x_ends, y_ends, z_lo: float, z_top: float) -> float:
+    """A bound below the rise (height gained per mm of run towards the camera) of every line of sight from the
+    box x_ends x y_ends x [z_lo, z_top]: the least height to the camera over the farthest run to it, both at the
+    box's corners (the run is convex in x and z); 0 or less when some ray does not rise."""
+    cx, cy = np.meshgrid(np.asarray(x_ends, dtype=np.float64), np.asarray(y_ends, dtype=np.float64))
+    cz = np.concatenate([np.full(4, float(z_lo)), np.full(4, float(z_top))])
+    bx, by, bz = (np.asarray(v, dtype=np.float64) for v in view(np.tile(cx.ravel(), 2), np.tile(cy.ravel(), 2), cz))
+    return float(np.min(bz) / max(float(np.max(np.hypot(bx, by))), 1e-12))
+
+
+def reach_columns(view, x_ends, y_ends, z_lo: float, z_top: float, *, margin_mm: float, pitch: float) -> int | None:
+    """How many map columns (of `pitch` mm) aside an occluder at most z_top can hide a cell of the box x_ends x
+    y_ends at z_lo or higher from the camera (as hidden_from_camera decides: more than margin_mm above the line
+    of sight, a ray's point taken at its nearest cell); None when some line of sight does not rise (no bound)."""
+    rise = least_rise(view, x_ends, y_ends, z_lo, max(z_top, z_lo))
+    if not rise > 0:
+        return None
+    return max(0, int(np.ceil((float(z_top) - float(z_lo) - float(margin_mm)) / (rise * pitch)))) + 1
+
+
+def _grow(square_max: np.ndarray, d: int) -> np.ndarray:
+    """The maxima over squares d cells wider each way than those `square_max` holds (of half-width h; d <= h + 1,
+    so the shifted copies cover the edges too; of single cells, d = 1), nothing beyond the edges: what
+    ndimage.maximum_filter(size=2d+1, mode="constant", cval=-inf) gives, from three shifted copies an axis (a fifth
+    of its time)."""
+    a = square_max
+    rows = a.copy()
+    np.maximum(rows[d:], a[:-d], out=rows[d:])
+    np.maximum(rows[:-d], a[d:], out=rows[:-d])
+    out = rows.copy()
+    np.maximum(out[:, d:], rows[:, :-d], out=out[:, d:])
+    np.maximum(out[:, :-d], rows[:, d:], out=out[:, :-d])
+    return out
+
+
 def shadow_edge(z: np.ndarray, xs: np.ndarray, ys: np.ndarray, view, *, band_mm: float, sheet_s: float,
                 margin_mm: float) -> np.ndarray:
     """(rows, cols) bool: seen cells within band_mm along y of a point hidden from the camera (hidden_from_camera),
@@ -124,14 +154,17 @@ def shadow_edge(z: np.ndarray, xs: np.ndarray, ys: np.ndarray, view, *, band_mm:
     py = abs(float(ys[1] - ys[0]))
     reach = int(np.floor(band_mm / py + 1e-9))
     # unseen cells within the band of a seen cell of their column: the lower side's height
-    idx = np.arange(z.shape[0])[:, None]
+    n_r = z.shape[0]
+    idx = np.arange(n_r, dtype=np.int32)[:, None]
     last = np.maximum.accumulate(np.where(finite, idx, -1), axis=0)  # the nearest seen row at or before
-    nxt = np.flip(np.minimum.accumulate(np.flip(np.where(finite, idx, z.shape[0]), axis=0), axis=0), axis=0)
-    cols = np.arange(z.shape[1])[None, :]
-    before = np.where(last >= 0, z[np.maximum(last, 0), cols], np.nan)
-    after = np.where(nxt < z.shape[0], z[np.minimum(nxt, z.shape[0] - 1), cols], np.nan)
-    near_seen = ((idx - last <= reach) & (last >= 0)) | ((nxt - idx <= reach) & (nxt < z.shape[0]))
-    ext = np.where(finite, z, np.where(near_seen, np.fmin(before, after), np.nan))
+    nxt = np.minimum.accumulate(np.where(finite, idx, n_r)[::-1], axis=0)[::-1]  # and at or after
+    ext = z.copy()
+    r_u, c_u = np.nonzero(~finite)
+    before_row, after_row = last[r_u, c_u], nxt[r_u, c_u]
+    before = np.where(before_row >= 0, z[np.maximum(before_row, 0), c_u], np.nan)
+    after = np.where(after_row < n_r, z[np.minimum(after_row, n_r - 1), c_u], np.nan)
+    near_seen = (((r_u - before_row) <= reach) & (before_row >= 0)) | (((after_row - r_u) <= reach) & (after_row < n_r))
+    ext[r_u, c_u] = np.where(near_seen, np.fmin(before, after), np.nan)
     hidden = hidden_from_camera(ext, xs, ys, view, margin_mm=margin_mm, occluders=z)
     if not hidden.any():
         return hidden & finite
