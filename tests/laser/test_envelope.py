@@ -19,10 +19,11 @@ from stripeline.sim.envelope.compare import (cells_above_truth, compare_parts, d
 
 SEEDS = list(range(30))
 
-# The seeds today's pipeline fails (issue 10): parts on seeds 2 and 10, both cylinders (the shadowed rim carried too far
-# in off-centre columns: top range +0.44/+0.60 mm; map cells at the trailing rim left at belt level on the part:
-# volume -4.0/-6.2 %, footprint -2.7/-5.0 %; seed 2's box passes: max -0.09 mm). No map cell test fails: seeds 2, 23, 24
-# had one cell each at 1.01-1.34 mm, stripes a part cut from the camera's view (laser/occlusion.py drops them).
+# The seeds today's pipeline fails (issue 10): parts on seeds 2 and 10, both cylinders with a ~34 deg top whose low end
+# is the laser-shadowed trailing rim, on top range only (+0.59/+0.37 mm: the map's step split carries that end past the
+# true rim, over ~14 columns together on seed 2; their volume and footprint pass since segment.bracketed_unseen and
+# row_majority). No map cell test fails: seeds 2, 23, 24 had one cell each at 1.01-1.34 mm, stripes a part cut from
+# the camera's view (laser/occlusion.py drops them).
 # The others are plain tests: a pipeline change that breaks one of them is a regression.
 PARTS_FAIL_TODAY = {2, 10}
 CELLS_FAIL_TODAY: set = set()
