@@ -790,15 +790,19 @@ class ScanBuilder:
         reach = np.where(seen_between, np.inf, pitch)
         # queries column by column (the samples' order: the searches walk them in cache order), then transposed
         q0, q1 = (0, n_x) if a is None else (k0, k1)
+        shadow_margin = 3.0 * self.noise_z  # a camera shadow's occluder stands this far above the line of sight
         if a is not None and self.params.camera_shadow_edges:
             # with the occluders aside as far as one can hide a cell of these columns from the camera (the cut
             # is then the whole map's there); the query is the cut's largest cost, so no further
             with np.errstate(invalid="ignore"):
                 z_lo, z_hi = float(np.nanmin(Z32, initial=np.inf)), float(np.nanmax(Z32, initial=-np.inf))
-            near = None if not z_hi >= z_lo else occlusion.reach_columns(
+            occluder_reach = None if not z_hi >= z_lo else occlusion.reach_columns(
                 self._camera_view, self.grid_x[[k0, k1 - 1]], grid_y[[0, -1]], z_lo, z_hi,
-                margin_mm=3.0 * self.noise_z, pitch=pitch)
-            q0, q1 = (a, b) if near is None else (max(a, k0 - near), min(b, k1 + near))
+                margin_mm=shadow_margin, pitch=pitch)
+            if occluder_reach is None:
+                q0, q1 = a, b
+            else:
+                q0, q1 = max(a, k0 - occluder_reach), min(b, k1 + occluder_reach)
         q_col = np.broadcast_to(np.arange(q0, q1, dtype=np.float64)[:, None], (q1 - q0, n_y)).ravel()
         q_y = np.broadcast_to(grid_y[None, :], (q1 - q0, n_y)).ravel()
         (zi,) = interpolate_line(q_y, key, g, q_col, [z], np.append(joined, False), np.append(split, np.inf),
@@ -810,9 +814,10 @@ class ScanBuilder:
         else:
             z_map[:, q0:q1] = zi.reshape(q1 - q0, n_y).T
         if self.params.camera_shadow_edges:  # stripes a part cut from the camera's view: unseen (laser/occlusion.py)
-            part = z_map[:, q0:q1]  # (a view: the columns queried, the others are unseen)
-            part[occlusion.shadow_edge(part, self.grid_x[q0:q1], grid_y, self._camera_view, band_mm=self._shadow_band_mm,
-                                       sheet_s=self.sheet_s, margin_mm=3.0 * self.noise_z)] = np.nan
+            queried = z_map[:, q0:q1]  # (a view: the columns queried, the others are unseen)
+            queried[occlusion.shadow_edge(queried, self.grid_x[q0:q1], grid_y, self._camera_view,
+                                          band_mm=self._shadow_band_mm, sheet_s=self.sheet_s,
+                                          margin_mm=shadow_margin)] = np.nan
             if a is not None:
                 z_map[:, q0:k0], z_map[:, k1:q1] = np.nan, np.nan
         return HeightMap(z_map, float(self.grid_x[0]), y0, (pitch, pitch))
