@@ -159,25 +159,33 @@ def _marked_between(marked, r_lo, r_hi, cols) -> np.ndarray:
     return up[r_hi, cols] - up[r_lo + 1, cols]
 
 
+def _near_pairs(group, key, reach: float, max_shift: int):
+    """Pairs of samples (sorted by group, then key) in one group within `reach` along the key: (i, shift) for
+    shift = 1, 2, ..., the first of each pair and how far on the second is. Sorted so, a pair within reach at a
+    shift is one at every smaller shift too, so each shift looks only at the last one's pairs (and the search
+    ends at the first shift with none)."""
+    n = len(key)
+    i = None
+    for shift in range(1, max_shift + 1):
+        if shift >= n:
+            return
+        if i is None:  # the first shift over every sample: slices, not gathers
+            i = np.flatnonzero((group[shift:] == group[:-shift]) & (key[shift:] - key[:-shift] <= reach))
+        else:
+            i = i[i < n - shift]
+            i = i[(group[i + shift] == group[i]) & (key[i + shift] - key[i] <= reach)]
+        if not i.size:
+            return
+        yield i, shift
+
+
 def _under_envelope(group, key, z, joins, reach: float, max_shift: int = 12):
     """Mask of samples (sorted by group, key) kept: a sample with a higher one within `reach` along the key
     that no surface could join to it (a lit wall's points below the top) is dropped."""
-    n = len(z)
-    lower = np.zeros(n, dtype=bool)
-    # pairs `shift` apart within reach; sorted by (group, key), a pair within reach at a shift is one at every
-    # smaller shift too, so each shift looks only at the last one's pairs. All shifts' pairs are then asked
-    # of `joins` at once (one call, not one a shift).
-    idx, firsts, seconds = None, [], []
-    for shift in range(1, max_shift + 1):
-        if shift >= n:
-            break
-        if idx is None:  # the first shift over every sample: slices, not gathers
-            idx = np.flatnonzero((group[shift:] == group[:-shift]) & (key[shift:] - key[:-shift] <= reach))
-        else:
-            idx = idx[idx < n - shift]
-            idx = idx[(group[idx + shift] == group[idx]) & (key[idx + shift] - key[idx] <= reach)]
-        if not idx.size:
-            break
+    lower = np.zeros(len(z), dtype=bool)
+    # all shifts' pairs are asked of `joins` at once (one call, not one a shift)
+    firsts, seconds = [], []
+    for idx, shift in _near_pairs(group, key, reach, max_shift):
         firsts.append(idx)
         seconds.append(idx + shift)
     if not firsts:
@@ -201,19 +209,7 @@ def _not_seen_through(group, key, z, sight, reach: float, above: float, max_shif
     order = _by_column(sight, group)
     gs, ss, zs, ks = group[order], sight[order], z[order], key[order]
     through = np.zeros(n, dtype=bool)
-    # pairs (i, i + shift) on one column within reach; sorted by (group, sight), such a pair at a shift is one
-    # at every smaller shift too, so each shift looks only at the last one's pairs
-    i = None
-    for shift in range(1, max_shift + 1):
-        if shift >= n:
-            break
-        if i is None:  # the first shift over every sample: slices, not gathers
-            i = np.flatnonzero((gs[shift:] == gs[:-shift]) & (ss[shift:] - ss[:-shift] <= reach))
-        else:
-            i = i[i < n - shift]
-            i = i[(gs[i + shift] == gs[i]) & (ss[i + shift] - ss[i] <= reach)]
-        if not i.size:
-            break
+    for i, shift in _near_pairs(gs, ss, reach, max_shift):
         j = i + shift
         # points straight above one another are a wall the camera sees grazingly, not a line of sight
         sight_line = np.abs(ks[j] - ks[i]) >= 0.5 * reach
