@@ -1,7 +1,10 @@
 """The renderer's own truth: stripes land where the geometry says, and the pipeline inverts them."""
 
+import warnings
+
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from stripeline.edge.calibration import Calibration
 from stripeline.edge.laser import BeltMap, ScanBuilder, Triangulator, extract_peaks
@@ -67,3 +70,40 @@ def test_builder_refuses_frames_of_another_size(calib):
         builder.add_frame(np.zeros((240, 376), np.uint8), 0)
     with pytest.raises(ValueError, match="add frames"):
         builder.heightmap()
+
+
+def test_dark_frames_keep_the_noise_and_the_stripe(calib):
+    """RenderOptions.dark_frames (the live camera's cheap frames): the pixels no light reaches carry the read noise
+    a fresh frame has, each dark frame comes back once a round (never twice running), and the stripe's pixels are
+    drawn afresh: the peaks of pooled and fresh frames agree to within their noise."""
+    part = PartSpec("box", x_mm=0.0, y_mm=40.0, width_mm=30.0, length_mm=40.0, height_mm=12.0)
+    options = RenderOptions(noise_dn=2.5)
+    fresh_renderer = LaserRenderer(calib, options)
+    pooled_renderer = LaserRenderer(calib, RenderOptions(noise_dn=2.5, dark_frames=6))
+    rng_f, rng_p = np.random.default_rng(1), np.random.default_rng(2)
+    clean = LaserRenderer(calib, RenderOptions(speckle=0.0, noise_dn=0.0, shot_gain=0.0)).render(40.0, [part], noise=False)
+    # no light reaches these: 8 rows or more from any pixel the noise-free stripe raises (its tails are drawn fresh)
+    dark = ~ndimage.binary_dilation(clean > np.rint(fresh_renderer.background), np.ones((17, 1), bool))
+    pooled = [pooled_renderer.render(40.0, [part], rng_p) for _ in range(12)]
+    fresh = [fresh_renderer.render(40.0, [part], rng_f) for _ in range(3)]
+    for frame in pooled[:3]:
+        residual = frame[dark].astype(np.float64) - fresh_renderer.background[dark]
+        assert abs(residual.mean()) < 0.05 and abs(residual.std() - 2.5) < 0.1
+    # two rounds of 6: each dark frame once a round, none twice in a row
+    keys = [hash(f[dark].tobytes()) for f in pooled]
+    assert sorted(keys[:6]) == sorted(keys[6:]) and len(set(keys[:6])) == 6
+    assert all(a != b for a, b in zip(keys, keys[1:]))
+    # the stripe's own pixels are fresh each frame, and lie where the fresh renderer puts them
+    lit = ~dark
+    assert not np.array_equal(pooled[0][lit], pooled[6][lit]) or not lit.any()
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # columns the stripe never reaches: all NaN
+        p_pool = np.nanmedian([extract_peaks(f)[0] for f in pooled], axis=0)
+        p_fresh = np.nanmedian([extract_peaks(f)[0] for f in fresh], axis=0)
+    both = np.isfinite(p_pool) & np.isfinite(p_fresh)
+    assert both.sum() > 600
+    assert np.median(np.abs(p_pool[both] - p_fresh[both])) < 0.05
+    # and render_with_truth (every test's frames) is untouched by the option's existence
+    a = fresh_renderer.render_with_truth(40.0, [part], np.random.default_rng(3))[0]
+    b = LaserRenderer(calib, options).render(40.0, [part], np.random.default_rng(3))
+    assert np.array_equal(a, b)

@@ -17,6 +17,9 @@ from stripeline.proto.argtypes import finite_float, int_range
 
 DEMO_ENDPOINT = "tcp/127.0.0.1:7447"
 DEMO_TOKEN = "demo-token-change-me"
+# the demo camera's pre-drawn dark frames (laser_render.RenderOptions.dark_frames): 0.3 s of frames at 81 fps, so a
+# dark pixel's noise comes back only once the belt has moved ~13 mm
+DARK_FRAMES = 24
 PWM_STEPS, PWM_STEP_DUTY = 9, 28     # the firmware's software PWM (mcu/conveyor.c, conveyor_tick)
 
 
@@ -136,8 +139,9 @@ class DemoScene:
             import numpy as np
 
             from stripeline.edge.calibration import Calibration
-            from .laser_render import LaserRenderer
-            self._renderer = LaserRenderer(Calibration.from_dict(self.calibration))
+            from .laser_render import LaserRenderer, RenderOptions
+            # a live camera's frames: dark pixels from pre-drawn frames (RenderOptions.dark_frames), the stripe's fresh
+            self._renderer = LaserRenderer(Calibration.from_dict(self.calibration), RenderOptions(dark_frames=DARK_FRAMES))
             self._rng = np.random.default_rng(7)
         return self._renderer.render(belt_mm, self.parts_near(belt_mm), self._rng)
 

@@ -34,6 +34,11 @@ class RenderOptions:
     shot_gain: float = 0.08  # shot noise variance per DN of signal
     samples_per_px: int = 6  # sheet rays per pixel of belt, so steps split a column between surfaces
     top_mm: float = 80.0  # rays start this far above the belt (above every part)
+    # 0: every pixel's read noise drawn afresh each frame. N > 0 (a live camera rendering at its frame rate): the
+    # pixels no light reaches come from N dark frames drawn once (each used once in every N frames, in a fresh
+    # order each round), the lit ones are drawn afresh; the full frame's noise was most of a frame's cost, and the
+    # simulated camera's CPU is no cost a station's board has (issue 16: it slowed the daemon beside it)
+    dark_frames: int = 0
 
 
 class LaserRenderer:
@@ -68,6 +73,8 @@ class LaserRenderer:
         self.mm_per_px = float(mm_per_px)
         ramp = np.linspace(0.0, 1.0, width)[None, :] * np.linspace(0.6, 1.0, height)[:, None]
         self.background = (options.ambient_dn + options.ambient_gradient_dn * ramp).astype(np.float32)
+        self._dark: np.ndarray | None = None      # options.dark_frames' frames (N, H, W) uint8, drawn on first use
+        self._dark_order: list[int] = []
 
     def trace(self, belt_position_mm: float, parts):
         """Lit, visible points for a belt position: (map points (N, 3), pixels (N, 2), brightness (N,))."""
@@ -110,12 +117,14 @@ class LaserRenderer:
 
     def render(self, belt_position_mm: float, parts, rng: np.random.Generator | None = None, noise: bool = True):
         """The 8-bit frame (H, W) when the belt has travelled `belt_position_mm`."""
+        if noise and self.options.dark_frames > 0:
+            return self._render_on_dark(belt_position_mm, parts, rng if rng is not None else np.random.default_rng())
         image, _ = self.render_with_truth(belt_position_mm, parts, rng, noise)
         return image
 
-    def render_with_truth(self, belt_position_mm: float, parts, rng: np.random.Generator | None = None, noise: bool = True):
-        """(frame, true stripe row per column: NaN where a column saw no light or two surfaces)."""
-        rng = rng if rng is not None else np.random.default_rng()
+    def _splat(self, belt_position_mm: float, parts, rng: np.random.Generator, noise: bool):
+        """The stripe's light: each sample's image column and sub-pixel row, samples per column, and the
+        flat pixel indices (row * W + column) with the DN each sample leaves there (inside the image)."""
         opt = self.options
         width, height = self.calibration.image_size
         _, pixels, brightness = self.trace(belt_position_mm, parts)
@@ -139,12 +148,47 @@ class LaserRenderer:
         reach = int(np.ceil(4 * sigma)) + 1
         rows = np.floor(v).astype(np.int64)[:, None] + np.arange(-reach, reach + 1)[None, :]
         s2 = np.sqrt(2.0) * sigma
-        # pixel-integrated Gaussian, scaled so an unsplit stripe peaks at `weight` DN
-        amount = 0.5 * (erf((rows + 0.5 - v[:, None]) / s2) - erf((rows - 0.5 - v[:, None]) / s2))
+        # pixel-integrated Gaussian, scaled so an unsplit stripe peaks at `weight` DN (each pixel's lower edge is
+        # its upper neighbour's upper one: the error function once per edge)
+        edges = erf((np.concatenate([rows[:, :1] - 0.5, rows + 0.5], axis=1) - v[:, None]) / s2)
+        amount = 0.5 * (edges[:, 1:] - edges[:, :-1])
         amount *= (weight * sigma * np.sqrt(2 * np.pi))[:, None]
         inside = (rows >= 0) & (rows < height)
-        flat = (rows * width + col[:, None])[inside]
-        stripe = np.bincount(flat, weights=amount[inside], minlength=width * height).astype(np.float32)
+        return col, v, count, (rows * width + col[:, None])[inside], amount[inside]
+
+    def _render_on_dark(self, belt_position_mm: float, parts, rng: np.random.Generator) -> np.ndarray:
+        """render() with options.dark_frames: the stripe's pixels drawn as render_with_truth draws them (read
+        and shot noise afresh), the rest taken from one of the pre-drawn dark frames."""
+        opt = self.options
+        width, height = self.calibration.image_size
+        if self._dark is None:
+            dark = self.background[None] + rng.standard_normal((opt.dark_frames, height, width), dtype=np.float32) \
+                * np.float32(opt.noise_dn)
+            self._dark = np.clip(np.rint(dark), 0, 255).astype(np.uint8)
+        if not self._dark_order:
+            self._dark_order = list(rng.permutation(opt.dark_frames))
+        image = self._dark[self._dark_order.pop()].copy().ravel()
+        _, _, _, flat, amount = self._splat(belt_position_mm, parts, rng, True)
+        if not len(flat):
+            return image.reshape(height, width)
+        # the stripe's band of rows only (a full frame's bincount costs as much as its noise did)
+        lo = int(flat.min()) // width * width
+        stripe = np.bincount(flat - lo, weights=amount).astype(np.float32)
+        lit = np.flatnonzero(stripe > 0.01)
+        at = lit + lo
+        value = self.background.ravel()[at] + stripe[lit]
+        value += rng.standard_normal(len(lit), dtype=np.float32) * np.float32(opt.noise_dn)
+        value += rng.standard_normal(len(lit), dtype=np.float32) * np.sqrt(opt.shot_gain * stripe[lit])
+        image[at] = np.clip(np.rint(value), 0, 255).astype(np.uint8)
+        return image.reshape(height, width)
+
+    def render_with_truth(self, belt_position_mm: float, parts, rng: np.random.Generator | None = None, noise: bool = True):
+        """(frame, true stripe row per column: NaN where a column saw no light or two surfaces)."""
+        rng = rng if rng is not None else np.random.default_rng()
+        opt = self.options
+        width, height = self.calibration.image_size
+        col, v, count, flat, amount = self._splat(belt_position_mm, parts, rng, noise)
+        stripe = np.bincount(flat, weights=amount, minlength=width * height).astype(np.float32)
         image = self.background.ravel() + stripe
         if noise:
             image += rng.standard_normal(image.shape, dtype=np.float32) * np.float32(opt.noise_dn)
