@@ -356,3 +356,45 @@ def test_the_station_rate_limits_commands_and_wrong_tokens(tmp_path):
         close_session(host)
         close_session(edge)
         store.close()
+
+
+def test_notify_hands_the_part_over_before_it_returns(tmp_path):
+    """While someone listens, notify() returns once the flusher has sent the part just stored (issue 16: the part
+    does not wait for the interpreter's next switch); a flusher that cannot send (stopped) holds notify only for
+    HANDOFF_S, and the part stays in the store."""
+    import threading
+    import time
+
+    ep = "tcp/127.0.0.1:17419"
+    store = PartStore(tmp_path / "p.sqlite", "handoff")
+    edge = open_session(listen=[ep])
+    try:
+        station = edge_publisher(edge, "handoff", store)
+        pub = station.parts                         # the PartPublisher itself
+        host = open_session(connect=[ep])
+        sub, got = _collect(host, "stripeline/handoff/part")
+        assert wait_for(lambda: pub.has_subscribers)
+        for n in range(1, 6):
+            # a busy caller: this thread holds the interpreter in pure Python but for the hand-off's wait
+            store.add({"class": "flat", "decision": "pass", "max_height_mm": 3.0}, np.full((5, 7), 3.0, np.float32))
+            pub.notify()
+            assert store.pending_count() == 0, f"part {n} not sent when notify returned"
+        assert pub.handoffs_timed_out == 0
+        assert wait_for(lambda: len(got) == 5)
+        # a flusher that no longer runs: notify gives up after HANDOFF_S and the part waits in the store
+        pub._stop.set()
+        pub._wake.set()
+        pub._threads["flush"].join(timeout=3)
+        pub._stop.clear()
+        store.add({"class": "flat", "decision": "pass", "max_height_mm": 3.0}, np.full((5, 7), 3.0, np.float32))
+        t0 = time.monotonic()
+        pub.notify()
+        assert time.monotonic() - t0 < 1.0          # bounded (HANDOFF_S), not a hang
+        assert pub.handoffs_timed_out == 1 and store.pending_count() == 1
+        assert threading.current_thread() is threading.main_thread()
+        sub.undeclare()
+        close_session(host)
+        station.close()
+    finally:
+        close_session(edge)
+        store.close()

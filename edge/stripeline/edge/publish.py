@@ -93,12 +93,23 @@ class PartPublisher(_ZenohSide):
     profiles (which may drop) and the parts' history (`part/last`, `parts?since=SEQ`)."""
 
     JOINED = ("flush",)
+    # notify() waits at most this long for the flusher to have sent what was stored before it (a hand-off: the
+    # caller, the processing thread, lets go of the interpreter, which the flusher would otherwise get only at the
+    # next switch interval, 5 ms, while processing runs on: issue 16's part latency). Bounded: a blocked Zenoh
+    # (congestion control BLOCK) keeps the parts in the store, and processing goes on after it.
+    HANDOFF_S = 0.02
 
     def __init__(self, session: zenoh.Session, station: str, store: PartStore, *, key: bytes | None = None) -> None:
         super().__init__(session, station)
         self.store = store
         self.key = key            # signs every part record and height map (proto.signing); None: unsigned
         self._wake = threading.Event()
+        # notify()'s hand-off: parts asked for so far, and of them the ones the flusher has looked for in the store
+        # and sent (a pass that began after the ask has seen every part stored before it)
+        self._flushed = threading.Condition()
+        self._asked = 0
+        self._done = 0
+        self.handoffs_timed_out = 0
         self._colour_views: collections.OrderedDict[int, list] = collections.OrderedDict()
         self._colour_lock = threading.Lock()
         self.colour_views_dropped = 0
@@ -139,8 +150,18 @@ class PartPublisher(_ZenohSide):
         self._close()
 
     def notify(self) -> None:
-        """A part was stored: send it (and anything still waiting) as soon as someone listens."""
+        """A part was stored: send it (and anything still waiting) as soon as someone listens. While someone
+        does, returns once the flusher has sent it (at most HANDOFF_S; `handoffs_timed_out` counts the waits
+        that ran out, the part then goes out with the flusher's next pass)."""
+        with self._flushed:
+            self._asked += 1
+            ask = self._asked
         self._wake.set()
+        if self._stop.is_set() or not self.has_subscribers:
+            return
+        with self._flushed:
+            if not self._flushed.wait_for(lambda: self._done >= ask, timeout=self.HANDOFF_S):
+                self.handoffs_timed_out += 1
 
     @property
     def has_subscribers(self) -> bool:
@@ -192,10 +213,15 @@ class PartPublisher(_ZenohSide):
             self._wake.clear()
             if self._stop.is_set():
                 break
+            with self._flushed:
+                asked = self._asked        # every part asked for by now is in the store before the query below
             try:
                 while self.has_subscribers and not self._stop.is_set():
                     batch = self.store.pending(limit=64)
                     if not batch:
+                        with self._flushed:
+                            self._done = asked
+                            self._flushed.notify_all()
                         break
                     for part in batch:
                         self._send(part)
