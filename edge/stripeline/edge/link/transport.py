@@ -64,6 +64,11 @@ class Transport:
     """One serial port, written from any thread (whole frames only, so that retries and heartbeats never
     interleave on the wire) and read by `run` on the reader thread."""
 
+    # A UART's bytes come one at a time (an emulator's, or a port without a latency timer): in the middle of a frame
+    # the reader waits the time this many more bytes take before it reads again, so a frame is read in one or two
+    # reads, not byte by byte (each read wakes the thread and takes the interpreter from the part's cut: issue 16)
+    FRAME_REST_BYTES = 16
+
     def __init__(self, url: str, *, baudrate: int, open_port: PortOpener = open_serial, byte_gap_s: float = 0.0,
                  reconnect: bool = True) -> None:
         self.url = url
@@ -149,6 +154,8 @@ class Transport:
                     receiver.message(msg)
                 if self.line_errors != bad:
                     receiver.damaged()
+                if self.decoder.in_frame:
+                    stop.wait(self.FRAME_REST_BYTES * 10.0 / self._baudrate)
 
     def _reopen(self, stop: threading.Event) -> bool:
         """Close the dropped port and open it again every 0.2 s until it opens (True) or `stop` (False)."""

@@ -47,6 +47,11 @@ class FrameDecoder:
         self.crc_errors = 0
         self.framing_errors = 0
 
+    @property
+    def in_frame(self) -> bool:
+        """Bytes of a frame have come and its END has not (the reader may wait for the rest)."""
+        return bool(self._buf) or self._esc
+
     def feed(self, data: bytes) -> list[Frame]:
         out = []
         for c in data:
