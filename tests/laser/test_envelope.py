@@ -19,13 +19,12 @@ from stripeline.sim.envelope.compare import (cells_above_truth, compare_parts, d
 
 SEEDS = list(range(30))
 
-# The seeds today's pipeline fails (issue 10): parts on seeds 2 and 10, both cylinders with a ~34 deg top whose low end
-# is the laser-shadowed trailing rim, on top range only (+0.59/+0.37 mm: the map's step split carries that end past the
-# true rim, over ~14 columns together on seed 2; their volume and footprint pass since segment.bracketed_unseen and
-# row_majority). No map cell test fails: seeds 2, 23, 24 had one cell each at 1.01-1.34 mm, stripes a part cut from
+# The seeds today's pipeline fails (issue 10): none. Seeds 2 and 10 (cylinders, ~34 deg tops whose low end is the
+# laser-shadowed trailing rim) read top range +0.59/+0.37 mm until the shadow side's circle (parts.rim.shadow_circle:
+# -0.06/-0.03 mm). No map cell test fails: seeds 2, 23, 24 had one cell each at 1.01-1.34 mm, stripes a part cut from
 # the camera's view (laser/occlusion.py drops them).
 # The others are plain tests: a pipeline change that breaks one of them is a regression.
-PARTS_FAIL_TODAY = {2, 10}
+PARTS_FAIL_TODAY = set()
 CELLS_FAIL_TODAY: set = set()
 PENDING_PARTS = pytest.mark.xfail(strict=False, reason="issue 10: pipeline measurements outside the envelope on this seed")
 PENDING_CELLS = pytest.mark.xfail(strict=False, reason="issue 10: a map cell above the true surface on this seed")

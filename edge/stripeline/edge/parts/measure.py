@@ -8,7 +8,9 @@ and its range are the plane's over the footprint's outline, the true rim (the ou
 the plane, a quarter cell further out along the tilt), each with a standard uncertainty from the
 fit's covariance and the outline's half-cell quantisation; at a corner of straight edges (rim.corner), the
 plane where they meet; where the profiles saw a wall facing the light
-below the top (rim.py), the plane at that wall's y, where the outline stops short of it. Any other top ("top_model": "robust", domes)
+below the top (rim.py), the plane at that wall's y, where the outline stops short of it; a round rim's end in laser
+shadow (the map's step split there is half a frame's sweep uncertain), the plane on the circle its seen sides draw,
+placed by the top samples inside it (rim.shadow_circle). Any other top ("top_model": "robust", domes)
 keeps robust statistics: as range, where a sphere explains the top, the maximum less the sphere's height on the
 outline of the cells on it (a dome's wall top, a cap's rim), else the 1st-99th percentile range of the top; as maximum the apex of a quadratic
 fitted to the top's highest millimetre (fit_apex; the maximum after a 3x3 mean where that is no cap: the
@@ -27,7 +29,7 @@ from scipy import ndimage
 
 from ..laser.scan import HeightMap
 from .flank import extend_flank, sphere_height, top_sphere
-from .rim import corner, wall_points
+from .rim import ROUND_REACH, corner, shadow_circle, wall_points
 from .segment import Region, SegmentParams
 
 # A part's top surface is its footprint shrunk by an inset, so edge cells (a mix of wall, belt and top, and
@@ -150,6 +152,23 @@ def measure(heightmap: HeightMap, region: Region, *, profiles=None, sheet_s: flo
                     max_height = max(max_height, h_c)
                 else:
                     low = min(low, h_c)
+        # A round rim's end in laser shadow (the map's step split, half a frame's sweep uncertain there): the circle
+        # the seen sides draw, placed along the belt by the top samples inside it (rim.shadow_circle), where its
+        # extreme along the tilt lies in the arc those samples cover
+        t = math.hypot(gx, gy)
+        if profiles is not None and sheet_s is not None and abs(gx) <= ROUND_REACH * t and t > 0:
+            mx, my = float(tx.mean()), float(ty.mean())
+            circle = shadow_circle(lambda x, y: coef[0] + gx * (x - mx) + gy * (y - my), region.cols,
+                                   cols, rows, mask, profiles, sheet_s=sheet_s, tolerance_mm=max(3.0 * rms, 0.02),
+                                   edge_mm=edge_mm, pitch=(px, py))
+            if circle is not None:
+                ccx, ccy, cr = circle
+                c_at = float(coef[0] + gx * (ccx - mx) + gy * (ccy - my))
+                shadow = 1.0 if sheet_s < 0 else -1.0
+                if shadow * gy < 0:  # the top falls towards the shadow: its low end is there
+                    low = c_at - t * cr
+                else:
+                    max_height = c_at + t * cr
         top_range = max_height - low
         # uncertainty: the fit's prediction at the rim point, and the outline's quantisation (uniform over
         # one cell along the tilt: sd = cell / sqrt(12), times the slope)

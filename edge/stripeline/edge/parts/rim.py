@@ -194,3 +194,107 @@ def straight(x: np.ndarray, y: np.ndarray, pitch: tuple[float, float]):
     if math.sqrt(float(np.mean(residual ** 2))) > 0.5 * math.hypot(*pitch):
         return None
     return (mx, my), (float(n_dir[0]), float(n_dir[1]))
+
+
+# The shadow side's circle: the top samples within this share of its radius of the circle's axis place it along the
+# belt (further out a sample's place on the circle moves more with the radius's error).
+ROUND_REACH = 0.7
+MIN_ROUND_ROWS = 12
+# A circle: this share of the lit half's row ends lie within ROUND_CELLS of it (a cell of the lattice and the lit
+# rim's one-cell halo, flank.py); the lit half of a box or a wedge leaves its corners millimetres off.
+ROUND_KEPT = 0.9
+ROUND_CELLS = 2.0
+PROBE_FRAMES = 2
+
+
+def shadow_circle(plane, cols: slice, xs: np.ndarray, ys: np.ndarray, mask: np.ndarray, profiles, *, sheet_s: float,
+                  tolerance_mm: float, edge_mm: float, pitch: tuple[float, float]):
+    """(cx, cy, radius) of a round rim whose side in laser shadow the profiles bound, or None where the footprint's
+    outline is no circle.
+
+    The map ends a top in laser shadow at a step split, half way between its last sample and the next frame's sheet
+    (up to a few millimetres apart on a steep top), the same for every column one frame pair holds. A round rim
+    is seen elsewhere: its sides along the belt are sharp to a column, so the row ends on the lit half fix the
+    circle's x and radius (an algebraic fit, row ends off it by more than 3 robust sigmas dropped; no circle
+    unless ROUND_KEPT of them lie within ROUND_CELLS of it and its radius is about half the widest row). Every
+    profile sample on the top (on or above the plane, less tolerance_mm: a partial sheet at the rim stands above it)
+    lies inside the rim, so the circle is no further in than the outermost sample allows once the circle's curve is
+    added; where the rim crosses frame after frame's sheet towards its sides, that sample lies at the rim.
+    plane(x, y): the fitted top's height; sheet_s: ScanBuilder.sheet_s (dy/dz along the sheet: the light falls
+    towards +y where it is negative, so the shadow lies there).
+    """
+    px = pitch[0]
+    if profiles is None or not len(profiles[1]) or len(ys) < 2 or not np.isfinite(sheet_s) or sheet_s == 0.0:
+        return None
+    shadow = 1.0 if sheet_s < 0 else -1.0
+    rows = np.flatnonzero(mask.any(axis=1))
+    if len(rows) < 2 * MIN_ROUND_ROWS:
+        return None
+    first = mask.argmax(axis=1)
+    last = mask.shape[1] - 1 - mask[:, ::-1].argmax(axis=1)
+    width = np.where(mask.any(axis=1), last - first + 1, 0)
+    r0 = 0.5 * float(width.max()) * px
+    middle = float((mask * ys[:, None]).sum() / mask.sum())
+    lit = rows[shadow * (ys[rows] - middle) <= 0]
+    if len(lit) < MIN_ROUND_ROWS:
+        return None
+    # a footprint cell is one whose centre lies on the part: a row's end cell lies 0 to a cell inside its side
+    x = np.concatenate([xs[first[lit]] - 0.5 * px, xs[last[lit]] + 0.5 * px])
+    y = np.concatenate([ys[lit], ys[lit]])
+    keep = np.ones(len(x), bool)
+    for _ in range(2):  # fitted, strays dropped, refitted
+        # x^2 + y^2 = 2 a x + 2 b y + c about the points' mean (Kasa's algebraic fit): centred, its normal
+        # equations split into a 2 x 2 for the centre and the mean of u^2 + v^2 for c
+        mx, my = float(x[keep].mean()), float(y[keep].mean())
+        u, v = x[keep] - mx, y[keep] - my
+        w = u * u + v * v
+        suu, suv, svv = float(u @ u), float(u @ v), float(v @ v)
+        det = suu * svv - suv * suv
+        if det <= 0.0:  # the row ends on one line: no circle
+            return None
+        uw, vw = 0.5 * float(u @ w), 0.5 * float(v @ w)
+        a, b = (svv * uw - suv * vw) / det, (suu * vw - suv * uw) / det
+        cx, cy = mx + a, my + b
+        radius = math.sqrt(max(float(w.mean()) + a * a + b * b, 0.0))
+        d = np.abs(np.hypot(x - cx, y - cy) - radius)
+        new = d <= max(3.0 * 1.4826 * float(np.median(d[keep])), px)
+        if np.array_equal(new, keep) or new.sum() < MIN_ROUND_ROWS:
+            break
+        keep = new
+    if np.mean(d <= ROUND_CELLS * px) < ROUND_KEPT or not (0.8 * r0 <= radius <= 1.25 * r0):
+        return None
+    # the top samples on the shadow half within ROUND_REACH of the circle's axis (in or next to the footprint, above
+    # the rim height)
+    near_axis = np.flatnonzero(np.abs(xs - cx) <= ROUND_REACH * radius)
+    if not len(near_axis):
+        return None
+    j0, j1 = int(near_axis[0]), int(near_axis[-1]) + 1
+    _, rows_y, rows_z = profiles
+    Y = np.asarray(rows_y)[:, cols.start + j0:cols.start + j1]
+    Z = np.asarray(rows_z)[:, cols.start + j0:cols.start + j1]
+    y_from, y_to = (middle, ys[-1]) if shadow > 0 else (ys[0], middle)
+    with np.errstate(invalid="ignore"):
+        # the frames whose stripe reaches the top's half: found in the column of the circle's axis, PROBE_FRAMES
+        # more either side (a frame's stripe runs across the columns, a few lost where the probe falls); the rest of
+        # every frame's rows is never read (issue 16's cut: the scan's whole buffer, cold in memory)
+        axis = int(np.argmin(np.abs(xs[j0:j1] - cx)))
+        probe_y, probe_z = Y[:, axis], Z[:, axis]
+        frames = np.flatnonzero((probe_y >= y_from) & (probe_y <= y_to) & (probe_z > edge_mm))
+        if not len(frames):
+            return None
+        f0, f1 = max(0, int(frames[0]) - PROBE_FRAMES), int(frames[-1]) + PROBE_FRAMES + 1
+        Y, Z = Y[f0:f1], Z[f0:f1]
+        p, j = np.nonzero((Y >= y_from) & (Y <= y_to))
+    sy, sz = Y[p, j].astype(np.float64), Z[p, j].astype(np.float64)
+    j = j + j0
+    r = np.clip(np.rint((sy - ys[0]) / (ys[1] - ys[0])), 0, len(ys) - 1).astype(np.intp)
+    near = mask.copy()
+    near[1:] |= mask[:-1]
+    near[:-1] |= mask[1:]
+    with np.errstate(invalid="ignore"):
+        on_top = near[r, j] & (sz > edge_mm) & (sz >= plane(xs[j], sy) - tolerance_mm)
+    if not on_top.any():
+        return None
+    half = np.sqrt(np.maximum(radius ** 2 - (xs[j[on_top]] - cx) ** 2, 0.0))
+    out = float(np.max(shadow * sy[on_top] - half))  # shadow x the circle's y: no less than this
+    return float(cx), shadow * out, float(radius)
