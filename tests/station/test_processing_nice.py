@@ -58,3 +58,62 @@ def test_a_nice_value_the_process_may_not_take_is_a_fault_naming_the_setting(tmp
     assert seen and set(seen) == {own}        # it went on processing at the daemon's priority
     text = " ".join(faults)
     assert "processing.nice = -10 not applied" in text and "CAP_SYS_NICE" in text
+
+
+def test_the_mcu_reader_and_the_part_flusher_take_the_same_nice_value(tmp_path):
+    """The threads a part's result waits on besides processing (its trigger report's reader, its publication's
+    flusher) run at the processing thread's nice value: none of them left behind at the daemon's own."""
+    from stripeline.edge.link.transport import Transport
+    from stripeline.edge.publish import PartPublisher
+    from stripeline.proto.session import close_session, open_session
+
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    raised = min(own + 3, 19)
+
+    class NotingPort:
+        in_waiting = 0
+        seen: list = []
+
+        def read(self, size=1):
+            self.seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+            threading.Event().wait(0.002)
+            return b""
+
+        def close(self):
+            pass
+
+    port = NotingPort()
+    transport = Transport("fake://nice", baudrate=172800, open_port=lambda url, baudrate: port, reader_nice=raised)
+    transport.open()
+    stop = threading.Event()
+
+    class Quiet:
+        def message(self, msg): pass
+        def damaged(self): pass
+        def reconnected(self): pass
+        def idle(self): pass
+        def ended(self, why): pass
+
+    reader = threading.Thread(target=transport.run, args=(stop, Quiet()), daemon=True)
+    reader.start()
+    while not port.seen:
+        threading.Event().wait(0.005)
+    stop.set()
+    reader.join(2)
+    assert set(port.seen) == {raised}
+
+    store = PartStore(tmp_path / "n.sqlite", "nice1")
+    session = open_session(listen=["tcp/127.0.0.1:17431"])
+    try:
+        publisher = PartPublisher(session, "nice1", store, nice=raised).start()
+        flusher = publisher._threads["flush"]
+        for _ in range(200):                   # (the thread sets its own as it starts)
+            if os.getpriority(os.PRIO_PROCESS, flusher.native_id) == raised:
+                break
+            threading.Event().wait(0.01)
+        assert os.getpriority(os.PRIO_PROCESS, flusher.native_id) == raised
+        publisher.close()
+    finally:
+        close_session(session)
+        store.close()
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own

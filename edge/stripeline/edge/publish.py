@@ -22,6 +22,7 @@ from stripeline.proto.signing import signed
 
 from .daemon.sensor_view import SensorView
 from .errors import StripelineError
+from .priority import set_thread_nice
 
 from .store import PartStore, StoredPart
 
@@ -99,10 +100,12 @@ class PartPublisher(_ZenohSide):
     # (congestion control BLOCK) keeps the parts in the store, and processing goes on after it.
     HANDOFF_S = 0.02
 
-    def __init__(self, session: zenoh.Session, station: str, store: PartStore, *, key: bytes | None = None) -> None:
+    def __init__(self, session: zenoh.Session, station: str, store: PartStore, *, key: bytes | None = None,
+                 nice: int = 0) -> None:
         super().__init__(session, station)
         self.store = store
         self.key = key            # signs every part record and height map (proto.signing); None: unsigned
+        self.nice = int(nice)     # the flusher thread's nice value (the processing thread's: notify() waits for it)
         self._wake = threading.Event()
         # notify()'s hand-off: parts asked for so far, and of them the ones the flusher has looked for in the store
         # and sent (a pass that began after the ask has seen every part stored before it)
@@ -208,6 +211,9 @@ class PartPublisher(_ZenohSide):
                 self.colour_views_dropped += 1
 
     def _flush_loop(self) -> None:
+        why = set_thread_nice(self.nice)
+        if why is not None:
+            log.warning("the part flusher's nice value %d not applied (%s)", self.nice, why)
         while not self._stop.is_set():
             self._wake.wait(timeout=1.0)
             self._wake.clear()

@@ -49,8 +49,9 @@ class StationConfig:
     duty: int = 128                    # motor PWM duty 1..255 when started
     autostart: bool = True             # start the belt when the daemon starts (else wait for cmd/start)
     queue_frames: int = 64
-    # the processing thread's nice value (0: the daemon's own). Below 0 the per-frame path and the part's cut go
-    # before the board's best-effort work; it needs CAP_SYS_NICE (root, or LimitNICE= in a systemd unit)
+    # the nice value of the processing thread, the MCU link's reader and the part flusher (0: the daemon's own).
+    # Below 0 a part's path (its trigger report, the per-frame path and its cut, its publication) goes before the
+    # board's best-effort work; it needs CAP_SYS_NICE (root, or LimitNICE= in a systemd unit)
     processing_nice: int = 0
     height_threshold_mm: float = 0.5
     max_part_mm: float = 500.0         # the longest part along the belt: a longer window is a blocked gate
@@ -285,7 +286,8 @@ SCHEMA = {
     },
     "processing": {
         "queue_frames": Int(1, 100_000, " frames"),
-        "nice": Int(-20, 19, " (the processing thread's nice value; below 0 needs CAP_SYS_NICE)"),
+        "nice": Int(-20, 19, " (the nice value of the processing thread, the MCU link's reader and the part "
+                                " flusher; below 0 needs CAP_SYS_NICE)"),
         "height_threshold_mm": Num(0.01, 100.0, " mm"),
         "max_part_mm": Num(1.0, 100_000.0, " mm (the longest part along the belt)"),
     },

@@ -184,7 +184,9 @@ class McuAdapter:
         # and turning, so a hung daemon stops the belt (no part passes uninspected). The firmware stops the
         # belt 400 ms after the last one; until the daemon attaches, the link's own heartbeat keeps it alive.
         events = DaemonEvents()
-        link = McuLink(url, heartbeat_s=min(config.heartbeat_s, 0.15), on_event=events).open()
+        # its reader at the processing thread's priority: a part's closing frame waits for its trigger report
+        link = McuLink(url, heartbeat_s=min(config.heartbeat_s, 0.15), on_event=events,
+                       reader_nice=config.processing_nice).open()
         try:
             link.clear_faults()
             link.set_trigger(config.trigger_interval)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import os
 import queue
 import threading
 import time
@@ -12,6 +11,7 @@ from typing import Callable
 
 from ..camera.base import Frame
 from ..errors import StripelineError
+from ..priority import set_thread_nice
 from .finish import PartFinisher
 from .faults import Faults
 from .health import Counters
@@ -70,14 +70,11 @@ class Processor:
     def _apply_nice(self) -> None:
         """This thread's priority (Linux: a thread's own nice value, by its id): the part's cut is the latency's
         largest stage, and on a two-core board it shares the CPU with everything else the board runs."""
-        if self.nice == 0:
-            return
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-        except OSError as exc:   # lowering a nice value needs CAP_SYS_NICE (or RLIMIT_NICE)
-            self.faults.add(f"processing.nice = {self.nice} not applied ({exc.strerror or exc}): the processing "
-                            f"thread runs at the daemon's priority; run the daemon with CAP_SYS_NICE (systemd: "
-                            f"LimitNICE={self.nice}) or set processing.nice = 0")
+        why = set_thread_nice(self.nice)
+        if why is not None:
+            self.faults.add(f"processing.nice = {self.nice} not applied ({why}): the processing thread, the MCU "
+                            f"link's reader and the part flusher run at the daemon's priority; run the daemon with "
+                            f"CAP_SYS_NICE (systemd: LimitNICE={self.nice}) or set processing.nice = 0")
 
     def run(self, stop: threading.Event) -> None:
         self._apply_nice()

@@ -116,7 +116,7 @@ class Station:
             recorder = RecordingWriter(self.record_to, self.calibration_dict,
                                        {"source": self.source.info, "station": cfg.station})
             self._closers.append(recorder.close)
-        self.publisher = PartPublisher(self.session, cfg.station, self.store, key=cfg.key)
+        self.publisher = PartPublisher(self.session, cfg.station, self.store, key=cfg.key, nice=cfg.processing_nice)
         self._closers.append(self.publisher.close)
         self.publisher.start()
         if cfg.colour is not None:

@@ -37,13 +37,13 @@ class McuLink:
     def __init__(self, url: str, *, baudrate: int = P.UART_BAUD, timeout: float = 0.25, retries: int = 8,
                  heartbeat_s: float = 0.05, auto_heartbeat: bool = True, on_event: EventSink | None = None,
                  reconnect: bool = True, byte_gap_s: float = 0.0, open_port: PortOpener = open_serial,
-                 silent_s: float = SILENT_S):
+                 silent_s: float = SILENT_S, reader_nice: int = 0):
         self.url = url
         self.events = EventQueue()
         self._on_event = on_event
         sink = self.events if on_event is None else guarded(on_event)
         self._transport = Transport(url, baudrate=baudrate, open_port=open_port, byte_gap_s=byte_gap_s,
-                                    reconnect=reconnect)
+                                    reconnect=reconnect, reader_nice=reader_nice)
         self._commands = CommandChannel(self._transport, url, timeout=timeout, retries=retries)
         self._clock = CountClock()
         self._jobs = RepairQueue()

@@ -10,6 +10,8 @@ from typing import Protocol
 import serial
 
 from stripeline.proto import uart as P
+
+from ..priority import set_thread_nice
 from .errors import NoBoardError
 
 log = logging.getLogger(__name__)
@@ -70,8 +72,9 @@ class Transport:
     FRAME_REST_BYTES = 16
 
     def __init__(self, url: str, *, baudrate: int, open_port: PortOpener = open_serial, byte_gap_s: float = 0.0,
-                 reconnect: bool = True) -> None:
+                 reconnect: bool = True, reader_nice: int = 0) -> None:
         self.url = url
+        self.reader_nice = int(reader_nice)    # the reader thread's nice value (priority.set_thread_nice)
         self.decoder = P.FrameDecoder()
         self.last_write = 0.0                  # monotonic s of the last frame sent (the heartbeat skips after one)
         self.reconnects = 0
@@ -124,6 +127,9 @@ class Transport:
     def run(self, stop: threading.Event, receiver: Receiver) -> None:
         """The reader thread: bytes -> frames -> messages for `receiver`, until `stop` (which a drop sets when
         reconnecting is off, after telling `receiver`)."""
+        why = set_thread_nice(self.reader_nice)
+        if why is not None:
+            log.warning("%s: the reader's nice value %d not applied (%s)", self.url, self.reader_nice, why)
         while not stop.is_set():
             port = self._port
             try:
