@@ -19,19 +19,10 @@ from stripeline.sim.envelope.compare import (cells_above_truth, compare_parts, d
 
 SEEDS = list(range(30))
 
-# The seeds today's pipeline fails (issue 10): none. Seeds 2 and 10 (cylinders, ~34 deg tops whose low end is the
-# laser-shadowed trailing rim) read top range +0.59/+0.37 mm until the shadow side's circle (parts.rim.shadow_circle:
-# -0.06/-0.03 mm). No map cell test fails: seeds 2, 23, 24 had one cell each at 1.01-1.34 mm, stripes a part cut from
-# the camera's view (laser/occlusion.py drops them).
-# The others are plain tests: a pipeline change that breaks one of them is a regression.
-PARTS_FAIL_TODAY = set()
-CELLS_FAIL_TODAY: set = set()
-PENDING_PARTS = pytest.mark.xfail(strict=False, reason="issue 10: pipeline measurements outside the envelope on this seed")
-PENDING_CELLS = pytest.mark.xfail(strict=False, reason="issue 10: a map cell above the true surface on this seed")
-
-
-def seeds(failing: set, mark) -> list:
-    return [pytest.param(s, marks=mark) if s in failing else s for s in SEEDS]
+# Every seed is a plain test: a pipeline change that breaks one of them is a regression. (The last ones to pass: seeds
+# 2 and 10, cylinders with ~34 deg tops whose low end is the laser-shadowed trailing rim, read top range +0.59/+0.37 mm
+# until the shadow side's circle, parts.rim.shadow_circle: -0.06/-0.03 mm; seeds 2, 23 and 24 each had one map cell at
+# 1.01-1.34 mm, stripes a part cut from the camera's view, until laser/occlusion.py dropped them.)
 
 
 @functools.lru_cache(maxsize=None)
@@ -43,7 +34,7 @@ def scene_result(seed: int):
     return scan, result
 
 
-@pytest.mark.parametrize("seed", seeds(PARTS_FAIL_TODAY, PENDING_PARTS))
+@pytest.mark.parametrize("seed", SEEDS)
 def test_envelope_parts_measured_within_targets(seed):
     scan, result = scene_result(seed)
     rows = compare_parts(scan.truth, result)
@@ -58,7 +49,7 @@ def test_envelope_parts_measured_within_targets(seed):
                                             f"{[p['centroid_mm'] for p in result.parts]}")
 
 
-@pytest.mark.parametrize("seed", seeds(CELLS_FAIL_TODAY, PENDING_CELLS))
+@pytest.mark.parametrize("seed", SEEDS)
 def test_envelope_map_never_above_the_true_surface(seed):
     scan, result = scene_result(seed)
     cells = cells_above_truth(scan, result, tolerance_mm=1.0)
