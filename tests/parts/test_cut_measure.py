@@ -51,6 +51,9 @@ def test_the_erosion_is_scipys():
 
 
 def test_the_plane_fit_is_the_previous_one():
+    """fit_plane solves the normal equations (issue 16: a third of lstsq's cost): the same cells kept, the same
+    plane, RMS and covariance to rounding (1e-12 mm on tops of tens of mm), also for outliers, unseen cells, a
+    noise-free top and too few cells."""
     rng = np.random.default_rng(9)
     cases = []
     for n, outliers, unseen in ((6000, 0.0, 0.0), (5000, 0.03, 0.02), (800, 0.2, 0.1), (40, 0.3, 0.0), (5, 0.0, 0.0),
@@ -67,5 +70,7 @@ def test_the_plane_fit_is_the_previous_one():
     for x, y, z in cases:
         for rounds in (0, 1, 3):
             now, before = fit_plane(x, y, z, rounds=rounds), previous_fit_plane(x, y, z, rounds=rounds)
-            assert np.array_equal(now[0], before[0]) and now[1:3] == before[1:3]
-            assert np.array_equal(now[3], before[3], equal_nan=True)
+            assert now[1] == before[1]                                    # the same inliers
+            assert np.allclose(now[0], before[0], rtol=0, atol=1e-12)
+            assert now[2] == before[2] or abs(now[2] - before[2]) <= 1e-12
+            assert np.allclose(now[3], before[3], rtol=1e-9, atol=1e-18, equal_nan=True)

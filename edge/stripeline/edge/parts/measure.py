@@ -369,34 +369,48 @@ def fit_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, *, rounds: int = 3):
     """Robust plane z = c0 + c1 (x - mean x) + c2 (y - mean y): least squares, outliers dropped, refitted.
 
     Returns (coef, inlier share, residual RMS of the inliers, covariance of coef). Outliers: residuals beyond
-    3 robust sigmas (1.4826 MAD), at least 3 x 0.02 mm so a noise-free top keeps every cell.
+    3 robust sigmas (1.4826 MAD), at least 3 x 0.02 mm so a noise-free top keeps every cell. The least squares
+    are the 3 x 3 normal equations: about the cells' mean, in mm, they are well conditioned (a top's extent is
+    tens of mm), and they cost a third of an SVD's lstsq on the cut's path (issue 16), the same to 1e-12 mm.
     """
-    design = np.column_stack([np.ones(len(x)), x - x.mean(), y - y.mean()])
+    u, v = x - x.mean(), y - y.mean()
     finite = np.isfinite(z)
     keep = finite
     coef = np.zeros(3)
-    fitted = rows = residual_all = None  # the last fit's cells, their design rows and every cell's residual
+    normal = None      # the last fit's normal matrix, and which cells it was made of
+    fitted = None
+    residual_all = None
     for _ in range(rounds + 1):
         if keep.sum() < 3:
             break
-        fitted, rows = keep, design[keep]
-        coef, *_ = np.linalg.lstsq(rows, z[keep], rcond=None)
-        residual_all = z - design @ coef
+        uk, vk, zk = u[keep], v[keep], z[keep]
+        su, sv = float(uk.sum()), float(vk.sum())
+        suv = float(uk @ vk)
+        normal = np.array([[len(zk), su, sv], [su, float(uk @ uk), suv], [sv, suv, float(vk @ vk)]])
+        try:
+            coef = np.linalg.solve(normal, np.array([float(zk.sum()), float(uk @ zk), float(vk @ zk)]))
+        except np.linalg.LinAlgError:     # the cells on one line: no plane through them
+            normal = None
+            break
+        fitted = keep
+        residual_all = z - (coef[0] + coef[1] * u + coef[2] * v)
         sigma = 1.4826 * float(np.median(np.abs(residual_all[keep])))
         new = finite & (np.abs(residual_all) <= 3.0 * max(sigma, 0.02))
         if np.array_equal(new, keep):
             break
         keep = new
-    residual = (z - design @ coef if residual_all is None else residual_all)[keep]
+    residual = (z - (coef[0] + coef[1] * u + coef[2] * v) if residual_all is None else residual_all)[keep]
     n = int(keep.sum())
     rms = float(np.sqrt(np.mean(residual ** 2))) if n else float("inf")
     dof = max(n - 3, 1)
-    if fitted is not keep:  # the cells changed after the last fit (or none was made)
-        rows = design[keep]
+    if fitted is not keep and n:  # the cells changed after the last fit (or none was made)
+        uk, vk = u[keep], v[keep]
+        su, sv, suv = float(uk.sum()), float(vk.sum()), float(uk @ vk)
+        normal = np.array([[n, su, sv], [su, float(uk @ uk), suv], [sv, suv, float(vk @ vk)]])
     try:
-        # two buffers, as two gathers were: numpy takes a product of an array with its own transpose as a
-        # symmetric one (BLAS syrk), which rounds differently
-        cov = np.linalg.inv(rows.T @ rows.copy()) * float(residual @ residual) / dof
+        if normal is None:
+            raise np.linalg.LinAlgError("no fit")
+        cov = np.linalg.inv(normal) * float(residual @ residual) / dof
     except np.linalg.LinAlgError:
         cov = np.full((3, 3), np.inf)
     return coef, n / max(len(z), 1), rms, cov
