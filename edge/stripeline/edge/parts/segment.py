@@ -87,6 +87,39 @@ def row_majority(mask: np.ndarray, seen: np.ndarray, low: np.ndarray) -> np.ndar
     return (mask & ~(seen & ~majority)) | (low & majority)
 
 
+def _dilated_square(mask: np.ndarray, reach: int) -> np.ndarray:
+    """ndimage.binary_dilation(mask, structure=np.ones((2 reach + 1,) * 2)) (nothing beyond the edges), as ORs of
+    shifted copies along each axis in turn: a square is separable, and this is a tenth of the cost (issue 16)."""
+    out = mask.copy()
+    for axis in (0, 1):
+        src = out.copy()
+        n = src.shape[axis]
+        for d in range(1, min(reach, n - 1) + 1):
+            lo, hi = [slice(None)] * 2, [slice(None)] * 2
+            lo[axis], hi[axis] = slice(d, None), slice(None, -d)
+            out[tuple(lo)] |= src[tuple(hi)]
+            out[tuple(hi)] |= src[tuple(lo)]
+    return out
+
+
+_CROSS = ndimage.generate_binary_structure(2, 1)
+
+
+def _holes_filled(mask: np.ndarray) -> np.ndarray:
+    """ndimage.binary_fill_holes(mask): the background regions (4-connected, as there) that do not reach the box's
+    edge are holes, found by one labelling instead of a dilation run to convergence."""
+    if not mask.size:
+        return mask.copy()
+    labels, n = ndimage.label(~mask, structure=_CROSS)
+    if n == 0:
+        return mask.copy()
+    edge = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    open_ = np.zeros(n + 1, dtype=bool)
+    open_[edge] = True
+    open_[0] = True                                  # the footprint itself
+    return mask | ~open_[labels]
+
+
 def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> list[Region]:
     """Footprints of the parts, ordered by the row where they start (the order they reached the laser)."""
     z = heightmap.z
@@ -104,7 +137,7 @@ def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> li
     body = keep[labels]
     # Merge parts closer than the gap: label a dilated copy, then give each body cell its dilated label.
     reach = max(1, int(round(params.gap_mm / 2 / min(px, py))))
-    joined = ndimage.binary_dilation(body, structure=np.ones((2 * reach + 1, 2 * reach + 1), bool))
+    joined = _dilated_square(body, reach)
     groups, n_groups = ndimage.label(joined)
     groups = np.where(body, groups, 0)
     pad_r, pad_c = int(np.ceil(params.padding_mm / py)), int(np.ceil(params.padding_mm / px))
@@ -120,7 +153,7 @@ def segment(heightmap: HeightMap, params: SegmentParams = SegmentParams()) -> li
         seen_box = seen[r0:r1, c0:c1]
         mask = bracketed_unseen(mask, ~seen_box)
         # fill holes: unseen cells (and any dip) enclosed by the footprint belong to it
-        mask = ndimage.binary_fill_holes(mask)
+        mask = _holes_filled(mask)
         low = seen_box & ~grown[r0:r1, c0:c1]
         continuous = row_majority(mask, seen_box, low)
         carried = continuous & ~mask
