@@ -108,9 +108,12 @@ class _S51:
             ["s51", "-t", "C51", "-b", "-X", f"{XTAL_HZ}", "-C", str(self.dir / "init.cmd"),
              "-S", f"in={self.paths['uart_in']},out={self.paths['uart_out']}", str(firmware)],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=self.dir,
-            # its own session: a Ctrl-C on the terminal reaches the station, which then stops the
-            # belt and closes s51 itself, instead of killing the MCU under a running daemon
-            preexec_fn=_die_with_parent, start_new_session=True)
+            # its own process group: a Ctrl-C on the terminal (the foreground group's) reaches the station, which
+            # then stops the belt and closes s51 itself, instead of killing the MCU under a running daemon. Not a
+            # session of its own: a session is its own scheduling group (autogroup), which took an equal share of
+            # the CPU with the whole station's, whatever the daemon's nice values (issue 16: the processing
+            # thread at -10 waited 3 ms a cut on the run queue behind s51)
+            preexec_fn=_die_with_parent, process_group=0)
         # `run` from the console: in a -C file s51 0.6.4 advances time without the CPU
         # running; the console pipe stays open (EOF would end the session)
         self.proc.stdin.write(b"run\n")
