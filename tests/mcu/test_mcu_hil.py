@@ -220,3 +220,15 @@ def test_same_scenario_gives_the_same_trace_twice():
     assert counts[0][0] > 100 and counts[0][1] > 10
     assert hashes[0] == hashes[1]
     assert counts[0] == counts[1]
+
+
+def test_s51_runs_in_the_stations_session_but_not_its_process_group():
+    """s51 stays in the caller's session (a session is its own scheduling group, autogroup: one of its own took an
+    equal share of the CPU with the whole station's, whatever the daemon's nice values), in a process group of its
+    own (a Ctrl-C on the terminal reaches the station, which closes s51 itself)."""
+    import os
+
+    with EmulatedMcu(Scenario(parts=[])) as st:
+        pid = st._s51.proc.pid
+        assert os.getsid(pid) == os.getsid(0)
+        assert os.getpgid(pid) == pid != os.getpgid(0)
