@@ -93,6 +93,11 @@ def test_dark_frames_keep_the_noise_and_the_stripe(calib):
     keys = [hash(f[dark].tobytes()) for f in pooled]
     assert sorted(keys[:6]) == sorted(keys[6:]) and len(set(keys[:6])) == 6
     assert all(a != b for a, b in zip(keys, keys[1:]))
+    # ... also across many rounds' boundaries (a fresh order whose first is the last one's last is turned round)
+    two = LaserRenderer(calib, RenderOptions(noise_dn=2.5, dark_frames=2))
+    rng_2 = np.random.default_rng(5)
+    keys = [hash(two.render(40.0, [part], rng_2)[dark].tobytes()) for _ in range(40)]
+    assert len(set(keys)) == 2 and all(a != b for a, b in zip(keys, keys[1:]))
     # the stripe's own pixels are fresh each frame, and lie where the fresh renderer puts them
     lit = ~dark
     assert not np.array_equal(pooled[0][lit], pooled[6][lit]) or not lit.any()

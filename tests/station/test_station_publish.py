@@ -362,7 +362,6 @@ def test_notify_hands_the_part_over_before_it_returns(tmp_path):
     """While someone listens, notify() returns once the flusher has sent the part just stored (issue 16: the part
     does not wait for the interpreter's next switch); a flusher that cannot send (stopped) holds notify only for
     HANDOFF_S, and the part stays in the store."""
-    import threading
     import time
 
     ep = "tcp/127.0.0.1:17419"
@@ -391,7 +390,6 @@ def test_notify_hands_the_part_over_before_it_returns(tmp_path):
         pub.notify()
         assert time.monotonic() - t0 < 1.0          # bounded (HANDOFF_S), not a hang
         assert pub.handoffs_timed_out == 1 and store.pending_count() == 1
-        assert threading.current_thread() is threading.main_thread()
         sub.undeclare()
         close_session(host)
         station.close()

@@ -18,7 +18,7 @@ from stripeline.proto.argtypes import finite_float, int_range
 DEMO_ENDPOINT = "tcp/127.0.0.1:7447"
 DEMO_TOKEN = "demo-token-change-me"
 # the demo camera's pre-drawn dark frames (laser_render.RenderOptions.dark_frames): 0.3 s of frames at 81 fps, so a
-# dark pixel's noise comes back only once the belt has moved ~13 mm
+# dark pixel's noise comes back once in 24 frames (~13 mm of belt at 45 mm/s), never in two frames running
 DARK_FRAMES = 24
 PWM_STEPS, PWM_STEP_DUTY = 9, 28     # the firmware's software PWM (mcu/conveyor.c, conveyor_tick)
 

@@ -36,7 +36,7 @@ class RenderOptions:
     top_mm: float = 80.0  # rays start this far above the belt (above every part)
     # 0: every pixel's read noise drawn afresh each frame. N > 0 (a live camera rendering at its frame rate): the
     # pixels no light reaches come from N dark frames drawn once (each used once in every N frames, in a fresh
-    # order each round), the lit ones are drawn afresh; the full frame's noise was most of a frame's cost, and the
+    # order each round, never twice running), the lit ones are drawn afresh; the full frame's noise was most of a frame's cost, and the
     # simulated camera's CPU is no cost a station's board has (issue 16: it slowed the daemon beside it)
     dark_frames: int = 0
 
@@ -75,6 +75,7 @@ class LaserRenderer:
         self.background = (options.ambient_dn + options.ambient_gradient_dn * ramp).astype(np.float32)
         self._dark: np.ndarray | None = None      # options.dark_frames' frames (N, H, W) uint8, drawn on first use
         self._dark_order: list[int] = []
+        self._dark_last = -1                      # the dark frame the last frame used
 
     def trace(self, belt_position_mm: float, parts):
         """Lit, visible points for a belt position: (map points (N, 3), pixels (N, 2), brightness (N,))."""
@@ -166,8 +167,12 @@ class LaserRenderer:
                 * np.float32(opt.noise_dn)
             self._dark = np.clip(np.rint(dark), 0, 255).astype(np.uint8)
         if not self._dark_order:
-            self._dark_order = list(rng.permutation(opt.dark_frames))
-        image = self._dark[self._dark_order.pop()].copy().ravel()
+            order = list(rng.permutation(opt.dark_frames))
+            if len(order) > 1 and order[-1] == self._dark_last:   # a round's first is not the last round's last
+                order[-1], order[0] = order[0], order[-1]
+            self._dark_order = order
+        self._dark_last = self._dark_order.pop()
+        image = self._dark[self._dark_last].copy().ravel()
         _, _, _, flat, amount = self._splat(belt_position_mm, parts, rng, True)
         if not len(flat):
             return image.reshape(height, width)
